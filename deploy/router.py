@@ -1,0 +1,71 @@
+"""``cnlu-router``: a Zenoh router as a Python process (no Rust ``zenohd`` is packaged).
+
+It opens a session in ``mode: "router"`` with the given config file (``deploy/*.json5``),
+listens where told, links to other routers with ``--connect``, and runs until SIGINT/SIGTERM.
+Multicast scouting is always off.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=False)
+log = logging.getLogger("cnlu.router")
+
+
+def router_config(config: Optional[Path], listen: list[str], connect: list[str], no_shm: bool):
+    import zenoh
+
+    conf = zenoh.Config.from_file(str(config)) if config else zenoh.Config()
+
+    def ins(key, value):
+        conf.insert_json5(key, json.dumps(value))
+
+    ins("mode", "router")
+    ins("scouting/multicast/enabled", False)
+    if listen:
+        ins("listen/endpoints", listen)
+    if connect:
+        ins("connect/endpoints", connect)
+    if no_shm:
+        ins("transport/shared_memory/enabled", False)
+    return conf
+
+
+@app.command()
+def main(
+    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Zenoh JSON5 config (deploy/router-*.json5)", exists=True, dir_okay=False)] = None,
+    listen: Annotated[list[str], typer.Option("--listen", "-l", help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")] = [],
+    connect: Annotated[list[str], typer.Option("--connect", "-e", help="router to link to (repeatable)")] = [],
+    no_shm: Annotated[bool, typer.Option("--no-shm", help="disable shared memory (emulate separate hosts)")] = False,
+    duration: Annotated[Optional[float], typer.Option(help="stop after this many seconds (default: run until signalled)")] = None,
+) -> None:
+    """Run a Zenoh router until Ctrl-C / SIGTERM."""
+    import zenoh
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if not config and not listen:
+        listen = ["tcp/127.0.0.1:7447"]
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        session = zenoh.open(router_config(config, listen, connect, no_shm))
+    except Exception as e:
+        typer.echo(f"cnlu-router: cannot start: {e}", err=True)
+        raise typer.Exit(2)
+    with session:
+        log.info("router %s listening on %s", session.zid(), ", ".join(map(str, session.info.locators())) if hasattr(session.info, "locators") else listen)
+        print("READY", flush=True)
+        stop.wait(duration)
+        log.info("router stopping")
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,79 @@
+"""Planar (SE(2)) and spatial (SE(3)) pose helpers used throughout the system."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class Pose2D:
+    """A planar pose: position in metres, heading ``yaw`` in radians (counter-clockwise)."""
+
+    x: float
+    y: float
+    yaw: float
+
+    def matrix(self) -> np.ndarray:
+        """3x3 homogeneous transform (this frame -> parent frame)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return np.array([[c, -s, self.x], [s, c, self.y], [0.0, 0.0, 1.0]])
+
+    def matrix4(self) -> np.ndarray:
+        """4x4 homogeneous transform with the pose lifted to z = 0."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        m = np.eye(4)
+        m[:2, :2] = [[c, -s], [s, c]]
+        m[0, 3], m[1, 3] = self.x, self.y
+        return m
+
+    @staticmethod
+    def from_matrix(m: np.ndarray) -> "Pose2D":
+        """From a 3x3 or 4x4 homogeneous transform (4x4: projected onto the plane)."""
+        if m.shape == (4, 4):
+            return Pose2D(float(m[0, 3]), float(m[1, 3]), math.atan2(m[1, 0], m[0, 0]))
+        return Pose2D(float(m[0, 2]), float(m[1, 2]), math.atan2(m[1, 0], m[0, 0]))
+
+    def compose(self, other: "Pose2D") -> "Pose2D":
+        """``self ⊕ other``: ``other`` expressed in this frame, returned in the parent frame."""
+        return Pose2D.from_matrix(self.matrix() @ other.matrix())
+
+    def inverse(self) -> "Pose2D":
+        return Pose2D.from_matrix(np.linalg.inv(self.matrix()))
+
+    def between(self, other: "Pose2D") -> "Pose2D":
+        """The relative pose ``self⁻¹ ⊕ other``."""
+        return self.inverse().compose(other)
+
+    def transform_points(self, xy: np.ndarray) -> np.ndarray:
+        """Map Nx2 points from this frame to the parent frame."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        r = np.array([[c, -s], [s, c]])
+        return np.asarray(xy, dtype=float) @ r.T + np.array([self.x, self.y])
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.yaw)
+
+    @staticmethod
+    def parse(text: str) -> "Pose2D":
+        """Parse ``"x,y,yaw"`` (yaw in radians)."""
+        parts = [p for p in text.replace(" ", "").split(",") if p]
+        if len(parts) != 3:
+            raise ValueError(f"expected a pose as 'x,y,yaw', got {text!r}")
+        x, y, yaw = (float(p) for p in parts)
+        return Pose2D(x, y, yaw)
+
+
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
+    """Wrap an angle (or array of angles) to (-pi, pi]."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi if isinstance(a, np.ndarray) else (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(qx, qy, qz, qw) for a rotation of ``yaw`` about +z."""
+    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
+
+
+def quaternion_to_yaw(qx: float, qy: float, qz: float, qw: float) -> float:
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))

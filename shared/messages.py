@@ -1,0 +1,238 @@
+"""Message codecs (DESIGN §4): msgpack maps with a ``schema`` field.
+
+Every message type is a pydantic model with a ``SCHEMA`` id. :func:`encode` turns one into
+bytes; :func:`decode` checks the bytes, the schema id and every field, and raises
+:class:`DecodeError` with a readable reason for anything malformed. Images travel
+compressed: colour as JPEG, depth as 16-bit PNG in millimetres.
+"""
+from __future__ import annotations
+
+from typing import Any, ClassVar, Literal, TypeVar
+
+import msgpack
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+ENCODING = "application/msgpack"
+MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+
+
+class DecodeError(ValueError):
+    """A payload is not a valid message of the expected schema."""
+
+
+class Message(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    SCHEMA: ClassVar[str] = ""
+
+
+Vec3 = list[float]
+
+
+class RGBD(Message):
+    SCHEMA: ClassVar[str] = "cnlu.RGBD/1"
+    robot: str
+    seq: int = Field(ge=0)
+    stamp: float
+    scene: str
+    pose: list[float] = Field(min_length=3, max_length=3, description="robot pose estimate (x, y, yaw), map frame")
+    intrinsics: list[float] = Field(min_length=6, max_length=6, description="width, height, fx, fy, cx, cy")
+    extrinsics: list[float] = Field(min_length=16, max_length=16, description="camera-to-base 4x4, row-major")
+    color_jpeg: bytes
+    depth_png: bytes
+    depth_scale: float = 0.001
+
+
+class Scan(Message):
+    SCHEMA: ClassVar[str] = "cnlu.Scan/1"
+    robot: str
+    seq: int = Field(ge=0)
+    stamp: float
+    scene: str
+    pose: list[float] = Field(min_length=3, max_length=3)
+    angle_min: float
+    angle_increment: float
+    range_max: float
+    ranges: bytes = Field(description="float32 little-endian ranges; inf/0 = no return")
+
+
+class Odom(Message):
+    SCHEMA: ClassVar[str] = "cnlu.Odom/1"
+    robot: str
+    seq: int = Field(ge=0)
+    stamp: float
+    scene: str
+    odom: list[float] = Field(min_length=3, max_length=3, description="wheel-odometry pose (x, y, yaw)")
+    pose: list[float] = Field(min_length=3, max_length=3, description="localised pose (x, y, yaw), map frame")
+
+
+class PoseMsg(Message):
+    SCHEMA: ClassVar[str] = "cnlu.Pose/1"
+    robot: str
+    stamp: float
+    pose: list[float] = Field(min_length=3, max_length=3)
+    frame: str = "map"
+
+
+class SceneMsg(Message):
+    SCHEMA: ClassVar[str] = "cnlu.Scene/1"
+    robot: str
+    stamp: float
+    scene: str
+    confidence: float = 1.0
+
+
+class Target(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    id: str
+    cls: str
+    color: str | None = None
+    center: list[float] = Field(min_length=3, max_length=3)
+    scene: str | None = None
+
+
+class Command(Message):
+    SCHEMA: ClassVar[str] = "cnlu.Command/1"
+    id: str
+    robot: str
+    action: Literal["navigate", "stop"] = "navigate"
+    target: Target | None = None
+    stamp: float = 0.0
+
+
+class Status(Message):
+    SCHEMA: ClassVar[str] = "cnlu.Status/1"
+    robot: str
+    command_id: str
+    state: Literal["accepted", "moving", "arrived", "failed", "cancelled"]
+    progress: float = 0.0
+    pose: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0], min_length=3, max_length=3)
+    message: str = ""
+    stamp: float = 0.0
+
+
+class WorldObjectMsg(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    id: str
+    cls: str
+    color: str | None = None
+    center: list[float] = Field(min_length=3, max_length=3)
+    size: list[float] | None = None
+    yaw: float | None = None
+    score: float = 1.0
+    scene: str | None = None
+    observations: list[int] = []
+
+
+class BuildRequest(Message):
+    SCHEMA: ClassVar[str] = "cnlu.BuildRequest/1"
+    robot: str
+    scenes: list[str] | None = None
+    classifiers: list[str] | None = None
+    request_id: str = ""
+    shard: list[int] | None = Field(None, description="[index, count]: process seq % count == index only")
+    timeout_s: float = 30.0
+
+
+class WorldModelMsg(Message):
+    SCHEMA: ClassVar[str] = "cnlu.WorldModel/1"
+    robot: str
+    objects: list[WorldObjectMsg]
+    robot_pose: list[float] = Field(min_length=3, max_length=3)
+    scenes: list[str] | None = None
+    classifiers: list[str] | None = None
+    frames: int = 0
+    bytes_fetched: int = 0
+    timings: dict[str, float] = {}
+    detections_before_fusion: int = 0
+    detections_after_fusion: int = 0
+    worker: str = ""
+
+
+class InstructRequest(Message):
+    SCHEMA: ClassVar[str] = "cnlu.InstructRequest/1"
+    text: str
+    robot: str
+    mode: Literal["b", "of", "ap", "of+ap"] = "of+ap"
+    dry_run: bool = False
+
+
+class InstructResult(Message):
+    SCHEMA: ClassVar[str] = "cnlu.InstructResult/1"
+    text: str
+    robot: str
+    mode: str
+    ok: bool
+    scenes: list[str] = []
+    classifiers: list[str] = []
+    command: Command | None = None
+    no_match: str | None = None
+    world_model_size: int = 0
+    frames: int = 0
+    bytes_fetched: int = 0
+    timings: dict[str, float] = {}
+    parse: str = ""
+
+
+class ErrorMsg(Message):
+    SCHEMA: ClassVar[str] = "cnlu.Error/1"
+    code: str
+    message: str
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    m.SCHEMA: m
+    for m in (RGBD, Scan, Odom, PoseMsg, SceneMsg, Command, Status, BuildRequest, WorldModelMsg,
+              InstructRequest, InstructResult, ErrorMsg)
+}
+
+M = TypeVar("M", bound=Message)
+
+
+def encode(msg: Message) -> bytes:
+    body = msg.model_dump(mode="python")
+    body["schema"] = msg.SCHEMA
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise DecodeError(f"payload must be bytes, got {type(payload).__name__}")
+    if len(payload) == 0:
+        raise DecodeError("empty payload")
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise DecodeError(f"payload of {len(payload)} bytes exceeds the {MAX_MESSAGE_BYTES}-byte limit")
+    try:
+        body = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+    except Exception as e:  # msgpack raises several unrelated exception types
+        raise DecodeError(f"payload is not valid msgpack: {type(e).__name__}: {e}") from None
+    if not isinstance(body, dict):
+        raise DecodeError(f"payload must be a msgpack map, got {type(body).__name__}")
+    return body
+
+
+def decode(payload: bytes | bytearray | memoryview, expected: type[M] | None = None) -> M | Message:
+    """Decode and validate a message; ``expected`` restricts the accepted schema."""
+    body = _unpack(payload)
+    schema = body.pop("schema", None)
+    if not isinstance(schema, str):
+        raise DecodeError("payload has no 'schema' field")
+    cls = MESSAGE_TYPES.get(schema)
+    if cls is None:
+        raise DecodeError(f"unknown schema {schema!r}")
+    if expected is not None and cls is not expected:
+        raise DecodeError(f"expected schema {expected.SCHEMA!r}, got {schema!r}")
+    try:
+        return cls.model_validate(body)
+    except ValidationError as e:
+        first = e.errors()[0]
+        loc = ".".join(str(x) for x in first["loc"]) or "(message)"
+        raise DecodeError(f"invalid {schema} message: {loc}: {first['msg']} ({e.error_count()} problem(s))") from None
+
+
+def peek_schema(payload: bytes) -> str:
+    """The schema id of a payload, without full validation."""
+    body = _unpack(payload)
+    schema = body.get("schema")
+    if not isinstance(schema, str):
+        raise DecodeError("payload has no 'schema' field")
+    return schema

@@ -1,0 +1,53 @@
+"""Zenoh session configuration with the project's hygiene rules (DESIGN §9):
+multicast scouting off, client mode behind a router, a connect timeout so a client whose
+router is down fails with a clear error, optional shared memory off."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+class ZenohConfigError(RuntimeError):
+    pass
+
+
+def session_config(connect: str | list[str] | None = DEFAULT_ROUTER, mode: str = "client",
+                   listen: str | list[str] | None = None, config_file: str | Path | None = None,
+                   connect_timeout_ms: int = 5000, shm: bool = False):
+    """Build a ``zenoh.Config``. ``connect=None`` with ``mode='peer'`` gives a standalone session."""
+    import zenoh
+
+    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+
+    def ins(key: str, value) -> None:
+        conf.insert_json5(key, json.dumps(value))
+
+    ins("mode", mode)
+    ins("scouting/multicast/enabled", False)
+    ins("scouting/gossip/enabled", mode != "client")
+    if connect:
+        eps = [connect] if isinstance(connect, str) else list(connect)
+        ins("connect/endpoints", eps)
+        ins("connect/timeout_ms", connect_timeout_ms)
+        ins("connect/exit_on_failure", True)
+    if listen:
+        ins("listen/endpoints", [listen] if isinstance(listen, str) else list(listen))
+    elif mode == "peer" and not connect:
+        ins("listen/endpoints", [])
+    ins("transport/shared_memory/enabled", shm)
+    return conf
+
+
+def open_session(connect: str | list[str] | None = DEFAULT_ROUTER, **kw):
+    """Open a session; raise :class:`ZenohConfigError` with a clear message when the router is unreachable."""
+    import zenoh
+
+    mode = kw.pop("mode", "client" if connect else "peer")
+    try:
+        return zenoh.open(session_config(connect, mode=mode, **kw))
+    except Exception as e:
+        where = connect if connect else "(standalone)"
+        raise ZenohConfigError(f"cannot open a Zenoh session to {where}: {e}. Is the router running "
+                               f"(cnlu-router --listen {DEFAULT_ROUTER})?") from None
