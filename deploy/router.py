@@ -19,7 +19,9 @@ app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=False)
 log = logging.getLogger("cnlu.router")
 
 
-def router_config(config: Optional[Path], listen: list[str], connect: list[str], no_shm: bool):
+def router_config(config: Optional[Path], listen: list[str], connect: list[str], no_shm: bool,
+                  tls_dir: Optional[Path] = None, tls_name: Optional[str] = None, mtls: bool = True,
+                  acl: Optional[Path] = None):
     import zenoh
 
     conf = zenoh.Config.from_file(str(config)) if config else zenoh.Config()
@@ -35,6 +37,15 @@ def router_config(config: Optional[Path], listen: list[str], connect: list[str],
         ins("connect/endpoints", connect)
     if no_shm:
         ins("transport/shared_memory/enabled", False)
+    if tls_dir:
+        from deploy.tls.settings import apply_tls
+
+        if not tls_name:
+            raise ValueError("--tls-dir needs --tls-name (the router's certificate name)")
+        apply_tls(conf, tls_dir, tls_name, mtls)
+    if acl:
+        # the file is a Zenoh JSON5 config holding an ``access_control`` section (deploy/acl/*.json5)
+        conf.insert_json5("access_control", zenoh.Config.from_file(str(acl)).get_json("access_control"))
     return conf
 
 
@@ -44,6 +55,10 @@ def main(
     listen: Annotated[list[str], typer.Option("--listen", "-l", help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")] = [],
     connect: Annotated[list[str], typer.Option("--connect", "-e", help="router to link to (repeatable)")] = [],
     no_shm: Annotated[bool, typer.Option("--no-shm", help="disable shared memory (emulate separate hosts)")] = False,
+    tls_dir: Annotated[Optional[Path], typer.Option("--tls-dir", help="directory with ca.pem and <tls-name>.pem/.key (python -m deploy.tls.certs); use tls/ endpoints", file_okay=False)] = None,
+    tls_name: Annotated[Optional[str], typer.Option("--tls-name", help="this router's certificate name, e.g. base-router")] = None,
+    mtls: Annotated[bool, typer.Option("--mtls/--no-mtls", help="demand client certificates (mutual TLS; needed for ACL by certificate name)")] = True,
+    acl: Annotated[Optional[Path], typer.Option("--acl", help="JSON5 file with an access_control section (deploy/acl/access-control.json5)", exists=True, dir_okay=False)] = None,
     duration: Annotated[Optional[float], typer.Option(help="stop after this many seconds (default: run until signalled)")] = None,
 ) -> None:
     """Run a Zenoh router until Ctrl-C / SIGTERM."""
@@ -56,7 +71,7 @@ def main(
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        session = zenoh.open(router_config(config, listen, connect, no_shm))
+        session = zenoh.open(router_config(config, listen, connect, no_shm, tls_dir, tls_name, mtls, acl))
     except Exception as e:
         typer.echo(f"cnlu-router: cannot start: {e}", err=True)
         raise typer.Exit(2)

@@ -1,0 +1,153 @@
+"""``python -m deploy.probe``: small Zenoh roles to check a deployment end to end.
+
+Each command is one client session of the named router playing one role — a publisher, a
+subscriber, a queryable, a querier — so a deployment (routers, links, TLS, access control) can
+be checked before, or without, the real services. Output is one JSON object per line on stdout
+(``{"event": "ready"}`` once declared, then one line per sample or reply, then a summary), so
+scripts and tests can follow it.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=True)
+
+ConnectOpt = Annotated[str, typer.Option("--connect", "-e", help="router endpoint, e.g. tcp/10.77.3.1:7447 or tls/...")]
+TlsDirOpt = Annotated[Optional[Path], typer.Option("--tls-dir", help="directory with ca.pem and <tls-name>.pem/.key")]
+TlsNameOpt = Annotated[Optional[str], typer.Option("--tls-name", help="this client's certificate name (its ACL identity)")]
+TimeoutOpt = Annotated[float, typer.Option("--timeout", help="give up after this many seconds")]
+
+
+def emit(event: str, **fields) -> None:
+    print(json.dumps({"event": event, **fields}), flush=True)
+
+
+def open_probe(connect: str, tls_dir: Optional[Path], tls_name: Optional[str]):
+    import zenoh
+
+    from shared.zenoh_config import session_config
+
+    conf = session_config(connect, mode="client")
+    if tls_dir:
+        from deploy.tls.settings import apply_tls
+
+        apply_tls(conf, tls_dir, tls_name or "client", mtls=True)
+    return zenoh.open(conf)
+
+
+def _stop_event() -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+@app.command()
+def sub(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", count: Annotated[int, typer.Option(help="exit 0 after this many samples")] = 1,
+        timeout: TimeoutOpt = 10.0, tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
+    """Subscribe to KEY; print each sample; exit 0 after --count samples, 1 on timeout."""
+    got: list[str] = []
+    done = threading.Event()
+    stop = _stop_event()
+
+    def on_sample(s) -> None:
+        got.append(str(s.key_expr))
+        emit("sample", key=str(s.key_expr), bytes=len(s.payload.to_bytes()))
+        if len(got) >= count:
+            done.set()
+
+    with open_probe(connect, tls_dir, tls_name) as session:
+        session.declare_subscriber(key, on_sample)
+        emit("ready")
+        deadline = time.monotonic() + timeout
+        while not done.is_set() and not stop.is_set() and time.monotonic() < deadline:
+            done.wait(0.05)
+    emit("summary", samples=len(got))
+    raise typer.Exit(0 if len(got) >= count else 1)
+
+
+@app.command()
+def pub(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", count: Annotated[int, typer.Option(help="number of puts")] = 1,
+        size: Annotated[int, typer.Option(help="payload bytes")] = 16, interval: Annotated[float, typer.Option(help="seconds between puts")] = 0.1,
+        wait_matching: Annotated[float, typer.Option(help="wait up to this many seconds for a matching subscriber first (0: don't)")] = 0.0,
+        tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
+    """Publish --count payloads on KEY through a declared publisher (BLOCK congestion control)."""
+    import zenoh
+
+    with open_probe(connect, tls_dir, tls_name) as session:
+        publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + wait_matching
+        matching = False
+        while wait_matching > 0 and time.monotonic() < deadline:
+            matching = publisher.matching_status.matching
+            if matching:
+                break
+            time.sleep(0.05)
+        emit("ready", matching=matching)
+        for i in range(count):
+            publisher.put(i.to_bytes(4, "little") + bytes(max(0, size - 4)))
+            if interval:
+                time.sleep(interval)
+        publisher.undeclare()
+    emit("summary", puts=count)
+
+
+@app.command()
+def queryable(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447",
+              replies: Annotated[int, typer.Option(help="replies per query, on KEY's own key (KEY must be a plain key)")] = 1,
+              duration: Annotated[float, typer.Option(help="serve this many seconds")] = 30.0,
+              tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
+    """Serve queries on KEY: each query gets --replies replies carrying the query's parameters."""
+    stop = _stop_event()
+    served = [0]
+
+    def on_query(q) -> None:
+        for i in range(replies):
+            q.reply(key, json.dumps({"i": i, "parameters": str(q.parameters)}).encode())
+        served[0] += 1
+
+    with open_probe(connect, tls_dir, tls_name) as session:
+        session.declare_queryable(key, on_query)
+        emit("ready")
+        stop.wait(duration)
+    emit("summary", queries=served[0])
+
+
+@app.command()
+def get(selector: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", timeout: TimeoutOpt = 5.0,
+        expect: Annotated[int, typer.Option(help="exit 0 only with at least this many ok replies")] = 1,
+        retry_for: Annotated[float, typer.Option(help="repeat the get for up to this many seconds until --expect replies come")] = 0.0,
+        tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
+    """Query SELECTOR; print each reply; exit 0 with at least --expect ok replies, else 1."""
+    import zenoh
+
+    ok = errors = 0
+    with open_probe(connect, tls_dir, tls_name) as session:
+        emit("ready")
+        deadline = time.monotonic() + retry_for
+        while True:
+            ok = errors = 0
+            for r in session.get(selector, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
+                if r.ok is not None:
+                    ok += 1
+                    emit("reply", key=str(r.ok.key_expr), payload=r.ok.payload.to_bytes().decode(errors="replace"))
+                else:
+                    errors += 1
+                    emit("reply_err", payload=r.err.payload.to_bytes().decode(errors="replace"))
+            if ok >= expect or time.monotonic() >= deadline:
+                break
+            time.sleep(0.2)
+    emit("summary", ok=ok, errors=errors)
+    raise typer.Exit(0 if ok >= expect else 1)
+
+
+if __name__ == "__main__":
+    sys.exit(app())
