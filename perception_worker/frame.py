@@ -1,0 +1,95 @@
+"""One RGB-D observation, decoded lazily: the colour image for the detector, the depth image
+only when a detection needs 3D points."""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import cv2
+import numpy as np
+
+from shared.camera import Intrinsics
+from shared.geometry import Pose2D
+from shared.messages import RGBD, DecodeError, decode
+
+
+class FrameError(ValueError):
+    """An observation whose payload or images cannot be decoded."""
+
+
+def payload_digest(payload: bytes) -> str:
+    """Fingerprint of a stored observation: a changed store entry gets a new digest."""
+    return hashlib.blake2b(payload, digest_size=12).hexdigest()
+
+
+@dataclass
+class Frame:
+    msg: RGBD
+    digest: str = ""
+    _decoded: dict = field(default_factory=dict, repr=False)
+
+    @staticmethod
+    def from_payload(payload: bytes) -> "Frame":
+        try:
+            msg = decode(payload, RGBD)
+        except DecodeError as e:
+            raise FrameError(str(e)) from None
+        return Frame(msg, payload_digest(bytes(payload)))
+
+    @property
+    def seq(self) -> int:
+        return self.msg.seq
+
+    @property
+    def scene(self) -> str:
+        return self.msg.scene
+
+    @cached_property
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics.from_list(self.msg.intrinsics)
+
+    @cached_property
+    def extrinsics(self) -> np.ndarray:
+        return np.asarray(self.msg.extrinsics, float).reshape(4, 4)
+
+    @cached_property
+    def pose(self) -> Pose2D:
+        return Pose2D(*self.msg.pose)
+
+    @cached_property
+    def rgb(self) -> np.ndarray:
+        buf = np.frombuffer(self.msg.color_jpeg, np.uint8)
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+        if img is None:
+            raise FrameError(f"frame {self.seq}: colour image is not a decodable JPEG/PNG ({buf.size} bytes)")
+        self._check_size(img, "colour")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    @cached_property
+    def depth(self) -> np.ndarray:
+        """Depth in metres (0 = no return)."""
+        buf = np.frombuffer(self.msg.depth_png, np.uint8)
+        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+        if img is None or img.ndim != 2:
+            raise FrameError(f"frame {self.seq}: depth image is not a decodable single-channel 16-bit PNG")
+        self._check_size(img, "depth")
+        return img.astype(np.float32) * np.float32(self.msg.depth_scale)
+
+    def _check_size(self, img: np.ndarray, what: str) -> None:
+        k = self.intrinsics
+        if img.shape[1] != k.width or img.shape[0] != k.height:
+            raise FrameError(f"frame {self.seq}: {what} image is {img.shape[1]}x{img.shape[0]}, "
+                             f"intrinsics say {k.width}x{k.height}")
+
+
+def encode_rgbd(robot: str, seq: int, scene: str, pose: Pose2D, rgb: np.ndarray, depth_m: np.ndarray,
+                intrinsics: Intrinsics, extrinsics: np.ndarray, stamp: float = 0.0, jpeg_quality: int = 90) -> RGBD:
+    """Build an RGBD message from images (used by test stores and benchmarks)."""
+    ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+    mm = np.clip(np.nan_to_num(depth_m) * 1000.0, 0, 65535).astype(np.uint16)
+    ok2, png = cv2.imencode(".png", mm)
+    assert ok and ok2
+    return RGBD(robot=robot, seq=seq, stamp=stamp, scene=scene, pose=list(pose.as_tuple()),
+                intrinsics=intrinsics.as_list(), extrinsics=[float(v) for v in np.asarray(extrinsics).ravel()],
+                color_jpeg=jpg.tobytes(), depth_png=png.tobytes())

@@ -1,0 +1,109 @@
+"""Fusion: detections of one physical object across frames become one world object.
+
+Evidence (a single-frame detection, or a partial world object from another worker) is taken
+in a fixed order; each joins the nearest cluster of its class whose centre lies within a
+size-aware radius (``factor × the larger footprint side``, clipped), or starts a new one.
+A cluster's centre is the observation-weighted mean, its colour the weighted majority, its
+confidence the noisy-or of its scores. Ids are assigned after fusion from a sort of the
+result, so the same input always yields the same ids. Detections that were not placed in
+the map frame (``pose`` off) are not fused: each becomes its own object.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perception_worker.config import FusionConfig
+from perception_worker.observation import ObjectObservation
+from shared.world import WorldObject
+
+
+@dataclass(slots=True)
+class Evidence:
+    cls: str
+    center: np.ndarray
+    weight: float  # number of detections it stands for
+    miss: float  # product of (1 - score) over its detections (noisy-or complement)
+    size: np.ndarray | None = None
+    yaw: float | None = None
+    colors: Counter = field(default_factory=Counter)
+    scenes: Counter = field(default_factory=Counter)
+    observations: set[int] = field(default_factory=set)
+    fusable: bool = True
+
+    @staticmethod
+    def of_observation(o: ObjectObservation) -> "Evidence":
+        return Evidence(o.cls, np.asarray(o.center, float), 1.0, 1.0 - float(o.score),
+                        None if o.size is None else np.asarray(o.size, float), o.yaw,
+                        Counter({o.color: 1.0}) if o.color else Counter(), Counter({o.scene: 1.0}), {o.seq}, o.in_map)
+
+    @staticmethod
+    def of_object(o: WorldObject) -> "Evidence":
+        n = float(max(len(o.observations), 1))
+        return Evidence(o.cls, np.asarray(o.center, float), n, 1.0 - float(o.score),
+                        None if o.size is None else np.asarray(o.size, float), o.yaw,
+                        Counter({o.color: n}) if o.color else Counter(),
+                        Counter({o.scene: n}) if o.scene else Counter(), set(o.observations))
+
+    def sort_key(self):
+        return (min(self.observations, default=-1), self.cls, round(float(self.center[0]), 4), round(float(self.center[1]), 4))
+
+    def absorb(self, e: "Evidence") -> None:
+        w = self.weight + e.weight
+        self.center = (self.center * self.weight + e.center * e.weight) / w
+        if e.size is not None:
+            self.size = e.size if self.size is None else (self.size * self.weight + e.size * e.weight) / w
+        if self.yaw is None:
+            self.yaw = e.yaw
+        self.weight = w
+        self.miss *= e.miss
+        self.colors.update(e.colors)
+        self.scenes.update(e.scenes)
+        self.observations |= e.observations
+
+
+def radius(cfg: FusionConfig, *sizes: np.ndarray | None) -> float:
+    known = [float(np.max(s[:2])) for s in sizes if s is not None]
+    if not known:
+        return cfg.default_radius
+    return float(np.clip(cfg.radius_size_factor * max(known), cfg.radius_min, cfg.radius_max))
+
+
+def fuse_evidence(evidence: Iterable[Evidence], cfg: FusionConfig) -> list[WorldObject]:
+    clusters: list[Evidence] = []
+    for e in sorted(evidence, key=Evidence.sort_key):
+        best, best_d = None, np.inf
+        if e.fusable:
+            for c in clusters:
+                if c.cls != e.cls or not c.fusable:
+                    continue
+                d = float(np.hypot(*(c.center[:2] - e.center[:2])))
+                if d <= radius(cfg, c.size, e.size) and d < best_d:
+                    best, best_d = c, d
+        if best is None:
+            clusters.append(e)
+        else:
+            best.absorb(e)
+    kept = [c for c in clusters if len(c.observations) >= cfg.min_observations and 1.0 - c.miss >= cfg.min_confidence]
+    kept.sort(key=lambda c: (c.cls, min(c.observations, default=-1), round(float(c.center[0]), 3), round(float(c.center[1]), 3)))
+    out, count = [], Counter()
+    for c in kept:
+        count[c.cls] += 1
+        out.append(WorldObject(id=f"{c.cls}_{count[c.cls]}", cls=c.cls, center=c.center, size=c.size, yaw=c.yaw,
+                               color=c.colors.most_common(1)[0][0] if c.colors else None,
+                               score=1.0 - c.miss, scene=c.scenes.most_common(1)[0][0] if c.scenes else None,
+                               observations=sorted(c.observations)))
+    return out
+
+
+def fuse(observations: Iterable[ObjectObservation], cfg: FusionConfig | None = None) -> list[WorldObject]:
+    """World objects from single-frame detections."""
+    return fuse_evidence((Evidence.of_observation(o) for o in observations if o.center is not None), cfg or FusionConfig())
+
+
+def merge(partials: Iterable[Iterable[WorldObject]], cfg: FusionConfig | None = None) -> list[WorldObject]:
+    """Merge partial world models (from several workers) with the same fusion."""
+    return fuse_evidence((Evidence.of_object(o) for p in partials for o in p), cfg or FusionConfig())

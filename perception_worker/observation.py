@@ -1,0 +1,63 @@
+"""What the pipeline extracts from one frame: one record per detection, and the frame's summary."""
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(slots=True)
+class ObjectObservation:
+    """One detection after the requested stages.
+
+    ``center`` is in the map frame when ``in_map`` (the ``pose`` stage ran), otherwise in the
+    base frame of the robot that took frame ``seq``; it is None when no 3D point backed it.
+    """
+
+    cls: str
+    score: float
+    box: tuple[float, float, float, float]
+    seq: int
+    scene: str
+    center: np.ndarray | None = None
+    size: np.ndarray | None = None
+    yaw: float | None = None
+    color: str | None = None
+    in_map: bool = False
+
+    def to_dict(self) -> dict:
+        return {"cls": self.cls, "score": self.score, "box": list(self.box), "seq": self.seq, "scene": self.scene,
+                "center": None if self.center is None else [float(v) for v in self.center],
+                "size": None if self.size is None else [float(v) for v in self.size],
+                "yaw": self.yaw, "color": self.color, "in_map": self.in_map}
+
+    @staticmethod
+    def from_dict(d: dict) -> "ObjectObservation":
+        return ObjectObservation(d["cls"], float(d["score"]), tuple(d["box"]), int(d["seq"]), d["scene"],
+                                 None if d["center"] is None else np.asarray(d["center"], float),
+                                 None if d["size"] is None else np.asarray(d["size"], float),
+                                 d["yaw"], d["color"], bool(d["in_map"]))
+
+
+@dataclass(slots=True)
+class FrameResult:
+    seq: int
+    scene: str
+    robot_pose: tuple[float, float, float]
+    objects: list[ObjectObservation] = field(default_factory=list)
+    detections: int = 0  # detections reported by the detector (before dropping point-less ones)
+    timings: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+    cache_hits: int = 0
+    cache_misses: int = 0
+
+    def to_dict(self) -> dict:
+        return {"seq": self.seq, "scene": self.scene, "robot_pose": list(self.robot_pose),
+                "objects": [o.to_dict() for o in self.objects], "detections": self.detections,
+                "timings": dict(self.timings), "cache_hits": self.cache_hits, "cache_misses": self.cache_misses}
+
+    @staticmethod
+    def from_dict(d: dict) -> "FrameResult":
+        r = FrameResult(d["seq"], d["scene"], tuple(d["robot_pose"]), [ObjectObservation.from_dict(o) for o in d["objects"]],
+                        d["detections"], defaultdict(float, d["timings"]), d["cache_hits"], d["cache_misses"])
+        return r

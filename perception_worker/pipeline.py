@@ -1,0 +1,170 @@
+"""The per-frame perception pipeline: the stages P* asks for, and nothing else.
+
+For each asked-for class the detector's boxes are taken; then, per detection, the centre
+estimate (``denoise`` → clean points, else the raw depth crop; ``bbox`` → amodal box centre,
+size and heading, else the points' median), the colour (``color``) and the map pose
+(``pose``). The cost follows |P*|: an unasked stage never runs, the depth image is decoded
+only when a detection needs points, and a frame with every result in the cache is not
+decoded at all.
+"""
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+
+import numpy as np
+
+from perception_worker.cache import NullCache, ResultCache
+from perception_worker.config import PipelineConfig
+from perception_worker.frame import Frame
+from perception_worker.observation import FrameResult, ObjectObservation
+from perception_worker.plan import Plan
+from perception_worker.stages import bbox as bbox_stage
+from perception_worker.stages import color as color_stage
+from perception_worker.stages import denoise as denoise_stage
+from perception_worker.stages.detect import detect
+from perception_worker.stages.pose import to_map
+from shared.detection import Detection, Detector
+from shared.vocabulary import detector_symbol
+
+
+@contextmanager
+def _timed(timings: dict, name: str):
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[name] += time.perf_counter() - t0
+
+
+class Pipeline:
+    def __init__(self, detector: Detector, cfg: PipelineConfig | None = None, cache: ResultCache | None = None,
+                 detector_id: str = "detector"):
+        self.detector = detector
+        self.cfg = cfg or PipelineConfig()
+        self.cache = cache or NullCache()
+        self.namespace = f"{detector_id}:{self.cfg.fingerprint()}"
+
+    # -- cache helpers -------------------------------------------------------------------
+    def _key(self, frame: Frame) -> str:
+        return f"{self.namespace}/{frame.msg.robot}/{frame.seq}/{frame.digest}"
+
+    def _get(self, frame: Frame, item: str, res: FrameResult):
+        v = self.cache.get(self._key(frame), item)
+        if v is None:
+            res.cache_misses += 1
+        else:
+            res.cache_hits += 1
+        return v
+
+    def _put(self, frame: Frame, item: str, value) -> None:
+        self.cache.put(self._key(frame), item, value)
+
+    def _decoded(self, frame: Frame, res: FrameResult, what: str):
+        if what not in frame.__dict__:
+            with _timed(res.timings, "decode"):
+                getattr(frame, what)
+        return getattr(frame, what)
+
+    # -- stages --------------------------------------------------------------------------
+    def _detections(self, frame: Frame, plan: Plan, res: FrameResult) -> dict[str, list[Detection]]:
+        out: dict[str, list[Detection]] = {}
+        missing = []
+        for c in plan.classes:
+            v = self._get(frame, detector_symbol(c), res)
+            if v is None:
+                missing.append(c)
+            else:
+                out[c] = [Detection(c, s, tuple(b)) for s, b in v]
+        if missing:
+            rgb = self._decoded(frame, res, "rgb")
+            with _timed(res.timings, "detect"):
+                found = detect(self.detector, rgb, missing, self.cfg.min_score)
+            for c in missing:
+                out[c] = [d for d in found if d.cls == c]
+                self._put(frame, detector_symbol(c), [[d.score, list(d.box)] for d in out[c]])
+        return {c: out[c] for c in plan.classes}
+
+    def _crop(self, frame: Frame, det: Detection, plan: Plan, res: FrameResult):
+        depth = self._decoded(frame, res, "depth")
+        if plan.denoise:
+            with _timed(res.timings, "denoise"):
+                return denoise_stage.denoise(depth, det.box, frame.intrinsics, frame.extrinsics, self.cfg.denoise)
+        crop = denoise_stage.raw_points(depth, det.box, frame.intrinsics, frame.extrinsics, self.cfg.denoise.max_points)
+        return crop if len(crop.points) else None
+
+    def _truncated(self, frame: Frame, d: Detection) -> bool:
+        w = frame.intrinsics.width
+        x0, _, x1, _ = d.box
+        cut = x0 <= self.cfg.border_margin or x1 >= w - self.cfg.border_margin
+        return cut and (x1 - x0) < self.cfg.truncated_max_width * w
+
+    def _geometry(self, frame: Frame, dets: list[Detection], plan: Plan, res: FrameResult, crops: dict):
+        """Per detection ``(centre_base, size, yaw_base)`` or None (no usable points)."""
+        item = f"geometry({dets[0].cls},{plan.geometry_key()})"
+        v = self._get(frame, item, res)
+        if v is not None:
+            return [None if g is None else (np.asarray(g[0]), None if g[1] is None else np.asarray(g[1]), g[2]) for g in v]
+        out = []
+        cam_xy = frame.extrinsics[:2, 3]
+        for i, d in enumerate(dets):
+            if self._truncated(frame, d):
+                out.append(None)
+                continue
+            crop = crops[i] = self._crop(frame, d, plan, res)
+            if crop is None:
+                out.append(None)
+            elif plan.bbox:
+                with _timed(res.timings, "bbox"):
+                    out.append(bbox_stage.box3d(crop.points, cam_xy))
+            else:
+                out.append((bbox_stage.center_of(crop.points), None, None))
+        self._put(frame, item, [None if g is None else [g[0].tolist(), None if g[1] is None else g[1].tolist(), g[2]]
+                                for g in out])
+        return out
+
+    def _colors(self, frame: Frame, dets: list[Detection], plan: Plan, res: FrameResult, crops: dict):
+        item = f"color({dets[0].cls},d{int(plan.denoise)})"
+        v = self._get(frame, item, res)
+        if v is not None:
+            return v
+        rgb = self._decoded(frame, res, "rgb")
+        out = []
+        for i, d in enumerate(dets):
+            if plan.denoise:
+                crop = crops[i] if i in crops else self._crop(frame, d, plan, res)
+                if crop is None:
+                    out.append(None)
+                    continue
+            with _timed(res.timings, "color"):
+                if plan.denoise:
+                    px = rgb[crop.pixels[:, 0], crop.pixels[:, 1]]
+                else:
+                    px = color_stage.box_centre_pixels(rgb, d.box)
+                out.append(color_stage.name_pixels(px, self.cfg.color))
+        self._put(frame, item, out)
+        return out
+
+    # -- the frame -----------------------------------------------------------------------
+    def process(self, frame: Frame, plan: Plan) -> FrameResult:
+        res = FrameResult(frame.seq, frame.scene, frame.pose.as_tuple())
+        if plan.empty:
+            return res
+        for cls, dets in self._detections(frame, plan, res).items():
+            res.detections += len(dets)
+            if not dets:
+                continue
+            crops: dict = {}
+            geo = self._geometry(frame, dets, plan, res, crops)
+            colors = self._colors(frame, dets, plan, res, crops) if plan.color else [None] * len(dets)
+            for d, g, col in zip(dets, geo, colors):
+                if g is None:
+                    continue  # no depth backs this box: it cannot be placed
+                centre, size, yaw = g
+                obs = ObjectObservation(cls, d.score, d.box, frame.seq, frame.scene, centre, size, yaw, col)
+                if plan.pose:
+                    with _timed(res.timings, "pose"):
+                        obs.center, obs.yaw = to_map(frame.pose, centre, yaw)
+                        obs.in_map = True
+                res.objects.append(obs)
+        return res

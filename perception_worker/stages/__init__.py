@@ -1,0 +1,2 @@
+"""The perception stages, one module per classifier of the perception vocabulary:
+``detect`` (``detector(<cls>)``), ``denoise``, ``bbox``, ``color`` and ``pose``."""

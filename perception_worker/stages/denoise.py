@@ -1,0 +1,90 @@
+"""``denoise``: a detection's depth crop → 3D points (camera-to-base frame) → points within
+range of the camera → the depth cluster the box is centred on → statistical outlier removal.
+
+Everything works on the crop of one detection: full-frame outlier removal costs
+150–270 ms a frame (DESIGN §9); a crop of ≤ 1 500 pixels costs about a millisecond.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from perception_worker.config import DenoiseConfig
+from shared.camera import Intrinsics
+
+
+@dataclass(slots=True)
+class Crop:
+    """The 3D points of one detection in the robot's base frame and the pixels (row, col) they came from."""
+
+    points: np.ndarray  # (N, 3) base frame
+    pixels: np.ndarray  # (N, 2) int (v, u)
+    cam_range: np.ndarray  # (N,) distance to the camera
+
+
+def box_pixels(box, shape, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel grid inside ``box`` subsampled to about ``max_points`` (row, col) samples."""
+    x0, y0, x1, y1 = box
+    u0, u1 = int(np.floor(x0)), int(np.ceil(x1))
+    v0, v1 = int(np.floor(y0)), int(np.ceil(y1))
+    u0, v0 = max(u0, 0), max(v0, 0)
+    u1, v1 = min(u1, shape[1]), min(v1, shape[0])
+    n = max((u1 - u0) * (v1 - v0), 1)
+    step = max(1, int(np.ceil(np.sqrt(n / max_points))))
+    vv, uu = np.mgrid[v0:v1:step, u0:u1:step]
+    return vv.ravel(), uu.ravel()
+
+
+def back_project(depth: np.ndarray, vv: np.ndarray, uu: np.ndarray, k: Intrinsics,
+                 cam_to_base: np.ndarray) -> Crop:
+    z = depth[vv, uu].astype(float)
+    ok = np.isfinite(z) & (z > 0)
+    vv, uu, z = vv[ok], uu[ok], z[ok]
+    pc = np.stack([(uu - k.cx) * z / k.fx, (vv - k.cy) * z / k.fy, z], axis=1)
+    pb = pc @ cam_to_base[:3, :3].T + cam_to_base[:3, 3]
+    return Crop(pb, np.stack([vv, uu], axis=1), np.linalg.norm(pc, axis=1))
+
+
+def raw_points(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, max_points: int) -> Crop:
+    """Every valid depth pixel of the box (what the later stages see when ``denoise`` is off)."""
+    vv, uu = box_pixels(box, depth.shape, max_points)
+    return back_project(depth, vv, uu, k, cam_to_base)
+
+
+def _select(crop: Crop, keep: np.ndarray) -> Crop:
+    return Crop(crop.points[keep], crop.pixels[keep], crop.cam_range[keep])
+
+
+def central_cluster(crop: Crop, box, gap: float) -> np.ndarray:
+    """Mask of the depth cluster the box is centred on (clusters split where sorted depth jumps by > ``gap``)."""
+    r = crop.cam_range
+    order = np.argsort(r, kind="stable")
+    labels = np.empty(len(r), int)
+    labels[order] = np.concatenate([[0], np.cumsum(np.diff(r[order]) > gap)])
+    x0, y0, x1, y1 = box
+    cu, cv, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4
+    central = (np.abs(crop.pixels[:, 1] - cu) <= hw) & (np.abs(crop.pixels[:, 0] - cv) <= hh)
+    n_lab = labels.max() + 1
+    score = np.bincount(labels[central], minlength=n_lab) * 4 + np.bincount(labels, minlength=n_lab)
+    return labels == int(np.argmax(score))
+
+
+def statistical_inliers(points: np.ndarray, k: int, std: float) -> np.ndarray:
+    if len(points) <= k + 1:
+        return np.ones(len(points), bool)
+    d, _ = cKDTree(points).query(points, k=k + 1)
+    mean_d = d[:, 1:].mean(axis=1)
+    return mean_d <= mean_d.mean() + std * mean_d.std()
+
+
+def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg: DenoiseConfig) -> Crop | None:
+    """The detection's cleaned points, or None when too few survive."""
+    crop = raw_points(depth, box, k, cam_to_base, cfg.max_points)
+    crop = _select(crop, (crop.cam_range <= cfg.max_range) & (crop.points[:, 2] >= cfg.floor_z))
+    if len(crop.cam_range) < cfg.min_points:
+        return None
+    crop = _select(crop, central_cluster(crop, box, cfg.depth_gap))
+    crop = _select(crop, statistical_inliers(crop.points, cfg.outlier_k, cfg.outlier_std))
+    return crop if len(crop.cam_range) >= cfg.min_points else None
