@@ -1,0 +1,135 @@
+"""Shading in numpy from ray-cast hits: per-triangle albedo x procedural texture x
+(ambient + Lambert sun + camera fill light) + a small specular lobe on objects, a sky
+gradient where nothing is hit, then sensor effects (exposure, white balance, noise, gamma).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from robot_agent.sim.scene import ASPHALT, GRAIN, PLAIN, PLANKS, PLASTER, TILES, Hits, RayScene
+
+
+def _make_noise(seed: int = 12345, size: int = 256) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    n = rng.normal(0, 1, (size, size)).astype(np.float32)
+    # blur a tiled copy so the texture wraps seamlessly
+    n = cv2.GaussianBlur(np.tile(n, (3, 3)), (0, 0), 1.5)[size:2 * size, size:2 * size]
+    return (n / (np.abs(n).max() + 1e-9)).astype(np.float32)
+
+
+_NOISE = _make_noise()
+_HASH = np.random.default_rng(99).uniform(-1, 1, 4096).astype(np.float32)
+
+
+def _noise(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return _NOISE[u.astype(np.int64) & 255, v.astype(np.int64) & 255]
+
+
+def _cell(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A random value in [-1, 1] per integer cell (u, v)."""
+    k = (u.astype(np.int64) * 73856093) ^ (v.astype(np.int64) * 19349663)
+    return _HASH[k & 4095]
+
+
+@dataclass
+class Lighting:
+    """Light and sensor settings for one image."""
+
+    ambient: float = 0.38
+    sun_dir: np.ndarray = field(default_factory=lambda: np.array([0.4, 0.3, 0.87]))  # towards the light
+    sun: float = 0.55
+    fill: float = 0.22
+    specular: float = 0.18
+    tint: np.ndarray = field(default_factory=lambda: np.ones(3, np.float32))
+    exposure: float = 1.0
+    noise: float = 0.012
+    gamma: float = 1.0
+    sky_horizon: np.ndarray = field(default_factory=lambda: np.array([0.80, 0.85, 0.90], np.float32))
+    sky_zenith: np.ndarray = field(default_factory=lambda: np.array([0.35, 0.55, 0.85], np.float32))
+
+    @staticmethod
+    def random(rng: np.random.Generator) -> "Lighting":
+        az, el = rng.uniform(0, 2 * np.pi), rng.uniform(0.3, 1.4)
+        return Lighting(ambient=rng.uniform(0.22, 0.5),
+                        sun_dir=np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]),
+                        sun=rng.uniform(0.3, 0.8), fill=rng.uniform(0.08, 0.32), specular=rng.uniform(0.0, 0.3),
+                        tint=rng.uniform(0.88, 1.12, 3).astype(np.float32), exposure=rng.uniform(0.8, 1.25),
+                        noise=rng.uniform(0.005, 0.035), gamma=rng.uniform(0.8, 1.25),
+                        sky_horizon=rng.uniform(0.6, 0.95, 3).astype(np.float32),
+                        sky_zenith=rng.uniform(0.3, 0.8, 3).astype(np.float32))
+
+
+def texture_modulation(scene: RayScene, hits: Hits, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """A brightness factor per hit from the geometry's procedural texture."""
+    g = np.maximum(hits.geometry, 0)
+    kind = np.where(hits.hit, scene.texture[g], PLAIN)
+    scale = scene.tex_scale[g]
+    horizontal = np.abs(normals[:, 2]) > 0.7
+    u = np.where(horizontal, points[:, 0], points[:, 0] + points[:, 1])
+    v = np.where(horizontal, points[:, 1], points[:, 2])
+    m = np.ones(len(u), np.float32)
+    for k in np.unique(kind):
+        sel = kind == k
+        uu, vv, s = u[sel], v[sel], scale[sel]
+        if k == PLAIN:
+            m[sel] = 1 + 0.03 * _noise(uu * 30, vv * 30)
+        elif k == GRAIN:
+            m[sel] = 1 + 0.05 * _noise(uu * 60, vv * 60)
+        elif k == TILES:
+            t = 0.5 * s
+            fu, fv = (uu / t) % 1.0, (vv / t) % 1.0
+            grout = (np.minimum(fu, 1 - fu) < 0.03) | (np.minimum(fv, 1 - fv) < 0.03)
+            checker = ((np.floor(uu / t) + np.floor(vv / t)) % 2) * 2 - 1
+            m[sel] = (1 + 0.05 * checker + 0.04 * _noise(uu * 25, vv * 25)) * np.where(grout, 0.7, 1.0)
+        elif k == PLANKS:
+            w = 0.16 * s
+            plank = np.floor(vv / w)
+            edge = np.minimum((vv / w) % 1.0, 1 - (vv / w) % 1.0) < 0.04
+            m[sel] = (1 + 0.12 * _cell(plank, np.floor(uu / 1.2)) + 0.07 * _noise(uu * 4, vv * 90)) * np.where(edge, 0.75, 1)
+        elif k == PLASTER:
+            m[sel] = 1 + 0.05 * _noise(uu * 6 * s, vv * 6 * s) + 0.025 * _noise(uu * 50, vv * 50)
+        elif k == ASPHALT:
+            m[sel] = 1 + 0.14 * _noise(uu * 70, vv * 70) + 0.06 * _noise(uu * 3, vv * 3)
+    return m
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x * (1.0 / np.sqrt(np.einsum("ij,ij->i", x, x) + 1e-12))[:, None]
+
+
+def shade(scene: RayScene, hits: Hits, origins: np.ndarray, dirs: np.ndarray, light: Lighting,
+          rng: np.random.Generator | None) -> np.ndarray:
+    """Colour (N,3) float32 in [0, 1] for a flat array of rays and their hits."""
+    d = _unit(dirs)
+    n = _unit(scene.smooth_normals(hits))
+    facing = np.einsum("ij,ij->i", n, d)
+    n *= np.where(facing > 0, np.float32(-1), np.float32(1))[:, None]  # face the camera
+    facing = -np.abs(facing)
+    t = np.where(hits.hit, hits.t, np.float32(0))
+    points = origins + dirs * t[:, None]  # the direction's length is the unit of t
+    albedo = scene.albedo[hits.tri] * texture_modulation(scene, hits, points, n)[:, None]
+    sun_dir = np.asarray(light.sun_dir, np.float32)
+    irr = light.ambient + light.sun * np.clip(np.einsum("ij,j->i", n, sun_dir), 0, None) + light.fill * (-facing)
+    col = albedo * irr[:, None].astype(np.float32)
+    if light.specular > 0:
+        h = _unit(sun_dir[None, :] - d)
+        is_obj = scene.obj_index[np.maximum(hits.geometry, 0)] >= 0
+        spec = light.specular * np.clip(np.einsum("ij,ij->i", n, h), 0, None) ** 24 * is_obj
+        col += spec[:, None].astype(np.float32)
+    sky_t = np.clip(d[:, 2] * 2.5 + 0.2, 0, 1)[:, None]
+    sky = light.sky_horizon * (1 - sky_t) + light.sky_zenith * sky_t
+    col = np.where(hits.hit[:, None], col, sky.astype(np.float32))
+    col *= (np.asarray(light.tint, np.float32) * np.float32(light.exposure))
+    if rng is not None and light.noise > 0:
+        col += rng.standard_normal(col.shape, dtype=np.float32) * np.float32(light.noise)
+    np.clip(col, 0, 1, out=col)
+    if light.gamma != 1.0:
+        col **= np.float32(1.0 / light.gamma)
+    return col
+
+
+def to_uint8(col: np.ndarray, height: int, width: int) -> np.ndarray:
+    return (col.reshape(height, width, 3) * 255 + 0.5).astype(np.uint8)
