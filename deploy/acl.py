@@ -1,0 +1,108 @@
+"""Zenoh access control for the deployment (the ``access_control`` section of a router config).
+
+Who may do what, each node recognised by its TLS certificate's common name (mutual TLS):
+
+| subject (certificate CN)     | may send into the router (ingress)                                   |
+|------------------------------|----------------------------------------------------------------------|
+| routers (``*-router``)       | everything (each router enforces the rules for its own clients)      |
+| the NLU service (``nlu``)    | put ``robots/*/cmd``; query robots and ``perception/*/build``;       |
+|                              | subscribe ``robots/**``; serve ``nlu/*/instruct``                    |
+| perception workers           | serve ``perception/*/build``; query ``robots/*/obs/**``              |
+| robot ``<r>`` (``robot-<r>``) | everything on ``robots/<r>/**`` except put/delete on ``robots/*/cmd`` |
+| instruction clients          | query ``nlu/*/instruct``                                             |
+
+Anything else is denied (``default_permission: deny``), so a node with an unknown name, or
+without a certificate, gets nothing through; what a router sends out (egress) to known nodes
+is allowed. Explicit deny beats explicit allow in Zenoh, which is how the robot's own
+``robots/<r>/**`` grant is kept off ``cmd``.
+
+    python -m deploy.acl --robot husky1 > deploy/acl/access-control.json5
+"""
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+import typer
+from pydantic import BaseModel
+
+from shared.keyspace import check_chunk
+
+ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+                "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
+LIVELINESS = ["liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
+
+
+class AclPlan(BaseModel):
+    """The names (certificate common names) the rules are written for."""
+    robots: list[str] = ["husky1"]
+    routers: list[str] = ["base-router", "robot-router"]
+    nlu: list[str] = ["nlu"]
+    workers: list[str] = ["perception-worker"]
+    clients: list[str] = ["instruct-client"]
+
+    @staticmethod
+    def robot_cn(robot: str) -> str:
+        return f"robot-{check_chunk(robot, 'robot name')}"
+
+
+def _rule(rid: str, messages: list[str], keys: list[str], permission: str = "allow", flows=("ingress",)) -> dict:
+    return {"id": rid, "permission": permission, "flows": list(flows), "messages": messages, "key_exprs": keys}
+
+
+def access_control(plan: AclPlan = AclPlan()) -> dict[str, Any]:
+    rules = [
+        _rule("egress-to-known-nodes", ALL_MESSAGES, ["**"], flows=("egress",)),
+        _rule("router-link", ALL_MESSAGES, ["**"]),
+        _rule("nlu-commands", ["put"], ["robots/*/cmd"]),
+        _rule("nlu-reads", ["query", "declare_subscriber", *LIVELINESS], ["robots/**"]),
+        _rule("nlu-asks-workers", ["query"], ["perception/*/build"]),
+        _rule("nlu-serves-instruct", ["declare_queryable", "reply"], ["nlu/*/instruct"]),
+        _rule("worker-serves-build", ["declare_queryable", "reply"], ["perception/*/build"]),
+        _rule("worker-reads-obs", ["query"], ["robots/*/obs/**"]),
+        _rule("client-instructs", ["query"], ["nlu/*/instruct"]),
+        _rule("nobody-but-nlu-commands", ["put", "delete"], ["robots/*/cmd"], permission="deny"),
+    ]
+    subjects = [
+        {"id": "routers", "cert_common_names": plan.routers},
+        {"id": "nlu", "cert_common_names": plan.nlu},
+        {"id": "workers", "cert_common_names": plan.workers},
+        {"id": "clients", "cert_common_names": plan.clients},
+    ]
+    policies = [
+        {"id": "routers", "rules": ["egress-to-known-nodes", "router-link"], "subjects": ["routers"]},
+        {"id": "nlu", "rules": ["egress-to-known-nodes", "nlu-commands", "nlu-reads", "nlu-asks-workers",
+                                "nlu-serves-instruct"], "subjects": ["nlu"]},
+        {"id": "workers", "rules": ["egress-to-known-nodes", "worker-serves-build", "worker-reads-obs",
+                                    "nobody-but-nlu-commands"], "subjects": ["workers"]},
+        {"id": "clients", "rules": ["egress-to-known-nodes", "client-instructs", "nobody-but-nlu-commands"],
+         "subjects": ["clients"]},
+    ]
+    for robot in plan.robots:
+        sid = f"robot-{robot}"
+        rules.append(_rule(f"{sid}-writes-own-keys", ALL_MESSAGES, [f"robots/{robot}/**"]))
+        subjects.append({"id": sid, "cert_common_names": [plan.robot_cn(robot)]})
+        policies.append({"id": sid, "rules": ["egress-to-known-nodes", f"{sid}-writes-own-keys",
+                                              "nobody-but-nlu-commands"], "subjects": [sid]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def config_text(plan: AclPlan = AclPlan()) -> str:
+    head = ("// Generated by `python -m deploy.acl` (deploy/acl.py explains the rules). Merge into a\n"
+            "// router with: cnlu-router ... --tls-dir DIR --tls-name NAME --acl deploy/acl/access-control.json5\n")
+    return head + json.dumps({"access_control": access_control(plan)}, indent=2) + "\n"
+
+
+app = typer.Typer(add_completion=False, help=__doc__)
+
+
+@app.command()
+def main(robot: Annotated[list[str], typer.Option("--robot", help="robot name (repeatable)")] = ["husky1"],
+         worker_cn: Annotated[list[str], typer.Option("--worker-cn", help="perception worker certificate names")] = ["perception-worker"],
+         client_cn: Annotated[list[str], typer.Option("--client-cn", help="instruction client certificate names")] = ["instruct-client"]) -> None:
+    """Print the access_control config for these robots and names."""
+    typer.echo(config_text(AclPlan(robots=robot, workers=worker_cn, clients=client_cn)), nl=False)
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,135 @@
+"""Access control in the router (deploy/acl.py, deploy/acl/access-control.json5): plain Zenoh
+sessions play the services' roles (NLU publisher, robot subscriber, instruction client, a
+perception worker, an intruder), each identified by its certificate over mutual TLS, through
+a real ``cnlu-router --acl`` child process. What is refused must never arrive."""
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+zenoh = pytest.importorskip("zenoh")
+pytest.importorskip("cryptography")
+
+from deploy.acl import AclPlan, config_text  # noqa: E402
+from deploy.launch import RouterProcess, free_port  # noqa: E402
+from deploy.tls.certs import generate  # noqa: E402
+from deploy.tls.settings import apply_tls  # noqa: E402
+from shared.zenoh_config import session_config  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+PLAN = AclPlan(robots=["husky1", "husky2"])
+NAMES = ["base-router", "nlu", "robot-husky1", "robot-husky2", "instruct-client", "perception-worker", "intruder"]
+SETTLE = 0.4  # seconds for declarations to reach the router
+
+
+def test_committed_acl_file_is_the_generated_one():
+    assert (ROOT / "deploy/acl/access-control.json5").read_text() == config_text(AclPlan())
+
+
+def test_committed_acl_file_is_a_valid_zenoh_access_control_config():
+    conf = zenoh.Config.from_file(str(ROOT / "deploy/acl/access-control.json5"))
+    c = zenoh.Config()
+    c.insert_json5("access_control", conf.get_json("access_control"))  # validated by zenoh
+    assert '"default_permission":"deny"' in c.get_json("access_control").replace(" ", "")
+
+
+@pytest.fixture(scope="module")
+def acl_router(tmp_path_factory):
+    d = tmp_path_factory.mktemp("acl")
+    certs = generate(d / "certs", NAMES)
+    acl = d / "acl.json5"
+    acl.write_text(config_text(PLAN))
+    ep = f"tls/127.0.0.1:{free_port()}"
+    with RouterProcess(["--listen", ep, "--no-shm", "--tls-dir", str(certs), "--tls-name", "base-router", "--acl", str(acl)]):
+        sessions = {}
+        try:
+            # "robot-husky1/writer": a second session with the robot's certificate, so that its puts
+            # go through the router (a session delivers its own puts to its own subscribers locally)
+            for sid in [*NAMES[1:], "robot-husky1/writer"]:
+                conf = session_config(ep)
+                apply_tls(conf, certs, sid.split("/")[0])
+                sessions[sid] = zenoh.open(conf)
+            yield sessions
+        finally:
+            for s in sessions.values():
+                s.close()
+
+
+class Inbox:
+    def __init__(self, session, key):
+        self.got: list[tuple[str, bytes]] = []
+        self.sub = session.declare_subscriber(key, lambda s: self.got.append((str(s.key_expr), s.payload.to_bytes())))
+
+    def close(self):
+        self.sub.undeclare()
+
+
+def _puts(sessions, key, writers, wait=0.8):
+    for w in writers:
+        sessions[w].put(key, w.split("/")[0].encode())
+    time.sleep(wait)
+
+
+def test_only_the_nlu_service_commands_the_robot(acl_router):
+    s = acl_router
+    inbox = Inbox(s["robot-husky1"], "robots/husky1/cmd")
+    time.sleep(SETTLE)
+    try:
+        _puts(s, "robots/husky1/cmd", ["intruder", "instruct-client", "perception-worker", "robot-husky2", "robot-husky1/writer", "nlu"])
+        assert [p for _, p in inbox.got] == [b"nlu"]
+    finally:
+        inbox.close()
+
+
+def test_only_the_robot_writes_its_own_keys(acl_router):
+    s = acl_router
+    inbox = Inbox(s["nlu"], "robots/husky1/**")
+    time.sleep(SETTLE)
+    try:
+        for key in ("robots/husky1/pose", "robots/husky1/status", "robots/husky1/live/kitchen/rgbd"):
+            _puts(s, key, ["intruder", "instruct-client", "perception-worker", "robot-husky2", "robot-husky1"], wait=0.3)
+        time.sleep(0.5)
+        assert sorted(inbox.got) == sorted((k, b"robot-husky1") for k in (
+            "robots/husky1/pose", "robots/husky1/status", "robots/husky1/live/kitchen/rgbd"))
+    finally:
+        inbox.close()
+
+
+def _answered_keys(session, selector, timeout=1.5) -> list[str]:
+    return sorted(str(r.ok.key_expr) for r in session.get(selector, timeout=timeout) if r.ok is not None)
+
+
+def test_clients_may_only_query_the_instruct_queryable(acl_router):
+    s = acl_router
+    served = threading.Event()
+    q_nlu = s["nlu"].declare_queryable("nlu/main/instruct", lambda q: (served.set(), q.reply("nlu/main/instruct", b"result")))
+    q_obs = s["robot-husky1"].declare_queryable("robots/husky1/obs/**",
+                                                lambda q: q.reply("robots/husky1/obs/kitchen/rgbd/000001", b"frame"))
+    time.sleep(SETTLE)
+    try:
+        assert _answered_keys(s["instruct-client"], "nlu/main/instruct") == ["nlu/main/instruct"]
+        assert served.is_set()
+        # the same client may not read the robot's store, nor anything else
+        assert _answered_keys(s["instruct-client"], "robots/husky1/obs/**") == []
+        assert _answered_keys(s["intruder"], "nlu/main/instruct") == []
+        # the NLU service and a perception worker may read the store
+        assert _answered_keys(s["nlu"], "robots/husky1/obs/kitchen/**") == ["robots/husky1/obs/kitchen/rgbd/000001"]
+        assert _answered_keys(s["perception-worker"], "robots/husky1/obs/**") == ["robots/husky1/obs/kitchen/rgbd/000001"]
+    finally:
+        q_nlu.undeclare()
+        q_obs.undeclare()
+
+
+def test_nobody_else_can_impersonate_a_service_queryable(acl_router):
+    """An intruder's queryable on nlu/*/instruct is never declared into the router: no reply from it."""
+    s = acl_router
+    fake = s["intruder"].declare_queryable("nlu/evil/instruct", lambda q: q.reply("nlu/evil/instruct", b"forged"))
+    fake_worker = s["instruct-client"].declare_queryable("perception/w9/build", lambda q: q.reply("perception/w9/build", b"forged"))
+    time.sleep(SETTLE)
+    try:
+        assert _answered_keys(s["instruct-client"], "nlu/evil/instruct") == []
+        assert _answered_keys(s["nlu"], "perception/w9/build") == []
+    finally:
+        fake.undeclare()
+        fake_worker.undeclare()
