@@ -12,6 +12,7 @@ class DenoiseConfig(BaseModel):
     max_range: float = Field(3.5, gt=0, description="keep points within this distance of the camera (m)")
     max_points: int = Field(1500, gt=50, description="subsample a detection's depth crop to about this many pixels")
     depth_gap: float = Field(0.12, gt=0, description="a jump in depth larger than this splits clusters (m)")
+    min_share: float = Field(0.12, gt=0, lt=1, description="the object is the nearest depth cluster with this share of the crop")
     floor_z: float = Field(0.03, description="drop points below this height above the floor (m, base frame)")
     outlier_k: int = Field(8, ge=2, description="neighbours for statistical outlier removal")
     outlier_std: float = Field(2.0, gt=0, description="drop points whose mean neighbour distance exceeds mean + std·σ")
@@ -21,8 +22,8 @@ class DenoiseConfig(BaseModel):
 class ColorConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     achromatic_c_over_l: float = Field(0.45, gt=0, description="chroma/lightness below this: white, gray or black")
-    white_l: float = Field(72.0, description="achromatic with L* above this is white")
-    black_l: float = Field(22.0, description="achromatic with L* below this is black")
+    white_l: float = Field(60.0, description="achromatic with L* above this is white")
+    black_l: float = Field(20.0, description="achromatic with L* below this is black")
 
 
 class FusionConfig(BaseModel):

@@ -57,18 +57,24 @@ def _select(crop: Crop, keep: np.ndarray) -> Crop:
     return Crop(crop.points[keep], crop.pixels[keep], crop.cam_range[keep])
 
 
-def central_cluster(crop: Crop, box, gap: float) -> np.ndarray:
-    """Mask of the depth cluster the box is centred on (clusters split where sorted depth jumps by > ``gap``)."""
+def object_cluster(crop: Crop, gap: float, min_share: float, min_points: int) -> np.ndarray:
+    """Mask of the detected object's depth cluster.
+
+    Clusters split where the sorted distances jump by more than ``gap``. The object is the
+    nearest cluster holding at least ``min_share`` of the crop: what a box frames stands in
+    front of its background, and thin or open objects (chairs) let much of the background
+    through, so neither the largest nor the central cluster is reliable.
+    """
     r = crop.cam_range
     order = np.argsort(r, kind="stable")
     labels = np.empty(len(r), int)
     labels[order] = np.concatenate([[0], np.cumsum(np.diff(r[order]) > gap)])
-    x0, y0, x1, y1 = box
-    cu, cv, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4
-    central = (np.abs(crop.pixels[:, 1] - cu) <= hw) & (np.abs(crop.pixels[:, 0] - cv) <= hh)
-    n_lab = labels.max() + 1
-    score = np.bincount(labels[central], minlength=n_lab) * 4 + np.bincount(labels, minlength=n_lab)
-    return labels == int(np.argmax(score))
+    counts = np.bincount(labels)
+    need = max(min_points, min_share * len(r))
+    for lab in range(len(counts)):  # labels increase with distance
+        if counts[lab] >= need:
+            return labels == lab
+    return labels == int(np.argmax(counts))
 
 
 def statistical_inliers(points: np.ndarray, k: int, std: float) -> np.ndarray:
@@ -85,6 +91,6 @@ def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg:
     crop = _select(crop, (crop.cam_range <= cfg.max_range) & (crop.points[:, 2] >= cfg.floor_z))
     if len(crop.cam_range) < cfg.min_points:
         return None
-    crop = _select(crop, central_cluster(crop, box, cfg.depth_gap))
+    crop = _select(crop, object_cluster(crop, cfg.depth_gap, cfg.min_share, cfg.min_points))
     crop = _select(crop, statistical_inliers(crop.points, cfg.outlier_k, cfg.outlier_std))
     return crop if len(crop.cam_range) >= cfg.min_points else None

@@ -1,0 +1,116 @@
+"""``perception-worker``: serve world-model builds, ask for one, or benchmark a live deployment."""
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
+
+CONNECT = typer.Option("--connect", "-e", help="Zenoh router endpoint")
+
+
+@app.command()
+def serve(
+    name: Annotated[str, typer.Option("--name", "-n", help="worker name: serves perception/<name>/build")] = "w1",
+    connect: Annotated[str, CONNECT] = "tcp/127.0.0.1:7447",
+    detector: Annotated[str, typer.Option(help="cnlu | cnlu:<onnx> | yolo:<onnx> | oracle:<labels.json> (tests only)")] = "cnlu",
+    processes: Annotated[int, typer.Option(help="frame-processing processes (0: in the serving process)")] = 2,
+    cache: Annotated[Optional[Path], typer.Option(help="SQLite file of the incremental world model (default: none)")] = None,
+    config: Annotated[Optional[Path], typer.Option(help="pipeline config JSON (perception_worker.config.PipelineConfig)")] = None,
+    robot_timeout: Annotated[float, typer.Option(help="seconds to wait for a robot's liveliness token")] = 2.0,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Serve world-model builds until Ctrl-C / SIGTERM; prints READY when serving."""
+    from perception_worker.config import PipelineConfig
+    from perception_worker.service import WorkerSettings, serve as run
+
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = PipelineConfig.model_validate_json(config.read_text()) if config else PipelineConfig()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    settings = WorkerSettings(name=name, detector=detector, cache_path=str(cache) if cache else None,
+                              processes=processes, robot_timeout_s=robot_timeout, pipeline=cfg)
+    run(settings, connect, stop, ready=lambda: print("READY", flush=True))
+
+
+@app.command()
+def build(
+    robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
+    scene: Annotated[list[str], typer.Option("--scene", "-s", help="scene label (repeatable; none = all)")] = [],
+    classifier: Annotated[list[str], typer.Option("--classifier", "-c", help="e.g. 'detector(cup)', color, pose (repeatable; none = all)")] = [],
+    connect: Annotated[str, CONNECT] = "tcp/127.0.0.1:7447",
+    timeout: Annotated[float, typer.Option(help="seconds")] = 30.0,
+    as_json: Annotated[bool, typer.Option("--json", help="print the world model as JSON")] = False,
+) -> None:
+    """Ask the live workers for one world model and print it."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from perception_worker.coordinator import PerceptionError, request_world_model
+    from shared.zenoh_config import open_session
+
+    with open_session(connect) as session:
+        try:
+            wm = request_world_model(session, robot, scene or None, classifier or None, timeout)
+        except PerceptionError as e:
+            typer.echo(f"perception-worker build: {e.code}: {e}", err=True)
+            raise typer.Exit(1)
+    if as_json:
+        typer.echo(json.dumps(wm.to_msg(robot).model_dump(), indent=1))
+        return
+    t = Table(title=f"{len(wm)} objects from {wm.frames} frames, {wm.bytes_fetched / 1e6:.1f} MB")
+    for c in ("id", "cls", "color", "x", "y", "z", "score", "scene", "frames"):
+        t.add_column(c)
+    for o in wm.objects:
+        t.add_row(o.id, o.cls, o.color or "", *(f"{v:.2f}" for v in o.center), f"{o.score:.2f}", o.scene or "",
+                  str(len(o.observations)))
+    con = Console()
+    con.print(t)
+    con.print({k: round(v, 4) for k, v in wm.timings.items()})
+
+
+@app.command()
+def bench(
+    site: Annotated[str, typer.Option(help="site whose paper instructions to run (site1 | site2)")] = "site1",
+    robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
+    connect: Annotated[str, CONNECT] = "tcp/127.0.0.1:7447",
+    repeats: Annotated[int, typer.Option(help="runs per mode and instruction (median reported)")] = 3,
+    timeout: Annotated[float, typer.Option(help="seconds per request")] = 120.0,
+) -> None:
+    """Runtime of B, OF, AP and OF+AP on the site's six paper instructions against the live workers."""
+    import statistics
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from perception_worker.coordinator import request_world_model
+    from perception_worker.modes import MODES, paper_instructions, request_for
+    from shared.zenoh_config import open_session
+
+    rows = []
+    with open_session(connect) as session:
+        for ins in paper_instructions(site):
+            row = [ins["text"]]
+            for mode in MODES:
+                scenes, classifiers = request_for(ins, mode)
+                runs = [request_world_model(session, robot, scenes, classifiers, timeout) for _ in range(repeats)]
+                row.append(f"{statistics.median(r.timings['request_wall'] for r in runs):.2f}s/{len(runs[0])}")
+            rows.append(row)
+    t = Table(title=f"{site}: wall time / objects (median of {repeats})")
+    for c in ["instruction", *MODES]:
+        t.add_column(c)
+    for r in rows:
+        t.add_row(*r)
+    Console().print(t)
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,93 @@
+"""Where frames are processed: in this process (``workers=0``) or in a pool of ``spawn``
+processes, each holding its own detector, pipeline and cache connection. Frames are handed
+over as soon as they arrive, so perception overlaps with the transfer."""
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+from concurrent.futures import Future, ProcessPoolExecutor
+
+from perception_worker.cache import DiskCache, NullCache
+from perception_worker.config import PipelineConfig
+from perception_worker.frame import Frame, FrameError
+from perception_worker.pipeline import Pipeline
+from perception_worker.plan import Plan
+
+log = logging.getLogger("cnlu.perception")
+_PIPELINE: Pipeline | None = None
+
+
+def load_detector_spec(spec: str):
+    """``cnlu`` (the shipped model), ``cnlu:<path>``, ``yolo:<path>``, or ``oracle:<labels.json>`` (tests only)."""
+    kind, _, path = spec.partition(":")
+    if kind == "oracle":
+        from perception_worker.oracle import OracleDetector
+        return OracleDetector.load(path)
+    from shared.detectors import load_detector
+    return load_detector(kind, path or None)
+
+
+def make_pipeline(detector_spec: str, cfg_json: str | None, cache_path: str | None) -> Pipeline:
+    cfg = PipelineConfig.model_validate_json(cfg_json) if cfg_json else PipelineConfig()
+    cache = DiskCache(cache_path) if cache_path else NullCache()
+    return Pipeline(load_detector_spec(detector_spec), cfg, cache, detector_id=detector_spec)
+
+
+def _init(detector_spec: str, cfg_json: str | None, cache_path: str | None) -> None:
+    global _PIPELINE
+    _PIPELINE = make_pipeline(detector_spec, cfg_json, cache_path)
+
+
+def process_payload(payload: bytes, plan: Plan) -> dict:
+    """Decode and process one stored observation; ``{"ok": FrameResult dict}`` or ``{"error": reason, "seq": ...}``."""
+    assert _PIPELINE is not None, "worker process not initialised"
+    return run_one(_PIPELINE, payload, plan)
+
+
+def run_one(pipeline: Pipeline, payload: bytes, plan: Plan) -> dict:
+    seq = None
+    try:
+        frame = Frame.from_payload(payload)
+        seq = frame.seq
+        return {"ok": pipeline.process(frame, plan).to_dict()}
+    except FrameError as e:
+        return {"error": str(e), "seq": seq}
+    except Exception as e:  # a bug or a detector failure on one frame must not stop the request
+        log.exception("frame %s failed", seq)
+        return {"error": f"{type(e).__name__}: {e}", "seq": seq}
+
+
+class FrameRunner:
+    def __init__(self, detector_spec: str = "cnlu", cfg: PipelineConfig | None = None, cache_path: str | None = None,
+                 workers: int = 2):
+        cfg_json = (cfg or PipelineConfig()).model_dump_json()
+        self.workers = workers
+        if workers > 0:
+            self.pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init,
+                                            initargs=(detector_spec, cfg_json, cache_path))
+            for f in [self.pool.submit(_warm) for _ in range(workers)]:
+                f.result()  # start the processes (and load the detector) now, not on the first request
+        else:
+            self.pool = None
+            self.pipeline = make_pipeline(detector_spec, cfg_json, cache_path)
+
+    def submit(self, payload: bytes, plan: Plan) -> Future:
+        if self.pool is not None:
+            return self.pool.submit(process_payload, payload, plan)
+        f: Future = Future()
+        f.set_result(run_one(self.pipeline, payload, plan))
+        return f
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _warm() -> bool:
+    return _PIPELINE is not None

@@ -1,0 +1,230 @@
+"""Zenoh wiring of a perception worker.
+
+Declares the queryable ``perception/<worker>/build`` and the liveliness token
+``perception/<worker>/alive``. A request (:class:`shared.messages.BuildRequest`) is handled
+on its own thread: check P*, the scene labels and that the robot is alive
+(``robots/<robot>/alive``); then one get per asked-for label
+(``robots/<robot>/obs/<scene>/rgbd/**``, or ``robots/<robot>/obs/*/rgbd/**`` for all),
+consolidation NONE, replies handed to the frame pool the moment they arrive; then fuse and
+reply with a :class:`shared.messages.WorldModelMsg`. Every failure is a ``reply_err``
+carrying a :class:`shared.messages.ErrorMsg`; a corrupted frame is skipped, counted and
+logged, and the worker keeps serving.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import zenoh
+
+from perception_worker.builder import WorldModelBuilder
+from perception_worker.config import PipelineConfig
+from perception_worker.observation import FrameResult
+from perception_worker.plan import UnknownClassifier, parse_classifiers
+from perception_worker.runner import FrameRunner
+from shared.keyspace import UNLABELLED, KeyError_, build_key, check_chunk, parse_obs_key, robot_key
+from shared.messages import ENCODING, BuildRequest, DecodeError, ErrorMsg, WorldModelMsg, decode, encode
+from shared.vocabulary import SCENE_LABELS
+
+log = logging.getLogger("cnlu.perception")
+
+
+class BuildError(RuntimeError):
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+def worker_alive_key(worker: str) -> str:
+    return f"perception/{check_chunk(worker, 'worker name')}/alive"
+
+
+def shard_suffixes(index: int, count: int) -> list[str] | None:
+    """Two-digit seq endings selecting ``seq % count == index`` (None when count does not divide 100)."""
+    if count <= 1:
+        return None
+    if 100 % count:
+        return None
+    return [f"{s:02d}" for s in range(100) if s % count == index]
+
+
+def selectors(robot: str, scenes: list[str] | None, shard: list[int] | None) -> tuple[list[str], bool]:
+    """Key expressions that fetch exactly z* (and the shard); second value: whether seqs must still be filtered."""
+    labels = scenes if scenes else ["*"]
+    base = [f"robots/{robot}/obs/{s}/rgbd" for s in labels]
+    if shard is None:
+        return [f"{b}/**" for b in base], False
+    suf = shard_suffixes(*shard)
+    if suf is None:
+        return [f"{b}/**" for b in base], True
+    return [f"{b}/$*{s}" for b in base for s in suf], False
+
+
+def _error_payload(code: str, message: str) -> bytes:
+    return encode(ErrorMsg(code=code, message=message))
+
+
+@dataclass
+class WorkerSettings:
+    name: str
+    detector: str = "cnlu"
+    cache_path: str | None = None
+    processes: int = 2
+    robot_timeout_s: float = 2.0
+    pipeline: PipelineConfig = PipelineConfig()
+
+
+class PerceptionWorker:
+    def __init__(self, session: zenoh.Session, settings: WorkerSettings):
+        self.session = session
+        self.s = settings
+        self.runner = FrameRunner(settings.detector, settings.pipeline, settings.cache_path, settings.processes)
+        self._requests: queue.Queue = queue.Queue()
+        self._pool = ThreadPoolExecutor(4, thread_name_prefix="build")
+        self._stop = threading.Event()
+        self.served = 0
+
+    # -- lifetime ------------------------------------------------------------------------
+    def __enter__(self):
+        self._dispatch = threading.Thread(target=self._dispatch_loop, name="dispatch", daemon=True)
+        self._dispatch.start()
+        # the callback only enqueues: never block inside a zenoh callback
+        self.queryable = self.session.declare_queryable(build_key(self.s.name), self._requests.put)
+        self.token = self.session.liveliness().declare_token(worker_alive_key(self.s.name))
+        log.info("worker %s serving %s", self.s.name, build_key(self.s.name))
+        return self
+
+    def __exit__(self, *exc):
+        self.token.undeclare()
+        self.queryable.undeclare()
+        self._stop.set()
+        self._requests.put(None)
+        self._dispatch.join(timeout=5)
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self.runner.close()
+
+    def _dispatch_loop(self) -> None:
+        while not self._stop.is_set():
+            q = self._requests.get()
+            if q is None:
+                break
+            self._pool.submit(self._serve, q)
+
+    # -- one request ---------------------------------------------------------------------
+    def _serve(self, query: zenoh.Query) -> None:
+        key = build_key(self.s.name)
+        try:
+            req = self._parse(query)
+            msg = self.build(req)
+            query.reply(key, encode(msg), encoding=zenoh.Encoding(f"{ENCODING};{WorldModelMsg.SCHEMA}"))
+            self.served += 1
+        except BuildError as e:
+            log.warning("build request refused (%s): %s", e.code, e)
+            query.reply_err(_error_payload(e.code, str(e)), encoding=zenoh.Encoding(f"{ENCODING};{ErrorMsg.SCHEMA}"))
+        except Exception as e:
+            log.exception("build request failed")
+            query.reply_err(_error_payload("internal", f"{type(e).__name__}: {e}"))
+        finally:
+            query.drop()
+
+    @staticmethod
+    def _parse(query: zenoh.Query) -> BuildRequest:
+        if query.payload is None:
+            raise BuildError("bad_request", "a build request needs a cnlu.BuildRequest/1 payload")
+        try:
+            return decode(query.payload.to_bytes(), BuildRequest)
+        except DecodeError as e:
+            raise BuildError("bad_request", f"cannot decode the build request: {e}") from None
+
+    def _check(self, req: BuildRequest):
+        try:
+            plan = parse_classifiers(req.classifiers)
+        except UnknownClassifier as e:
+            raise BuildError("unknown_classifier", str(e)) from None
+        try:
+            check_chunk(req.robot, "robot name")
+        except KeyError_ as e:
+            raise BuildError("bad_request", str(e)) from None
+        for s in req.scenes or []:
+            if s not in SCENE_LABELS and s != UNLABELLED:
+                raise BuildError("unknown_scene", f"unknown scene label {s!r}; expected one of {', '.join(SCENE_LABELS)}")
+        if req.shard is not None:
+            i, n = (req.shard + [0, 0])[:2]
+            if len(req.shard) != 2 or not (n >= 1 and 0 <= i < n):
+                raise BuildError("bad_request", f"shard must be [index, count] with 0 <= index < count, got {req.shard}")
+        alive = [r for r in self.session.liveliness().get(robot_key(req.robot, "alive"), timeout=self.s.robot_timeout_s)
+                 if r.ok is not None]
+        if not alive:
+            raise BuildError("unknown_robot", f"unknown robot {req.robot!r}: no liveliness token "
+                             f"{robot_key(req.robot, 'alive')} within {self.s.robot_timeout_s:.1f} s")
+        return plan
+
+    def build(self, req: BuildRequest) -> WorldModelMsg:
+        t_start = time.perf_counter()
+        plan = self._check(req)
+        builder = WorldModelBuilder(plan, req.scenes, self.s.pipeline.fusion, partial=req.shard is not None)
+        sels, filter_seq = selectors(req.robot, req.scenes, req.shard)
+        inbox: queue.Queue = queue.Queue()
+        deadline = time.monotonic() + req.timeout_s
+        for sel in sels:
+            self.session.get(sel, zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None)),
+                             consolidation=zenoh.ConsolidationMode.NONE, timeout=req.timeout_s)
+        pending, open_gets, store_errors = [], len(sels), []
+        t_fetch0 = time.perf_counter()
+        while open_gets:
+            try:
+                reply = inbox.get(timeout=max(0.05, deadline - time.monotonic()))
+            except queue.Empty:
+                raise BuildError("timeout", f"the store of {req.robot!r} did not finish answering within "
+                                 f"{req.timeout_s:.1f} s") from None
+            if reply is None:
+                open_gets -= 1
+                continue
+            if reply.ok is None:
+                store_errors.append(reply.err.payload.to_bytes()[:200])
+                continue
+            sample = reply.ok
+            payload = sample.payload.to_bytes()
+            try:
+                k = parse_obs_key(str(sample.key_expr))
+            except KeyError_ as e:
+                builder.skip(None, str(e), len(payload))
+                continue
+            if filter_seq and k.seq % req.shard[1] != req.shard[0]:
+                continue  # not ours (only when the shard cannot be written as key expressions)
+            pending.append((k.seq, len(payload), self.runner.submit(payload, plan)))
+        fetch_wall = time.perf_counter() - t_fetch0
+        for seq, nbytes, fut in pending:
+            left = deadline - time.monotonic()
+            try:
+                out = fut.result(timeout=max(left, 0.05))
+            except TimeoutError:
+                raise BuildError("timeout", f"perception did not finish within {req.timeout_s:.1f} s") from None
+            if "ok" in out:
+                builder.add(FrameResult.from_dict(out["ok"]), nbytes)
+            else:
+                log.warning("skipping observation %s of %s: %s", seq, req.robot, out["error"])
+                builder.skip(seq, out["error"], nbytes)
+        for e in store_errors:
+            log.warning("the store answered with an error: %r", e)
+        wm = builder.finish()
+        wm.timings["fetch_wall"] = fetch_wall
+        wm.timings["wall"] = time.perf_counter() - t_start
+        wm.timings["store_errors"] = float(len(store_errors))
+        log.info("built %d objects from %d frames (%d bytes, %d skipped) for %s in %.3f s", len(wm), wm.frames,
+                 wm.bytes_fetched, len(builder.skipped), req.robot, wm.timings["wall"])
+        return wm.to_msg(req.robot, worker=self.s.name)
+
+
+def serve(settings: WorkerSettings, connect: str | list[str], stop: threading.Event, ready=None) -> None:
+    from shared.zenoh_config import open_session
+
+    with open_session(connect) as session:
+        with PerceptionWorker(session, settings):
+            if ready:
+                ready()
+            stop.wait()

@@ -1,0 +1,185 @@
+"""Perception core: P* parsing, the stages, fusion, the pipeline and its cache (no Zenoh).
+
+Frames are rendered with the simulator's ray caster; boxes come from its ground-truth id
+image (the test-only oracle detector), so these tests check the geometry and bookkeeping,
+not the trained detector.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception_worker.cache import DiskCache
+from perception_worker.config import ColorConfig, FusionConfig, PipelineConfig
+from perception_worker.fusion import fuse, merge
+from perception_worker.modes import paper_instructions, request_for
+from perception_worker.observation import ObjectObservation
+from perception_worker.frame import Frame, FrameError
+from perception_worker.pipeline import Pipeline
+from perception_worker.plan import UnknownClassifier, parse_classifiers
+from perception_worker.stages.color import REFERENCE_RGB, name_pixels, to_luv
+from perception_worker.stages.denoise import denoise
+from shared.camera import D435, DEFAULT_EXTRINSICS
+from shared.messages import encode
+from shared.vocabulary import ALL_CLASSIFIERS, OBJECT_CLASSES
+from tests.test_perception_helpers import OBJECTS, render_store, true_objects
+
+
+@pytest.fixture(scope="module")
+def store():
+    items, oracle = render_store()
+    return items, oracle
+
+
+def frames_of(items, scene=None):
+    return [Frame.from_payload(p) for k, p in items if scene is None or f"/obs/{scene}/" in k]
+
+
+# --- P* --------------------------------------------------------------------------------------------
+def test_plan_parses_and_rejects():
+    p = parse_classifiers(["pose", "detector(cup)", "color", "detector(cup)"])
+    assert p.classes == ("cup",) and p.pose and p.color and not p.denoise and not p.bbox
+    assert parse_classifiers(None).classes == OBJECT_CLASSES
+    assert set(parse_classifiers(None).symbols) == set(ALL_CLASSIFIERS)
+    with pytest.raises(UnknownClassifier, match="detector\\(spoon\\)"):
+        parse_classifiers(["detector(spoon)", "pose"])
+    with pytest.raises(UnknownClassifier, match="colour"):
+        parse_classifiers(["colour"])
+
+
+def test_modes_from_paper_instructions():
+    ins = paper_instructions("site1")[4]  # farthest blue cup in the kitchen
+    assert request_for(ins, "OF+AP") == (["kitchen"], ["detector(cup)", "denoise", "bbox", "pose", "color"])
+    assert request_for(ins, "B") == (None, list(ALL_CLASSIFIERS))
+    assert request_for(paper_instructions("site1")[0], "AP")[1] == ["detector(cup)", "denoise", "bbox", "pose"]
+
+
+# --- stages ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", sorted(REFERENCE_RGB) + ["white", "gray", "black"])
+def test_color_names_survive_shading(name):
+    from robot_agent.sim.palette import COLOR_RGB
+
+    base = np.asarray(COLOR_RGB[name], np.float32)
+    rng = np.random.default_rng(1)
+    for shade in (1.0, 0.8) if name in ("white", "gray", "black") else (1.0, 0.6, 0.35):
+        px = np.clip(base * shade + rng.normal(0, 0.01, (200, 3)), 0, 1)
+        assert name_pixels((px * 255).astype(np.uint8), ColorConfig()) == name, (name, shade)
+
+
+def test_luv_chromaticity_is_lightness_free():
+    luv = to_luv(np.array([[0.8, 0.1, 0.1], [0.4, 0.05, 0.05]], np.float32))
+    # halving the brightness moves L* a lot but the chromaticity little (sRGB gamma: not exactly)
+    assert abs(luv[1, 0] - luv[0, 0]) > 15
+    assert np.allclose(luv[0, 1:] / luv[0, 0], luv[1, 1:] / luv[1, 0], rtol=0.1)
+
+
+def test_denoise_drops_background_and_floor(store):
+    items, oracle = store
+    f = frames_of(items, "kitchen")[0]
+    cfg = PipelineConfig().denoise
+    checked = 0
+    for d in oracle.detect(f.rgb):
+        crop = denoise(f.depth, d.box, f.intrinsics, f.extrinsics, cfg)
+        if crop is None:
+            continue
+        checked += 1
+        assert crop.cam_range.max() <= cfg.max_range
+        assert crop.points[:, 2].min() >= cfg.floor_z
+        # the cleaned points span about one object, not object + wall behind it
+        assert np.ptp(crop.cam_range) < 1.0, d.cls
+    assert checked >= 3
+
+
+# --- pipeline --------------------------------------------------------------------------------------
+def test_pipeline_places_objects_within_tolerance(store):
+    items, oracle = store
+    plan = parse_classifiers(["detector(cup)", "detector(ball)", "detector(chair)", "denoise", "bbox", "pose", "color"])
+    pipe = Pipeline(oracle)
+    obs = [o for f in frames_of(items, "kitchen") for o in pipe.process(f, plan).objects]
+    world = fuse(obs)
+    truth = [o for o in true_objects("kitchen") if o.cls in plan.classes]
+    assert {w.cls for w in world} == {"cup", "ball", "chair"}
+    for t in truth:
+        d = [np.hypot(*(w.center[:2] - t.center()[:2])) for w in world if w.cls == t.cls]
+        assert min(d) <= 0.15, (t, min(d))
+        w = [w for w in world if w.cls == t.cls][int(np.argmin(d))]
+        assert w.color == t.color, (t, w.color)
+    assert len(world) == len(truth)  # four frames of each object fused into one each
+
+
+def test_pipeline_reports_only_asked_classes_and_runs_only_asked_stages(store):
+    items, oracle = store
+    pipe = Pipeline(oracle)
+    r = [pipe.process(f, parse_classifiers(["detector(cup)", "pose"])) for f in frames_of(items, "kitchen")]
+    assert r and all(o.cls == "cup" for x in r for o in x.objects)
+    assert sum(len(x.objects) for x in r) >= 4
+    stages = set().union(*(x.timings for x in r))
+    assert "color" not in stages and "denoise" not in stages and "bbox" not in stages
+    # nothing asked: nothing decoded, nothing detected
+    empty = pipe.process(frames_of(items)[0], parse_classifiers(["pose", "color"]))
+    assert empty.objects == [] and not empty.timings
+
+
+def test_without_pose_objects_are_not_fused(store):
+    items, oracle = store
+    pipe = Pipeline(oracle)
+    obs = [o for f in frames_of(items, "kitchen") for o in pipe.process(f, parse_classifiers(["detector(chair)"])).objects]
+    assert len(obs) >= 2 and not any(o.in_map for o in obs)
+    assert len(fuse(obs)) == len(obs)
+
+
+def test_cache_reuses_results_and_is_invalidated_by_new_payloads(store, tmp_path):
+    items, oracle = store
+    plan = parse_classifiers(["detector(cup)", "denoise", "bbox", "pose"])
+    cache = DiskCache(tmp_path / "c.sqlite")
+    first = [Pipeline(oracle, cache=cache).process(f, plan) for f in frames_of(items, "kitchen")]
+    # a new worker (restart) with the same file: everything hits, nothing is decoded
+    again = [Pipeline(oracle, cache=DiskCache(tmp_path / "c.sqlite")).process(f, plan) for f in frames_of(items, "kitchen")]
+    assert sum(r.cache_misses for r in again) == 0 and sum(r.cache_hits for r in again) > 0
+    assert all("decode" not in r.timings and "detect" not in r.timings for r in again)
+    assert [[o.to_dict() for o in r.objects] for r in first] == [[o.to_dict() for o in r.objects] for r in again]
+    # an overlapping request (adds colour): detections and geometry come from the cache
+    plus = Pipeline(oracle, cache=cache).process(frames_of(items, "kitchen")[0], parse_classifiers(plan.symbols + ["color"]))
+    assert "detect" not in plus.timings and "color" in plus.timings
+    # the store changes under the same seq: a different payload misses the cache
+    f0 = frames_of(items, "kitchen")[0]
+    changed = f0.msg.model_copy(update={"stamp": f0.msg.stamp + 1.0})
+    r = Pipeline(oracle, cache=cache).process(Frame.from_payload(encode(changed)), plan)
+    assert r.cache_hits == 0 and r.cache_misses > 0
+
+
+def test_corrupted_images_raise_frame_error(store):
+    items, _ = store
+    f = frames_of(items)[0]
+    bad = Frame.from_payload(encode(f.msg.model_copy(update={"color_jpeg": b"\xff\xd8 not a jpeg"})))
+    with pytest.raises(FrameError, match="colour image"):
+        bad.rgb
+    with pytest.raises(FrameError):
+        Frame.from_payload(b"\x93garbage")
+
+
+# --- fusion ----------------------------------------------------------------------------------------
+def _obs(cls, x, y, seq, score=0.9, size=0.2):
+    return ObjectObservation(cls, score, (0, 0, 1, 1), seq, "kitchen", np.array([x, y, 0.1]),
+                             np.array([size, size, size]), 0.0, "red", True)
+
+
+def test_fusion_is_size_aware_deterministic_and_mergeable():
+    obs = [_obs("cup", 1.0, 1.0, 0), _obs("cup", 1.05, 1.0, 1), _obs("cup", 2.0, 1.0, 1), _obs("ball", 1.0, 1.0, 2),
+           _obs("car", 5.0, 0.0, 0, size=4.0), _obs("car", 5.9, 0.3, 3, size=4.0)]
+    a = fuse(obs)
+    assert sorted((o.cls, len(o.observations)) for o in a) == [("ball", 1), ("car", 2), ("cup", 1), ("cup", 2)]
+    b = fuse(list(reversed(obs)))
+    assert [(o.id, o.cls, tuple(np.round(o.center, 6))) for o in a] == [(o.id, o.cls, tuple(np.round(o.center, 6))) for o in b]
+    # confidence grows with evidence (noisy-or)
+    cups = sorted((o for o in a if o.cls == "cup"), key=lambda o: len(o.observations))
+    assert cups[1].score > cups[0].score
+    # partial models from two shards merge into the single-worker result
+    part1, part2 = fuse([o for o in obs if o.seq % 2 == 0]), fuse([o for o in obs if o.seq % 2 == 1])
+    m = merge([part1, part2])
+    assert sorted((o.cls, tuple(o.observations)) for o in m) == sorted((o.cls, tuple(o.observations)) for o in a)
+
+
+def test_fusion_filters_weak_single_sightings():
+    cfg = FusionConfig(min_observations=2)
+    assert [o.cls for o in fuse([_obs("cup", 1, 1, 0), _obs("cup", 1, 1, 1), _obs("ball", 3, 3, 0)], cfg)] == ["cup"]
