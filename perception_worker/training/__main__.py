@@ -1,0 +1,4 @@
+from perception_worker.training.cli import app
+
+if __name__ == "__main__":
+    app()

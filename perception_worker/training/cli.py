@@ -1,0 +1,87 @@
+"""Command line of detector training: ``python -m perception_worker.training <command>``."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import typer
+
+from perception_worker.training.dataset import DEFAULT_ROOT
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+app = typer.Typer(help="Render the detector's training data, train it, export it to ONNX and evaluate it.",
+                  no_args_is_help=True, add_completion=False)
+SHIPPED = Path(__file__).resolve().parents[2] / "shared" / "detectors" / "models" / "cnlu_detector.onnx"
+
+# The recipe of the shipped model (see shared/detectors/models/cnlu_detector.json).
+TRAIN_SAMPLES, VAL_SAMPLES = 10000, 600
+
+
+@app.command("render-data")
+def render_data(root: Path = typer.Option(DEFAULT_ROOT, help="data set folder (gitignored)"),
+                train: int = typer.Option(TRAIN_SAMPLES, help="training images"),
+                val: int = typer.Option(VAL_SAMPLES, help="held-apart validation images"),
+                seed: int = typer.Option(0, help="data seed (each shard is seeded with (seed, split, shard))"),
+                workers: int = typer.Option(2, help="spawned render processes (nice'd)")) -> None:
+    """Render randomised simulator scenes (robot_agent.sim.training_data) to compressed shards."""
+    from perception_worker.training.dataset import render_dataset
+    render_dataset(root, "val", val, seed=seed, workers=workers)
+    render_dataset(root, "train", train, seed=seed, workers=workers)
+
+
+@app.command("train-detector")
+def train_detector(seed: int = typer.Option(0, help="training seed (weights init, batch order, augmentation)"),
+                   data_seed: int = typer.Option(0, help="data set seed"),
+                   root: Path = typer.Option(DEFAULT_ROOT, help="data set folder; rendered first if missing"),
+                   steps: int = typer.Option(None, help="optimiser steps (default: the shipped recipe)"),
+                   batch: int = typer.Option(None, help="batch size"),
+                   run: Path = typer.Option(Path("data/detector/runs/shipped"), help="run folder (checkpoints, log)"),
+                   ship: bool = typer.Option(False, help="copy the best model to shared/detectors/models/"),
+                   time_budget: float = typer.Option(None, help="stop after this many seconds (evaluates first)")) -> None:
+    """Train the detector (resumes from RUN/last.pt), exporting every new best to RUN/best.onnx."""
+    from perception_worker.training.dataset import load_split, render_dataset
+    from perception_worker.training.train import TrainConfig, train
+
+    for split, n in (("val", VAL_SAMPLES), ("train", TRAIN_SAMPLES)):
+        render_dataset(root, split, n, seed=data_seed)
+    cfg = TrainConfig(seed=seed, time_budget_s=time_budget)
+    if steps:
+        cfg.steps = steps
+    if batch:
+        cfg.batch = batch
+    train_set, val_set = load_split(root, "train"), load_split(root, "val")
+    recipe = {"data": {"generator": "robot_agent.sim.training_data.random_training_sample", "data_seed": data_seed,
+                       "train_images": len(train_set), "val_images": len(val_set), "resolution": [320, 240]},
+              "seed": seed, "command": f"python -m perception_worker.training train-detector --seed {seed}"}
+    best = train(cfg, train_set, val_set, run, card=recipe)
+    typer.echo(json.dumps({"best": best}, indent=1))
+    if ship:
+        ship_model(run)
+
+
+def ship_model(run: Path) -> None:
+    SHIPPED.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(run / "best.onnx", SHIPPED)
+    shutil.copyfile(run / "best.json", SHIPPED.with_suffix(".json"))
+    typer.echo(f"shipped {run / 'best.onnx'} -> {SHIPPED}")
+
+
+@app.command("eval-detector")
+def eval_detector(model: Path = typer.Option(SHIPPED, help="ONNX model (with its .json card)"),
+                  root: Path = typer.Option(DEFAULT_ROOT, help="data set folder"),
+                  split: str = typer.Option("val", help="held-apart split of random scenes to evaluate on"),
+                  limit: int = typer.Option(600, help="images at most")) -> None:
+    """Print mAP@0.5 per class of an exported model on held-apart random-scene renders."""
+    from perception_worker.training.dataset import load_split
+    from perception_worker.training.evaluate import evaluate_onnx, print_table
+
+    samples = load_split(root, split, limit)
+    if not samples:
+        raise typer.BadParameter(f"no rendered samples in {root / split} (run render-data first)")
+    print_table(evaluate_onnx(model, [(s.image, s.boxes, s.labels) for s in samples]), f"{split} random scenes")
+
+
+if __name__ == "__main__":
+    app()

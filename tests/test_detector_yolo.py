@@ -1,0 +1,81 @@
+"""The ``yolo`` backend on a tiny YOLOv8-shaped ONNX model exported inside the test."""
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from shared.detection import Detector  # noqa: E402
+from shared.detectors import load_detector  # noqa: E402
+from shared.detectors.yolo import COCO_NAMES, COCO_TO_CNLU  # noqa: E402
+
+NC = len(COCO_NAMES)
+
+
+class FixedYolo(torch.nn.Module):
+    """Outputs a fixed [1, 4 + nc, N] tensor (cx, cy, w, h in 640x640 input pixels, then class scores),
+    scaled by the mean of the input so the graph really reads the image."""
+
+    def __init__(self, candidates: np.ndarray):
+        super().__init__()
+        self.register_buffer("out", torch.from_numpy(candidates.astype(np.float32))[None])
+
+    def forward(self, x):
+        return self.out * (x.mean() * 0 + 1.0)
+
+
+def candidate(cx, cy, w, h, cls, score):
+    c = np.zeros(4 + NC, np.float32)
+    c[:4] = cx, cy, w, h
+    c[4 + COCO_NAMES.index(cls)] = score
+    c[4 + COCO_NAMES.index("person")] = min(score, 0.1)  # a weaker second class
+    return c
+
+
+@pytest.fixture(scope="module")
+def yolo_path(tmp_path_factory):
+    cands = np.stack([
+        candidate(100, 300, 40, 60, "cup", 0.9),           # kept
+        candidate(104, 302, 40, 60, "cup", 0.8),           # overlaps the first cup: suppressed by NMS
+        candidate(400, 320, 100, 80, "sports ball", 0.7),  # kept as "ball"
+        candidate(500, 200, 80, 200, "person", 0.95),      # COCO class without a counterpart: dropped
+        candidate(300, 400, 50, 50, "tv", 0.1),            # under the score threshold
+        candidate(300, 250, 60, 40, "tv", 0.6),            # kept as "monitor"
+        candidate(104, 302, 40, 60, "laptop", 0.5),        # same place as the cup, other class: kept
+    ], axis=1)
+    path = tmp_path_factory.mktemp("yolo") / "tiny_yolov8.onnx"
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prog = torch.onnx.export(FixedYolo(cands), (torch.zeros(1, 3, 640, 640),), dynamo=True, opset_version=18,
+                                 input_names=["images"], output_names=["output0"], verbose=False)
+        prog.save(str(path))
+    return path
+
+
+def test_yolo_decoding_letterbox_nms_and_class_mapping(yolo_path):
+    det = load_detector("yolo", yolo_path)
+    assert isinstance(det, Detector)
+    assert set(det.classes) == set(COCO_TO_CNLU.values())
+    image = np.zeros((480, 640, 3), np.uint8)  # letterboxed into 640x640 with 80 px bands above and below
+    got = sorted(det.detect(image), key=lambda d: -d.score)
+    assert [d.cls for d in got] == ["cup", "ball", "monitor", "laptop"]
+    cup = got[0]
+    np.testing.assert_allclose(cup.box, (80, 270 - 80, 120, 330 - 80), atol=1e-3)
+    assert cup.score == pytest.approx(0.9)
+    np.testing.assert_allclose(got[1].box, (350, 280 - 80, 450, 360 - 80), atol=1e-3)
+
+
+def test_yolo_class_subset_and_scaled_images(yolo_path):
+    det = load_detector("yolo", yolo_path)
+    only = det.detect(np.zeros((480, 640, 3), np.uint8), classes=["monitor"])
+    assert [d.cls for d in only] == ["monitor"]
+    small = det.detect(np.zeros((240, 320, 3), np.uint8), classes=["cup"])  # scale 2 into the input
+    assert len(small) == 1
+    np.testing.assert_allclose(small[0].box, (40, 95, 60, 125), atol=1e-3)
+
+
+def test_unknown_backend_and_missing_yolo_path_are_clear_errors():
+    with pytest.raises(ValueError, match="unknown detector kind"):
+        load_detector("resnet")
+    with pytest.raises(ValueError, match="needs the path"):
+        load_detector("yolo")
