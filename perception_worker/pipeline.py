@@ -42,7 +42,7 @@ class Pipeline:
                  detector_id: str = "detector"):
         self.detector = detector
         self.cfg = cfg or PipelineConfig()
-        self.cache = cache or NullCache()
+        self.cache = cache if cache is not None else NullCache()
         self.namespace = f"{detector_id}:{self.cfg.fingerprint()}"
 
     # -- cache helpers -------------------------------------------------------------------
