@@ -17,7 +17,7 @@ import queue
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import zenoh
 
@@ -75,7 +75,7 @@ class WorkerSettings:
     cache_path: str | None = None
     processes: int = 2
     robot_timeout_s: float = 2.0
-    pipeline: PipelineConfig = PipelineConfig()
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
 
 class PerceptionWorker:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -58,7 +59,7 @@ def write_store(directory: Path, items) -> None:
         (directory / (key.replace("/", "__") + ".bin")).write_bytes(payload)
 
 
-def run_store(directory: str, robot: str, connect: str) -> None:
+def run_store(directory: str, robot: str, connect: str, delay: float = 0.0) -> None:
     """Serve the payloads in ``directory`` until stdin closes (prints READY)."""
     import zenoh
 
@@ -75,6 +76,8 @@ def run_store(directory: str, robot: str, connect: str) -> None:
                 with q:
                     for key, payload in items:
                         if q.key_expr.intersects(key):
+                            if delay:
+                                time.sleep(delay)
                             q.reply(key, payload)
 
         threading.Thread(target=answer, daemon=True).start()
@@ -85,7 +88,7 @@ def run_store(directory: str, robot: str, connect: str) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 5 and sys.argv[1] == "store":
-        run_store(sys.argv[2], sys.argv[3], sys.argv[4])
+    if len(sys.argv) in (5, 6) and sys.argv[1] == "store":
+        run_store(sys.argv[2], sys.argv[3], sys.argv[4], float(sys.argv[5]) if len(sys.argv) == 6 else 0.0)
     else:
-        sys.exit("usage: test_perception_helpers.py store DIR ROBOT ENDPOINT")
+        sys.exit("usage: test_perception_helpers.py store DIR ROBOT ENDPOINT [DELAY_S]")

@@ -1,0 +1,169 @@
+"""Perception worker over a real local Zenoh router, with real processes: the router
+(``python -m deploy.router``), an observation store serving rendered frames, and
+``perception-worker serve`` processes (oracle detector: these tests check transport,
+filtering, bookkeeping and failure handling, not detection quality)."""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perception_worker.coordinator import PerceptionError, request_world_model
+from perception_worker.modes import request_for
+from shared.messages import RGBD, encode
+from shared.zenoh_config import open_session
+from tests.test_perception_helpers import render_store, write_store
+
+pytestmark = pytest.mark.integration
+ROOT = Path(__file__).resolve().parent.parent
+PY = sys.executable
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start(args: list[str], timeout: float = 60.0) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_WAIT_POLICY="PASSIVE")
+    p = subprocess.Popen(args, cwd=ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                         text=True)
+    box: list[str] = []
+    t = threading.Thread(target=lambda: box.append(p.stdout.readline()), daemon=True)
+    t.start()
+    t.join(timeout)
+    if not box or "READY" not in box[0]:
+        p.kill()
+        raise RuntimeError(f"{args} did not become ready")
+    return p
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.stdin.close()
+            p.wait(10)
+        except Exception:
+            p.kill()
+            p.wait(5)
+
+
+@pytest.fixture(scope="module")
+def deployment(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("perc")
+    items, oracle = render_store("husky1")
+    good = dict(items)
+    # corrupted entries in the store: garbage bytes, and a valid message whose JPEG is broken
+    f = next(p for k, p in items if "/hallway/" in k)
+    from shared.messages import decode
+    broken = decode(f, RGBD).model_copy(update={"seq": 98, "color_jpeg": b"\xff\xd8broken"})
+    bad = [("robots/husky1/obs/hallway/rgbd/000098", encode(broken)), ("robots/husky1/obs/hallway/rgbd/000099", b"\x00garbage")]
+    write_store(tmp / "store", items + bad)
+    slow, slow_oracle = render_store("slowbot")
+    write_store(tmp / "slow", slow)
+    for k, v in slow_oracle.labels.items():
+        oracle.labels[k] = v
+    oracle.save(tmp / "oracle.json")
+    ep = f"tcp/127.0.0.1:{_port()}"
+    procs = [_start([PY, "-m", "deploy.router", "--listen", ep])]
+    try:
+        procs.append(_start([PY, "tests/test_perception_helpers.py", "store", str(tmp / "store"), "husky1", ep]))
+        procs.append(_start([PY, "tests/test_perception_helpers.py", "store", str(tmp / "slow"), "slowbot", ep, "0.4"]))
+        procs.append(_start([PY, "-m", "perception_worker.cli", "serve", "--name", "w1", "--connect", ep,
+                             "--detector", f"oracle:{tmp / 'oracle.json'}", "--processes", "1", "--robot-timeout", "1"]))
+        yield {"ep": ep, "items": good, "bad": dict(bad), "tmp": tmp, "procs": procs}
+    finally:
+        for p in reversed(procs):
+            _stop(p)
+
+
+def _ask(dep, scenes=None, classifiers=None, robot="husky1", timeout=30.0, workers=("w1",)):
+    with open_session(dep["ep"]) as s:
+        return request_world_model(s, robot, scenes, classifiers, timeout, workers=list(workers) if workers else None)
+
+
+def test_one_label_fetches_only_that_labels_frames(deployment):
+    dep = deployment
+    wm = _ask(dep, ["kitchen"], ["detector(cup)", "pose"])
+    kitchen = [p for k, p in dep["items"].items() if "/kitchen/" in k]
+    assert wm.frames == len(kitchen)
+    assert wm.bytes_fetched == sum(len(p) for p in kitchen)
+    assert {o.scene for o in wm.objects} == {"kitchen"}
+
+
+def test_detector_subset_returns_only_that_class(deployment):
+    wm = _ask(deployment, ["kitchen"], ["detector(cup)", "denoise", "bbox", "pose"])
+    assert len(wm.objects) == 2 and {o.cls for o in wm.objects} == {"cup"}
+    assert wm.detections_before_fusion > wm.detections_after_fusion == 2
+
+
+def test_baseline_contains_what_of_ap_finds(deployment):
+    ins = {"scenes": ["kitchen"], "classes": ["cup"], "color": True}
+    b = _ask(deployment, *request_for(ins, "B"))
+    ofap = _ask(deployment, *request_for(ins, "OF+AP"))
+    assert len(b) > len(ofap) > 0 and b.frames > ofap.frames
+    for o in ofap.objects:
+        same = [x for x in b.objects if x.cls == o.cls and np.hypot(*(x.center[:2] - o.center[:2])) < 0.1]
+        assert same and same[0].color == o.color and same[0].scene == o.scene == "kitchen"
+
+
+def test_corrupted_frames_are_skipped_and_counted(deployment):
+    wm = _ask(deployment, ["hallway"], ["detector(cone)", "pose"])
+    assert wm.timings["frames_skipped"] == 2
+    hallway = [p for k, p in deployment["items"].items() if "/hallway/" in k]
+    assert wm.frames == len(hallway) + 2
+    assert [o.cls for o in wm.objects] == ["cone"]
+
+
+def test_bad_requests_get_clear_errors_and_the_worker_keeps_serving(deployment):
+    with pytest.raises(PerceptionError, match="detector\\(spoon\\)") as e:
+        _ask(deployment, ["kitchen"], ["detector(spoon)", "pose"])
+    assert e.value.code == "unknown_classifier"
+    t0 = time.monotonic()
+    with pytest.raises(PerceptionError, match="robots/nobody/alive") as e:
+        _ask(deployment, None, ["detector(cup)"], robot="nobody")
+    assert e.value.code == "unknown_robot" and time.monotonic() - t0 < 5
+    with pytest.raises(PerceptionError, match="scene label"):
+        _ask(deployment, ["moon"], ["detector(cup)"])
+    assert len(_ask(deployment, ["kitchen"], ["detector(ball)", "pose"])) == 1
+
+
+def test_two_workers_split_the_frames_and_merge(deployment):
+    dep = deployment
+    w2 = _start([PY, "-m", "perception_worker.cli", "serve", "--name", "w2", "--connect", dep["ep"],
+                 "--detector", f"oracle:{dep['tmp'] / 'oracle.json'}", "--processes", "0"])
+    try:
+        P = ["detector(cup)", "detector(ball)", "denoise", "bbox", "pose", "color"]
+        one = _ask(dep, ["kitchen"], P)
+        two = _ask(dep, ["kitchen"], P, workers=None)  # discovered by liveliness
+        assert two.timings["workers"] == 2
+        assert two.frames == one.frames and two.bytes_fetched == one.bytes_fetched
+        assert sorted((o.cls, o.color) for o in two.objects) == sorted((o.cls, o.color) for o in one.objects)
+        for o in one.objects:
+            assert min(np.hypot(*(x.center[:2] - o.center[:2])) for x in two.objects if x.cls == o.cls) < 0.05
+    finally:
+        _stop(w2)
+
+
+def test_killed_worker_gives_a_clear_error_not_a_hang(deployment):
+    dep = deployment
+    w3 = _start([PY, "-m", "perception_worker.cli", "serve", "--name", "w3", "--connect", dep["ep"],
+                 "--detector", f"oracle:{dep['tmp'] / 'oracle.json'}", "--processes", "0"])
+    threading.Timer(1.5, w3.kill).start()  # the slow store needs ~3 s to stream its frames
+    t0 = time.monotonic()
+    with pytest.raises(PerceptionError) as e:
+        _ask(dep, None, ["detector(cup)", "pose"], robot="slowbot", timeout=8.0, workers=["w3"])
+    took = time.monotonic() - t0
+    w3.wait(5)
+    assert e.value.code in ("gone", "timeout") and "w3" in str(e.value)
+    assert took < 8.0 + 2.0
