@@ -1,0 +1,163 @@
+"""Multi-host tests: one network namespace per host (robot, base, compute, client), shared
+memory off, the robot router linked to the base router over one TCP link (the robot uplink).
+Each test brings its own topology up and always tears it down. Skipped unless root with
+``ip netns``."""
+import itertools
+import os
+import sys
+import time
+
+import pytest
+
+from deploy.netns import Topology, netns_available
+
+_why = netns_available()
+pytestmark = [pytest.mark.multihost, pytest.mark.skipif(_why is not None, reason=_why or "")]
+PY = sys.executable
+_ids = itertools.count()
+
+
+def _tag() -> str:
+    return f"t{os.getpid() % 100000}{next(_ids)}"
+
+
+def probe(*args: str) -> list[str]:
+    return [PY, "-m", "deploy.probe", *args]
+
+
+@pytest.fixture
+def topo():
+    with Topology(_tag()) as t:
+        yield t
+    assert not any(t.ns(h) in os.popen("ip netns list").read() for h in ("robot", "base")), "namespaces left behind"
+
+
+def _routers(t: Topology, extra_base=(), extra_robot=()):
+    t.start_router("base", list(extra_base))
+    t.start_router("robot", list(extra_robot))
+
+
+@pytest.mark.timeout(60)
+def test_pubsub_and_queryable_cross_the_router_chain(topo):
+    t0 = time.monotonic()
+    _routers(topo)
+    robot_ep, compute_ep, client_ep = (topo.router_endpoint(h) for h in ("robot", "compute", "client"))
+    store = topo.spawn("robot", probe("queryable", "robots/husky1/obs/kitchen/rgbd/000007", "--connect", robot_ep, "--replies", "5"))
+    cmd_sub = topo.spawn("robot", probe("sub", "robots/husky1/cmd", "--connect", robot_ep, "--count", "3", "--timeout", "20"))
+    live_sub = topo.spawn("client", probe("sub", "robots/husky1/live/**", "--connect", client_ep, "--count", "2", "--timeout", "20"))
+    for p in (store, cmd_sub, live_sub):
+        p.wait_for('"ready"', 15)
+
+    got = topo.run("client", probe("get", "robots/husky1/obs/kitchen/**?_time=[0..9]", "--connect", client_ep, "--expect", "5", "--retry-for", "10"), timeout=20)
+    assert got.returncode == 0, got.stderr
+    replies = got.events("reply")
+    assert [r["key"] for r in replies] == ["robots/husky1/obs/kitchen/rgbd/000007"] * 5
+    assert all('"parameters": "_time=[0..9]"' in r["payload"] for r in replies)  # parameters cross both routers
+
+    pub = topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--count", "3", "--wait-matching", "10"), timeout=20)
+    assert pub.returncode == 0 and pub.events("ready")[0]["matching"] is True
+    assert cmd_sub.wait(15) == 0 and len(cmd_sub.events("sample")) == 3
+
+    topo.run("robot", probe("pub", "robots/husky1/live/kitchen/rgbd", "--connect", robot_ep, "--count", "2", "--size", "200000", "--wait-matching", "10"), timeout=20)
+    assert live_sub.wait(15) == 0
+    assert [e["bytes"] for e in live_sub.events("sample")] == [200000, 200000]  # fragmented 200 kB frames arrive whole
+    assert time.monotonic() - t0 < 30
+
+
+@pytest.mark.timeout(60)
+def test_hosts_are_separate(topo):
+    """No route from the client host to the robot: only the routers connect them."""
+    _routers(topo)
+    r = topo.run("client", [PY, "-c", "import socket,sys; s=socket.socket(); s.settimeout(1); "
+                            "sys.exit(0 if s.connect_ex(('10.77.1.1', 7447)) == 0 else 3)"], timeout=10)
+    assert r.returncode == 3
+    r = topo.run("robot", [PY, "-c", "import socket,sys; s=socket.socket(); s.settimeout(1); "
+                           "sys.exit(0 if s.connect_ex(('10.77.1.2', 7447)) == 0 else 3)"], timeout=10)
+    assert r.returncode == 0  # the uplink to the base router is there
+
+
+@pytest.mark.timeout(60)
+def test_uplink_rate_limit_slows_big_transfers(topo):
+    """tc tbf on the uplink: 400 kB over a 2 Mbit/s link needs ≥ 1.2 s (plain veth: milliseconds)."""
+    topo.limit_uplink("2mbit")
+    _routers(topo)
+    sub = topo.spawn("client", probe("sub", "robots/husky1/live/**", "--connect", topo.router_endpoint("client"), "--count", "1", "--timeout", "25"))
+    sub.wait_for('"ready"', 15)
+    t0 = time.monotonic()
+    topo.run("robot", probe("pub", "robots/husky1/live/kitchen/rgbd", "--connect", topo.router_endpoint("robot"),
+                            "--count", "1", "--size", "400000", "--wait-matching", "10"), timeout=25)
+    assert sub.wait(25) == 0
+    elapsed = time.monotonic() - t0
+    assert elapsed >= 1.2, f"400 kB crossed a 2 Mbit/s uplink in {elapsed:.2f} s"
+
+
+@pytest.mark.timeout(60)
+def test_uplink_down_then_up_links_again_on_its_own(topo):
+    """Cut the robot uplink for longer than the link lease (5 s): the routers drop the link,
+    the robot side keeps working locally, and once the uplink is back the robot router dials
+    the base router again by itself; commands from the base side reach the robot again."""
+    _routers(topo)
+    robot_ep, compute_ep = topo.router_endpoint("robot"), topo.router_endpoint("compute")
+    cmd_sub = topo.spawn("robot", probe("sub", "robots/husky1/cmd", "--connect", robot_ep, "--count", "2", "--timeout", "40"))
+    cmd_sub.wait_for('"ready"', 15)
+    assert topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--wait-matching", "10"), timeout=20).returncode == 0
+
+    topo.set_uplink(False)
+    local = topo.spawn("robot", probe("sub", "robots/husky1/status", "--connect", robot_ep, "--timeout", "15"))
+    local.wait_for('"ready"', 15)
+    topo.run("robot", probe("pub", "robots/husky1/status", "--connect", robot_ep, "--wait-matching", "5"), timeout=15)
+    assert local.wait(15) == 0  # robot-local traffic does not need the uplink
+    time.sleep(max(0.0, 7.0 - 1.0))  # past the 5 s lease
+    lost = topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--wait-matching", "1"), timeout=15)
+    assert lost.events("ready")[0]["matching"] is False  # the base side no longer sees the robot
+
+    topo.set_uplink(True)
+    t0 = time.monotonic()
+    again = topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--wait-matching", "15"), timeout=25)
+    assert again.events("ready")[0]["matching"] is True, "the robot router did not link again within 15 s"
+    print(f"uplink restored -> robot subscriber visible again after {time.monotonic() - t0:.1f} s")
+    assert cmd_sub.wait(15) == 0 and len(cmd_sub.events("sample")) == 2
+
+
+@pytest.fixture
+def certs(tmp_path):
+    from deploy.tls.certs import generate
+
+    return generate(tmp_path / "certs", ["base-router:10.77.1.2,10.77.2.1,10.77.3.1", "robot-router",
+                                         "nlu", "robot-husky1", "instruct-client", "intruder"])
+
+
+@pytest.mark.timeout(60)
+def test_tls_and_access_control_across_hosts(topo, certs):
+    """Both routers on TLS with mutual authentication and the deployment's ACL; the robot uplink
+    is a TLS link. The NLU service's command reaches the robot; the instruction client's and an
+    intruder's do not; the client may ask the NLU service."""
+    acl = str(topo_root() / "deploy/acl/access-control.json5")
+    tls = ["--tls-dir", str(certs), "--acl", acl]
+    _routers(topo, ["--listen", "tls/0.0.0.0:7447", *tls, "--tls-name", "base-router"],
+             ["--listen", "tls/127.0.0.1:7447", "--connect", "tls/10.77.1.2:7447", *tls, "--tls-name", "robot-router"])
+    ep = {h: topo.router_endpoint(h, "tls") for h in ("robot", "compute", "client")}
+
+    def as_(name):
+        return ["--tls-dir", str(certs), "--tls-name", name]
+
+    cmd_sub = topo.spawn("robot", probe("sub", "robots/husky1/cmd", "--connect", ep["robot"], "--count", "2", "--timeout", "20", *as_("robot-husky1")))
+    nlu_q = topo.spawn("compute", probe("queryable", "nlu/main/instruct", "--connect", ep["compute"], *as_("nlu")))
+    for p in (cmd_sub, nlu_q):
+        p.wait_for('"ready"', 15)
+    for who, host in (("intruder", "client"), ("instruct-client", "client"), ("nlu", "compute")):
+        topo.run(host, probe("pub", "robots/husky1/cmd", "--connect", ep[host], "--count", "1", "--wait-matching", "8" if who == "nlu" else "2", *as_(who)), timeout=20)
+    time.sleep(1.0)
+    cmd_sub.stop()
+    assert len(cmd_sub.events("sample")) == 1, cmd_sub.stdout  # the NLU service's only
+
+    asked = topo.run("client", probe("get", "nlu/main/instruct", "--connect", ep["client"], "--retry-for", "5", *as_("instruct-client")), timeout=20)
+    assert asked.returncode == 0 and len(asked.events("reply")) == 1
+    refused = topo.run("client", probe("get", "nlu/main/instruct", "--connect", ep["client"], "--timeout", "2", *as_("intruder")), timeout=20)
+    assert refused.returncode == 1 and refused.events("reply") == []
+
+
+def topo_root():
+    from deploy.netns import ROOT
+
+    return ROOT
