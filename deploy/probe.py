@@ -149,5 +149,64 @@ def get(selector: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", timeout: Time
     raise typer.Exit(0 if ok >= expect else 1)
 
 
+def synthetic_frames(robot: str, scenes: list[str], per_scene: int) -> list[tuple[str, bytes]]:
+    """Small valid RGB-D observations (flat images, nothing to detect) under the store's keys."""
+    import cv2
+    import numpy as np
+
+    from shared.keyspace import obs_key
+    from shared.messages import RGBD, encode
+
+    rgb = cv2.imencode(".jpg", np.full((48, 64, 3), 128, np.uint8))[1].tobytes()
+    depth = cv2.imencode(".png", np.full((48, 64), 2000, np.uint16))[1].tobytes()
+    out, seq = [], 0
+    for scene in scenes:
+        for _ in range(per_scene):
+            msg = RGBD(robot=robot, seq=seq, stamp=float(seq), scene=scene, pose=[0.1 * seq, 0.0, 0.0],
+                       intrinsics=[64, 48, 60, 60, 32, 24], extrinsics=list(np.eye(4).ravel()), color_jpeg=rgb, depth_png=depth)
+            out.append((obs_key(robot, scene, "rgbd", seq), encode(msg)))
+            seq += 1
+    return out
+
+
+@app.command()
+def store(connect: ConnectOpt = "tcp/127.0.0.1:7447", robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
+          scene: Annotated[list[str], typer.Option("--scene", help="scene labels to hold frames for (repeatable)")] = ["kitchen", "hallway"],
+          per_scene: Annotated[int, typer.Option(help="frames per scene")] = 8,
+          delay: Annotated[float, typer.Option(help="seconds before each reply (a slow robot link)")] = 0.0,
+          duration: Annotated[float, typer.Option(help="serve this many seconds")] = 60.0,
+          tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
+    """A stand-in observation store: liveliness token robots/<robot>/alive and a queryable on
+    robots/<robot>/obs/** answering with synthetic RGB-D frames whose keys intersect the query."""
+    import zenoh
+
+    from shared.keyspace import obs_queryable, robot_key
+
+    items = synthetic_frames(robot, scene, per_scene)
+    stop = _stop_event()
+    with open_probe(connect, tls_dir, tls_name) as session:
+        queryable = session.declare_queryable(obs_queryable(robot))
+        token = session.liveliness().declare_token(robot_key(robot, "alive"))
+
+        def answer() -> None:
+            for q in queryable:  # channel handler: replies go out from this thread, never a callback
+                with q:
+                    emit("query", selector=str(q.selector))
+                    n = 0
+                    for key, payload in items:
+                        if q.key_expr.intersects(zenoh.KeyExpr(key)):
+                            if delay:
+                                time.sleep(delay)
+                            q.reply(key, payload)
+                            n += 1
+                    emit("answered", selector=str(q.selector), replies=n)
+
+        threading.Thread(target=answer, daemon=True).start()
+        emit("ready", frames=len(items))
+        stop.wait(duration)
+        token.undeclare()
+        queryable.undeclare()
+
+
 if __name__ == "__main__":
     sys.exit(app())

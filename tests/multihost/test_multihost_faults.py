@@ -1,0 +1,128 @@
+"""Faults across hosts (network namespaces): services killed or routers restarted while a
+request is in flight. Skipped unless root with ``ip netns``; tests that need a service module
+that does not exist yet skip with the name of the missing module."""
+import importlib.util
+import itertools
+import json
+import os
+import sys
+import time
+
+import pytest
+
+from deploy.netns import Topology, netns_available
+
+_why = netns_available()
+pytestmark = [pytest.mark.multihost, pytest.mark.skipif(_why is not None, reason=_why or "")]
+PY = sys.executable
+_ids = itertools.count()
+
+
+def _need(module: str) -> None:
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        found = False
+    if not found:
+        pytest.skip(f"{module} is not there yet")
+
+
+def probe(*args: str) -> list[str]:
+    return [PY, "-m", "deploy.probe", *args]
+
+
+@pytest.fixture
+def topo():
+    with Topology(f"f{os.getpid() % 100000}{next(_ids)}") as t:
+        t.start_router("base")
+        t.start_router("robot")
+        yield t
+
+
+def _worker(topo: Topology, name: str, oracle) -> object:
+    p = topo.spawn("compute", [PY, "-m", "perception_worker.cli", "serve", "--name", name, "--connect",
+                               topo.router_endpoint("compute"), "--detector", f"oracle:{oracle}", "--processes", "0",
+                               "--robot-timeout", "2"])
+    p.wait_for("READY", 30, f"worker {name}")
+    return p
+
+
+def _wait_events(p, name: str, n: int, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while len(p.events(name)) < n:
+        assert time.monotonic() < deadline, f"no {n} {name!r} events from {p.host} within {timeout} s: {p.stdout[-400:]}"
+        time.sleep(0.05)
+
+
+@pytest.mark.timeout(90)
+def test_worker_killed_mid_request_the_survivor_completes_it(topo, tmp_path):
+    """Two workers on the compute host, a slow store on the robot (0.15 s a frame over the
+    uplink): kill -9 one worker while the request runs; the request still returns every frame
+    (its shard retried on the survivor) or a clear error, within its timeout."""
+    _need("perception_worker.service")
+    oracle = tmp_path / "oracle.json"
+    oracle.write_text("{}")
+    store = topo.spawn("robot", probe("store", "--connect", topo.router_endpoint("robot"), "--per-scene", "10",
+                                      "--delay", "0.15", "--duration", "80"))
+    store.wait_for('"ready"', 20)
+    w1, w2 = _worker(topo, "w1", oracle), _worker(topo, "w2", oracle)
+    t0 = time.monotonic()
+    req = topo.spawn("client", [PY, "-m", "perception_worker.cli", "build", "--robot", "husky1", "--connect",
+                                topo.router_endpoint("client"), "--timeout", "25", "--json"])
+    _wait_events(store, "query", 2, 20)  # both workers are fetching their shard now (20 frames × 0.15 s ≈ 3 s)
+    assert req.returncode is None, "the request finished before the fault"
+    w1.kill9()
+    rc = req.wait(30)
+    elapsed = time.monotonic() - t0
+    assert elapsed < 27, f"the request took {elapsed:.1f} s, past its 25 s timeout"
+    if rc == 0:
+        wm = json.loads(req.stdout)
+        assert wm["frames"] == 20, f"frames lost: {wm['frames']} of 20"
+        print(f"worker killed mid-request: survivor completed all 20 frames in {elapsed:.1f} s")
+    else:
+        assert "perception-worker build:" in req.stderr, req.stderr  # a clear, coded error
+        print(f"worker killed mid-request: clear error after {elapsed:.1f} s: {req.stderr.strip()[-200:]}")
+    assert w2.returncode is None  # the survivor keeps serving
+    again = topo.run("client", [PY, "-m", "perception_worker.cli", "build", "--robot", "husky1", "--scene", "kitchen",
+                                "--connect", topo.router_endpoint("client"), "--timeout", "20", "--json"], timeout=30)
+    assert again.returncode == 0 and json.loads(again.stdout)["frames"] == 10
+
+
+@pytest.mark.timeout(90)
+def test_base_router_restart_mid_request_gives_an_answer_or_a_clear_error(topo, tmp_path):
+    """Restart the base router while a world-model request crosses it: the requester gets the
+    result or a clear error within its timeout (never a hang), and the next request works once
+    the clients and the robot router have reconnected on their own."""
+    _need("perception_worker.service")
+    oracle = tmp_path / "oracle.json"
+    oracle.write_text("{}")
+    store = topo.spawn("robot", probe("store", "--connect", topo.router_endpoint("robot"), "--per-scene", "10",
+                                      "--delay", "0.15", "--duration", "80"))
+    store.wait_for('"ready"', 20)
+    _worker(topo, "w1", oracle)
+    t0 = time.monotonic()
+    req = topo.spawn("client", [PY, "-m", "perception_worker.cli", "build", "--robot", "husky1", "--connect",
+                                topo.router_endpoint("client"), "--timeout", "15", "--json"])
+    _wait_events(store, "query", 1, 20)  # the worker is fetching through the base router now
+    base = next(p for p in topo.procs if "router-base.json5" in " ".join(p.popen.args))
+    base.stop()
+    topo.procs.remove(base)
+    topo.start_router("base")
+    rc = req.wait(25)
+    elapsed = time.monotonic() - t0
+    assert elapsed < 20, f"no answer within the 15 s timeout (+ slack): {elapsed:.1f} s"
+    outcome = "result" if rc == 0 else "error"
+    if rc != 0:
+        assert req.stderr.strip(), "a failed request must say why"
+    print(f"base router restarted mid-request: {outcome} after {elapsed:.1f} s: {(req.stderr or '').strip()[-160:]}")
+    # the next request works once everyone has reconnected by themselves
+    deadline, ok = time.monotonic() + 30, None
+    while time.monotonic() < deadline:
+        ok = topo.run("client", [PY, "-m", "perception_worker.cli", "build", "--robot", "husky1", "--scene", "kitchen",
+                                 "--connect", topo.router_endpoint("client"), "--timeout", "8", "--json"], timeout=20)
+        if ok.returncode == 0:
+            break
+        time.sleep(1)
+    assert ok is not None and ok.returncode == 0, ok.stderr if ok else "no attempt"
+    assert json.loads(ok.stdout)["frames"] == 10
+    print(f"next request after the restart succeeded {time.monotonic() - t0:.1f} s after the first began")
