@@ -250,6 +250,10 @@ class Parser:
         return best[2] if best else None
 
     # --- parsing ------------------------------------------------------------------------
+    def _parse_words(self, words: list[str]):
+        tags = [self.lexicon.get(w) or list(self.open_tags.items()) for w in words]
+        return self.fine.cky(tags, words, self.start) or self.coarse.cky(tags, words, self.start)
+
     def parse(self, text: str) -> ParseResult:
         if not isinstance(text, str) or not text.strip():
             raise ParseError("empty instruction: say what the robot should do, e.g. 'go to the nearest cup'")
@@ -276,8 +280,9 @@ class Parser:
             raise ParseError(f"instruction not understood: {len(unknown)} of {len(tokens)} words are unknown "
                              f"({', '.join(unknown[:8])}); instructions must be in English, e.g. "
                              f"'go to the farthest cup in the kitchen'")
-        tags = [self.lexicon.get(w) or list(self.open_tags.items()) for w in words]
-        best = self.fine.cky(tags, words, self.start) or self.coarse.cky(tags, words, self.start)
+        best = self._parse_words(words)
+        if best is None and "," in words:  # punctuation is optional: try again without commas
+            best = self._parse_words([w for w in words if w != ","])
         if best is None:
             raise ParseError(f"could not parse {' '.join(tokens)!r}: no grammatical reading found "
                              f"(try e.g. 'navigate to the nearest cone in the parking lot')")

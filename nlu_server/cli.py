@@ -1,0 +1,175 @@
+"""``nlu-server``: train, evaluate and try the NLU models (parser + three DCGs).
+
+    nlu-server train [--model scene|perception|grounding|parser|all]
+    nlu-server evaluate --json [--h2sl DIR --folds 5]
+    nlu-server parse "go to the farthest cup in the kitchen"
+    nlu-server ground --site corpus/sites/site1.json [--robot-pose x,y,yaw] "instruction" --json
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from nlu_server.nlu import MODELS_DIR, NLU, ModelsMissing
+from nlu_server.parser import ParseError
+
+app = typer.Typer(help="NLU of robot instructions with compact world models (Patki et al. 2019): "
+                       "PCFG parser + scene-semantics, perception and grounding DCGs.",
+                  no_args_is_help=True, add_completion=False)
+console = Console(stderr=True)
+
+
+class Which(str, Enum):
+    all = "all"
+    parser = "parser"
+    scene = "scene"
+    perception = "perception"
+    grounding = "grounding"
+
+
+def _load(models_dir: Path) -> NLU:
+    try:
+        return NLU.load(models_dir)
+    except ModelsMissing as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2)
+
+
+@app.command()
+def train(model: Which = typer.Option(Which.all, "--model", "-m", help="which model to train"),
+          models_dir: Path = typer.Option(MODELS_DIR, help="where the model files go"),
+          corpus: Optional[Path] = typer.Option(None, help="training JSONL (default corpus/instructions/train.jsonl)"),
+          max_iter: int = typer.Option(150, help="L-BFGS iterations")) -> None:
+    """Train the parser and/or the DCGs on the corpus's training split and save the model files."""
+    from nlu_server.examples import load, load_split
+    from nlu_server.training import train as run
+
+    t0 = time.perf_counter()
+    examples = load(corpus) if corpus else load_split("train")
+    with console.status(f"training {model.value} on {len(examples)} examples"):
+        reports = run(models_dir, model.value, examples, max_iter=max_iter,
+                      progress=lambda r: console.print(f"  {r['model']}: {r['iterations']} L-BFGS iterations, "
+                                                       f"{r['seconds']:.1f} s"))
+    console.print(f"[green]trained[/green] {', '.join(r['model'] for r in reports)} in "
+                  f"{time.perf_counter() - t0:.1f} s → {models_dir}")
+
+
+@app.command()
+def evaluate(models_dir: Path = typer.Option(MODELS_DIR, help="model files"),
+             as_json: bool = typer.Option(False, "--json", help="print the report as JSON"),
+             h2sl: Optional[Path] = typer.Option(None, help="an H2SL XML corpus directory: k-fold CV of the grounding model on it"),
+             folds: int = typer.Option(5, help="folds for --h2sl")) -> None:
+    """Root and complete-tree accuracy per model on the test split, the hand-written set and the
+    paper's instructions; with --h2sl, k-fold cross-validation on an H2SL corpus instead."""
+    if h2sl is not None:
+        from nlu_server.h2sl import H2SLError, read_dir
+        from nlu_server.training import cross_validate
+
+        try:
+            examples = read_dir(h2sl)
+        except H2SLError as e:
+            console.print(f"[red]error:[/red] {e}")
+            raise typer.Exit(2)
+        report = cross_validate(examples, k=folds)
+        _emit(report, as_json, f"H2SL {h2sl}: {report['k']}-fold CV on {report['examples']} examples: "
+                               f"root {report['root']:.3f}, complete tree {report['complete_tree']:.3f}")
+        return
+    from nlu_server.training import evaluate as run
+
+    _load(models_dir)
+    report = run(models_dir)
+    if as_json:
+        print(json.dumps(report, indent=2))
+        return
+    t = Table(title=f"test split ({report['test_examples']} examples)")
+    for c in ("model", "root", "complete tree", "root from text", "hand-written root"):
+        t.add_column(c)
+    for name, r in report["models"].items():
+        t.add_row(name, f"{r['annotated_trees']['root']:.3f}", f"{r['annotated_trees']['complete_tree']:.3f}",
+                  f"{r['parsed_text']['root']:.3f}", f"{report['handwritten'][name]:.3f}")
+    Console().print(t)
+    hw = report["handwritten"]
+    print(f"parser exact match {report['parser_exact_match']:.3f}; hand-written: {hw['n']} instructions, "
+          f"{hw['parse_errors']} parse errors, no-match {hw['no_match_correct']}/{hw['no_match_cases']}; "
+          f"paper instructions {report['paper_instructions']['correct']}/{report['paper_instructions']['n']}")
+
+
+def _emit(report: dict, as_json: bool, line: str) -> None:
+    print(json.dumps(report, indent=2) if as_json else line)
+
+
+@app.command()
+def parse(instruction: str = typer.Argument(..., help="the instruction, quoted"),
+          models_dir: Path = typer.Option(MODELS_DIR, help="model files"),
+          as_json: bool = typer.Option(False, "--json", help="print JSON")) -> None:
+    """Parse an instruction and print its tree (Penn-style brackets)."""
+    nlu = _load(models_dir)
+    try:
+        r = nlu.parse(instruction)
+    except ParseError as e:
+        if as_json:
+            print(json.dumps({"error": str(e)}))
+        else:
+            console.print(f"[red]cannot parse:[/red] {e}")
+        raise typer.Exit(1)
+    if as_json:
+        print(json.dumps({"tree": r.tree.bracket(), "tokens": r.tokens, "corrections": r.corrections,
+                          "unknown_words": r.unknown, "logprob": r.logprob}))
+    else:
+        print(r.tree.bracket())
+        if r.corrections:
+            console.print(f"read as: {r.corrections}")
+        if r.unknown:
+            console.print(f"unknown words (tagged by context): {', '.join(r.unknown)}")
+
+
+@app.command()
+def ground(instruction: str = typer.Argument(..., help="the instruction, quoted"),
+           site: Path = typer.Option(..., help="site file, e.g. corpus/sites/site1.json"),
+           robot_pose: Optional[str] = typer.Option(None, help="x,y,yaw in site coordinates (default: the site's start pose)"),
+           models_dir: Path = typer.Option(MODELS_DIR, help="model files"),
+           as_json: bool = typer.Option(False, "--json", help="print JSON")) -> None:
+    """Ground an instruction in a site's true objects (no perception): scene labels, classifiers,
+    and the navigate command or a no_match reason, with timings per model."""
+    from shared.geometry import Pose2D
+    from shared.site import SiteError, load_site
+    from shared.world import true_world
+
+    try:
+        s = load_site(site)
+        pose = Pose2D.parse(robot_pose) if robot_pose else s.start
+    except (SiteError, ValueError) as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2)
+    nlu = _load(models_dir)
+    world = true_world(s, pose)
+    r = nlu.understand(instruction, world)
+    r["site"] = s.name
+    r["robot_pose"] = list(pose.as_tuple())
+    if as_json:
+        print(json.dumps(r, indent=2))
+    else:
+        if r.get("error"):
+            console.print(f"[red]cannot parse:[/red] {r['error']}")
+        else:
+            print(f"scenes: {r['scenes'] or 'all'}; classifiers: {', '.join(r['classifiers'])}")
+            if r["command"]:
+                t = r["command"]["target"]
+                print(f"navigate → {t['id']} ({t['color']} {t['cls']} in the {t['scene']}, at {t['center']})")
+            else:
+                print(f"no match: {r['no_match']}")
+            print("timings (ms): " + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in r["timings"].items()))
+    if r["command"] is None:
+        raise typer.Exit(1)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

@@ -1,0 +1,223 @@
+"""The Distributed Correspondence Graph engine (Howard et al. 2014), one for all three models.
+
+For every phrase λ (bottom-up) and every candidate symbol γ of the model's space, a log-linear
+factor gives p(φ = true | γ, λ, Φ_children, Υ) = σ(w · f), where f is the conjunction of the
+phrase's language features and the candidate's grounding features (:mod:`nlu_server.features`).
+The weights are a matrix W (language × grounding features), so a phrase's factor over all
+candidates is ``G @ (Σ_{l∈L(λ)} W[l])`` — one sparse product.
+
+Training maximises the L2-regularised conditional log-likelihood over all (phrase, symbol)
+pairs of the corpus, children taken from the annotation, with L-BFGS. Inference keeps a beam
+of the best grounding sets per phrase: every combination of the children's beam entries
+(best first, at most ``beam`` of them) is scored, and each yields its best set plus the sets
+that flip its least certain decisions; entries more than ``prune`` nats (default 9, a
+probability ratio of 1e-4) below a phrase's best are dropped, so a confident model carries a
+single derivation and an uncertain one up to ``beam``.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.optimize
+import scipy.sparse as sp
+
+from nlu_server.features import SPACES, Space, language_features
+from nlu_server.tree import Phrase
+from shared.world import WorldModel
+
+
+@dataclass
+class Entry:
+    """One beam entry of a phrase: a grounding set (mask over the candidates), its log score,
+    and the children's entries it was built from."""
+
+    score: float
+    mask: np.ndarray
+    kids: tuple["Entry", ...] = ()
+
+
+@dataclass
+class Inference:
+    space: Space
+    best: Entry
+    beams: dict[int, list[Entry]]
+    probs: np.ndarray  # p(φ=true) of the root's candidates under the best children
+    seconds: float
+
+    def root_symbols(self) -> list[str]:
+        return [self.space.symbols[i] for i in np.flatnonzero(self.best.mask)]
+
+    def phrase_sets(self, tree: Phrase) -> dict[int, list[str]]:
+        """The grounding set of every phrase in the best derivation, keyed by id(phrase)."""
+        out: dict[int, list[str]] = {}
+
+        def walk(p: Phrase, e: Entry) -> None:
+            out[id(p)] = [self.space.symbols[i] for i in np.flatnonzero(e.mask)]
+            for c, ce in zip(p.children, e.kids):
+                walk(c, ce)
+
+        walk(tree, self.best)
+        return out
+
+
+class DCG:
+    def __init__(self, space: str, lang: dict[str, int] | None = None, W: np.ndarray | None = None,
+                 beam: int = 4, flips: int = 3, prune: float = 9.0):
+        self.space_name = space
+        self.space_cls = SPACES[space]
+        self.grounding_names = self.space_cls.feature_names()
+        self.n_static = len(self.space_cls.STATIC)
+        self.lang = lang or {}
+        self.W = W if W is not None else np.zeros((len(self.lang), len(self.grounding_names)))
+        self.beam = beam
+        self.flips = flips
+        self.prune = prune  # drop beam entries more than this many nats below the phrase's best
+
+    # --- factor -------------------------------------------------------------------------
+    def lang_index(self, p: Phrase) -> list[int]:
+        return [self.lang[f] for f in language_features(p) if f in self.lang]
+
+    def phrase_weights(self, p: Phrase) -> np.ndarray:
+        idx = self.lang_index(p)
+        return self.W[idx].sum(axis=0) if idx else np.zeros(self.W.shape[1])
+
+    def logits(self, space: Space, w: np.ndarray, static_scores: np.ndarray, child: np.ndarray) -> np.ndarray:
+        if not child.any():  # no child groundings: every relational feature is off
+            return static_scores
+        return static_scores + space.relational(child) @ w[self.n_static:]
+
+    # --- inference ----------------------------------------------------------------------
+    def space_for(self, world: WorldModel | None) -> Space:
+        return self.space_cls(world)
+
+    def infer(self, tree: Phrase, world: WorldModel | None = None, space: Space | None = None) -> Inference:
+        t0 = time.perf_counter()
+        space = space or self.space_for(world)
+        beams: dict[int, list[Entry]] = {}
+        probs = np.zeros(len(space.symbols))
+        for p in tree.postorder():
+            w = self.phrase_weights(p)
+            static_scores = space.static @ w[: self.n_static]
+            kid_beams = [beams[id(c)] for c in p.children]
+            entries: list[Entry] = []
+            for combo in self._combos(kid_beams):
+                child = np.zeros(len(space.symbols), bool)
+                for e in combo:
+                    child |= e.mask
+                z = self.logits(space, w, static_scores, child)
+                base = sum(e.score for e in combo) + float(-np.logaddexp(0.0, -np.abs(z)).sum())
+                best = z > 0
+                if p is tree and not entries:
+                    probs = 1.0 / (1.0 + np.exp(-z))
+                entries.extend(self._flips(best, np.abs(z), base, combo))
+            entries.sort(key=lambda e: -e.score)
+            top = entries[0].score
+            beams[id(p)] = [e for e in entries[: self.beam] if e.score >= top - self.prune]
+        best = beams[id(tree)][0]
+        return Inference(space, best, beams, probs, time.perf_counter() - t0)
+
+    def _combos(self, kid_beams: list[list[Entry]]):
+        if not kid_beams:
+            return [()]
+        combos = sorted(itertools.product(*kid_beams), key=lambda c: -sum(e.score for e in c))
+        return combos[: self.beam]
+
+    def _flips(self, best: np.ndarray, margin: np.ndarray, base: float, combo) -> list[Entry]:
+        out = [Entry(base, best, tuple(combo))]
+        if self.beam <= 1 or len(margin) == 0 or margin.min() >= self.prune:
+            return out
+        k = min(self.flips, len(margin))
+        weakest = np.argpartition(margin, k - 1)[:k] if k < len(margin) else np.arange(len(margin))
+        weakest = weakest[margin[weakest] < self.prune]
+        for r in range(1, len(weakest) + 1):
+            for sub in itertools.combinations(weakest, r):
+                m = best.copy()
+                m[list(sub)] ^= True
+                out.append(Entry(base - float(margin[list(sub)].sum()), m, tuple(combo)))
+        out.sort(key=lambda e: -e.score)
+        return out[: self.beam]
+
+    # --- training -----------------------------------------------------------------------
+    def fit(self, examples, l2: float = 0.05, max_iter: int = 400, progress=None) -> dict:
+        """Fit W on annotated examples (objects with ``.tree`` and ``.world``)."""
+        t0 = time.perf_counter()
+        lang: dict[str, int] = {}
+        for ex in examples:
+            for p in ex.tree.postorder():
+                for f in language_features(p):
+                    lang.setdefault(f, len(lang))
+        self.lang = lang
+        NG = len(self.grounding_names)
+        rows, cols, vals, ys, ph_of_row = [], [], [], [], []
+        lang_rows, lang_cols = [], []
+        n_rows = 0
+        n_ph = 0
+        for ex in examples:
+            space = self.space_for(ex.world)
+            static = space.static.tocoo()
+            for p in ex.tree.postorder():
+                child = np.zeros(len(space.symbols), bool)
+                for c in p.children:
+                    child |= space.mask(c.groundings.get(self.space_name, []))
+                R = sp.coo_matrix(space.relational(child))
+                y = space.mask(p.groundings.get(self.space_name, []))
+                rows += [static.row + n_rows, R.row + n_rows]
+                cols += [static.col, R.col + self.n_static]
+                vals += [static.data, R.data]
+                ys.append(y.astype(float))
+                ph_of_row.append(np.full(len(space.symbols), n_ph))
+                li = [lang[f] for f in language_features(p)]
+                lang_rows += [n_ph] * len(li)
+                lang_cols += li
+                n_rows += len(space.symbols)
+                n_ph += 1
+            if progress:
+                progress()
+        row = np.concatenate(rows)
+        col = np.concatenate(cols)
+        val = np.concatenate(vals)
+        y = np.concatenate(ys)
+        ph = np.concatenate(ph_of_row)
+        ph_nz = ph[row]
+        Lmat = sp.csr_matrix((np.ones(len(lang_rows)), (lang_rows, lang_cols)), shape=(n_ph, len(lang)))
+        key = ph_nz * NG + col
+        NL = len(lang)
+
+        def loss_grad(x: np.ndarray):
+            W = x.reshape(NL, NG)
+            WL = np.asarray(Lmat @ W)
+            z = np.bincount(row, weights=val * WL.ravel()[key], minlength=n_rows)
+            # log-likelihood of binary outcomes: y log σ(z) + (1-y) log σ(-z)
+            nll = float(np.sum(np.logaddexp(0.0, z) - y * z))
+            r = 1.0 / (1.0 + np.exp(-z)) - y
+            dWL = np.bincount(key, weights=r[row] * val, minlength=n_ph * NG).reshape(n_ph, NG)
+            g = np.asarray(Lmat.T @ dWL) + l2 * W
+            return nll + 0.5 * l2 * float(np.sum(W * W)), g.ravel()
+
+        res = scipy.optimize.minimize(loss_grad, np.zeros(NL * NG), jac=True, method="L-BFGS-B",
+                                      options={"maxiter": max_iter})
+        self.W = res.x.reshape(NL, NG)
+        return {"model": self.space_name, "examples": len(examples), "phrases": n_ph, "rows": n_rows,
+                "language_features": NL, "grounding_features": NG, "iterations": int(res.nit),
+                "loss": float(res.fun), "evaluations": int(res.nfev), "seconds": time.perf_counter() - t0}
+
+    # --- persistence --------------------------------------------------------------------
+    def save(self, path: str | Path) -> None:
+        names = sorted(self.lang, key=self.lang.get)
+        Path(path).write_text(json.dumps({"space": self.space_name, "beam": self.beam,
+                                          "language_features": names, "grounding_features": self.grounding_names,
+                                          "W": np.round(self.W, 5).tolist()}))
+
+    @staticmethod
+    def load(path: str | Path) -> "DCG":
+        d = json.loads(Path(path).read_text())
+        m = DCG(d["space"], {n: i for i, n in enumerate(d["language_features"])},
+                np.asarray(d["W"], float).reshape(len(d["language_features"]), -1), beam=d.get("beam", 4))
+        if d["grounding_features"] != m.grounding_names:
+            raise ValueError(f"model file {path} was trained with other grounding features; retrain it")
+        return m

@@ -1,0 +1,184 @@
+"""Training and evaluation of the parser and the three DCGs on the instruction corpus.
+
+``train`` fits the parser (PCFG) and the requested models on ``corpus/instructions/train.jsonl``
+and writes ``<models_dir>/{parser,scene,perception,grounding}.json``. ``evaluate`` reports, on
+the test split, per model the root accuracy (root grounding set exactly right) and the
+complete-tree accuracy (every phrase's set right) on the annotated trees, the same from the
+parsed text (end to end), the parser's exact-match rate, the root accuracy on the hand-written
+set, and the paper's twelve instructions. ``cross_validate`` runs k-fold CV of the grounding
+model on any list of examples (e.g. read from an H2SL directory).
+"""
+from __future__ import annotations
+
+import json
+import random
+from pathlib import Path
+
+import numpy as np
+
+from nlu_server import symbols as sy
+from nlu_server.dcg import DCG
+from nlu_server.derivation import derive
+from nlu_server.examples import HANDWRITTEN, REPO, Example, load_split
+from nlu_server.nlu import MODEL_NAMES, MODELS_DIR, NLU
+from nlu_server.parser import ParseError, Parser
+
+PAPER = REPO / "corpus" / "paper_instructions.json"
+
+
+def train(models_dir: Path = MODELS_DIR, which: str = "all", examples: list[Example] | None = None,
+          max_iter: int = 150, progress=None) -> list[dict]:
+    models_dir = Path(models_dir)
+    models_dir.mkdir(parents=True, exist_ok=True)
+    examples = examples if examples is not None else load_split("train")
+    reports = []
+    if which in ("all", "parser"):
+        Parser.train([e.tree for e in examples]).save(models_dir / "parser.json")
+        reports.append({"model": "parser", "examples": len(examples)})
+    for name in MODEL_NAMES:
+        if which in ("all", name):
+            m = DCG(name)
+            reports.append(m.fit(examples, max_iter=max_iter))
+            m.save(models_dir / f"{name}.json")
+            if progress:
+                progress(reports[-1])
+    return reports
+
+
+def accuracy(model: DCG, examples: list[Example], trees=None) -> dict:
+    """Root and complete-tree accuracy of one model; ``trees`` replaces the annotated trees (parsed)."""
+    root = full = 0
+    for k, ex in enumerate(examples):
+        tree = ex.tree if trees is None else trees[k]
+        if tree is None:
+            continue
+        inf = model.infer(tree, ex.world)
+        root += sorted(inf.root_symbols()) == sorted(ex.root(model.space_name))
+        if trees is None:
+            sets = inf.phrase_sets(tree)
+            full += all(sorted(sets[id(p)]) == sorted(p.groundings.get(model.space_name, []))
+                        for p in tree.postorder())
+    n = max(len(examples), 1)
+    out = {"root": root / n, "n": len(examples)}
+    if trees is None:
+        out["complete_tree"] = full / n
+    return out
+
+
+def handwritten_examples(path: Path = HANDWRITTEN, seed: int = 11) -> list[tuple[dict, Example | None]]:
+    """Each hand-written line with a world drawn for its meaning and the derived root answers."""
+    from corpus.generator import Meaning, instruction_tree, world_for
+
+    rng = random.Random(seed)
+    out = []
+    for line in Path(path).read_text().splitlines():
+        if not line.strip():
+            continue
+        d = json.loads(line)
+        m = d.get("meaning")
+        if m is None:
+            out.append((d, None))
+            continue
+        meaning = Meaning(m["cls"], m.get("color"), m.get("region"), m.get("relation"))
+        world, target = world_for(rng, meaning)
+        canonical = derive(instruction_tree(random.Random(0), meaning, target), world)
+        out.append((d, Example(id="h", text=d["text"], tree=canonical, world=world)))
+    return out
+
+
+def evaluate_handwritten(nlu: NLU, path: Path = HANDWRITTEN) -> dict:
+    hits = {n: 0 for n in MODEL_NAMES}
+    n_meaning = n_nomatch = nomatch_ok = parse_errors = 0
+    failures = []
+    for d, ex in handwritten_examples(path):
+        if ex is None:
+            n_nomatch += 1
+            r = nlu.understand(d["text"], _nomatch_world())
+            ok = r["command"] is None and bool(r["no_match"])
+            nomatch_ok += ok
+            if not ok:
+                failures.append({"text": d["text"], "expected": "no_match", "got": r.get("command")})
+            continue
+        n_meaning += 1
+        try:
+            parsed = nlu.parse(d["text"])
+        except ParseError as e:
+            parse_errors += 1
+            failures.append({"text": d["text"], "error": str(e)})
+            continue
+        got = {"scene": sorted(sy.scene(s) for s in nlu.infer_scenes(parsed)),
+               "perception": sorted(nlu.infer_classifiers(parsed)),
+               "grounding": sorted(nlu.ground(parsed, ex.world).symbols)}
+        for name in MODEL_NAMES:
+            ok = got[name] == sorted(ex.root(name))
+            hits[name] += ok
+            if not ok:
+                failures.append({"text": d["text"], "model": name, "expected": sorted(ex.root(name)), "got": got[name]})
+    out = {name: hits[name] / max(n_meaning, 1) for name in MODEL_NAMES}
+    out |= {"n": n_meaning, "parse_errors": parse_errors, "no_match_cases": n_nomatch,
+            "no_match_correct": nomatch_ok, "failures": failures}
+    return out
+
+
+def _nomatch_world():
+    from corpus.generator import Meaning, world_for
+
+    return world_for(random.Random(3), Meaning("cup", None, "kitchen", "farthest"))[0]
+
+
+def evaluate_paper(nlu: NLU) -> dict:
+    d = json.loads(PAPER.read_text())
+    rows, ok = [], 0
+    for site in ("site1", "site2"):
+        for item in d[site]:
+            parsed = nlu.parse(item["text"])
+            scenes = nlu.infer_scenes(parsed)
+            cls = nlu.infer_classifiers(parsed)
+            dets = sorted(sy.split(c)[1] for c in cls if c.startswith("detector("))
+            good = (sorted(scenes) == sorted(item["scenes"]) and dets == sorted(item["classes"])
+                    and ("color" in cls) == item["color"])
+            ok += good
+            rows.append({"text": item["text"], "scenes": scenes, "classifiers": cls, "ok": good})
+    return {"correct": ok, "n": len(rows), "rows": rows}
+
+
+def evaluate(models_dir: Path = MODELS_DIR) -> dict:
+    nlu = NLU.load(models_dir)
+    test = load_split("test")
+    parsed = []
+    exact = 0
+    for ex in test:
+        try:
+            t = nlu.parse(ex.text).tree
+        except ParseError:
+            t = None
+        parsed.append(t)
+        exact += t is not None and t.bracket() == ex.tree.strip().bracket()
+    report: dict = {"test_examples": len(test), "parser_exact_match": exact / max(len(test), 1), "models": {}}
+    for name in MODEL_NAMES:
+        m = nlu.models[name]
+        report["models"][name] = {"annotated_trees": accuracy(m, test),
+                                  "parsed_text": accuracy(m, test, parsed)}
+    report["handwritten"] = evaluate_handwritten(nlu)
+    report["paper_instructions"] = evaluate_paper(nlu)
+    return report
+
+
+def cross_validate(examples: list[Example], k: int = 5, model: str = "grounding", seed: int = 0,
+                   max_iter: int = 150) -> dict:
+    """k-fold cross-validation of one model on a list of examples."""
+    idx = list(range(len(examples)))
+    random.Random(seed).shuffle(idx)
+    k = max(2, min(k, len(idx)))
+    folds = [idx[i::k] for i in range(k)]
+    results = []
+    for f in folds:
+        test = [examples[i] for i in f]
+        train = [examples[i] for i in idx if i not in set(f)]
+        m = DCG(model)
+        m.fit(train, max_iter=max_iter)
+        results.append(accuracy(m, test))
+    return {"model": model, "k": k, "examples": len(examples),
+            "root": float(np.mean([r["root"] for r in results])),
+            "complete_tree": float(np.mean([r["complete_tree"] for r in results])),
+            "folds": results}
