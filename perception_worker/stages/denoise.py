@@ -1,5 +1,5 @@
-"""``denoise``: a detection's depth crop → 3D points (camera-to-base frame) → points within
-range of the camera → the depth cluster the box is centred on → statistical outlier removal.
+"""``denoise``: a detection's depth crop → 3D points (camera-to-base frame) above the floor →
+the object's depth cluster → its points within range of the camera → statistical outlier removal.
 
 Everything works on the crop of one detection: full-frame outlier removal costs
 150–270 ms a frame (DESIGN §9); a crop of ≤ 1 500 pixels costs about a millisecond.
@@ -61,16 +61,17 @@ def object_cluster(crop: Crop, gap: float, min_share: float, min_points: int) ->
     """Mask of the detected object's depth cluster.
 
     Clusters split where the sorted distances jump by more than ``gap``. The object is the
-    nearest cluster holding at least ``min_share`` of the crop: what a box frames stands in
-    front of its background, and thin or open objects (chairs) let much of the background
-    through, so neither the largest nor the central cluster is reliable.
+    nearest cluster holding at least ``min_share`` of the largest cluster's points: what a
+    box frames stands in front of its background, and thin or open objects (chairs) let much
+    of the background through, so the largest cluster is not reliable; a small occluder in
+    front of the object is skipped because it holds too few points.
     """
     r = crop.cam_range
     order = np.argsort(r, kind="stable")
     labels = np.empty(len(r), int)
     labels[order] = np.concatenate([[0], np.cumsum(np.diff(r[order]) > gap)])
     counts = np.bincount(labels)
-    need = max(min_points, min_share * len(r))
+    need = max(min_points, min_share * counts.max())
     for lab in range(len(counts)):  # labels increase with distance
         if counts[lab] >= need:
             return labels == lab
@@ -88,9 +89,14 @@ def statistical_inliers(points: np.ndarray, k: int, std: float) -> np.ndarray:
 def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg: DenoiseConfig) -> Crop | None:
     """The detection's cleaned points, or None when too few survive."""
     crop = raw_points(depth, box, k, cam_to_base, cfg.max_points)
-    crop = _select(crop, (crop.cam_range <= cfg.max_range) & (crop.points[:, 2] >= cfg.floor_z))
+    crop = _select(crop, crop.points[:, 2] >= cfg.floor_z)
     if len(crop.cam_range) < cfg.min_points:
         return None
+    # find the object first, then apply the range limit: cutting at range first would leave
+    # whatever stands in front of a distant object to be taken for it
     crop = _select(crop, object_cluster(crop, cfg.depth_gap, cfg.min_share, cfg.min_points))
+    crop = _select(crop, crop.cam_range <= cfg.max_range)
+    if len(crop.cam_range) < cfg.min_points:
+        return None
     crop = _select(crop, statistical_inliers(crop.points, cfg.outlier_k, cfg.outlier_std))
     return crop if len(crop.cam_range) >= cfg.min_points else None

@@ -1,0 +1,262 @@
+"""Perception benchmark: world-model quality, B / OF / AP / OF+AP runtime, cache and scale-out.
+
+    python benchmarks/bench_perception.py --site site1 [--site site2] [--detector cnlu]
+
+Frames come from the simulator driving the site's route (an RGB-D frame every
+``--camera-every`` control steps, 10 Hz control), tagged with the true scene label and the
+true map-frame pose, recorded once to ``data/bench/`` (git-ignored). Every reported figure
+uses the trained detector (``--detector cnlu``); ``--detector oracle`` (ground-truth
+boxes) exists to separate detector errors from pipeline errors and says so in its output.
+
+Sections (medians over ``--repeats``):
+1. quality of the baseline world model vs the site's true objects in the map frame:
+   precision/recall (class correct, centre within 0.3 m in the plane), colour accuracy,
+   mean centre error; recall over the objects within 3.5 m of a camera pose on the route;
+2. perception runtime (decode + stages + fusion, one process) of B, OF, AP, OF+AP on the
+   six paper instructions, with object counts;
+3. the incremental world model: a repeated and an overlapping instruction, cold vs cached;
+4. scale-out: one B request over all frames through a real router with 1, 2, 4 worker
+   processes (``--scale``; on a 2-core machine more than 2 cannot help).
+"""
+from __future__ import annotations
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from perception_worker.cache import DiskCache  # noqa: E402
+from perception_worker.config import PipelineConfig  # noqa: E402
+from perception_worker.frame import Frame  # noqa: E402
+from perception_worker.fusion import fuse  # noqa: E402
+from perception_worker.modes import MODES, paper_instructions, request_for  # noqa: E402
+from perception_worker.oracle import OracleDetector, boxes_from_ids  # noqa: E402
+from perception_worker.pipeline import Pipeline  # noqa: E402
+from perception_worker.plan import parse_classifiers  # noqa: E402
+from shared.site import load_site, site_path  # noqa: E402
+
+app = typer.Typer(add_completion=False, help=__doc__)
+con = Console()
+DATA = ROOT / "data" / "bench"
+
+
+def record(site_name: str, camera_every: int, robot: str = "husky1") -> tuple[list[bytes], dict, np.ndarray]:
+    """Payloads of the route's RGB-D frames, oracle labels by image digest, camera positions (map frame)."""
+    from perception_worker.frame import encode_rgbd
+    from robot_agent.sim.driver import DriveConfig, RouteDriver
+    from robot_agent.sim.world import SimWorld
+
+    import hashlib
+
+    digest = hashlib.blake2b(site_path(site_name).read_bytes(), digest_size=4).hexdigest()
+    path = DATA / f"{site_name}-{digest}-every{camera_every}.msgpack"  # a changed site file is re-rendered
+    if path.exists():
+        d = msgpack.unpackb(path.read_bytes(), raw=False)
+        return d["payloads"], d["oracle"], np.asarray(d["positions"])
+    site = load_site(site_path(site_name))
+    world = SimWorld.from_site(site)
+    drv = RouteDriver(world, config=DriveConfig(camera_every=camera_every))
+    payloads, oracle, positions = [], OracleDetector(), []
+    t0 = time.perf_counter()
+    with con.status(f"rendering {site_name} ({len(drv) // camera_every} frames)"):
+        for step in drv:
+            if step.frame is None:
+                continue
+            f = step.frame
+            msg = encode_rgbd(robot, len(payloads), step.label or "unknown", step.pose_map, f.color,
+                              f.depth.astype(np.float32) * f.depth_scale, f.intrinsics, f.extrinsics, stamp=step.stamp)
+            from shared.messages import encode
+            payloads.append(encode(msg))
+            classes = [site.object(i).cls for i in world.object_ids]
+            oracle.register(Frame.from_payload(payloads[-1]).rgb, boxes_from_ids(step.truth.ids, classes))
+            positions.append(step.pose_map.as_tuple()[:2])
+    con.print(f"rendered {len(payloads)} frames of {site_name} in {time.perf_counter() - t0:.0f} s")
+    DATA.mkdir(parents=True, exist_ok=True)
+    labels = {k: [[c, list(b)] for c, b in v] for k, v in oracle.labels.items()}
+    path.write_bytes(msgpack.packb({"payloads": payloads, "oracle": labels, "positions": positions}, use_bin_type=True))
+    return payloads, labels, np.asarray(positions)
+
+
+def make_detector(spec: str, oracle_labels: dict):
+    if spec == "oracle":
+        con.print("[bold red]ORACLE detector (ground-truth boxes): NOT a reported figure[/]")
+        return OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in oracle_labels.items()})
+    from perception_worker.runner import load_detector_spec
+    return load_detector_spec(spec)
+
+
+def true_objects_map(site_name: str):
+    site = load_site(site_path(site_name))
+    inv = site.start.inverse()
+    out = []
+    for o in site.objects:
+        xy = inv.transform_points(np.asarray(o.pose[:2])[None, :])[0]
+        out.append((o.id, o.cls, o.color, xy, site.object_scene(o)))
+    return out
+
+
+def run(pipe: Pipeline, frames: list[Frame], symbols: list[str], scenes: list[str] | None):
+    plan = parse_classifiers(symbols)
+    t0 = time.perf_counter()
+    obs, stage = [], {}
+    for f in frames:
+        if scenes and f.scene not in scenes:
+            continue  # OF: in the deployment these frames never cross the network
+        g = Frame(f.msg, f.digest)  # fresh decode per run
+        r = pipe.process(g, plan)
+        obs += r.objects
+        for k, v in r.timings.items():
+            stage[k] = stage.get(k, 0.0) + v
+    world = fuse(obs, pipe.cfg.fusion)
+    return world, time.perf_counter() - t0, stage
+
+
+def quality(world, truth, positions, radius=3.5, tol=0.3):
+    near = [t for t in truth if np.min(np.hypot(*(positions - t[3]).T)) <= radius]
+    pairs = sorted(((float(np.hypot(*(w.center[:2] - t[3]))), i, j) for i, w in enumerate(world)
+                    for j, t in enumerate(truth) if w.cls == t[1]))
+    used_w, used_t, match = set(), set(), {}
+    for d, i, j in pairs:
+        if d <= tol and i not in used_w and j not in used_t:
+            used_w.add(i), used_t.add(j)
+            match[j] = (i, d)
+    near_ids = {t[0] for t in near}
+    rec = sum(1 for j in match if truth[j][0] in near_ids) / max(len(near), 1)
+    prec = len(match) / max(len(world), 1)
+    cols = [world[i].color == truth[j][2] for j, (i, _) in match.items() if world[i].color]
+    err = [d for _, d in match.values()]
+    return {"objects": len(world), "true_near": len(near), "matched": len(match), "precision": prec, "recall_near": rec,
+            "color_acc": float(np.mean(cols)) if cols else float("nan"), "centre_err": float(np.mean(err)) if err else float("nan")}
+
+
+@app.command()
+def main(
+    site: list[str] = typer.Option(["site1"], help="sites (repeatable)"),
+    detector: str = typer.Option("cnlu", help="cnlu | cnlu:<onnx> | oracle (ground truth, not reportable)"),
+    camera_every: int = typer.Option(10, help="an RGB-D frame every n-th 10 Hz step"),
+    repeats: int = typer.Option(3, help="runs per measurement (median)"),
+    scale: str = typer.Option("1,2,4", help="worker-process counts for the scale-out run ('' to skip)"),
+) -> None:
+    """Run all four sections for each site and print the tables."""
+    for name in site:
+        payloads, labels, positions = record(name, camera_every)
+        frames = [Frame.from_payload(p) for p in payloads]
+        det = make_detector(detector, labels)
+        pipe = Pipeline(det, PipelineConfig(), detector_id=detector)
+        con.rule(f"{name}: {len(frames)} frames, {sum(map(len, payloads)) / 1e6:.1f} MB, detector {detector}")
+        # 1. quality
+        world, _, _ = run(pipe, frames, parse_classifiers(None).symbols, None)
+        q = quality(world, true_objects_map(name), positions)
+        con.print("quality (B world model):", {k: round(v, 3) if isinstance(v, float) else v for k, v in q.items()})
+        # 2. runtime table
+        t = Table(title=f"{name}: perception runtime s (objects), median of {repeats}")
+        for c in ["instruction", *MODES, "OF+AP/B"]:
+            t.add_column(c)
+        ratios = []
+        for ins in paper_instructions(name):
+            cells, times = [ins["text"]], {}
+            for mode in MODES:
+                scenes, symbols = request_for(ins, mode)
+                runs = [run(pipe, frames, symbols, scenes) for _ in range(repeats)]
+                times[mode] = statistics.median(r[1] for r in runs)
+                cells.append(f"{times[mode]:.2f} ({len(runs[0][0])})")
+            ratios.append(times["OF+AP"] / times["B"])
+            t.add_row(*cells, f"{ratios[-1]:.3f}")
+        con.print(t)
+        con.print(f"OF+AP/B median {statistics.median(ratios):.3f}, range {min(ratios):.3f}–{max(ratios):.3f}")
+        # 3. cache
+        ins = paper_instructions(name)
+        with tempfile.TemporaryDirectory() as tmp:
+            cached = Pipeline(det, PipelineConfig(), DiskCache(Path(tmp) / "c.sqlite"), detector_id=detector)
+            first, again = request_for(ins[0], "OF+AP"), request_for(ins[0], "OF+AP")
+            overl = next((request_for(i, "OF+AP") for i in ins[1:] if i["classes"] == ins[0]["classes"]), request_for(ins[1], "OF+AP"))
+            cold = run(cached, frames, first[1], first[0])[1]
+            warm = statistics.median(run(cached, frames, again[1], again[0])[1] for _ in range(repeats))
+            cold_o = run(pipe, frames, overl[1], overl[0])[1]
+            warm_o = run(cached, frames, overl[1], overl[0])[1]
+        con.print(f"cache: repeated instruction {cold:.3f} s → {warm:.3f} s (×{cold / warm:.1f}); "
+                  f"overlapping ({overl[1]}) {cold_o:.3f} s → {warm_o:.3f} s (×{cold_o / warm_o:.1f})")
+        # 4. scale-out
+        if scale:
+            scale_out(name, payloads, labels, detector, [int(n) for n in scale.split(",")], repeats)
+
+
+def scale_out(name, payloads, labels, detector, counts, repeats):
+    """Real processes: router, a store serving the recorded frames, N workers (one frame process each)."""
+    import socket
+
+    from perception_worker.coordinator import request_world_model
+    from shared.keyspace import obs_key
+    from shared.messages import RGBD, decode
+    from shared.zenoh_config import open_session
+    from tests.test_perception_helpers import write_store
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_WAIT_POLICY="PASSIVE")
+    with tempfile.TemporaryDirectory() as tmp, socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        s.close()
+        items = []
+        for p in payloads:
+            m = decode(p, RGBD)
+            items.append((obs_key(m.robot, m.scene, "rgbd", m.seq), p))
+        write_store(Path(tmp) / "store", items)
+        spec = detector
+        if detector == "oracle":
+            OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in labels.items()}).save(Path(tmp) / "o.json")
+            spec = f"oracle:{Path(tmp) / 'o.json'}"
+        procs = []
+
+        def start(args):
+            p = subprocess.Popen(args, cwd=ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                 stderr=subprocess.DEVNULL, text=True)
+            if "READY" not in p.stdout.readline():
+                raise RuntimeError(f"{args[:4]} did not start")
+            procs.append(p)
+            return p
+
+        try:
+            start([sys.executable, "-m", "deploy.router", "--listen", ep])
+            start([sys.executable, "tests/test_perception_helpers.py", "store", str(Path(tmp) / "store"), "husky1", ep])
+            t = Table(title=f"{name}: scale-out, one B request over {len(payloads)} frames")
+            for c in ("workers", "wall s", "speed-up", "objects", "frames"):
+                t.add_column(c)
+            base = None
+            running: list = []
+            with open_session(ep) as ses:
+                for n in counts:
+                    while len(running) < n:
+                        running.append(start([sys.executable, "-m", "perception_worker.cli", "serve", "--name",
+                                              f"w{len(running) + 1}", "--connect", ep, "--detector", spec,
+                                              "--processes", "1"]))
+                    names = [f"w{i + 1}" for i in range(n)]
+                    runs = [request_world_model(ses, "husky1", None, None, 600.0, workers=names) for _ in range(repeats)]
+                    wall = statistics.median(r.timings["request_wall"] for r in runs)
+                    base = base or wall
+                    t.add_row(str(n), f"{wall:.2f}", f"{base / wall:.2f}", str(len(runs[0])), str(runs[0].frames))
+            con.print(t)
+        finally:
+            for p in reversed(procs):
+                p.terminate()
+                try:
+                    p.stdin.close()
+                    p.wait(10)
+                except Exception:
+                    p.kill()
+
+
+if __name__ == "__main__":
+    app()
