@@ -16,7 +16,7 @@ app = typer.Typer(help="Render the detector's training data, train it, export it
 SHIPPED = Path(__file__).resolve().parents[2] / "shared" / "detectors" / "models" / "cnlu_detector.onnx"
 
 # The recipe of the shipped model (see shared/detectors/models/cnlu_detector.json).
-TRAIN_SAMPLES, VAL_SAMPLES = 10000, 600
+TRAIN_SAMPLES, VAL_SAMPLES = 4700, 600
 
 
 @app.command("render-data")
@@ -39,13 +39,17 @@ def train_detector(seed: int = typer.Option(0, help="training seed (weights init
                    batch: int = typer.Option(None, help="batch size"),
                    run: Path = typer.Option(Path("data/detector/runs/shipped"), help="run folder (checkpoints, log)"),
                    ship: bool = typer.Option(False, help="copy the best model to shared/detectors/models/"),
-                   time_budget: float = typer.Option(None, help="stop after this many seconds (evaluates first)")) -> None:
+                   time_budget: float = typer.Option(None, help="anneal the learning rate over this many seconds "
+                                                     "and stop then, if that comes before --steps"),
+                   no_render: bool = typer.Option(False, help="do not render missing data first; pick up shards "
+                                                  "rendered meanwhile by render-data at every evaluation")) -> None:
     """Train the detector (resumes from RUN/last.pt), exporting every new best to RUN/best.onnx."""
     from perception_worker.training.dataset import load_split, render_dataset
     from perception_worker.training.train import TrainConfig, train
 
-    for split, n in (("val", VAL_SAMPLES), ("train", TRAIN_SAMPLES)):
-        render_dataset(root, split, n, seed=data_seed)
+    if not no_render:
+        for split, n in (("val", VAL_SAMPLES), ("train", TRAIN_SAMPLES)):
+            render_dataset(root, split, n, seed=data_seed)
     cfg = TrainConfig(seed=seed, time_budget_s=time_budget)
     if steps:
         cfg.steps = steps
@@ -55,7 +59,7 @@ def train_detector(seed: int = typer.Option(0, help="training seed (weights init
     recipe = {"data": {"generator": "robot_agent.sim.training_data.random_training_sample", "data_seed": data_seed,
                        "train_images": len(train_set), "val_images": len(val_set), "resolution": [320, 240]},
               "seed": seed, "command": f"python -m perception_worker.training train-detector --seed {seed}"}
-    best = train(cfg, train_set, val_set, run, card=recipe)
+    best = train(cfg, train_set, val_set, run, card=recipe, refresh=lambda: load_split(root, "train"))
     typer.echo(json.dumps({"best": best}, indent=1))
     if ship:
         ship_model(run)
@@ -66,6 +70,72 @@ def ship_model(run: Path) -> None:
     shutil.copyfile(run / "best.onnx", SHIPPED)
     shutil.copyfile(run / "best.json", SHIPPED.with_suffix(".json"))
     typer.echo(f"shipped {run / 'best.onnx'} -> {SHIPPED}")
+
+
+SCENE_ROOT = Path(__file__).resolve().parents[2] / "data" / "scene"
+RANDOM_POSES_PER_SITE = 400
+
+
+def site_cache(site: str, kind: str, root: Path = SCENE_ROOT) -> Path:
+    return root / f"{site}_{kind}.npz"
+
+
+@app.command("render-sites")
+def render_sites(sites: list[str] = typer.Option(["site1", "site2"], "--site", help="site names (corpus/sites)"),
+                 random_poses: int = typer.Option(RANDOM_POSES_PER_SITE, help="random-pose frames per site (scene "
+                                                  "model training)"),
+                 seed: int = typer.Option(0, help="render seed"),
+                 workers: int = typer.Option(2, help="spawned render processes (nice 19)"),
+                 root: Path = typer.Option(SCENE_ROOT, help="cache folder (gitignored)")) -> None:
+    """Render and cache held-apart site frames: every camera frame of each route (evaluation) and
+    random poses inside each site's regions (scene-model training), at 320x240."""
+    import multiprocessing as mp
+    from perception_worker.training.site_frames import render_site_task
+
+    root.mkdir(parents=True, exist_ok=True)
+    tasks = [(s, "route", 1, seed, str(site_cache(s, "route", root))) for s in sites]
+    tasks += [(s, "random", random_poses, seed, str(site_cache(s, "random", root))) for s in sites]
+    tasks = [t for t in tasks if not Path(t[4]).exists()]
+    with mp.get_context("spawn").Pool(workers) as pool:
+        for out in pool.imap_unordered(render_site_task, tasks):
+            typer.echo(f"wrote {out}")
+
+
+SCENE_MODEL = Path(__file__).resolve().parents[2] / "robot_agent" / "models" / "scene_model.json"
+
+
+@app.command("train-scene")
+def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", help="sites whose random-pose frames "
+                                                "the model learns from"),
+                model: Path = typer.Option(SHIPPED, help="detector (ONNX) whose detections are the features"),
+                out: Path = typer.Option(SCENE_MODEL, help="where to write the scene model"),
+                root: Path = typer.Option(SCENE_ROOT, help="frame cache (render-sites)"),
+                switch: float = typer.Option(0.01, help="HMM probability of changing scene between frames"),
+                min_information: float = typer.Option(0.02, help="bits below which a class is not characteristic")
+                ) -> None:
+    """Learn the scene classifier's object/scene co-occurrence model from random-pose site frames
+    (labelled with their true region) as the trained detector sees them."""
+    from perception_worker.training.scene import detect_frames, learn_scene_model, pick_threshold
+    from perception_worker.training.site_frames import load_frames
+    from shared.detectors import load_detector
+
+    frames = []
+    for s in sites:
+        path = site_cache(s, "random", root)
+        if not path.exists():
+            raise typer.BadParameter(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}`")
+        frames += load_frames(path)
+    detector = load_detector("cnlu", model)
+    dets = detect_frames(detector, frames)
+    threshold = pick_threshold(frames, dets)
+    meta = {"learned_from": f"{len(frames)} random-pose frames of {', '.join(sites)} (not the route frames)",
+            "detector": model.name, "command": "python -m perception_worker.training train-scene"}
+    scene_model = learn_scene_model(frames, dets, score_threshold=threshold, min_information=min_information,
+                                    switch=switch, meta=meta)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(scene_model.to_json(), indent=1))
+    typer.echo(f"wrote {out}: labels {scene_model.labels}, characteristic classes {scene_model.classes}, "
+               f"detection threshold {threshold}")
 
 
 @app.command("eval-detector")

@@ -17,13 +17,14 @@ Frame = tuple[np.ndarray, np.ndarray, np.ndarray]  # image, boxes (N, 4), class 
 
 
 def evaluate_detector(detector, frames: Iterable[tuple[np.ndarray, list[tuple[str, tuple]]]],
-                      threshold: float = 0.05) -> dict:
-    """mAP@0.5 of ``detector`` on ``(image, [(cls, box)])`` frames; detections above ``threshold``."""
+                      threshold: float = 0.05, ignores: list | None = None) -> dict:
+    """mAP@0.5 of ``detector`` on ``(image, [(cls, box)])`` frames; detections above ``threshold``.
+    ``ignores``: per frame, ``(cls, box)`` objects a detection may hit without counting either way."""
     dets, truths = [], []
     for image, gt in frames:
         dets.append(detector.detect(image, score_threshold=threshold))
         truths.append(gt)
-    per = ap_per_class(dets, truths, classes=OBJECT_CLASSES)
+    per = ap_per_class(dets, truths, classes=OBJECT_CLASSES, ignores=ignores)
     return {"map": mean_ap(per), "map_nav": mean_ap(per, NAVIGATION_CLASSES), "per_class": per,
             "frames": len(truths)}
 

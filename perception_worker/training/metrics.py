@@ -22,12 +22,19 @@ def average_precision(recall: np.ndarray, precision: np.ndarray) -> float:
 
 
 def ap_per_class(detections: Iterable[list[Detection]], truths: Iterable[GroundTruth], iou: float = 0.5,
-                 classes: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
+                 classes: Sequence[str] | None = None, ignores: Iterable[GroundTruth] | None = None
+                 ) -> dict[str, dict[str, float]]:
     """Per class: ``ap``, ``n_gt`` and ``n_det`` over a set of frames. Classes without ground
-    truth are left out (their AP is undefined)."""
+    truth are left out (their AP is undefined). A detection that matches no ground truth but
+    one of the frame's ``ignores`` boxes (same class, IoU >= ``iou``) is left out too."""
     scored: dict[str, list[tuple[float, bool]]] = defaultdict(list)
     n_gt: dict[str, int] = defaultdict(int)
-    for dets, gts in zip(detections, truths):
+    truths = list(truths)
+    ignores = list(ignores) if ignores is not None else [[] for _ in truths]
+    for dets, gts, ign in zip(detections, truths, ignores):
+        ign_by_cls: dict[str, list] = defaultdict(list)
+        for cls, box in ign:
+            ign_by_cls[cls].append(box)
         by_cls_gt: dict[str, list] = defaultdict(list)
         for cls, box in gts:
             by_cls_gt[cls].append(box)
@@ -48,6 +55,8 @@ def ap_per_class(detections: Iterable[list[Detection]], truths: Iterable[GroundT
                     if cand[j] >= iou:
                         used[j] = True
                         hit = True
+                if not hit and ign_by_cls.get(cls) and iou_matrix(np.asarray([d.box]), np.asarray(ign_by_cls[cls])).max() >= iou:
+                    continue
                 scored[cls].append((d.score, hit))
     out: dict[str, dict[str, float]] = {}
     for cls in (classes if classes is not None else sorted(n_gt)):

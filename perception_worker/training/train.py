@@ -27,7 +27,7 @@ from shared.vocabulary import NAVIGATION_CLASSES, OBJECT_CLASSES
 
 class TrainConfig(BaseModel):
     seed: int = 0
-    steps: int = 5000
+    steps: int = 6000
     batch: int = 32
     lr: float = 3e-3
     weight_decay: float = 1e-4
@@ -81,16 +81,22 @@ def evaluate_model(model: CenterNetLite, samples: list[Sample], classes: tuple[s
             "per_class": {c: round(v["ap"], 4) for c, v in per.items()}}
 
 
-def lr_at(step: int, cfg: TrainConfig) -> float:
+def lr_at(step: int, cfg: TrainConfig, elapsed: float = 0.0) -> float:
+    """Linear warm-up, then cosine decay over the steps — or over the time budget, if that runs out first."""
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
     t = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
+    if cfg.time_budget_s:
+        t = max(t, elapsed / cfg.time_budget_s)
     return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
 
 
 def train(cfg: TrainConfig, train_set: list[Sample], val_set: list[Sample], run_dir: Path, card: dict | None = None,
-          log: Callable[[dict], None] = lambda r: print(json.dumps(r), flush=True)) -> dict:
-    """Train (resuming from ``run_dir/last.pt`` if present); returns the best evaluation."""
+          log: Callable[[dict], None] = lambda r: print(json.dumps(r), flush=True),
+          refresh: Callable[[], list[Sample]] | None = None) -> dict:
+    """Train (resuming from ``run_dir/last.pt`` if present); returns the best evaluation.
+    ``refresh``, if given, is called after every evaluation and may return a larger training
+    set (training can start while the data set is still being rendered)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
@@ -115,8 +121,9 @@ def train(cfg: TrainConfig, train_set: list[Sample], val_set: list[Sample], run_
     running: dict[str, float] = {}
     for step in range(start, cfg.steps):
         model.train()
+        lr = lr_at(step, cfg, time.perf_counter() - t0)
         for g in opt.param_groups:
-            g["lr"] = lr_at(step, cfg)
+            g["lr"] = lr
         x, t = make_batch(train_set, rng.integers(0, len(train_set), cfg.batch), rng, cfg, len(classes))
         loss, parts = detection_loss(model.forward_train(x), t)
         opt.zero_grad(set_to_none=True)
@@ -128,7 +135,7 @@ def train(cfg: TrainConfig, train_set: list[Sample], val_set: list[Sample], run_
         done = step + 1
         out_of_time = cfg.time_budget_s is not None and time.perf_counter() - t0 > cfg.time_budget_s
         if done % 50 == 0:
-            log({"step": done, "lr": round(lr_at(step, cfg), 6), "elapsed_s": round(time.perf_counter() - t0, 1),
+            log({"step": done, "lr": round(lr, 6), "elapsed_s": round(time.perf_counter() - t0, 1),
                  **{k: round(v, 4) for k, v in running.items()}})
         if done % cfg.eval_every == 0 or done == cfg.steps or out_of_time:
             ev = evaluate_model(model, val_set, classes)
@@ -139,9 +146,15 @@ def train(cfg: TrainConfig, train_set: list[Sample], val_set: list[Sample], run_
                 torch.save({"model": model.state_dict(), "config": cfg.model_dump(), "eval": ev}, run_dir / "best.pt")
                 export_onnx(model, run_dir / "best.onnx", cfg.input_w, cfg.input_h,
                             {**card, "classes": list(classes), "val": ev, "steps_trained": done,
+                             "train_images_at_best": len(train_set),
                              "train_seconds": ev["elapsed_s"], "score_threshold": 0.3})
             torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": done, "best": best,
                         "elapsed": time.perf_counter() - t0}, last)
+            if refresh is not None:
+                grown = refresh()
+                if len(grown) > len(train_set):
+                    train_set = grown
+                    log({"event": "train_set", "images": len(train_set)})
         if out_of_time:
             log({"event": "time_budget_reached", "step": done})
             break

@@ -1,0 +1,86 @@
+"""Benchmark of the shipped detector: mAP@0.5 per class on held-apart renders, ms per frame on one core.
+
+    .venv/bin/python benchmarks/bench_detector.py                 # both sites' routes + random scenes
+    .venv/bin/python benchmarks/bench_detector.py --every 4       # every 4th route frame
+
+Site frames are every camera frame of each route (5 Hz), rendered at 320x240 by
+``python -m perception_worker.training render-sites`` (cached under data/scene/); none of
+them is a training scene. Random scenes are the held-apart ``val`` split of the training
+generator. Timing: onnxruntime with one intra-op thread, a 640x480 frame in (letterbox,
+inference, decoding), median of ``--repeats`` runs after warm-up.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import typer  # noqa: E402
+
+from perception_worker.training.cli import SCENE_ROOT, SHIPPED, site_cache  # noqa: E402
+from perception_worker.training.dataset import DEFAULT_ROOT, load_split  # noqa: E402
+from perception_worker.training.evaluate import evaluate_detector, print_table  # noqa: E402
+from perception_worker.training.site_frames import load_frames  # noqa: E402
+from shared.detectors import load_detector  # noqa: E402
+from shared.vocabulary import OBJECT_CLASSES  # noqa: E402
+
+app = typer.Typer(add_completion=False)
+
+
+def time_per_frame(model: Path, repeats: int, frames: list[np.ndarray]) -> dict[str, float]:
+    det = load_detector("cnlu", model, threads=1)
+    import cv2
+    images = [cv2.resize(f, (640, 480), interpolation=cv2.INTER_LINEAR) for f in frames] or \
+        [np.random.default_rng(0).integers(0, 255, (480, 640, 3), np.uint8)]
+    for img in images[:5]:
+        det.detect(img)
+    total, net = [], []
+    for k in range(repeats):
+        img = images[k % len(images)]
+        t0 = time.perf_counter()
+        det.detect(img)
+        total.append(time.perf_counter() - t0)
+        x = np.zeros((1, 3, det.height, det.width), np.float32)
+        t0 = time.perf_counter()
+        det.session.run(None, {det.input_name: x})
+        net.append(time.perf_counter() - t0)
+    return {"ms_per_frame_640x480": 1000 * float(np.median(total)), "ms_network_only": 1000 * float(np.median(net))}
+
+
+@app.command()
+def main(model: Path = typer.Option(SHIPPED, help="ONNX detector"),
+         sites: list[str] = typer.Option(["site1", "site2"], "--site"),
+         every: int = typer.Option(1, help="use every n-th route frame"),
+         random_scenes: int = typer.Option(600, help="held-apart random scenes (0: skip)"),
+         repeats: int = typer.Option(200, help="timed runs"),
+         root: Path = typer.Option(SCENE_ROOT)) -> None:
+    """mAP@0.5 per class on held-apart site-route renders and random scenes; ms/frame on one core."""
+    det = load_detector("cnlu", model, threads=1)
+    sample_images = []
+    for s in sites:
+        path = site_cache(s, "route", root)
+        if not path.exists():
+            typer.echo(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}`")
+            continue
+        frames = load_frames(path)[::every]
+        sample_images += [f.image for f in frames[:: max(1, len(frames) // 50)]]
+        res = evaluate_detector(det, [(f.image, f.boxes) for f in frames], ignores=[f.ignore for f in frames])
+        print_table(res, f"{s} route frames (every {every})")
+    if random_scenes:
+        val = load_split(DEFAULT_ROOT, "val", random_scenes)
+        if val:
+            res = evaluate_detector(det, [(v.image, [(OBJECT_CLASSES[l], tuple(b)) for l, b in zip(v.labels, v.boxes)])
+                                          for v in val])
+            print_table(res, "held-apart random scenes")
+    t = time_per_frame(model, repeats, sample_images)
+    typer.echo(f"one core (onnxruntime, 1 thread): {t['ms_per_frame_640x480']:.1f} ms/frame median for a 640x480 "
+               f"frame (letterbox + network + decoding); network alone {t['ms_network_only']:.1f} ms")
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,169 @@
+"""Labelled frames rendered in the simulated sites (held apart from the random training scenes).
+
+- :func:`route_frames`: the RGB-D camera frames of a drive along a site's route, with the
+  true scene label of each frame (the robot's region) and its object boxes;
+- :func:`random_pose_frames`: frames from random collision-free poses inside a site's
+  regions (random heading), for learning the scene model without looking at the route.
+
+Box ground truth follows the training data's rule: an object counts when at least
+``MIN_PIXELS`` of it are visible (scaled with the resolution) and at least half of its
+projected 3D box lies inside the image; visible but heavily truncated or tiny objects become
+*ignore* boxes (a detection on them is neither right nor wrong).
+"""
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared.camera import D435, Intrinsics
+from shared.geometry import Pose2D
+
+MIN_PIXELS_AT_320 = 30
+IGNORE_PIXELS_AT_320 = 8
+Box = tuple[float, float, float, float]
+
+
+@dataclass
+class SiteFrame:
+    image: np.ndarray                 # (H, W, 3) uint8 RGB
+    label: str | None                 # true scene label of the robot's position
+    boxes: list[tuple[str, Box]]      # objects that count
+    ignore: list[tuple[str, Box]]     # visible objects that neither count nor penalise
+    pose: Pose2D
+    seq: int = 0
+
+
+def _box_corners(o) -> np.ndarray:
+    sx, sy, sz = o.size
+    x, y, yaw = o.pose
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[x + c * dx - s * dy, y + s * dx + c * dy, o.z + dz]
+                     for dx in (-sx / 2, sx / 2) for dy in (-sy / 2, sy / 2) for dz in (0.0, sz)])
+
+
+def _inside_fraction(corners: np.ndarray, cam_from_world: np.ndarray, intr: Intrinsics) -> float:
+    p = corners @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    if np.any(p[:, 2] < 0.05):
+        return 0.0
+    u = intr.fx * p[:, 0] / p[:, 2] + intr.cx
+    v = intr.fy * p[:, 1] / p[:, 2] + intr.cy
+    x0, y0, x1, y1 = u.min(), v.min(), u.max(), v.max()
+    area = max(x1 - x0, 1e-6) * max(y1 - y0, 1e-6)
+    return max(min(x1, intr.width) - max(x0, 0), 0) * max(min(y1, intr.height) - max(y0, 0), 0) / area
+
+
+def ground_truth_boxes(world, camera, pose: Pose2D, ids: np.ndarray) -> tuple[list, list]:
+    intr = camera.intrinsics
+    px_scale = (intr.width / 320.0) ** 2
+    cam_from_world = np.linalg.inv(camera.world_from_camera(pose))
+    boxes, ignore = [], []
+    for i in np.unique(ids[ids >= 0]):
+        ys, xs = np.nonzero(ids == i)
+        o = world.site.objects[int(i)]
+        box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+        if len(xs) >= MIN_PIXELS_AT_320 * px_scale and _inside_fraction(_box_corners(o), cam_from_world, intr) >= 0.5:
+            boxes.append((o.cls, box))
+        elif len(xs) >= IGNORE_PIXELS_AT_320 * px_scale:
+            ignore.append((o.cls, box))
+    return boxes, ignore
+
+
+def _camera(scale: float):
+    from robot_agent.sim.rgbd import RGBDCamera
+    return RGBDCamera(intrinsics=D435.scaled(scale))
+
+
+def route_frames(site_name: str, scale: float = 0.5, every: int = 1, seed: int = 0,
+                 limit: int | None = None) -> Iterator[SiteFrame]:
+    """Every ``every``-th camera frame of a drive along the site's route (5 Hz camera)."""
+    from robot_agent.sim.driver import DriveConfig, RouteDriver
+    from robot_agent.sim.world import SimWorld
+    from shared.site import load_site, site_path
+
+    world = SimWorld.from_site(load_site(site_path(site_name)))
+    camera = _camera(scale)
+    driver = RouteDriver(world, camera=camera, config=DriveConfig(seed=seed, camera_every=2 * every))
+    n = 0
+    for step in driver:
+        if step.frame is None:
+            continue
+        boxes, ignore = ground_truth_boxes(world, camera, step.pose, step.truth.ids)
+        yield SiteFrame(step.frame.color, step.truth.label, boxes, ignore, step.pose, step.seq)
+        n += 1
+        if limit is not None and n >= limit:
+            return
+
+
+def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5,
+                       clearance: float = 0.5) -> Iterator[SiteFrame]:
+    """``n`` frames from random poses inside the site's regions, at least ``clearance`` m from any wall."""
+    from robot_agent.sim.lidar import Lidar
+    from robot_agent.sim.world import SimWorld
+    from shared.site import load_site, site_path
+
+    site = load_site(site_path(site_name))
+    world = SimWorld.from_site(site)
+    camera = _camera(scale)
+    lidar = Lidar()
+    rng = np.random.default_rng([seed, 7])
+    x0, y0, x1, y1 = site.bounds
+    made = 0
+    for _ in range(100 * n):
+        if made >= n:
+            return
+        pose = Pose2D(float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)), float(rng.uniform(-np.pi, np.pi)))
+        label = site.label_at((pose.x, pose.y))
+        if label is None:
+            continue
+        ranges = lidar.scan(world, pose, rng).ranges
+        if np.nanmin(np.where(np.isfinite(ranges), ranges, np.inf)) < clearance:
+            continue
+        frame, truth = camera.render(world, pose, rng)
+        boxes, ignore = ground_truth_boxes(world, camera, pose, truth.ids)
+        yield SiteFrame(frame.color, truth.label, boxes, ignore, pose, made)
+        made += 1
+
+
+def save_frames(path, frames: list[SiteFrame]) -> None:
+    """Cache rendered site frames in one compressed npz."""
+    from shared.vocabulary import OBJECT_CLASSES
+    def flat(key):
+        counts = [len(getattr(f, key)) for f in frames]
+        cls = [OBJECT_CLASSES.index(c) for f in frames for c, _ in getattr(f, key)]
+        box = [b for f in frames for _, b in getattr(f, key)]
+        return np.asarray(counts, np.int32), np.asarray(cls, np.int16), np.asarray(box, np.float32).reshape(-1, 4)
+    bc, bl, bb = flat("boxes")
+    ic, il, ib = flat("ignore")
+    tmp = str(path) + ".tmp.npz"
+    np.savez_compressed(tmp, images=np.stack([f.image for f in frames]),
+                        labels=np.asarray([f.label or "" for f in frames]),
+                        poses=np.asarray([[f.pose.x, f.pose.y, f.pose.yaw] for f in frames]),
+                        seqs=np.asarray([f.seq for f in frames]), box_counts=bc, box_cls=bl, box_xyxy=bb,
+                        ign_counts=ic, ign_cls=il, ign_xyxy=ib)
+    import os
+    os.replace(tmp, path)
+
+
+def load_frames(path) -> list[SiteFrame]:
+    from shared.vocabulary import OBJECT_CLASSES
+    with np.load(path) as z:
+        d = {k: z[k] for k in z.files}
+    def unflat(prefix):
+        starts = np.concatenate([[0], np.cumsum(d[f"{prefix}_counts"])])
+        return [[(OBJECT_CLASSES[c], tuple(float(v) for v in b)) for c, b in
+                 zip(d[f"{prefix}_cls"][a:e], d[f"{prefix}_xyxy"][a:e])] for a, e in zip(starts[:-1], starts[1:])]
+    boxes, ignore = unflat("box"), unflat("ign")
+    return [SiteFrame(d["images"][i], str(d["labels"][i]) or None, boxes[i], ignore[i], Pose2D(*d["poses"][i]),
+                      int(d["seqs"][i])) for i in range(len(d["images"]))]
+
+
+def render_site_task(task: tuple[str, str, int, int, str]) -> str:
+    """(site, kind 'route'|'random', n_or_every, seed, out path) → out path; run in a spawned worker."""
+    import os
+    os.nice(19)
+    site, kind, n, seed, out = task
+    frames = list(route_frames(site, every=n, seed=seed) if kind == "route" else random_pose_frames(site, n, seed=seed))
+    save_frames(out, frames)
+    return out

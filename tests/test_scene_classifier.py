@@ -1,0 +1,90 @@
+"""Scene classifier: learning the co-occurrence model, ignoring uninformative classes, smoothing."""
+import numpy as np
+import pytest
+
+from robot_agent.scene_classifier import SceneClassifier, SceneModel, fit_scene_model, mutual_information
+from shared.detection import Detection
+
+CLASSES = ("microwave", "monitor", "chair", "car")
+
+
+def synthetic_frames(n_per_label: int, rng: np.random.Generator):
+    """kitchen: microwave 60 %; office: monitor 70 %; chairs 50 % everywhere; cars nowhere."""
+    p = {"kitchen": {"microwave": 0.6, "monitor": 0.05, "chair": 0.5},
+         "office": {"microwave": 0.03, "monitor": 0.7, "chair": 0.5}}
+    out = []
+    for label, probs in p.items():
+        for _ in range(n_per_label):
+            out.append(({c for c, q in probs.items() if rng.random() < q}, label))
+    return out
+
+
+def det(cls, score=0.9):
+    return Detection(cls, score, (0.0, 0.0, 10.0, 10.0))
+
+
+@pytest.fixture(scope="module")
+def model() -> SceneModel:
+    return fit_scene_model(synthetic_frames(400, np.random.default_rng(0)), CLASSES, switch=0.01, evidence_weight=0.5)
+
+
+def test_the_model_learns_co_occurrence_and_ignores_classes_that_say_nothing(model):
+    assert set(model.labels) == {"kitchen", "office"}
+    assert "microwave" in model.classes and "monitor" in model.classes
+    assert "chair" not in model.classes and "car" not in model.classes  # no information about the scene
+    k, m = model.labels.index("kitchen"), model.classes.index("microwave")
+    assert model.theta[k, m] == pytest.approx(0.6, abs=0.06)
+    assert model.information["microwave"] > 0.1 > model.information["chair"]
+
+
+def test_mutual_information_is_zero_for_independent_and_one_bit_for_determined_features():
+    y = np.array([0, 1] * 500)
+    assert mutual_information(y.astype(float), y, 2) == pytest.approx(1.0, abs=0.02)
+    assert mutual_information(np.array([0, 0, 1, 1] * 250, float), y, 2) == pytest.approx(0.0, abs=0.01)
+
+
+def test_smoothing_ignores_a_single_spurious_frame_but_follows_a_real_change(model):
+    clf = SceneClassifier(model)
+    labels = [clf.update([det("microwave")]) for _ in range(10)]
+    labels += [clf.update([det("chair")]) for _ in range(10)]  # nothing characteristic: stay
+    labels.append(clf.update([det("monitor")]))                 # one odd frame
+    assert set(labels) == {"kitchen"}
+    seq = [clf.update([det("monitor")]) for _ in range(10)]
+    assert seq[-1] == "office" and seq.index("office") <= 4
+    clf.reset()
+    assert np.allclose(clf.belief, 0.5)
+
+
+def test_low_score_detections_are_not_evidence(model):
+    clf = SceneClassifier(model)
+    for _ in range(5):
+        clf.update([det("monitor")])
+    assert clf.update([det("microwave", score=model.score_threshold / 2)]) == "office"
+    assert clf.belief[model.labels.index("office")] > 0.9
+
+
+def test_save_load_and_label_frame_with_a_detector(model, tmp_path):
+    import json
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(model.to_json()))
+
+    class FakeDetector:
+        classes = CLASSES
+        asked = None
+
+        def detect(self, image, classes=None):
+            FakeDetector.asked = classes
+            return [det("monitor")] if image.mean() > 100 else [det("microwave")]
+
+    clf = SceneClassifier.load(path, detector=FakeDetector())
+    bright, dark = np.full((24, 32, 3), 200, np.uint8), np.zeros((24, 32, 3), np.uint8)
+    assert [clf.label_frame(bright) for _ in range(5)][-1] == "office"
+    assert set(FakeDetector.asked) == set(model.classes)  # only the characteristic classes are asked for
+    assert [clf.label_frame(dark) for _ in range(8)][-1] == "kitchen"
+    with pytest.raises(RuntimeError, match="needs a detector"):
+        SceneClassifier.load(path).label_frame(bright)
+
+
+def test_restricting_to_a_sites_labels(model):
+    clf = SceneClassifier(model, labels=["office"])
+    assert clf.labels == ["office"] and clf.update([det("microwave")]) == "office"
