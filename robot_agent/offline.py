@@ -1,0 +1,188 @@
+"""Offline localisation of a recorded laser log: poses, TUM output, a scan map, consistency figures.
+
+Used by ``robot-agent localize`` / ``robot-agent map`` and by the localisation benchmark.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from robot_agent.carmen import LaserRecord, read_scans
+from robot_agent.localization import LocalizerConfig, PlanarLocalizer, is_large, scan_points
+from shared.geometry import Pose2D, yaw_to_quaternion
+
+# CARMEN logs (SICK LMS): no-return readings are written as ~81.9 m; real returns stay well below 50 m.
+CARMEN_CONFIG = LocalizerConfig(max_range=50.0, voxel_size=0.2, fixed_threshold=0.3)
+
+
+@dataclass
+class LogResult:
+    scans: list[LaserRecord]
+    poses: list[Pose2D]
+    corrections: list[Pose2D]
+    seconds: float
+    config: LocalizerConfig
+    large: int = field(default=0)
+
+    @property
+    def ms_per_scan(self) -> float:
+        return 1000.0 * self.seconds / max(1, len(self.scans))
+
+
+def localize_scans(scans: list[LaserRecord], config: LocalizerConfig = CARMEN_CONFIG,
+                   start_pose: Pose2D | None = None, progress=None) -> LogResult:
+    """Run the localiser over the scans; the map frame starts at the first scan's odometry
+    pose unless ``start_pose`` is given."""
+    start = start_pose if start_pose is not None else scans[0].odom
+    loc = PlanarLocalizer(config, start)
+    poses, corr = [], []
+    t0 = time.perf_counter()
+    for i, s in enumerate(scans):
+        step = loc.update(s.ranges, s.angle_min, s.angle_increment, s.odom, Pose2D(0.0, 0.0, s.mount_yaw))
+        poses.append(step.pose)
+        corr.append(step.correction)
+        if progress is not None:
+            progress(i)
+    dt = time.perf_counter() - t0
+    res = LogResult(scans, poses, corr, dt, config)
+    res.large = sum(is_large(c) for c in corr[1:])
+    return res
+
+
+def localize_log(path: str | Path, config: LocalizerConfig = CARMEN_CONFIG, progress=None) -> LogResult:
+    return localize_scans(read_scans(path), config, progress=progress)
+
+
+def tum_lines(result: LogResult) -> list[str]:
+    """``timestamp x y z qx qy qz qw``; the timestamp is the scan's ipc_timestamp as written in the log."""
+    out = []
+    for s, p in zip(result.scans, result.poses):
+        qx, qy, qz, qw = yaw_to_quaternion(p.yaw)
+        out.append(f"{s.stamp_text} {p.x:.6f} {p.y:.6f} 0.000000 {qx:.9f} {qy:.9f} {qz:.9f} {qw:.9f}")
+    return out
+
+
+def world_points(result: LogResult, every: int = 1, max_range: float | None = None) -> np.ndarray:
+    """Nx2 scan points drawn at the estimated poses."""
+    mr = max_range or result.config.max_range
+    chunks = []
+    for s, p in list(zip(result.scans, result.poses))[::every]:
+        pts = scan_points(s.ranges, s.angle_min, s.angle_increment, mr, result.config.min_range,
+                          Pose2D(0.0, 0.0, s.mount_yaw))
+        chunks.append(p.transform_points(pts[:, :2]))
+    return np.concatenate(chunks) if chunks else np.zeros((0, 2))
+
+
+def occupied_cells(points: np.ndarray, cell: float = 0.05) -> int:
+    """How many ``cell``-sized grid cells the points fall in: a sharper map covers fewer."""
+    if len(points) == 0:
+        return 0
+    ij = np.floor(points / cell).astype(np.int64)
+    return int(len(np.unique(ij, axis=0)))
+
+
+def render_map(result: LogResult, out: str | Path, resolution: float = 0.05, title: str = "") -> Path:
+    """Draw every scan at its estimated pose (log-density occupancy image) plus the trajectory, to PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = world_points(result)
+    traj = np.array([[p.x, p.y] for p in result.poses])
+    lo = np.minimum(pts.min(0), traj.min(0)) - 1.0
+    hi = np.maximum(pts.max(0), traj.max(0)) + 1.0
+    nx, ny = np.ceil((hi - lo) / resolution).astype(int)
+    ij = np.floor((pts - lo) / resolution).astype(int)
+    grid = np.zeros((ny, nx))
+    np.add.at(grid, (ij[:, 1], ij[:, 0]), 1.0)
+    img = np.log1p(grid)
+    fig_w = min(20.0, max(6.0, nx / 150))
+    fig, ax = plt.subplots(figsize=(fig_w, fig_w * ny / nx + 0.6), dpi=150)
+    ax.imshow(img, origin="lower", cmap="gray_r", extent=(lo[0], hi[0], lo[1], hi[1]),
+              vmax=np.percentile(img[img > 0], 99) if np.any(img > 0) else 1, interpolation="nearest")
+    ax.plot(traj[:, 0], traj[:, 1], "-", color="tab:red", lw=0.4, alpha=0.6)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title or f"{len(result.scans)} scans, {result.large} large corrections, "
+                          f"{result.ms_per_scan:.2f} ms/scan")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def odometry_result(scans: list[LaserRecord], config: LocalizerConfig = CARMEN_CONFIG) -> LogResult:
+    """Dead reckoning only (for comparison maps)."""
+    start = scans[0].odom
+    poses = [start.compose(start.between(s.odom)) for s in scans]
+    return LogResult(scans, poses, [Pose2D(0, 0, 0)] * len(scans), 0.0, config)
+
+
+def segment_stats(result: LogResult) -> dict[str, float]:
+    """Median / max translation and rotation of the corrections relative to odometry."""
+    c = result.corrections[1:]
+    t = np.array([math.hypot(x.x, x.y) for x in c])
+    r = np.degrees(np.abs(np.array([x.yaw for x in c])))
+    return {"median_m": float(np.median(t)), "max_m": float(t.max()), "median_deg": float(np.median(r)),
+            "max_deg": float(r.max())}
+
+
+def match_scans(prev: LaserRecord, cur: LaserRecord, init: Pose2D, max_range: float = 50.0,
+                yaw_offsets_deg=range(-30, 31, 3), iterations: int = 40) -> tuple[Pose2D, float]:
+    """Independent check of one step: 2D point-to-point ICP of ``cur`` against ``prev`` alone,
+    multi-start over headings around ``init``; returns (relative pose, inlier share at 10 cm)."""
+    from scipy.spatial import cKDTree
+
+    a = scan_points(prev.ranges, prev.angle_min, prev.angle_increment, max_range, 0.05, Pose2D(0, 0, prev.mount_yaw))[:, :2]
+    b = scan_points(cur.ranges, cur.angle_min, cur.angle_increment, max_range, 0.05, Pose2D(0, 0, cur.mount_yaw))[:, :2]
+    if len(a) < 10 or len(b) < 10:
+        return init, 0.0
+    tree = cKDTree(a)
+    best = (init, -1.0)
+    for off in yaw_offsets_deg:
+        t = Pose2D(init.x, init.y, init.yaw + math.radians(off))
+        for _ in range(iterations):
+            p = t.transform_points(b)
+            d, j = tree.query(p)
+            m = d < 0.5
+            if m.sum() < 10:
+                break
+            ps, qs = p[m], a[j[m]]
+            pc, qc = ps.mean(0), qs.mean(0)
+            u, _, vt = np.linalg.svd((ps - pc).T @ (qs - qc))
+            r = vt.T @ u.T
+            if np.linalg.det(r) < 0:
+                vt[1] *= -1
+                r = vt.T @ u.T
+            tr = qc - r @ pc
+            t = Pose2D(float(tr[0]), float(tr[1]), math.atan2(r[1, 0], r[0, 0])).compose(t)
+        d, _ = tree.query(t.transform_points(b))
+        share = float(np.mean(d < 0.1))
+        if share > best[1]:
+            best = (t, share)
+    return best
+
+
+def confirmed_corrections(result: LogResult, tol_m: float = 0.1, tol_deg: float = 2.0) -> tuple[int, int]:
+    """For every large correction: does independent scan-to-scan matching agree with the estimate
+    (within ``tol``) rather than with odometry? Returns (large, confirmed)."""
+    large = confirmed = 0
+    for i in range(1, len(result.scans)):
+        if not is_large(result.corrections[i]):
+            continue
+        large += 1
+        est = result.poses[i - 1].between(result.poses[i])
+        odo = result.scans[i - 1].odom.between(result.scans[i].odom)
+        ref, _ = match_scans(result.scans[i - 1], result.scans[i], odo)
+        de = ref.between(est)
+        if math.hypot(de.x, de.y) <= tol_m and abs(math.degrees(de.yaw)) <= tol_deg:
+            confirmed += 1
+    return large, confirmed

@@ -1,0 +1,141 @@
+"""Localiser on a synthetic planar world (ray-cast walls, noisy odometry) and on a real log slice."""
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot_agent.carmen import read_log, LaserRecord
+from robot_agent.localization import (LocalizerConfig, PlanarLocalizer, absolute_trajectory_error, is_large,
+                                      scan_points)
+from robot_agent.offline import CARMEN_CONFIG, localize_scans, tum_lines
+from shared.geometry import Pose2D, quaternion_to_yaw
+
+RADISH = Path(__file__).resolve().parents[2] / "shared" / "data" / "radish"
+
+# a 12 m x 8 m room with an inner wall stub and two pillars
+SEGMENTS = np.array([
+    [0, 0, 12, 0], [12, 0, 12, 8], [12, 8, 0, 8], [0, 8, 0, 0],
+    [6, 0, 6, 3], [3, 5, 3.6, 5], [3.6, 5, 3.6, 5.6], [3.6, 5.6, 3, 5.6], [3, 5.6, 3, 5],
+    [9, 5, 9.4, 5.8], [9.4, 5.8, 8.6, 6.2], [8.6, 6.2, 9, 5],
+], float)
+
+
+def cast(pose: Pose2D, n=360, fov=2 * math.pi, max_range=12.0, noise=0.01, rng=None):
+    ang = -fov / 2 + np.arange(n) * fov / n
+    d = np.stack([np.cos(ang + pose.yaw), np.sin(ang + pose.yaw)], 1)
+    p = np.array([pose.x, pose.y])
+    a, b = SEGMENTS[:, :2], SEGMENTS[:, 2:]
+    e = b - a
+    denom = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]
+    ap = a[None] - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ap[..., 0] * e[None, :, 1] - ap[..., 1] * e[None, :, 0]) / denom
+        u = (ap[..., 0] * d[:, None, 1] - ap[..., 1] * d[:, None, 0]) / denom
+    t = np.where((t > 0) & (u >= 0) & (u <= 1), t, np.inf)
+    r = t.min(1)
+    if rng is not None:
+        r = r + rng.normal(0, noise, n)
+    r[r > max_range] = np.inf  # no return
+    return r.astype(np.float32), -fov / 2, fov / n
+
+
+def route(step=0.1):
+    wps = [(1.5, 1.5), (4.5, 1.5), (4.5, 4.0), (10.5, 4.0), (10.5, 7.0), (1.5, 7.0), (1.5, 2.0)]
+    out = []
+    for (x0, y0), (x1, y1) in zip(wps, wps[1:]):
+        yaw = math.atan2(y1 - y0, x1 - x0)
+        n = int(math.hypot(x1 - x0, y1 - y0) / step)
+        out += [Pose2D(x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n, yaw) for k in range(n)]
+    return out
+
+
+def drive(truth, rng, trans_noise=0.03, rot_noise=0.02, bias=0.01):
+    """Noisy wheel odometry: per-step relative motion with noise and a yaw bias."""
+    odo = [truth[0]]
+    for a, b in zip(truth, truth[1:]):
+        d = a.between(b)
+        step = math.hypot(d.x, d.y)
+        noisy = Pose2D(d.x * (1 + rng.normal(0, trans_noise)), d.y + rng.normal(0, trans_noise * step),
+                       d.yaw + rng.normal(0, rot_noise) + bias * step)
+        odo.append(odo[-1].compose(noisy))
+    return odo
+
+
+def test_scan_points_drop_no_returns_and_apply_mount():
+    r = np.array([1.0, np.inf, 0.0, 60.0, 2.0], np.float32)
+    pts = scan_points(r, 0.0, math.pi / 2, max_range=50.0, min_range=0.05)
+    assert pts.shape == (2, 3) and np.all(pts[:, 2] == 0)
+    np.testing.assert_allclose(pts[0], [1, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(pts[1], [2 * math.cos(2 * math.pi), 0, 0], atol=1e-9)
+    rear = scan_points(np.array([1.0]), 0.0, 0.1, 50.0, mount=Pose2D(0.5, 0.0, math.pi))
+    np.testing.assert_allclose(rear[0], [-0.5, 0, 0], atol=1e-9)
+
+
+def test_synthetic_route_ate_below_5cm_and_beats_odometry():
+    rng = np.random.default_rng(3)
+    truth = route()
+    odo = drive(truth, rng)
+    start = truth[0]
+    loc = PlanarLocalizer(LocalizerConfig(max_range=12.0, voxel_size=0.1, fixed_threshold=0.3), start)
+    est = []
+    for t, o in zip(truth, odo):
+        r, a0, inc = cast(t, rng=rng)
+        est.append(loc.update(r, a0, inc, o).pose)
+    e = np.array([p.as_tuple() for p in est])
+    g = np.array([p.as_tuple() for p in truth])
+    # odometry expressed in the map frame through the start pose
+    o = np.array([start.compose(odo[0].between(p)).as_tuple() for p in odo])
+    ate, ate_odo = absolute_trajectory_error(e, g), absolute_trajectory_error(o, g)
+    assert ate < 0.05, ate
+    assert ate_odo > 4 * ate, (ate, ate_odo)
+    yaw_err = np.degrees(np.abs((e[:, 2] - g[:, 2] + np.pi) % (2 * np.pi) - np.pi))
+    assert yaw_err.max() < 2.0
+
+
+def test_map_frame_is_site_frame_via_start_pose():
+    rng = np.random.default_rng(0)
+    start = Pose2D(2.0, 3.0, 0.7)
+    loc = PlanarLocalizer(LocalizerConfig(max_range=12.0, voxel_size=0.1), start)
+    r, a0, inc = cast(start, rng=rng)
+    # the robot's odometry frame has its own origin: only increments matter
+    p = loc.update(r, a0, inc, Pose2D(-5.0, 1.0, -2.0)).pose
+    assert (p.x, p.y, p.yaw) == pytest.approx((2.0, 3.0, 0.7), abs=1e-9)
+
+
+def test_odometry_glitch_is_recovered():
+    """Odometry reports a 15° turn that did not happen: the re-check must reject it."""
+    rng = np.random.default_rng(1)
+    truth = [Pose2D(1.5 + 0.1 * k, 4.0, 0.0) for k in range(30)]
+    odo = [truth[0]]
+    for k in range(1, len(truth)):
+        d = truth[k - 1].between(truth[k])
+        if k == 15:
+            d = d.compose(Pose2D(0, 0, math.radians(15)))
+        odo.append(odo[-1].compose(d))
+    loc = PlanarLocalizer(LocalizerConfig(max_range=12.0, voxel_size=0.1), truth[0])
+    steps = [loc.update(*cast(t, rng=rng), o) for t, o in zip(truth, odo)]
+    assert is_large(steps[15].correction)  # the correction undoes the glitch
+    assert abs(math.degrees(steps[-1].pose.yaw)) < 1.0
+    assert abs(steps[-1].pose.x - truth[-1].x) < 0.05
+
+
+def first_scans(path, n):
+    return list(itertools.islice((r for r in read_log(path) if isinstance(r, LaserRecord)), n))
+
+
+@pytest.mark.skipif(not (RADISH / "intel.clf.bz2").exists(), reason="real logs not present")
+def test_real_intel_slice_has_no_large_corrections():
+    scans = first_scans(RADISH / "intel.clf.bz2", 1500)
+    res = localize_scans(scans, CARMEN_CONFIG)
+    assert res.large == 0
+    # the estimate differs from odometry (ICP is doing something), but only a little per step
+    steps = [math.hypot(c.x, c.y) for c in res.corrections[1:]]
+    assert 0.001 < float(np.median(steps)) < 0.05
+    lines = tum_lines(res)
+    assert len(lines) == len(scans)
+    f = lines[10].split()
+    assert f[0] == scans[10].stamp_text and len(f) == 8
+    yaw = quaternion_to_yaw(*map(float, f[4:8]))
+    assert yaw == pytest.approx(res.poses[10].yaw, abs=1e-6)
