@@ -10,8 +10,8 @@ Training maximises the L2-regularised conditional log-likelihood over all (phras
 pairs of the corpus, children taken from the annotation, with L-BFGS. Inference keeps a beam
 of the best grounding sets per phrase: every combination of the children's beam entries
 (best first, at most ``beam`` of them) is scored, and each yields its best set plus the sets
-that flip its least certain decisions; entries more than ``prune`` nats (default 9, a
-probability ratio of 1e-4) below a phrase's best are dropped, so a confident model carries a
+that flip its least certain decisions; entries more than ``prune`` nats (default 4.6, a
+probability ratio of 1 %) below a phrase's best are dropped, so a confident model carries a
 single derivation and an uncertain one up to ``beam``.
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 import scipy.optimize
 import scipy.sparse as sp
 
-from nlu_server.features import SPACES, Space, language_features
+from nlu_server.features import SPACES, FixedSpace, Space, language_features
 from nlu_server.tree import Phrase
 from shared.world import WorldModel
 
@@ -67,32 +67,45 @@ class Inference:
 
 class DCG:
     def __init__(self, space: str, lang: dict[str, int] | None = None, W: np.ndarray | None = None,
-                 beam: int = 4, flips: int = 3, prune: float = 9.0):
+                 beam: int = 4, flips: int = 3, prune: float = 4.6):
         self.space_name = space
         self.space_cls = SPACES[space]
         self.grounding_names = self.space_cls.feature_names()
         self.n_static = len(self.space_cls.STATIC)
         self.lang = lang or {}
         self.W = W if W is not None else np.zeros((len(self.lang), len(self.grounding_names)))
+        self._split_weights()
         self.beam = beam
         self.flips = flips
+        self._fixed: Space | None = None
         self.prune = prune  # drop beam entries more than this many nats below the phrase's best
 
     # --- factor -------------------------------------------------------------------------
+    def _split_weights(self) -> None:
+        """W split into the static part (plus a zero column that padded indices -1 hit) and the
+        relational part."""
+        NL = self.W.shape[0]
+        self._Ws = np.hstack([self.W[:, : self.n_static], np.zeros((NL, 1))])
+        self._Wr = np.ascontiguousarray(self.W[:, self.n_static:])
+
     def lang_index(self, p: Phrase) -> list[int]:
         return [self.lang[f] for f in language_features(p) if f in self.lang]
 
-    def phrase_weights(self, p: Phrase) -> np.ndarray:
+    def phrase_weights(self, p: Phrase) -> tuple[np.ndarray, np.ndarray]:
         idx = self.lang_index(p)
-        return self.W[idx].sum(axis=0) if idx else np.zeros(self.W.shape[1])
+        return self._Ws[idx].sum(axis=0), self._Wr[idx].sum(axis=0)
 
-    def logits(self, space: Space, w: np.ndarray, static_scores: np.ndarray, child: np.ndarray) -> np.ndarray:
+    def logits(self, space: Space, w_rel: np.ndarray, static_scores: np.ndarray, child: np.ndarray) -> np.ndarray:
         if not child.any():  # no child groundings: every relational feature is off
             return static_scores
-        return static_scores + space.relational(child) @ w[self.n_static:]
+        return static_scores + space.relational_scores(child, w_rel)
 
     # --- inference ----------------------------------------------------------------------
     def space_for(self, world: WorldModel | None) -> Space:
+        if issubclass(self.space_cls, FixedSpace):  # world-independent: build once
+            if self._fixed is None:
+                self._fixed = self.space_cls(None)
+            return self._fixed
         return self.space_cls(world)
 
     def infer(self, tree: Phrase, world: WorldModel | None = None, space: Space | None = None) -> Inference:
@@ -101,15 +114,15 @@ class DCG:
         beams: dict[int, list[Entry]] = {}
         probs = np.zeros(len(space.symbols))
         for p in tree.postorder():
-            w = self.phrase_weights(p)
-            static_scores = space.static @ w[: self.n_static]
+            w_s, w_r = self.phrase_weights(p)
+            static_scores = w_s[space.static_idx].sum(axis=1)
             kid_beams = [beams[id(c)] for c in p.children]
             entries: list[Entry] = []
             for combo in self._combos(kid_beams):
                 child = np.zeros(len(space.symbols), bool)
                 for e in combo:
                     child |= e.mask
-                z = self.logits(space, w, static_scores, child)
+                z = self.logits(space, w_r, static_scores, child)
                 base = sum(e.score for e in combo) + float(-np.logaddexp(0.0, -np.abs(z)).sum())
                 best = z > 0
                 if p is tree and not entries:
@@ -124,18 +137,23 @@ class DCG:
     def _combos(self, kid_beams: list[list[Entry]]):
         if not kid_beams:
             return [()]
+        if all(len(b) == 1 for b in kid_beams):
+            return [tuple(b[0] for b in kid_beams)]
         combos = sorted(itertools.product(*kid_beams), key=lambda c: -sum(e.score for e in c))
         return combos[: self.beam]
 
     def _flips(self, best: np.ndarray, margin: np.ndarray, base: float, combo) -> list[Entry]:
+        """The best set and the sets that flip the least certain decisions (within ``prune``)."""
         out = [Entry(base, best, tuple(combo))]
-        if self.beam <= 1 or len(margin) == 0 or margin.min() >= self.prune:
+        if self.beam <= 1:
             return out
-        k = min(self.flips, len(margin))
-        weakest = np.argpartition(margin, k - 1)[:k] if k < len(margin) else np.arange(len(margin))
-        weakest = weakest[margin[weakest] < self.prune]
-        for r in range(1, len(weakest) + 1):
-            for sub in itertools.combinations(weakest, r):
+        weak = np.flatnonzero(margin < self.prune)
+        if len(weak) == 0:
+            return out
+        if len(weak) > self.flips:
+            weak = weak[np.argsort(margin[weak])[: self.flips]]
+        for r in range(1, len(weak) + 1):
+            for sub in itertools.combinations(weak.tolist(), r):
                 m = best.copy()
                 m[list(sub)] ^= True
                 out.append(Entry(base - float(margin[list(sub)].sum()), m, tuple(combo)))
@@ -159,16 +177,16 @@ class DCG:
         n_ph = 0
         for ex in examples:
             space = self.space_for(ex.world)
-            static = space.static.tocoo()
+            s_row, s_col = space.static_coo()
             for p in ex.tree.postorder():
                 child = np.zeros(len(space.symbols), bool)
                 for c in p.children:
                     child |= space.mask(c.groundings.get(self.space_name, []))
                 R = sp.coo_matrix(space.relational(child))
                 y = space.mask(p.groundings.get(self.space_name, []))
-                rows += [static.row + n_rows, R.row + n_rows]
-                cols += [static.col, R.col + self.n_static]
-                vals += [static.data, R.data]
+                rows += [s_row + n_rows, R.row + n_rows]
+                cols += [s_col, R.col + self.n_static]
+                vals += [np.ones(len(s_row)), R.data]
                 ys.append(y.astype(float))
                 ph_of_row.append(np.full(len(space.symbols), n_ph))
                 li = [lang[f] for f in language_features(p)]
@@ -202,6 +220,7 @@ class DCG:
         res = scipy.optimize.minimize(loss_grad, np.zeros(NL * NG), jac=True, method="L-BFGS-B",
                                       options={"maxiter": max_iter})
         self.W = res.x.reshape(NL, NG)
+        self._split_weights()
         return {"model": self.space_name, "examples": len(examples), "phrases": n_ph, "rows": n_rows,
                 "language_features": NL, "grounding_features": NG, "iterations": int(res.nit),
                 "loss": float(res.fun), "evaluations": int(res.nfev), "seconds": time.perf_counter() - t0}

@@ -16,31 +16,38 @@ Each symbol space (scene, perception, grounding) is a :class:`Space`.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from nlu_server import symbols as sy
 from nlu_server.tree import Phrase
-from nlu_server.worldview import CLS_INDEX, COLOR_INDEX, SCENE_INDEX, WorldArrays, extremes
+from nlu_server.worldview import WorldArrays, extremes
 from shared.vocabulary import COLORS, OBJECT_CLASSES, PROPERTY_CLASSIFIERS, SCENE_LABELS
 from shared.world import WorldModel
 
 
 def language_features(p: Phrase) -> list[str]:
     """Binary language features of a phrase: its type, its own words, its children's types and count."""
+    if p._features is not None:
+        return p._features
     kids = p.children
     feats = ["bias", f"type={p.label}", f"kids={min(len(kids), 3)}", f"{p.label}&kids={min(len(kids), 2)}"]
     feats += [f"word={w}" for _, w in p.words]
     feats += [f"kid={c.label}" for c in kids]
-    return list(dict.fromkeys(feats))
+    p._features = list(dict.fromkeys(feats))
+    return p._features
 
 
 class Space:
-    """A symbol space instantiated for one world: candidates, static features, relational features."""
+    """A symbol space instantiated for one world: candidates, static features, relational features.
+
+    The static features are stored as an index matrix ``static_idx`` (candidates × k) of
+    feature columns, padded with ``-1``; a phrase's static scores are one gather-and-sum
+    ``w[static_idx].sum(1)``, linear in the number of candidates.
+    """
 
     STATIC: list[str] = []
     RELATIONAL: list[str] = []
     symbols: list[str]
-    static: sp.csr_matrix
+    static_idx: np.ndarray
 
     @classmethod
     def feature_names(cls) -> list[str]:
@@ -54,24 +61,34 @@ class Space:
                 m[i] = True
         return m
 
+    def static_scores(self, w_static: np.ndarray) -> np.ndarray:
+        return np.append(w_static, 0.0)[self.static_idx].sum(axis=1)
+
+    def static_coo(self) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) of every active static feature (for training)."""
+        r, c = np.nonzero(self.static_idx >= 0)
+        return r, self.static_idx[r, c]
+
     def relational(self, child: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def relational_scores(self, child: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return self.relational(child) @ w
+
     def _build_static(self, rows: list[list[str]]) -> None:
         col = {n: i for i, n in enumerate(self.STATIC)}
-        r, c = [], []
+        k = max(len(r) for r in rows)
+        idx = np.full((len(rows), k), -1, dtype=np.int64)
         for i, names in enumerate(rows):
-            for n in names:
-                j = col.get(n)
-                if j is not None:
-                    r.append(i)
-                    c.append(j)
-        self.static = sp.csr_matrix((np.ones(len(r)), (r, c)), shape=(len(rows), len(self.STATIC)))
+            for j, n in enumerate(names):
+                idx[i, j] = col.get(n, -1)
+        self.static_idx = idx
         self.index = {s: i for i, s in enumerate(self.symbols)}
 
 
 class FixedSpace(Space):
-    """A world-independent space (scene labels, classifiers): static = the symbol's identity."""
+    """A world-independent space (scene labels, classifiers): static = the symbol's identity.
+    Built once per class and shared (it does not depend on the world)."""
 
     def __init__(self, symbols: list[str], kind_of):
         self.symbols = list(symbols)
@@ -142,40 +159,32 @@ class GroundingSpace(Space):
                                               enumerate([self.sl_type, self.sl_color, self.sl_region, self.sl_rel])])
 
     def _build_static_fast(self, world: WorldModel) -> None:
-        """Vectorised static matrix (linear in the number of objects)."""
+        """Vectorised static index matrix (linear in the number of objects)."""
         col = {nm: i for i, nm in enumerate(self.STATIC)}
         wa, n = self.wa, self.n
-        rows, cols = [], []
-        for b, off in (("object", 0), ("navigate", n)):
-            idx = np.arange(n) + off
-            rows += [idx, idx, idx]
-            cols += [np.full(n, col["bias"]), np.full(n, col[f"kind={b}"]),
-                     np.array([col[f"{b}.cls={OBJECT_CLASSES[c]}"] if c >= 0 else col["bias"] for c in wa.cls], int)]
-            has_c = wa.color >= 0
-            rows.append(idx[has_c])
-            cols.append(col[f"{b}.color={COLORS[0]}"] + wa.color[has_c])
-            has_s = wa.scene >= 0
-            rows.append(idx[has_s])
-            cols.append(col[f"{b}.scene={SCENE_LABELS[0]}"] + wa.scene[has_s])
-        for k, s in enumerate(self._props):
-            i = 2 * n + k
-            kind = sy.split(s)[0]
-            rows.append(np.array([i, i, i]))
-            cols.append(np.array([col["bias"], col[f"kind={kind}"], col[f"sym={s}"]]))
-        r = np.concatenate(rows) if rows else np.zeros(0, int)
-        c = np.concatenate(cols) if cols else np.zeros(0, int)
-        self.static = sp.csr_matrix((np.ones(len(r)), (r, c)), shape=(len(self.symbols), len(self.STATIC)))
+        blocks = []
+        for b in ("object", "navigate"):
+            blk = np.full((n, 5), -1, dtype=np.int64)
+            blk[:, 0] = col["bias"]
+            blk[:, 1] = col[f"kind={b}"]
+            blk[:, 2] = np.where(wa.cls >= 0, col[f"{b}.cls={OBJECT_CLASSES[0]}"] + wa.cls, -1)
+            blk[:, 3] = np.where(wa.color >= 0, col[f"{b}.color={COLORS[0]}"] + wa.color, -1)
+            blk[:, 4] = np.where(wa.scene >= 0, col[f"{b}.scene={SCENE_LABELS[0]}"] + wa.scene, -1)
+            blocks.append(blk)
+        blocks.append(_property_static(col))
+        self.static_idx = np.concatenate(blocks)
         self.index = {s: i for i, s in enumerate(self.symbols)}
 
-    def relational(self, child: np.ndarray) -> np.ndarray:
+    def _columns(self, child: np.ndarray):
+        """The relational feature columns of the object block (shared by object and navigate rows)."""
         n, wa = self.n, self.wa
-        R = np.zeros((len(self.symbols), len(self.RELATIONAL)))
         objs = child[:n]
         types, colors, regions, rels = child[self.sl_type], child[self.sl_color], child[self.sl_region], child[self.sl_rel]
         any_obj, any_type = objs.any(), types.any()
-        m_type = np.append(types, False)[wa.cls] if any_type else np.zeros(n, bool)
-        m_color = np.append(colors, False)[wa.color] if colors.any() else np.zeros(n, bool)
-        m_region = np.append(regions, False)[wa.scene] if regions.any() else np.zeros(n, bool)
+        zero = np.zeros(n, bool)
+        m_type = np.append(types, False)[wa.cls] if any_type else zero
+        m_color = np.append(colors, False)[wa.color] if colors.any() else zero
+        m_region = np.append(regions, False)[wa.scene] if regions.any() else zero
         if any_obj or any_type:
             C = objs.copy() if any_obj else np.ones(n, bool)
             if any_type:
@@ -185,19 +194,52 @@ class GroundingSpace(Space):
             if regions.any():
                 C &= m_region
         else:
-            C = np.zeros(n, bool)
+            C = zero
         near, far = extremes(C, wa.dist)
-        sup = rels.any()
-        block = np.stack([objs, C, C & near & bool(rels[0]), C & far & bool(rels[1]), C & sup,
-                          m_type, m_color, m_region], axis=1).astype(float)
+        cols = [objs, C, C & near if rels[0] else zero, C & far if rels[1] else zero, C if rels.any() else zero,
+                m_type, m_color, m_region]
+        return cols
+
+    def relational(self, child: np.ndarray) -> np.ndarray:
+        """Dense relational feature matrix (candidates × relational features), for training."""
+        n = self.n
+        R = np.zeros((len(self.symbols), len(self.RELATIONAL)))
+        cols = self._columns(child)
         nb = len(_BLOCK_REL)
-        R[:n, :nb - 1] = block
-        R[:n, nb - 1] = child[:n]
-        R[n:2 * n, nb:2 * nb - 1] = block
-        R[n:2 * n, 2 * nb - 1] = child[n:2 * n]
-        props = child[2 * n:]
-        R[np.arange(2 * n, len(self.symbols)), 2 * nb + self._prop_kind_col] = props
+        for off, c0 in ((0, 0), (n, nb)):
+            for k, c in enumerate(cols):
+                R[off:off + n, c0 + k] = c
+            R[off:off + n, c0 + nb - 1] = child[off:off + n]
+        R[np.arange(2 * n, len(self.symbols)), 2 * nb + self._prop_kind_col] = child[2 * n:]
         return R
+
+    def relational_scores(self, child: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``relational(child) @ w`` without building the matrix: a few vector operations, O(n)."""
+        n = self.n
+        out = np.empty(len(self.symbols))
+        cols = self._columns(child)
+        nb = len(_BLOCK_REL)
+        for off, c0 in ((0, 0), (n, nb)):
+            z = child[off:off + n] * w[c0 + nb - 1]
+            for k, c in enumerate(cols):
+                if w[c0 + k] != 0.0 and c is not None:
+                    z = z + c * w[c0 + k]
+            out[off:off + n] = z
+        out[2 * n:] = child[2 * n:] * w[2 * nb + self._prop_kind_col]
+        return out
+
+
+_PROP_STATIC: np.ndarray | None = None
+
+
+def _property_static(col: dict[str, int]) -> np.ndarray:
+    global _PROP_STATIC
+    if _PROP_STATIC is None:
+        rows = np.full((len(sy.PROPERTY_SPACE), 5), -1, dtype=np.int64)
+        for k, s in enumerate(sy.PROPERTY_SPACE):
+            rows[k, :3] = [col["bias"], col[f"kind={sy.split(s)[0]}"], col[f"sym={s}"]]
+        _PROP_STATIC = rows
+    return _PROP_STATIC
 
 
 SPACES: dict[str, type[Space]] = {"scene": SceneSpace, "perception": PerceptionSpace, "grounding": GroundingSpace}

@@ -18,6 +18,7 @@ class Phrase:
     label: str
     items: list[Union[Word, "Phrase"]] = field(default_factory=list)
     groundings: dict[str, list[str]] = field(default_factory=dict)  # space name -> true symbols
+    _features: list[str] | None = field(default=None, repr=False, compare=False)  # language-feature cache
 
     # --- structure --------------------------------------------------------------------
     @property
