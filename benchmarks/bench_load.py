@@ -1,0 +1,219 @@
+"""Load: N instruction clients in parallel for a bounded time against a live deployment.
+
+    python benchmarks/bench_load.py --connect tcp/127.0.0.1:7447 --clients 4 --duration 60
+    python benchmarks/bench_load.py --target build --scene kitchen --clients 4 --duration 30
+    python benchmarks/bench_load.py --target build --self-contained --clients 4 --duration 30
+
+``--target instruct`` (default) sends the paper's instructions (corpus/paper_instructions.json,
+``--dry-run`` by default so the robot is not driven) to ``nlu/<name>/instruct``; ``--target
+build`` asks the perception workers for world models (the coordinator shards over every live
+worker). Each client is its own process with its own Zenoh session and asks again as soon as
+it has its answer. Every request ends in exactly one recorded outcome — ``ok``, an error code
+from the service's ``reply_err``, ``timeout``, or ``no_reply`` — so no failure goes unreported.
+Prints throughput and p50/p95/max latency, overall and per outcome.
+
+``--self-contained`` starts its own router, a stand-in store (``deploy.probe store``) and one
+or more perception workers on loopback (build target only, oracle detector: a transport and
+scheduling load, not a perception benchmark).
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+app = typer.Typer(add_completion=False, help=__doc__)
+
+
+def _instructions() -> list[dict]:
+    d = json.loads((ROOT / "corpus" / "paper_instructions.json").read_text())
+    return [i for site in ("site1", "site2") for i in d.get(site, [])]
+
+
+def _client(idx: int, cfg: dict, start_at: float, out: "mp.Queue") -> None:
+    """One client process: ask, record, ask again until the end time."""
+    import zenoh
+
+    from shared.messages import DecodeError, ErrorMsg, InstructRequest, InstructResult, decode, encode
+    from shared.zenoh_config import open_session
+
+    records = []
+    texts = _instructions()
+    with open_session(cfg["connect"]) as session:
+        while time.time() < start_at:
+            time.sleep(0.01)
+        end = start_at + cfg["duration"]
+        k = idx
+        while time.time() < end:
+            t0 = time.perf_counter()
+            outcome = "no_reply"
+            if cfg["target"] == "instruct":
+                ins = texts[k % len(texts)]
+                k += 1
+                req = InstructRequest(text=ins["text"], robot=cfg["robot"], dry_run=cfg["dry_run"])
+                for r in session.get(f"nlu/{cfg['name']}/instruct", payload=encode(req), timeout=cfg["timeout"]):
+                    if r.ok is not None:
+                        try:
+                            res = decode(r.ok.payload.to_bytes(), InstructResult)
+                            outcome = "ok" if res.ok else f"no_match"
+                        except DecodeError:
+                            outcome = "bad_reply"
+                    else:
+                        try:
+                            outcome = decode(r.err.payload.to_bytes(), ErrorMsg).code
+                        except DecodeError:
+                            outcome = "bad_error_reply"
+                    break
+                if outcome == "no_reply" and time.perf_counter() - t0 >= cfg["timeout"] - 0.05:
+                    outcome = "timeout"
+            else:
+                from perception_worker.coordinator import PerceptionError, request_world_model
+
+                try:
+                    request_world_model(session, cfg["robot"], cfg["scenes"] or None, cfg["classifiers"] or None, cfg["timeout"])
+                    outcome = "ok"
+                except PerceptionError as e:
+                    outcome = e.code
+            records.append((t0, time.perf_counter() - t0, outcome))
+    out.put((idx, records))
+
+
+def _pct(xs: list[float], q: float) -> float:
+    if not xs:
+        return float("nan")
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(round(q * (len(xs) - 1))))]
+
+
+def run_load(cfg: dict) -> dict:
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    start_at = time.time() + 3.0 + 0.5 * cfg["clients"]  # every client opens its session first
+    procs = [ctx.Process(target=_client, args=(i, cfg, start_at, q)) for i in range(cfg["clients"])]
+    for p in procs:
+        p.start()
+    results = []
+    for _ in procs:
+        results.append(q.get(timeout=cfg["duration"] + cfg["timeout"] + 60))
+    for p in procs:
+        p.join(10)
+    recs = [r for _, rs in results for r in rs]
+    t_start = min((r[0] for r in recs), default=0.0)
+    lat = [r[1] for r in recs if r[2] == "ok"]
+    outcomes = Counter(r[2] for r in recs)
+    return {
+        "target": cfg["target"], "clients": cfg["clients"], "duration_s": cfg["duration"],
+        "requests": len(recs), "outcomes": dict(outcomes),
+        "throughput_ok_per_s": len(lat) / cfg["duration"],
+        "latency_ok_s": {"p50": _pct(lat, 0.5), "p95": _pct(lat, 0.95), "max": max(lat) if lat else float("nan"),
+                         "median": statistics.median(lat) if lat else float("nan")},
+        "per_client_requests": sorted(len(rs) for _, rs in results),
+        # every failed request: seconds after the start, seconds it took, outcome
+        "failures": sorted((round(t0 - t_start, 3), round(dt, 3), o) for t0, dt, o in recs if o != "ok")[:50],
+    }
+
+
+class _Local:
+    """Router + stand-in store + workers on loopback, stopped by PID."""
+
+    def __init__(self, workers: int, processes: int = 1):
+        from deploy.launch import RouterProcess, free_port
+
+        self.processes = processes
+        self.ep = f"tcp/127.0.0.1:{free_port()}"
+        self.router = RouterProcess(["--listen", self.ep]).start()
+        self.tmp = tempfile.TemporaryDirectory(prefix="cnlu-load-")
+        oracle = Path(self.tmp.name) / "oracle.json"
+        oracle.write_text("{}")
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_WAIT_POLICY": "PASSIVE"}
+        self.procs = [self._start([sys.executable, "-m", "deploy.probe", "store", "--connect", self.ep, "--per-scene", "20",
+                                   "--duration", "100000"], '"ready"', env)]
+        for i in range(workers):
+            self.procs.append(self._start([sys.executable, "-m", "perception_worker.cli", "serve", "--name", f"load{i}",
+                                           "--connect", self.ep, "--detector", f"oracle:{oracle}", "--processes", str(self.processes)], "READY", env))
+
+    @staticmethod
+    def _start(argv, token, env):
+        p = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = p.stdout.readline()
+            if token in line:
+                # keep draining its output, or the child blocks once the pipe is full
+                threading.Thread(target=lambda: [None for _ in p.stdout], daemon=True).start()
+                return p
+            if not line and p.poll() is not None:
+                break
+        p.kill()
+        raise RuntimeError(f"{argv} did not start")
+
+    def close(self):
+        for p in reversed(self.procs):
+            p.terminate()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        self.router.stop()
+        self.tmp.cleanup()
+
+
+@app.command()
+def main(
+    connect: Annotated[str, typer.Option("--connect", "-e", help="router endpoint of the deployment")] = "tcp/127.0.0.1:7447",
+    target: Annotated[str, typer.Option(help="instruct | build")] = "instruct",
+    name: Annotated[str, typer.Option(help="NLU service name (nlu/<name>/instruct)")] = "main",
+    robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
+    clients: Annotated[int, typer.Option(help="parallel clients (one process each)")] = 4,
+    duration: Annotated[float, typer.Option(help="seconds of load")] = 60.0,
+    timeout: Annotated[float, typer.Option(help="seconds per request")] = 10.0,
+    dry_run: Annotated[bool, typer.Option("--dry-run/--drive", help="instruct: do not send commands to the robot")] = True,
+    scene: Annotated[list[str], typer.Option("--scene", help="build: scene labels (none: all)")] = [],
+    classifier: Annotated[list[str], typer.Option("--classifier", help="build: classifiers (none: all)")] = [],
+    self_contained: Annotated[bool, typer.Option("--self-contained", help="build: start router, stand-in store and workers here")] = False,
+    workers: Annotated[int, typer.Option(help="--self-contained: number of workers")] = 2,
+    worker_processes: Annotated[int, typer.Option(help="--self-contained: frame processes per worker (0: in the worker)")] = 1,
+    as_json: Annotated[Optional[Path], typer.Option("--json", help="also write the summary to this file")] = None,
+) -> None:
+    """Run the load and print throughput and latency percentiles."""
+    if target not in ("instruct", "build"):
+        raise typer.BadParameter("--target is instruct or build")
+    local = None
+    if self_contained:
+        if target != "build":
+            raise typer.BadParameter("--self-contained exists for --target build (the NLU service is started by its own tools)")
+        local = _Local(workers, worker_processes)
+        connect = local.ep
+    cfg = dict(connect=connect, target=target, name=name, robot=robot, clients=clients, duration=duration,
+               timeout=timeout, dry_run=dry_run, scenes=scene, classifiers=classifier)
+    try:
+        s = run_load(cfg)
+    finally:
+        if local:
+            local.close()
+    lat = s["latency_ok_s"]
+    failed = {k: v for k, v in s["outcomes"].items() if k != "ok"}
+    print(f"{target}: {clients} clients × {duration:.0f} s → {s['requests']} requests, "
+          f"{s['throughput_ok_per_s']:.2f} ok/s; latency p50 {lat['p50'] * 1e3:.0f} ms, p95 {lat['p95'] * 1e3:.0f} ms, "
+          f"max {lat['max'] * 1e3:.0f} ms; failed {sum(failed.values())} {failed or ''}")
+    print(json.dumps(s))
+    if as_json:
+        as_json.write_text(json.dumps(s, indent=1))
+
+
+if __name__ == "__main__":
+    app()
