@@ -154,6 +154,9 @@ class InstructRequest(Message):
     robot: str
     mode: Literal["b", "of", "ap", "of+ap"] = "of+ap"
     dry_run: bool = False
+    timeout_s: float = Field(30.0, gt=0, le=600, description="bound on the whole instruction (perception included)")
+    robot_pose: list[float] | None = Field(None, min_length=3, max_length=3,
+                                           description="ground relative to this map-frame pose instead of the robot's current one")
 
 
 class InstructResult(Message):
@@ -171,6 +174,8 @@ class InstructResult(Message):
     bytes_fetched: int = 0
     timings: dict[str, float] = {}
     parse: str = ""
+    robot_pose: list[float] | None = Field(None, description="map-frame pose the grounding was relative to")
+    robot_pose_source: str = Field("", description="request | robot | default (map origin = the start pose)")
 
 
 class ErrorMsg(Message):
