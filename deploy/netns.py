@@ -428,5 +428,56 @@ def run_demo(
     raise typer.Exit(rc)
 
 
+@app.command(name="bench-uplink")
+def bench_uplink(
+    uplink_rate: Annotated[str, typer.Option("--uplink-rate", help="tc tbf rate on the robot uplink")] = "8mbit",
+    scene: Annotated[list[str], typer.Option("--scene", help="labels the stand-in store holds frames for")] = ["kitchen", "hallway", "office", "laboratory"],
+    per_scene: Annotated[int, typer.Option(help="frames per label")] = 6,
+    size: Annotated[str, typer.Option(help="frame size WxH (noise images: about real JPEG sizes)")] = "320x240",
+    repeats: Annotated[int, typer.Option(help="requests per mode; the median is printed")] = 3,
+    tag: TagOpt = "bench",
+) -> None:
+    """What observation filtering saves on a thin robot uplink: one world-model request for
+    every label (B) and for one label (OF), from the client host, through a perception worker
+    on the compute host, fetching from a stand-in store on the robot across a tc-limited uplink."""
+    import statistics
+
+    _need_netns()
+    py = sys.executable
+    with Topology(tag, uplink_rate) as topo:
+        topo.start_router("base")
+        topo.start_router("robot")
+        oracle = Path(f"/tmp/cnlu-{tag}-oracle.json")
+        oracle.write_text("{}")
+        try:
+            store = topo.spawn("robot", [py, "-m", "deploy.probe", "store", "--connect", topo.router_endpoint("robot"),
+                                         *sum((["--scene", s] for s in scene), []), "--per-scene", str(per_scene),
+                                         "--size", size, "--noise", "--duration", "100000"])
+            store.wait_for('"ready"', 60, "store")
+            w = topo.spawn("compute", [py, "-m", "perception_worker.cli", "serve", "--name", "w1", "--connect",
+                                       topo.router_endpoint("compute"), "--detector", f"oracle:{oracle}", "--processes", "0"])
+            w.wait_for("READY", 60, "worker")
+            rows = []
+            for mode, labels in (("B (all labels)", []), (f"OF ({scene[0]})", [scene[0]])):
+                walls, last = [], {}
+                for _ in range(repeats):
+                    r = topo.run("client", [py, "-m", "perception_worker.cli", "build", "--robot", "husky1",
+                                            *sum((["--scene", s] for s in labels), []), "--connect",
+                                            topo.router_endpoint("client"), "--timeout", "120", "--json"], timeout=180)
+                    if r.returncode != 0:
+                        typer.echo(f"{mode}: failed: {r.stderr[-500:]}", err=True)
+                        raise typer.Exit(1)
+                    last = json.loads(r.stdout)
+                    walls.append(last["timings"].get("request_wall", last["timings"].get("wall", float("nan"))))
+                rows.append((mode, last["frames"], last["bytes_fetched"], statistics.median(walls)))
+        finally:
+            oracle.unlink(missing_ok=True)
+    typer.echo(f"robot uplink limited to {uplink_rate} (tc tbf); medians of {repeats}")
+    for mode, frames, nbytes, wall in rows:
+        typer.echo(f"  {mode:<22} {frames:4d} frames  {nbytes / 1e6:7.2f} MB  {wall:7.2f} s")
+    (_, fb, bb, wb), (_, fo, bo, wo) = rows
+    typer.echo(f"  OF / B: bytes {bo / max(bb, 1):.2f}, time {wo / max(wb, 1e-9):.2f}")
+
+
 if __name__ == "__main__":
     app()

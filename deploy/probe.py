@@ -149,21 +149,27 @@ def get(selector: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", timeout: Time
     raise typer.Exit(0 if ok >= expect else 1)
 
 
-def synthetic_frames(robot: str, scenes: list[str], per_scene: int) -> list[tuple[str, bytes]]:
-    """Small valid RGB-D observations (flat images, nothing to detect) under the store's keys."""
+def synthetic_frames(robot: str, scenes: list[str], per_scene: int, width: int = 64, height: int = 48,
+                     noise: bool = False) -> list[tuple[str, bytes]]:
+    """Valid RGB-D observations with nothing to detect, under the store's keys. ``noise=True``
+    gives incompressible images, so a frame weighs about what a real one does."""
     import cv2
     import numpy as np
 
     from shared.keyspace import obs_key
     from shared.messages import RGBD, encode
 
-    rgb = cv2.imencode(".jpg", np.full((48, 64, 3), 128, np.uint8))[1].tobytes()
-    depth = cv2.imencode(".png", np.full((48, 64), 2000, np.uint16))[1].tobytes()
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (height, width, 3), dtype=np.uint8) if noise else np.full((height, width, 3), 128, np.uint8)
+    rgb = cv2.imencode(".jpg", img)[1].tobytes()
+    depth = cv2.imencode(".png", np.full((height, width), 2000, np.uint16))[1].tobytes()
+    fx = 0.94 * width
     out, seq = [], 0
     for scene in scenes:
         for _ in range(per_scene):
             msg = RGBD(robot=robot, seq=seq, stamp=float(seq), scene=scene, pose=[0.1 * seq, 0.0, 0.0],
-                       intrinsics=[64, 48, 60, 60, 32, 24], extrinsics=list(np.eye(4).ravel()), color_jpeg=rgb, depth_png=depth)
+                       intrinsics=[width, height, fx, fx, width / 2, height / 2], extrinsics=list(np.eye(4).ravel()),
+                       color_jpeg=rgb, depth_png=depth)
             out.append((obs_key(robot, scene, "rgbd", seq), encode(msg)))
             seq += 1
     return out
@@ -174,6 +180,8 @@ def store(connect: ConnectOpt = "tcp/127.0.0.1:7447", robot: Annotated[str, type
           scene: Annotated[list[str], typer.Option("--scene", help="scene labels to hold frames for (repeatable)")] = ["kitchen", "hallway"],
           per_scene: Annotated[int, typer.Option(help="frames per scene")] = 8,
           delay: Annotated[float, typer.Option(help="seconds before each reply (a slow robot link)")] = 0.0,
+          size: Annotated[str, typer.Option(help="image size WxH")] = "64x48",
+          noise: Annotated[bool, typer.Option(help="incompressible images (realistic frame sizes)")] = False,
           duration: Annotated[float, typer.Option(help="serve this many seconds")] = 60.0,
           tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
     """A stand-in observation store: liveliness token robots/<robot>/alive and a queryable on
@@ -182,7 +190,8 @@ def store(connect: ConnectOpt = "tcp/127.0.0.1:7447", robot: Annotated[str, type
 
     from shared.keyspace import obs_queryable, robot_key
 
-    items = synthetic_frames(robot, scene, per_scene)
+    w, h = (int(v) for v in size.lower().split("x"))
+    items = synthetic_frames(robot, scene, per_scene, w, h, noise)
     stop = _stop_event()
     with open_probe(connect, tls_dir, tls_name) as session:
         queryable = session.declare_queryable(obs_queryable(robot))
@@ -202,7 +211,7 @@ def store(connect: ConnectOpt = "tcp/127.0.0.1:7447", robot: Annotated[str, type
                     emit("answered", selector=str(q.selector), replies=n)
 
         threading.Thread(target=answer, daemon=True).start()
-        emit("ready", frames=len(items))
+        emit("ready", frames=len(items), bytes=sum(len(p) for _, p in items))
         stop.wait(duration)
         token.undeclare()
         queryable.undeclare()
