@@ -13,6 +13,7 @@ class DenoiseConfig(BaseModel):
     max_points: int = Field(1500, gt=50, description="subsample a detection's depth crop to about this many pixels")
     depth_gap: float = Field(0.12, gt=0, description="a jump in depth larger than this splits clusters (m)")
     min_share: float = Field(0.5, gt=0, le=1, description="the object is the nearest depth cluster with this share of the largest one")
+    min_central: float = Field(0.25, ge=0, le=1, description="... and at least this share of the box's middle")
     floor_z: float = Field(0.03, description="drop points below this height above the floor (m, base frame)")
     outlier_k: int = Field(8, ge=2, description="neighbours for statistical outlier removal")
     outlier_std: float = Field(2.0, gt=0, description="drop points whose mean neighbour distance exceeds mean + std·σ")

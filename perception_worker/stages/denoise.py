@@ -57,25 +57,31 @@ def _select(crop: Crop, keep: np.ndarray) -> Crop:
     return Crop(crop.points[keep], crop.pixels[keep], crop.cam_range[keep])
 
 
-def object_cluster(crop: Crop, gap: float, min_share: float, min_points: int) -> np.ndarray:
+def object_cluster(crop: Crop, box, gap: float, min_share: float, min_central: float, min_points: int) -> np.ndarray:
     """Mask of the detected object's depth cluster.
 
     Clusters split where the sorted distances jump by more than ``gap``. The object is the
-    nearest cluster holding at least ``min_share`` of the largest cluster's points: what a
-    box frames stands in front of its background, and thin or open objects (chairs) let much
-    of the background through, so the largest cluster is not reliable; a small occluder in
-    front of the object is skipped because it holds too few points.
+    nearest cluster that holds at least ``min_share`` of the largest cluster's points and
+    ``min_central`` of the pixels in the middle of the box: what a box frames stands in front
+    of its background, and thin or open objects (chairs) let much of the background through,
+    so the largest cluster is not reliable; an occluder in front of the object (a chair leg
+    before a distant plant) is skipped because it misses the box's middle.
     """
     r = crop.cam_range
     order = np.argsort(r, kind="stable")
     labels = np.empty(len(r), int)
     labels[order] = np.concatenate([[0], np.cumsum(np.diff(r[order]) > gap)])
     counts = np.bincount(labels)
+    x0, y0, x1, y1 = box
+    cu, cv, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4
+    central = (np.abs(crop.pixels[:, 1] - cu) <= hw) & (np.abs(crop.pixels[:, 0] - cv) <= hh)
+    in_middle = np.bincount(labels[central], minlength=len(counts))
     need = max(min_points, min_share * counts.max())
-    for lab in range(len(counts)):  # labels increase with distance
-        if counts[lab] >= need:
+    candidates = [lab for lab in range(len(counts)) if counts[lab] >= need]  # labels increase with distance
+    for lab in candidates:
+        if in_middle[lab] >= min_central * max(central.sum(), 1):
             return labels == lab
-    return labels == int(np.argmax(counts))
+    return labels == (candidates[0] if candidates else int(np.argmax(counts)))
 
 
 def statistical_inliers(points: np.ndarray, k: int, std: float) -> np.ndarray:
@@ -94,7 +100,7 @@ def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg:
         return None
     # find the object first, then apply the range limit: cutting at range first would leave
     # whatever stands in front of a distant object to be taken for it
-    crop = _select(crop, object_cluster(crop, cfg.depth_gap, cfg.min_share, cfg.min_points))
+    crop = _select(crop, object_cluster(crop, box, cfg.depth_gap, cfg.min_share, cfg.min_central, cfg.min_points))
     crop = _select(crop, crop.cam_range <= cfg.max_range)
     if len(crop.cam_range) < cfg.min_points:
         return None
