@@ -1,0 +1,130 @@
+"""One instruction, start to finish, as the paper's Fig. 2 draws it (no Zenoh here):
+
+    parse → scene DCG (z* labels) → perception DCG (P*) → perceive(z*, P*) → Υ* → grounding DCG → command
+
+``perceive`` is whatever builds a world model for (scenes, classifiers, timeout): the
+service passes a call to the perception workers over Zenoh, the tables pass the same. The
+mode decides what is asked for:
+
+- ``b``: every label, every classifier (the exhaustive world model Υ);
+- ``of``: the instruction's labels (observation filtering), every classifier;
+- ``ap``: every label, the instruction's classifiers (adaptive perception);
+- ``of+ap``: both (the compact world model Υ*).
+
+The NLU models are fast (milliseconds) and are run under one lock, so any number of
+instructions can be in flight at once while each waits for its own perception.
+"""
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from nlu_server.nlu import NLU, GroundingResult
+from nlu_server.parser import ParseError, ParseResult
+from shared.geometry import Pose2D
+from shared.messages import Command, InstructRequest, InstructResult, Target
+from shared.world import WorldModel
+
+MODES = ("b", "of", "ap", "of+ap")
+TABLE_NAMES = {"b": "B", "of": "OF", "ap": "AP", "of+ap": "OF+AP"}
+
+Perceive = Callable[[list[str] | None, list[str] | None, float], WorldModel]
+
+
+class InstructionFailed(RuntimeError):
+    """The instruction could not be carried through; ``code`` says why (``parse_error``,
+    ``robot_absent``, ``no_worker``, ``timeout``, …) and the message says it for a person."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+def perception_request(mode: str, scenes: Sequence[str], classifiers: Sequence[str]
+                       ) -> tuple[list[str] | None, list[str] | None]:
+    """(z*, P*) to ask the workers for under ``mode``; ``None`` means all labels / all classifiers."""
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}")
+    z = list(scenes) if mode in ("of", "of+ap") and scenes else None
+    p = list(classifiers) if mode in ("ap", "of+ap") else None
+    return z, p
+
+
+@dataclass
+class Understanding:
+    """What the language alone tells: the tree, the scene labels and the classifiers."""
+    text: str
+    parsed: ParseResult
+    scenes: list[str]
+    classifiers: list[str]
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class InstructionPipeline:
+    def __init__(self, nlu: NLU):
+        self.nlu = nlu
+        self._lock = threading.Lock()  # the DCG objects are shared; each call is milliseconds
+
+    def understand(self, text: str) -> Understanding:
+        t0 = time.perf_counter()
+        with self._lock:
+            try:
+                parsed = self.nlu.parse(text)
+            except ParseError as e:
+                raise InstructionFailed("parse_error", f"cannot parse {text[:120]!r}: {e}") from None
+            t1 = time.perf_counter()
+            scenes = self.nlu.infer_scenes(parsed)
+            t2 = time.perf_counter()
+            classifiers = self.nlu.infer_classifiers(parsed)
+            t3 = time.perf_counter()
+        return Understanding(text, parsed, scenes, classifiers,
+                             {"parse": t1 - t0, "scene_dcg": t2 - t1, "perception_dcg": t3 - t2})
+
+    def ground(self, u: Understanding, world: WorldModel) -> GroundingResult:
+        with self._lock:
+            return self.nlu.ground(u.parsed, world)
+
+    def run(self, req: InstructRequest, perceive: Perceive, robot_pose: Pose2D | None = None,
+            pose_source: str = "default", check_robot: Callable[[], None] | None = None) -> tuple[InstructResult, WorldModel]:
+        """Carry ``req`` through; raises :class:`InstructionFailed` (or the perceive call's error)."""
+        t0 = time.perf_counter()
+        u = self.understand(req.text)
+        timings = dict(u.timings)
+        if check_robot is not None:
+            t = time.perf_counter()
+            check_robot()
+            timings["robot_check"] = time.perf_counter() - t
+        z, p = perception_request(req.mode, u.scenes, u.classifiers)
+        t = time.perf_counter()
+        left = req.timeout_s - (t - t0)
+        if left <= 0.2:
+            raise InstructionFailed("timeout", f"no time left for perception within {req.timeout_s:.1f} s")
+        world = perceive(z, p, left)
+        timings["perception"] = time.perf_counter() - t
+        if req.robot_pose is not None:
+            world.robot_pose, pose_source = Pose2D(*req.robot_pose), "request"
+        elif robot_pose is not None:
+            world.robot_pose = robot_pose
+        else:
+            # the frames' latest pose depends on which frames were asked for: ground against one
+            # pose whatever the mode (the map origin, i.e. where the robot started)
+            world.robot_pose, pose_source = Pose2D(0.0, 0.0, 0.0), "default"
+        g = self.ground(u, world)
+        timings["grounding_dcg"] = g.seconds
+        command = None
+        if g.command is not None:
+            tgt = g.command["target"]
+            command = Command(id=uuid.uuid4().hex[:12], robot=req.robot, action="navigate",
+                              target=Target(id=tgt["id"], cls=tgt["cls"], color=tgt["color"],
+                                            center=[float(v) for v in tgt["center"]], scene=tgt["scene"]),
+                              stamp=time.time())
+        timings["total"] = time.perf_counter() - t0
+        res = InstructResult(text=req.text, robot=req.robot, mode=req.mode, ok=command is not None,
+                             scenes=u.scenes, classifiers=u.classifiers, command=command, no_match=g.no_match,
+                             world_model_size=len(world), frames=world.frames, bytes_fetched=world.bytes_fetched,
+                             timings={k: float(v) for k, v in timings.items()}, parse=u.parsed.tree.bracket(),
+                             robot_pose=list(world.robot_pose.as_tuple()), robot_pose_source=pose_source)
+        return res, world

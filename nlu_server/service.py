@@ -1,0 +1,204 @@
+"""Zenoh wiring of the NLU service (the paper's Fig. 2, base-station side).
+
+Declares the queryable ``nlu/<name>/instruct`` and the liveliness token ``nlu/<name>/alive``.
+A query carries a :class:`shared.messages.InstructRequest`; the zenoh callback only puts it
+on a queue, a dispatcher hands it to a thread pool, and each instruction runs on its own
+thread (:class:`nlu_server.instruction.InstructionPipeline`): parse → scene DCG → perception
+DCG → the robot must be alive (``robots/<robot>/alive``) → Υ* from the perception workers
+(:func:`perception_worker.coordinator.request_world_model`, z* and P* by mode) → grounding
+DCG → the :class:`shared.messages.Command` on ``robots/<robot>/cmd`` (unless ``dry_run``) →
+the :class:`shared.messages.InstructResult` as the reply. A slow perception request holds
+one pool thread, never another instruction's parse.
+
+Every failure is a ``reply_err`` with a :class:`shared.messages.ErrorMsg` whose ``code`` is
+one of ``bad_request``, ``parse_error``, ``robot_absent``, ``no_worker``, ``perception_timeout``,
+``perception_failed``, ``overloaded``, ``internal``; each comes within the request's
+``timeout_s`` (plus the robot check), and the service keeps serving. An instruction that is
+understood but matches no object is a normal reply with ``ok=False`` and ``no_match``.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field
+
+from nlu_server.instruction import InstructionFailed, InstructionPipeline
+from nlu_server.nlu import MODELS_DIR, NLU
+from perception_worker.coordinator import PerceptionError, request_world_model
+from shared.geometry import Pose2D
+from shared.keyspace import check_chunk, instruct_key, robot_key
+from shared.messages import (ENCODING, DecodeError, ErrorMsg, InstructRequest, InstructResult, PoseMsg, decode,
+                             encode)
+from shared.world import WorldModel
+
+log = logging.getLogger("cnlu.nlu")
+
+PERCEPTION_CODES = {"no_worker": "no_worker", "unknown_robot": "robot_absent", "timeout": "perception_timeout",
+                    "gone": "perception_failed", "no_reply": "perception_failed"}
+
+
+def nlu_alive_key(name: str) -> str:
+    return f"nlu/{check_chunk(name, 'NLU service name')}/alive"
+
+
+class ServiceSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = "nlu1"
+    models_dir: Path = MODELS_DIR
+    threads: int = Field(8, ge=1, le=64, description="instructions served at once")
+    max_queued: int = Field(64, ge=1, description="instructions waiting beyond that are refused (overloaded)")
+    robot_timeout_s: float = Field(1.0, gt=0, description="wait this long for a robot's liveliness token")
+    workers: list[str] | None = Field(None, description="perception workers to use (default: every alive one)")
+
+
+class NLUService:
+    def __init__(self, session: zenoh.Session, settings: ServiceSettings, nlu: NLU | None = None):
+        self.session = session
+        self.s = settings
+        self.pipeline = InstructionPipeline(nlu or NLU.load(settings.models_dir))
+        self._queries: queue.Queue = queue.Queue()
+        self._pool = ThreadPoolExecutor(settings.threads, thread_name_prefix="instruct")
+        self._inflight = threading.Semaphore(settings.threads + settings.max_queued)
+        self._robots: set[str] = set()
+        self._poses: dict[str, Pose2D] = {}
+        self._lock = threading.Lock()
+        self.served = self.failed = 0
+
+    # -- lifetime ------------------------------------------------------------------------
+    def __enter__(self) -> "NLUService":
+        self._dispatch = threading.Thread(target=self._dispatch_loop, name="nlu-dispatch", daemon=True)
+        self._dispatch.start()
+        lv = self.session.liveliness()
+        self._alive_sub = lv.declare_subscriber("robots/*/alive", self._on_alive, history=True)
+        self._pose_sub = self.session.declare_subscriber("robots/*/pose", self._on_pose)
+        self._queryable = self.session.declare_queryable(instruct_key(self.s.name), self._queries.put)
+        self._token = lv.declare_token(nlu_alive_key(self.s.name))
+        log.info("NLU service %s serving %s", self.s.name, instruct_key(self.s.name))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._token.undeclare()
+        self._queryable.undeclare()
+        self._pose_sub.undeclare()
+        self._alive_sub.undeclare()
+        self._queries.put(None)
+        self._dispatch.join(timeout=5)
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    # -- callbacks: only bookkeeping, never blocking ---------------------------------------
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        if len(parts) == 3:
+            with self._lock:
+                (self._robots.add if sample.kind == zenoh.SampleKind.PUT else self._robots.discard)(parts[1])
+
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        try:
+            m = decode(sample.payload.to_bytes(), PoseMsg)
+        except DecodeError as e:
+            log.debug("ignoring a bad pose on %s: %s", sample.key_expr, e)
+            return
+        with self._lock:
+            self._poses[m.robot] = Pose2D(*m.pose)
+
+    def _dispatch_loop(self) -> None:
+        while True:
+            q = self._queries.get()
+            if q is None:
+                return
+            if not self._inflight.acquire(blocking=False):
+                self._reply_err(q, "overloaded", f"NLU service {self.s.name} is overloaded; try again")
+                continue
+            self._pool.submit(self._serve, q)
+
+    # -- one instruction -----------------------------------------------------------------
+    def _serve(self, query: zenoh.Query) -> None:
+        try:
+            req = self._request(query)
+            res = self.handle(req)
+            query.reply(instruct_key(self.s.name), encode(res),
+                        encoding=zenoh.Encoding(f"{ENCODING};{InstructResult.SCHEMA}"))
+            self.served += 1
+        except InstructionFailed as e:
+            self.failed += 1
+            log.warning("instruction failed (%s): %s", e.code, e)
+            self._reply_err(query, e.code, str(e))
+        except Exception as e:  # never let one instruction take the service down
+            self.failed += 1
+            log.exception("instruction failed")
+            self._reply_err(query, "internal", f"{type(e).__name__}: {e}")
+        finally:
+            self._inflight.release()
+            query.drop()
+
+    @staticmethod
+    def _reply_err(query: zenoh.Query, code: str, message: str) -> None:
+        try:
+            query.reply_err(encode(ErrorMsg(code=code, message=message)),
+                            encoding=zenoh.Encoding(f"{ENCODING};{ErrorMsg.SCHEMA}"))
+        except Exception:
+            log.exception("could not send an error reply")
+
+    @staticmethod
+    def _request(query: zenoh.Query) -> InstructRequest:
+        if query.payload is None:
+            raise InstructionFailed("bad_request", "an instruction needs a cnlu.InstructRequest/1 payload")
+        try:
+            req = decode(query.payload.to_bytes(), InstructRequest)
+            check_chunk(req.robot, "robot name")
+            return req
+        except (DecodeError, ValueError) as e:
+            raise InstructionFailed("bad_request", f"cannot decode the instruction: {e}") from None
+
+    def robot_alive(self, robot: str) -> bool:
+        with self._lock:
+            if robot in self._robots:
+                return True
+        replies = self.session.liveliness().get(robot_key(robot, "alive"), timeout=self.s.robot_timeout_s)
+        return any(r.ok is not None for r in replies)
+
+    def _check_robot(self, robot: str) -> None:
+        if not self.robot_alive(robot):
+            raise InstructionFailed("robot_absent", f"robot {robot!r} is not connected: no liveliness token "
+                                    f"{robot_key(robot, 'alive')} within {self.s.robot_timeout_s:.1f} s")
+
+    def perceive(self, robot: str, scenes, classifiers, timeout: float, request_id: str = "") -> WorldModel:
+        try:
+            return request_world_model(self.session, robot, scenes, classifiers, timeout, workers=self.s.workers,
+                                       request_id=request_id)
+        except PerceptionError as e:
+            code = PERCEPTION_CODES.get(e.code, "perception_failed")
+            raise InstructionFailed(code, f"perception: {e}") from None
+
+    def handle(self, req: InstructRequest) -> InstructResult:
+        """Carry one instruction through and publish its command; raises :class:`InstructionFailed`."""
+        with self._lock:
+            pose = self._poses.get(req.robot)
+        res, _ = self.pipeline.run(req, lambda z, p, left: self.perceive(req.robot, z, p, left),
+                                   robot_pose=pose, pose_source="robot" if pose else "default",
+                                   check_robot=lambda: self._check_robot(req.robot))
+        if res.command is not None and not req.dry_run:
+            self.session.put(robot_key(req.robot, "cmd"), encode(res.command),
+                             encoding=zenoh.Encoding(f"{ENCODING};{res.command.SCHEMA}"),
+                             congestion_control=zenoh.CongestionControl.BLOCK)
+        log.info("%r (%s) → %s in %.3f s, %d objects", req.text[:80], req.mode,
+                 res.command.target.id if res.command else f"no match: {res.no_match}", res.timings["total"],
+                 res.world_model_size)
+        return res
+
+
+def serve(settings: ServiceSettings, connect: str | list[str], stop: threading.Event, ready=None) -> None:
+    from shared.zenoh_config import open_session
+
+    nlu = NLU.load(settings.models_dir)  # load (and fail on missing models) before connecting
+    with open_session(connect) as session:
+        with NLUService(session, settings, nlu):
+            if ready:
+                ready()
+            stop.wait()
