@@ -386,7 +386,11 @@ def _need_netns() -> None:
 def up(tag: TagOpt = "demo", uplink_rate: RateOpt = None) -> None:
     """Create the four hosts and their links, and leave them up (``cnlu-netns down`` removes them)."""
     _need_netns()
-    topo = Topology(tag, uplink_rate).up()
+    try:
+        topo = Topology(tag, uplink_rate).up()
+    except NetnsError as e:
+        typer.echo(f"cnlu-netns up: {e}", err=True)
+        raise typer.Exit(1)
     for ln in LINKS:
         typer.echo(f"{topo.ns(ln.a)} {ln.ifname_a} {ln.addr_a}  <->  {topo.ns(ln.b)} {ln.ifname_b} {ln.addr_b}")
 

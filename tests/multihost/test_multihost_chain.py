@@ -91,6 +91,7 @@ def test_uplink_rate_limit_slows_big_transfers(topo):
     assert elapsed >= 1.2, f"400 kB crossed a 2 Mbit/s uplink in {elapsed:.2f} s"
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_uplink_down_then_up_links_again_on_its_own(topo):
     """Cut the robot uplink for longer than the link lease (5 s): the routers drop the link,
@@ -161,3 +162,30 @@ def topo_root():
     from deploy.netns import ROOT
 
     return ROOT
+
+
+def _mine(tag: str) -> list[str]:
+    import subprocess
+
+    return [n for n in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+            if n.startswith(f"cnlu-{tag}-")]
+
+
+@pytest.mark.timeout(60)
+def test_run_demo_tears_down_after_a_failure_and_up_down_work():
+    import subprocess
+
+    tag = _tag()
+    r = subprocess.run([PY, "-m", "deploy.netns", "run-demo", "--tag", tag, "--cmd", "robot&:{py} -m deploy.probe sub x --connect {router} --timeout 30",
+                        "--cmd", "client:{py} -c 'import sys; sys.exit(7)'"], capture_output=True, text=True, timeout=50)
+    assert r.returncode == 7, r.stdout + r.stderr
+    assert "FAILED (exit 7)" in r.stdout
+    assert _mine(tag) == []  # nothing left behind, background process included
+    try:
+        assert subprocess.run([PY, "-m", "deploy.netns", "up", "--tag", tag], capture_output=True, timeout=30).returncode == 0
+        assert len(_mine(tag)) == 4
+        again = subprocess.run([PY, "-m", "deploy.netns", "up", "--tag", tag], capture_output=True, text=True, timeout=30)
+        assert again.returncode != 0 and "already exist" in again.stderr + again.stdout
+    finally:
+        subprocess.run([PY, "-m", "deploy.netns", "down", "--tag", tag], capture_output=True, timeout=30)
+    assert _mine(tag) == []
