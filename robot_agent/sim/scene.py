@@ -93,6 +93,7 @@ class RayScene:
         self.tex_scale = tex_scale    # (G,)
         self.obj_index = obj_index    # (G,) object index or -1
         self.kinds = kinds            # (G,) what each geometry is: object/wall/floor/...
+        self.dark = albedo.max(axis=1) < 0.12  # (T,) surfaces a stereo IR camera often misses
 
     def cast(self, rays: np.ndarray, nthreads: int = 1) -> Hits:
         r = self.scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays.reshape(-1, 6), np.float32)),

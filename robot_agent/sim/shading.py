@@ -114,14 +114,15 @@ def shade(scene: RayScene, hits: Hits, origins: np.ndarray, dirs: np.ndarray, li
     sun_dir = np.asarray(light.sun_dir, np.float32)
     irr = light.ambient + light.sun * np.clip(np.einsum("ij,j->i", n, sun_dir), 0, None) + light.fill * (-facing)
     col = albedo * irr[:, None].astype(np.float32)
-    if light.specular > 0:
-        h = _unit(sun_dir[None, :] - d)
-        is_obj = scene.obj_index[np.maximum(hits.geometry, 0)] >= 0
-        spec = light.specular * np.clip(np.einsum("ij,ij->i", n, h), 0, None) ** 24 * is_obj
-        col += spec[:, None].astype(np.float32)
-    sky_t = np.clip(d[:, 2] * 2.5 + 0.2, 0, 1)[:, None]
-    sky = light.sky_horizon * (1 - sky_t) + light.sky_zenith * sky_t
-    col = np.where(hits.hit[:, None], col, sky.astype(np.float32))
+    if light.specular > 0:  # a small highlight on objects only
+        obj = np.flatnonzero(scene.obj_index[np.maximum(hits.geometry, 0)] >= 0)
+        h = _unit(sun_dir[None, :] - d[obj])
+        spec = light.specular * np.clip(np.einsum("ij,ij->i", n[obj], h), 0, None) ** 24
+        col[obj] += spec[:, None].astype(np.float32)
+    miss = np.flatnonzero(~hits.hit)
+    if len(miss):
+        sky_t = np.clip(d[miss, 2] * 2.5 + 0.2, 0, 1)[:, None]
+        col[miss] = light.sky_horizon * (1 - sky_t) + light.sky_zenith * sky_t
     col *= (np.asarray(light.tint, np.float32) * np.float32(light.exposure))
     if rng is not None and light.noise > 0:
         col += rng.standard_normal(col.shape, dtype=np.float32) * np.float32(light.noise)
