@@ -54,7 +54,7 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
          root: Path = typer.Option(SCENE_ROOT)) -> None:
     """Per-frame scene-label accuracy and confusion matrix along each site's route."""
     import json
-    console = Console()
+    console = Console(width=200)
     scene_model = SceneModel.from_json(json.loads(model.read_text()))
     det = load_detector("cnlu", detector, threads=1)
     for s in sites:

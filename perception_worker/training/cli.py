@@ -73,7 +73,7 @@ def ship_model(run: Path) -> None:
 
 
 SCENE_ROOT = Path(__file__).resolve().parents[2] / "data" / "scene"
-RANDOM_POSES_PER_SITE = 400
+RANDOM_POSES_PER_SITE = 300
 
 
 def site_cache(site: str, kind: str, root: Path = SCENE_ROOT) -> Path:
@@ -84,17 +84,20 @@ def site_cache(site: str, kind: str, root: Path = SCENE_ROOT) -> Path:
 def render_sites(sites: list[str] = typer.Option(["site1", "site2"], "--site", help="site names (corpus/sites)"),
                  random_poses: int = typer.Option(RANDOM_POSES_PER_SITE, help="random-pose frames per site (scene "
                                                   "model training)"),
+                 route_every: int = typer.Option(2, help="keep every n-th camera frame of the route (5 Hz camera; "
+                                                 "2: 2.5 Hz)"),
                  seed: int = typer.Option(0, help="render seed"),
-                 workers: int = typer.Option(2, help="spawned render processes (nice 19)"),
+                 workers: int = typer.Option(2, help="spawned render processes"),
+                 niceness: int = typer.Option(10, help="niceness of the render processes"),
                  root: Path = typer.Option(SCENE_ROOT, help="cache folder (gitignored)")) -> None:
-    """Render and cache held-apart site frames: every camera frame of each route (evaluation) and
+    """Render and cache held-apart site frames: the camera frames of each route (evaluation) and
     random poses inside each site's regions (scene-model training), at 320x240."""
     import multiprocessing as mp
     from perception_worker.training.site_frames import render_site_task
 
     root.mkdir(parents=True, exist_ok=True)
-    tasks = [(s, "route", 1, seed, str(site_cache(s, "route", root))) for s in sites]
-    tasks += [(s, "random", random_poses, seed, str(site_cache(s, "random", root))) for s in sites]
+    tasks = [(s, "route", route_every, seed, str(site_cache(s, "route", root)), niceness) for s in sites]
+    tasks += [(s, "random", random_poses, seed, str(site_cache(s, "random", root)), niceness) for s in sites]
     tasks = [t for t in tasks if not Path(t[4]).exists()]
     with mp.get_context("spawn").Pool(workers) as pool:
         for out in pool.imap_unordered(render_site_task, tasks):

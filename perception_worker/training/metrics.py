@@ -55,8 +55,9 @@ def ap_per_class(detections: Iterable[list[Detection]], truths: Iterable[GroundT
                     if cand[j] >= iou:
                         used[j] = True
                         hit = True
-                if not hit and ign_by_cls.get(cls) and iou_matrix(np.asarray([d.box]), np.asarray(ign_by_cls[cls])).max() >= iou:
-                    continue
+                if not hit and ign_by_cls.get(cls) and \
+                        iou_matrix(np.asarray([d.box]), np.asarray(ign_by_cls[cls])).max() >= iou:
+                    continue  # on an ignored object: neither right nor wrong
                 scored[cls].append((d.score, hit))
     out: dict[str, dict[str, float]] = {}
     for cls in (classes if classes is not None else sorted(n_gt)):

@@ -75,25 +75,26 @@ def _camera(scale: float):
     return RGBDCamera(intrinsics=D435.scaled(scale))
 
 
-def route_frames(site_name: str, scale: float = 0.5, every: int = 1, seed: int = 0,
-                 limit: int | None = None) -> Iterator[SiteFrame]:
-    """Every ``every``-th camera frame of a drive along the site's route (5 Hz camera)."""
-    from robot_agent.sim.driver import DriveConfig, RouteDriver
+def route_frames(site_name: str, scale: float = 0.5, every: int = 1, seed: int = 0, start: int = 0,
+                 stop: int | None = None, limit: int | None = None) -> Iterator[SiteFrame]:
+    """Every ``every``-th camera frame (the robot's camera runs at 5 Hz: every 2nd 10 Hz drive step)
+    of a drive along the site's route, camera frames ``start`` to ``stop``."""
+    from robot_agent.sim.driver import route_trajectory
     from robot_agent.sim.world import SimWorld
     from shared.site import load_site, site_path
 
-    world = SimWorld.from_site(load_site(site_path(site_name)))
+    site = load_site(site_path(site_name))
+    world = SimWorld.from_site(site)
     camera = _camera(scale)
-    driver = RouteDriver(world, camera=camera, config=DriveConfig(seed=seed, camera_every=2 * every))
-    n = 0
-    for step in driver:
-        if step.frame is None:
-            continue
-        boxes, ignore = ground_truth_boxes(world, camera, step.pose, step.truth.ids)
-        yield SiteFrame(step.frame.color, step.truth.label, boxes, ignore, step.pose, step.seq)
-        n += 1
+    rng = np.random.default_rng([seed, 3])
+    camera_poses = route_trajectory(site)[::2]
+    for n, k in enumerate(range(start, len(camera_poses) if stop is None else stop, every)):
         if limit is not None and n >= limit:
             return
+        pose = camera_poses[k]
+        frame, truth = camera.render(world, pose, rng)
+        boxes, ignore = ground_truth_boxes(world, camera, pose, truth.ids)
+        yield SiteFrame(frame.color, truth.label, boxes, ignore, pose, 2 * k)
 
 
 def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5,
@@ -159,11 +160,11 @@ def load_frames(path) -> list[SiteFrame]:
                       int(d["seqs"][i])) for i in range(len(d["images"]))]
 
 
-def render_site_task(task: tuple[str, str, int, int, str]) -> str:
-    """(site, kind 'route'|'random', n_or_every, seed, out path) → out path; run in a spawned worker."""
+def render_site_task(task: tuple[str, str, int, int, str, int]) -> str:
+    """(site, kind 'route'|'random', n_or_every, seed, out path, niceness) → out path; run in a spawned worker."""
     import os
-    os.nice(19)
-    site, kind, n, seed, out = task
+    site, kind, n, seed, out, niceness = task
+    os.nice(niceness)
     frames = list(route_frames(site, every=n, seed=seed) if kind == "route" else random_pose_frames(site, n, seed=seed))
     save_frames(out, frames)
     return out
