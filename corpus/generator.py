@@ -245,12 +245,13 @@ def random_meaning(rng: random.Random) -> Meaning:
     return Meaning(cls, color, region, relation)
 
 
-def generate(n: int = 800, seed: int = 7) -> list[Example]:
+def generate(n: int = 800, seed: int = 7, meaning=random_meaning) -> list[Example]:
+    """``n`` annotated examples; ``meaning(rng)`` draws what each one asks for."""
     rng = random.Random(seed)
     out: list[Example] = []
     seen: set[str] = set()
     while len(out) < n:
-        m = random_meaning(rng)
+        m = meaning(rng)
         world, target = world_for(rng, m)
         tree = derive(instruction_tree(rng, m, target), world)
         out.append(Example(id=f"g{len(out):04d}", text=tree.text(), tree=tree, world=world))

@@ -1,0 +1,78 @@
+"""Feature computation: language features, static and relational grounding features."""
+import numpy as np
+
+from nlu_server import symbols as sy
+from nlu_server.features import GroundingSpace, PerceptionSpace, SceneSpace, language_features
+from nlu_server.tree import Phrase
+from tests.nlu_worlds import kitchen_office_world
+
+
+def test_language_features_of_a_phrase():
+    p = Phrase.from_bracket("(NP (NP (DT the) (JJS farthest) (NN cup)) (PP (IN in) (NP (DT the) (NN kitchen))))")
+    assert set(language_features(p.children[0])) >= {"bias", "type=NP", "word=the", "word=farthest", "word=cup", "kids=0"}
+    top = language_features(p)
+    assert {"kids=2", "kid=NP", "kid=PP"} <= set(top) and not any(f.startswith("word=") for f in top)
+
+
+def _col(space, name):
+    return space.RELATIONAL.index(name)
+
+
+def test_superlative_features_pick_min_and_max_distance_in_child_set():
+    world = kitchen_office_world()
+    s = GroundingSpace(world)
+    child = s.mask([sy.object_type("cup"), sy.region("kitchen"), sy.relation("farthest")])
+    R = s.relational(child)
+    rows = {oid: s.index[sy.obj(oid)] for oid in ("c1", "c2", "c3", "c4", "b1")}
+    in_c = R[:, _col(s, "object.in_C")]
+    far = R[:, _col(s, "object.in_C&farthest")]
+    assert [in_c[rows[o]] for o in ("c1", "c2", "c3", "c4", "b1")] == [1, 1, 0, 0, 0]
+    assert far[rows["c2"]] == 1 and far.sum() == 1  # c2 is 6 m away, c1 2 m
+    assert R[:, _col(s, "object.in_C&nearest")].sum() == 0  # no "nearest" among the children
+    child = s.mask([sy.object_type("cup"), sy.relation("nearest")])
+    near = s.relational(child)[:, _col(s, "object.in_C&nearest")]
+    assert near[rows["c4"]] == 1 and near.sum() == 1  # green cup in the office, 1 m
+
+
+def test_region_and_colour_membership_features():
+    world = kitchen_office_world()
+    s = GroundingSpace(world)
+    R = s.relational(s.mask([sy.region("office"), sy.color("blue")]))
+    in_region = R[:, _col(s, "object.in_region")]
+    matches_color = R[:, _col(s, "object.matches_color")]
+    assert {world.objects[i].id for i in np.flatnonzero(in_region[: s.n])} == {"c3", "c4", "k1"}
+    assert {world.objects[i].id for i in np.flatnonzero(matches_color[: s.n])} == {"c2", "c3", "b1"}
+    # no object class or object among the children: the candidate set is empty
+    assert R[:, _col(s, "object.in_C")].sum() == 0
+
+
+def test_child_same_and_navigate_from_child_object():
+    world = kitchen_office_world()
+    s = GroundingSpace(world)
+    R = s.relational(s.mask([sy.obj("b2")]))
+    assert R[s.index[sy.navigate("b2")], _col(s, "navigate.in_child_objects")] == 1
+    assert R[s.index[sy.obj("b2")], _col(s, "object.child_same")] == 1
+    assert R[s.index[sy.navigate("b1")], _col(s, "navigate.in_child_objects")] == 0
+
+
+def test_static_features_and_vectorised_scores_agree_with_the_matrix():
+    world = kitchen_office_world()
+    s = GroundingSpace(world)
+    names = s.STATIC
+    row = s.static_idx[s.index[sy.obj("c3")]]
+    assert {names[i] for i in row if i >= 0} == {"bias", "kind=object", "object.cls=cup", "object.color=blue",
+                                                  "object.scene=office"}
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        child = rng.random(len(s.symbols)) < 0.1
+        w = rng.normal(size=len(s.RELATIONAL))
+        assert np.allclose(s.relational(child) @ w, s.relational_scores(child, w))
+
+
+def test_fixed_spaces():
+    sc, pe = SceneSpace(), PerceptionSpace()
+    assert len(sc.symbols) == 8 and "scene(parking_lot)" in sc.symbols
+    assert {"detector(cup)", "color", "pose", "bbox", "denoise"} <= set(pe.symbols)
+    R = pe.relational(pe.mask(["detector(cup)"]))
+    assert R[pe.index["pose"], pe.RELATIONAL.index("pose&child_detector")] == 1
+    assert R[pe.index["detector(cup)"], 0] == 1 and R[pe.index["pose"], 0] == 0

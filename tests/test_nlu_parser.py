@@ -1,0 +1,87 @@
+"""The PCFG parser: corpus sentences, phrasings the generator never produces, unknown words, errors."""
+import json
+
+import pytest
+
+from corpus.generator import generate
+from nlu_server.examples import HANDWRITTEN
+from nlu_server.nlu import NLU
+from nlu_server.parser import ParseError, Parser, edit_distance, tokenize
+
+
+@pytest.fixture(scope="module")
+def parser():
+    return NLU.load().parser
+
+
+def test_tokenize_lowercases_and_keeps_commas():
+    assert tokenize("Robot, go to the Cup!") == ["robot", ",", "go", "to", "the", "cup"]
+
+
+def test_edit_distance():
+    assert edit_distance("nearst", "nearest", 2) == 1
+    assert edit_distance("kitchen", "kitchen", 2) == 0
+    assert edit_distance("zebra", "cup", 1) == 2
+
+
+def test_parses_held_out_corpus_sentences_exactly(parser):
+    held_out = generate(60, seed=12345)  # not the corpus seed
+    exact = sum(parser.parse(e.text).tree.bracket() == e.tree.strip().bracket() for e in held_out)
+    assert exact / len(held_out) >= 0.95
+
+
+def test_paper_instruction_tree(parser):
+    t = parser.parse("go to the farthest cup in the kitchen").tree
+    assert t.bracket() == ("(S (VP (VB go) (PP (TO to) (NP (NP (DT the) (JJS farthest) (NN cup)) "
+                           "(PP (IN in) (NP (DT the) (NN kitchen)))))))")
+
+
+def test_attachment_take_me_to_vs_approach(parser):
+    t = parser.parse("bring me to the closest ball in the lobby").tree.bracket()
+    assert "(PP (TO to) (NP (NP (DT the) (JJS closest) (NN ball)) (PP (IN in)" in t
+    t = parser.parse("reach the grey ball in the foyer").tree.bracket()
+    assert "(VP (VB reach) (NP (NP (DT the) (JJ grey) (NN ball)) (PP (IN in)" in t
+
+
+def test_every_handwritten_phrasing_parses(parser):
+    texts = [json.loads(l)["text"] for l in HANDWRITTEN.read_text().splitlines() if l.strip()]
+    corpus = {e.text for e in generate(800, 7)}
+    assert not corpus & {t.lower() for t in texts}, "hand-written phrasings must be unseen"
+    for t in texts:
+        parser.parse(t)
+
+
+def test_misspellings_map_to_nearest_known_word(parser):
+    r = parser.parse("go to the nearst umbrela in the kichen")
+    assert r.corrections == {"nearst": "nearest", "umbrela": "umbrella", "kichen": "kitchen"}
+    assert "(NN umbrella)" in r.tree.bracket()
+
+
+def test_unknown_word_tagged_by_context(parser):
+    r = parser.parse("go to the farthest zebra")
+    assert r.unknown == ["zebra"] and "(NN zebra)" in r.tree.bracket()
+    r = parser.parse("kindly drive to the cup")
+    assert r.unknown == ["kindly"]
+
+
+def test_comma_is_optional(parser):
+    assert parser.parse("please, go to the cup").tree.bracket() == parser.parse("please go to the cup").tree.bracket()
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("", "empty"), ("   \n\t", "empty"), ("x" * 10_000, "too long"), ("go " * 300, "too long"),
+    ("geh zum nächsten Becher in der Küche", "unknown"), ("fahre zum roten Ball", "unknown"),
+    ("the the the to to", "could not parse"), ("cup", "could not parse"), ("!!!", "no words"),
+])
+def test_bad_input_gives_clear_parse_error(parser, text, reason):
+    with pytest.raises(ParseError, match=reason):
+        parser.parse(text)
+
+
+def test_parser_round_trips_through_json(tmp_path):
+    trees = [e.tree for e in generate(30, 3)]
+    p = Parser.train(trees)
+    p.save(tmp_path / "p.json")
+    q = Parser.load(tmp_path / "p.json")
+    for e in generate(10, 3):
+        assert q.parse(e.text).tree.bracket() == p.parse(e.text).tree.bracket()
