@@ -56,13 +56,14 @@ def tables(
     processes: Annotated[int, typer.Option(help="frame processes of the perception worker")] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="print the rows as JSON")] = False,
     out: Annotated[Optional[Path], typer.Option(help="also write the JSON here")] = None,
+    figures: Annotated[Optional[Path], typer.Option(help="write the Fig. 4-style PNGs and the Table 1 bar chart here")] = None,
 ) -> None:
     """Tables 1-2: perception runtime and objects under B, OF, AP, OF+AP, measured side by side in one
     deployment (router, observation store, perception worker, NLU service) on the same stored frames."""
     from nlu_server.tables import print_tables, run_tables
 
     report = run_tables(site, detector=detector, camera_every=camera_every, repeats=repeats, processes=processes,
-                        quiet=as_json)
+                        quiet=as_json, figures_dir=figures)
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=1))
@@ -70,18 +71,6 @@ def tables(
         print(json.dumps(report))
     else:
         print_tables(report)
-
-
-@bench_app.command("figures")
-def figures(
-    tables_json: Annotated[Path, typer.Option("--tables", help="JSON written by `bench tables --out`")] = Path("out/tables.json"),
-    out_dir: Annotated[Path, typer.Option("--out", help="where the PNGs go")] = Path("out/figures"),
-) -> None:
-    """Fig. 4-style world-model figures per site and the bar chart of Table 1 from a tables run."""
-    from nlu_server.figures import write_all
-
-    for p in write_all(json.loads(tables_json.read_text()), out_dir):
-        print(p)
 
 
 @bench_app.command("generalisation")

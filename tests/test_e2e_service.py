@@ -1,0 +1,162 @@
+"""The NLU service end to end with real processes over a real router: router, observation
+stores (the perception tests' store process serving rendered frames of known objects), a
+perception worker, the NLU service (``nlu-server serve``) and the client (``instruct``).
+
+The worker uses the oracle detector (true boxes): these tests are about the service — modes,
+the command on ``robots/<robot>/cmd``, concurrency and failure paths — not about detection
+quality (the site tests and ``nlu-server bench tables`` use the trained detector)."""
+from __future__ import annotations
+
+import json
+import queue
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from deploy.launch import PY, ROOT, Launcher, child_env, free_port, nlu_cmd, router_cmd, worker_cmd
+from nlu_server.client import InstructError, alive_services, send_instruction
+from shared.messages import Command, decode
+from shared.zenoh_config import open_session
+from tests.test_perception_helpers import OBJECTS, render_store, write_store
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def dep(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("e2e")
+    items, oracle = render_store("husky1")
+    write_store(tmp / "store", items)
+    slow, slow_oracle = render_store("slowbot")
+    write_store(tmp / "slow", slow)
+    oracle.labels.update(slow_oracle.labels)
+    oracle.save(tmp / "oracle.json")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with Launcher() as L, open(tmp / "log.txt", "w") as log:
+        L.log = log
+        L.start("router", router_cmd(ep))
+        L.start("store", [PY, "tests/test_perception_helpers.py", "store", str(tmp / "store"), "husky1", ep])
+        L.start("slowstore", [PY, "tests/test_perception_helpers.py", "store", str(tmp / "slow"), "slowbot", ep, "0.4"])
+        L.start("worker", worker_cmd(ep, "w1", f"oracle:{tmp / 'oracle.json'}", 0))
+        L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=120)
+        with open_session(ep) as s:
+            yield {"ep": ep, "session": s, "launcher": L, "tmp": tmp}
+
+
+def truth(cls: str, color: str) -> np.ndarray:
+    o = next(o for o in OBJECTS if o.cls == cls and o.color == color)
+    return np.array([o.x, o.y])
+
+
+def near(target, xy: np.ndarray, tol: float = 0.2) -> bool:
+    return target is not None and float(np.hypot(*(np.asarray(target.center[:2]) - xy))) < tol
+
+
+@pytest.mark.parametrize("mode", ["b", "of", "ap", "of+ap"])
+def test_every_mode_reaches_the_true_object(dep, mode):
+    s = dep["session"]
+    r = send_instruction(s, "go to the farthest cup in the kitchen", "husky1", mode, dry_run=True)
+    assert r.ok and r.mode == mode and r.scenes == ["kitchen"] and "detector(cup)" in r.classifiers
+    assert near(r.command.target, truth("cup", "red")) and r.command.target.cls == "cup"
+    # the scene decides: ignoring it, the nearest cup would be the kitchen's blue one
+    r = send_instruction(s, "go to the nearest cup in the hallway", "husky1", mode, dry_run=True)
+    assert near(r.command.target, truth("cup", "white"))
+    assert r.robot_pose_source == "default" and r.robot_pose == [0.0, 0.0, 0.0]
+    for k in ("parse", "scene_dcg", "perception_dcg", "perception", "grounding_dcg", "total"):
+        assert r.timings[k] >= 0
+    assert r.timings["total"] >= r.timings["perception"]
+
+
+def test_compact_model_is_smaller_and_fetches_less(dep):
+    s = dep["session"]
+    b = send_instruction(s, "go to the farthest cup in the kitchen", "husky1", "b", dry_run=True)
+    c = send_instruction(s, "go to the farthest cup in the kitchen", "husky1", "of+ap", dry_run=True)
+    assert b.world_model_size > c.world_model_size == 2  # two cups in the kitchen
+    assert b.frames == 7 and c.frames == 4 and b.bytes_fetched > c.bytes_fetched > 0
+
+
+def test_the_command_goes_to_the_robot_unless_dry_run(dep):
+    s = dep["session"]
+    got: queue.Queue = queue.Queue()
+    with s.declare_subscriber("robots/husky1/cmd", lambda smp: got.put(smp.payload.to_bytes())):
+        time.sleep(0.3)
+        r = send_instruction(s, "go to the red ball", "husky1")
+        cmd = decode(got.get(timeout=5), Command)
+        assert cmd == r.command and cmd.robot == "husky1" and cmd.action == "navigate"
+        assert near(cmd.target, truth("ball", "red"))
+        send_instruction(s, "go to the blue ball", "husky1", dry_run=True)
+        with pytest.raises(queue.Empty):
+            got.get(timeout=1.0)
+
+
+def test_failure_paths_are_clear_bounded_and_the_service_keeps_serving(dep):
+    s = dep["session"]
+    cases = [("go to the nearest cup", "nobody", {}, "robot_absent", "robots/nobody/alive"),
+             ("xyzzy plugh frobnicate", "husky1", {}, "parse_error", "unknown"),
+             ("go to the nearest cup", "slowbot", {"timeout": 1.5}, "perception_timeout", "1.")]
+    for text, robot, kw, code, words in cases:
+        t0 = time.monotonic()
+        with pytest.raises(InstructError) as e:
+            send_instruction(s, text, robot, **kw)
+        assert e.value.code == code and words in str(e.value), (code, str(e.value))
+        assert time.monotonic() - t0 < kw.get("timeout", 0) + 4.0
+        assert send_instruction(s, "go to the blue cup", "husky1", dry_run=True).ok  # still serving
+    r = send_instruction(s, "go to the keyboard in the kitchen", "husky1", dry_run=True)
+    assert not r.ok and r.command is None and "no keyboard" in r.no_match
+    with pytest.raises(InstructError) as e:
+        send_instruction(s, "go to the cup", "husky1", service="ghost", timeout=1.0)
+    assert e.value.code == "timeout" and "ghost" in str(e.value)
+    assert alive_services(s) == ["nlu1"]
+
+
+def test_a_slow_perception_request_does_not_block_another_instruction(dep):
+    s = dep["session"]
+    done: dict[str, float] = {}
+    t0 = time.monotonic()
+
+    def slow():
+        send_instruction(s, "go to the nearest cup", "slowbot", dry_run=True, timeout=30)
+        done["slow"] = time.monotonic() - t0
+
+    th = threading.Thread(target=slow)
+    th.start()
+    time.sleep(0.3)
+    r = send_instruction(s, "go to the farthest cup in the kitchen", "husky1", dry_run=True)
+    done["fast"] = time.monotonic() - t0
+    th.join(30)
+    assert r.ok and "slow" in done
+    assert done["fast"] < done["slow"] - 0.5, done  # slowbot streams 7 frames at 0.4 s each
+
+
+def test_instruct_cli_json_and_human_output(dep):
+    base = [PY, "-m", "nlu_server.instruct_cli", "--connect", dep["ep"], "--robot", "husky1", "--no-wait", "--dry-run"]
+    p = subprocess.run(base + ["go to the farthest cup in the kitchen", "--json"], cwd=ROOT, env=child_env(),
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["ok"] and doc["mode"] == "of+ap" and doc["scenes"] == ["kitchen"]
+    assert np.hypot(*(np.asarray(doc["command"]["target"]["center"][:2]) - truth("cup", "red"))) < 0.2
+    p = subprocess.run(base + ["go to the red umbrella", "--mode", "b"], cwd=ROOT, env=child_env(),
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1 and "no match" in p.stdout  # the umbrella is yellow
+    p = subprocess.run(base + ["--robot", "nobody", "go to the cup", "--json"], cwd=ROOT, env=child_env(),
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and json.loads(p.stdout)["error"] == "robot_absent"
+
+
+def test_no_worker_alive_is_a_clear_error(dep):
+    """Runs last in this module: it stops the worker."""
+    s = dep["session"]
+    dep["launcher"].stop("worker")
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    with pytest.raises(InstructError) as e:
+        send_instruction(s, "go to the farthest cup in the kitchen", "husky1")
+    assert e.value.code == "no_worker" and "perception worker" in str(e.value)
+    assert time.monotonic() - t0 < 5
+    with pytest.raises(InstructError) as e:
+        send_instruction(s, "xyzzy plugh frobnicate", "husky1")
+    assert e.value.code == "parse_error"  # the service itself still answers
