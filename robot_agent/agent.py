@@ -1,0 +1,244 @@
+"""The robot's pipeline: source → localise → scene label → store → live publish.
+
+One :meth:`Agent.step` per sensor frame: the scan is registered (kiss-icp with the odometry
+prior) to get the pose in the map (= site) frame; the camera is triggered for keyframes
+(every 0.5 m or 15° by default), for labelling and when someone subscribes to the live
+RGB-D stream; the scene label comes from the scene classifier (or the simulator's ground
+truth, for fast tests); scans, odometry and RGB-D keyframes go to the observation store,
+and everything to the live publisher, which drops what nobody subscribes to before it is
+even encoded. The agent never imports zenoh: :class:`Publisher` is the seam to the service.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from robot_agent.localization import LocalizerConfig, PlanarLocalizer
+from robot_agent.sources import RGBDImage, SensorFrame
+from robot_agent.store import KeyframePolicy, ObservationStore, ObsEntry
+from shared.geometry import Pose2D
+from shared.keyspace import UNLABELLED
+from shared.messages import RGBD, Message, Odom, PoseMsg, Scan, SceneMsg, encode
+from shared.vocabulary import SCENE_LABELS
+
+log = logging.getLogger("cnlu.agent")
+
+
+class AgentConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    robot: str = "husky1"
+    keyframes: KeyframePolicy = KeyframePolicy()
+    localizer: LocalizerConfig = LocalizerConfig(max_range=25.0, voxel_size=0.1, fixed_threshold=0.3)
+    label_every: int = Field(5, ge=1, description="classifier: label at least every n-th step (camera triggered)")
+    jpeg_quality: int = Field(90, ge=10, le=100)
+    png_compression: int = Field(1, ge=0, le=9)
+
+
+class Publisher(Protocol):
+    def wants(self, scene: str, sensor: str) -> bool: ...
+    def observation(self, scene: str, sensor: str, msg: Message, payload: bytes) -> None: ...
+    def pose(self, msg: PoseMsg) -> None: ...
+    def scene(self, msg: SceneMsg) -> None: ...
+
+
+class NullPublisher:
+    """Standalone: nothing leaves the process."""
+
+    def wants(self, scene: str, sensor: str) -> bool:
+        return False
+
+    def observation(self, scene, sensor, msg, payload) -> None:
+        pass
+
+    def pose(self, msg) -> None:
+        pass
+
+    def scene(self, msg) -> None:
+        pass
+
+
+class TruthLabeller:
+    """The simulator's ground-truth region of the robot (for fast tests; not a real sensor)."""
+
+    needs_images = False
+
+    def label(self, frame: SensorFrame, image: RGBDImage | None) -> str | None:
+        return frame.true_label if frame.true_label is not None else (image.truth_label if image else None)
+
+
+class ClassifierLabeller:
+    """The scene classifier (detector + learned co-occurrence model, filtered over the drive)."""
+
+    needs_images = True
+
+    def __init__(self, labels: list[str] | None = None, model: str | None = None, detector: str = "cnlu"):
+        from robot_agent.scene_classifier import SceneClassifier
+        from shared.detectors import load_detector
+
+        det = load_detector(detector, None)
+        self.clf = SceneClassifier.load(model, detector=det, labels=labels or None)
+        self.current: str | None = None
+
+    def label(self, frame: SensorFrame, image: RGBDImage | None) -> str | None:
+        if image is not None:
+            self.current = self.clf.label_frame(image.color)
+        return self.current
+
+
+@dataclass
+class StepResult:
+    pose: Pose2D
+    scene: str
+    stored: list[ObsEntry] = field(default_factory=list)
+    published: int = 0
+    camera: bool = False
+
+
+@dataclass
+class AgentStats:
+    steps: int = 0
+    frames_rendered: int = 0
+    stored: dict[str, int] = field(default_factory=lambda: {"rgbd": 0, "scan": 0, "odom": 0})
+    published: int = 0
+    seconds: float = 0.0
+    errors: list[tuple[float, float]] = field(default_factory=list)  # (est - truth) xy error per step
+
+
+class Agent:
+    def __init__(self, config: AgentConfig, store: ObservationStore, labeller, publisher: Publisher | None = None,
+                 start_pose: Pose2D = Pose2D(0.0, 0.0, 0.0)):
+        self.config = config
+        self.store = store
+        self.labeller = labeller
+        self.publisher = publisher or NullPublisher()
+        self.localizer = PlanarLocalizer(config.localizer, start_pose)
+        self.start_pose = start_pose
+        self._first_odom: Pose2D | None = None
+        self._last_kf: Pose2D | None = None
+        self._since_label = 10**9
+        self._scene: str = UNLABELLED
+        self._pose = start_pose
+        self._lock = threading.Lock()
+        self.stats = AgentStats()
+
+    @property
+    def pose(self) -> Pose2D:
+        with self._lock:
+            return self._pose
+
+    @property
+    def scene(self) -> str:
+        return self._scene
+
+    def _seq(self, sensor: str) -> int:
+        return self.store.next_seq(sensor)
+
+    def _localise(self, f: SensorFrame) -> Pose2D:
+        if f.pose is not None:
+            return f.pose
+        if f.ranges is not None:
+            return self.localizer.update(f.ranges, f.angle_min, f.angle_increment, f.odom).pose
+        if self._first_odom is None:
+            self._first_odom = f.odom
+        return self.start_pose.compose(self._first_odom.between(f.odom))
+
+    def step(self, f: SensorFrame) -> StepResult:
+        cfg, pub = self.config, self.publisher
+        pose = self._localise(f)
+        with self._lock:
+            self._pose = pose
+        keyframe = f.has_camera and cfg.keyframes.keep(self._last_kf, pose)
+        label_due = getattr(self.labeller, "needs_images", False) and self._since_label >= cfg.label_every
+        live_rgbd = f.has_camera and pub.wants(self._scene, "rgbd")
+        image = f.capture() if (keyframe or label_due or live_rgbd) else None
+        self._since_label = 0 if image is not None else self._since_label + 1
+        if f.scene is not None:
+            scene = f.scene
+        else:
+            scene = self.labeller.label(f, image) or UNLABELLED
+        if scene != UNLABELLED and scene not in SCENE_LABELS:
+            scene = UNLABELLED
+        changed = scene != self._scene
+        self._scene = scene
+        res = StepResult(pose, scene, camera=image is not None)
+        if image is not None:
+            self.stats.frames_rendered += 1
+        if f.true_pose is not None:
+            self.stats.errors.append((pose.x - f.true_pose.x, pose.y - f.true_pose.y))
+
+        p = [pose.x, pose.y, pose.yaw]
+        robot = cfg.robot
+        out: list[tuple[str, Message, bool]] = []
+        if f.recorded:  # replay: the recorded messages as they were
+            for sensor, m in f.recorded.items():
+                out.append((sensor, m, False))
+        else:
+            if f.ranges is not None:
+                out.append(("scan", Scan(robot=robot, seq=self._seq("scan"), stamp=f.stamp, scene=scene, pose=p,
+                                         angle_min=f.angle_min, angle_increment=f.angle_increment,
+                                         range_max=f.range_max,
+                                         ranges=np.asarray(f.ranges, "<f4").tobytes()), True))
+            out.append(("odom", Odom(robot=robot, seq=self._seq("odom"), stamp=f.stamp, scene=scene,
+                                     odom=[f.odom.x, f.odom.y, f.odom.yaw], pose=p), True))
+            if image is not None and (keyframe or pub.wants(scene, "rgbd")):
+                out.append(("rgbd", self._rgbd(f.stamp, scene, p, image), keyframe))
+        for sensor, msg, store in out:
+            if store:
+                res.stored.append(self.store.append(msg))
+                self.stats.stored[sensor] += 1
+            if pub.wants(msg.scene, sensor):
+                pub.observation(msg.scene, sensor, msg, encode(msg))
+                res.published += 1
+        if keyframe:
+            self._last_kf = pose
+        pub.pose(PoseMsg(robot=robot, stamp=f.stamp, pose=p))
+        if changed or self.stats.steps % 10 == 0:
+            pub.scene(SceneMsg(robot=robot, stamp=f.stamp, scene=scene))
+        self.stats.steps += 1
+        self.stats.published += res.published
+        return res
+
+    def _rgbd(self, stamp: float, scene: str, pose: list[float], img: RGBDImage) -> RGBD:
+        cfg = self.config
+        ok1, jpg = cv2.imencode(".jpg", cv2.cvtColor(img.color, cv2.COLOR_RGB2BGR),
+                                [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+        ok2, png = cv2.imencode(".png", img.depth.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, cfg.png_compression])
+        if not (ok1 and ok2):
+            raise RuntimeError("image encoding failed")
+        return RGBD(robot=cfg.robot, seq=self._seq("rgbd"), stamp=stamp, scene=scene, pose=pose,
+                    intrinsics=[float(v) for v in img.intrinsics],
+                    extrinsics=[float(v) for v in np.asarray(img.extrinsics, float).ravel()],
+                    color_jpeg=jpg.tobytes(), depth_png=png.tobytes(), depth_scale=img.depth_scale)
+
+    def run(self, source, rate: float = 1.0, stop: threading.Event | None = None, progress=None) -> AgentStats:
+        """Drive the source; ``rate`` = speed-up over real time (0 = as fast as possible)."""
+        stop = stop or threading.Event()
+        t0 = time.perf_counter()
+        first = None
+        for f in source:
+            if stop.is_set():
+                break
+            first = f.stamp if first is None else first
+            if rate > 0:
+                wait = t0 + (f.stamp - first) / rate - time.perf_counter()
+                if wait > 0 and stop.wait(wait):
+                    break
+            self.step(f)
+            if progress is not None:
+                progress(f)
+        self.stats.seconds = time.perf_counter() - t0
+        return self.stats
+
+    def ate(self) -> float:
+        """RMS position error against ground truth over the drive (simulator only)."""
+        if not self.stats.errors:
+            return float("nan")
+        e = np.asarray(self.stats.errors)
+        return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
