@@ -56,8 +56,8 @@ def record_site(site: str, camera_every: int) -> tuple[list[bytes], dict]:
     sys.path.insert(0, str(ROOT))
     from benchmarks.bench_perception import record
 
-    payloads, labels, _ = record(site, camera_every)
-    return payloads, labels
+    rec = record(site, camera_every)  # (payloads, oracle labels, positions[, visible objects])
+    return rec[0], rec[1]
 
 
 def true_targets(site_name: str) -> tuple[dict, list]:
@@ -259,13 +259,98 @@ def print_tables(report: dict) -> None:
 
 
 # --- held-apart generalisation ----------------------------------------------------------------
-def run_generalisation(corpus: Path, connect: str | None = None, quiet: bool = False) -> dict:
-    """Held-apart instructions through the service, grounded in each site's *true* objects.
+def expected_object(site, meaning: dict, pose: Pose2D) -> str | None:
+    """The true object a meaning picks in ``site`` (class, colour, region; nearest/farthest from
+    ``pose``, site frame), computed from the site file alone, not with the NLU models."""
+    cands = [o for o in site.objects if o.cls == meaning["cls"]
+             and (meaning.get("color") is None or o.color == meaning["color"])
+             and (meaning.get("region") is None or site.object_scene(o) == meaning["region"])]
+    if not cands:
+        return None
+    d = [float(np.hypot(o.center[0] - pose.x, o.center[1] - pose.y)) for o in cands]
+    rel = meaning.get("relation")
+    if rel == "farthest":
+        return cands[int(np.argmax(d))].id
+    if rel == "nearest" or len(cands) == 1:
+        return cands[int(np.argmin(d))].id
+    return "ambiguous"
 
-    Each line: ``{"text", "site", "meaning": {"cls", "color", "region", "relation"}}`` or
-    ``"expect": "no_match"``. The expected object is computed from the meaning on the site's
-    true world (class, colour, region, nearest/farthest from the start pose), independently of
-    the NLU models. Perception here is the oracle (the site's true boxes), so the check is
-    about language, not detection.
+
+def _true_perceive(site, world):
+    """Perception stand-in for the language check: the site's true objects under (z*, P*)."""
+    from shared.world import WorldModel
+
+    def perceive(z, p, _left):
+        classes = None if p is None else {c[len("detector("):-1] for c in p if c.startswith("detector(")}
+        objs = [o for o in world.objects if (z is None or o.scene in z) and (classes is None or o.cls in classes)]
+        return WorldModel(objects=objs, robot_pose=world.robot_pose, scenes=z, classifiers=p)
+    return perceive
+
+
+def run_generalisation(corpus: Path, connect: str | None = None, quiet: bool = False, robot: str = "husky1",
+                       sites: list[str] | None = None, mode: str = "of+ap") -> dict:
+    """Held-apart instructions (phrasings the corpus generator does not produce) checked against
+    each site's true objects.
+
+    Each line: ``{"site", "text", "meaning": {"cls", "color", "region", "relation"}}`` or
+    ``"expect": "no_match"``. The expected object comes from the meaning and the site file
+    (:func:`expected_object`, from the site's start pose). Without ``connect`` each instruction
+    runs through the service's own pipeline (:class:`InstructionPipeline`: parse, three DCGs,
+    OF+AP request) with the site's true objects as perception, so the check is about language.
+    With ``connect`` it goes to a running NLU service for ``robot`` (whose observations are of the
+    lines' site, in the site frame), grounded from the start pose: language and perception.
     """
-    raise NotImplementedError("generalisation check: see run_generalisation in a later commit")
+    from nlu_server.instruction import InstructionFailed, InstructionPipeline
+    from nlu_server.nlu import NLU
+    from shared.messages import InstructRequest
+    from shared.site import load_site, site_path
+    from shared.world import true_world
+
+    lines = [json.loads(ln) for ln in Path(corpus).read_text().splitlines() if ln.strip()]
+    if sites:
+        lines = [d for d in lines if d["site"] in sites]
+    site_cache: dict = {}
+    pipe = None if connect else InstructionPipeline(NLU.load())
+    rows = []
+    session_cm = None
+    if connect:
+        from shared.zenoh_config import open_session
+        session_cm = open_session(connect)
+        session = session_cm.__enter__()
+    try:
+        for d in lines:
+            if d["site"] not in site_cache:
+                st = load_site(site_path(d["site"]))
+                site_cache[d["site"]] = (st, true_world(st, st.start))
+            site, world = site_cache[d["site"]]
+            want = None if d.get("expect") == "no_match" else expected_object(site, d["meaning"], site.start)
+            got, err = None, None
+            try:
+                if connect:
+                    from nlu_server.client import InstructError, send_instruction
+                    try:
+                        r = send_instruction(session, d["text"], robot, mode, timeout=60, dry_run=True,
+                                             robot_pose=list(site.start.as_tuple()))
+                    except InstructError as e:
+                        raise InstructionFailed(e.code, str(e)) from None
+                    t = r.command.target if r.command else None
+                    got = identify(t.model_dump() if t else None, world.objects)
+                else:
+                    r, _ = pipe.run(InstructRequest(text=d["text"], robot=robot, mode=mode, dry_run=True),
+                                    _true_perceive(site, world), robot_pose=site.start)
+                    got = r.command.target.id if r.command else None
+            except InstructionFailed as e:
+                err = f"{e.code}: {e}"
+            rows.append({"site": d["site"], "text": d["text"], "expected": want, "got": got, "error": err,
+                         "correct": got == want and err is None})
+            if not quiet:
+                con.print(f"  {'ok ' if rows[-1]['correct'] else 'BAD'} {d['site']} {d['text'][:60]:60s} → "
+                          f"{got or (err or 'no match')[:40]} (expected {want or 'no match'})", no_wrap=True, overflow="ellipsis")
+    finally:
+        if session_cm is not None:
+            session_cm.__exit__(None, None, None)
+    match_rows = [r for r in rows if r["expected"] is not None]
+    refuse_rows = [r for r in rows if r["expected"] is None]
+    return {"n": len(match_rows), "correct": sum(r["correct"] for r in match_rows),
+            "no_match_cases": len(refuse_rows), "no_match_correct": sum(r["correct"] for r in refuse_rows),
+            "perception": "service" if connect else "true objects", "mode": mode, "rows": rows}
