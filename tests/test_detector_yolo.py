@@ -1,8 +1,11 @@
-"""The ``yolo`` backend on a tiny YOLOv8-shaped ONNX model exported inside the test."""
+"""The ``yolo`` backend on a tiny YOLOv8-shaped ONNX model built inside the test (``onnx.helper``;
+no torch needed): letterboxing, NMS, COCO-to-project class mapping, class subsets."""
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+onnx = pytest.importorskip("onnx")
+
+from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
 from shared.detection import Detector  # noqa: E402
 from shared.detectors import load_detector  # noqa: E402
@@ -11,16 +14,27 @@ from shared.detectors.yolo import COCO_NAMES, COCO_TO_CNLU  # noqa: E402
 NC = len(COCO_NAMES)
 
 
-class FixedYolo(torch.nn.Module):
-    """Outputs a fixed [1, 4 + nc, N] tensor (cx, cy, w, h in 640x640 input pixels, then class scores),
-    scaled by the mean of the input so the graph really reads the image."""
-
-    def __init__(self, candidates: np.ndarray):
-        super().__init__()
-        self.register_buffer("out", torch.from_numpy(candidates.astype(np.float32))[None])
-
-    def forward(self, x):
-        return self.out * (x.mean() * 0 + 1.0)
+def tiny_yolo(candidates: np.ndarray, path, input_name: str = "images", metadata: dict | None = None):
+    """A graph ``images [1, 3, 640, 640] -> output0 [1, 4 + nc, N]`` that outputs the fixed candidates
+    (cx, cy, w, h in input pixels, then class scores) times ``mean(image) * 0 + 1``, so it really reads
+    its input."""
+    out = candidates.astype(np.float32)[None]
+    nodes = [helper.make_node("ReduceMean", [input_name], ["m"], keepdims=0),
+             helper.make_node("Mul", ["m", "zero"], ["m0"]),
+             helper.make_node("Add", ["m0", "one"], ["gain"]),
+             helper.make_node("Mul", ["cands", "gain"], ["output0"])]
+    inits = [numpy_helper.from_array(out, "cands"), numpy_helper.from_array(np.zeros(1, np.float32), "zero"),
+             numpy_helper.from_array(np.ones(1, np.float32), "one")]
+    graph = helper.make_graph(nodes, "tiny_yolov8",
+                              [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, [1, 3, 640, 640])],
+                              [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(out.shape))], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    model.ir_version = 8
+    for k, v in (metadata or {}).items():
+        model.metadata_props.add(key=k, value=v)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path
 
 
 def candidate(cx, cy, w, h, cls, score):
@@ -42,14 +56,7 @@ def yolo_path(tmp_path_factory):
         candidate(300, 250, 60, 40, "tv", 0.6),            # kept as "monitor"
         candidate(104, 302, 40, 60, "laptop", 0.5),        # same place as the cup, other class: kept
     ], axis=1)
-    path = tmp_path_factory.mktemp("yolo") / "tiny_yolov8.onnx"
-    import warnings
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        prog = torch.onnx.export(FixedYolo(cands), (torch.zeros(1, 3, 640, 640),), dynamo=True, opset_version=18,
-                                 input_names=["images"], output_names=["output0"], verbose=False)
-        prog.save(str(path))
-    return path
+    return tiny_yolo(cands, tmp_path_factory.mktemp("yolo") / "tiny_yolov8.onnx")
 
 
 def test_yolo_decoding_letterbox_nms_and_class_mapping(yolo_path):
@@ -79,3 +86,15 @@ def test_unknown_backend_and_missing_yolo_path_are_clear_errors():
         load_detector("resnet")
     with pytest.raises(ValueError, match="needs the path"):
         load_detector("yolo")
+
+
+def test_class_names_from_the_exports_metadata(tmp_path):
+    names = {i: n for i, n in enumerate(COCO_NAMES)}
+    names[41] = "mug"  # a renamed class: no project counterpart any more
+    cands = np.stack([candidate(100, 300, 40, 60, "cup", 0.9), candidate(300, 250, 60, 40, "tv", 0.6)], axis=1)
+    path = tiny_yolo(cands, tmp_path / "named.onnx", metadata={"names": repr(names)})
+    det = load_detector("yolo", path)
+    assert "cup" not in det.classes
+    assert [d.cls for d in det.detect(np.zeros((640, 640, 3), np.uint8))] == ["monitor"]
+    with pytest.raises(ValueError, match="class scores"):
+        load_detector("yolo", path, names=["a", "b"]).detect(np.zeros((640, 640, 3), np.uint8))
