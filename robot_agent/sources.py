@@ -63,7 +63,10 @@ class SensorFrame:
 class SimSource:
     """The simulator's route drive as sensor frames (10 Hz scans and odometry, camera on demand)."""
 
-    def __init__(self, site_path: str | Path, seed: int = 0, duration: float | None = None, color: bool = True):
+    def __init__(self, site_path: str | Path, seed: int = 0, duration: float | None = None, color: bool = True,
+                 epoch: float = 0.0):
+        """``epoch``: added to every stamp (the agent passes the wall-clock start, so that the
+        stamps of successive drives recorded into one log never collide)."""
         from shared.site import SiteError, load_site
 
         try:
@@ -78,6 +81,7 @@ class SimSource:
         self.driver = RouteDriver(self.world, config=cfg)
         self.rate_hz = cfg.rate_hz
         self.duration = duration
+        self.epoch = float(epoch)
         self.color = color
         self.start_pose = self.site.start
         self.labels = sorted({r.label for r in self.site.regions})
@@ -101,7 +105,7 @@ class SimSource:
             if k >= n:
                 break
             pose = step.pose
-            yield SensorFrame(stamp=step.stamp, odom=step.odom, ranges=step.scan.ranges,
+            yield SensorFrame(stamp=self.epoch + step.stamp, odom=step.odom, ranges=step.scan.ranges,
                               angle_min=step.scan.angle_min, angle_increment=step.scan.angle_increment,
                               range_max=step.scan.range_max, true_pose=pose, true_label=step.label,
                               _capture=lambda pose=pose: self.render(pose))

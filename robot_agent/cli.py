@@ -1,0 +1,460 @@
+"""``robot-agent``: the robot side of compact-nlu.
+
+Sources: ``sim`` (a site's route in the simulator), ``replay`` (a recorded MCAP log),
+``realsense`` (an Intel D435). With ``--connect ENDPOINT`` the agent joins a Zenoh router:
+it serves its observation store on ``robots/<robot>/obs/**``, streams ``live/<scene>/<sensor>``
+to whoever subscribes, publishes pose and scene, holds the liveliness token and executes
+``cmd``; it prints a line starting with ``READY`` once all of that is declared. Without
+``--connect`` it runs on its own (no router needed) and prints a summary.
+
+Offline tools: ``localize`` (CARMEN log → TUM poses), ``map`` (CARMEN log → map image),
+``info`` (what an MCAP log holds), ``serve-store`` (serve a log read-only), ``get`` (fetch
+observations by key expression).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__, rich_markup_mode=None)
+
+CONNECT = typer.Option("--connect", "-e", help="Zenoh router endpoint, e.g. tcp/127.0.0.1:7447 (default: standalone, no Zenoh)")
+ROBOT = typer.Option("--robot", "-r", help="robot name: the <robot> chunk of its keys")
+RATE = typer.Option("--rate", help="speed-up over real time (2 = twice as fast; 0 = as fast as possible)")
+VERBOSE = typer.Option("--verbose", "-v", help="debug logging")
+
+SCENE_MODEL = Path(__file__).resolve().parent / "models" / "scene_model.json"
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    typer.echo(f"robot-agent: error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def _logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+
+
+def _stop_event() -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def _open_store(path: Path, robot: str | None, read_only: bool = False):
+    from robot_agent.store import ObservationStore, StoreError
+
+    try:
+        store = ObservationStore(path, robot, read_only=read_only)
+    except StoreError as e:
+        _fail(str(e))
+    for p in store.problems:
+        typer.echo(f"robot-agent: warning: {p}", err=True)
+    if robot is not None:
+        others = sorted({e.robot for e in store.entries} - {robot})
+        if others:
+            store.close()
+            _fail(f"log {path} holds observations of robot(s) {', '.join(others)}, not of {robot!r}: "
+                  f"record {robot!r} to another file or pass --robot {others[0]}")
+    if len(store):
+        typer.echo(f"robot-agent: {path}: re-indexed {len(store)} stored observations "
+                   f"in {len(store.segments)} segment(s)", err=True)
+    return store
+
+
+def _labeller(truth: bool, labels: list[str], source_has_truth: bool):
+    from robot_agent.agent import ClassifierLabeller, TruthLabeller
+    from shared.detectors.cnlu import DEFAULT_MODEL as DETECTOR_MODEL
+
+    if truth:
+        if not source_has_truth:
+            _fail("--truth-labels needs the simulator (ground truth); this source has none")
+        return TruthLabeller(), "truth"
+    missing = [str(p) for p in (DETECTOR_MODEL, SCENE_MODEL) if not Path(p).exists()]
+    if missing:
+        if source_has_truth:
+            typer.echo(f"robot-agent: warning: scene classifier unavailable (missing {', '.join(missing)}); "
+                       f"labelling with the simulator's ground truth", err=True)
+            return TruthLabeller(), "truth"
+        typer.echo(f"robot-agent: warning: scene classifier unavailable (missing {', '.join(missing)}); "
+                   f"observations are stored as 'unknown'", err=True)
+        return None, "none"
+    try:
+        return ClassifierLabeller(labels=labels or None), "classifier"
+    except Exception as e:
+        _fail(f"cannot load the scene classifier: {e}")
+
+
+class _NoLabels:
+    needs_images = False
+
+    def label(self, frame, image):
+        return None
+
+
+def run_agent(source, robot: str, store, labeller, connect: Optional[str], rate: float, truth_bounds=None,
+              keyframe_distance: float = 0.5, keyframe_angle: float = 15.0, exit_when_done: bool = False,
+              speed: float = 0.5, yaw_rate: float = 0.8, label_mode: str = "", source_name: str = "") -> dict:
+    """Run the pipeline over ``source``; on Zenoh when ``connect`` is given. Returns a summary."""
+    from robot_agent.agent import Agent, AgentConfig
+    from robot_agent.store import KeyframePolicy
+    from shared.geometry import Pose2D
+
+    cfg = AgentConfig(robot=robot, keyframes=KeyframePolicy(distance=keyframe_distance, angle_deg=keyframe_angle))
+    stop = _stop_event()
+    drive_stop = threading.Event()
+    summary: dict = {}
+
+    def drive(agent) -> None:
+        def both():
+            return stop.is_set() or drive_stop.is_set()
+
+        class _Either:  # an Event-like view of "stop or preempted"
+            def is_set(self):
+                return both()
+
+            def wait(self, t):
+                deadline = time.monotonic() + t
+                while not both():
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        return False
+                    stop.wait(min(left, 0.05))
+                return True
+
+        try:
+            agent.run(source, rate=rate, stop=_Either())
+        except Exception as e:  # report and keep serving what is stored
+            logging.getLogger("cnlu.agent").exception("the drive failed")
+            summary["error"] = f"{type(e).__name__}: {e}"
+        st = agent.stats
+        summary.update(steps=st.steps, stored=dict(st.stored), published=st.published, seconds=round(st.seconds, 3),
+                       total_stored=len(store), preempted=drive_stop.is_set())
+        if not math.isnan(agent.ate()):
+            summary["ate_m"] = round(agent.ate(), 4)
+        if st.steps and st.seconds > 0 and getattr(source, "rate_hz", None):
+            summary["x_real_time"] = round(st.steps / source.rate_hz / st.seconds, 2)
+
+    start_pose = getattr(source, "start_pose", None)
+    if connect is None:
+        agent = Agent(cfg, store, labeller, None, start_pose=start_pose or Pose2D(0.0, 0.0, 0.0))
+        try:
+            drive(agent)
+        finally:
+            store.close()
+        typer.echo("DONE " + json.dumps(summary), err=False)
+        return summary
+
+    from robot_agent.executor import Executor
+    from robot_agent.service import RobotService
+    from shared.zenoh_config import ZenohConfigError, open_session
+
+    try:
+        session = open_session(connect)
+    except ZenohConfigError as e:
+        store.close()
+        _fail(str(e))
+    with session:
+        holder: dict = {}
+
+        def make_executor(report):
+            def on_pose(pose, stamp):
+                from shared.messages import PoseMsg
+
+                pub = holder.get("pub")
+                if pub is not None:
+                    pub.pose(PoseMsg(robot=robot, stamp=stamp, pose=[pose.x, pose.y, pose.yaw]))
+
+            def set_pose(pose):
+                a = holder["agent"]
+                with a._lock:
+                    a._pose = pose
+
+            return Executor(robot, lambda: holder["agent"].pose, set_pose, report, speed=speed, yaw_rate=yaw_rate,
+                            rate=rate, on_start=drive_stop.set, on_pose=on_pose, bounds=truth_bounds)
+
+        with RobotService(session, robot, store, scenes=getattr(source, "labels", None) or None,
+                          executor_factory=make_executor) as svc:
+            holder["pub"] = svc.publisher
+            agent = Agent(cfg, store, labeller, svc.publisher, start_pose=start_pose or Pose2D(0.0, 0.0, 0.0))
+            holder["agent"] = agent
+            print(f"READY robot={robot} source={source_name} labels={label_mode} stored={len(store)} "
+                  f"zid={session.zid()}", flush=True)
+            t = threading.Thread(target=drive, args=(agent,), name="drive", daemon=True)
+            t.start()
+            while t.is_alive() and not stop.is_set():
+                t.join(0.2)
+            t.join(10)
+            summary["sent_bytes"] = dict(svc.publisher.sent_bytes)
+            summary["served"] = svc.queryable.served
+            print("DRIVE-DONE " + json.dumps(summary), flush=True)
+            if not exit_when_done:
+                stop.wait()
+            summary["served"] = svc.queryable.served
+        store.close()
+    print("STOPPED " + json.dumps({k: summary[k] for k in ("served", "total_stored") if k in summary}), flush=True)
+    return summary
+
+
+def _record_path(record: Optional[Path], robot: str):
+    if record is not None:
+        return record, None
+    tmp = tempfile.TemporaryDirectory(prefix="cnlu-agent-")
+    return Path(tmp.name) / f"{robot}.mcap", tmp
+
+
+@app.command()
+def sim(
+    site: Annotated[str, typer.Option("--site", "-s", help="site file (corpus/sites/site1.json) or bundled site name (site1)")] = "site1",
+    record: Annotated[Optional[Path], typer.Option("--record", help="MCAP log of the observation store; re-indexed if it exists, new observations go to a new segment (default: a temporary file, deleted on exit)", dir_okay=False)] = None,
+    duration: Annotated[Optional[float], typer.Option("--duration", help="simulated seconds of the route to drive (default: the whole route)", min=0)] = None,
+    rate: Annotated[float, RATE] = 1.0,
+    connect: Annotated[Optional[str], CONNECT] = None,
+    robot: Annotated[str, ROBOT] = "husky1",
+    truth_labels: Annotated[bool, typer.Option("--truth-labels", help="label observations with the simulator's ground-truth region instead of the scene classifier (the default falls back to this while no classifier model is installed)")] = False,
+    keyframe_distance: Annotated[float, typer.Option(help="store an RGB-D keyframe every this many metres ...", min=0)] = 0.5,
+    keyframe_angle: Annotated[float, typer.Option(help="... or degrees turned", min=0)] = 15.0,
+    seed: Annotated[int, typer.Option(help="simulator noise seed")] = 0,
+    exit_when_done: Annotated[bool, typer.Option("--exit-when-done", help="with --connect: exit after the drive instead of serving until Ctrl-C / SIGTERM")] = False,
+    verbose: Annotated[bool, VERBOSE] = False,
+) -> None:
+    """Drive a site's route in the simulator: localise, label, store, publish.
+
+    Prints READY (with --connect) when serving, DRIVE-DONE {json} after the drive, and
+    serves until Ctrl-C / SIGTERM (a navigate command on robots/<robot>/cmd preempts the drive)."""
+    _logging(verbose)
+    from robot_agent.sources import SimSource, SourceError
+    from shared.keyspace import KeyError_, check_chunk
+    from shared.site import site_path
+
+    try:
+        check_chunk(robot, "robot name")
+    except KeyError_ as e:
+        _fail(str(e))
+    path = site_path(site)
+    if not path.exists():
+        _fail(f"site file not found: {site} (give a path such as corpus/sites/site1.json or a bundled name: site1, site2)")
+    try:
+        source = SimSource(path, seed=seed, duration=duration, epoch=time.time())
+    except SourceError as e:
+        _fail(str(e))
+    rec, tmp = _record_path(record, robot)
+    store = _open_store(rec, robot)
+    labeller, mode = _labeller(truth_labels, source.labels, True)
+    x0, y0, x1, y1 = source.site.bounds
+    bounds = (x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0)
+    try:
+        run_agent(source, robot, store, labeller, connect, rate, bounds, keyframe_distance, keyframe_angle,
+                  exit_when_done, source.site.route.speed, source.site.route.yaw_rate, mode, f"sim:{path.stem}")
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+
+
+@app.command()
+def replay(
+    log: Annotated[Path, typer.Argument(help="recorded MCAP log (robot-agent sim --record)", dir_okay=False)],
+    connect: Annotated[Optional[str], CONNECT] = None,
+    rate: Annotated[float, RATE] = 1.0,
+    robot: Annotated[Optional[str], typer.Option("--robot", "-r", help="robot of the log to replay (default: the one it holds)")] = None,
+    exit_when_done: Annotated[bool, typer.Option("--exit-when-done", help="exit after the replay instead of serving until Ctrl-C")] = False,
+    verbose: Annotated[bool, VERBOSE] = False,
+) -> None:
+    """Play a recorded log back as if live: same keys, labels, poses and payloads; the log is
+    served read-only on robots/<robot>/obs/** (nothing is written to it)."""
+    _logging(verbose)
+    from robot_agent.sources import ReplaySource, SourceError
+
+    try:
+        source = ReplaySource(log)
+    except SourceError as e:
+        _fail(str(e))
+    for p in source.store.problems:
+        typer.echo(f"robot-agent: warning: {p}", err=True)
+    robots = sorted({e.robot for e in source.store.entries})
+    if robot is not None and robot not in robots:
+        _fail(f"unknown robot {robot!r}: {log} holds observations of {', '.join(robots)}")
+    robot = robot or source.robot
+    run_agent(source, robot, source.store, _NoLabels(), connect, rate, exit_when_done=exit_when_done,
+              label_mode="recorded", source_name=f"replay:{log.name}")
+
+
+@app.command()
+def realsense(
+    record: Annotated[Optional[Path], typer.Option("--record", help="MCAP log of the observation store (default: temporary)", dir_okay=False)] = None,
+    connect: Annotated[Optional[str], CONNECT] = None,
+    robot: Annotated[str, ROBOT] = "husky1",
+    width: Annotated[int, typer.Option(help="colour/depth width")] = 640,
+    height: Annotated[int, typer.Option(help="colour/depth height")] = 480,
+    fps: Annotated[int, typer.Option(help="frames per second")] = 15,
+    keyframe_distance: Annotated[float, typer.Option(help="store an RGB-D keyframe every this many metres", min=0)] = 0.5,
+    verbose: Annotated[bool, VERBOSE] = False,
+) -> None:
+    """Run on an Intel RealSense D435 (optional extra: pip install 'compact-nlu[realsense]')."""
+    _logging(verbose)
+    from robot_agent.sources import RealSenseSource, SourceError
+
+    try:
+        source = RealSenseSource(width, height, fps)
+    except SourceError as e:
+        _fail(str(e))
+    except Exception as e:  # the camera backend's own errors (busy device, USB)
+        _fail(f"cannot start the RealSense camera: {e}")
+    rec, tmp = _record_path(record, robot)
+    store = _open_store(rec, robot)
+    labeller, mode = _labeller(False, [], False)
+    try:
+        run_agent(source, robot, store, labeller or _NoLabels(), connect, 1.0, keyframe_distance=keyframe_distance,
+                  label_mode=mode, source_name="realsense")
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+
+
+@app.command("serve-store")
+def serve_store(
+    log: Annotated[Path, typer.Argument(help="MCAP log to serve read-only", dir_okay=False)],
+    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = "tcp/127.0.0.1:7447",
+    robot: Annotated[Optional[str], typer.Option("--robot", "-r", help="robot whose observations to serve (default: the one the log holds)")] = None,
+    verbose: Annotated[bool, VERBOSE] = False,
+) -> None:
+    """Serve a recorded log's observations on robots/<robot>/obs/** (with the liveliness token) until Ctrl-C."""
+    _logging(verbose)
+    from robot_agent.service import RobotService
+    from shared.zenoh_config import ZenohConfigError, open_session
+
+    if not log.exists():
+        _fail(f"log {log} does not exist")
+    store = _open_store(log, None, read_only=True)
+    robots = sorted({e.robot for e in store.entries})
+    if not robots:
+        _fail(f"log {log} holds no observations")
+    if robot is not None and robot not in robots:
+        _fail(f"unknown robot {robot!r}: {log} holds observations of {', '.join(robots)}")
+    robot = robot or robots[0]
+    stop = _stop_event()
+    try:
+        session = open_session(connect)
+    except ZenohConfigError as e:
+        _fail(str(e))
+    with session, RobotService(session, robot, store, live=False) as svc:
+        print(f"READY robot={robot} source=store:{log.name} stored={len(store)}", flush=True)
+        stop.wait()
+        served = svc.queryable.served
+    store.close()
+    print(f"STOPPED served={served}", flush=True)
+
+
+@app.command()
+def get(
+    selector: Annotated[str, typer.Argument(help="key expression [+ ?_time=[t0..t1]], e.g. 'robots/husky1/obs/kitchen/rgbd/**'")],
+    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = "tcp/127.0.0.1:7447",
+    timeout: Annotated[float, typer.Option(help="seconds")] = 30.0,
+    out: Annotated[Optional[Path], typer.Option("--out", help="write each payload to DIR/<key with / as __>.msgpack", file_okay=False)] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
+) -> None:
+    """Fetch stored observations by key expression; prints counts per scene/sensor, bytes and timing."""
+    from robot_agent.service import FetchError, fetch
+    from shared.keyspace import parse_obs_key
+    from shared.zenoh_config import ZenohConfigError, open_session
+
+    try:
+        session = open_session(connect)
+    except ZenohConfigError as e:
+        _fail(str(e))
+    with session:
+        try:
+            res = fetch(session, selector, timeout)
+        except FetchError as e:
+            _fail(f"{e.code}: {e}", 1)
+    counts: dict[str, int] = {}
+    for key, payload in res["samples"]:
+        k = parse_obs_key(key)
+        counts[f"{k.scene}/{k.sensor}"] = counts.get(f"{k.scene}/{k.sensor}", 0) + 1
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / (key.replace("/", "__") + ".msgpack")).write_bytes(payload)
+    summary = {"observations": len(res["samples"]), "bytes": res["bytes"], "counts": counts,
+               "first_reply_ms": round(1000 * res["first_reply_s"], 2) if not math.isnan(res["first_reply_s"]) else None,
+               "seconds": round(res["seconds"], 4), "errors": [f"{e.code}: {e.message}" for e in res["errors"]]}
+    typer.echo(json.dumps(summary, indent=None if as_json else 1))
+    if res["errors"]:
+        raise typer.Exit(1)
+
+
+@app.command()
+def info(
+    log: Annotated[Path, typer.Argument(help="MCAP log (all its segments are read)", dir_okay=False)],
+) -> None:
+    """What a log holds: observations per scene and sensor, segments, problems found while re-indexing."""
+    if not log.exists():
+        _fail(f"log {log} does not exist")
+    store = _open_store(log, None, read_only=True)
+    counts = {f"{s}/{n}": c for (s, n), c in sorted(store.counts().items())}
+    stamps = [e.stamp for e in store.entries]
+    typer.echo(json.dumps({"observations": len(store), "robots": sorted({e.robot for e in store.entries}),
+                           "segments": [p.name for p in store.segments], "counts": counts,
+                           "time": [min(stamps), max(stamps)] if stamps else None, "problems": store.problems}, indent=1))
+    store.close()
+
+
+@app.command()
+def localize(
+    log: Annotated[Path, typer.Argument(help="CARMEN log (.clf or .clf.bz2) with ODOM and FLASER/RLASER lines", dir_okay=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="TUM trajectory: one 'timestamp x y z qx qy qz qw' line per scan", dir_okay=False)] = Path("poses.txt"),
+    map_png: Annotated[Optional[Path], typer.Option("--map", help="also draw the scans at the estimated poses to this PNG", dir_okay=False)] = None,
+) -> None:
+    """Localise a recorded laser log (kiss-icp with the odometry prior); timestamps are the scan lines' ipc_timestamp as written."""
+    from robot_agent.carmen import CarmenError
+    from robot_agent.offline import localize_log, render_map, tum_lines
+
+    if not log.exists():
+        _fail(f"log {log} does not exist")
+    try:
+        res = localize_log(log)
+    except CarmenError as e:
+        _fail(str(e))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(tum_lines(res)) + "\n")
+    typer.echo(f"{len(res.scans)} scans → {out}; {res.large} corrections > 0.5 m / 10° vs odometry; "
+               f"{res.ms_per_scan:.2f} ms/scan")
+    if map_png is not None:
+        typer.echo(f"map → {render_map(res, map_png, title=log.name)}")
+
+
+@app.command("map")
+def map_(
+    log: Annotated[Path, typer.Argument(help="CARMEN log (.clf or .clf.bz2)", dir_okay=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write", dir_okay=False)] = Path("map.png"),
+    odometry: Annotated[bool, typer.Option("--odometry", help="draw at the raw odometry poses instead (for comparison)")] = False,
+    resolution: Annotated[float, typer.Option(help="metres per pixel")] = 0.05,
+) -> None:
+    """Draw every scan of a laser log at its estimated pose (a sharp map is the visible check)."""
+    from robot_agent.carmen import CarmenError, read_scans
+    from robot_agent.offline import localize_scans, odometry_result, render_map
+
+    if not log.exists():
+        _fail(f"log {log} does not exist")
+    try:
+        scans = read_scans(log)
+        res = odometry_result(scans) if odometry else localize_scans(scans)
+    except CarmenError as e:
+        _fail(str(e))
+    p = render_map(res, out, resolution, title=f"{log.name} ({'odometry' if odometry else 'localised'})")
+    typer.echo(f"{len(res.scans)} scans, {res.large} large corrections → {p}")
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,164 @@
+"""Command executor: drives the (simulated) robot to a navigation target and reports progress.
+
+A :class:`shared.messages.Command` ``navigate(target)`` makes the robot turn towards the
+target, then drive in a straight line until it stands ``standoff`` metres in front of the
+target's centre (map frame), at the route's cruise speed and turn rate, sped up by ``rate``
+like the rest of the simulation. Progress goes out as :class:`shared.messages.Status`
+updates: ``accepted`` → ``moving`` (progress 0..1, a few per second) → ``arrived``; a
+``stop`` command, or a new ``navigate`` command, cancels the current one (``cancelled``).
+A command without a target, with a non-finite target or one far outside the site fails
+(``failed``, with the reason). The first command preempts the survey drive (``on_start``).
+
+No zenoh here: the service hands decoded commands to :meth:`Executor.submit` and publishes
+what ``report`` and ``on_pose`` receive.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+
+from shared.geometry import Pose2D, wrap_angle
+from shared.messages import Command, Status
+
+log = logging.getLogger("cnlu.executor")
+
+
+class Executor:
+    def __init__(self, robot: str, get_pose: Callable[[], Pose2D], set_pose: Callable[[Pose2D], None],
+                 report: Callable[[Status], None], speed: float = 0.5, yaw_rate: float = 0.8, rate: float = 1.0,
+                 standoff: float = 0.6, period: float = 0.1, report_every: float = 0.25,
+                 on_start: Callable[[], None] | None = None, on_pose: Callable[[Pose2D, float], None] | None = None,
+                 bounds: tuple[float, float, float, float] | None = None, clock: Callable[[], float] = time.time):
+        self.robot = robot
+        self.get_pose, self.set_pose, self.report = get_pose, set_pose, report
+        self.speed, self.yaw_rate = speed, yaw_rate
+        self.rate = rate if rate > 0 else 1e6
+        self.standoff, self.period, self.report_every = standoff, period, report_every
+        self.on_start, self.on_pose = on_start, on_pose
+        self.bounds = bounds  # (xmin, ymin, xmax, ymax) of the site, with margin; None = unbounded
+        self.clock = clock
+        self._inbox: queue.Queue[Command | None] = queue.Queue()
+        self._cancel = threading.Event()
+        self._closed = threading.Event()
+        self._started = False
+        self.current: str | None = None
+        self.history: list[Status] = []
+        self._thread = threading.Thread(target=self._loop, name="executor", daemon=True)
+        self._thread.start()
+
+    # -- input -------------------------------------------------------------------------
+    def submit(self, cmd: Command) -> None:
+        """Queue a command (called from a zenoh callback: returns at once)."""
+        if self.current is not None:
+            self._cancel.set()  # a new command or a stop preempts the running one
+        self._inbox.put(cmd)
+
+    def close(self, timeout: float = 5.0) -> None:
+        self._closed.set()
+        self._cancel.set()
+        self._inbox.put(None)
+        self._thread.join(timeout)
+
+    # -- output ------------------------------------------------------------------------
+    def _status(self, cmd_id: str, state: str, progress: float = 0.0, message: str = "",
+                pose: Pose2D | None = None) -> Status:
+        p = pose or self.get_pose()
+        st = Status(robot=self.robot, command_id=cmd_id, state=state, progress=float(min(max(progress, 0.0), 1.0)),
+                    pose=[p.x, p.y, p.yaw], message=message, stamp=self.clock())
+        self.history.append(st)
+        try:
+            self.report(st)
+        except Exception:  # a failing publisher must not stop the executor
+            log.exception("cannot report status %s of %s", state, cmd_id)
+        return st
+
+    # -- the loop ----------------------------------------------------------------------
+    def _loop(self) -> None:
+        while not self._closed.is_set():
+            cmd = self._inbox.get()
+            if cmd is None:
+                break
+            if cmd.robot != self.robot:
+                self._status(cmd.id, "failed", message=f"command for robot {cmd.robot!r} sent to {self.robot!r}")
+                continue
+            if cmd.action == "stop":
+                self._cancel.clear()
+                self._status(cmd.id, "arrived", 1.0, "stopped")
+                continue
+            self._cancel.clear()
+            self.current = cmd.id
+            try:
+                self._navigate(cmd)
+            except Exception as e:  # never let one command kill the executor
+                log.exception("command %s failed", cmd.id)
+                self._status(cmd.id, "failed", message=f"{type(e).__name__}: {e}")
+            finally:
+                self.current = None
+
+    def goal_for(self, start: Pose2D, cmd: Command) -> Pose2D:
+        """Where the robot stops: ``standoff`` short of the target centre, facing it."""
+        tx, ty = float(cmd.target.center[0]), float(cmd.target.center[1])
+        dx, dy = tx - start.x, ty - start.y
+        dist = math.hypot(dx, dy)
+        heading = math.atan2(dy, dx) if dist > 1e-9 else start.yaw
+        travel = max(0.0, dist - self.standoff)
+        return Pose2D(start.x + travel * math.cos(heading), start.y + travel * math.sin(heading), heading)
+
+    def _navigate(self, cmd: Command) -> None:
+        if cmd.target is None:
+            self._status(cmd.id, "failed", message="navigate command without a target")
+            return
+        c = cmd.target.center
+        if not all(math.isfinite(v) for v in c):
+            self._status(cmd.id, "failed", message=f"target {cmd.target.id} has a non-finite centre {c}")
+            return
+        if self.bounds is not None:
+            x0, y0, x1, y1 = self.bounds
+            if not (x0 <= c[0] <= x1 and y0 <= c[1] <= y1):
+                self._status(cmd.id, "failed", message=f"target {cmd.target.id} at ({c[0]:.2f}, {c[1]:.2f}) lies "
+                                                      f"outside the site")
+                return
+        self._status(cmd.id, "accepted", 0.0, f"navigate to {cmd.target.id} ({cmd.target.cls})")
+        if not self._started:
+            self._started = True
+            if self.on_start is not None:
+                self.on_start()
+        start = self.get_pose()
+        goal = self.goal_for(start, cmd)
+        turn = abs(float(wrap_angle(goal.yaw - start.yaw)))
+        dist = math.hypot(goal.x - start.x, goal.y - start.y)
+        t_turn, t_drive = turn / self.yaw_rate, dist / self.speed
+        total = t_turn + t_drive
+        t_sim, last_report = 0.0, -1e9
+        t0 = time.monotonic()
+        while t_sim < total:
+            if self._cancel.is_set():
+                self._status(cmd.id, "cancelled", t_sim / total if total else 0.0, "preempted")
+                return
+            t_sim = min(total, t_sim + self.period)
+            pose = self._pose_at(start, goal, t_sim, t_turn, t_drive)
+            self.set_pose(pose)
+            if self.on_pose is not None:
+                self.on_pose(pose, self.clock())
+            if t_sim - last_report >= self.report_every * self.rate or t_sim >= total:
+                last_report = t_sim
+                if t_sim < total:
+                    self._status(cmd.id, "moving", t_sim / total, f"{dist * max(0.0, (t_sim - t_turn)) / max(t_drive, 1e-9):.2f} of {dist:.2f} m", pose)
+            # pace in (scaled) real time; wait on the cancel flag so a stop is immediate
+            wait = t0 + t_sim / self.rate - time.monotonic()
+            if wait > 0 and self._cancel.wait(wait):
+                continue
+        self.set_pose(goal)
+        self._status(cmd.id, "arrived", 1.0, f"at {cmd.target.id}: {self.standoff:.2f} m from its centre", goal)
+
+    @staticmethod
+    def _pose_at(start: Pose2D, goal: Pose2D, t: float, t_turn: float, t_drive: float) -> Pose2D:
+        if t <= t_turn and t_turn > 0:
+            a = t / t_turn
+            return Pose2D(start.x, start.y, float(wrap_angle(start.yaw + a * wrap_angle(goal.yaw - start.yaw))))
+        a = 1.0 if t_drive <= 0 else min(1.0, (t - t_turn) / t_drive)
+        return Pose2D(start.x + a * (goal.x - start.x), start.y + a * (goal.y - start.y), goal.yaw)

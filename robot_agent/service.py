@@ -1,0 +1,357 @@
+"""The robot agent on Zenoh: live stream, pose and scene, liveliness, the observation store's
+queryable and the command subscriber. Everything zenoh-specific of the robot lives here.
+
+- :class:`LivePublisher` implements :class:`robot_agent.agent.Publisher`: one *declared*
+  publisher per scene × sensor on ``robots/<robot>/live/<scene>/<sensor>`` (stamp and seq in
+  the attachment), each with a matching listener, so the agent knows — before it even
+  encodes a frame — whether anybody subscribes; frames nobody subscribes to never leave
+  the robot. Pose and current scene go out on ``robots/<robot>/pose`` and ``.../scene``.
+- :class:`StoreQueryable` answers gets on ``robots/<robot>/obs/**`` with exactly the stored
+  observations whose keys intersect the query's key expression, one reply each (clients
+  use ``ConsolidationMode.NONE`` to receive them as they come), honouring
+  ``_time=[t0..t1]``; a malformed selector gets one ``reply_err`` with a
+  ``cnlu.Error/1`` payload. Queries are handed from the zenoh callback to worker threads.
+- :class:`CommandService` subscribes to ``robots/<robot>/cmd``, decodes each
+  :class:`shared.messages.Command` and hands it to the :class:`robot_agent.executor.Executor`;
+  its progress goes out on ``robots/<robot>/status``.
+- :class:`RobotService` ties them together with the liveliness token ``robots/<robot>/alive``.
+
+Observations and statuses are sent with BLOCK congestion control (never dropped).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections import defaultdict
+
+import msgpack
+import zenoh
+
+from robot_agent.store import ObservationStore, parse_time_range
+from shared.keyspace import (SEQ_WIDTH, UNLABELLED, KeyError_, check_chunk, live_key, obs_queryable, robot_key)
+from shared.messages import (ENCODING, Command, DecodeError, ErrorMsg, Message, PoseMsg, SceneMsg, Status, decode,
+                             encode)
+from shared.vocabulary import SCENE_LABELS, SENSORS
+
+log = logging.getLogger("cnlu.agent.service")
+
+SELECTOR_PARAMETERS = ("_time",)
+SCHEMA_OF = {"rgbd": "cnlu.RGBD/1", "scan": "cnlu.Scan/1", "odom": "cnlu.Odom/1"}
+
+
+def encoding(schema: str) -> zenoh.Encoding:
+    return zenoh.Encoding(f"{ENCODING};{schema}")
+
+
+class SelectorError(ValueError):
+    """A get's selector cannot be answered (bad parameter, impossible key chunk)."""
+
+
+def check_selector(key_expr: str, parameters: dict[str, str], now: float | None = None
+                   ) -> tuple[float, float] | None:
+    """Validate a get on the store: the time range (or None), or :class:`SelectorError`.
+
+    Literal chunks of ``robots/<robot>/obs/<scene>/<sensor>/<seq>`` must be possible values
+    (a known scene label or ``unknown``, a sensor, a numeric seq); unknown selector
+    parameters are refused so that a typo (``_tim=``) is not silently ignored.
+    """
+    unknown = [k for k in parameters if k not in SELECTOR_PARAMETERS]
+    if unknown:
+        raise SelectorError(f"unknown selector parameter(s) {', '.join(map(repr, unknown))}; "
+                            f"supported: {', '.join(SELECTOR_PARAMETERS)} (e.g. _time=[t0..t1])")
+    parts = key_expr.split("/")
+    if "**" not in parts and len(parts) != 6:
+        raise SelectorError(f"{key_expr!r} cannot match an observation key robots/<robot>/obs/<scene>/<sensor>/<seq>")
+
+    def literal(i: int) -> str | None:  # chunk i, when its position is fixed and it has no wildcard
+        if len(parts) <= i or "**" in parts[:i] or "*" in parts[i]:
+            return None
+        return parts[i]
+
+    scene, sensor, seq = literal(3), literal(4), literal(5)
+    if scene is not None and scene != UNLABELLED and scene not in SCENE_LABELS:
+        raise SelectorError(f"unknown scene label {scene!r} in {key_expr!r}; known: {', '.join(SCENE_LABELS)}, {UNLABELLED}")
+    if sensor is not None and sensor not in SENSORS:
+        raise SelectorError(f"unknown sensor {sensor!r} in {key_expr!r}; known: {', '.join(SENSORS)}")
+    if seq is not None and not seq.isdigit():
+        raise SelectorError(f"observation seq {seq!r} in {key_expr!r} is not a number "
+                            f"(keys end in a {SEQ_WIDTH}-digit counter)")
+    if "_time" in parameters:
+        try:
+            return parse_time_range(parameters["_time"], now)
+        except ValueError as e:
+            raise SelectorError(str(e)) from None
+    return None
+
+
+class LivePublisher:
+    """Declared publishers for the live stream, pose and scene (the agent's Publisher seam)."""
+
+    def __init__(self, session: zenoh.Session, robot: str, scenes: list[str] | None = None):
+        self.session = session
+        self.robot = check_chunk(robot, "robot name")
+        self._lock = threading.Lock()
+        self._pubs: dict[tuple[str, str], zenoh.Publisher] = {}
+        self._listeners: dict[tuple[str, str], object] = {}
+        self._matching: dict[tuple[str, str], bool] = {}
+        self.sent_bytes: dict[str, int] = defaultdict(int)
+        self.sent_frames: dict[str, int] = defaultdict(int)
+        for scene in list(scenes or SCENE_LABELS) + [UNLABELLED]:
+            for sensor in SENSORS:
+                self._declare(scene, sensor)
+        self._pose = session.declare_publisher(robot_key(robot, "pose"), encoding=encoding(PoseMsg.SCHEMA))
+        self._scene = session.declare_publisher(robot_key(robot, "scene"), encoding=encoding(SceneMsg.SCHEMA))
+
+    def _declare(self, scene: str, sensor: str) -> None:
+        key = (scene, sensor)
+        if key in self._pubs:
+            return
+        pub = self.session.declare_publisher(live_key(self.robot, scene, sensor), encoding=encoding(SCHEMA_OF[sensor]),
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
+        self._pubs[key] = pub
+
+        def changed(status, key=key):
+            self._matching[key] = bool(status.matching)  # MatchingStatus itself is always truthy
+
+        self._listeners[key] = pub.declare_matching_listener(changed)
+        self._matching[key] = bool(pub.matching_status.matching)
+
+    def wants(self, scene: str, sensor: str) -> bool:
+        key = (scene, sensor)
+        if key not in self._pubs:
+            with self._lock:
+                try:
+                    self._declare(scene, sensor)
+                except KeyError_:
+                    return False
+        return self._matching.get(key, False)
+
+    def observation(self, scene: str, sensor: str, msg: Message, payload: bytes) -> None:
+        if not self.wants(scene, sensor):
+            return
+        att = msgpack.packb({"stamp": float(getattr(msg, "stamp", 0.0)), "seq": int(getattr(msg, "seq", 0))})
+        self._pubs[(scene, sensor)].put(payload, attachment=att)
+        k = live_key(self.robot, scene, sensor)
+        self.sent_bytes[k] += len(payload)
+        self.sent_frames[k] += 1
+
+    def pose(self, msg: PoseMsg) -> None:
+        self._pose.put(encode(msg))
+
+    def scene(self, msg: SceneMsg) -> None:
+        self._scene.put(encode(msg))
+
+    def close(self) -> None:
+        for lst in self._listeners.values():
+            try:
+                lst.undeclare()
+            except Exception:
+                pass
+        for p in [*self._pubs.values(), self._pose, self._scene]:
+            try:
+                p.undeclare()
+            except Exception:
+                pass
+
+
+class StoreQueryable:
+    """``robots/<robot>/obs/**``: the stored observations whose keys intersect the get's key expression."""
+
+    def __init__(self, session: zenoh.Session, store: ObservationStore, robot: str, workers: int = 2):
+        self.store = store
+        self.robot = robot
+        self._inbox: queue.Queue = queue.Queue()
+        self.served = 0
+        self.errors = 0
+        self._queryable = session.declare_queryable(obs_queryable(robot), zenoh.handlers.Callback(self._inbox.put))
+        self._threads = [threading.Thread(target=self._work, name=f"obs-query-{i}", daemon=True) for i in range(workers)]
+        for t in self._threads:
+            t.start()
+
+    def _work(self) -> None:
+        while True:
+            q = self._inbox.get()
+            if q is None:
+                return
+            try:
+                self.answer(q)
+            except Exception as e:  # never die on one query
+                log.exception("query %s failed", q.selector)
+                try:
+                    q.reply_err(encode(ErrorMsg(code="internal", message=f"{type(e).__name__}: {e}")),
+                                encoding=encoding(ErrorMsg.SCHEMA))
+                except Exception:
+                    pass
+            finally:
+                q.drop()
+
+    def answer(self, q: zenoh.Query) -> int:
+        key_expr = str(q.key_expr)
+        params = {k: v for k, v in dict(q.parameters).items()}
+        try:
+            time_range = check_selector(key_expr, params)
+        except SelectorError as e:
+            self.errors += 1
+            log.warning("refusing get %s: %s", q.selector, e)
+            q.reply_err(encode(ErrorMsg(code="bad_selector", message=str(e))), encoding=encoding(ErrorMsg.SCHEMA))
+            return 0
+        ke = q.key_expr
+        entries = self.store.query(lambda k: ke.intersects(k), time_range)
+        n = 0
+        for e in entries:
+            try:
+                payload = self.store.payload(e)
+            except Exception as err:  # a damaged record: say so, keep serving the rest
+                log.warning("cannot read stored %s: %s", e.key, err)
+                q.reply_err(encode(ErrorMsg(code="damaged", message=f"{e.key}: {err}")),
+                            encoding=encoding(ErrorMsg.SCHEMA))
+                continue
+            q.reply(e.key, payload, encoding=encoding(SCHEMA_OF[e.sensor]),
+                    attachment=msgpack.packb({"stamp": e.stamp, "seq": e.seq}),
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+            n += 1
+        self.served += n
+        log.debug("get %s: %d observations", q.selector, n)
+        return n
+
+    def close(self) -> None:
+        try:
+            self._queryable.undeclare()
+        except Exception:
+            pass
+        for _ in self._threads:
+            self._inbox.put(None)
+        for t in self._threads:
+            t.join(5)
+
+
+class CommandService:
+    """``robots/<robot>/cmd`` → executor; its statuses → ``robots/<robot>/status``."""
+
+    def __init__(self, session: zenoh.Session, robot: str, executor_factory):
+        self.robot = robot
+        self._status = session.declare_publisher(robot_key(robot, "status"), encoding=encoding(Status.SCHEMA),
+                                                 congestion_control=zenoh.CongestionControl.BLOCK,
+                                                 reliability=zenoh.Reliability.RELIABLE)
+        self.executor = executor_factory(self.publish_status)
+        self.rejected = 0
+        self._sub = session.declare_subscriber(robot_key(robot, "cmd"), self._on_cmd)
+
+    def publish_status(self, st: Status) -> None:
+        self._status.put(encode(st))
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        # runs in a zenoh callback: decode (cheap) and hand over, never block here
+        try:
+            cmd = decode(sample.payload.to_bytes(), Command)
+        except DecodeError as e:
+            self.rejected += 1
+            log.warning("ignoring a bad command on %s: %s", sample.key_expr, e)
+            threading.Thread(target=self.publish_status, daemon=True,
+                             args=(Status(robot=self.robot, command_id="?", state="failed",
+                                          message=f"bad command: {e}", stamp=time.time()),)).start()
+            return
+        log.info("command %s: %s %s", cmd.id, cmd.action, cmd.target.id if cmd.target else "")
+        self.executor.submit(cmd)
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+        self.executor.close()
+        try:
+            self._status.undeclare()
+        except Exception:
+            pass
+
+
+class RobotService:
+    """All of the robot's declarations on one session; ``with`` closes them in order."""
+
+    def __init__(self, session: zenoh.Session, robot: str, store: ObservationStore, scenes: list[str] | None = None,
+                 executor_factory=None, live: bool = True, query_workers: int = 2):
+        self.session = session
+        self.robot = check_chunk(robot, "robot name")
+        self.publisher = LivePublisher(session, robot, scenes) if live else None
+        self.queryable = StoreQueryable(session, store, robot, workers=query_workers)
+        self.commands = CommandService(session, robot, executor_factory) if executor_factory else None
+        self._token = session.liveliness().declare_token(robot_key(robot, "alive"))
+
+    def close(self) -> None:
+        try:
+            self._token.undeclare()
+        except Exception:
+            pass
+        if self.commands:
+            self.commands.close()
+        self.queryable.close()
+        if self.publisher:
+            self.publisher.close()
+
+    def __enter__(self) -> "RobotService":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ---- client side (tests, benchmarks, ``robot-agent get``) ------------------------------
+class FetchError(RuntimeError):
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+def robot_alive(session: zenoh.Session, robot: str, timeout: float = 2.0) -> bool:
+    return any(r.ok is not None for r in session.liveliness().get(robot_key(robot, "alive"), timeout=timeout))
+
+
+def fetch(session: zenoh.Session, selector: str, timeout: float = 30.0, check_robot: bool = True,
+          on_reply=None) -> dict:
+    """Get stored observations by selector, streaming (consolidation NONE).
+
+    Returns ``{"samples": [(key, payload)], "errors": [ErrorMsg], "first_reply_s", "seconds", "bytes"}``;
+    raises :class:`FetchError` ``unknown_robot`` when the robot in the selector has no liveliness token.
+    """
+    ke = selector.split("?", 1)[0]
+    parts = ke.split("/")
+    if len(parts) < 3 or parts[0] != "robots" or parts[2] != "obs":
+        raise FetchError("bad_selector", f"{selector!r} is not an observation selector robots/<robot>/obs/...")
+    if check_robot and "*" not in parts[1] and not robot_alive(session, parts[1]):
+        raise FetchError("unknown_robot", f"unknown robot {parts[1]!r}: no liveliness token "
+                         f"{robot_key(parts[1], 'alive')} (is its agent running and connected?)")
+    inbox: queue.Queue = queue.Queue()
+    t0 = time.perf_counter()
+    session.get(selector, zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None)),
+                consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout)
+    out = {"samples": [], "errors": [], "first_reply_s": math.nan, "seconds": 0.0, "bytes": 0}
+    deadline = time.monotonic() + timeout + 5.0
+    while True:
+        try:
+            r = inbox.get(timeout=max(0.05, deadline - time.monotonic()))
+        except queue.Empty:
+            raise FetchError("timeout", f"no end of replies to {selector!r} within {timeout:.0f} s") from None
+        if r is None:
+            break
+        if math.isnan(out["first_reply_s"]):
+            out["first_reply_s"] = time.perf_counter() - t0
+        if r.ok is None:
+            raw = r.err.payload.to_bytes()
+            try:
+                out["errors"].append(decode(raw, ErrorMsg))
+            except DecodeError:
+                out["errors"].append(ErrorMsg(code="error", message=raw[:300].decode("utf-8", "replace")))
+            continue
+        payload = r.ok.payload.to_bytes()
+        out["bytes"] += len(payload)
+        item = (str(r.ok.key_expr), payload)
+        if on_reply is not None:
+            on_reply(item)
+        else:
+            out["samples"].append(item)
+    out["seconds"] = time.perf_counter() - t0
+    return out
