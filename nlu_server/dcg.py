@@ -26,6 +26,11 @@ import numpy as np
 import scipy.optimize
 import scipy.sparse as sp
 
+try:  # L-BFGS-B's BLAS calls are tiny: threads only spin (50x slower on a busy 2-core machine)
+    from threadpoolctl import threadpool_limits
+except ImportError:  # pragma: no cover - optional
+    threadpool_limits = None
+
 from nlu_server.features import SPACES, FixedSpace, Space, language_features
 from nlu_server.tree import Phrase
 from shared.world import WorldModel
@@ -63,6 +68,12 @@ class Inference:
 
         walk(tree, self.best)
         return out
+
+
+def _one_blas_thread():
+    import contextlib
+
+    return threadpool_limits(limits=1, user_api="blas") if threadpool_limits else contextlib.nullcontext()
 
 
 class DCG:
@@ -217,8 +228,9 @@ class DCG:
             g = np.asarray(Lmat.T @ dWL) + l2 * W
             return nll + 0.5 * l2 * float(np.sum(W * W)), g.ravel()
 
-        res = scipy.optimize.minimize(loss_grad, np.zeros(NL * NG), jac=True, method="L-BFGS-B",
-                                      options={"maxiter": max_iter})
+        with _one_blas_thread():
+            res = scipy.optimize.minimize(loss_grad, np.zeros(NL * NG), jac=True, method="L-BFGS-B",
+                                          options={"maxiter": max_iter})
         self.W = res.x.reshape(NL, NG)
         self._split_weights()
         return {"model": self.space_name, "examples": len(examples), "phrases": n_ph, "rows": n_rows,
