@@ -1,6 +1,7 @@
 """Load: N instruction clients in parallel for a bounded time against a live deployment.
 
-    python benchmarks/bench_load.py --connect tcp/127.0.0.1:7447 --clients 4 --duration 60
+    python benchmarks/bench_load.py --self-contained --clients 4 --duration 60        # instruct, own deployment
+    python benchmarks/bench_load.py --connect tcp/127.0.0.1:7447 --name nlu1 --clients 4 --duration 60
     python benchmarks/bench_load.py --target build --scene kitchen --clients 4 --duration 30
     python benchmarks/bench_load.py --target build --self-contained --clients 4 --duration 30
 
@@ -12,9 +13,14 @@ it has its answer. Every request ends in exactly one recorded outcome — ``ok``
 from the service's ``reply_err``, ``timeout``, or ``no_reply`` — so no failure goes unreported.
 Prints throughput and p50/p95/max latency, overall and per outcome.
 
-``--self-contained`` starts its own router, a stand-in store (``deploy.probe store``) and one
-or more perception workers on loopback (build target only, oracle detector: a transport and
-scheduling load, not a perception benchmark).
+``--self-contained`` starts its own deployment on loopback and stops it afterwards. For
+``instruct``: a router, an observation store serving the simulator's recording of ``--site``'s
+route (the frames ``nlu-server bench tables`` uses, rendered once and cached under
+``data/bench/``), one perception worker (``--detector cnlu``, the trained detector, or
+``oracle``, true boxes) and the NLU service; the instructions are the site's six paper
+instructions. For ``build``: a router, a stand-in store (``deploy.probe store``) and
+``--workers`` perception workers with the oracle detector (a transport and scheduling load,
+not a perception benchmark).
 """
 from __future__ import annotations
 
@@ -39,9 +45,9 @@ sys.path.insert(0, str(ROOT))
 app = typer.Typer(add_completion=False, help=__doc__)
 
 
-def _instructions() -> list[dict]:
+def _instructions(sites: list[str]) -> list[dict]:
     d = json.loads((ROOT / "corpus" / "paper_instructions.json").read_text())
-    return [i for site in ("site1", "site2") for i in d.get(site, [])]
+    return [i for site in sites for i in d.get(site, [])]
 
 
 def _client(idx: int, cfg: dict, start_at: float, out: "mp.Queue") -> None:
@@ -52,7 +58,7 @@ def _client(idx: int, cfg: dict, start_at: float, out: "mp.Queue") -> None:
     from shared.zenoh_config import open_session
 
     records = []
-    texts = _instructions()
+    texts = _instructions(cfg["sites"])
     with open_session(cfg["connect"]) as session:
         while time.time() < start_at:
             time.sleep(0.01)
@@ -64,12 +70,13 @@ def _client(idx: int, cfg: dict, start_at: float, out: "mp.Queue") -> None:
             if cfg["target"] == "instruct":
                 ins = texts[k % len(texts)]
                 k += 1
-                req = InstructRequest(text=ins["text"], robot=cfg["robot"], dry_run=cfg["dry_run"])
+                req = InstructRequest(text=ins["text"], robot=cfg["robot"], mode=cfg["mode"], dry_run=cfg["dry_run"],
+                                      timeout_s=cfg["timeout"])
                 for r in session.get(f"nlu/{cfg['name']}/instruct", payload=encode(req), timeout=cfg["timeout"]):
                     if r.ok is not None:
                         try:
                             res = decode(r.ok.payload.to_bytes(), InstructResult)
-                            outcome = "ok" if res.ok else f"no_match"
+                            outcome = "ok" if res.ok else "no_match"
                         except DecodeError:
                             outcome = "bad_reply"
                     else:
@@ -117,6 +124,7 @@ def run_load(cfg: dict) -> dict:
     outcomes = Counter(r[2] for r in recs)
     return {
         "target": cfg["target"], "clients": cfg["clients"], "duration_s": cfg["duration"],
+        "mode": cfg["mode"] if cfg["target"] == "instruct" else None, "detector": cfg.get("detector"),
         "requests": len(recs), "outcomes": dict(outcomes),
         "throughput_ok_per_s": len(lat) / cfg["duration"],
         "latency_ok_s": {"p50": _pct(lat, 0.5), "p95": _pct(lat, 0.95), "max": max(lat) if lat else float("nan"),
@@ -124,7 +132,34 @@ def run_load(cfg: dict) -> dict:
         "per_client_requests": sorted(len(rs) for _, rs in results),
         # every failed request: seconds after the start, seconds it took, outcome
         "failures": sorted((round(t0 - t_start, 3), round(dt, 3), o) for t0, dt, o in recs if o != "ok")[:50],
+        # every request ends in one outcome: the counts add up to the requests
+        "unaccounted": len(recs) - sum(outcomes.values()),
     }
+
+
+class _LocalInstruct:
+    """Router + store of the site's recorded route + one perception worker + the NLU service
+    (:class:`nlu_server.tables.Deployment`), stopped by PID whatever happens."""
+
+    name = "nlu1"
+
+    def __init__(self, site: str, detector: str, processes: int, camera_every: int = 20):
+        from nlu_server.tables import Deployment, record_site
+
+        payloads, labels = record_site(site, camera_every)
+        self.frames = len(payloads)
+        self.dep = Deployment(payloads, detector, processes, oracle_labels=labels).__enter__()
+        self.ep = self.dep.ep
+
+    def warm_up(self, robot: str, mode: str) -> None:
+        from nlu_server.client import send_instruction
+        from shared.zenoh_config import open_session
+
+        with open_session(self.ep) as s:  # first request loads the models and fills the pools
+            send_instruction(s, "go to the nearest cup", robot, mode, timeout=120, dry_run=True)
+
+    def close(self) -> None:
+        self.dep.__exit__(None, None, None)
 
 
 class _Local:
@@ -176,12 +211,15 @@ class _Local:
 def main(
     connect: Annotated[str, typer.Option("--connect", "-e", help="router endpoint of the deployment")] = "tcp/127.0.0.1:7447",
     target: Annotated[str, typer.Option(help="instruct | build")] = "instruct",
-    name: Annotated[str, typer.Option(help="NLU service name (nlu/<name>/instruct)")] = "main",
+    name: Annotated[str, typer.Option(help="NLU service name (nlu/<name>/instruct); --self-contained: nlu1")] = "nlu1",
     robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
     clients: Annotated[int, typer.Option(help="parallel clients (one process each)")] = 4,
     duration: Annotated[float, typer.Option(help="seconds of load")] = 60.0,
     timeout: Annotated[float, typer.Option(help="seconds per request")] = 10.0,
     dry_run: Annotated[bool, typer.Option("--dry-run/--drive", help="instruct: do not send commands to the robot")] = True,
+    mode: Annotated[str, typer.Option(help="instruct: b | of | ap | of+ap")] = "of+ap",
+    site: Annotated[list[str], typer.Option("--site", help="instruct: the sites whose paper instructions are sent (--self-contained: the first is deployed)")] = ["site1"],
+    detector: Annotated[str, typer.Option(help="--self-contained instruct: cnlu (trained) | oracle (true boxes)")] = "cnlu",
     scene: Annotated[list[str], typer.Option("--scene", help="build: scene labels (none: all)")] = [],
     classifier: Annotated[list[str], typer.Option("--classifier", help="build: classifiers (none: all)")] = [],
     self_contained: Annotated[bool, typer.Option("--self-contained", help="build: start router, stand-in store and workers here")] = False,
@@ -193,20 +231,27 @@ def main(
     if target not in ("instruct", "build"):
         raise typer.BadParameter("--target is instruct or build")
     local = None
-    if self_contained:
-        if target != "build":
-            raise typer.BadParameter("--self-contained exists for --target build (the NLU service is started by its own tools)")
-        local = _Local(workers, worker_processes)
-        connect = local.ep
+    if mode not in ("b", "of", "ap", "of+ap"):
+        raise typer.BadParameter("--mode is b, of, ap or of+ap")
     cfg = dict(connect=connect, target=target, name=name, robot=robot, clients=clients, duration=duration,
-               timeout=timeout, dry_run=dry_run, scenes=scene, classifiers=classifier)
+               timeout=timeout, dry_run=dry_run, scenes=scene, classifiers=classifier, mode=mode, sites=site[:1] if self_contained else site,
+               detector=detector if self_contained and target == "instruct" else None)
     try:
+        if self_contained:
+            if target == "build":
+                local = _Local(workers, worker_processes)
+            else:
+                print(f"starting a deployment for {site[0]} (detector {detector})", file=sys.stderr)
+                local = _LocalInstruct(site[0], detector, worker_processes)
+                local.warm_up(robot, mode)
+            cfg["connect"] = local.ep
         s = run_load(cfg)
     finally:
         if local:
             local.close()
     lat = s["latency_ok_s"]
     failed = {k: v for k, v in s["outcomes"].items() if k != "ok"}
+    s["load_avg_1m_after"] = round(os.getloadavg()[0], 2)
     print(f"{target}: {clients} clients × {duration:.0f} s → {s['requests']} requests, "
           f"{s['throughput_ok_per_s']:.2f} ok/s; latency p50 {lat['p50'] * 1e3:.0f} ms, p95 {lat['p95'] * 1e3:.0f} ms, "
           f"max {lat['max'] * 1e3:.0f} ms; failed {sum(failed.values())} {failed or ''}")

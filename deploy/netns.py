@@ -13,6 +13,7 @@ the base router everywhere else.
 
     cnlu-netns up [--uplink-rate 2mbit]        bring the hosts and links up (stay up)
     cnlu-netns exec robot -- ip addr           run one command on a host
+    cnlu-netns demo [--site site1]            the system across the hosts: robot, worker + NLU, instruct
     cnlu-netns run-demo [--cmd HOST[&]:CMD]... up, routers, the commands, and down again
     cnlu-netns down                            remove everything this tag created
 
@@ -429,6 +430,195 @@ def run_demo(
         topo.start_router("robot")
         rc = run_steps(topo, steps, timeout, log=typer.echo)
     typer.echo("demo " + ("passed" if rc == 0 else f"FAILED (exit {rc})") + f"; cnlu-{tag}-* removed")
+    raise typer.Exit(rc)
+
+
+def agent_cli_available() -> bool:
+    """Whether the robot agent's console (``robot-agent sim``) is installed in this tree."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec("robot_agent.cli") is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _paper_instructions(site: str) -> list[dict]:
+    return json.loads((ROOT / "corpus" / "paper_instructions.json").read_text())[site]
+
+
+def _same_object(a: dict | None, b: dict | None, tol: float = 0.3) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return a["cls"] == b["cls"] and ((a["center"][0] - b["center"][0]) ** 2 + (a["center"][1] - b["center"][1]) ** 2) ** 0.5 < tol
+
+
+def detector_model_available() -> bool:
+    """Whether the trained detector (``perception-worker --detector cnlu``) is installed."""
+    from shared.detectors.cnlu import DEFAULT_MODEL
+
+    return DEFAULT_MODEL.exists()
+
+
+def start_robot_side(topo: Topology, site: str, robot: str, work: Path, agent: bool, rate: float,
+                     duration: Optional[float], log=print) -> tuple["Proc", Optional[Path]]:
+    """The robot host's observation source: the robot agent driving the site's route in the
+    simulator and recording it (``robot-agent sim --record``; returns once the drive is done),
+    or a stand-in store serving the simulator's recording of the route (``deploy.probe store
+    --site``; the path of its oracle labels is returned)."""
+    py, ep = sys.executable, topo.router_endpoint("robot")
+    if agent:
+        argv = [py, "-m", "robot_agent.cli", "sim", "--site", site, "--robot", robot, "--connect", ep,
+                "--record", str(work / f"{robot}.mcap"), "--rate", str(rate)]
+        p = topo.spawn("robot", argv + (["--duration", str(duration)] if duration is not None else []))
+        p.wait_for("READY", 120, "robot agent")
+        log(f"[robot] robot agent driving {site}'s route and recording ({' '.join(argv[3:])})")
+        p.wait_for("DRIVE-DONE", 3600, "robot agent drive")
+        done = next(ln for ln in p.lines if ln.startswith("DRIVE-DONE"))
+        log(f"[robot] {done[:300]}")
+        return p, None
+    oracle = work / "oracle.json"
+    p = topo.spawn("robot", [py, "-m", "deploy.probe", "store", "--site", site, "--robot", robot, "--connect", ep,
+                             "--oracle-out", str(oracle), "--duration", "100000"])
+    p.wait_for('"ready"', 600, "stand-in store (renders the route once, then cached)")
+    log(f"[robot] stand-in store serving the simulator's recording of {site}'s route: {p.events('ready')[0]}")
+    return p, oracle
+
+
+def demo_run(topo: Topology, site: str = "site1", robot: str = "husky1", agent: Optional[bool] = None,
+             detector: Optional[str] = None, instructions: Optional[int] = None, compare_b: bool = True,
+             rate: float = 0.0, duration: Optional[float] = None, drive: bool = True, log=print) -> dict:
+    """The whole system across the hosts of ``topo`` (routers already up): the robot side on
+    ``robot``, a perception worker and the NLU service on ``compute``, and the instruction
+    client (``instruct``) on ``client`` sending the site's paper instructions — under B first
+    (dry run, to compare), then OF+AP; with the agent and ``drive`` the OF+AP command goes to
+    the robot, which drives there (followed until it arrives). Returns the per-instruction
+    results; raises :class:`NetnsError` on a failed step.
+
+    ``agent=None``: the robot agent when its CLI and the trained detector are installed, else
+    the stand-in store with the recording's oracle labels (a deployment check, not a
+    perception result)."""
+    import tempfile
+
+    py = sys.executable
+    if agent is None:
+        agent = agent_cli_available() and (detector is not None or detector_model_available())
+    work = Path(tempfile.mkdtemp(prefix=f"cnlu-{topo.tag}-demo-"))
+    try:
+        ep = topo.router_endpoint("compute")
+        n = topo.spawn("compute", [py, "-m", "nlu_server.cli", "serve", "--name", "nlu1", "--connect", ep])
+        src, oracle = start_robot_side(topo, site, robot, work, agent, rate, duration, log)
+        detector = detector or (f"oracle:{oracle}" if oracle else "cnlu")
+        w = topo.spawn("compute", [py, "-m", "perception_worker.cli", "serve", "--name", "w1", "--connect", ep,
+                                   "--detector", detector, "--processes", "1"])
+        w.wait_for("READY", 120, "perception worker")
+        n.wait_for("READY", 180, "NLU service")
+        log(f"[compute] perception worker w1 (detector {detector.split(':')[0]}) and NLU service nlu1 ready")
+        rows = []
+        for ins in _paper_instructions(site)[:instructions]:
+            row = {"text": ins["text"], "expected": {"scenes": ins["scenes"], "classes": ins["classes"]}}
+            for mode in ("b", "of+ap") if compare_b else ("of+ap",):
+                argv = [py, "-m", "nlu_server.instruct_cli", ins["text"], "--robot", robot, "--mode", mode,
+                        "--connect", topo.router_endpoint("client"), "--service", "nlu1", "--json", "--timeout", "60"]
+                if not (agent and drive and mode == "of+ap"):
+                    argv.append("--dry-run")
+                r = topo.run("client", argv, timeout=400)
+                try:
+                    res = json.loads(r.lines[-1])
+                except (IndexError, ValueError):
+                    raise NetnsError(f"instruct gave no JSON (exit {r.returncode}): {r.stdout[-300:]} {r.stderr[-800:]}")
+                timings = res.get("timings") or {}
+                row[mode] = {"ok": res.get("ok"), "exit": r.returncode, "error": res.get("error"), "message": res.get("message"),
+                             "target": (res.get("command") or {}).get("target"), "frames": res.get("frames"),
+                             "objects": res.get("world_model_size"), "bytes": res.get("bytes_fetched"),
+                             "total_s": timings.get("total"), "perception_s": timings.get("perception"),
+                             "robot": (res.get("status") or {}).get("state"), "status_error": res.get("status_error")}
+            if compare_b:
+                row["same_as_b"] = _same_object(row["of+ap"]["target"], row["b"]["target"])
+            r = row["of+ap"]
+            t = r["target"]
+            where = f"{t['cls']} {t['id']} in the {t.get('scene')} at ({t['center'][0]:.2f}, {t['center'][1]:.2f})" if t else \
+                f"no target ({r['error'] or r['message'] or 'no match'})"
+            if r["robot"] or r["status_error"]:
+                where += f"; robot: {r['robot'] or r['status_error']}"
+            extra = ""
+            if compare_b and row["b"]["frames"] is not None and r["frames"] is not None:
+                extra = (f"; OF+AP {r['frames']} frames, {r['objects']} objects, {(r['perception_s'] or 0):.2f} s; "
+                         f"B {row['b']['frames']} frames, {row['b']['objects']} objects, {(row['b']['perception_s'] or 0):.2f} s; "
+                         f"same object as B: {row['same_as_b']}")
+            log(f"[client] {ins['text']!r} -> {where}{extra}")
+            rows.append(row)
+        return {"site": site, "robot_side": "agent" if agent else "stand-in store", "detector": detector.split(":")[0],
+                "rows": rows}
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def demo_passed(report: dict) -> tuple[list[str], list[str]]:
+    """(problems, notes) of a demo run; it passed when there are no problems: every instruction
+    was answered across the hosts (a grounded command or a "no match", never an error), each
+    command names an object of the expected class in an expected scene, with B compared
+    OF+AP chose B's object (or neither found one), and at least one instruction was grounded.
+    A "no match" under both modes is a perception result, not a deployment fault: a note."""
+    bad, notes = [], []
+    for row in report["rows"]:
+        r = row["of+ap"]
+        t = r["target"]
+        if r["error"] or r["exit"] == 2:
+            bad.append(f"{row['text']!r}: {r['error']}: {r['message']}")
+        elif t is None:
+            notes.append(f"{row['text']!r}: no match under OF+AP" + (" nor B" if row.get("b", {}).get("target") is None else ""))
+        elif t["cls"] not in row["expected"]["classes"] or (t.get("scene") and t["scene"] not in row["expected"]["scenes"]):
+            bad.append(f"{row['text']!r}: grounded to a {t['cls']} in the {t.get('scene')}")
+        elif r.get("status_error") or (r.get("robot") and r["robot"] != "arrived"):
+            bad.append(f"{row['text']!r}: the robot did not arrive ({r.get('status_error') or r['robot']})")
+        if "b" in row and row["b"]["error"]:
+            bad.append(f"{row['text']!r} (B): {row['b']['error']}: {row['b']['message']}")
+        if "same_as_b" in row and not row["same_as_b"]:
+            bad.append(f"{row['text']!r}: OF+AP grounded to another object than B")
+    if not any(row["of+ap"]["target"] for row in report["rows"]):
+        bad.append("no instruction was grounded")
+    return bad, notes
+
+
+@app.command()
+def demo(
+    site: Annotated[str, typer.Option(help="simulated site whose route the robot drives and whose paper instructions are sent")] = "site1",
+    robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
+    agent: Annotated[Optional[bool], typer.Option("--agent/--stand-in", help="robot side: the robot agent (default when it and the trained detector are installed) or a stand-in store of the recorded route")] = None,
+    detector: Annotated[Optional[str], typer.Option(help="perception worker detector (default: cnlu with the agent, the recording's oracle labels with the stand-in)")] = None,
+    instructions: Annotated[Optional[int], typer.Option(help="send only the first N instructions")] = None,
+    compare_b: Annotated[bool, typer.Option("--compare-b/--no-compare-b", help="also ask each instruction under B (dry run) and compare")] = True,
+    rate: Annotated[float, typer.Option(help="agent: simulation speed-up (0: as fast as possible)")] = 0.0,
+    duration: Annotated[Optional[float], typer.Option(help="agent: simulated seconds of the route to drive (default: all of it)")] = None,
+    drive: Annotated[bool, typer.Option("--drive/--no-drive", help="agent: send the OF+AP command to the robot and follow it until it arrives")] = True,
+    uplink_rate: RateOpt = None,
+    tag: TagOpt = "demo",
+    as_json: Annotated[bool, typer.Option("--json", help="print the report as one JSON line at the end")] = False,
+) -> None:
+    """The system across separate hosts: robot router + robot side on ``robot``, base router on
+    ``base``, perception worker + NLU service on ``compute``, ``instruct`` on ``client``; the
+    site's paper instructions are sent, each result printed, and everything torn down."""
+    _need_netns()
+    report, rc = None, 1
+    with Topology(tag, uplink_rate) as topo:
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+        topo.start_router("base")
+        topo.start_router("robot")
+        try:
+            report = demo_run(topo, site, robot, agent, detector, instructions, compare_b, rate, duration, drive, log=typer.echo)
+        except NetnsError as e:
+            typer.echo(f"demo step failed: {e}", err=True)
+    if report is not None:
+        bad, notes = demo_passed(report)
+        for b in notes:
+            typer.echo(f"  note: {b}")
+        for b in bad:
+            typer.echo(f"  FAILED {b}", err=True)
+        rc = 0 if not bad else 1
+        if as_json:
+            typer.echo(json.dumps({**report, "problems": bad, "notes": notes}))
+    typer.echo("demo " + ("passed" if rc == 0 else "FAILED") + f"; cnlu-{tag}-* removed")
     raise typer.Exit(rc)
 
 

@@ -125,8 +125,11 @@ def queryable(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447",
 def get(selector: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", timeout: TimeoutOpt = 5.0,
         expect: Annotated[int, typer.Option(help="exit 0 only with at least this many ok replies")] = 1,
         retry_for: Annotated[float, typer.Option(help="repeat the get for up to this many seconds until --expect replies come")] = 0.0,
+        digest: Annotated[bool, typer.Option(help="print each reply's size and payload digest instead of its payload")] = False,
         tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
     """Query SELECTOR; print each reply; exit 0 with at least --expect ok replies, else 1."""
+    import hashlib
+
     import zenoh
 
     ok = errors = 0
@@ -138,7 +141,11 @@ def get(selector: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", timeout: Time
             for r in session.get(selector, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
                 if r.ok is not None:
                     ok += 1
-                    emit("reply", key=str(r.ok.key_expr), payload=r.ok.payload.to_bytes().decode(errors="replace"))
+                    data = r.ok.payload.to_bytes()
+                    if digest:
+                        emit("reply", key=str(r.ok.key_expr), bytes=len(data), digest=hashlib.blake2b(data, digest_size=12).hexdigest())
+                    else:
+                        emit("reply", key=str(r.ok.key_expr), payload=data.decode(errors="replace"))
                 else:
                     errors += 1
                     emit("reply_err", payload=r.err.payload.to_bytes().decode(errors="replace"))
@@ -175,6 +182,25 @@ def synthetic_frames(robot: str, scenes: list[str], per_scene: int, width: int =
     return out
 
 
+def recorded_route(robot: str, site: str, camera_every: int = 20) -> tuple[list[tuple[str, bytes]], dict]:
+    """The simulator's recording of ``site``'s route (the RGB-D frames ``nlu-server bench
+    tables`` uses, rendered once and cached under ``data/bench/``) under the store's keys, and
+    the oracle detector's labels for those frames."""
+    from nlu_server.tables import record_site
+    from shared.keyspace import obs_key
+    from shared.messages import RGBD, decode, encode
+
+    payloads, labels = record_site(site, camera_every)
+    items = []
+    for p in payloads:
+        m = decode(p, RGBD)
+        if m.robot != robot:
+            m = m.model_copy(update={"robot": robot})
+            p = encode(m)
+        items.append((obs_key(robot, m.scene, "rgbd", m.seq), p))
+    return items, labels
+
+
 @app.command()
 def store(connect: ConnectOpt = "tcp/127.0.0.1:7447", robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
           scene: Annotated[list[str], typer.Option("--scene", help="scene labels to hold frames for (repeatable)")] = ["kitchen", "hallway"],
@@ -183,15 +209,26 @@ def store(connect: ConnectOpt = "tcp/127.0.0.1:7447", robot: Annotated[str, type
           size: Annotated[str, typer.Option(help="image size WxH")] = "64x48",
           noise: Annotated[bool, typer.Option(help="incompressible images (realistic frame sizes)")] = False,
           duration: Annotated[float, typer.Option(help="serve this many seconds")] = 60.0,
+          site: Annotated[Optional[str], typer.Option(help="serve the simulator's recording of this site's route instead of synthetic frames")] = None,
+          oracle_out: Annotated[Optional[Path], typer.Option(help="--site: write the oracle detector's labels for the frames here (perception-worker --detector oracle:FILE)")] = None,
           tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
     """A stand-in observation store: liveliness token robots/<robot>/alive and a queryable on
-    robots/<robot>/obs/** answering with synthetic RGB-D frames whose keys intersect the query."""
+    robots/<robot>/obs/** answering with the RGB-D frames whose keys intersect the query —
+    synthetic ones with nothing to detect, or (``--site``) the simulator's recording of a
+    site's route."""
     import zenoh
 
     from shared.keyspace import obs_queryable, robot_key
 
-    w, h = (int(v) for v in size.lower().split("x"))
-    items = synthetic_frames(robot, scene, per_scene, w, h, noise)
+    if site:
+        items, labels = recorded_route(robot, site)
+        if oracle_out:
+            from perception_worker.oracle import OracleDetector
+
+            OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in labels.items()}).save(oracle_out)
+    else:
+        w, h = (int(v) for v in size.lower().split("x"))
+        items = synthetic_frames(robot, scene, per_scene, w, h, noise)
     stop = _stop_event()
     with open_probe(connect, tls_dir, tls_name) as session:
         queryable = session.declare_queryable(obs_queryable(robot))

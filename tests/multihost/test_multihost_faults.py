@@ -126,3 +126,57 @@ def test_base_router_restart_mid_request_gives_an_answer_or_a_clear_error(topo, 
     assert ok is not None and ok.returncode == 0, ok.stderr if ok else "no attempt"
     assert json.loads(ok.stdout)["frames"] == 10
     print(f"next request after the restart succeeded {time.monotonic() - t0:.1f} s after the first began")
+
+
+def _served(topo: Topology, expect: int, retry_for: float = 0.0) -> dict[str, str]:
+    """key -> payload digest of every observation the robot serves, fetched from the client host
+    through the base and robot routers."""
+    r = topo.run("client", probe("get", "robots/husky1/obs/**", "--connect", topo.router_endpoint("client"), "--digest",
+                                 "--timeout", "20", "--expect", str(expect), "--retry-for", str(retry_for)), timeout=60)
+    replies = r.events("reply")
+    out = {e["key"]: e["digest"] for e in replies}
+    assert len(out) == len(replies), "an observation was served twice"
+    return out
+
+
+@pytest.mark.timeout(150)
+def test_agent_killed_while_recording_serves_every_stored_observation_again(topo, tmp_path):
+    """The robot agent drives the route and records (MCAP); the client host fetches what it
+    serves; kill -9 while it is still recording; the log on disk is re-indexed; the agent is
+    started again on the same log: every observation stored before the kill — those fetched
+    before it and every one on disk — is served again, byte for byte, across the hosts."""
+    _need("robot_agent.cli")
+    import hashlib
+
+    from robot_agent.store import ObservationStore
+
+    log = tmp_path / "husky1.mcap"
+    agent_argv = [PY, "-m", "robot_agent.cli", "sim", "--site", "site1", "--record", str(log), "--truth-labels",
+                  "--connect", topo.router_endpoint("robot")]
+    agent = topo.spawn("robot", [*agent_argv, "--rate", "0"])
+    agent.wait_for("READY", 90, "robot agent")
+    before: dict[str, str] = {}
+    deadline = time.monotonic() + 60
+    while len(before) < 40 or not any("/rgbd/" in k for k in before):
+        assert time.monotonic() < deadline, f"the agent stored only {len(before)} observations in 60 s"
+        before = _served(topo, 1)
+        time.sleep(0.5)
+    assert not any("DRIVE-DONE" in ln for ln in agent.lines), "the drive ended before the kill"
+    agent.kill9()
+    assert agent.returncode == -9
+
+    with ObservationStore(log, read_only=True) as st:  # what a crash left on disk, re-indexed
+        on_disk = {e.key: hashlib.blake2b(st.payload(e), digest_size=12).hexdigest() for e in st.query()}
+    assert {k: on_disk.get(k) for k in before} == before, "observations served before the kill are gone from the log"
+    assert len(on_disk) >= len(before)
+
+    again = topo.spawn("robot", [*agent_argv, "--duration", "0"])
+    again.wait_for("READY", 90, "restarted robot agent")
+    assert f"stored={len(on_disk)}" in next(ln for ln in again.lines if ln.startswith("READY")), again.lines
+    after = _served(topo, len(on_disk), retry_for=15)
+    missing = sorted(set(on_disk) - set(after))
+    assert not missing, f"{len(missing)} of {len(on_disk)} stored observations not served after the restart: {missing[:5]}"
+    assert {k: after[k] for k in on_disk} == on_disk, "an observation came back with other bytes"
+    counts = {s: sum(f"/{s}/" in k for k in on_disk) for s in ("rgbd", "scan", "odom")}
+    print(f"agent kill -9 while recording: {len(before)} fetched before, {len(on_disk)} on disk {counts}, "
+          f"all {len(after)} served again after the restart")
