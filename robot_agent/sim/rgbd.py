@@ -105,6 +105,7 @@ class RGBDCamera:
         zn[~valid] = 0
         if cfg.depth_noise > 0:
             zn += rng.standard_normal(zn.shape, dtype=np.float32) * np.float32(cfg.depth_noise) * zn * zn
+            zn[(zn < cfg.depth_min) | (zn > cfg.depth_max)] = 0  # the sensor gates what it reports
         p_drop = np.full(z.shape, np.float32(cfg.speckle_dropout))
         if cfg.edge_dropout > 0:
             zf = np.where(np.isfinite(z), z, np.float32(1e3))
