@@ -101,6 +101,12 @@ class NLU:
         if not targets:
             return GroundingResult(None, self._why_no_match(tree, phrase, inf, world), root, seconds=seconds,
                                    world_size=len(world))
+        unknown = self._unknown_modifiers(tree, phrase, inf)
+        if unknown:  # "the farthest cup in the zoo": do not drop what the robot cannot understand
+            return GroundingResult(None, f"the description of the target has unknown word(s) "
+                                         f"{', '.join(map(repr, unknown))} that are not an object class, colour, "
+                                         f"place or relation the robot knows", root, seconds=seconds,
+                                   world_size=len(world))
         # several targets: the most probable first, the others as alternatives
         p = {s: float(inf.probs[inf.space.index[s]]) for s in root if s.startswith("navigate(")}
         targets.sort(key=lambda t: -p[sy.navigate(t)])
@@ -129,6 +135,29 @@ class NLU:
                 **g.to_json(), "timings": {k: round(v, 6) for k, v in timings.items()}}
 
     # --- explanations -------------------------------------------------------------------
+    @staticmethod
+    def _unknown_modifiers(parsed, phrase: Phrase, inf) -> list[str]:
+        """Unknown words that make up a modifier of the target's description on their own: a phrase
+        inside an object-describing phrase that holds an unknown word and grounds nothing
+        ("in the zoo", "near the window"). Unknown words beside a known noun ("the big cup") and
+        fillers outside the description ("hey robot") are ignored."""
+        unknown = set(parsed.unknown) if isinstance(parsed, ParseResult) else set()
+        if not unknown:
+            return []
+        sets = inf.phrase_sets(phrase)
+        found: list[str] = []
+
+        def walk(p: Phrase, inside: bool) -> None:
+            here = inside or any(s.startswith(("object(", "object_type(")) for s in sets[id(p)])
+            if inside and not sets[id(p)]:
+                found.extend(w for _, w in p.leaves() if w in unknown and w not in found)
+                return
+            for c in p.children:
+                walk(c, here)
+
+        walk(phrase, False)
+        return found
+
     def _why_no_match(self, parsed, phrase: Phrase, inf, world: WorldModel) -> str:
         sets = inf.phrase_sets(phrase)
         syms = [s for p in phrase.postorder() for s in sets[id(p)]]

@@ -27,6 +27,7 @@ from nltk import Nonterminal, Tree, induce_pcfg
 from nlu_server.tree import Phrase
 
 MAX_TOKENS = 40
+MAX_DELETION_WORDS = 20  # up to this length, a sentence outside the grammar is retried one word shorter
 MAX_CHARS = 600
 UNKNOWN_PENALTY = math.log(1e-3)
 _TOKEN = re.compile(r"[^\W\d_]+(?:'[^\W\d_]+)?|\d+(?:\.\d+)?|,")
@@ -43,6 +44,8 @@ class ParseResult:
     corrections: dict[str, str] = field(default_factory=dict)  # unknown word -> known word it was read as
     unknown: list[str] = field(default_factory=list)  # words tagged by context only
     logprob: float = 0.0
+    skipped: list[str] = field(default_factory=list)  # words outside any constituent (robust reading)
+    notes: list[str] = field(default_factory=list)  # how a sentence outside the grammar was read
 
 
 def tokenize(text: str) -> list[str]:
@@ -64,6 +67,7 @@ def edit_distance(a: str, b: str, limit: int) -> int:
     return prev[-1]
 
 
+NEGATIONS = {"not", "never", "dont", "don't", "nowhere", "neither", "nor"}
 DIRECTIONAL = {"to", "towards", "toward", "into", "onto"}
 
 
@@ -87,6 +91,55 @@ def _from_nltk(t: Tree) -> Phrase:
         else:
             items.append(_from_nltk(c))
     return Phrase(t.label().split("=")[0], items)
+
+
+SUPERLATIVE_WORDS = {"nearest", "closest", "farthest", "furthest", "distant", "most"}
+CONTENT_TAGS = {"NN", "NNS", "JJ", "JJS", "RBS"}
+PROPERTY_KINDS = {"object_type", "color", "region", "spatial_relation"}
+MODIFIER_LABELS = ("PP=in^<NP>", "SBAR^<NP>", "ADJP^<NP>")
+
+
+def _partitive(words: list[str], notes: list[str]) -> list[str]:
+    """'the closest of (all) the chairs' → 'the closest chairs'; 'that is the farthest' → 'that is farthest'."""
+    out: list[str] = []
+    k = 0
+    while k < len(words):
+        if words[k] == "the" and out and out[-1] in ("is", "'s") and k + 1 < len(words) \
+                and words[k + 1] in SUPERLATIVE_WORDS:
+            k += 1
+            continue
+        out.append(words[k])
+        if words[k] in SUPERLATIVE_WORDS and k + 2 < len(words) and words[k + 1] == "of":
+            m = k + 2
+            if words[m] == "all":
+                m += 1
+            if m < len(words) and words[m] in ("the", "these", "those"):
+                notes.append(f"read {' '.join(words[k:m + 1])!r} as {words[k]!r}")
+                k = m + 1
+                continue
+        k += 1
+    return out
+
+
+def _target_np(vp: Phrase) -> Phrase | None:
+    """The object description of a command VP: the NP of its 'to' PP, or its own NP object."""
+    for c in vp.children:
+        if c.label == "PP" and c.children and c.items and not isinstance(c.items[0], Phrase) \
+                and c.items[0][1] in DIRECTIONAL:
+            return c.children[-1]
+    for c in vp.children:
+        if c.label == "NP" and not (len(c.items) == 1 and not isinstance(c.items[0], Phrase) and c.items[0][0] == "PRP"):
+            return c
+    return None
+
+
+def _attach(target: Phrase, pps: list[Phrase]) -> None:
+    """Add locative PPs to an object description, in the corpus's shape NP → NP PP … ."""
+    if not any(isinstance(i, Phrase) and i.label == "NP" for i in target.items):
+        inner = Phrase("NP", list(target.items))
+        target.items[:] = [inner]
+    target.items.extend(pps)
+    target._features = None
 
 
 class Grammar:
@@ -141,6 +194,14 @@ class Grammar:
 
     def cky(self, tags: list[list[tuple[str, float]]], words: list[str], start: str) -> tuple[float, Tree] | None:
         """Viterbi CKY over the per-word tag scores; returns (log p, tree) or None."""
+        chart = self.chart(tags, words)
+        top = chart[0][len(words)].get(start)
+        if top is None:
+            return None
+        return top[0], self._build(chart, 0, len(words), start)
+
+    def chart(self, tags: list[list[tuple[str, float]]], words: list[str]) -> list[list[dict]]:
+        """The Viterbi chart: ``chart[i][j][label] = (log p, back-pointer)`` for every span."""
         n = len(words)
         chart: list[list[dict]] = [[{} for _ in range(n + 1)] for _ in range(n + 1)]
         for i, (w, tw) in enumerate(zip(words, tags)):
@@ -171,10 +232,7 @@ class Grammar:
                                     cell[a] = (s, ("b", k, b, c))
                 if cell:
                     self._closure(cell)
-        top = chart[0][n].get(start)
-        if top is None:
-            return None
-        return top[0], self._build(chart, 0, n, start)
+        return chart
 
     def _build(self, chart, i: int, j: int, label: str) -> Tree:
         _, bp = chart[i][j][label]
@@ -189,8 +247,10 @@ class Grammar:
 class Parser:
     """Parent-annotated grammar first; when it finds no reading, the plain grammar (back-off)."""
 
-    def __init__(self, fine: Grammar, coarse: Grammar, lexicon: dict, open_tags: dict, start: str = "S"):
+    def __init__(self, fine: Grammar, coarse: Grammar, lexicon: dict, open_tags: dict, start: str = "S",
+                 content_words: set[str] | None = None):
         self.fine, self.coarse = fine, coarse
+        self.content_words: set[str] = set(content_words or ())
         self.lexicon: dict[str, list[tuple[str, float]]] = lexicon
         self.open_tags: dict[str, float] = open_tags
         self.start = start
@@ -202,6 +262,8 @@ class Parser:
     # --- learning -----------------------------------------------------------------------
     @staticmethod
     def train(trees: list[Phrase]) -> "Parser":
+        content = {w for t in trees for p in t.postorder() for tag, w in p.words
+                   if tag in CONTENT_TAGS and any(g.split("(")[0] in PROPERTY_KINDS for g in p.groundings.get("grounding", []))}
         trees = [t.strip() for t in trees]
         fine, lexicon = Grammar.induce(trees, vert_markov=1)
         coarse, _ = Grammar.induce(trees, vert_markov=0)
@@ -213,18 +275,18 @@ class Parser:
         total_types = sum(len(c) for c in tag_words.values())
         open_tags = {t: math.log(len(c) / total_types) + UNKNOWN_PENALTY
                      for t, c in tag_words.items() if len(c) >= 3}
-        return Parser(fine, coarse, lexicon, open_tags)
+        return Parser(fine, coarse, lexicon, open_tags, content_words=content)
 
     # --- persistence --------------------------------------------------------------------
     def to_json(self) -> dict:
         return {"start": self.start, "fine": self.fine.to_json(), "coarse": self.coarse.to_json(),
-                "lexicon": self.lexicon, "open_tags": self.open_tags}
+                "lexicon": self.lexicon, "open_tags": self.open_tags, "content_words": sorted(self.content_words)}
 
     @staticmethod
     def from_json(d: dict) -> "Parser":
         lexicon = {k: [tuple(r) for r in v] for k, v in d["lexicon"].items()}
         return Parser(Grammar.from_json(d["fine"]), Grammar.from_json(d["coarse"]), lexicon,
-                      dict(d["open_tags"]), d.get("start", "S"))
+                      dict(d["open_tags"]), d.get("start", "S"), set(d.get("content_words", ())))
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_json()))
@@ -251,7 +313,7 @@ class Parser:
 
     # --- parsing ------------------------------------------------------------------------
     def _parse_words(self, words: list[str]):
-        tags = [self.lexicon.get(w) or list(self.open_tags.items()) for w in words]
+        tags = self._tags(words)
         return self.fine.cky(tags, words, self.start) or self.coarse.cky(tags, words, self.start)
 
     def parse(self, text: str) -> ParseResult:
@@ -264,6 +326,10 @@ class Parser:
             raise ParseError(f"no words in the instruction {text!r}")
         if len(tokens) > MAX_TOKENS:
             raise ParseError(f"instruction too long ({len(tokens)} words; at most {MAX_TOKENS})")
+        negated = [t for t in tokens if t in NEGATIONS or t.endswith("n't")]
+        if negated:
+            raise ParseError(f"negated instructions are not supported ({', '.join(negated)}): say where the robot "
+                             f"should go, e.g. 'go to the nearest cup'")
         words, corrections, unknown = [], {}, []
         for t in tokens:
             if t in self.lexicon:
@@ -280,12 +346,117 @@ class Parser:
             raise ParseError(f"instruction not understood: {len(unknown)} of {len(tokens)} words are unknown "
                              f"({', '.join(unknown[:8])}); instructions must be in English, e.g. "
                              f"'go to the farthest cup in the kitchen'")
+        notes: list[str] = []
+        words = _partitive(words, notes)
         best = self._parse_words(words)
         if best is None and "," in words:  # punctuation is optional: try again without commas
-            best = self._parse_words([w for w in words if w != ","])
+            words = [w for w in words if w != ","]
+            best = self._parse_words(words)
+        if best is None and len(words) <= MAX_DELETION_WORDS:  # one word too many: 'would you kindly visit ...'
+            best, dropped = self._one_word_less(words)
+            if best is not None:
+                notes.append(f"skipped word(s) outside the command: {dropped}")
+                lp, t = best
+                t.un_chomsky_normal_form()
+                return ParseResult(_from_nltk(t), tokens, corrections, unknown, lp + UNKNOWN_PENALTY, [dropped], notes)
         if best is None:
-            raise ParseError(f"could not parse {' '.join(tokens)!r}: no grammatical reading found "
-                             f"(try e.g. 'navigate to the nearest cone in the parking lot')")
+            robust = self._robust(words, notes)
+            if robust is None:
+                raise ParseError(f"could not parse {' '.join(tokens)!r}: no grammatical reading found "
+                                 f"(try e.g. 'navigate to the nearest cone in the parking lot')")
+            lp, tree, skipped = robust
+            return ParseResult(tree, tokens, corrections, unknown, lp, skipped, notes)
         lp, t = best
         t.un_chomsky_normal_form()
-        return ParseResult(_from_nltk(t), tokens, corrections, unknown, lp)
+        return ParseResult(_from_nltk(t), tokens, corrections, unknown, lp, [], notes)
+
+    # --- robust reading of sentences outside the grammar ----------------------------------
+    def _tags(self, words: list[str]):
+        return [self.lexicon.get(w) or list(self.open_tags.items()) for w in words]
+
+    def _robust(self, words: list[str], notes: list[str]) -> tuple[float, Phrase, list[str]] | None:
+        """A reading for a sentence the grammar does not cover: the longest command (a VP, or an
+        object description when there is no verb) becomes the core; locative phrases elsewhere
+        ("in the kitchen, go to ...") join the target's description; every other word is kept
+        as a filler word of S ("I want you to", "kindly")."""
+        g = self.fine
+        chart = g.chart(self._tags(words), words)
+        n = len(words)
+
+        def best_span(labels: tuple[str, ...], lo: int, hi: int, min_len: int = 1):
+            top = None
+            for i in range(lo, hi):
+                for j in range(i + min_len, hi + 1):
+                    for lab in labels:
+                        e = chart[i][j].get(lab)
+                        if e is not None and (top is None or (j - i, e[0]) > (top[1] - top[0], top[3])):
+                            top = (i, j, lab, e[0])
+            return top
+
+        core = best_span(("VP^<S>",), 0, n, 2)
+        is_vp = core is not None
+        if core is None:
+            core = best_span(("NP^<VP>", "NP^<PP=to>"), 0, n)
+        if core is None:
+            return None
+        i0, j0, lab, lp = core
+        core_tree = self._phrase(chart, i0, j0, lab)
+        # modifiers of the target outside the core: "in the kitchen, go to ...", "... that is the farthest from me"
+        pps: list[tuple[int, int, Phrase]] = []
+        segments = [(0, i0), (j0, n)]
+        while segments:
+            lo, hi = segments.pop()
+            if hi - lo < 2:
+                continue
+            pp = best_span(MODIFIER_LABELS, lo, hi, 2)
+            if pp is None or words[pp[0]] not in self.lexicon:
+                continue
+            pps.append((pp[0], pp[1], self._phrase(chart, pp[0], pp[1], pp[2])))
+            lp += pp[3]
+            segments += [(lo, pp[0]), (pp[1], hi)]
+        target = _target_np(core_tree) if is_vp else core_tree
+        if pps and target is not None:
+            _attach(target, [p for _, _, p in sorted(pps, key=lambda t: t[0])])
+            notes.append("read " + ", ".join(repr(p.text()) for _, _, p in pps) + " as part of the target's description")
+        elif pps:
+            pps = []
+        covered = set(range(i0, j0)) | {k for a, b, _ in pps for k in range(a, b)}
+        if not is_vp:  # no verb: the description alone is the command ("the farthest cup please")
+            core_tree = Phrase("VP", [core_tree])
+            notes.append("no verb: read as 'go to " + core_tree.text() + "'")
+        items: list = []
+        skipped: list[str] = []
+        for k in range(n):
+            if k == i0:
+                items.append(core_tree)
+            elif k not in covered and words[k] != ",":
+                items.append((self._best_tag(words[k]), words[k]))
+                skipped.append(words[k])
+        lost = [w for w in skipped if w in self.content_words]
+        if lost:  # never drop what the target is: 'the farthest', 'blue', 'kitchen' outside the command
+            raise ParseError(f"could not parse {' '.join(words)!r}: the word(s) {', '.join(map(repr, lost))} do not "
+                             f"fit the command (try e.g. 'go to the farthest blue cup in the kitchen')")
+        if skipped:
+            notes.append(f"skipped word(s) outside the command: {' '.join(skipped)}")
+        return lp + UNKNOWN_PENALTY * len(skipped), Phrase("S", items), skipped
+
+    def _one_word_less(self, words: list[str]):
+        """The best full parse with one filler word (not a content word) left out."""
+        best, dropped = None, None
+        for k, w in enumerate(words):
+            if w in self.content_words or (k and words[k - 1] == w):
+                continue
+            rest = words[:k] + words[k + 1:]
+            r = self.fine.cky(self._tags(rest), rest, self.start)
+            if r is not None and (best is None or r[0] > best[0]):
+                best, dropped = r, w
+        return best, dropped
+
+    def _phrase(self, chart, i: int, j: int, label: str) -> Phrase:
+        t = self.fine._build(chart, i, j, label)
+        t.un_chomsky_normal_form()
+        return _from_nltk(t)
+
+    def _best_tag(self, word: str) -> str:
+        tags = self.lexicon.get(word)
+        return max(tags, key=lambda t: t[1])[0] if tags else "FW"

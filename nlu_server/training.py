@@ -106,9 +106,11 @@ def evaluate_handwritten(nlu: NLU, path: Path = HANDWRITTEN) -> dict:
             parse_errors += 1
             failures.append({"text": d["text"], "error": str(e)})
             continue
+        g = nlu.ground(parsed, ex.world)
         got = {"scene": sorted(sy.scene(s) for s in nlu.infer_scenes(parsed)),
                "perception": sorted(nlu.infer_classifiers(parsed)),
-               "grounding": sorted(nlu.ground(parsed, ex.world).symbols)}
+               # the root set and a command: a no_match (e.g. for an unknown modifier) is a miss
+               "grounding": sorted(g.symbols) if g.command else ["no_match: " + str(g.no_match)]}
         for name in MODEL_NAMES:
             ok = got[name] == sorted(ex.root(name))
             hits[name] += ok

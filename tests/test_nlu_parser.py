@@ -44,11 +44,35 @@ def test_attachment_take_me_to_vs_approach(parser):
 
 
 def test_every_handwritten_phrasing_parses(parser):
-    texts = [json.loads(l)["text"] for l in HANDWRITTEN.read_text().splitlines() if l.strip()]
+    lines = [json.loads(l) for l in HANDWRITTEN.read_text().splitlines() if l.strip()]
     corpus = {e.text for e in generate(800, 7)}
-    assert not corpus & {t.lower() for t in texts}, "hand-written phrasings must be unseen"
-    for t in texts:
-        parser.parse(t)
+    assert not corpus & {d["text"].lower() for d in lines}, "hand-written phrasings must be unseen"
+    for d in lines:
+        if d["meaning"] is not None:
+            parser.parse(d["text"])
+
+
+@pytest.mark.parametrize("text, note, tree_part", [
+    ("in the kitchen, go to the farthest cup", "as part of the target",
+     "(NP (NP (DT the) (JJS farthest) (NN cup)) (PP (IN in) (NP (DT the) (NN kitchen))))"),
+    ("I want you to go to the red umbrella in the hall", "skipped word(s) outside the command: i want you to",
+     "(VP (VB go) (PP (TO to) (NP (NP (DT the) (JJ red) (NN umbrella)) (PP (IN in) (NP (DT the) (NN hall))))))"),
+    ("would you kindly visit the green ball", "skipped word(s) outside the command: kindly",
+     "(VP (VB visit) (NP (DT the) (JJ green) (NN ball)))"),
+    ("the farthest blue mug in the kitchen please", "no verb",
+     "(VP (NP (NP (DT the) (JJS farthest) (JJ blue) (NN mug)) (PP (IN in) (NP (DT the) (NN kitchen)))))"),
+    ("go to the closest of the chairs", "read 'closest of the' as 'closest'", "(JJS closest) (NN chair)"),
+    ("go to the ball in the lab that is the farthest from me", "", "(JJS farthest)"),
+])
+def test_robust_reading_outside_the_grammar(parser, text, note, tree_part):
+    r = parser.parse(text)
+    assert tree_part in r.tree.bracket()
+    assert note in " ".join(r.notes)
+
+
+def test_robust_reading_never_drops_content_words(parser):
+    with pytest.raises(ParseError, match="do not fit the command"):
+        parser.parse("the farthest the go to kitchen blue")
 
 
 def test_misspellings_map_to_nearest_known_word(parser):
@@ -71,7 +95,8 @@ def test_comma_is_optional(parser):
 @pytest.mark.parametrize("text, reason", [
     ("", "empty"), ("   \n\t", "empty"), ("x" * 10_000, "too long"), ("go " * 300, "too long"),
     ("geh zum nächsten Becher in der Küche", "unknown"), ("fahre zum roten Ball", "unknown"),
-    ("the the the to to", "could not parse"), ("cup", "could not parse"), ("!!!", "no words"),
+    ("the the the to to", "could not parse"), ("to in", "could not parse"), ("!!!", "no words"),
+    ("don't go to the cup", "negated"), ("never drive to the kitchen", "negated"),
 ])
 def test_bad_input_gives_clear_parse_error(parser, text, reason):
     with pytest.raises(ParseError, match=reason):
