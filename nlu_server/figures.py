@@ -77,7 +77,7 @@ def world_figure(site_name: str, exhaustive, compact, instruction: str, route: l
         axes[1].legend(fontsize=5, loc="lower right", markerscale=1.2)
     axes[1].set_title(f"(b) scene label of each stored observation ({len(route)})", fontsize=8)
     _objects(axes[2], compact, m2s, target)
-    axes[2].set_title(f"(c) compact Υ* (OF+AP) for “{instruction}”: {len(compact)} objects, {compact.frames} frames",
+    axes[2].set_title(f"(c) compact Υ* (OF+AP) for “{instruction}”:\n{len(compact)} objects, {compact.frames} frames",
                       fontsize=8)
     fig.tight_layout()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -87,25 +87,24 @@ def world_figure(site_name: str, exhaustive, compact, instruction: str, route: l
     return path
 
 
-def table_bar_chart(report: dict, out_dir: Path) -> Path:
+def table_bar_chart(report: dict, out_dir: Path, modes=("B", "OF", "AP", "OF+AP"), name: str = "table1_runtime.png") -> Path:
     """Perception runtime per instruction (rows of both sites) and mode, log scale."""
     rows = report["rows"]
-    modes = ("B", "OF", "AP", "OF+AP")
     fig, ax = plt.subplots(figsize=(12, 4.5), dpi=110)
     x = np.arange(len(rows))
-    w = 0.2
+    w = 0.8 / len(modes)
     for i, m in enumerate(modes):
-        ax.bar(x + (i - 1.5) * w, [r["runtime"][m] for r in rows], w, label=m, color=MODE_COLORS[m])
+        ax.bar(x + (i - (len(modes) - 1) / 2) * w, [r["runtime"][m] for r in rows], w, label=m, color=MODE_COLORS[m])
     ax.set_yscale("log")
     ax.set_ylabel("perception runtime (s, log)")
     ax.set_xticks(x)
     ax.set_xticklabels([f"{r['site']}: {r['instruction']}" for r in rows], rotation=35, ha="right", fontsize=6)
     ratios = [r["runtime"]["OF+AP"] / r["runtime"]["B"] for r in rows]
-    ax.set_title(f"Tables 1-2: perception runtime by mode (OF+AP/B median {np.median(ratios):.3f})", fontsize=9)
+    ax.set_title(f"perception runtime by mode (OF+AP/B median {np.median(ratios):.3f})", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "table1_runtime.png"
+    path = out_dir / name
     fig.savefig(path)
     plt.close(fig)
     return path

@@ -33,8 +33,8 @@ from nlu_server.nlu import MODELS_DIR, NLU
 from perception_worker.coordinator import PerceptionError, request_world_model
 from shared.geometry import Pose2D
 from shared.keyspace import check_chunk, instruct_key, robot_key
-from shared.messages import (ENCODING, DecodeError, ErrorMsg, InstructRequest, InstructResult, PoseMsg, decode,
-                             encode)
+from shared.messages import (ENCODING, DecodeError, ErrorMsg, InstructRequest, InstructResult, PoseMsg, WorldModelMsg,
+                             decode, encode)
 from shared.world import WorldModel
 
 log = logging.getLogger("cnlu.nlu")
@@ -45,6 +45,12 @@ PERCEPTION_CODES = {"no_worker": "no_worker", "unknown_robot": "robot_absent", "
 
 def nlu_alive_key(name: str) -> str:
     return f"nlu/{check_chunk(name, 'NLU service name')}/alive"
+
+
+def nlu_world_key(name: str, robot: str) -> str:
+    """Where the service publishes the world model each instruction was grounded in (for
+    viewers and the demo's figures); the attachment is the instruction's command id or text."""
+    return f"nlu/{check_chunk(name, 'NLU service name')}/world/{check_chunk(robot, 'robot name')}"
 
 
 class ServiceSettings(BaseModel):
@@ -180,13 +186,19 @@ class NLUService:
         """Carry one instruction through and publish its command; raises :class:`InstructionFailed`."""
         with self._lock:
             pose = self._poses.get(req.robot)
-        res, _ = self.pipeline.run(req, lambda z, p, left: self.perceive(req.robot, z, p, left),
+        res, world = self.pipeline.run(req, lambda z, p, left: self.perceive(req.robot, z, p, left),
                                    robot_pose=pose, pose_source="robot" if pose else "default",
                                    check_robot=lambda: self._check_robot(req.robot))
         if res.command is not None and not req.dry_run:
             self.session.put(robot_key(req.robot, "cmd"), encode(res.command),
                              encoding=zenoh.Encoding(f"{ENCODING};{res.command.SCHEMA}"),
                              congestion_control=zenoh.CongestionControl.BLOCK)
+        try:  # small (tens of objects); nobody listening costs one message to the router
+            self.session.put(nlu_world_key(self.s.name, req.robot), encode(world.to_msg(req.robot)),
+                             encoding=zenoh.Encoding(f"{ENCODING};{WorldModelMsg.SCHEMA}"),
+                             attachment=f"{req.mode}|{res.command.id if res.command else ''}|{req.text}".encode())
+        except Exception:
+            log.exception("could not publish the world model")
         log.info("%r (%s) → %s in %.3f s, %d objects", req.text[:80], req.mode,
                  res.command.target.id if res.command else f"no match: {res.no_match}", res.timings["total"],
                  res.world_model_size)

@@ -147,6 +147,23 @@ def test_instruct_cli_json_and_human_output(dep):
     assert p.returncode == 2 and json.loads(p.stdout)["error"] == "robot_absent"
 
 
+def test_the_world_model_of_each_instruction_is_published(dep):
+    from nlu_server.service import nlu_world_key
+    from shared.messages import WorldModelMsg
+
+    s = dep["session"]
+    got: queue.Queue = queue.Queue()
+    with s.declare_subscriber(nlu_world_key("nlu1", "husky1"),
+                              lambda smp: got.put((smp.attachment.to_bytes().decode(), smp.payload.to_bytes()))):
+        time.sleep(0.3)
+        r = send_instruction(s, "go to the farthest cup in the kitchen", "husky1", "of+ap", dry_run=True)
+        att, payload = got.get(timeout=5)
+        wm = decode(payload, WorldModelMsg)
+        assert att.startswith("of+ap|") and att.endswith("|go to the farthest cup in the kitchen")
+        assert len(wm.objects) == r.world_model_size == 2 and wm.scenes == ["kitchen"]
+        assert {o.cls for o in wm.objects} == {"cup"} and wm.frames == r.frames
+
+
 def test_no_worker_alive_is_a_clear_error(dep):
     """Runs last in this module: it stops the worker."""
     s = dep["session"]
@@ -160,3 +177,4 @@ def test_no_worker_alive_is_a_clear_error(dep):
     with pytest.raises(InstructError) as e:
         send_instruction(s, "xyzzy plugh frobnicate", "husky1")
     assert e.value.code == "parse_error"  # the service itself still answers
+

@@ -1,0 +1,421 @@
+"""The end-to-end demo (the README's main command, ``bash scripts/demo.sh`` → ``python -m deploy.demo``).
+
+One run, all on this machine, every part a real process talking over a real Zenoh router:
+
+1. a router (``cnlu-router``) on a free loopback port;
+2. the robot: the agent (``robot-agent sim``) drives site 1's route in the simulator, localises
+   with kiss-icp, labels every observation with the scene classifier and stores it under
+   ``robots/husky1/obs/<scene>/<sensor>/<seq>``; the demo waits until the drive is done. If
+   the agent's CLI is not installed, a stand-in serves the same route's frames, rendered by
+   the simulator with true labels and poses (it says so in its output: ``--robot recorded``);
+3. a perception worker (``perception-worker serve``, the trained detector) and the NLU service
+   (``nlu-server serve``);
+4. the paper's six instructions for the site (``corpus/paper_instructions.json``), each sent
+   through the service as B (the exhaustive world model) and OF+AP (the compact one), grounded
+   from the robot's start pose as in the paper's tables; printed: what each was understood as,
+   what it was grounded to (and whether that is the true object), perception runtime and
+   objects under B and OF+AP;
+5. one instruction for real: the command goes to ``robots/husky1/cmd`` and the demo follows the
+   robot's status until it arrives (when the agent runs a command executor);
+6. the figures (PNG) in ``--out``: the Fig. 4-style panels over the floor plan, the runtime bars,
+   and the drive's contact sheet when the simulator provides one.
+
+Everything is stopped at the end, on errors, on Ctrl-C and on SIGTERM (``deploy.launch.Launcher``).
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import queue
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from deploy.launch import PY, ROOT, Launcher, agent_cmd, free_port, nlu_cmd, router_cmd, worker_cmd
+
+app = typer.Typer(add_completion=False, help=__doc__.split("\n\n")[0])
+con = Console(width=None if sys.stdout.isatty() else 120)
+PAPER = ROOT / "corpus" / "paper_instructions.json"
+ROBOT = "husky1"
+
+
+def agent_cli_available() -> bool:
+    return importlib.util.find_spec("robot_agent.cli") is not None
+
+
+def route_length(site) -> float:
+    from robot_agent.sim.driver import route_trajectory
+
+    xy = np.array([[p.x, p.y] for p in route_trajectory(site)])
+    return float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+
+
+class Robot:
+    """How the robot side was brought up: its frame and where to ground from."""
+
+    def __init__(self, kind: str, map_to_site, start_pose_map: list[float], note: str):
+        self.kind, self.map_to_site, self.start_pose_map, self.note = kind, map_to_site, start_pose_map, note
+        self.child = None
+        self.drive: dict = {}
+
+
+def start_agent(L: Launcher, ep: str, site, site_name: str, store: Path, rate: float) -> Robot:
+    """The real agent, ``robot-agent sim``: ready once it serves; it then drives the route."""
+    from shared.geometry import Pose2D
+
+    rob = Robot("agent", Pose2D(0.0, 0.0, 0.0), list(site.start.as_tuple()),
+                "robot: robot-agent sim (kiss-icp localisation, scene classifier, MCAP observation store)")
+    args = ["--rate", str(rate), "--record", str(store)]
+    if store.exists():  # a previous drive's log: re-indexed and served, no new drive
+        args += ["--duration", "0"]
+        rob.note += f" (observations of the previous drive, {store}; --fresh drives again)"
+    rob.child = L.start("agent", agent_cmd(ep, site_name, *args), ready_timeout=120)
+    return rob
+
+
+def wait_for_drive(ep: str, rob: Robot, site, site_name: str, progress: Progress, timeout: float) -> None:
+    """Follow the drive on ``robots/<robot>/pose`` until the agent prints ``DRIVE-DONE {summary}``."""
+    from shared.messages import DecodeError, PoseMsg, decode
+    from shared.zenoh_config import open_session
+
+    total = route_length(site)
+    task = progress.add_task(f"robot: simulated drive of {site_name} ({total:.0f} m)", total=total)
+    poses: queue.Queue = queue.Queue()
+    child = rob.child
+    with open_session(ep) as s:
+        sub = s.declare_subscriber(f"robots/{ROBOT}/pose", lambda smp: poses.put(smp.payload.to_bytes()))
+        try:
+            travelled, last = 0.0, None
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                done = [ln for ln in list(child.output)[-20:] if ln.startswith("DRIVE-DONE")]
+                if done:
+                    try:
+                        rob.drive = json.loads(done[-1].split(" ", 1)[1])
+                    except (IndexError, ValueError):
+                        rob.drive = {}
+                    break
+                if not child.alive():
+                    raise RuntimeError("the agent exited during the drive:\n" + "\n".join(list(child.output)[-20:]))
+                try:
+                    m = decode(poses.get(timeout=0.5), PoseMsg)
+                except queue.Empty:
+                    continue
+                except DecodeError:
+                    continue
+                p = np.asarray(m.pose[:2])
+                if last is not None:
+                    travelled += float(np.hypot(*(p - last)))
+                last = p
+                progress.update(task, completed=min(travelled, total))
+            else:
+                raise RuntimeError(f"the drive did not finish within {timeout:.0f} s")
+        finally:
+            sub.undeclare()
+    progress.update(task, completed=total)
+
+
+def start_recorded(L: Launcher, ep: str, site_name: str, tmp: Path, camera_every: int, progress: Progress) -> Robot:
+    """Stand-in robot: the route's frames rendered by the simulator (true labels and poses), served as stored observations."""
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.bench_perception import record
+    from shared.geometry import Pose2D
+    from shared.keyspace import obs_key
+    from shared.messages import RGBD, decode
+    from shared.site import load_site, site_path
+    from tests.test_perception_helpers import write_store
+
+    task = progress.add_task(f"robot (stand-in): rendering {site_name}'s route", total=None)
+    rec = record(site_name, camera_every, ROBOT)
+    from perception_worker.oracle import OracleDetector
+    OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in rec[1].items()}).save(tmp / "oracle.json")
+    items = []
+    for p in rec[0]:
+        m = decode(p, RGBD)
+        items.append((obs_key(ROBOT, m.scene, "rgbd", m.seq), p))
+    write_store(tmp / "store", items)
+    L.start("store", [PY, "tests/test_perception_helpers.py", "store", str(tmp / "store"), ROBOT, ep])
+    progress.update(task, total=1, completed=1)
+    site = load_site(site_path(site_name))
+    return Robot("recorded", site.start, [0.0, 0.0, 0.0],
+                 f"robot: STAND-IN (robot_agent.cli not available): {len(items)} simulator frames with true "
+                 f"scene labels and poses served as stored observations")
+
+
+def route_labels(session, robot: str) -> list[tuple[float, float, str]]:
+    """(x, y, scene) of every stored RGB-D observation (map frame), as the store serves them."""
+    import zenoh
+
+    from shared.messages import RGBD, DecodeError, decode
+
+    out = []
+    for r in session.get(f"robots/{robot}/obs/*/rgbd/*", timeout=60, consolidation=zenoh.ConsolidationMode.NONE):
+        if r.ok is None:
+            continue
+        try:
+            m = decode(r.ok.payload.to_bytes(), RGBD)
+        except DecodeError:
+            continue
+        out.append((m.seq, m.pose[0], m.pose[1], m.scene))
+    return [(x, y, s) for _, x, y, s in sorted(out)]
+
+
+def true_object(site, target, map_to_site) -> tuple[str | None, float]:
+    """The site object a grounded target is (same class, nearest centre) and the distance (m)."""
+    if target is None:
+        return None, float("nan")
+    xy = map_to_site.transform_points(np.asarray(target.center[:2], float)[None, :])[0]
+    best, dist = None, float("inf")
+    for o in site.objects:
+        if o.cls == target.cls:
+            d = float(np.hypot(*(np.asarray(o.center[:2]) - xy)))
+            if d < dist:
+                best, dist = o.id, d
+    return best, dist
+
+
+def expected_targets(site, site_name: str) -> dict[str, str | None]:
+    """What the grounding model picks for each paper instruction in the site's *true* world."""
+    from nlu_server.nlu import NLU
+    from shared.world import true_world
+
+    nlu, world = NLU.load(), true_world(site, site.start)
+    out = {}
+    for ins in json.loads(PAPER.read_text())[site_name]:
+        g = nlu.understand(ins["text"], world)
+        out[ins["text"]] = g["command"]["target"]["id"] if g["command"] else None
+    return out
+
+
+def short_classifiers(classifiers: list[str]) -> str:
+    det = [c[len("detector("):-1] for c in classifiers if c.startswith("detector(")]
+    return ",".join(det) + ("+color" if "color" in classifiers else "")
+
+
+@app.command()
+def main(
+    site_name: Annotated[str, typer.Option("--site", help="site to drive (its paper instructions are sent)")] = "site1",
+    out: Annotated[Path, typer.Option(help="figures, the results JSON and the processes' log go here")] = Path("out/demo"),
+    robot: Annotated[str, typer.Option(help="auto | agent (robot-agent sim) | recorded (stand-in: simulator frames)")] = "auto",
+    rate: Annotated[float, typer.Option(help="agent: speed-up of the simulated drive over real time (0 = as fast as it can)")] = 0.0,
+    detector: Annotated[str, typer.Option(help="perception worker's detector: cnlu (the trained one) | cnlu:<onnx> | "
+                                          "oracle (true boxes, stand-in robot only: checks the wiring, not the method)")] = "cnlu",
+    camera_every: Annotated[int, typer.Option(help="stand-in robot: an RGB-D frame every n-th 10 Hz step")] = 20,
+    processes: Annotated[int, typer.Option(help="frame processes of the perception worker")] = 1,
+    execute: Annotated[bool, typer.Option(help="send the first instruction for real and follow the robot to the target")] = True,
+    drive_timeout: Annotated[float, typer.Option(help="seconds the simulated drive may take")] = 600.0,
+    fresh: Annotated[bool, typer.Option(help="agent: drive again even if --out holds a previous drive's log")] = False,
+) -> None:
+    """Router, robot, perception worker and NLU service; the paper's six instructions; figures; clean shutdown."""
+    from nlu_server.client import InstructError, StatusWatch, send_instruction
+    from shared.messages import WorldModelMsg, decode
+    from shared.site import load_site, site_path
+    from shared.world import WorldModel
+    from shared.zenoh_config import open_session
+
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    t_start = time.monotonic()
+    site = load_site(site_path(site_name))
+    instructions = json.loads(PAPER.read_text())[site_name]
+    out.mkdir(parents=True, exist_ok=True)
+    if robot == "auto":
+        robot = "agent" if agent_cli_available() else "recorded"
+    tmp = Path(tempfile.mkdtemp(prefix="cnlu-demo-"))
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    log = open(out / "demo.log", "w")
+    rows: list[dict] = []
+    con.rule(f"compact-nlu demo: {site_name}, {len(instructions)} instructions, router {ep}")
+    with Launcher(log=log).handle_signals() as L:
+        try:
+            progress = Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
+                                console=con, transient=False)
+            with progress:
+                t = progress.add_task("router", total=1)
+                L.start("router", router_cmd(ep))
+                progress.update(t, completed=1)
+                log_path = (out / f"drive_{site_name}.mcap").resolve()
+                done_marker = log_path.with_suffix(".done")
+                if fresh or not done_marker.exists():  # only a finished drive is reused
+                    for p in [log_path, done_marker, *log_path.parent.glob(f"{log_path.stem}-*{log_path.suffix}")]:
+                        p.unlink(missing_ok=True)
+                if robot == "agent":
+                    rob = start_agent(L, ep, site, site_name, log_path, rate)
+                else:
+                    rob = start_recorded(L, ep, site_name, tmp, camera_every, progress)
+                if detector == "oracle":  # ground-truth boxes: pipeline checks only, never reported figures
+                    if robot != "recorded":
+                        raise typer.BadParameter("--detector oracle needs --robot recorded")
+                    detector = f"oracle:{tmp / 'oracle.json'}"
+                t = progress.add_task(f"perception worker ({detector.split(':')[0]} detector) and NLU service", total=2)
+                L.start("worker", worker_cmd(ep, "w1", detector, processes), ready_timeout=180)
+                progress.advance(t)
+                L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=180)
+                progress.advance(t)
+                if robot == "agent":
+                    wait_for_drive(ep, rob, site, site_name, progress, drive_timeout)
+                    if not rob.drive.get("error"):
+                        done_marker.write_text(json.dumps(rob.drive))
+            con.print(rob.note)
+            if rob.drive:
+                d = rob.drive
+                con.print(f"drive: {d.get('steps')} steps, stored {d.get('stored')}, {d.get('total_stored')} observations "
+                          f"in the store, {d.get('seconds', 0):.0f} s ({d.get('x_real_time', '?')}× real time), "
+                          f"localisation ATE {d.get('ate_m', float('nan')):.3f} m")
+            expected = expected_targets(site, site_name)
+            worlds: queue.Queue = queue.Queue()
+            with open_session(ep) as s:
+                sub = s.declare_subscriber("nlu/nlu1/world/" + ROBOT,
+                                           lambda smp: worlds.put((smp.attachment.to_bytes().decode() if smp.attachment else "",
+                                                                   smp.payload.to_bytes())))
+                first_worlds: dict[str, WorldModel] = {}
+                with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
+                              console=con) as prog:
+                    t = prog.add_task("instructions through the NLU service (B, then OF+AP)", total=2 * len(instructions))
+                    for ins in instructions:
+                        row = {"instruction": ins["text"]}
+                        for mode in ("b", "of+ap"):
+                            t0 = time.perf_counter()
+                            r = send_instruction(s, ins["text"], ROBOT, mode, timeout=300, dry_run=True,
+                                                 robot_pose=rob.start_pose_map)
+                            wall = time.perf_counter() - t0
+                            tid, dist = true_object(site, r.command.target if r.command else None, rob.map_to_site)
+                            row[mode] = {"ok": r.ok, "scenes": r.scenes, "classifiers": r.classifiers,
+                                         "target": r.command.target.model_dump() if r.command else None,
+                                         "no_match": r.no_match, "true_object": tid, "true_distance_m": round(dist, 3),
+                                         "perception_s": r.timings["perception"], "total_s": r.timings["total"],
+                                         "end_to_end_s": wall, "objects": r.world_model_size, "frames": r.frames,
+                                         "bytes_fetched": r.bytes_fetched}
+                            try:
+                                while True:
+                                    att, payload = worlds.get(timeout=3.0)
+                                    if att.split("|", 2)[-1] == ins["text"] and att.startswith(mode + "|"):
+                                        break
+                                if ins is instructions[0]:
+                                    first_worlds[mode] = WorldModel.from_msg(decode(payload, WorldModelMsg))
+                            except queue.Empty:
+                                pass
+                            prog.advance(t)
+                        row["expected"] = expected[ins["text"]]
+                        row["same_command_as_b"] = (row["b"]["true_object"] == row["of+ap"]["true_object"])
+                        rows.append(row)
+                sub.undeclare()
+                print_results(rows, site_name)
+
+                if execute and rows and rows[0]["of+ap"]["ok"]:
+                    execute_one(s, instructions[0]["text"], rob, site, StatusWatch, send_instruction, InstructError)
+
+                with con.status("figures"):
+                    figs = write_figures(s, site_name, rows, first_worlds, rob, out)
+            figs += contact_sheet(site_name, out, L)
+        except KeyboardInterrupt:
+            con.print("[yellow]interrupted: stopping every process[/yellow]")
+            raise typer.Exit(130)
+        finally:
+            with con.status("stopping every process"):
+                L.stop_all()
+            log.close()
+    (out / "results.json").write_text(json.dumps({"site": site_name, "robot": robot, "rows": rows}, indent=1))
+    for f in figs:
+        con.print(f"figure: {f}")
+    con.print(f"results: {out / 'results.json'}; processes' log: {out / 'demo.log'}")
+    con.print(f"demo done in {time.monotonic() - t_start:.0f} s; every process stopped")
+
+
+def print_results(rows: list[dict], site_name: str) -> None:
+    t = Table(title=f"{site_name}: the paper's instructions, B vs OF+AP (grounded from the start pose)")
+    for c, kw in (("instruction", {"ratio": 3}), ("z* / P*", {}), ("grounded to (OF+AP)", {"ratio": 2}),
+                  ("B s (obj)", {"justify": "right"}), ("OF+AP s (obj)", {"justify": "right"}),
+                  ("OF+AP/B", {"justify": "right"}), ("=B", {})):
+        t.add_column(c, overflow="fold", **kw)
+    for r in rows:
+        b, c = r["b"], r["of+ap"]
+        tg = c["target"]
+        if tg:
+            ok = "✓" if c["true_object"] == r["expected"] else f"✗ true: {r['expected']}"
+            what = f"{tg['color'] or ''} {tg['cls']}, {tg['scene']} = {c['true_object']} {ok}"
+        else:
+            what = f"no match{' ✓' if r['expected'] is None else ' ✗ true: ' + str(r['expected'])} ({c['no_match']})"
+        t.add_row(r["instruction"], f"{','.join(c['scenes']) or '-'} / {short_classifiers(c['classifiers'])}", what,
+                  f"{b['perception_s']:.2f} ({b['objects']})", f"{c['perception_s']:.2f} ({c['objects']})",
+                  f"{c['perception_s'] / b['perception_s']:.3f}" if b["perception_s"] else "-",
+                  "yes" if r["same_command_as_b"] else "NO")
+    con.print(t)
+    ratios = [r["of+ap"]["perception_s"] / r["b"]["perception_s"] for r in rows if r["b"]["perception_s"]]
+    if ratios:
+        right = sum(r["of+ap"]["true_object"] == r["expected"] for r in rows)
+        con.print(f"OF+AP/B perception runtime: median {statistics.median(ratios):.3f} "
+                  f"(range {min(ratios):.3f}–{max(ratios):.3f}); same object as B on "
+                  f"{sum(r['same_command_as_b'] for r in rows)}/{len(rows)}; the true object on {right}/{len(rows)}; "
+                  f"end-to-end instruction→command (OF+AP) median "
+                  f"{statistics.median(r['of+ap']['end_to_end_s'] for r in rows):.2f} s")
+
+
+def execute_one(s, text: str, rob: Robot, site, StatusWatch, send_instruction, InstructError) -> None:
+    """The first instruction for real: the command goes to the robot; follow its status (bounded)."""
+    con.print(f"sending “{text}” for real (OF+AP) to {ROBOT}")
+    with StatusWatch(s, ROBOT) as watch:
+        r = send_instruction(s, text, ROBOT, "of+ap", timeout=60, robot_pose=rob.start_pose_map)
+        tg = r.command.target
+        con.print(f"  command {r.command.id}: navigate to {tg.id} ({tg.color} {tg.cls}, {tg.scene}) at "
+                  f"({tg.center[0]:.2f}, {tg.center[1]:.2f}) in {r.timings['total'] * 1e3:.0f} ms")
+        if rob.kind != "agent":
+            con.print("  (the stand-in robot has no command executor: not followed)")
+            return
+        last = None
+        try:
+            for st in watch.follow(r.command.id, timeout=120):
+                if st.state != last:
+                    con.print(f"  robot: {st.state} {st.message}".rstrip())
+                    last = st.state
+                if st.state in ("arrived", "failed", "cancelled"):
+                    con.print(f"  robot at ({st.pose[0]:.2f}, {st.pose[1]:.2f}), progress {st.progress:.0%}")
+        except InstructError as e:
+            con.print(f"  [yellow]{e}[/yellow]")
+
+
+def write_figures(s, site_name: str, rows: list[dict], worlds: dict, rob: Robot, out: Path) -> list[Path]:
+    from nlu_server.figures import table_bar_chart, world_figure
+
+    figs = []
+    if "b" in worlds and "of+ap" in worlds:
+        route = route_labels(s, ROBOT)
+        tg = rows[0]["of+ap"]["target"]
+        figs.append(world_figure(site_name, worlds["b"], worlds["of+ap"], rows[0]["instruction"], route, out,
+                                 map_to_site=rob.map_to_site, target=tg["center"] if tg else None))
+    report = {"rows": [{"site": site_name, "instruction": r["instruction"],
+                        "runtime": {"B": r["b"]["perception_s"], "OF+AP": r["of+ap"]["perception_s"]}} for r in rows]}
+    figs.append(table_bar_chart(report, out, modes=("B", "OF+AP"), name=f"runtime_{site_name}.png"))
+    return figs
+
+
+def contact_sheet(site_name: str, out: Path, L: Launcher) -> list[Path]:
+    """The simulator's contact sheet of the drive (another part provides it), when it is installed."""
+    if importlib.util.find_spec("robot_agent.sim.contact_sheet") is None:
+        con.print("contact sheet: robot_agent.sim.contact_sheet is not installed; skipped")
+        return []
+    path = out / f"contact_sheet_{site_name}.png"
+    try:
+        p = subprocess.run([PY, "-m", "robot_agent.sim.contact_sheet", "--site", site_name, "--out", str(path)],
+                           cwd=ROOT, capture_output=True, text=True, timeout=180)
+    except subprocess.TimeoutExpired:
+        con.print("[yellow]contact sheet: timed out after 180 s; skipped[/yellow]")
+        return []
+    if p.returncode != 0 or not path.exists():
+        con.print(f"[yellow]contact sheet failed ({p.returncode}): {(p.stderr or p.stdout).strip()[-300:]}[/yellow]")
+        return []
+    return [path]
+
+
+if __name__ == "__main__":
+    app()
