@@ -34,7 +34,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import numpy as np
 import typer
@@ -81,6 +81,17 @@ def start_agent(L: Launcher, ep: str, site, site_name: str, store: Path, rate: f
         args += ["--duration", "0"]
         rob.note += f" (observations of the previous drive, {store}; --fresh drives again)"
     rob.child = L.start("agent", agent_cmd(ep, site_name, *args), ready_timeout=120)
+    return rob
+
+
+def start_replay(L: Launcher, ep: str, log_path: Path, robot: str, site) -> Robot:
+    """A recorded log played back as if live (``robot-agent replay``): the stand-in for a real robot.
+    The log's map frame is taken to be the site's frame (as ``robot-agent sim --record`` writes it)."""
+    from shared.geometry import Pose2D
+
+    rob = Robot("replay", Pose2D(0.0, 0.0, 0.0), list(site.start.as_tuple()), f"robot: robot-agent replay {log_path}")
+    rob.child = L.start("agent", [PY, "-m", "robot_agent.cli", "replay", str(log_path), "--connect", ep, "--rate", "0",
+                                  "--robot", robot], ready_timeout=120)
     return rob
 
 
@@ -208,6 +219,9 @@ def main(
     site_name: Annotated[str, typer.Option("--site", help="site to drive (its paper instructions are sent)")] = "site1",
     out: Annotated[Path, typer.Option(help="figures, the results JSON and the processes' log go here")] = Path("out/demo"),
     robot: Annotated[str, typer.Option(help="auto | agent (robot-agent sim) | recorded (stand-in: simulator frames)")] = "auto",
+    replay: Annotated[Optional[Path], typer.Option(help="instead of the simulated drive: play this MCAP log back "
+                                                   "(robot-agent replay: a recording of --site, map frame = site "
+                                                   "frame)")] = None,
     rate: Annotated[float, typer.Option(help="agent: speed-up of the simulated drive over real time (0 = as fast as it can)")] = 0.0,
     detector: Annotated[str, typer.Option(help="perception worker's detector: cnlu (the trained one) | cnlu:<onnx> | "
                                           "oracle (true boxes, stand-in robot only: checks the wiring, not the method)")] = "cnlu",
@@ -231,6 +245,10 @@ def main(
     out.mkdir(parents=True, exist_ok=True)
     if robot == "auto":
         robot = "agent" if agent_cli_available() else "recorded"
+    if replay is not None:
+        if not replay.exists():
+            raise typer.BadParameter(f"no such log: {replay}", param_hint="--replay")
+        robot = "replay"
     tmp = Path(tempfile.mkdtemp(prefix="cnlu-demo-"))
     ep = f"tcp/127.0.0.1:{free_port()}"
     log = open(out / "demo.log", "w")
@@ -251,6 +269,8 @@ def main(
                         p.unlink(missing_ok=True)
                 if robot == "agent":
                     rob = start_agent(L, ep, site, site_name, log_path, rate)
+                elif robot == "replay":
+                    rob = start_replay(L, ep, replay.resolve(), ROBOT, site)
                 else:
                     rob = start_recorded(L, ep, site_name, tmp, camera_every, progress)
                 if detector == "oracle":  # ground-truth boxes: pipeline checks only, never reported figures
@@ -262,9 +282,9 @@ def main(
                 progress.advance(t)
                 L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=180)
                 progress.advance(t)
-                if robot == "agent":
+                if robot in ("agent", "replay"):
                     wait_for_drive(ep, rob, site, site_name, progress, drive_timeout)
-                    if not rob.drive.get("error"):
+                    if robot == "agent" and not rob.drive.get("error"):
                         done_marker.write_text(json.dumps(rob.drive))
             con.print(rob.note)
             if rob.drive:
