@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from enum import Enum
@@ -146,7 +147,9 @@ def ground(instruction: str = typer.Argument(..., help="the instruction, quoted"
     try:
         s = load_site(site)
         pose = Pose2D.parse(robot_pose) if robot_pose else s.start
-    except (SiteError, ValueError) as e:
+        if not all(math.isfinite(v) for v in pose.as_tuple()):
+            raise ValueError(f"the robot pose must be finite numbers, got {robot_pose!r}")
+    except (SiteError, ValueError, OSError) as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2)
     nlu = _load(models_dir)

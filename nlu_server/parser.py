@@ -342,7 +342,7 @@ class Parser:
             else:
                 unknown.append(t)
                 words.append(t)
-        if len(unknown) > max(1, len(tokens) // 2):
+        if 2 * len(unknown) > len(tokens):  # mostly unknown words
             raise ParseError(f"instruction not understood: {len(unknown)} of {len(tokens)} words are unknown "
                              f"({', '.join(unknown[:8])}); instructions must be in English, e.g. "
                              f"'go to the farthest cup in the kitchen'")

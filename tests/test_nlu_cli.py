@@ -1,0 +1,142 @@
+"""The ``nlu-server`` commands: train, evaluate (--json, --h2sl), parse, ground (in-process, Typer's runner)."""
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from corpus.generator import generate
+from nlu_server.cli import app
+from nlu_server.examples import save
+from shared.site import load_site
+from shared.world import true_world
+
+REPO = Path(__file__).resolve().parent.parent
+SITE1 = REPO / "corpus" / "sites" / "site1.json"
+FIXTURES = REPO / "tests" / "fixtures" / "h2sl"
+runner = CliRunner()
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def out_json(r):
+    assert r.stdout.strip(), r.output
+    return json.loads(r.stdout)
+
+
+def test_commands_are_registered():
+    r = run("--help")
+    assert r.exit_code == 0
+    for c in ("train", "evaluate", "parse", "ground", "serve", "bench"):
+        assert c in r.output
+
+
+def test_parse_json_and_errors():
+    r = run("parse", "go to the farthest cup in the kitchen", "--json")
+    assert r.exit_code == 0
+    d = out_json(r)
+    assert d["tree"].startswith("(S (VP (VB go) (PP (TO to)") and d["unknown_words"] == []
+    r = run("parse", "   ", "--json")
+    assert r.exit_code == 1 and "empty instruction" in out_json(r)["error"]
+    r = run("parse", "go to the nearst cup")
+    assert r.exit_code == 0 and "(JJS nearest)" in r.stdout
+
+
+def expected_farthest(site, cls, scene, pose):
+    world = true_world(site)
+    objs = [o for o in world.objects if o.cls == cls and o.scene == scene]
+    d = [np.hypot(o.center[0] - pose[0], o.center[1] - pose[1]) for o in objs]
+    return objs[int(np.argmax(d))].id, objs[int(np.argmin(d))].id
+
+
+@pytest.mark.parametrize("pose", [(0.0, 0.0, 0.0), (30.0, 10.0, 1.57)])
+def test_ground_in_a_site_follows_the_robot_pose(pose):
+    site = load_site(SITE1)
+    far, near = expected_farthest(site, "cup", "kitchen", pose)
+    assert far != near
+    p = ",".join(map(str, pose))
+    for text, want, rel in (("go to the farthest cup in the kitchen", far, ["bbox", "denoise"]),
+                            ("navigate to the closest mug in the kitchen", near, ["bbox", "denoise"])):
+        r = run("ground", "--site", SITE1, "--robot-pose", p, text, "--json")
+        assert r.exit_code == 0, r.output
+        d = out_json(r)
+        assert d["scenes"] == ["kitchen"] and d["classifiers"] == ["detector(cup)", "pose", *rel]
+        assert d["command"]["action"] == "navigate" and d["command"]["target"]["id"] == want
+        assert d["command"]["target"]["cls"] == "cup" and d["command"]["target"]["scene"] == "kitchen"
+        assert d["robot_pose"] == list(pose) and d["site"] == "site1"
+        assert set(d["timings"]) >= {"parse", "scene", "perception", "grounding", "total"}
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("go to the farthest zebra", "unknown word(s) 'zebra'"),
+    ("go to the car in the kitchen", "no car in the kitchen"),
+])
+def test_ground_no_match(text, reason):
+    r = run("ground", "--site", SITE1, "--robot-pose", "0,0,0", text, "--json")
+    assert r.exit_code == 1
+    d = out_json(r)
+    assert d["command"] is None and reason in d["no_match"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--site", SITE1, "--robot-pose", "1,2"), "x,y,yaw"),
+    (("--site", SITE1, "--robot-pose", "nan,0,0"), "finite"),
+    (("--site", REPO / "corpus" / "sites" / "no_such_site.json"), "not found"),
+])
+def test_ground_bad_arguments(args, message):
+    r = run("ground", *args, "go to the cup", "--json")
+    assert r.exit_code == 2 and message in r.output
+
+
+def test_ground_bad_instruction():
+    r = run("ground", "--site", SITE1, "x" * 10_000, "--json")
+    assert r.exit_code == 1 and "too long" in out_json(r)["error"]
+
+
+def test_train_then_evaluate_json(tmp_path):
+    corpus = tmp_path / "tiny.jsonl"
+    save(generate(25, seed=99), corpus)
+    models = tmp_path / "models"
+    r = run("train", "--corpus", corpus, "--models-dir", models, "--max-iter", 60)
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in models.iterdir()) == ["grounding.json", "parser.json", "perception.json", "scene.json"]
+    r = run("train", "--corpus", corpus, "--models-dir", models, "--model", "scene", "--max-iter", 30)
+    assert r.exit_code == 0 and "trained scene" in r.output
+    r = run("evaluate", "--models-dir", models, "--json")
+    assert r.exit_code == 0, r.output
+    d = out_json(r)
+    assert d["test_examples"] == 160
+    for name in ("scene", "perception", "grounding"):
+        m = d["models"][name]
+        for part in ("annotated_trees", "parsed_text"):
+            assert 0.0 <= m[part]["root"] <= 1.0
+        assert 0.0 <= m["annotated_trees"]["complete_tree"] <= m["annotated_trees"]["root"]
+    assert d["models"]["scene"]["annotated_trees"]["root"] > 0.5  # 25 examples already teach the scene words
+
+
+def test_evaluate_shipped_models_text_report():
+    r = run("evaluate")
+    assert r.exit_code == 0
+    assert "test split (160 examples)" in r.stdout and "paper instructions 12/12" in r.stdout
+
+
+def test_evaluate_h2sl(tmp_path):
+    for f in sorted(FIXTURES.glob("example_*.xml"))[:12]:
+        shutil.copy(f, tmp_path / f.name)
+    r = run("evaluate", "--h2sl", tmp_path, "--folds", 3, "--json")
+    assert r.exit_code == 0, r.output
+    d = out_json(r)
+    assert d["k"] == 3 and d["examples"] == 12 and len(d["folds"]) == 3 and 0.0 <= d["root"] <= 1.0
+    r = run("evaluate", "--h2sl", tmp_path / "missing")
+    assert r.exit_code == 2 and "not a directory" in r.output
+    r = run("evaluate", "--h2sl", FIXTURES / "bad")
+    assert r.exit_code == 2 and "error" in r.output
+
+
+def test_missing_models_is_a_clear_error(tmp_path):
+    r = run("parse", "go to the cup", "--models-dir", tmp_path)
+    assert r.exit_code == 2 and "nlu-server train" in r.output
