@@ -11,7 +11,8 @@ boxes) exists to separate detector errors from pipeline errors and says so in it
 Sections (medians over ``--repeats``):
 1. quality of the baseline world model vs the site's true objects in the map frame:
    precision/recall (class correct, centre within 0.3 m in the plane), colour accuracy,
-   mean centre error; recall over the objects within 3.5 m of a camera pose on the route;
+   mean centre error; recall over the observable objects (seen in a frame taken within
+   3.5 m of them);
 2. perception runtime (decode + stages + fusion, one process) of B, OF, AP, OF+AP on the
    six paper instructions, with object counts;
 3. the incremental world model: a repeated and an overlapping instruction, cold vs cached;
@@ -62,14 +63,14 @@ def record(site_name: str, camera_every: int, robot: str = "husky1") -> tuple[li
     import hashlib
 
     digest = hashlib.blake2b(site_path(site_name).read_bytes(), digest_size=4).hexdigest()
-    path = DATA / f"{site_name}-{digest}-every{camera_every}.msgpack"  # a changed site file is re-rendered
+    path = DATA / f"{site_name}-{digest}-every{camera_every}-v2.msgpack"  # a changed site file is re-rendered
     if path.exists():
         d = msgpack.unpackb(path.read_bytes(), raw=False)
-        return d["payloads"], d["oracle"], np.asarray(d["positions"])
+        return d["payloads"], d["oracle"], np.asarray(d["positions"]), d["visible"]
     site = load_site(site_path(site_name))
     world = SimWorld.from_site(site)
     drv = RouteDriver(world, config=DriveConfig(camera_every=camera_every))
-    payloads, oracle, positions = [], OracleDetector(), []
+    payloads, oracle, positions, visible = [], OracleDetector(), [], []
     t0 = time.perf_counter()
     with con.status(f"rendering {site_name} ({len(drv) // camera_every} frames)"):
         for step in drv:
@@ -83,11 +84,23 @@ def record(site_name: str, camera_every: int, robot: str = "husky1") -> tuple[li
             classes = [site.object(i).cls for i in world.object_ids]
             oracle.register(Frame.from_payload(payloads[-1]).rgb, boxes_from_ids(step.truth.ids, classes))
             positions.append(step.pose_map.as_tuple()[:2])
+            visible.append(visible_objects(step.truth, world.object_ids))
     con.print(f"rendered {len(payloads)} frames of {site_name} in {time.perf_counter() - t0:.0f} s")
     DATA.mkdir(parents=True, exist_ok=True)
     labels = {k: [[c, list(b)] for c, b in v] for k, v in oracle.labels.items()}
-    path.write_bytes(msgpack.packb({"payloads": payloads, "oracle": labels, "positions": positions}, use_bin_type=True))
-    return payloads, labels, np.asarray(positions)
+    path.write_bytes(msgpack.packb({"payloads": payloads, "oracle": labels, "positions": positions,
+                                    "visible": visible}, use_bin_type=True))
+    return payloads, labels, np.asarray(positions), visible
+
+
+def visible_objects(truth, object_ids, min_pixels: int = 30) -> list[list]:
+    """Ground truth of one frame: ``[site id, visible pixels, median true depth (m)]`` per object seen."""
+    out = []
+    for i, n in truth.object_pixels().items():
+        if n >= min_pixels:
+            z = truth.depth[truth.ids == i]
+            out.append([object_ids[i], int(n), float(np.median(z[np.isfinite(z)])) if np.isfinite(z).any() else 1e9])
+    return out
 
 
 def make_detector(spec: str, oracle_labels: dict):
@@ -124,8 +137,23 @@ def run(pipe: Pipeline, frames: list[Frame], symbols: list[str], scenes: list[st
     return world, time.perf_counter() - t0, stage
 
 
-def quality(world, truth, positions, radius=3.5, tol=0.3):
-    near = [t for t in truth if np.min(np.hypot(*(positions - t[3]).T)) <= radius]
+def observable(truth, positions, visible, radius=3.5):
+    """The true objects the robot could have perceived: seen (≥ 30 pixels) in some frame taken
+    within ``radius`` of the object (the depth stage's range) — near the route *and* in view."""
+    where = {t[0]: t[3] for t in truth}
+    seen = set()
+    for pos, vis in zip(positions, visible):
+        for oid, _, _ in vis:
+            if oid in where and float(np.hypot(*(np.asarray(pos) - where[oid]))) <= radius:
+                seen.add(oid)
+    return [t for t in truth if t[0] in seen]
+
+
+def quality(world, truth, positions, visible, radius=3.5, tol=0.3):
+    """Precision: world objects matched one-to-one to a true object (class correct, plane centre
+    within ``tol``) over all world objects; recall: matched observable objects over the
+    observable ones (:func:`observable`)."""
+    near = observable(truth, positions, visible, radius)
     pairs = sorted(((float(np.hypot(*(w.center[:2] - t[3]))), i, j) for i, w in enumerate(world)
                     for j, t in enumerate(truth) if w.cls == t[1]))
     used_w, used_t, match = set(), set(), {}
@@ -138,7 +166,7 @@ def quality(world, truth, positions, radius=3.5, tol=0.3):
     prec = len(match) / max(len(world), 1)
     cols = [world[i].color == truth[j][2] for j, (i, _) in match.items() if world[i].color]
     err = [d for _, d in match.values()]
-    return {"objects": len(world), "true_near": len(near), "matched": len(match), "precision": prec, "recall_near": rec,
+    return {"objects": len(world), "observable": len(near), "matched": len(match), "precision": prec, "recall": rec,
             "color_acc": float(np.mean(cols)) if cols else float("nan"), "centre_err": float(np.mean(err)) if err else float("nan")}
 
 
@@ -152,14 +180,14 @@ def main(
 ) -> None:
     """Run all four sections for each site and print the tables."""
     for name in site:
-        payloads, labels, positions = record(name, camera_every)
+        payloads, labels, positions, visible = record(name, camera_every)
         frames = [Frame.from_payload(p) for p in payloads]
         det = make_detector(detector, labels)
         pipe = Pipeline(det, PipelineConfig(), detector_id=detector)
         con.rule(f"{name}: {len(frames)} frames, {sum(map(len, payloads)) / 1e6:.1f} MB, detector {detector}")
         # 1. quality
         world, _, _ = run(pipe, frames, parse_classifiers(None).symbols, None)
-        q = quality(world, true_objects_map(name), positions)
+        q = quality(world, true_objects_map(name), positions, visible)
         con.print("quality (B world model):", {k: round(v, 3) if isinstance(v, float) else v for k, v in q.items()})
         # 2. runtime table
         t = Table(title=f"{name}: perception runtime s (objects), median of {repeats}")

@@ -7,13 +7,29 @@ import json
 from pydantic import BaseModel, ConfigDict, Field
 
 
+# the largest dimension of each object class (m): a size prior for checking that the depth
+# cluster a box was placed on can be the object (typical objects of the class, not a site's)
+CLASS_EXTENT: dict[str, float] = {
+    "cup": 0.12, "ball": 0.22, "umbrella": 0.95, "suitcase": 0.68, "keyboard": 0.45, "chair": 0.9, "cone": 0.7,
+    "microwave": 0.5, "refrigerator": 1.8, "sink": 1.05, "laptop": 0.34, "monitor": 0.55, "car": 4.3, "bench": 1.6,
+    "potted_plant": 0.85, "fire_extinguisher": 0.55,
+}
+
+
 class DenoiseConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     max_range: float = Field(3.5, gt=0, description="keep points within this distance of the camera (m)")
     max_points: int = Field(1500, gt=50, description="subsample a detection's depth crop to about this many pixels")
     depth_gap: float = Field(0.12, gt=0, description="a jump in depth larger than this splits clusters (m)")
-    min_share: float = Field(0.5, gt=0, le=1, description="the object is the nearest depth cluster with this share of the largest one")
-    min_central: float = Field(0.25, ge=0, le=1, description="... and at least this share of the box's middle")
+    min_share: float = Field(0.2, gt=0, le=1, description="the object is the nearest depth cluster with this share of the largest one")
+    min_central: float = Field(0.15, ge=0, le=1, description="... and at least this share of the box's middle")
+    min_extent: float = Field(0.5, ge=0, le=1, description="... and spans at least this share of the box's width and height")
+    min_in_range: float = Field(0.5, ge=0, le=1, description="drop a detection when less of its object's cluster "
+                                "than this lies within max_range")
+    class_extent: dict[str, float] = Field(default_factory=lambda: dict(CLASS_EXTENT),
+                                           description="largest dimension of each class (m); unknown classes: no check")
+    size_ratio: tuple[float, float] = Field((0.35, 3.0), description="the box's larger side at the cluster's range, "
+                                            "over the class's extent, must lie in this range")
     floor_z: float = Field(0.03, description="drop points below this height above the floor (m, base frame)")
     outlier_k: int = Field(8, ge=2, description="neighbours for statistical outlier removal")
     outlier_std: float = Field(2.0, gt=0, description="drop points whose mean neighbour distance exceeds mean + std·σ")
@@ -23,7 +39,8 @@ class DenoiseConfig(BaseModel):
 class ColorConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     achromatic_c_over_l: float = Field(0.45, gt=0, description="chroma/lightness below this: white, gray or black")
-    white_l: float = Field(60.0, description="achromatic with L* above this is white")
+    achromatic_c_min: float = Field(8.0, ge=0, description="chroma C* below this: white, gray or black (dark pixels)")
+    white_l: float = Field(55.0, description="achromatic with L* above this is white")
     black_l: float = Field(20.0, description="achromatic with L* below this is black")
 
 
@@ -41,8 +58,9 @@ class PipelineConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     min_score: float = Field(0.35, ge=0, le=1, description="detections below this score are ignored")
     border_margin: int = Field(2, ge=0, description="a box this close to the left/right image edge is truncated")
-    truncated_max_width: float = Field(0.35, gt=0, le=1, description="truncated boxes narrower than this share of "
-                                       "the image width are not placed (their centre is unreliable)")
+    truncated_max_width: float = Field(0.35, gt=0, le=1, description="boxes at the image edge narrower than this "
+                                       "share of the image width are truncated (their centre is less certain)")
+    truncated_weight: float = Field(0.2, ge=0, le=1, description="fusion weight of a truncated box (0: not placed)")
     denoise: DenoiseConfig = DenoiseConfig()
     color: ColorConfig = ColorConfig()
     fusion: FusionConfig = FusionConfig()

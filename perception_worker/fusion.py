@@ -3,7 +3,8 @@
 Evidence (a single-frame detection, or a partial world object from another worker) is taken
 in a fixed order; each joins the nearest cluster of its class whose centre lies within a
 size-aware radius (``factor × the larger footprint side``, clipped), or starts a new one.
-A cluster's centre is the observation-weighted mean, its colour the weighted majority, its
+A cluster's centre is the weighted mean of its detections (a box cut by the image edge
+weighs less: its centre is less certain), its colour the weighted majority, its
 confidence the noisy-or of its scores. Ids are assigned after fusion from a sort of the
 result, so the same input always yields the same ids. Detections that were not placed in
 the map frame (``pose`` off) are not fused: each becomes its own object.
@@ -25,7 +26,7 @@ from shared.world import WorldObject
 class Evidence:
     cls: str
     center: np.ndarray
-    weight: float  # number of detections it stands for
+    weight: float  # the detections it stands for, each counted with its weight
     miss: float  # product of (1 - score) over its detections (noisy-or complement)
     size: np.ndarray | None = None
     yaw: float | None = None
@@ -36,9 +37,10 @@ class Evidence:
 
     @staticmethod
     def of_observation(o: ObjectObservation) -> "Evidence":
-        return Evidence(o.cls, np.asarray(o.center, float), 1.0, 1.0 - float(o.score),
+        w = float(o.weight)
+        return Evidence(o.cls, np.asarray(o.center, float), w, 1.0 - float(o.score),
                         None if o.size is None else np.asarray(o.size, float), o.yaw,
-                        Counter({o.color: 1.0}) if o.color else Counter(), Counter({o.scene: 1.0}), {o.seq}, o.in_map)
+                        Counter({o.color: w}) if o.color else Counter(), Counter({o.scene: w}), {o.seq}, o.in_map)
 
     @staticmethod
     def of_object(o: WorldObject) -> "Evidence":

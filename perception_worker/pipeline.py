@@ -89,7 +89,7 @@ class Pipeline:
         depth = self._decoded(frame, res, "depth")
         if plan.denoise:
             with _timed(res.timings, "denoise"):
-                return denoise_stage.denoise(depth, det.box, frame.intrinsics, frame.extrinsics, self.cfg.denoise)
+                return denoise_stage.denoise(depth, det.box, frame.intrinsics, frame.extrinsics, self.cfg.denoise, det.cls)
         crop = denoise_stage.raw_points(depth, det.box, frame.intrinsics, frame.extrinsics, self.cfg.denoise.max_points)
         return crop if len(crop.points) else None
 
@@ -108,7 +108,7 @@ class Pipeline:
         out = []
         cam_xy = frame.extrinsics[:2, 3]
         for i, d in enumerate(dets):
-            if self._truncated(frame, d):
+            if self._truncated(frame, d) and self.cfg.truncated_weight <= 0:
                 out.append(None)
                 continue
             crop = crops[i] = self._crop(frame, d, plan, res)
@@ -161,7 +161,8 @@ class Pipeline:
                 if g is None:
                     continue  # no depth backs this box: it cannot be placed
                 centre, size, yaw = g
-                obs = ObjectObservation(cls, d.score, d.box, frame.seq, frame.scene, centre, size, yaw, col)
+                obs = ObjectObservation(cls, d.score, d.box, frame.seq, frame.scene, centre, size, yaw, col,
+                                        weight=self.cfg.truncated_weight if self._truncated(frame, d) else 1.0)
                 if plan.pose:
                     with _timed(res.timings, "pose"):
                         obs.center, obs.yaw = to_map(frame.pose, centre, yaw)

@@ -2,7 +2,7 @@
 
 Shading changes lightness, not hue, and in LUV the chromatic coordinates scale with L*, so
 the pair (u*/L*, v*/L*) is a lightness-free chromaticity. A pixel set is named after the
-nearest reference chromaticity; when its chroma over lightness C*/L* is small it is
+reference chromaticity in the nearest direction; when its chroma over lightness C*/L* is small it is
 achromatic and named white, gray or black by L* (DESIGN §9: nearest reference in full LUV
 turned shaded red into brown; this test got 21/21).
 """
@@ -41,15 +41,23 @@ def _references() -> tuple[tuple[str, ...], np.ndarray]:
 
 
 def name_luv(luv: np.ndarray, cfg: ColorConfig) -> str:
-    """Colour name of one LUV value."""
+    """Colour name of one LUV value.
+
+    Achromatic when C*/L* is small, or when the chroma C* itself is (in the darkest pixels
+    noise and compression give C*/L* any value); otherwise the reference whose chromaticity
+    (u*/L*, v*/L*) lies in the nearest direction: shade and compression lower the
+    chromaticity's length (a shaded red drifts towards orange's shorter vector), not its
+    direction.
+    """
     L, u, v = (float(x) for x in luv)
     if L < 1e-3:
         return "black"
-    if np.hypot(u, v) / L < cfg.achromatic_c_over_l:
+    c = float(np.hypot(u, v))
+    if c / L < cfg.achromatic_c_over_l or c < cfg.achromatic_c_min:
         return "white" if L >= cfg.white_l else ("black" if L <= cfg.black_l else "gray")
     names, chroma = _references()
-    d = np.linalg.norm(chroma - np.array([u / L, v / L]), axis=1)
-    return names[int(np.argmin(d))]
+    unit = chroma / np.linalg.norm(chroma, axis=1, keepdims=True)
+    return names[int(np.argmax(unit @ np.array([u, v]) / c))]
 
 
 def name_pixels(rgb: np.ndarray, cfg: ColorConfig) -> str:

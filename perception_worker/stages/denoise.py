@@ -57,31 +57,53 @@ def _select(crop: Crop, keep: np.ndarray) -> Crop:
     return Crop(crop.points[keep], crop.pixels[keep], crop.cam_range[keep])
 
 
-def object_cluster(crop: Crop, box, gap: float, min_share: float, min_central: float, min_points: int) -> np.ndarray:
-    """Mask of the detected object's depth cluster.
+def central_mask(vv: np.ndarray, uu: np.ndarray, box) -> np.ndarray:
+    """Which (row, col) samples lie in the middle of ``box`` (the central half of each side)."""
+    x0, y0, x1, y1 = box
+    cu, cv, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4
+    return (np.abs(uu - cu) <= hw) & (np.abs(vv - cv) <= hh)
+
+
+def _extent(pixels: np.ndarray, box) -> tuple[float, float]:
+    """The share of the box's width and height that a pixel set spans (5th–95th percentile)."""
+    x0, y0, x1, y1 = box
+    v0, v1 = np.percentile(pixels[:, 0], [5, 95])
+    u0, u1 = np.percentile(pixels[:, 1], [5, 95])
+    return float(u1 - u0 + 1) / max(x1 - x0, 1.0), float(v1 - v0 + 1) / max(y1 - y0, 1.0)
+
+
+def object_cluster(crop: Crop, box, gap: float, min_share: float, min_central: float, min_points: int,
+                   middle_samples: int | None = None, min_extent: float = 0.0) -> np.ndarray | None:
+    """Mask of the detected object's depth cluster, or None when no cluster can be the object.
 
     Clusters split where the sorted distances jump by more than ``gap``. The object is the
     nearest cluster that holds at least ``min_share`` of the largest cluster's points and
-    ``min_central`` of the pixels in the middle of the box: what a box frames stands in front
-    of its background, and thin or open objects (chairs) let much of the background through,
-    so the largest cluster is not reliable; an occluder in front of the object (a chair leg
-    before a distant plant) is skipped because it misses the box's middle.
+    ``min_central`` of the depth returns in the middle of the box (of ``middle_samples``
+    when given): what a box frames stands in front of its
+    background, and thin or open objects (chairs) let much of the background through, so the
+    largest cluster is not reliable; an occluder in front of the object (a chair leg before a
+    distant plant) is skipped because it misses the box's middle, and so is a thin thing across
+    it (a rail before a plant beyond the sensor's range) because a box is tight around its
+    object: the object's cluster spans at least ``min_extent`` of the box's width and of its
+    height. When no cluster fills the
+    middle, the object has no depth of its own (beyond the sensor's range, or hidden): nothing
+    in the box may stand in for it.
     """
     r = crop.cam_range
     order = np.argsort(r, kind="stable")
     labels = np.empty(len(r), int)
     labels[order] = np.concatenate([[0], np.cumsum(np.diff(r[order]) > gap)])
     counts = np.bincount(labels)
-    x0, y0, x1, y1 = box
-    cu, cv, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4
-    central = (np.abs(crop.pixels[:, 1] - cu) <= hw) & (np.abs(crop.pixels[:, 0] - cv) <= hh)
+    central = central_mask(crop.pixels[:, 0], crop.pixels[:, 1], box)
     in_middle = np.bincount(labels[central], minlength=len(counts))
+    total = max(int(central.sum()) if middle_samples is None else int(middle_samples), 1)
     need = max(min_points, min_share * counts.max())
-    candidates = [lab for lab in range(len(counts)) if counts[lab] >= need]  # labels increase with distance
-    for lab in candidates:
-        if in_middle[lab] >= min_central * max(central.sum(), 1):
-            return labels == lab
-    return labels == (candidates[0] if candidates else int(np.argmax(counts)))
+    for lab in range(len(counts)):  # labels increase with distance
+        if counts[lab] >= need and in_middle[lab] >= min_central * total:
+            mask = labels == lab
+            if min(_extent(crop.pixels[mask], box)) >= min_extent:
+                return mask
+    return None
 
 
 def statistical_inliers(points: np.ndarray, k: int, std: float) -> np.ndarray:
@@ -92,16 +114,40 @@ def statistical_inliers(points: np.ndarray, k: int, std: float) -> np.ndarray:
     return mean_d <= mean_d.mean() + std * mean_d.std()
 
 
-def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg: DenoiseConfig) -> Crop | None:
-    """The detection's cleaned points, or None when too few survive."""
+def plausible_size(crop: Crop, box, k: Intrinsics, extent: float | None, ratio: tuple[float, float]) -> bool:
+    """Whether the box, at the range of the points it was placed on, frames something of the
+    class's size: a box around a distant object without depth returns of its own (beyond the
+    sensor's range) that lands on a near occluder implies a tiny object, and one that lands on
+    the far background a huge one."""
+    if extent is None:
+        return True
+    x0, y0, x1, y1 = box
+    z = float(np.median(crop.cam_range))
+    implied = max((x1 - x0) / k.fx, (y1 - y0) / k.fy) * z
+    return ratio[0] * extent <= implied <= ratio[1] * extent
+
+
+def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg: DenoiseConfig,
+            cls: str | None = None) -> Crop | None:
+    """The detection's cleaned points, or None when too few survive, the object lies beyond
+    range, or the points cannot be an object of class ``cls`` (see :func:`plausible_size`)."""
     crop = raw_points(depth, box, k, cam_to_base, cfg.max_points)
     crop = _select(crop, crop.points[:, 2] >= cfg.floor_z)
     if len(crop.cam_range) < cfg.min_points:
         return None
     # find the object first, then apply the range limit: cutting at range first would leave
     # whatever stands in front of a distant object to be taken for it
-    crop = _select(crop, object_cluster(crop, box, cfg.depth_gap, cfg.min_share, cfg.min_central, cfg.min_points))
-    crop = _select(crop, crop.cam_range <= cfg.max_range)
+    mask = object_cluster(crop, box, cfg.depth_gap, cfg.min_share, cfg.min_central, cfg.min_points,
+                          min_extent=cfg.min_extent)
+    if mask is None:
+        return None
+    crop = _select(crop, mask)
+    if not plausible_size(crop, box, k, cfg.class_extent.get(cls) if cls else None, cfg.size_ratio):
+        return None
+    inside = crop.cam_range <= cfg.max_range
+    if inside.mean() < cfg.min_in_range:
+        return None  # mostly beyond the range: the sliver left in range would misplace it
+    crop = _select(crop, inside)
     if len(crop.cam_range) < cfg.min_points:
         return None
     crop = _select(crop, statistical_inliers(crop.points, cfg.outlier_k, cfg.outlier_std))
