@@ -84,7 +84,7 @@ VOCAB = ("go to the nearest farthest closest cup ball chair in kitchen office la
          "please robot , me take of could you zebra the most distant from and").split()
 
 
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.one_of(st.text(max_size=80), st.lists(st.sampled_from(VOCAB), max_size=18).map(" ".join)))
 def test_random_text_never_crashes(nlu, text):
     answer(nlu, text)

@@ -97,7 +97,7 @@ def test_ground_bad_instruction():
     assert r.exit_code == 1 and "too long" in out_json(r)["error"]
 
 
-def test_train_then_evaluate_json(tmp_path):
+def test_train_a_tiny_corpus(tmp_path):
     corpus = tmp_path / "tiny.jsonl"
     save(generate(25, seed=99), corpus)
     models = tmp_path / "models"
@@ -106,22 +106,22 @@ def test_train_then_evaluate_json(tmp_path):
     assert sorted(p.name for p in models.iterdir()) == ["grounding.json", "parser.json", "perception.json", "scene.json"]
     r = run("train", "--corpus", corpus, "--models-dir", models, "--model", "scene", "--max-iter", 30)
     assert r.exit_code == 0 and "trained scene" in r.output
-    r = run("evaluate", "--models-dir", models, "--json")
+    r = run("parse", "go to the cup", "--models-dir", models, "--json")
+    assert r.exit_code == 0 and out_json(r)["tree"] == "(S (VP (VB go) (PP (TO to) (NP (DT the) (NN cup)))))"
+
+
+def test_evaluate_json_of_the_shipped_models():
+    r = run("evaluate", "--json")
     assert r.exit_code == 0, r.output
     d = out_json(r)
     assert d["test_examples"] == 160
     for name in ("scene", "perception", "grounding"):
         m = d["models"][name]
-        for part in ("annotated_trees", "parsed_text"):
-            assert 0.0 <= m[part]["root"] <= 1.0
-        assert 0.0 <= m["annotated_trees"]["complete_tree"] <= m["annotated_trees"]["root"]
-    assert d["models"]["scene"]["annotated_trees"]["root"] > 0.5  # 25 examples already teach the scene words
-
-
-def test_evaluate_shipped_models_text_report():
-    r = run("evaluate")
-    assert r.exit_code == 0
-    assert "test split (160 examples)" in r.stdout and "paper instructions 12/12" in r.stdout
+        assert m["annotated_trees"]["root"] >= 0.95 and m["parsed_text"]["root"] >= 0.95
+        assert m["annotated_trees"]["complete_tree"] <= m["annotated_trees"]["root"]
+        assert d["handwritten"][name] >= 0.9
+    assert d["handwritten"]["no_match_correct"] == d["handwritten"]["no_match_cases"]
+    assert d["paper_instructions"]["correct"] == 12
 
 
 def test_evaluate_h2sl(tmp_path):

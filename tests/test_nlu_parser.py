@@ -45,7 +45,8 @@ def test_attachment_take_me_to_vs_approach(parser):
 
 def test_every_handwritten_phrasing_parses(parser):
     lines = [json.loads(l) for l in HANDWRITTEN.read_text().splitlines() if l.strip()]
-    corpus = {e.text for e in generate(800, 7)}
+    corpus = {json.loads(l)["text"] for f in ("train", "test")
+              for l in (HANDWRITTEN.parent / "instructions" / f"{f}.jsonl").read_text().splitlines()}
     assert not corpus & {d["text"].lower() for d in lines}, "hand-written phrasings must be unseen"
     for d in lines:
         if d["meaning"] is not None:
