@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from robot_agent.localization import LocalizerConfig, PlanarLocalizer
+from robot_agent.localization import SIM_CONFIG, LocalizerConfig, PlanarLocalizer
 from robot_agent.sources import RGBDImage, SensorFrame
 from robot_agent.store import KeyframePolicy, ObservationStore, ObsEntry
 from shared.geometry import Pose2D
@@ -35,7 +35,7 @@ class AgentConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     robot: str = "husky1"
     keyframes: KeyframePolicy = KeyframePolicy()
-    localizer: LocalizerConfig = LocalizerConfig(max_range=25.0, voxel_size=0.1, fixed_threshold=0.3)
+    localizer: LocalizerConfig = SIM_CONFIG
     label_every: int = Field(5, ge=1, description="classifier: label at least every n-th step (camera triggered)")
     jpeg_quality: int = Field(90, ge=10, le=100)
     png_compression: int = Field(1, ge=0, le=9)

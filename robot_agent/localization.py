@@ -36,6 +36,24 @@ class LocalizerConfig(BaseModel):
     recheck_yaw_offsets_deg: list[float] = Field([-25, -20, -15, -10, -5, 5, 10, 15, 20, 25],
                                                  description="yaw offsets of the extra ICP starts around the odometry prediction")
     inlier_distance: float = Field(0.1, gt=0, description="a registered point within this of the map counts as an inlier (m)")
+    kernel: float | None = Field(None, gt=0, description="kiss-icp's robust kernel parameter (it weighs a residual r by "
+                                 "k²/(k + r²)², so k acts like a squared scale); None = the threshold")
+    register_raw: bool = Field(False, description="register the scan's points as they are instead of kiss-icp's "
+                               "1.5-voxel subsample (planar scans are small; the subsample biases the estimate)")
+    densify_step: float = Field(0.0, ge=0, description="map side: fill the gaps between neighbouring beams on one "
+                                "surface with points this far apart (m; 0 = off), so that point-to-point ICP sees "
+                                "lines rather than sparse samples (sparse far walls bias it against the motion)")
+    densify_max_gap: float = Field(0.5, gt=0, description="neighbouring beam end points further apart than this (m) "
+                                   "are not joined (a depth edge)")
+    register_margin: float = Field(1.0, ge=0, description="register only points closer than max_range minus this (m), "
+                                   "but map them all: the map then always reaches beyond what is registered, so new "
+                                   "points at the range limit cannot pull the estimate back towards the map's edge")
+
+
+# The simulator's LIDAR (25 m, 1 cm noise) with wheel odometry: a tight kernel on the raw
+# points and a densified map (see the fields); ATE ≈ 5 mm on the site routes.
+SIM_CONFIG = LocalizerConfig(max_range=25.0, voxel_size=0.1, fixed_threshold=0.05, kernel=0.0009, register_raw=True,
+                             densify_step=0.02)
 
 
 def scan_points(ranges: np.ndarray, angle_min: float, angle_increment: float, max_range: float,
@@ -54,6 +72,25 @@ def scan_points(ranges: np.ndarray, angle_min: float, angle_increment: float, ma
         pts[:, 0] += mount.x
         pts[:, 1] += mount.y
     return pts
+
+
+def densify(pts: np.ndarray, step: float, max_gap: float) -> np.ndarray:
+    """The scan's points (in beam order) plus points every ``step`` on the segments joining
+    neighbouring beams closer than ``max_gap``: the scan as polylines."""
+    if len(pts) < 2:
+        return pts
+    a, b = pts[:-1], pts[1:]
+    gap = np.linalg.norm(b[:, :2] - a[:, :2], axis=1)
+    ok = (gap < max_gap) & (gap > step)
+    n = np.ceil(gap[ok] / step).astype(int)
+    if n.sum() == 0:
+        return pts
+    seg = np.repeat(np.arange(ok.sum()), n)
+    start = np.concatenate([[0], np.cumsum(n)[:-1]])
+    frac = (np.arange(n.sum()) - np.repeat(start, n)) / np.repeat(n, n)
+    aa, bb = a[ok][seg], b[ok][seg]
+    fill = aa + (bb - aa) * frac[:, None]
+    return np.concatenate([pts, fill[frac > 0]])
 
 
 def planar(m: np.ndarray) -> np.ndarray:
@@ -133,7 +170,12 @@ class PlanarLocalizer:
         headings around the prediction and the start whose result fits the map best wins. The
         same happens when the odometry step itself disagrees with the last estimated motion."""
         icp = self._icp
-        source, frame_down = icp.voxelize(pts)
+        _, frame_down = icp.voxelize(pts)
+        if self.config.densify_step > 0:
+            frame_down = densify(pts, self.config.densify_step, self.config.densify_max_gap)
+        near = np.einsum("ij,ij->i", pts[:, :2], pts[:, :2]) < max(self.config.max_range - self.config.register_margin, 0.0) ** 2
+        reg = pts[near] if near.sum() >= 3 else pts
+        source = reg if self.config.register_raw else icp.voxelize(reg)[0]
         if icp.local_map.empty():
             new_pose = predicted
         else:
@@ -142,7 +184,7 @@ class PlanarLocalizer:
             def align(guess: np.ndarray) -> np.ndarray:
                 return planar(icp.registration.align_points_to_map(
                     points=source, voxel_map=icp.local_map, initial_guess=guess,
-                    max_correspondance_distance=3 * sigma, kernel=sigma))
+                    max_correspondance_distance=3 * sigma, kernel=self.config.kernel or sigma))
 
             new_pose = align(predicted)
             dev = Pose2D.from_matrix(np.linalg.inv(predicted) @ new_pose)

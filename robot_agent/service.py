@@ -83,7 +83,7 @@ def check_selector(key_expr: str, parameters: dict[str, str], now: float | None 
         try:
             return parse_time_range(parameters["_time"], now)
         except ValueError as e:
-            raise SelectorError(str(e)) from None
+            raise SelectorError(f"_time={parameters['_time']}: {e}") from None
     return None
 
 
