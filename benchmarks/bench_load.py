@@ -99,6 +99,9 @@ def _client(idx: int, cfg: dict, start_at: float, out: "mp.Queue") -> None:
     out.put((idx, records))
 
 
+ANSWERS = ("ok", "no_match")  # every other outcome is a failed request
+
+
 def _pct(xs: list[float], q: float) -> float:
     if not xs:
         return float("nan")
@@ -121,17 +124,23 @@ def run_load(cfg: dict) -> dict:
     recs = [r for _, rs in results for r in rs]
     t_start = min((r[0] for r in recs), default=0.0)
     lat = [r[1] for r in recs if r[2] == "ok"]
+    answered = [r[1] for r in recs if r[2] in ANSWERS]
     outcomes = Counter(r[2] for r in recs)
     return {
         "target": cfg["target"], "clients": cfg["clients"], "duration_s": cfg["duration"],
         "mode": cfg["mode"] if cfg["target"] == "instruct" else None, "detector": cfg.get("detector"),
         "requests": len(recs), "outcomes": dict(outcomes),
         "throughput_ok_per_s": len(lat) / cfg["duration"],
+        # answers: a grounded command (ok) or the service's "no object matches" (no_match)
+        "throughput_answered_per_s": len(answered) / cfg["duration"],
+        "latency_answered_s": {"p50": _pct(answered, 0.5), "p95": _pct(answered, 0.95),
+                               "max": max(answered) if answered else float("nan")},
         "latency_ok_s": {"p50": _pct(lat, 0.5), "p95": _pct(lat, 0.95), "max": max(lat) if lat else float("nan"),
                          "median": statistics.median(lat) if lat else float("nan")},
         "per_client_requests": sorted(len(rs) for _, rs in results),
         # every failed request: seconds after the start, seconds it took, outcome
-        "failures": sorted((round(t0 - t_start, 3), round(dt, 3), o) for t0, dt, o in recs if o != "ok")[:50],
+        "failures": sorted((round(t0 - t_start, 3), round(dt, 3), o) for t0, dt, o in recs if o not in ANSWERS)[:50],
+        "failed": sum(1 for r in recs if r[2] not in ANSWERS),
         # every request ends in one outcome: the counts add up to the requests
         "unaccounted": len(recs) - sum(outcomes.values()),
     }
@@ -250,11 +259,13 @@ def main(
         if local:
             local.close()
     lat = s["latency_ok_s"]
-    failed = {k: v for k, v in s["outcomes"].items() if k != "ok"}
+    failed = {k: v for k, v in s["outcomes"].items() if k not in ANSWERS}
     s["load_avg_1m_after"] = round(os.getloadavg()[0], 2)
-    print(f"{target}: {clients} clients × {duration:.0f} s → {s['requests']} requests, "
-          f"{s['throughput_ok_per_s']:.2f} ok/s; latency p50 {lat['p50'] * 1e3:.0f} ms, p95 {lat['p95'] * 1e3:.0f} ms, "
-          f"max {lat['max'] * 1e3:.0f} ms; failed {sum(failed.values())} {failed or ''}")
+    ans = s["latency_answered_s"]
+    print(f"{target}: {clients} clients × {duration:.0f} s → {s['requests']} requests {s['outcomes']}; "
+          f"{s['throughput_ok_per_s']:.2f} ok/s, latency p50 {lat['p50'] * 1e3:.0f} ms, p95 {lat['p95'] * 1e3:.0f} ms, "
+          f"max {lat['max'] * 1e3:.0f} ms; all answers {s['throughput_answered_per_s']:.2f}/s, p50 {ans['p50'] * 1e3:.0f} ms, "
+          f"p95 {ans['p95'] * 1e3:.0f} ms; failed {sum(failed.values())} {failed or ''} (load avg {s['load_avg_1m_after']})")
     print(json.dumps(s))
     if as_json:
         as_json.write_text(json.dumps(s, indent=1))

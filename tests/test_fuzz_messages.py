@@ -2,7 +2,10 @@
 msgpack values, maps with real or wrong schema ids, truncations and bit flips of real
 messages, non-UTF-8 strings, hostile length headers, deep nesting, huge payloads. A decoder
 must return a valid message or raise DecodeError (KeyError_ for keys) — nothing else.
-The number of inputs tried is printed at the end of the module."""
+Also the robot agent's MCAP observation log as read back after damage (bit flips, garbage,
+cuts): re-indexing never fails on a damaged file, and every observation written wholly
+before the first damaged byte comes back unchanged. The number of inputs tried is printed
+at the end of the module."""
 from collections import Counter
 
 import msgpack
@@ -103,7 +106,7 @@ def test_random_msgpack_values(value):
 field_names = st.sampled_from(sorted({f for t in m.MESSAGE_TYPES.values() for f in t.model_fields} | {"schema", "x"}))
 
 
-@FUZZ
+@settings(parent=FUZZ, max_examples=150)  # every input is tried on all 13 decoders
 @given(st.sampled_from(sorted(m.MESSAGE_TYPES)), st.dictionaries(field_names, msgpack_values, max_size=8))
 def test_real_schema_ids_with_random_fields(schema, fields):
     check(msgpack.packb({**fields, "schema": schema}, use_bin_type=True), "schema + random fields")
@@ -208,3 +211,57 @@ def test_observation_key_parser(key):
     except ks.KeyError_:
         return
     assert isinstance(k.seq, int) and k.seq >= 0
+
+
+# ---- the observation log on disk (robot_agent.store) -------------------------------------------
+
+def _mcap_log(path) -> tuple[list[tuple[str, int, bytes]], bytes]:
+    """A small log; per observation (key, offset of its first record's data, payload), and the file."""
+    store_mod = pytest.importorskip("robot_agent.store")
+    out = []
+    with store_mod.ObservationStore(path, "fuzzbot") as st_:
+        for s_ in samples():
+            if isinstance(s_, (m.RGBD, m.Scan, m.Odom)):
+                for seq in range(3):
+                    e = st_.append(s_.model_copy(update={"robot": "fuzzbot", "seq": seq, "stamp": float(seq)}))
+                    out.append((e.key, min(o for _, o, _ in e.parts.values()), st_.payload(e)))
+    return out, path.read_bytes()
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_damaged_observation_logs(tmp_path_factory, data):
+    store_mod = pytest.importorskip("robot_agent.store")
+    d = tmp_path_factory.mktemp("mcapfuzz")
+    written, raw = _mcap_log(d / "log.mcap")
+    how = data.draw(st.sampled_from(["flip", "garbage", "cut", "zero-run"]), label="damage")
+    pos = data.draw(st.integers(0, len(raw) - 1), label="position")
+    buf = bytearray(raw)
+    if how == "flip":
+        buf[pos] ^= data.draw(st.integers(1, 255), label="mask")
+    elif how == "garbage":
+        junk = data.draw(st.binary(min_size=1, max_size=64), label="junk")
+        buf[pos:pos + len(junk)] = junk
+    elif how == "cut":
+        del buf[pos:]
+    else:
+        buf[pos:pos + 64] = bytes(min(64, len(buf) - pos))
+    damaged = d / "damaged.mcap"
+    damaged.write_bytes(bytes(buf))
+    COUNTS[f"mcap log: {how}"] += 1
+    try:
+        st_ = store_mod.ObservationStore(damaged, read_only=True)
+    except store_mod.StoreError as e:  # a log that cannot be read at all must say why
+        assert str(e)
+        return
+    with st_:
+        got = {}
+        for e in st_.query():
+            try:
+                got[e.key] = st_.payload(e)
+            except Exception as err:  # a damaged record: the service answers reply_err("damaged")
+                assert str(err) or type(err).__name__
+        # observations whose records all lie before the damage survive byte for byte
+        for (key, _, payload), (_, next_start, _) in zip(written, written[1:]):
+            if next_start <= pos:
+                assert got.get(key) == payload, f"{how} at byte {pos}: lost {key}, written before the damage"

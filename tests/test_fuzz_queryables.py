@@ -3,9 +3,11 @@ parameters, valid requests answered by a store that serves damaged observations 
 images, wrong schemas, garbage). Every query must get exactly one answer within its timeout —
 a result or a ``reply_err`` carrying a ``cnlu.Error/1`` — and the service must keep serving.
 
-Services fuzzed: ``perception/<worker>/build`` (perception_worker). The robot agent's store
-(``robots/<robot>/obs/**``) and the NLU service's ``nlu/<name>/instruct`` are fuzzed when
-their service modules exist (skipped otherwise)."""
+Services fuzzed: ``perception/<worker>/build`` (perception_worker), the robot agent's
+observation store ``robots/<robot>/obs/**`` (``robot-agent serve-store`` on an MCAP log; a get
+gets every stored observation whose key intersects it, or one ``reply_err``, and ends well
+before its timeout), and the NLU service's ``nlu/<name>/instruct`` (``nlu-server serve``).
+Each is skipped while its service module does not exist."""
 from __future__ import annotations
 
 import importlib.util
@@ -41,7 +43,9 @@ def report(request):
     yield
     capture = request.config.pluginmanager.get_plugin("capturemanager")
     with capture.global_and_fixture_disabled():
-        print(f"\nfuzzed queryables with {sum(COUNTS.values())} queries: " + ", ".join(f"{k} {v}" for k, v in sorted(COUNTS.items()))
+        sent = sum(v for k, v in COUNTS.items() if "rejected" not in k)
+        print(f"\nfuzzed queryables with {sent} queries sent ({sum(COUNTS.values()) - sent} more rejected by zenoh before sending): "
+              + ", ".join(f"{k} {v}" for k, v in sorted(COUNTS.items()))
               + "\nanswers: " + ", ".join(f"{k} {v}" for k, v in ANSWERS.most_common()))
 
 
@@ -55,15 +59,23 @@ def _has(module: str) -> bool:
 class Service:
     """A service child process that prints READY, stopped by its PID."""
 
-    def __init__(self, argv: list[str]):
+    def __init__(self, argv: list[str], ready_timeout: float = 60.0):
         import subprocess
 
         env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_WAIT_POLICY": "PASSIVE"}
         self.p = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         box: list[str] = []
-        t = threading.Thread(target=lambda: box.append(self.p.stdout.readline()), daemon=True)
+
+        def first_ready_line() -> None:
+            for line in self.p.stdout:
+                if line.startswith("READY"):
+                    box.append(line)
+                    break
+            threading.Thread(target=lambda: [None for _ in self.p.stdout], daemon=True).start()  # keep draining
+
+        t = threading.Thread(target=first_ready_line, daemon=True)
         t.start()
-        t.join(60)
+        t.join(ready_timeout)
         if not box or "READY" not in box[0]:
             self.stop()
             raise RuntimeError(f"{argv} did not become ready")
@@ -231,3 +243,191 @@ def test_worker_still_serves_after_the_fuzzing(worker):
     assert len(replies) == 1 and replies[0].ok is not None, "a good request must still succeed"
     wm = m.decode(replies[0].ok.payload.to_bytes(), m.WorldModelMsg)
     assert wm.frames == 1
+
+
+# ---- robot agent: the observation store --------------------------------------------------------
+
+def _write_log(path: Path, robot: str = "fuzzbot") -> list[str]:
+    """A small MCAP log (RGB-D, scans, odometry in two scenes); returns the stored keys."""
+    from robot_agent.store import ObservationStore
+
+    keys = []
+    with ObservationStore(path, robot) as st:
+        for seq in range(6):
+            scene = "kitchen" if seq < 4 else "hallway"
+            pose = [0.1 * seq, 0.0, 0.0]
+            msgs = [m.Scan(robot=robot, seq=seq, stamp=float(seq), scene=scene, pose=pose, angle_min=-3.14,
+                           angle_increment=0.0175, range_max=25.0, ranges=np.full(360, 4.0, "<f4").tobytes()),
+                    m.Odom(robot=robot, seq=seq, stamp=float(seq), scene=scene, odom=pose, pose=pose)]
+            if seq % 2 == 0:
+                msgs.append(_frame(seq // 2, scene).model_copy(update={"robot": robot, "stamp": float(seq)}))
+            keys += [st.append(x).key for x in msgs]
+    return keys
+
+
+@pytest.fixture(scope="module")
+def agent_store(tmp_path_factory):
+    if not _has("robot_agent.service"):
+        pytest.skip("robot_agent.service is not there yet")
+    log = tmp_path_factory.mktemp("fuzzobs") / "fuzzbot.mcap"
+    keys = _write_log(log)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with RouterProcess(["--listen", ep]):
+        svc = Service([sys.executable, "-m", "robot_agent.cli", "serve-store", str(log), "--connect", ep], ready_timeout=90)
+        try:
+            with open_session(ep) as session:
+                yield {"session": session, "svc": svc, "keys": keys}
+        finally:
+            svc.stop()
+
+
+OBS = "robots/fuzzbot/obs"
+chunk = st.sampled_from(["kitchen", "hallway", "parking_lot", "*", "**", "rgbd", "scan", "odom", "000000", "000002",
+                         "$*", "kit$*", "unknown"]) | st.text(alphabet="abcxyz019_*$#?-", min_size=1, max_size=6)
+time_params = st.just("") | st.just("") | st.sampled_from(["", "_time=[0..3]", "_time=[..]", "_time=[2..]", "_time=[..1.5]", "_time=[5..0]", "_time=[x..y]",
+                               "_time=", "_time=[now(-5s)..now()]", "_time=[0..3];_time=[1..2]", "a=b;_time=[1..2]", "_time=[1e400..]",
+                               "_time=[nan..1]"]) | st.text(max_size=30)
+
+
+def _mostly(valid, garbage=chunk):
+    return st.one_of(valid, valid, valid, garbage)  # hypothesis draws the branches evenly
+
+
+obs_keys = st.one_of(
+    st.tuples(_mostly(st.sampled_from(["kitchen", "hallway", "parking_lot", "unknown", "*", "kit$*"])),
+              _mostly(st.sampled_from(["rgbd", "scan", "odom", "*"])),
+              _mostly(st.sampled_from(["000000", "000002", "000099", "*", "0000$*"]))).map(list),
+    st.tuples(_mostly(st.sampled_from(["kitchen", "*", "**"])), st.just("**")).map(list),
+    st.lists(chunk, min_size=0, max_size=4))
+
+
+def check_obs_replies(replies, selector: str, elapsed: float, what: str, stored: list[str] | None = None) -> None:
+    """Stored observations whose keys intersect the selector's key expression (with ``stored``
+    and no parameters: exactly those), or one clear error."""
+    assert elapsed < QUERY_TIMEOUT - 1, f"{what}: {selector!r} took {elapsed:.1f} s (a hang ends only at the timeout)"
+    errs = [r for r in replies if r.ok is None and m.decode(r.err.payload.to_bytes(), m.ErrorMsg).code != "damaged"]
+    if errs:
+        assert len(replies) == 1, f"{what}: an error mixed with data for {selector!r}"
+        err = m.decode(errs[0].err.payload.to_bytes(), m.ErrorMsg)
+        assert err.code and err.message
+        ANSWERS[f"obs {err.code}"] += 1
+    else:
+        ke = zenoh.KeyExpr(selector.split("?")[0])
+        keys = [str(r.ok.key_expr) for r in replies]
+        assert len(keys) == len(set(keys)), f"{what}: duplicates for {selector!r}"
+        for r in replies:
+            assert ke.intersects(r.ok.key_expr)
+            m.decode(r.ok.payload.to_bytes())  # a stored observation, whole
+        if stored is not None and "?" not in selector:
+            assert sorted(keys) == sorted(k for k in stored if ke.intersects(k)), f"{what}: wrong observations for {selector!r}"
+        ANSWERS["obs ok" if keys else "obs ok (none stored match)"] += 1
+    COUNTS[what] += 1
+
+
+def _obs_get(session, selector: str, payload: bytes | None = None):
+    t0 = time.monotonic()
+    replies = ask(session, selector, payload)
+    return replies, time.monotonic() - t0
+
+
+@settings(parent=FUZZ)
+@given(obs_keys, time_params)
+def test_store_queryable_with_bad_key_expressions_and_time_ranges(agent_store, chunks, params):
+    sel = "/".join([OBS, *chunks]) + (f"?{params}" if params else "")
+    try:
+        zenoh.Selector(sel)
+    except Exception:
+        COUNTS["obs: selector rejected by zenoh itself"] += 1
+        return
+    replies, dt = _obs_get(agent_store["session"], sel)
+    check_obs_replies(replies, sel, dt, "obs: bad key expressions and _time", agent_store["keys"])
+
+
+@settings(parent=FUZZ, max_examples=30)
+@given(st.binary(max_size=512))
+def test_store_queryable_ignores_garbage_payloads(agent_store, payload):
+    replies, dt = _obs_get(agent_store["session"], f"{OBS}/kitchen/**", payload)
+    check_obs_replies(replies, f"{OBS}/kitchen/**", dt, "obs: garbage payload")
+    assert sorted(str(r.ok.key_expr) for r in replies) == sorted(k for k in agent_store["keys"] if "/kitchen/" in k)
+
+
+def test_store_still_serves_everything_after_the_fuzzing(agent_store):
+    assert agent_store["svc"].alive()
+    replies, _ = _obs_get(agent_store["session"], f"{OBS}/**")
+    assert sorted(str(r.ok.key_expr) for r in replies) == sorted(agent_store["keys"])
+    replies, _ = _obs_get(agent_store["session"], f"{OBS}/*/rgbd/**?_time=[0..2]")
+    assert sorted(str(r.ok.key_expr) for r in replies) == sorted(k for k in agent_store["keys"] if "/rgbd/" in k and int(k[-1]) <= 1)
+
+
+# ---- NLU service: instructions -------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def nlu(tmp_path_factory):
+    if not _has("nlu_server.service"):
+        pytest.skip("nlu_server.service is not there yet")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with RouterProcess(["--listen", ep]):
+        svc = Service([sys.executable, "-m", "nlu_server.cli", "serve", "--name", "nf", "--connect", ep,
+                       "--robot-timeout", "0.3"], ready_timeout=180)
+        try:
+            with open_session(ep) as session:
+                token = session.liveliness().declare_token("robots/fuzzbot/alive")  # alive, but no perception worker
+                yield {"session": session, "svc": svc}
+                token.undeclare()
+        finally:
+            svc.stop()
+
+
+INSTRUCT = "nlu/nf/instruct"
+texts = (st.text(max_size=80) | st.sampled_from(["go to the farthest cup in the kitchen", "", " ", "go go go go", "the the",
+                                                 "navigate to the nearest unicorn on mars", "x" * 5000])
+         | st.binary(max_size=60).map(lambda b: b.decode("latin-1")))
+instruct_fields = st.fixed_dictionaries({"text": texts | st.binary(max_size=40) | st.integers(-(2**63), 2**64 - 1) | st.none()}, optional={
+    "robot": st.sampled_from(["fuzzbot", "husky1", "a/b", "*", ""]) | st.text(max_size=10),
+    "mode": st.sampled_from(["b", "of", "ap", "of+ap", "OF+AP", "", "x"]) | st.integers(-(2**63), 2**64 - 1),
+    "dry_run": st.booleans() | st.integers(-(2**63), 2**64 - 1),
+    "timeout_s": st.floats(-1, 700) | st.just(float("nan")),
+    "robot_pose": st.none() | st.lists(st.floats(), max_size=5),
+})
+
+
+@settings(parent=FUZZ)
+@given(st.binary(max_size=512) | st.builds(lambda v: msgpack.packb(v, use_bin_type=True), values)
+       | st.binary(min_size=1, max_size=64).map(lambda b: msgpack.packb({"schema": m.InstructRequest.SCHEMA, "text": b, "robot": "fuzzbot"}, use_bin_type=True)))
+def test_instruct_queryable_with_garbage_payloads(nlu, payload):
+    assert_clear_answer(ask(nlu["session"], INSTRUCT, payload), "instruct: garbage / non-UTF-8 payload")
+
+
+@settings(parent=FUZZ)
+@given(instruct_fields)
+def test_instruct_queryable_with_malformed_requests(nlu, fields):
+    payload = msgpack.packb({"schema": m.InstructRequest.SCHEMA, **fields}, use_bin_type=True)
+    assert_clear_answer(ask(nlu["session"], INSTRUCT, payload), "instruct: malformed request")
+
+
+@settings(parent=FUZZ, max_examples=30)
+@given(st.text(max_size=40))
+def test_instruct_queryable_with_bad_parameters(nlu, params):
+    sel = f"{INSTRUCT}?{params}"
+    try:
+        zenoh.Selector(sel)
+    except Exception:
+        COUNTS["instruct: selector rejected by zenoh itself"] += 1
+        return
+    payload = m.encode(m.InstructRequest(text="go to the nearest cup", robot="fuzzbot", dry_run=True, timeout_s=3))
+    assert_clear_answer(ask(nlu["session"], sel, payload), "instruct: bad parameters")
+
+
+def test_instruct_huge_payload_gets_a_clear_answer(nlu):
+    payload = m.encode(m.InstructRequest(text="go to the cup " * 200_000, robot="fuzzbot", dry_run=True, timeout_s=5))
+    assert len(payload) > 2_000_000
+    assert_clear_answer(ask(nlu["session"], INSTRUCT, payload, timeout=20), "instruct: huge payload")
+
+
+def test_nlu_still_serves_after_the_fuzzing(nlu):
+    assert nlu["svc"].alive()
+    payload = m.encode(m.InstructRequest(text="go to the farthest cup in the kitchen", robot="fuzzbot", dry_run=True, timeout_s=3))
+    replies = ask(nlu["session"], INSTRUCT, payload)
+    assert len(replies) == 1 and replies[0].ok is None
+    err = m.decode(replies[0].err.payload.to_bytes(), m.ErrorMsg)
+    assert err.code == "no_worker", err  # understood, then stopped at the missing perception worker
