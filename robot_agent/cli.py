@@ -219,7 +219,7 @@ def _record_path(record: Optional[Path], robot: str):
 def sim(
     site: Annotated[str, typer.Option("--site", "-s", help="site file (corpus/sites/site1.json) or bundled site name (site1)")] = "site1",
     record: Annotated[Optional[Path], typer.Option("--record", help="MCAP log of the observation store; re-indexed if it exists, new observations go to a new segment (default: a temporary file, deleted on exit)", dir_okay=False)] = None,
-    duration: Annotated[Optional[float], typer.Option("--duration", help="simulated seconds of the route to drive (default: the whole route)", min=0)] = None,
+    duration: Annotated[Optional[float], typer.Option("--duration", help="simulated seconds of the route to drive (default: the whole route; 0: no drive, only serve the re-indexed log and execute commands)", min=0)] = None,
     rate: Annotated[float, RATE] = 1.0,
     connect: Annotated[Optional[str], CONNECT] = None,
     robot: Annotated[str, ROBOT] = "husky1",

@@ -89,8 +89,8 @@ class SimSource:
 
     def __len__(self) -> int:
         n = len(self.driver)
-        if self.duration is not None:
-            n = min(n, int(math.floor(self.duration * self.rate_hz)) + 1)
+        if self.duration is not None:  # duration 0: no drive at all (serve what is stored)
+            n = 0 if self.duration <= 0 else min(n, int(math.floor(self.duration * self.rate_hz + 1e-9)) + 1)
         return n
 
     def render(self, pose: Pose2D) -> RGBDImage:
