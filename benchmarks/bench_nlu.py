@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_nlu.py            # all three parts
     .venv/bin/python benchmarks/bench_nlu.py --part latency --json
 
-Prints medians. Accuracy: root accuracy per model on the test split (annotated trees and from
+Prints medians (wall clock and CPU time of the process). Accuracy: root accuracy per model on the test split (annotated trees and from
 the text) and on the hand-written set. Latency: parse + scene + perception + grounding per
 instruction on 40-object worlds. Scaling: grounding time for 10 … 1000 objects with the fitted
 log-log slope (1 = linear).
@@ -22,7 +22,7 @@ import typer
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from corpus.generator import Meaning, random_meaning, world_for  # noqa: E402
-from nlu_server.examples import load_split  # noqa: E402
+from nlu_server.examples import HANDWRITTEN, load_split  # noqa: E402
 from nlu_server.nlu import MODELS_DIR, NLU  # noqa: E402
 from nlu_server.training import evaluate  # noqa: E402
 from shared.world import WorldModel, WorldObject  # noqa: E402
@@ -41,23 +41,36 @@ def accuracy_part(models_dir: Path) -> dict:
             "paper_instructions_ok": f"{r['paper_instructions']['correct']}/{r['paper_instructions']['n']}"}
 
 
+def _timed(fn, *args):
+    """(result, wall seconds, CPU seconds of the process): on a busy machine the CPU time is the
+    cost of the work, the wall time adds the waits for a core."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    r = fn(*args)
+    return r, time.perf_counter() - t0, time.process_time() - c0
+
+
 def latency_part(nlu: NLU, n: int = 200, objects: int = 40) -> dict:
     test = load_split("test")
+    hw = [json.loads(l)["text"] for l in HANDWRITTEN.read_text().splitlines() if l.strip()]
     rng = random.Random(5)
-    totals, per = [], {k: [] for k in ("parse", "scene", "perception", "grounding")}
-    found = 0
-    for k in range(n):
-        ex = test[k % len(test)]
-        m = random_meaning(rng)
-        world, _ = world_for(rng, m, n_objects=(objects, objects))
-        r = nlu.understand(ex.text, world)
-        totals.append(r["timings"]["total"])
-        for key in per:
-            per[key].append(r["timings"][key])
-        found += r["command"] is not None
-    return {"objects": objects, "instructions": n, "median_ms": float(np.median(totals) * 1e3),
-            "p90_ms": float(np.percentile(totals, 90) * 1e3),
-            "median_ms_per_stage": {k: float(np.median(v) * 1e3) for k, v in per.items()}}
+    out: dict = {"objects": objects, "instructions": n}
+    # corpus test sentences, then the hand-written phrasings (many read by the parser's robust
+    # fallback), each on a fresh 40-object world
+    for name, texts in (("test", [e.text for e in test]), ("handwritten", hw)):
+        wall, cpu, per = [], [], {k: [] for k in ("parse", "scene", "perception", "grounding")}
+        nlu.understand(texts[0], world_for(rng, random_meaning(rng), n_objects=(objects, objects))[0])  # warm-up
+        for k in range(n):
+            world, _ = world_for(rng, random_meaning(rng), n_objects=(objects, objects))
+            r, w, c = _timed(nlu.understand, texts[k % len(texts)], world)
+            wall.append(w)
+            cpu.append(c)
+            for key in per:
+                if key in r["timings"]:
+                    per[key].append(r["timings"][key])
+        out[name] = {"median_ms": float(np.median(wall) * 1e3), "p90_ms": float(np.percentile(wall, 90) * 1e3),
+                     "median_cpu_ms": float(np.median(cpu) * 1e3), "p90_cpu_ms": float(np.percentile(cpu, 90) * 1e3),
+                     "median_ms_per_stage": {k: float(np.median(v) * 1e3) for k, v in per.items() if v}}
+    return out
 
 
 def big_world(rng: random.Random, n: int) -> WorldModel:
@@ -81,19 +94,25 @@ def scaling_part(nlu: NLU, sizes=(10, 20, 50, 100, 200, 500, 1000), reps: int = 
     rows = []
     for n in sizes:
         world = big_world(rng, n)
-        ts = []
+        nlu.ground(trees[0], world)  # warm-up
+        wall, cpu = [], []
         for _ in range(reps):
             for t in trees:
-                t0 = time.perf_counter()
-                nlu.ground(t, world)
-                ts.append(time.perf_counter() - t0)
-        rows.append({"objects": n, "median_ms": float(np.median(ts) * 1e3)})
-    x = np.log([r["objects"] for r in rows])
-    y = np.log([r["median_ms"] for r in rows])
+                _, w, c = _timed(nlu.ground, t, world)
+                wall.append(w)
+                cpu.append(c)
+        rows.append({"objects": n, "median_ms": float(np.median(wall) * 1e3), "median_cpu_ms": float(np.median(cpu) * 1e3)})
+    n = np.array([r["objects"] for r in rows], float)
+    ms = np.array([r["median_cpu_ms"] for r in rows])  # fitted on CPU time (robust to a busy machine)
+    x, y = np.log(n), np.log(ms)
     slope = float(np.polyfit(x, y, 1)[0])
     big = [i for i, r in enumerate(rows) if r["objects"] >= 100]
     slope_big = float(np.polyfit(x[big], y[big], 1)[0]) if len(big) >= 2 else slope
-    return {"rows": rows, "loglog_slope": slope, "loglog_slope_100_1000": slope_big}
+    # linear model ms = a + b·n: b is the cost per object; R² near 1 means linear
+    b, a = np.polyfit(n, ms, 1)
+    r2 = 1.0 - float(np.sum((ms - (a + b * n)) ** 2) / np.sum((ms - ms.mean()) ** 2))
+    return {"rows": rows, "loglog_slope": slope, "loglog_slope_100_1000": slope_big,
+            "linear_fit": {"ms_per_object": float(b), "intercept_ms": float(a), "r2": r2}}
 
 
 def main(part: str = typer.Option("all", help="all | accuracy | latency | scaling"),
@@ -123,16 +142,21 @@ def main(part: str = typer.Option("all", help="all | accuracy | latency | scalin
         print(f"parser exact match {a['parser_exact_match']:.3f}; paper instructions {a['paper_instructions_ok']}")
     if "latency" in out:
         lt = out["latency"]
-        print(f"latency parse+3 DCGs, {lt['objects']} objects, {lt['instructions']} instructions: "
-              f"median {lt['median_ms']:.2f} ms (p90 {lt['p90_ms']:.2f}); per stage " +
-              ", ".join(f"{k} {v:.3f}" for k, v in lt["median_ms_per_stage"].items()))
+        for name, label in (("test", "test-split sentences"), ("handwritten", "hand-written phrasings")):
+            r = lt[name]
+            print(f"latency parse+3 DCGs, {lt['objects']} objects, {lt['instructions']} {label}: median "
+                  f"{r['median_ms']:.2f} ms wall (p90 {r['p90_ms']:.2f}), {r['median_cpu_ms']:.2f} ms CPU "
+                  f"(p90 {r['p90_cpu_ms']:.2f}); per stage (wall) " +
+                  ", ".join(f"{k} {v:.3f}" for k, v in r["median_ms_per_stage"].items()))
     if "scaling" in out:
         sc = out["scaling"]
         print("grounding time vs world size")
-        print(f"{'objects':>8} {'median ms':>10}")
+        print(f"{'objects':>8} {'wall ms':>10} {'CPU ms':>10}")
         for r in sc["rows"]:
-            print(f"{r['objects']:>8} {r['median_ms']:>10.3f}")
-        print(f"fitted log-log slope {sc['loglog_slope']:.2f} (10-1000), {sc['loglog_slope_100_1000']:.2f} (100-1000)")
+            print(f"{r['objects']:>8} {r['median_ms']:>10.3f} {r['median_cpu_ms']:>10.3f}")
+        lf = sc["linear_fit"]
+        print(f"CPU time: fitted log-log slope {sc['loglog_slope']:.2f} (10-1000), {sc['loglog_slope_100_1000']:.2f} (100-1000); "
+              f"linear fit {lf['intercept_ms']:.3f} ms + {lf['ms_per_object'] * 1e3:.2f} us/object (R^2 {lf['r2']:.3f})")
 
 
 if __name__ == "__main__":

@@ -121,8 +121,9 @@ class NLU:
         try:
             parsed = self.parse(text)
         except ParseError as e:
+            dt = round(time.perf_counter() - t0, 6)
             return {"instruction": text[:200], "error": str(e), "command": None, "no_match": str(e),
-                    "timings": {"parse": time.perf_counter() - t0}}
+                    "timings": {"parse": dt, "total": dt}}
         t_parse = time.perf_counter() - t0
         scenes = self.infer_scenes(parsed)
         classifiers = self.infer_classifiers(parsed)
@@ -131,7 +132,7 @@ class NLU:
                    "perception": self.last_timings["perception"], "grounding": g.seconds}
         timings["total"] = time.perf_counter() - t0
         return {"instruction": text, "tree": parsed.tree.bracket(), "corrections": parsed.corrections,
-                "unknown_words": parsed.unknown, "scenes": scenes, "classifiers": classifiers,
+                "unknown_words": parsed.unknown, "parse_notes": parsed.notes, "scenes": scenes, "classifiers": classifiers,
                 **g.to_json(), "timings": {k: round(v, 6) for k, v in timings.items()}}
 
     # --- explanations -------------------------------------------------------------------
