@@ -101,3 +101,17 @@ def test_corpus_files_match_the_derivation():
             ex = example_from_json(d)
             assert ex.root("scene") == d["derived"]["scene"]
             assert ex.root("perception") == d["derived"]["perception"]
+
+
+def test_corpus_files_are_the_generators_output():
+    """The committed corpus is exactly what ``python -m corpus.generator`` (n 800, seed 7) writes."""
+    import json
+
+    from corpus.generator import split
+    from nlu_server.examples import CORPUS_DIR, example_to_json
+
+    train, test = split(generate(800, 7), seed=7)
+    for name, exs in (("train", train), ("test", test)):
+        lines = (CORPUS_DIR / f"{name}.jsonl").read_text().splitlines()
+        assert len(lines) == len(exs)
+        assert all(json.loads(l) == json.loads(json.dumps(example_to_json(e))) for l, e in zip(lines, exs))
