@@ -94,36 +94,48 @@ class RayScene:
         self.obj_index = obj_index    # (G,) object index or -1
         self.kinds = kinds            # (G,) what each geometry is: object/wall/floor/...
         self.dark = albedo.max(axis=1) < 0.12  # (T,) surfaces a stereo IR camera often misses
+        self.face_normal = np.ascontiguousarray(normals[:, 0])           # (T,3)
+        self.curved = np.any(np.abs(normals - normals[:, :1]) > 1e-6, axis=(1, 2))  # (T,) corner normals differ
+
+    def _cast(self, rays: np.ndarray, nthreads: int) -> dict:
+        # from_numpy shares the buffer (no copy of the 7 MB ray array)
+        r = o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays.reshape(-1, 6), np.float32))
+        return self.scene.cast_rays(r, nthreads=nthreads)
 
     def cast(self, rays: np.ndarray, nthreads: int = 1) -> Hits:
-        r = self.scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays.reshape(-1, 6), np.float32)),
-                                 nthreads=nthreads)
+        r = self._cast(rays, nthreads)
         t = r["t_hit"].numpy()
         hit = np.isfinite(t)
-        gid = r["geometry_ids"].numpy().astype(np.int64)
-        gid = np.where(hit, gid, -1)
-        pid = r["primitive_ids"].numpy().astype(np.int64)
-        tri = np.where(hit, self.tri_offset[np.maximum(gid, 0)] + np.where(hit, pid, 0), 0)
+        # open3d's INVALID_ID (2**32 - 1) read as int32 is -1: no conversion pass needed
+        gid = r["geometry_ids"].numpy().view(np.int32)
+        tri = self.tri_offset[gid]
+        tri += r["primitive_ids"].numpy().view(np.int32)
+        tri[~hit] = 0
         return Hits(t=t, hit=hit, tri=tri, uv=r["primitive_uvs"].numpy(), geometry=gid)
 
     def cast_depth(self, rays: np.ndarray, nthreads: int = 1) -> np.ndarray:
         """Only the hit distances (cheaper: for LIDAR scans)."""
-        r = self.scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays.reshape(-1, 6), np.float32)),
-                                 nthreads=nthreads)
-        return r["t_hit"].numpy()
+        return self._cast(rays, nthreads)["t_hit"].numpy()
 
     def object_ids(self, hits: Hits) -> np.ndarray:
         """Object index of each hit (-1: no object)."""
         return np.where(hits.hit, self.obj_index[np.maximum(hits.geometry, 0)], -1)
 
     def smooth_normals(self, hits: Hits) -> np.ndarray:
-        """Interpolated corner normals at each hit (N,3); zero where there is no hit."""
-        cn = self.normals[hits.tri]  # (N,3,3)
-        w = np.empty((len(hits.tri), 3), np.float32)
-        w[:, 1:] = hits.uv
-        w[:, 0] = 1 - w[:, 1] - w[:, 2]
-        w *= hits.hit[:, None]
-        return np.einsum("nk,nkj->nj", w, cn)
+        """Interpolated corner normals at each hit (N,3); zero where there is no hit.
+        Flat triangles (walls, floors, boxes: most pixels) take their face normal directly;
+        only curved ones gather and blend their three corner normals."""
+        n = self.face_normal[hits.tri]  # (N,3)
+        curved = np.flatnonzero(self.curved[hits.tri] & hits.hit)
+        if len(curved):
+            w = np.empty((len(curved), 3), np.float32)
+            w[:, 1:] = hits.uv[curved]
+            w[:, 0] = 1 - w[:, 1] - w[:, 2]
+            n[curved] = np.einsum("nk,nkj->nj", w, self.normals[hits.tri[curved]])
+        miss = np.flatnonzero(~hits.hit)
+        if len(miss):
+            n[miss] = 0
+        return n
 
 
 class SceneBuilder:

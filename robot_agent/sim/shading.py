@@ -24,8 +24,15 @@ _NOISE = _make_noise()
 _HASH = np.random.default_rng(99).uniform(-1, 1, 4096).astype(np.float32)
 
 
+_NOISE_FLAT = _NOISE.ravel()
+
+
 def _noise(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return _NOISE[u.astype(np.int64) & 255, v.astype(np.int64) & 255]
+    """The wrapped noise tile at integer cell (u, v) (values truncated toward zero, as ``astype``)."""
+    k = u.astype(np.int32) & 255
+    k <<= 8
+    k |= v.astype(np.int32) & 255
+    return _NOISE_FLAT[k]
 
 
 def _cell(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -71,7 +78,7 @@ def texture_modulation(scene: RayScene, hits: Hits, points: np.ndarray, normals:
     u = np.where(horizontal, points[:, 0], points[:, 0] + points[:, 1])
     v = np.where(horizontal, points[:, 1], points[:, 2])
     m = np.ones(len(u), np.float32)
-    for k in np.unique(kind):
+    for k in np.flatnonzero(np.bincount(kind, minlength=1)):
         sel = kind == k
         uu, vv, s = u[sel], v[sel], scale[sel]
         if k == PLAIN:
@@ -96,17 +103,24 @@ def texture_modulation(scene: RayScene, hits: Hits, points: np.ndarray, normals:
     return m
 
 
+def _inv_norm(x: np.ndarray) -> np.ndarray:
+    """1 / |x| per row of (N,3) (0 rows stay finite)."""
+    return np.float32(1.0) / np.sqrt(np.einsum("ij,ij->i", x, x) + np.float32(1e-12))
+
+
 def _unit(x: np.ndarray) -> np.ndarray:
-    return x * (1.0 / np.sqrt(np.einsum("ij,ij->i", x, x) + 1e-12))[:, None]
+    return x * _inv_norm(x)[:, None]
 
 
 def shade(scene: RayScene, hits: Hits, origins: np.ndarray, dirs: np.ndarray, light: Lighting,
           rng: np.random.Generator | None) -> np.ndarray:
     """Colour (N,3) float32 in [0, 1] for a flat array of rays and their hits."""
-    d = _unit(dirs)
-    n = _unit(scene.smooth_normals(hits))
-    facing = np.einsum("ij,ij->i", n, d)
-    n *= np.where(facing > 0, np.float32(-1), np.float32(1))[:, None]  # face the camera
+    # unit vectors are formed only where needed: per-pixel scale factors on the raw vectors
+    inv_d = _inv_norm(dirs)
+    n_raw = scene.smooth_normals(hits)
+    inv_n = _inv_norm(n_raw)
+    facing = np.einsum("ij,ij->i", n_raw, dirs) * (inv_n * inv_d)  # cos(normal, view ray)
+    n = n_raw * np.where(facing > 0, -inv_n, inv_n)[:, None]  # unit normal facing the camera
     facing = -np.abs(facing)
     t = np.where(hits.hit, hits.t, np.float32(0))
     points = origins + dirs * t[:, None]  # the direction's length is the unit of t
@@ -116,12 +130,12 @@ def shade(scene: RayScene, hits: Hits, origins: np.ndarray, dirs: np.ndarray, li
     col = albedo * irr[:, None].astype(np.float32)
     if light.specular > 0:  # a small highlight on objects only
         obj = np.flatnonzero(scene.obj_index[np.maximum(hits.geometry, 0)] >= 0)
-        h = _unit(sun_dir[None, :] - d[obj])
+        h = _unit(sun_dir[None, :] - dirs[obj] * inv_d[obj, None])
         spec = light.specular * np.clip(np.einsum("ij,ij->i", n[obj], h), 0, None) ** 24
         col[obj] += spec[:, None].astype(np.float32)
     miss = np.flatnonzero(~hits.hit)
     if len(miss):
-        sky_t = np.clip(d[miss, 2] * 2.5 + 0.2, 0, 1)[:, None]
+        sky_t = np.clip(dirs[miss, 2] * inv_d[miss] * 2.5 + 0.2, 0, 1)[:, None]
         col[miss] = light.sky_horizon * (1 - sky_t) + light.sky_zenith * sky_t
     col *= (np.asarray(light.tint, np.float32) * np.float32(light.exposure))
     if rng is not None and light.noise > 0:
