@@ -90,6 +90,8 @@ def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: boo
             "simulated_s": round(sim_s, 1), "wall_s": round(stats.seconds, 1),
             "x_real_time": round(sim_s / stats.seconds, 2), "ate_m": round(agent.ate(), 4),
             "stored": dict(stats.stored), "rendered": stats.frames_rendered,
+            "stage_s": {k: round(v, 2) for k, v in stats.stage_seconds.items()},
+            "sim_step_s": round(stats.seconds - sum(stats.stage_seconds.values()), 2),
             "live_frames_received": received["n"], "live_frames_sent": sum(pub.sent_frames.values()),
             "log": str(log)}
 

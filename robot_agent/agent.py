@@ -36,7 +36,7 @@ class AgentConfig(BaseModel):
     robot: str = "husky1"
     keyframes: KeyframePolicy = KeyframePolicy()
     localizer: LocalizerConfig = SIM_CONFIG
-    label_every: int = Field(5, ge=1, description="classifier: label at least every n-th step (camera triggered)")
+    label_every: int = Field(10, ge=1, description="classifier: label at least every n-th step (camera triggered; keyframes label too)")
     jpeg_quality: int = Field(90, ge=10, le=100)
     png_compression: int = Field(1, ge=0, le=9)
 
@@ -109,6 +109,8 @@ class AgentStats:
     published: int = 0
     seconds: float = 0.0
     errors: list[tuple[float, float]] = field(default_factory=list)  # (est - truth) xy error per step
+    stage_seconds: dict[str, float] = field(default_factory=lambda: {k: 0.0 for k in
+                                                                     ("localise", "render", "label", "encode", "store", "publish")})
 
 
 class Agent:
@@ -151,13 +153,19 @@ class Agent:
 
     def step(self, f: SensorFrame) -> StepResult:
         cfg, pub = self.config, self.publisher
+        tm = self.stats.stage_seconds
+        t = time.perf_counter()
         pose = self._localise(f)
+        tm["localise"] += time.perf_counter() - t
         with self._lock:
             self._pose = pose
         keyframe = f.has_camera and cfg.keyframes.keep(self._last_kf, pose)
         label_due = getattr(self.labeller, "needs_images", False) and self._since_label >= cfg.label_every
         live_rgbd = f.has_camera and pub.wants(self._scene, "rgbd")
+        t = time.perf_counter()
         image = f.capture() if (keyframe or label_due or live_rgbd) else None
+        tm["render"] += time.perf_counter() - t
+        t = time.perf_counter()
         self._since_label = 0 if image is not None else self._since_label + 1
         if f.scene is not None:
             scene = f.scene
@@ -166,6 +174,8 @@ class Agent:
         if scene != UNLABELLED and scene not in SCENE_LABELS:
             scene = UNLABELLED
         changed = scene != self._scene
+        tm["label"] += time.perf_counter() - t
+        t = time.perf_counter()
         self._scene = scene
         res = StepResult(pose, scene, camera=image is not None)
         if image is not None:
@@ -189,13 +199,18 @@ class Agent:
                                      odom=[f.odom.x, f.odom.y, f.odom.yaw], pose=p), True))
             if image is not None and (keyframe or pub.wants(scene, "rgbd")):
                 out.append(("rgbd", self._rgbd(f.stamp, scene, p, image), keyframe))
+        tm["encode"] += time.perf_counter() - t
         for sensor, msg, store in out:
             if store:
+                t = time.perf_counter()
                 res.stored.append(self.store.append(msg))
                 self.stats.stored[sensor] += 1
+                tm["store"] += time.perf_counter() - t
             if pub.wants(msg.scene, sensor):
+                t = time.perf_counter()
                 pub.observation(msg.scene, sensor, msg, encode(msg))
                 res.published += 1
+                tm["publish"] += time.perf_counter() - t
         if keyframe:
             self._last_kf = pose
         pub.pose(PoseMsg(robot=robot, stamp=f.stamp, pose=p))
