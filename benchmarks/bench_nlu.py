@@ -3,10 +3,14 @@
     .venv/bin/python benchmarks/bench_nlu.py            # all three parts
     .venv/bin/python benchmarks/bench_nlu.py --part latency --json
 
-Prints medians (wall clock and CPU time of the process). Accuracy: root accuracy per model on the test split (annotated trees and from
-the text) and on the hand-written set. Latency: parse + scene + perception + grounding per
-instruction on 40-object worlds. Scaling: grounding time for 10 … 1000 objects with the fitted
-log-log slope (1 = linear).
+Accuracy: root (and complete-tree) accuracy per model on the test split, from the annotated
+trees and from the text, and on the hand-written set. Latency: parse + scene + perception +
+grounding per instruction on 40-object worlds. Scaling: grounding time for 10 … 1000 objects,
+with the fitted log-log slope (1 = linear) and a linear fit (µs per object, R²).
+
+Times are medians of the wall clock, of the process's CPU time, and of the best of several
+runs of the same call (the run that waited least for a core): on a busy shared machine the
+wall clock mostly measures the waits; the best-of-k time is what the work costs on an idle one.
 """
 from __future__ import annotations
 
@@ -57,18 +61,21 @@ def latency_part(nlu: NLU, n: int = 200, objects: int = 40) -> dict:
     # corpus test sentences, then the hand-written phrasings (many read by the parser's robust
     # fallback), each on a fresh 40-object world
     for name, texts in (("test", [e.text for e in test]), ("handwritten", hw)):
-        wall, cpu, per = [], [], {k: [] for k in ("parse", "scene", "perception", "grounding")}
+        wall, cpu, best, per = [], [], [], {k: [] for k in ("parse", "scene", "perception", "grounding")}
         nlu.understand(texts[0], world_for(rng, random_meaning(rng), n_objects=(objects, objects))[0])  # warm-up
         for k in range(n):
             world, _ = world_for(rng, random_meaning(rng), n_objects=(objects, objects))
             r, w, c = _timed(nlu.understand, texts[k % len(texts)], world)
             wall.append(w)
             cpu.append(c)
+            # best of 3: the run that waited least for a core (what the work costs on an idle machine)
+            best.append(min([w] + [_timed(nlu.understand, texts[k % len(texts)], world)[1] for _ in range(2)]))
             for key in per:
                 if key in r["timings"]:
                     per[key].append(r["timings"][key])
         out[name] = {"median_ms": float(np.median(wall) * 1e3), "p90_ms": float(np.percentile(wall, 90) * 1e3),
                      "median_cpu_ms": float(np.median(cpu) * 1e3), "p90_cpu_ms": float(np.percentile(cpu, 90) * 1e3),
+                     "median_best_of_3_ms": float(np.median(best) * 1e3),
                      "median_ms_per_stage": {k: float(np.median(v) * 1e3) for k, v in per.items() if v}}
     return out
 
@@ -95,15 +102,20 @@ def scaling_part(nlu: NLU, sizes=(10, 20, 50, 100, 200, 500, 1000), reps: int = 
     for n in sizes:
         world = big_world(rng, n)
         nlu.ground(trees[0], world)  # warm-up
-        wall, cpu = [], []
-        for _ in range(reps):
-            for t in trees:
+        wall, cpu, best = [], [], []
+        for t in trees:
+            ws = []
+            for _ in range(reps):
                 _, w, c = _timed(nlu.ground, t, world)
-                wall.append(w)
+                ws.append(w)
                 cpu.append(c)
-        rows.append({"objects": n, "median_ms": float(np.median(wall) * 1e3), "median_cpu_ms": float(np.median(cpu) * 1e3)})
+            wall += ws
+            best.append(min(ws))
+        rows.append({"objects": n, "median_ms": float(np.median(wall) * 1e3), "median_cpu_ms": float(np.median(cpu) * 1e3),
+                     "best_ms": float(np.median(best) * 1e3)})
     n = np.array([r["objects"] for r in rows], float)
-    ms = np.array([r["median_cpu_ms"] for r in rows])  # fitted on CPU time (robust to a busy machine)
+    # fitted on the best-of-reps wall time (per instruction, the run that waited least for a core)
+    ms = np.array([r["best_ms"] for r in rows])
     x, y = np.log(n), np.log(ms)
     slope = float(np.polyfit(x, y, 1)[0])
     big = [i for i, r in enumerate(rows) if r["objects"] >= 100]
@@ -111,7 +123,7 @@ def scaling_part(nlu: NLU, sizes=(10, 20, 50, 100, 200, 500, 1000), reps: int = 
     # linear model ms = a + b·n: b is the cost per object; R² near 1 means linear
     b, a = np.polyfit(n, ms, 1)
     r2 = 1.0 - float(np.sum((ms - (a + b * n)) ** 2) / np.sum((ms - ms.mean()) ** 2))
-    return {"rows": rows, "loglog_slope": slope, "loglog_slope_100_1000": slope_big,
+    return {"rows": rows, "reps": reps, "loglog_slope": slope, "loglog_slope_100_1000": slope_big,
             "linear_fit": {"ms_per_object": float(b), "intercept_ms": float(a), "r2": r2}}
 
 
@@ -146,16 +158,16 @@ def main(part: str = typer.Option("all", help="all | accuracy | latency | scalin
             r = lt[name]
             print(f"latency parse+3 DCGs, {lt['objects']} objects, {lt['instructions']} {label}: median "
                   f"{r['median_ms']:.2f} ms wall (p90 {r['p90_ms']:.2f}), {r['median_cpu_ms']:.2f} ms CPU "
-                  f"(p90 {r['p90_cpu_ms']:.2f}); per stage (wall) " +
+                  f"(p90 {r['p90_cpu_ms']:.2f}), best of 3 {r['median_best_of_3_ms']:.2f} ms; per stage (wall) " +
                   ", ".join(f"{k} {v:.3f}" for k, v in r["median_ms_per_stage"].items()))
     if "scaling" in out:
         sc = out["scaling"]
         print("grounding time vs world size")
-        print(f"{'objects':>8} {'wall ms':>10} {'CPU ms':>10}")
+        print(f"{'objects':>8} {'wall ms':>10} {'CPU ms':>10} {'best ms':>10}")
         for r in sc["rows"]:
-            print(f"{r['objects']:>8} {r['median_ms']:>10.3f} {r['median_cpu_ms']:>10.3f}")
+            print(f"{r['objects']:>8} {r['median_ms']:>10.3f} {r['median_cpu_ms']:>10.3f} {r['best_ms']:>10.3f}")
         lf = sc["linear_fit"]
-        print(f"CPU time: fitted log-log slope {sc['loglog_slope']:.2f} (10-1000), {sc['loglog_slope_100_1000']:.2f} (100-1000); "
+        print(f"best-of-{sc['reps']} time: fitted log-log slope {sc['loglog_slope']:.2f} (10-1000), {sc['loglog_slope_100_1000']:.2f} (100-1000); "
               f"linear fit {lf['intercept_ms']:.3f} ms + {lf['ms_per_object'] * 1e3:.2f} us/object (R^2 {lf['r2']:.3f})")
 
 
