@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_detector.py                 # both sites' routes + random scenes
     .venv/bin/python benchmarks/bench_detector.py --every 4       # every 4th route frame
+    .venv/bin/python benchmarks/bench_detector.py --json out/bench_detector.json
 
 Site frames are every camera frame of each route (5 Hz), rendered at 320x240 by
 ``python -m perception_worker.training render-sites`` (cached under data/scene/); none of
@@ -58,10 +59,18 @@ def main(model: Path = typer.Option(SHIPPED, help="ONNX detector"),
          every: int = typer.Option(1, help="use every n-th route frame"),
          random_scenes: int = typer.Option(600, help="held-apart random scenes (0: skip)"),
          repeats: int = typer.Option(200, help="timed runs"),
+         json_out: Path = typer.Option(None, "--json", help="write the figures as JSON"),
          root: Path = typer.Option(SCENE_ROOT)) -> None:
     """mAP@0.5 per class on held-apart site-route renders and random scenes; ms/frame on one core."""
+    import json
     det = load_detector("cnlu", model, threads=1)
-    sample_images = []
+    sample_images, report, pooled = [], {"model": str(model), "steps_trained": det.meta.get("steps_trained")}, []
+
+    def keep(name: str, res: dict) -> None:
+        report[name] = {"frames": res["frames"], "map_nav": round(res["map_nav"], 4), "map": round(res["map"], 4),
+                        "ap": {c: round(v["ap"], 4) for c, v in res["per_class"].items()},
+                        "objects": {c: v["n_gt"] for c, v in res["per_class"].items()}}
+
     for s in sites:
         path = site_cache(s, "route", root)
         if not path.exists():
@@ -71,15 +80,26 @@ def main(model: Path = typer.Option(SHIPPED, help="ONNX detector"),
         sample_images += [f.image for f in frames[:: max(1, len(frames) // 50)]]
         res = evaluate_detector(det, [(f.image, f.boxes) for f in frames], ignores=[f.ignore for f in frames])
         print_table(res, f"{s} route frames (every {every})")
+        keep(f"{s}_route", res)
+        pooled += frames
+    if len(sites) > 1 and pooled:
+        res = evaluate_detector(det, [(f.image, f.boxes) for f in pooled], ignores=[f.ignore for f in pooled])
+        print_table(res, f"{' + '.join(sites)} route frames together (every {every})")
+        keep("sites_route", res)
     if random_scenes:
         val = load_split(DEFAULT_ROOT, "val", random_scenes)
         if val:
             res = evaluate_detector(det, [(v.image, [(OBJECT_CLASSES[l], tuple(b)) for l, b in zip(v.labels, v.boxes)])
                                           for v in val])
             print_table(res, "held-apart random scenes")
+            keep("random_val", res)
     t = time_per_frame(model, repeats, sample_images)
     typer.echo(f"one core (onnxruntime, 1 thread): {t['ms_per_frame_640x480']:.1f} ms/frame median for a 640x480 "
                f"frame (letterbox + network + decoding); network alone {t['ms_network_only']:.1f} ms")
+    report["timing_one_core"] = {k: round(v, 2) for k, v in t.items()}
+    if json_out:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(report, indent=1))
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ true region along each site's route, and the confusion matrix.
 
     .venv/bin/python benchmarks/bench_scene.py              # every camera frame of both routes
     .venv/bin/python benchmarks/bench_scene.py --site-labels  # classifier restricted to the site's labels
+    .venv/bin/python benchmarks/bench_scene.py --plot out/scene_labels_route.png --json out/bench_scene.json
 
 Route frames come from ``python -m perception_worker.training render-sites`` (cached in
 data/scene/, 320x240); the scene model (robot_agent/models/scene_model.json) was learned
@@ -32,6 +33,36 @@ from shared.site import load_site, site_path  # noqa: E402
 app = typer.Typer(add_completion=False)
 
 
+def plot_routes(results: list[dict], path: Path) -> None:
+    """One panel per site: true and predicted scene label of every route frame, mismatches marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    labels = sorted({lab for r in results for lab in r["truth"] + r["pred"]})
+    colours = {lab: plt.get_cmap("tab10")(i % 10) for i, lab in enumerate(labels)}
+    fig, axes = plt.subplots(len(results), 1, figsize=(12, 1.9 * len(results) + 0.6), squeeze=False)
+    for ax, r in zip(axes[:, 0], results):
+        t = np.asarray(r["time_s"])
+        dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if len(t) > 1 else 1.0))
+        for row, key in ((1, "truth"), (0, "pred")):
+            ax.bar(t, 0.8, width=dt, bottom=row - 0.4, align="edge", color=[colours[v] for v in r[key]], linewidth=0)
+        wrong = [k for k, (a, b) in enumerate(zip(r["truth"], r["pred"])) if a != b]
+        ax.scatter(t[wrong], np.full(len(wrong), -0.6), marker="|", color="k", s=30)
+        ax.set_yticks([1, 0, -0.6], ["true", "predicted", "wrong"])
+        ax.set_ylim(-0.9, 1.5)
+        ax.set_xlim(t[0], t[-1] + dt[-1])
+        ax.set_title(f"{r['site']}: {r['accuracy']:.1%} of {len(t)} route frames labelled right", fontsize=10)
+    axes[-1, 0].set_xlabel("time along the route (s)")
+    fig.legend(handles=[Patch(color=colours[lab], label=lab) for lab in labels], loc="lower center",
+               ncol=len(labels), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def print_confusion(m: np.ndarray, labels: list[str], title: str, console: Console) -> None:
     t = Table(title=title)
     t.add_column("true \\ predicted")
@@ -51,12 +82,16 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
          model: Path = typer.Option(DEFAULT_MODEL, help="scene model"),
          detector: Path = typer.Option(SHIPPED, help="ONNX detector"),
          site_labels: bool = typer.Option(False, help="restrict the classifier to the labels of the site"),
+         objects_only: bool = typer.Option(False, help="leave out the model's appearance term (objects only)"),
+         plot: Path = typer.Option(None, help="write a PNG of true vs predicted labels along each route"),
+         json_out: Path = typer.Option(None, "--json", help="write accuracy and confusion matrices as JSON"),
          root: Path = typer.Option(SCENE_ROOT)) -> None:
     """Per-frame scene-label accuracy and confusion matrix along each site's route."""
     import json
     console = Console(width=200)
     scene_model = SceneModel.from_json(json.loads(model.read_text()))
     det = load_detector("cnlu", detector, threads=1)
+    results = []
     for s in sites:
         path = site_cache(s, "route", root)
         if not path.exists():
@@ -64,13 +99,31 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
             continue
         frames = [f for f in load_frames(path) if f.label]
         labels = load_site(site_path(s)).labels if site_labels else None
-        pred = run_route(scene_model, detect_frames(det, frames), labels)
+        pred = run_route(scene_model, detect_frames(det, frames), labels,
+                         images=None if objects_only else [f.image for f in frames])
         truth = [f.label for f in frames]
         acc = float(np.mean([p == t for p, t in zip(pred, truth)]))
         names = sorted(set(truth) | set(pred))
-        print_confusion(confusion(truth, pred, names), names,
-                        f"{s}: {acc:.3f} per-frame accuracy over {len(frames)} route frames"
-                        f"{' (site labels only)' if site_labels else ''}", console)
+        m = confusion(truth, pred, names)
+        print_confusion(m, names, f"{s}: {acc:.3f} per-frame accuracy over {len(frames)} route frames"
+                        f"{' (site labels only)' if site_labels else ''}{' (objects only)' if objects_only else ''}",
+                        console)
+        results.append({"site": s, "accuracy": acc, "frames": len(frames), "labels": names,
+                        "confusion": m.tolist(), "truth": truth, "pred": pred,
+                        "time_s": [f.seq / 10.0 for f in frames]})  # seq: 10 Hz drive step
+    if results:
+        total = sum(r["frames"] for r in results)
+        console.print(f"all sites: {sum(r['accuracy'] * r['frames'] for r in results) / total:.3f} "
+                      f"per-frame accuracy over {total} frames")
+    if plot and results:
+        plot_routes(results, plot)
+        console.print(f"wrote {plot}")
+    if json_out and results:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps({"detector": str(detector), "scene_model": str(model), "site_labels": site_labels,
+                                        "objects_only": objects_only,
+                                        "sites": [{k: v for k, v in r.items() if k not in ("truth", "pred", "time_s")}
+                                                  for r in results]}, indent=1))
 
 
 if __name__ == "__main__":

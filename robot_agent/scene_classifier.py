@@ -8,6 +8,13 @@ Detections → object/scene co-occurrence model → scene label, smoothed over t
   misses and false alarms are part of the model). Classes whose detection carries little
   information about the scene (mutual information with the label under ``min_information``
   bits) are not characteristic of any scene and are ignored.
+- **Appearance term** (learned, :func:`fit_appearance_model`, optional): on the sites most
+  camera frames show no object of the robot's own region (a third to a half of the route
+  frames show no object at all), so object co-occurrence alone cannot label every frame.
+  The model may add a Gaussian class-conditional model of a few image statistics (colour mean
+  and spread and texture energy of the floor just ahead and of the image top, ceiling or
+  sky; :func:`appearance_features`), learned from the same labelled frames, whose
+  log-likelihood is added to the objects' with weight ``appearance.weight``.
 - **Smoothing**: the robot moves continuously, so the label is the state of a hidden
   Markov chain with a sticky transition (stay with probability ``1 - switch``) and the frame
   evidence, tempered by ``evidence_weight``, as emission; :meth:`SceneClassifier.update`
@@ -22,11 +29,88 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from shared.detection import Detection, Detector
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "scene_model.json"
+
+# image regions of the appearance statistics, as fractions (y0, y1, x0, x1) of the frame
+APPEARANCE_PATCHES = ((5 / 6, 1.0, 3 / 16, 13 / 16),  # floor 1.2-1.7 m ahead of a 0.45 m high camera
+                      (0.0, 1 / 12, 0.0, 1.0))        # the top of the view: ceiling or sky
+APPEARANCE_SIZE = (320, 240)  # frames are reduced to this size first (the statistics do not depend on resolution)
+
+
+def appearance_features(rgb: np.ndarray) -> np.ndarray:
+    """Per patch: mean and standard deviation of CIELAB, mean absolute x and y gradients (16 values)."""
+    if rgb.shape[1] != APPEARANCE_SIZE[0] or rgb.shape[0] != APPEARANCE_SIZE[1]:
+        rgb = cv2.resize(rgb, APPEARANCE_SIZE, interpolation=cv2.INTER_AREA)
+    lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB).astype(np.float32)
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    gx, gy = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0)), np.abs(cv2.Sobel(grey, cv2.CV_32F, 0, 1))
+    h, w = grey.shape
+    out: list[float] = []
+    for y0, y1, x0, x1 in APPEARANCE_PATCHES:
+        sl = np.s_[round(y0 * h):round(y1 * h), round(x0 * w):round(x1 * w)]
+        p = lab[sl].reshape(-1, 3)
+        out += [*p.mean(0), *p.std(0), float(gx[sl].mean()), float(gy[sl].mean())]
+    return np.asarray(out, np.float64)
+
+
+@dataclass
+class AppearanceModel:
+    """Gaussian class-conditional model of standardised :func:`appearance_features`."""
+
+    center: np.ndarray      # (D,) feature mean over all training frames
+    scale: np.ndarray       # (D,) feature standard deviation
+    means: np.ndarray       # (S, D) per-scene mean (standardised)
+    precisions: np.ndarray  # (S, D, D) inverse covariances
+    logdets: np.ndarray     # (S,) log-determinants of the covariances
+    weight: float = 1.0     # weight of this log-likelihood next to the objects'
+
+    def loglik(self, features: np.ndarray) -> np.ndarray:
+        z = (np.asarray(features, float) - self.center) / self.scale
+        d = z[None, :] - self.means
+        return -0.5 * (np.einsum("sd,sde,se->s", d, self.precisions, d) + self.logdets)
+
+    def subset(self, idx: Sequence[int]) -> "AppearanceModel":
+        idx = list(idx)
+        return AppearanceModel(self.center, self.scale, self.means[idx], self.precisions[idx], self.logdets[idx],
+                               self.weight)
+
+    def to_json(self) -> dict:
+        cov = np.linalg.inv(self.precisions)
+        return {"center": self.center.round(6).tolist(), "scale": self.scale.round(6).tolist(),
+                "means": self.means.round(6).tolist(), "covariances": cov.round(6).tolist(), "weight": self.weight}
+
+    @staticmethod
+    def from_json(d: dict) -> "AppearanceModel":
+        cov = np.asarray(d["covariances"], float)
+        return AppearanceModel(np.asarray(d["center"], float), np.asarray(d["scale"], float),
+                               np.asarray(d["means"], float), np.linalg.inv(cov), np.linalg.slogdet(cov)[1],
+                               float(d["weight"]))
+
+
+def fit_appearance_model(features: np.ndarray, y: np.ndarray, n_labels: int, weight: float = 1.0,
+                         shrink: float = 20.0, ridge: float = 0.3) -> AppearanceModel:
+    """Per-scene mean and covariance of the standardised features; each covariance is shrunk
+    towards the pooled one with ``shrink`` pseudo-frames and regularised with ``ridge`` * I."""
+    X = np.asarray(features, float)
+    center, scale = X.mean(0), X.std(0) + 1e-6
+    Z = (X - center) / scale
+    dim = Z.shape[1]
+    means = np.stack([Z[y == s].mean(0) if np.any(y == s) else np.zeros(dim) for s in range(n_labels)])
+    resid = Z - means[y]
+    pooled = resid.T @ resid / max(len(Z) - n_labels, 1)
+    covs = []
+    for s in range(n_labels):
+        r = resid[y == s]
+        own = r.T @ r / max(len(r) - 1, 1) if len(r) > 1 else pooled
+        a = len(r) / (len(r) + shrink)
+        covs.append(a * own + (1 - a) * pooled + ridge * np.eye(dim))
+    covs = np.stack(covs)
+    return AppearanceModel(center, scale, means, np.linalg.inv(covs), np.linalg.slogdet(covs)[1], weight)
 
 
 @dataclass
@@ -40,24 +124,39 @@ class SceneModel:
     score_threshold: float = 0.4      # detections below this score are not evidence
     information: dict[str, float] = field(default_factory=dict)  # bits per class (all classes seen)
     meta: dict = field(default_factory=dict)
+    appearance: AppearanceModel | None = None  # optional image-statistics term
 
-    def frame_loglik(self, present: Iterable[str]) -> np.ndarray:
-        """log P(frame evidence | scene) for each scene, from the set of detected classes."""
+    def frame_loglik(self, present: Iterable[str], features: np.ndarray | None = None) -> np.ndarray:
+        """log P(frame evidence | scene) for each scene, from the set of detected classes and,
+        if given and the model has an appearance term, the frame's :func:`appearance_features`."""
         x = np.array([c in set(present) for c in self.classes], float)
-        return (np.log(self.theta) @ x + np.log1p(-self.theta) @ (1 - x)) * self.evidence_weight
+        ll = np.log(self.theta) @ x + np.log1p(-self.theta) @ (1 - x)
+        if features is not None and self.appearance is not None:
+            ll = ll + self.appearance.weight * self.appearance.loglik(features)
+        return ll * self.evidence_weight
+
+    def subset(self, labels: Sequence[str]) -> "SceneModel":
+        """The model restricted to some scenes (e.g. the labels of one site)."""
+        idx = [self.labels.index(lab) for lab in labels]
+        return SceneModel(**{**self.__dict__, "labels": [self.labels[i] for i in idx], "theta": self.theta[idx],
+                             "prior": self.prior[idx] / self.prior[idx].sum(),
+                             "appearance": self.appearance.subset(idx) if self.appearance is not None else None})
 
     def to_json(self) -> dict:
         return {"labels": self.labels, "classes": self.classes, "theta": self.theta.round(6).tolist(),
                 "prior": self.prior.round(6).tolist(), "switch": self.switch, "evidence_weight": self.evidence_weight,
                 "score_threshold": self.score_threshold,
-                "information_bits": {k: round(v, 5) for k, v in self.information.items()}, "meta": self.meta}
+                "information_bits": {k: round(v, 5) for k, v in self.information.items()},
+                "appearance": self.appearance.to_json() if self.appearance is not None else None, "meta": self.meta}
 
     @staticmethod
     def from_json(d: dict) -> "SceneModel":
+        app = d.get("appearance")
         return SceneModel(labels=list(d["labels"]), classes=list(d["classes"]), theta=np.asarray(d["theta"], float),
                           prior=np.asarray(d["prior"], float), switch=float(d["switch"]),
                           evidence_weight=float(d["evidence_weight"]), score_threshold=float(d["score_threshold"]),
-                          information=dict(d.get("information_bits", {})), meta=dict(d.get("meta", {})))
+                          information=dict(d.get("information_bits", {})), meta=dict(d.get("meta", {})),
+                          appearance=AppearanceModel.from_json(app) if app else None)
 
 
 def detected_classes(detections: Iterable[Detection], score_threshold: float) -> set[str]:
@@ -75,8 +174,10 @@ def mutual_information(x: np.ndarray, y: np.ndarray, n_labels: int) -> float:
 
 def fit_scene_model(frames: Sequence[tuple[set[str], str]], classes: Sequence[str], labels: Sequence[str] | None = None,
                     min_information: float = 0.02, laplace: float = 1.0, switch: float = 0.01,
-                    evidence_weight: float = 0.5, score_threshold: float = 0.4, meta: dict | None = None) -> SceneModel:
-    """Learn the co-occurrence model from ``(detected classes, true label)`` frames."""
+                    evidence_weight: float = 0.5, score_threshold: float = 0.4, meta: dict | None = None,
+                    appearance_features: np.ndarray | None = None, appearance_weight: float = 1.0) -> SceneModel:
+    """Learn the co-occurrence model from ``(detected classes, true label)`` frames (and, with
+    ``appearance_features`` (N, D) of the same frames, the appearance term)."""
     labels = sorted({lab for _, lab in frames}) if labels is None else list(labels)
     y = np.array([labels.index(lab) for _, lab in frames])
     X = np.array([[c in present for c in classes] for present, _ in frames], float).reshape(len(frames), len(classes))
@@ -85,9 +186,13 @@ def fit_scene_model(frames: Sequence[tuple[set[str], str]], classes: Sequence[st
     counts = np.bincount(y, minlength=len(labels)).astype(float)
     theta = np.stack([(X[y == s][:, keep].sum(0) + laplace) / (counts[s] + 2 * laplace) for s in range(len(labels))])
     prior = np.full(len(labels), 1.0 / len(labels))
+    app = None
+    if appearance_features is not None:
+        app = fit_appearance_model(appearance_features, y, len(labels), weight=appearance_weight)
     return SceneModel(labels=labels, classes=[classes[j] for j in keep], theta=theta.reshape(len(labels), len(keep)),
                       prior=prior, switch=switch, evidence_weight=evidence_weight, score_threshold=score_threshold,
-                      information=info, meta={**(meta or {}), "frames_per_label": dict(zip(labels, counts.tolist()))})
+                      information=info, meta={**(meta or {}), "frames_per_label": dict(zip(labels, counts.tolist()))},
+                      appearance=app)
 
 
 class SceneClassifier:
@@ -95,9 +200,7 @@ class SceneClassifier:
 
     def __init__(self, model: SceneModel, detector: Detector | None = None, labels: Sequence[str] | None = None):
         if labels is not None:  # restrict to the scenes of one site
-            idx = [model.labels.index(lab) for lab in labels]
-            model = SceneModel(**{**model.__dict__, "labels": [model.labels[i] for i in idx],
-                                  "theta": model.theta[idx], "prior": model.prior[idx] / model.prior[idx].sum()})
+            model = model.subset(labels)
         self.model = model
         self.detector = detector
         n = len(model.labels)
@@ -124,10 +227,12 @@ class SceneClassifier:
     def belief(self) -> np.ndarray:
         return np.exp(self.log_belief)
 
-    def update(self, detections: Iterable[Detection]) -> str:
-        """One forward-filter step with this frame's detections; returns the most probable label."""
+    def update(self, detections: Iterable[Detection], image: np.ndarray | None = None) -> str:
+        """One forward-filter step with this frame's detections (and its RGB ``image``, used by
+        the appearance term if the model has one); returns the most probable label."""
         predicted = np.logaddexp.reduce(self.log_belief[:, None] + self.log_transition, axis=0)
-        post = predicted + self.model.frame_loglik(detected_classes(detections, self.model.score_threshold))
+        features = appearance_features(image) if image is not None and self.model.appearance is not None else None
+        post = predicted + self.model.frame_loglik(detected_classes(detections, self.model.score_threshold), features)
         self.log_belief = post - np.logaddexp.reduce(post)
         return self.model.labels[int(np.argmax(self.log_belief))]
 
@@ -136,4 +241,4 @@ class SceneClassifier:
         if self.detector is None:
             raise RuntimeError("SceneClassifier.label_frame needs a detector (SceneClassifier.load(detector=...))")
         wanted = self.model.classes or None
-        return self.update(self.detector.detect(rgb, classes=wanted))
+        return self.update(self.detector.detect(rgb, classes=wanted), image=rgb)

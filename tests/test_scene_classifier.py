@@ -88,3 +88,40 @@ def test_save_load_and_label_frame_with_a_detector(model, tmp_path):
 def test_restricting_to_a_sites_labels(model):
     clf = SceneClassifier(model, labels=["office"])
     assert clf.labels == ["office"] and clf.update([det("microwave")]) == "office"
+
+
+def floor_image(rng, floor, top=(230, 230, 225), h=240, w=320):
+    """A frame whose lower sixth (the floor ahead) and top twelfth (ceiling) have the given colours."""
+    img = rng.integers(60, 200, (h, w, 3)).astype(np.uint8)
+    img[5 * h // 6:] = np.clip(np.asarray(floor) + rng.normal(0, 6, (h - 5 * h // 6, w, 3)), 0, 255)
+    img[:h // 12] = np.clip(np.asarray(top) + rng.normal(0, 4, (h // 12, w, 3)), 0, 255)
+    return img
+
+
+def test_the_appearance_term_labels_frames_without_characteristic_objects(tmp_path):
+    import json
+    from robot_agent.scene_classifier import appearance_features
+    rng = np.random.default_rng(1)
+    floors = {"kitchen": (200, 190, 170), "office": (120, 90, 60)}
+    frames, feats = [], []
+    for label, floor in floors.items():
+        for _ in range(60):
+            frames.append((set(), label))  # no objects at all
+            feats.append(appearance_features(floor_image(rng, floor)))
+    m = fit_scene_model(frames, CLASSES, appearance_features=np.stack(feats), appearance_weight=1.0)
+    assert m.classes == [] and m.appearance is not None
+    # resolution independent: a 640x480 frame gives the same features as its 320x240 reduction
+    big = floor_image(rng, floors["office"], h=480, w=640)
+    import cv2
+    np.testing.assert_allclose(appearance_features(big),
+                               appearance_features(cv2.resize(big, (320, 240), interpolation=cv2.INTER_AREA)))
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(m.to_json()))
+    clf = SceneClassifier.load(path)
+    got = [clf.update([], image=floor_image(rng, floors["office"])) for _ in range(5)]
+    assert got[-1] == "office"
+    got = [clf.update([], image=floor_image(rng, floors["kitchen"])) for _ in range(10)]
+    assert got[-1] == "kitchen"
+    assert clf.update([]) == "kitchen"  # no image: the appearance term is left out
+    only = SceneClassifier(m, labels=["office"])
+    assert only.update([], image=floor_image(rng, floors["kitchen"])) == "office"

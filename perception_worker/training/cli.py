@@ -58,18 +58,42 @@ def train_detector(seed: int = typer.Option(0, help="training seed (weights init
     train_set, val_set = load_split(root, "train"), load_split(root, "val")
     recipe = {"data": {"generator": "robot_agent.sim.training_data.random_training_sample", "data_seed": data_seed,
                        "train_images": len(train_set), "val_images": len(val_set), "resolution": [320, 240]},
-              "seed": seed, "command": f"python -m perception_worker.training train-detector --seed {seed}"}
+              "seed": seed, "command": "python -m perception_worker.training train-detector " + " ".join(
+                  f"--{k.replace('_', '-')} {v}" for k, v in (("seed", seed), ("data_seed", data_seed), ("steps", steps),
+                                                             ("batch", batch), ("time_budget", time_budget)) if v is not None)}
     best = train(cfg, train_set, val_set, run, card=recipe, refresh=lambda: load_split(root, "train"))
     typer.echo(json.dumps({"best": best}, indent=1))
     if ship:
         ship_model(run)
 
 
-def ship_model(run: Path) -> None:
+def ship_model(run: Path, extra: dict | None = None) -> Path:
+    """Copy ``run/best.onnx`` and its card to ``shared/detectors/models/`` (the card merged with ``extra``)."""
     SHIPPED.parent.mkdir(parents=True, exist_ok=True)
+    card = json.loads((run / "best.json").read_text())
+    card.update(extra or {})
     shutil.copyfile(run / "best.onnx", SHIPPED)
-    shutil.copyfile(run / "best.json", SHIPPED.with_suffix(".json"))
-    typer.echo(f"shipped {run / 'best.onnx'} -> {SHIPPED}")
+    SHIPPED.with_suffix(".json").write_text(json.dumps(card, indent=1))
+    typer.echo(f"shipped {run / 'best.onnx'} ({SHIPPED.stat().st_size / 1e6:.2f} MB, step {card.get('steps_trained')}, "
+               f"val mAP {card.get('val', {}).get('map', float('nan')):.3f}) -> {SHIPPED}")
+    return SHIPPED
+
+
+@app.command("ship-model")
+def ship_model_cmd(run: Path = typer.Option(Path("data/detector/runs/shipped"), help="run folder with best.onnx/.json"),
+                   command: str = typer.Option(None, help="the exact training command, if it differs from the card's"),
+                   note: str = typer.Option(None, help="a note for the card (e.g. 'interim: training still running')"),
+                   bench: Path = typer.Option(None, help="a bench_detector.py --json result to record in the card")
+                   ) -> None:
+    """Ship a run's best model as shared/detectors/models/cnlu_detector.onnx (+ .json card)."""
+    extra: dict = {}
+    if command:
+        extra["command"] = command
+    if note:
+        extra["note"] = note
+    if bench:
+        extra["benchmark"] = json.loads(bench.read_text())
+    ship_model(run, extra)
 
 
 SCENE_ROOT = Path(__file__).resolve().parents[2] / "data" / "scene"
@@ -114,11 +138,14 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
                 out: Path = typer.Option(SCENE_MODEL, help="where to write the scene model"),
                 root: Path = typer.Option(SCENE_ROOT, help="frame cache (render-sites)"),
                 switch: float = typer.Option(0.01, help="HMM probability of changing scene between frames"),
-                min_information: float = typer.Option(0.02, help="bits below which a class is not characteristic")
+                min_information: float = typer.Option(0.02, help="bits below which a class is not characteristic"),
+                appearance: bool = typer.Option(True, help="add the learned appearance term (floor/ceiling "
+                                                "statistics); --no-appearance: object co-occurrence only")
                 ) -> None:
-    """Learn the scene classifier's object/scene co-occurrence model from random-pose site frames
-    (labelled with their true region) as the trained detector sees them."""
-    from perception_worker.training.scene import detect_frames, learn_scene_model, pick_threshold
+    """Learn the scene classifier's object/scene co-occurrence model (and appearance term) from
+    random-pose site frames (labelled with their true region) as the trained detector sees them.
+    The detection threshold and appearance weight are chosen by cross-validation on these frames."""
+    from perception_worker.training.scene import detect_frames, learn_scene_model, pick_hyperparameters
     from perception_worker.training.site_frames import load_frames
     from shared.detectors import load_detector
 
@@ -130,15 +157,18 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
         frames += load_frames(path)
     detector = load_detector("cnlu", model)
     dets = detect_frames(detector, frames)
-    threshold = pick_threshold(frames, dets)
+    weights = (0.25, 0.5, 1.0, 2.0) if appearance else (None,)
+    threshold, weight, cv_acc = pick_hyperparameters(frames, dets, appearance_weights=weights)
     meta = {"learned_from": f"{len(frames)} random-pose frames of {', '.join(sites)} (not the route frames)",
-            "detector": model.name, "command": "python -m perception_worker.training train-scene"}
+            "detector": model.name, "detector_steps_trained": detector.meta.get("steps_trained"),
+            "cross_validated_frame_accuracy": round(cv_acc, 4),
+            "command": "python -m perception_worker.training train-scene" + ("" if appearance else " --no-appearance")}
     scene_model = learn_scene_model(frames, dets, score_threshold=threshold, min_information=min_information,
-                                    switch=switch, meta=meta)
+                                    switch=switch, meta=meta, appearance_weight=weight)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(scene_model.to_json(), indent=1))
     typer.echo(f"wrote {out}: labels {scene_model.labels}, characteristic classes {scene_model.classes}, "
-               f"detection threshold {threshold}")
+               f"detection threshold {threshold}, appearance weight {weight}, 4-fold CV per-frame accuracy {cv_acc:.3f}")
 
 
 @app.command("eval-detector")
