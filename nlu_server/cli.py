@@ -123,13 +123,16 @@ def parse(instruction: str = typer.Argument(..., help="the instruction, quoted")
         raise typer.Exit(1)
     if as_json:
         print(json.dumps({"tree": r.tree.bracket(), "tokens": r.tokens, "corrections": r.corrections,
-                          "unknown_words": r.unknown, "logprob": r.logprob}))
+                          "unknown_words": r.unknown, "skipped_words": r.skipped, "notes": r.notes,
+                          "logprob": r.logprob}))
     else:
         print(r.tree.bracket())
         if r.corrections:
             console.print(f"read as: {r.corrections}")
         if r.unknown:
             console.print(f"unknown words (tagged by context): {', '.join(r.unknown)}")
+        for note in r.notes:
+            console.print(f"note: {note}")
 
 
 @app.command()

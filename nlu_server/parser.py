@@ -348,6 +348,7 @@ class Parser:
                              f"'go to the farthest cup in the kitchen'")
         notes: list[str] = []
         words = _partitive(words, notes)
+        unknown = [u for u in unknown if u in words]  # 'of' in 'the closest of the cups' is read, not unknown
         best = self._parse_words(words)
         if best is None and "," in words:  # punctuation is optional: try again without commas
             words = [w for w in words if w != ","]
