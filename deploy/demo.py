@@ -54,11 +54,16 @@ def agent_cli_available() -> bool:
     return importlib.util.find_spec("robot_agent.cli") is not None
 
 
-def route_length(site) -> float:
-    from robot_agent.sim.driver import route_trajectory
+_ROUTE_M: dict[str, float] = {}
 
-    xy = np.array([[p.x, p.y] for p in route_trajectory(site)])
-    return float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+
+def route_length(site) -> float:
+    if site.name not in _ROUTE_M:
+        from robot_agent.sim.driver import route_trajectory
+
+        xy = np.array([[p.x, p.y] for p in route_trajectory(site)])
+        _ROUTE_M[site.name] = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+    return _ROUTE_M[site.name]
 
 
 class Robot:
@@ -68,18 +73,23 @@ class Robot:
         self.kind, self.map_to_site, self.start_pose_map, self.note = kind, map_to_site, start_pose_map, note
         self.child = None
         self.drive: dict = {}
+        self.duration: float | None = None
 
 
-def start_agent(L: Launcher, ep: str, site, site_name: str, store: Path, rate: float) -> Robot:
+def start_agent(L: Launcher, ep: str, site, site_name: str, store: Path, rate: float,
+                duration: float | None = None) -> Robot:
     """The real agent, ``robot-agent sim``: ready once it serves; it then drives the route."""
     from shared.geometry import Pose2D
 
     rob = Robot("agent", Pose2D(0.0, 0.0, 0.0), list(site.start.as_tuple()),
                 "robot: robot-agent sim (kiss-icp localisation, scene classifier, MCAP observation store)")
     args = ["--rate", str(rate), "--record", str(store)]
+    if duration is not None and not store.exists():
+        args += ["--duration", str(duration)]
     if store.exists():  # a previous drive's log: re-indexed and served, no new drive
         args += ["--duration", "0"]
         rob.note += f" (observations of the previous drive, {store}; --fresh drives again)"
+    rob.duration = 0.0 if store.exists() else duration
     rob.child = L.start("agent", agent_cmd(ep, site_name, *args), ready_timeout=120)
     return rob
 
@@ -100,7 +110,9 @@ def wait_for_drive(ep: str, rob: Robot, site, site_name: str, progress: Progress
     from shared.messages import DecodeError, PoseMsg, decode
     from shared.zenoh_config import open_session
 
-    total = route_length(site)
+    total = route_length(site) if rob.kind == "agent" else 1.0
+    if rob.kind == "agent" and rob.duration is not None:
+        total = max(min(total, rob.duration * site.route.speed), 0.01)
     task = progress.add_task(f"robot: simulated drive of {site_name} ({total:.0f} m)", total=total)
     poses: queue.Queue = queue.Queue()
     child = rob.child
@@ -229,6 +241,8 @@ def main(
     processes: Annotated[int, typer.Option(help="frame processes of the perception worker")] = 1,
     execute: Annotated[bool, typer.Option(help="send the first instruction for real and follow the robot to the target")] = True,
     drive_timeout: Annotated[float, typer.Option(help="seconds the simulated drive may take")] = 600.0,
+    duration: Annotated[Optional[float], typer.Option(help="agent: drive only this many simulated seconds of the route "
+                                                      "(quick checks; default the whole route)")] = None,
     fresh: Annotated[bool, typer.Option(help="agent: drive again even if --out holds a previous drive's log")] = False,
 ) -> None:
     """Router, robot, perception worker and NLU service; the paper's six instructions; figures; clean shutdown."""
@@ -241,6 +255,7 @@ def main(
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     t_start = time.monotonic()
     site = load_site(site_path(site_name))
+    route_length(site)  # imports the simulator (open3d) before any process is started
     instructions = json.loads(PAPER.read_text())[site_name]
     out.mkdir(parents=True, exist_ok=True)
     if robot == "auto":
@@ -264,11 +279,15 @@ def main(
                 progress.update(t, completed=1)
                 log_path = (out / f"drive_{site_name}.mcap").resolve()
                 done_marker = log_path.with_suffix(".done")
-                if fresh or not done_marker.exists():  # only a finished drive is reused
+                try:
+                    reuse = not fresh and json.loads(done_marker.read_text()).get("duration") == duration
+                except (OSError, ValueError):
+                    reuse = False
+                if not reuse:  # only a finished drive of the same length is reused
                     for p in [log_path, done_marker, *log_path.parent.glob(f"{log_path.stem}-*{log_path.suffix}")]:
                         p.unlink(missing_ok=True)
                 if robot == "agent":
-                    rob = start_agent(L, ep, site, site_name, log_path, rate)
+                    rob = start_agent(L, ep, site, site_name, log_path, rate, duration)
                 elif robot == "replay":
                     rob = start_replay(L, ep, replay.resolve(), ROBOT, site)
                 else:
@@ -285,7 +304,7 @@ def main(
                 if robot in ("agent", "replay"):
                     wait_for_drive(ep, rob, site, site_name, progress, drive_timeout)
                     if robot == "agent" and not rob.drive.get("error"):
-                        done_marker.write_text(json.dumps(rob.drive))
+                        done_marker.write_text(json.dumps({"duration": duration, **rob.drive}))
             con.print(rob.note)
             if rob.drive:
                 d = rob.drive
@@ -365,7 +384,7 @@ def print_results(rows: list[dict], site_name: str) -> None:
             ok = "✓" if c["true_object"] == r["expected"] else f"✗ true: {r['expected']}"
             what = f"{tg['color'] or ''} {tg['cls']}, {tg['scene']} = {c['true_object']} {ok}"
         else:
-            what = f"no match{' ✓' if r['expected'] is None else ' ✗ true: ' + str(r['expected'])} ({c['no_match']})"
+            what = f"no match{' ✓' if r['expected'] is None else ' ✗ true: ' + str(r['expected'])}"
         t.add_row(r["instruction"], f"{','.join(c['scenes']) or '-'} / {short_classifiers(c['classifiers'])}", what,
                   f"{b['perception_s']:.2f} ({b['objects']})", f"{c['perception_s']:.2f} ({c['objects']})",
                   f"{c['perception_s'] / b['perception_s']:.3f}" if b["perception_s"] else "-",
