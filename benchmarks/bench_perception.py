@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import statistics
+from collections import Counter
 import subprocess
 import sys
 import tempfile
@@ -121,15 +122,16 @@ def true_objects_map(site_name: str):
     return out
 
 
-def run(pipe: Pipeline, frames: list[Frame], symbols: list[str], scenes: list[str] | None):
+def run(pipe: Pipeline, payloads: list[bytes], symbols: list[str], scenes: list[str] | None, scene_of: list[str]):
+    """One world-model build in this process, timed: decode each fetched payload, the stages, fusion.
+    Frames outside ``scenes`` are not touched (OF: in a deployment they never cross the network)."""
     plan = parse_classifiers(symbols)
     t0 = time.perf_counter()
     obs, stage = [], {}
-    for f in frames:
-        if scenes and f.scene not in scenes:
-            continue  # OF: in the deployment these frames never cross the network
-        g = Frame(f.msg, f.digest)  # fresh decode per run
-        r = pipe.process(g, plan)
+    for p, sc in zip(payloads, scene_of):
+        if scenes and sc not in scenes:
+            continue
+        r = pipe.process(Frame.from_payload(p), plan)
         obs += r.objects
         for k, v in r.timings.items():
             stage[k] = stage.get(k, 0.0) + v
@@ -172,54 +174,86 @@ def quality(world, truth, positions, visible, radius=3.5, tol=0.3):
 
 @app.command()
 def main(
-    site: list[str] = typer.Option(["site1"], help="sites (repeatable)"),
-    detector: str = typer.Option("cnlu", help="cnlu | cnlu:<onnx> | oracle (ground truth, not reportable)"),
+    site: list[str] = typer.Option(["site1", "site2"], help="sites (repeatable)"),
+    detector: str = typer.Option("cnlu", help="cnlu (the shipped model) | cnlu:<onnx> | yolo:<onnx> | "
+                                 "oracle (ground-truth boxes: diagnosis only, never a reported figure)"),
     camera_every: int = typer.Option(10, help="an RGB-D frame every n-th 10 Hz step"),
-    repeats: int = typer.Option(3, help="runs per measurement (median)"),
+    repeats: int = typer.Option(3, help="runs of B (half before, half after the rows) and of each OF+AP (median)"),
+    mode_repeats: int = typer.Option(1, help="runs of each OF and AP build (median)"),
     scale: str = typer.Option("1,2,4", help="worker-process counts for the scale-out run ('' to skip)"),
+    scale_repeats: int = typer.Option(1, help="requests per worker count (median)"),
+    out: Path = typer.Option(None, help="also write every figure to this JSON file"),
 ) -> None:
     """Run all four sections for each site and print the tables."""
+    import json
+
+    report: dict = {"detector": detector, "camera_every": camera_every, "sites": {}}
     for name in site:
         payloads, labels, positions, visible = record(name, camera_every)
-        frames = [Frame.from_payload(p) for p in payloads]
+        scene_of = [Frame.from_payload(p).scene for p in payloads]
         det = make_detector(detector, labels)
         pipe = Pipeline(det, PipelineConfig(), detector_id=detector)
-        con.rule(f"{name}: {len(frames)} frames, {sum(map(len, payloads)) / 1e6:.1f} MB, detector {detector}")
+        con.rule(f"{name}: {len(payloads)} frames, {sum(map(len, payloads)) / 1e6:.1f} MB, detector {detector}")
+        rep = report["sites"][name] = {"frames": len(payloads), "scenes": dict(Counter(scene_of))}
+        B = request_for(paper_instructions(name)[0], "B")
+        b_runs = [run(pipe, payloads, B[1], B[0], scene_of) for _ in range((repeats + 1) // 2)]
         # 1. quality
-        world, _, _ = run(pipe, frames, parse_classifiers(None).symbols, None)
+        world = b_runs[0][0]
         q = quality(world, true_objects_map(name), positions, visible)
+        rep["quality_B"] = q
         con.print("quality (B world model):", {k: round(v, 3) if isinstance(v, float) else v for k, v in q.items()})
         # 2. runtime table
-        t = Table(title=f"{name}: perception runtime s (objects), median of {repeats}")
+        rows = []
+        for ins in paper_instructions(name):
+            row = {"instruction": ins["text"], "runtime": {}, "objects": {}}
+            for mode in MODES[1:]:
+                scenes, symbols = request_for(ins, mode)
+                runs = [run(pipe, payloads, symbols, scenes, scene_of) for _ in range(repeats if mode == "OF+AP" else mode_repeats)]
+                row["runtime"][mode] = statistics.median(r[1] for r in runs)
+                row["objects"][mode] = len(runs[0][0])
+                if mode == "OF+AP":
+                    row["stages_OF+AP"] = {k: round(v, 4) for k, v in runs[0][2].items()}
+            rows.append(row)
+        b_runs += [run(pipe, payloads, B[1], B[0], scene_of) for _ in range(repeats // 2)]
+        tb = statistics.median(r[1] for r in b_runs)
+        rep["B_runtime_runs"] = [r[1] for r in b_runs]
+        rep["B_stages"] = {k: round(v, 4) for k, v in b_runs[0][2].items()}
+        t = Table(title=f"{name}: perception runtime s (objects); B median of {len(b_runs)} (one request for every row), "
+                  f"OF+AP of {repeats}, OF and AP of {mode_repeats}")
         for c in ["instruction", *MODES, "OF+AP/B"]:
             t.add_column(c)
         ratios = []
-        for ins in paper_instructions(name):
-            cells, times = [ins["text"]], {}
-            for mode in MODES:
-                scenes, symbols = request_for(ins, mode)
-                runs = [run(pipe, frames, symbols, scenes) for _ in range(repeats)]
-                times[mode] = statistics.median(r[1] for r in runs)
-                cells.append(f"{times[mode]:.2f} ({len(runs[0][0])})")
-            ratios.append(times["OF+AP"] / times["B"])
-            t.add_row(*cells, f"{ratios[-1]:.3f}")
+        for row in rows:
+            row["runtime"]["B"], row["objects"]["B"] = tb, len(world)
+            row["ratio"] = row["runtime"]["OF+AP"] / tb
+            ratios.append(row["ratio"])
+            t.add_row(row["instruction"], *(f"{row['runtime'][m]:.2f} ({row['objects'][m]})" for m in MODES),
+                      f"{row['ratio']:.3f}")
         con.print(t)
+        con.print(f"B stages {rep['B_stages']}")
         con.print(f"OF+AP/B median {statistics.median(ratios):.3f}, range {min(ratios):.3f}–{max(ratios):.3f}")
+        rep["rows"], rep["ratio_median"] = rows, statistics.median(ratios)
         # 3. cache
         ins = paper_instructions(name)
         with tempfile.TemporaryDirectory() as tmp:
             cached = Pipeline(det, PipelineConfig(), DiskCache(Path(tmp) / "c.sqlite"), detector_id=detector)
-            first, again = request_for(ins[0], "OF+AP"), request_for(ins[0], "OF+AP")
-            overl = next((request_for(i, "OF+AP") for i in ins[1:] if i["classes"] == ins[0]["classes"]), request_for(ins[1], "OF+AP"))
-            cold = run(cached, frames, first[1], first[0])[1]
-            warm = statistics.median(run(cached, frames, again[1], again[0])[1] for _ in range(repeats))
-            cold_o = run(pipe, frames, overl[1], overl[0])[1]
-            warm_o = run(cached, frames, overl[1], overl[0])[1]
-        con.print(f"cache: repeated instruction {cold:.3f} s → {warm:.3f} s (×{cold / warm:.1f}); "
-                  f"overlapping ({overl[1]}) {cold_o:.3f} s → {warm_o:.3f} s (×{cold_o / warm_o:.1f})")
+            first = request_for(ins[0], "OF+AP")
+            j = next((k for k, i in enumerate(ins[1:], 1) if i["classes"] == ins[0]["classes"] and i["scenes"] == ins[0]["scenes"]), 1)
+            overl = request_for(ins[j], "OF+AP")
+            cold = run(cached, payloads, first[1], first[0], scene_of)[1]
+            warm = statistics.median(run(cached, payloads, first[1], first[0], scene_of)[1] for _ in range(repeats))
+            cold_o = statistics.median(run(pipe, payloads, overl[1], overl[0], scene_of)[1] for _ in range(repeats))
+            warm_o = run(cached, payloads, overl[1], overl[0], scene_of)[1]
+        rep["cache"] = {"repeated": {"instruction": ins[0]["text"], "cold_s": cold, "cached_s": warm},
+                        "overlapping": {"instruction": ins[j]["text"], "after": ins[0]["text"], "cold_s": cold_o,
+                                        "cached_s": warm_o}}
+        con.print(f"cache: repeated {ins[0]['text']!r} {cold:.3f} s → {warm:.3f} s (×{cold / warm:.1f}); "
+                  f"overlapping {ins[j]['text']!r} after it {cold_o:.3f} s → {warm_o:.3f} s (×{cold_o / warm_o:.1f})")
         # 4. scale-out
         if scale:
-            scale_out(name, payloads, labels, detector, [int(n) for n in scale.split(",")], repeats)
+            rep["scale_out"] = scale_out(name, payloads, labels, detector, [int(n) for n in scale.split(",")], scale_repeats)
+        if out:
+            out.write_text(json.dumps(report, indent=1, default=float))
 
 
 def scale_out(name, payloads, labels, detector, counts, repeats):
@@ -264,6 +298,7 @@ def scale_out(name, payloads, labels, detector, counts, repeats):
                 t.add_column(c)
             base = None
             running: list = []
+            result: list[dict] = []
             with open_session(ep) as ses:
                 for n in counts:
                     while len(running) < n:
@@ -275,7 +310,10 @@ def scale_out(name, payloads, labels, detector, counts, repeats):
                     wall = statistics.median(r.timings["request_wall"] for r in runs)
                     base = base or wall
                     t.add_row(str(n), f"{wall:.2f}", f"{base / wall:.2f}", str(len(runs[0])), str(runs[0].frames))
+                    result.append({"workers": n, "wall_s": wall, "speed_up": base / wall, "objects": len(runs[0]),
+                                   "frames": runs[0].frames})
             con.print(t)
+            return result
         finally:
             for p in reversed(procs):
                 p.terminate()

@@ -30,6 +30,9 @@ class DenoiseConfig(BaseModel):
                                            description="largest dimension of each class (m); unknown classes: no check")
     size_ratio: tuple[float, float] = Field((0.35, 3.0), description="the box's larger side at the cluster's range, "
                                             "over the class's extent, must lie in this range")
+    gate_ratio: float = Field(0.5, ge=0, description="before any depth is decoded, drop a box whose larger side, "
+                              "placed at max_range, would be smaller than this share of its class's extent: its "
+                              "object lies beyond the range (or is mostly hidden)")
     floor_z: float = Field(0.03, description="drop points below this height above the floor (m, base frame)")
     outlier_k: int = Field(8, ge=2, description="neighbours for statistical outlier removal")
     outlier_std: float = Field(2.0, gt=0, description="drop points whose mean neighbour distance exceeds mean + std·σ")

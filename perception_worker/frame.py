@@ -14,6 +14,9 @@ from shared.geometry import Pose2D
 from shared.messages import RGBD, DecodeError, decode
 
 
+_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+
+
 class FrameError(ValueError):
     """An observation whose payload or images cannot be decoded."""
 
@@ -65,6 +68,29 @@ class Frame:
             raise FrameError(f"frame {self.seq}: colour image is not a decodable JPEG/PNG ({buf.size} bytes)")
         self._check_size(img, "colour")
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def rgb_at(self, factor: int) -> np.ndarray:
+        """The colour image at 1/``factor`` resolution (1, 2, 4 or 8), decoded at that size:
+        a JPEG decoder scales in the DCT domain, so a smaller image costs less to decode."""
+        if factor == 1:
+            return self.rgb
+        if factor not in _REDUCED:
+            raise ValueError(f"reduction factor must be 1, 2, 4 or 8, not {factor}")
+        got = self._decoded.get(("rgb", factor))
+        if got is None:
+            buf = np.frombuffer(self.msg.color_jpeg, np.uint8)
+            img = cv2.imdecode(buf, _REDUCED[factor]) if buf.size else None
+            if img is None:
+                raise FrameError(f"frame {self.seq}: colour image is not a decodable JPEG/PNG ({buf.size} bytes)")
+            k = self.intrinsics
+            if img.shape[1] != -(-k.width // factor) or img.shape[0] != -(-k.height // factor):
+                raise FrameError(f"frame {self.seq}: colour image is {img.shape[1] * factor}x{img.shape[0] * factor}, "
+                                 f"intrinsics say {k.width}x{k.height}")
+            got = self._decoded[("rgb", factor)] = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return got
+
+    def has_rgb(self, factor: int) -> bool:
+        return "rgb" in self.__dict__ if factor == 1 else ("rgb", factor) in self._decoded
 
     @cached_property
     def depth(self) -> np.ndarray:

@@ -28,6 +28,20 @@ from shared.detection import Detection, Detector
 from shared.vocabulary import detector_symbol
 
 
+def reduction_for(detector: Detector, width: int, height: int) -> int:
+    """How much smaller than the camera image the colour image may be decoded: the largest
+    of 1, 2, 4, 8 that keeps it at least the detector's network input (``width`` x ``height``
+    attributes; 640x480 frames into a 320x240 network: 2). A detector without a declared input
+    size gets full-resolution images."""
+    w, h = getattr(detector, "width", None), getattr(detector, "height", None)
+    if not isinstance(w, int) or not isinstance(h, int) or w <= 0 or h <= 0:
+        return 1
+    factor = 1
+    while factor < 8 and width // (factor * 2) >= w and height // (factor * 2) >= h:
+        factor *= 2
+    return factor
+
+
 @contextmanager
 def _timed(timings: dict, name: str):
     t0 = time.perf_counter()
@@ -44,6 +58,7 @@ class Pipeline:
         self.cfg = cfg or PipelineConfig()
         self.cache = cache if cache is not None else NullCache()
         self.namespace = f"{detector_id}:{self.cfg.fingerprint()}"
+        self._factors: dict[tuple[int, int], int] = {}
 
     # -- cache helpers -------------------------------------------------------------------
     def _key(self, frame: Frame) -> str:
@@ -66,6 +81,20 @@ class Pipeline:
                 getattr(frame, what)
         return getattr(frame, what)
 
+    def _factor(self, frame: Frame) -> int:
+        size = (frame.intrinsics.width, frame.intrinsics.height)
+        if size not in self._factors:
+            self._factors[size] = reduction_for(self.detector, *size)
+        return self._factors[size]
+
+    def _image(self, frame: Frame, res: FrameResult) -> tuple[np.ndarray, int]:
+        """The colour image at the resolution the detector works at (see :func:`reduction_for`), and its factor."""
+        f = self._factor(frame)
+        if not frame.has_rgb(f):
+            with _timed(res.timings, "decode"):
+                frame.rgb_at(f)
+        return frame.rgb_at(f), f
+
     # -- stages --------------------------------------------------------------------------
     def _detections(self, frame: Frame, plan: Plan, res: FrameResult) -> dict[str, list[Detection]]:
         out: dict[str, list[Detection]] = {}
@@ -77,9 +106,11 @@ class Pipeline:
             else:
                 out[c] = [Detection(c, s, tuple(b)) for s, b in v]
         if missing:
-            rgb = self._decoded(frame, res, "rgb")
+            rgb, f = self._image(frame, res)
             with _timed(res.timings, "detect"):
                 found = detect(self.detector, rgb, missing, self.cfg.min_score)
+            if f != 1:
+                found = [Detection(d.cls, d.score, tuple(v * f for v in d.box)) for d in found]
             for c in missing:
                 out[c] = [d for d in found if d.cls == c]
                 self._put(frame, detector_symbol(c), [[d.score, list(d.box)] for d in out[c]])
@@ -107,9 +138,14 @@ class Pipeline:
             return [None if g is None else (np.asarray(g[0]), None if g[1] is None else np.asarray(g[1]), g[2]) for g in v]
         out = []
         cam_xy = frame.extrinsics[:2, 3]
+        dn = self.cfg.denoise
         for i, d in enumerate(dets):
             if self._truncated(frame, d) and self.cfg.truncated_weight <= 0:
                 out.append(None)
+                continue
+            if plan.denoise and not denoise_stage.within_reach(d.box, frame.intrinsics, dn.class_extent.get(d.cls),
+                                                               dn.max_range, dn.gate_ratio):
+                out.append(None)  # beyond the depth range: decided without decoding the depth image
                 continue
             crop = crops[i] = self._crop(frame, d, plan, res)
             if crop is None:
@@ -128,7 +164,7 @@ class Pipeline:
         v = self._get(frame, item, res)
         if v is not None:
             return v
-        rgb = self._decoded(frame, res, "rgb")
+        rgb, f = self._image(frame, res)
         out = []
         for i, d in enumerate(dets):
             if plan.denoise:
@@ -138,9 +174,9 @@ class Pipeline:
                     continue
             with _timed(res.timings, "color"):
                 if plan.denoise:
-                    px = rgb[crop.pixels[:, 0], crop.pixels[:, 1]]
+                    px = rgb[crop.pixels[:, 0] // f, crop.pixels[:, 1] // f]
                 else:
-                    px = color_stage.box_centre_pixels(rgb, d.box)
+                    px = color_stage.box_centre_pixels(rgb, tuple(v / f for v in d.box))
                 out.append(color_stage.name_pixels(px, self.cfg.color))
         self._put(frame, item, out)
         return out

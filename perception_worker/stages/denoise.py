@@ -127,6 +127,16 @@ def plausible_size(crop: Crop, box, k: Intrinsics, extent: float | None, ratio: 
     return ratio[0] * extent <= implied <= ratio[1] * extent
 
 
+def within_reach(box, k: Intrinsics, extent: float | None, max_range: float, ratio: float) -> bool:
+    """Whether an object of the class's ``extent`` framed by ``box`` can lie within ``max_range``
+    (decided from the box alone, before the depth image is decoded): at ``max_range`` the box's
+    larger side must span at least ``ratio`` of the extent."""
+    if extent is None or ratio <= 0:
+        return True
+    x0, y0, x1, y1 = box
+    return max((x1 - x0) / k.fx, (y1 - y0) / k.fy) * max_range >= ratio * extent
+
+
 def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg: DenoiseConfig,
             cls: str | None = None) -> Crop | None:
     """The detection's cleaned points, or None when too few survive, the object lies beyond
