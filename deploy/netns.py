@@ -148,9 +148,14 @@ class Topology:
         """Cut or restore the robot uplink (the link goes down on the robot side)."""
         _run("ip", "-n", self.ns(UPLINK.a), "link", "set", UPLINK.ifname_a, "up" if up else "down")
 
-    def kill_all(self) -> None:
-        for p in reversed(self.procs):
-            p.stop()
+    def kill_all(self, grace: float = 3.0) -> None:
+        """SIGTERM every process group started here at once, SIGKILL what is left after ``grace``."""
+        procs = list(reversed(self.procs))
+        for p in procs:
+            p.send(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for p in procs:
+            p.stop(grace=max(0.0, deadline - time.monotonic()))
         self.procs.clear()
 
     def down(self) -> None:
@@ -270,6 +275,14 @@ class Proc:
         for t in self._readers:
             t.join(2)
         return rc
+
+    def send(self, sig: int) -> None:
+        """Send ``sig`` to the process group we started, if it still runs."""
+        if self.popen.poll() is None:
+            try:
+                os.killpg(self.popen.pid, sig)
+            except ProcessLookupError:
+                pass
 
     def stop(self, grace: float = 3.0, sig: int = signal.SIGTERM) -> None:
         """Signal the process group we started (SIGTERM, SIGKILL after ``grace`` seconds)."""
@@ -548,8 +561,13 @@ def demo_run(topo: Topology, site: str = "site1", robot: str = "husky1", agent: 
                          f"same object as B: {row['same_as_b']}")
             log(f"[client] {ins['text']!r} -> {where}{extra}")
             rows.append(row)
+        if agent:
+            done = json.loads(next(ln for ln in src.lines if ln.startswith("DRIVE-DONE")).split(" ", 1)[1])
+            stored = (done.get("stored") or {}).get("rgbd")
+        else:
+            stored = src.events("ready")[0].get("frames")
         return {"site": site, "robot_side": "agent" if agent else "stand-in store", "detector": detector.split(":")[0],
-                "rows": rows}
+                "robot_rgbd_frames": stored, "rows": rows}
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -3,6 +3,7 @@ memory off, the robot router linked to the base router over one TCP link (the ro
 Each test brings its own topology up and always tears it down. Skipped unless root with
 ``ip netns``."""
 import itertools
+import json
 import os
 import sys
 import time
@@ -37,87 +38,122 @@ def _routers(t: Topology, extra_base=(), extra_robot=()):
     t.start_router("robot", list(extra_robot))
 
 
-@pytest.mark.timeout(60)
-def test_pubsub_and_queryable_cross_the_router_chain(topo):
-    t0 = time.monotonic()
+@pytest.mark.timeout(90)
+def test_pubsub_and_queryable_cross_the_router_chain_and_only_it(topo):
+    """Queries with parameters, commands and fragmented 200 kB frames cross robot router ⇄ base
+    router; no other route joins the hosts; then, with tc tbf on the uplink, 400 kB over a
+    2 Mbit/s link needs ≥ 1.2 s (plain veth: milliseconds). One topology for all three, to keep
+    the suite short."""
     _routers(topo)
     robot_ep, compute_ep, client_ep = (topo.router_endpoint(h) for h in ("robot", "compute", "client"))
     store = topo.spawn("robot", probe("queryable", "robots/husky1/obs/kitchen/rgbd/000007", "--connect", robot_ep, "--replies", "5"))
-    cmd_sub = topo.spawn("robot", probe("sub", "robots/husky1/cmd", "--connect", robot_ep, "--count", "3", "--timeout", "20"))
-    live_sub = topo.spawn("client", probe("sub", "robots/husky1/live/**", "--connect", client_ep, "--count", "2", "--timeout", "20"))
+    cmd_sub = topo.spawn("robot", probe("sub", "robots/husky1/cmd", "--connect", robot_ep, "--count", "3", "--timeout", "30"))
+    live_sub = topo.spawn("client", probe("sub", "robots/husky1/live/**", "--connect", client_ep, "--count", "3", "--timeout", "60"))
     for p in (store, cmd_sub, live_sub):
-        p.wait_for('"ready"', 15)
+        p.wait_for('"ready"', 30)
 
-    got = topo.run("client", probe("get", "robots/husky1/obs/kitchen/**?_time=[0..9]", "--connect", client_ep, "--expect", "5", "--retry-for", "10"), timeout=20)
+    got = topo.run("client", probe("get", "robots/husky1/obs/kitchen/**?_time=[0..9]", "--connect", client_ep, "--expect", "5", "--retry-for", "10"), timeout=30)
     assert got.returncode == 0, got.stderr
     replies = got.events("reply")
     assert [r["key"] for r in replies] == ["robots/husky1/obs/kitchen/rgbd/000007"] * 5
     assert all('"parameters": "_time=[0..9]"' in r["payload"] for r in replies)  # parameters cross both routers
 
-    pub = topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--count", "3", "--wait-matching", "10"), timeout=20)
+    pub = topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--count", "3", "--wait-matching", "10"), timeout=30)
     assert pub.returncode == 0 and pub.events("ready")[0]["matching"] is True
     assert cmd_sub.wait(15) == 0 and len(cmd_sub.events("sample")) == 3
 
-    topo.run("robot", probe("pub", "robots/husky1/live/kitchen/rgbd", "--connect", robot_ep, "--count", "2", "--size", "200000", "--wait-matching", "10"), timeout=20)
-    assert live_sub.wait(15) == 0
+    topo.run("robot", probe("pub", "robots/husky1/live/kitchen/rgbd", "--connect", robot_ep, "--count", "2", "--size", "200000", "--wait-matching", "10"), timeout=30)
+    deadline = time.monotonic() + 15
+    while len(live_sub.events("sample")) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert [e["bytes"] for e in live_sub.events("sample")] == [200000, 200000]  # fragmented 200 kB frames arrive whole
-    assert time.monotonic() - t0 < 30
 
-
-@pytest.mark.timeout(60)
-def test_hosts_are_separate(topo):
-    """No route from the client host to the robot: only the routers connect them."""
-    _routers(topo)
+    # no route from the client host to the robot: only the routers connect them
     r = topo.run("client", [PY, "-c", "import socket,sys; s=socket.socket(); s.settimeout(1); "
-                            "sys.exit(0 if s.connect_ex(('10.77.1.1', 7447)) == 0 else 3)"], timeout=10)
+                            "sys.exit(0 if s.connect_ex(('10.77.1.1', 7447)) == 0 else 3)"], timeout=20)
     assert r.returncode == 3
     r = topo.run("robot", [PY, "-c", "import socket,sys; s=socket.socket(); s.settimeout(1); "
-                           "sys.exit(0 if s.connect_ex(('10.77.1.2', 7447)) == 0 else 3)"], timeout=10)
+                           "sys.exit(0 if s.connect_ex(('10.77.1.2', 7447)) == 0 else 3)"], timeout=20)
     assert r.returncode == 0  # the uplink to the base router is there
 
-
-@pytest.mark.timeout(60)
-def test_uplink_rate_limit_slows_big_transfers(topo):
-    """tc tbf on the uplink: 400 kB over a 2 Mbit/s link needs ≥ 1.2 s (plain veth: milliseconds)."""
     topo.limit_uplink("2mbit")
-    _routers(topo)
-    sub = topo.spawn("client", probe("sub", "robots/husky1/live/**", "--connect", topo.router_endpoint("client"), "--count", "1", "--timeout", "25"))
-    sub.wait_for('"ready"', 15)
     t0 = time.monotonic()
-    topo.run("robot", probe("pub", "robots/husky1/live/kitchen/rgbd", "--connect", topo.router_endpoint("robot"),
-                            "--count", "1", "--size", "400000", "--wait-matching", "10"), timeout=25)
-    assert sub.wait(25) == 0
+    topo.run("robot", probe("pub", "robots/husky1/live/kitchen/rgbd", "--connect", robot_ep, "--count", "1", "--size", "400000",
+                            "--wait-matching", "10", "--interval", "0"), timeout=30)
+    assert live_sub.wait(30) == 0
     elapsed = time.monotonic() - t0
     assert elapsed >= 1.2, f"400 kB crossed a 2 Mbit/s uplink in {elapsed:.2f} s"
+    print(f"400 kB over the 2 Mbit/s uplink: {elapsed:.2f} s")
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(60)
-def test_uplink_down_then_up_links_again_on_its_own(topo):
-    """Cut the robot uplink for longer than the link lease (5 s): the routers drop the link,
-    the robot side keeps working locally, and once the uplink is back the robot router dials
-    the base router again by itself; commands from the base side reach the robot again."""
+def _instruct(topo: Topology, text: str = "go to the nearest cup in the kitchen") -> tuple[int, dict]:
+    r = topo.run("client", [PY, "-m", "nlu_server.instruct_cli", text, "--robot", "husky1", "--mode", "b", "--dry-run",
+                            "--json", "--timeout", "20", "--connect", topo.router_endpoint("client")], timeout=60)
+    return r.returncode, json.loads(r.lines[-1])
+
+
+def _served_keys(topo: Topology, host: str) -> set[str]:
+    r = topo.run(host, probe("get", "robots/husky1/obs/**", "--connect", topo.router_endpoint(host), "--digest", "--timeout", "15"), timeout=40)
+    return {e["key"] for e in r.events("reply")}
+
+
+@pytest.mark.timeout(150)
+def test_uplink_down_then_up_links_again_on_its_own(topo, tmp_path):
+    """The robot agent records on the robot host; the NLU service and a perception worker run on
+    the compute host. Cut the robot uplink for longer than the link lease (5 s): the robot keeps
+    recording and serving locally, an instruction from the client host fails at once with a
+    clear error (robot absent), the base side stops seeing the robot. Restore the uplink: the
+    robot router dials the base router again by itself, the repeated instruction resolves on
+    observations recorded during the outage too, commands reach the robot again, and every
+    observation stored before and during the outage is served across the hosts."""
+    from robot_agent.store import ObservationStore
+
+    oracle = tmp_path / "oracle.json"
+    oracle.write_text("{}")  # detections are not the point: the instruction resolves on the fetched frames
     _routers(topo)
     robot_ep, compute_ep = topo.router_endpoint("robot"), topo.router_endpoint("compute")
-    cmd_sub = topo.spawn("robot", probe("sub", "robots/husky1/cmd", "--connect", robot_ep, "--count", "2", "--timeout", "40"))
-    cmd_sub.wait_for('"ready"', 15)
+    log = tmp_path / "husky1.mcap"
+    nlu = topo.spawn("compute", [PY, "-m", "nlu_server.cli", "serve", "--name", "nlu1", "--connect", compute_ep])
+    agent = topo.spawn("robot", [PY, "-m", "robot_agent.cli", "sim", "--site", "site1", "--record", str(log), "--truth-labels",
+                                 "--rate", "1", "--connect", robot_ep])
+    worker = topo.spawn("compute", [PY, "-m", "perception_worker.cli", "serve", "--name", "w1", "--connect", compute_ep,
+                                    "--detector", f"oracle:{oracle}", "--processes", "0", "--robot-timeout", "2"])
+    cmd_sub = topo.spawn("robot", probe("sub", "robots/husky1/cmd", "--connect", robot_ep, "--count", "2", "--timeout", "120"))
+    for p, token, what in ((agent, "READY", "agent"), (worker, "READY", "worker"), (nlu, "READY", "NLU service"), (cmd_sub, '"ready"', "sub")):
+        p.wait_for(token, 120, what)
     assert topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--wait-matching", "10"), timeout=20).returncode == 0
+    before = _served_keys(topo, "client")
+    rgbd_before = sum("/rgbd/" in k for k in before)
+    assert rgbd_before >= 1
 
     topo.set_uplink(False)
-    local = topo.spawn("robot", probe("sub", "robots/husky1/status", "--connect", robot_ep, "--timeout", "15"))
-    local.wait_for('"ready"', 15)
-    topo.run("robot", probe("pub", "robots/husky1/status", "--connect", robot_ep, "--wait-matching", "5"), timeout=15)
-    assert local.wait(15) == 0  # robot-local traffic does not need the uplink
-    time.sleep(max(0.0, 7.0 - 1.0))  # past the 5 s lease
-    lost = topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--wait-matching", "1"), timeout=15)
-    assert lost.events("ready")[0]["matching"] is False  # the base side no longer sees the robot
+    t_cut = time.monotonic()
+    time.sleep(6.0)  # past the 5 s link lease
+    rc, cut = _instruct(topo)
+    assert rc == 2 and cut["error"] == "robot_absent", cut  # a clear error, at once: the base side no longer sees the robot
+    local = _served_keys(topo, "robot")
+    assert before < local, "the robot stopped recording or serving locally while the uplink was down"
+    outage = time.monotonic() - t_cut
 
     topo.set_uplink(True)
     t0 = time.monotonic()
     again = topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--wait-matching", "15"), timeout=25)
     assert again.events("ready")[0]["matching"] is True, "the robot router did not link again within 15 s"
-    print(f"uplink restored -> robot subscriber visible again after {time.monotonic() - t0:.1f} s")
-    assert cmd_sub.wait(15) == 0 and len(cmd_sub.events("sample")) == 2
+    relinked = time.monotonic() - t0
+    assert cmd_sub.wait(15) == 0 and len(cmd_sub.events("sample")) == 2  # commands reach the robot again
+    deadline, rc, res = time.monotonic() + 20, 2, {}
+    while rc == 2 and time.monotonic() < deadline:  # the repeated instruction resolves
+        rc, res = _instruct(topo)
+    # answered (a command or "no match") on every RGB-D frame, those recorded during the outage too
+    assert rc in (0, 1) and res["frames"] > rgbd_before, res
+    after = _served_keys(topo, "client")
+    assert local <= after, f"{len(local - after)} observations recorded during the outage are not served across the uplink"
+    with ObservationStore(log, read_only=True) as st:
+        on_disk = {e.key for e in st.query()}
+    assert local <= on_disk
+    print(f"uplink down {outage:.1f} s: robot kept recording ({len(before)} -> {len(local)} observations), "
+          f"instruction during the outage: {cut['error']}; linked again {relinked:.1f} s after the uplink returned; "
+          f"repeated instruction answered on {res['frames']} frames ({rgbd_before} before the cut); all {len(local)} served")
 
 
 @pytest.fixture

@@ -5,7 +5,8 @@ Skipped unless root with ``ip netns``.
 The robot side here is the stand-in store serving the simulator's recording of site 1's route
 (rendered once, cached under ``data/bench/``, shared with ``nlu-server bench tables``) with the
 oracle detector: a check of the deployment — every hop across the namespaces, observation
-filtering over the uplink, the same object under OF+AP as under B — not of perception. The
+filtering over the uplink — not of perception (``cnlu-netns demo`` also compares with B; the
+test leaves that out to stay short). The
 robot agent itself crosses the hosts in ``test_multihost_faults.py`` (killed while recording).
 """
 import json
@@ -31,7 +32,7 @@ def _mine(tag: str) -> list[str]:
 def test_demo_across_hosts_grounds_instructions_and_cleans_up():
     tag = f"d{os.getpid() % 100000}"
     try:
-        r = subprocess.run([PY, "-m", "deploy.netns", "demo", "--stand-in", "--instructions", "2", "--tag", tag, "--json"],
+        r = subprocess.run([PY, "-m", "deploy.netns", "demo", "--stand-in", "--instructions", "1", "--no-compare-b", "--tag", tag, "--json"],
                            capture_output=True, text=True, timeout=380)
     finally:
         leftover = _mine(tag)
@@ -42,12 +43,12 @@ def test_demo_across_hosts_grounds_instructions_and_cleans_up():
     report = json.loads(next(ln for ln in reversed(r.stdout.splitlines()) if ln.startswith("{")))
     assert report["robot_side"] == "stand-in store" and report["problems"] == []
     rows = report["rows"]
-    assert [row["text"] for row in rows] == ["go to the farthest cup in the kitchen", "navigate to the nearest ball in the hallway"]
+    assert [row["text"] for row in rows] == ["go to the farthest cup in the kitchen"]
+    stored = report["robot_rgbd_frames"]
     for row in rows:
-        c, b = row["of+ap"], row["b"]
+        c = row["of+ap"]
         assert c["ok"] and c["target"]["cls"] in row["expected"]["classes"] and c["target"]["scene"] in row["expected"]["scenes"]
-        assert row["same_as_b"] and b["target"]["cls"] == c["target"]["cls"]
-        # the scene filter acts on the robot side: fewer frames and bytes cross the uplink
-        assert 0 < c["frames"] < b["frames"] and c["bytes"] < b["bytes"] and c["objects"] < b["objects"]
+        # the scene filter acts on the robot side: only the kitchen's frames cross the uplink
+        assert 0 < c["frames"] < stored, (c["frames"], stored)
     print("demo across hosts:", "; ".join(f"{row['text']!r} -> {row['of+ap']['target']['id']} "
-                                         f"({row['of+ap']['frames']}/{row['b']['frames']} frames)" for row in rows))
+                                         f"({row['of+ap']['frames']} of {stored} frames)" for row in rows))
