@@ -269,3 +269,35 @@ def test_meshes_are_not_boxes():
     cone = silhouette("cone", (0.36, 0.36, 0.70), distance=1.5)
     cy, _ = np.nonzero(cone)
     assert cone[cy.min() + 5].sum() < 0.3 * cone[cy.max() - 15].sum()
+
+
+# --- contact sheet ------------------------------------------------------------------------------
+def test_contact_sheet(tmp_path, monkeypatch):
+    from robot_agent.scene_classifier import SceneClassifier, SceneModel
+    from robot_agent.sim import contact_sheet as cs
+    from shared.detection import Detection
+
+    site = load_site(site_path("site2"))
+    sheet = cs.make_contact_sheet(site, tmp_path / "a.png", frames=4, classifier=False, scale=0.2, progress=False)
+    assert sheet.path.stat().st_size > 20_000 and sheet.classifier is None
+    assert len(sheet.frames) == 4 and [f.index for f in sheet.frames] == sorted(f.index for f in sheet.frames)
+    assert {f.true_label for f in sheet.frames} == set(site.labels)  # every label of the route is shown
+    for f in sheet.frames:
+        assert f.true_label == site.label_at((f.pose.x, f.pose.y)) and f.depth.dtype == np.uint16
+
+    # the classifier's label is drawn when one is available (here: a stand-in detector that
+    # always sees a car, and a model in which a car means parking lot)
+    class CarDetector:
+        def detect(self, image, classes=None):
+            return [Detection("car", 0.9, (0.0, 0.0, 10.0, 10.0))]
+
+    site = box_site(objects=[{"id": "c", "cls": "car", "color": "red", "pose": [6, 3, 0], "size": [4.3, 1.8, 1.45]}])
+    site.route.waypoints = [[1.0, 1.0], [4.0, 1.0], [4.0, 4.0]]
+    labels = ["office", "parking_lot"]
+    theta = np.array([[0.9 if lab == "parking_lot" else 0.05] for lab in labels])
+    model = SceneModel(labels=labels, classes=["car"], theta=theta, prior=np.full(len(labels), 1 / len(labels)))
+    monkeypatch.setattr(cs, "load_scene_classifier", lambda s: (SceneClassifier(model, CarDetector()), "stand-in"))
+    sheet = cs.make_contact_sheet(site, tmp_path / "b.png", frames=2, warmup=3, scale=0.2, progress=False)
+    assert sheet.classifier == "stand-in" and all(f.predicted_label == "parking_lot" for f in sheet.frames)
+    assert all(f.true_label == "office" for f in sheet.frames) and sheet.agreement == 0.0
+    assert sheet.path.exists()
