@@ -376,8 +376,8 @@ class Parser:
         return [self.lexicon.get(w) or list(self.open_tags.items()) for w in words]
 
     def _robust(self, words: list[str], notes: list[str]) -> tuple[float, Phrase, list[str]] | None:
-        """A reading for a sentence the grammar does not cover: the longest command (a VP, or an
-        object description when there is no verb) becomes the core; locative phrases elsewhere
+        """A reading for a sentence the grammar does not cover: the command phrase (a VP, or an
+        object description: "the farthest cup please") that covers the most content words becomes the core; locative phrases elsewhere
         ("in the kitchen, go to ...") join the target's description; every other word is kept
         as a filler word of S ("I want you to", "kindly")."""
         g = self.fine
@@ -394,13 +394,23 @@ class Parser:
                             top = (i, j, lab, e[0])
             return top
 
-        core = best_span(("VP^<S>",), 0, n, 2)
-        is_vp = core is not None
-        if core is None:
-            core = best_span(("NP^<VP>", "NP^<PP=to>"), 0, n)
+        # the core: the command phrase covering the most content words; a VP before an object
+        # description alone, then the longer, then the more probable
+        content = [w in self.content_words for w in words]
+        core, core_key = None, None
+        for labels, is_verb, min_len in ((("VP^<S>",), True, 2), (("NP^<VP>", "NP^<PP=to>"), False, 1)):
+            for i in range(n):
+                for j in range(i + min_len, n + 1):
+                    for lab_ in labels:
+                        e = chart[i][j].get(lab_)
+                        if e is not None:
+                            key = (sum(content[i:j]), is_verb, j - i, e[0])
+                            if core_key is None or key > core_key:
+                                core, core_key = (i, j, lab_, e[0]), key
         if core is None:
             return None
         i0, j0, lab, lp = core
+        is_vp = lab == "VP^<S>"
         core_tree = self._phrase(chart, i0, j0, lab)
         # modifiers of the target outside the core: "in the kitchen, go to ...", "... that is the farthest from me"
         pps: list[tuple[int, int, Phrase]] = []
