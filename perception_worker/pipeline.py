@@ -157,24 +157,40 @@ class Pipeline:
                 out.append((bbox_stage.center_of(crop.points), None, None))
         self._put(frame, item, [None if g is None else [g[0].tolist(), None if g[1] is None else g[1].tolist(), g[2]]
                                 for g in out])
+        if plan.denoise and not isinstance(self.cache, NullCache):
+            # the object's pixels, so that a later request adding ``color`` needs no depth decode
+            self._put(frame, f"mask({dets[0].cls})", [None if crops.get(i) is None else
+                                                      crops[i].pixels.astype(np.uint16).tobytes() for i in range(len(dets))])
         return out
 
-    def _colors(self, frame: Frame, dets: list[Detection], plan: Plan, res: FrameResult, crops: dict):
+    def _colors(self, frame: Frame, dets: list[Detection], plan: Plan, res: FrameResult, crops: dict, geo: list):
         item = f"color({dets[0].cls},d{int(plan.denoise)})"
         v = self._get(frame, item, res)
         if v is not None:
             return v
+        masks = None
         rgb, f = self._image(frame, res)
         out = []
         for i, d in enumerate(dets):
+            if geo[i] is None:
+                out.append(None)  # not placed: its colour would be discarded
+                continue
             if plan.denoise:
-                crop = crops[i] if i in crops else self._crop(frame, d, plan, res)
-                if crop is None:
+                pixels = crops[i].pixels if crops.get(i) is not None else None
+                if pixels is None:  # geometry came from the cache: so may the object's pixels
+                    if masks is None:
+                        masks = self._get(frame, f"mask({d.cls})", res) or []
+                    if i < len(masks) and masks[i] is not None:
+                        pixels = np.frombuffer(masks[i], np.uint16).reshape(-1, 2).astype(np.intp)
+                    else:
+                        crop = self._crop(frame, d, plan, res)
+                        pixels = None if crop is None else crop.pixels
+                if pixels is None:
                     out.append(None)
                     continue
             with _timed(res.timings, "color"):
                 if plan.denoise:
-                    px = rgb[crop.pixels[:, 0] // f, crop.pixels[:, 1] // f]
+                    px = rgb[pixels[:, 0] // f, pixels[:, 1] // f]
                 else:
                     px = color_stage.box_centre_pixels(rgb, tuple(v / f for v in d.box))
                 out.append(color_stage.name_pixels(px, self.cfg.color))
@@ -192,7 +208,7 @@ class Pipeline:
                 continue
             crops: dict = {}
             geo = self._geometry(frame, dets, plan, res, crops)
-            colors = self._colors(frame, dets, plan, res, crops) if plan.color else [None] * len(dets)
+            colors = self._colors(frame, dets, plan, res, crops, geo) if plan.color else [None] * len(dets)
             for d, g, col in zip(dets, geo, colors):
                 if g is None:
                     continue  # no depth backs this box: it cannot be placed

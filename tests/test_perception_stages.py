@@ -139,8 +139,12 @@ def test_cache_reuses_results_and_is_invalidated_by_new_payloads(store, tmp_path
     assert all("decode" not in r.timings and "detect" not in r.timings for r in again)
     assert [[o.to_dict() for o in r.objects] for r in first] == [[o.to_dict() for o in r.objects] for r in again]
     # an overlapping request (adds colour): detections and geometry come from the cache
-    plus = Pipeline(oracle, cache=cache).process(frames_of(items, "kitchen")[0], parse_classifiers(plan.symbols + ["color"]))
-    assert "detect" not in plus.timings and "color" in plus.timings
+    f0 = frames_of(items, "kitchen")[0]
+    plus = Pipeline(oracle, cache=cache).process(f0, parse_classifiers(plan.symbols + ["color"]))
+    assert "detect" not in plus.timings and "color" in plus.timings and "denoise" not in plus.timings
+    assert "depth" not in f0.__dict__  # the object's pixels came from the cache too: no depth decode
+    cold = Pipeline(oracle).process(frames_of(items, "kitchen")[0], parse_classifiers(plan.symbols + ["color"]))
+    assert [o.to_dict() for o in plus.objects] == [o.to_dict() for o in cold.objects]
     # the store changes under the same seq: a different payload misses the cache
     f0 = frames_of(items, "kitchen")[0]
     changed = f0.msg.model_copy(update={"stamp": f0.msg.stamp + 1.0})
@@ -183,3 +187,43 @@ def test_fusion_is_size_aware_deterministic_and_mergeable():
 def test_fusion_filters_weak_single_sightings():
     cfg = FusionConfig(min_observations=2)
     assert [o.cls for o in fuse([_obs("cup", 1, 1, 0), _obs("cup", 1, 1, 1), _obs("ball", 3, 3, 0)], cfg)] == ["cup"]
+
+
+def test_dark_and_desaturated_colours_keep_their_names():
+    from robot_agent.sim.palette import COLOR_RGB
+
+    rng = np.random.default_rng(2)
+    for name in sorted(REFERENCE_RGB):
+        base = np.asarray(COLOR_RGB[name], np.float32)
+        # deep shade plus a grey veil (ambient light, compression): shorter chromaticity, same direction
+        px = np.clip(0.7 * (0.4 * base) + 0.3 * 0.4 * base.mean() + rng.normal(0, 0.004, (300, 3)), 0, 1)
+        assert name_pixels((px * 255).astype(np.uint8), ColorConfig()) == name, name
+    # near-black pixels: their chroma is noise, whatever C*/L* says
+    px = np.clip(np.array([0.012, 0.010, 0.018]) + rng.normal(0, 0.004, (300, 3)), 0, 1)
+    assert name_pixels((px * 255).astype(np.uint8), ColorConfig()) == "black"
+
+
+def test_size_prior_rejects_boxes_that_cannot_be_their_class():
+    from perception_worker.stages.denoise import Crop, plausible_size, within_reach
+
+    k = D435
+    chair = 0.9
+    # a chair 3 m away spans ~185 px; at 10 m ~55 px: beyond the 3.5 m range, dropped before depth
+    assert within_reach((0, 0, 100, 185), k, chair, 3.5, 0.5)
+    assert not within_reach((0, 0, 30, 55), k, chair, 3.5, 0.5)
+    assert within_reach((0, 0, 3, 3), k, None, 3.5, 0.5)  # unknown class: no prior
+    near = Crop(np.zeros((20, 3)), np.zeros((20, 2), int), np.full(20, 2.8))
+    # a distant plant's small box landing on a rail 2.8 m away implies a 15 cm object: not a plant
+    assert not plausible_size(near, (110, 225, 127, 258), k, 0.85, (0.35, 3.0))
+    assert plausible_size(near, (100, 100, 160, 280), k, 0.85, (0.35, 3.0))
+
+
+def test_frames_without_an_asked_detection_do_no_downstream_work(store):
+    items, oracle = store
+    pipe = Pipeline(oracle)
+    plan = parse_classifiers(["detector(cone)", "denoise", "bbox", "color", "pose"])  # cones stand in the hallway only
+    frames = frames_of(items, "kitchen")
+    results = [pipe.process(f, plan) for f in frames]
+    assert all(r.detections == 0 and not r.objects for r in results)
+    assert all("depth" not in f.__dict__ for f in frames)
+    assert set().union(*(r.timings for r in results)) <= {"decode", "detect"}
