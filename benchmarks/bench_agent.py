@@ -76,11 +76,13 @@ def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: boo
                 if one_core and hasattr(os, "sched_setaffinity"):
                     old = os.sched_getaffinity(0)
                     os.sched_setaffinity(0, {sorted(old)[0]})
+                cpu0 = time.process_time()
                 try:
                     stats = agent.run(src, rate=0)
                 finally:
                     if one_core and hasattr(os, "sched_setaffinity"):
                         os.sched_setaffinity(0, old)
+                cpu = time.process_time() - cpu0
                 store.close()
                 time.sleep(0.5)
                 pub.close()
@@ -88,7 +90,8 @@ def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: boo
     sim_s = stats.steps / src.rate_hz
     return {"site": Path(site).stem, "labels": "classifier" if use_clf else "truth", "steps": stats.steps,
             "simulated_s": round(sim_s, 1), "wall_s": round(stats.seconds, 1),
-            "x_real_time": round(sim_s / stats.seconds, 2), "ate_m": round(agent.ate(), 4),
+            "x_real_time": round(sim_s / stats.seconds, 2), "cpu_s": round(cpu, 1),
+            "x_real_time_per_cpu_second": round(sim_s / cpu, 2), "ate_m": round(agent.ate(), 4),
             "stored": dict(stats.stored), "rendered": stats.frames_rendered,
             "stage_s": {k: round(v, 2) for k, v in stats.stage_seconds.items()},
             "sim_step_s": round(stats.seconds - sum(stats.stage_seconds.values()), 2),
@@ -218,14 +221,13 @@ def store(log: Annotated[list[Path], typer.Option(help="recorded log(s) (bench_a
 @app.command("all")
 def all_(out: Annotated[Path, OUT] = Path("out/bench_agent"),
          duration: Annotated[Optional[float], typer.Option(help="simulated seconds per drive (default: whole route)")] = None) -> None:
-    """Everything above; also writes OUT/summary.json."""
-    summary: dict = {"ate": [], "drive": [], "radish": [], "store": []}
-    for s in ("site1", "site2"):
-        summary["ate"].append(run_localisation_only(s, duration))
-        _print(f"ATE {s}", summary["ate"][-1])
+    """Drives (ATE, speed), store figures and the real logs; also writes OUT/summary.json."""
+    summary: dict = {"drive": [], "radish": [], "store": []}  # the drive's ATE is the localiser's over the route
+    out.mkdir(parents=True, exist_ok=True)
     for s in ("site1", "site2"):
         summary["drive"].append(run_drive(s, out, duration))
         _print(f"drive {s}", summary["drive"][-1])
+        (out / "summary.json").write_text(json.dumps(summary, indent=1))
         summary["store"].append(run_store(Path(summary["drive"][-1]["log"])))
         _print(f"store {s}", summary["store"][-1])
     summary["radish"] = run_radish(out)

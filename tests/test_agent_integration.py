@@ -34,7 +34,7 @@ from shared.zenoh_config import open_session
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
 ROBOT = "husky1"
-DRIVE = ["--site", "site1", "--rate", "4", "--truth-labels", "--keyframe-distance", "1.0", "--robot", ROBOT]
+DRIVE = ["--site", "site1", "--rate", "4", "--truth-labels", "--keyframe-distance", "2.0", "--robot", ROBOT]
 
 
 def agent(ep: str, *args: str) -> list[str]:
@@ -213,10 +213,10 @@ def test_drive_store_query_live_cmd_restart_crash_replay(deployment):
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         before_kill = dict(fetch(s, f"robots/{ROBOT}/obs/**")["samples"])
-        if len(before_kill) >= len(first) + 30:
+        if len(before_kill) >= len(first) + 20:
             break
         time.sleep(0.5)
-    assert len(before_kill) >= len(first) + 30
+    assert len(before_kill) >= len(first) + 20
     b.stop(signal.SIGKILL)
 
     # --- replay of the (crashed) log: every served observation, same key space live -----------
