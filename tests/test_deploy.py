@@ -116,3 +116,43 @@ def test_systemd_units():
                            capture_output=True, text=True, timeout=60)
         problems = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.strip() and "is not executable" not in ln]
         assert not problems, problems  # only the not-yet-installed binaries may be missing
+
+
+def _parse_cli(app, argv: list[str]) -> None:
+    """Parse ``argv`` with the console's own click command (no side effects); UsageError if bad."""
+    import typer
+
+    cmd = typer.main.get_command(app)  # typer ships its own copy of click: duck typing
+    with cmd.make_context("prog", list(argv)) as ctx:
+        if hasattr(cmd, "resolve_command"):
+            args = [*(getattr(ctx, "_protected_args", None) or getattr(ctx, "protected_args", [])), *ctx.args]
+            name, sub, rest = cmd.resolve_command(ctx, args)
+            sub.make_context(name, rest, parent=ctx)
+
+
+def _is_usage_error(e: BaseException) -> bool:
+    return any(c.__name__ == "UsageError" for c in type(e).__mro__)
+
+
+def test_systemd_agent_command_line_is_what_robot_agent_accepts():
+    """The unit's ExecStart, with robot.env.example's settings, parses with the real
+    ``robot-agent`` CLI (both sources named in the unit)."""
+    import shlex
+
+    cli = pytest.importorskip("robot_agent.cli")
+    env = dict(ln.split("=", 1) for ln in (DEPLOY / "systemd" / "robot.env.example").read_text().splitlines()
+               if ln.strip() and not ln.startswith("#"))
+    unit = (DEPLOY / "systemd" / "cnlu-robot-agent.service").read_text()
+    exec_start = next(ln.split("=", 1)[1] for ln in unit.splitlines() if ln.startswith("ExecStart="))
+    for source in (env["AGENT_SOURCE"], "realsense"):
+        vals = {**env, "AGENT_SOURCE": source, "STATE_DIRECTORY": "/var/lib/cnlu"}
+        line = exec_start
+        for k, v in vals.items():
+            line = line.replace("${" + k + "}", v).replace("$" + k, v)
+        argv = shlex.split(line)
+        assert argv[0].endswith("/robot-agent") and "$" not in line, line
+        _parse_cli(cli.app, argv[1:])
+        assert argv[argv.index("--robot") + 1] == env["ROBOT"]
+    with pytest.raises(Exception) as bad:
+        _parse_cli(cli.app, ["sim", "--no-such-flag"])  # the check can fail
+    assert _is_usage_error(bad.value), bad.value
