@@ -45,7 +45,7 @@ def _print(title: str, d: dict) -> None:
 def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: bool = True, one_core: bool = True) -> dict:
     from deploy.launch import RouterProcess, free_port
     from robot_agent.agent import Agent, AgentConfig, ClassifierLabeller, TruthLabeller
-    from robot_agent.cli import SCENE_MODEL
+    from robot_agent.scene_classifier import DEFAULT_MODEL as SCENE_MODEL
     from robot_agent.service import LivePublisher
     from robot_agent.sources import SimSource
     from robot_agent.store import ObservationStore, segment_paths

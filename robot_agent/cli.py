@@ -33,7 +33,10 @@ ROBOT = typer.Option("--robot", "-r", help="robot name: the <robot> chunk of its
 RATE = typer.Option("--rate", help="speed-up over real time (2 = twice as fast; 0 = as fast as possible)")
 VERBOSE = typer.Option("--verbose", "-v", help="debug logging")
 
-SCENE_MODEL = Path(__file__).resolve().parent / "models" / "scene_model.json"
+def _scene_model() -> Path:
+    from robot_agent.scene_classifier import DEFAULT_MODEL
+
+    return Path(DEFAULT_MODEL)
 
 
 def _fail(msg: str, code: int = 2) -> None:
@@ -82,7 +85,7 @@ def _labeller(truth: bool, labels: list[str], source_has_truth: bool):
         if not source_has_truth:
             _fail("--truth-labels needs the simulator (ground truth); this source has none")
         return TruthLabeller(), "truth"
-    missing = [str(p) for p in (DETECTOR_MODEL, SCENE_MODEL) if not Path(p).exists()]
+    missing = [str(p) for p in (DETECTOR_MODEL, _scene_model()) if not Path(p).exists()]
     if missing:
         if source_has_truth:
             typer.echo(f"robot-agent: warning: scene classifier unavailable (missing {', '.join(missing)}); "

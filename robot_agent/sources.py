@@ -101,6 +101,8 @@ class SimSource:
     def __iter__(self) -> Iterator[SensorFrame]:
         # the odometry frame starts at the start pose; the agent's map frame is the site frame
         n = len(self)
+        if n == 0:
+            return
         for k, step in enumerate(self.driver):
             if k >= n:
                 break
