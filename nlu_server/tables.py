@@ -93,9 +93,11 @@ def identify(target: dict | None, truth: list) -> str | None:
     return best
 
 
-def _same(a: dict | None, b: dict | None) -> bool:
+def _same(a: dict | None, b: dict | None, true_a: str | None = None, true_b: str | None = None) -> bool:
     if a is None or b is None:
         return a is None and b is None
+    if true_a is not None and true_b is not None:
+        return true_a == true_b
     return a["cls"] == b["cls"] and float(np.hypot(*(np.subtract(a["center"][:2], b["center"][:2])))) < SAME_OBJECT_M
 
 
@@ -179,7 +181,13 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
                 con.print(f"  {ins['text'][:44]:44s} {key:5s} {row['runtime'][key]:7.3f} s {r.world_model_size:3d} objects"
                           f" → {cmd['id'] + ' ' + (cmd['color'] or '') + ' ' + cmd['cls'] if cmd else 'no match: ' + str(r.no_match)}")
             row["ratio_to_b"] = {k: round(v / row["runtime"]["B"], 4) for k, v in row["runtime"].items()}
-            row["same_command_as_b"] = all(_same(row["command"][k], row["command"]["B"]) for k in row["command"])
+            # the same command = the robot is sent to the same object: the same true object when both
+            # targets are identified, else the same class within SAME_OBJECT_M
+            row["same_command_as_b"] = all(_same(row["command"][k], row["command"]["B"], row["true_target"][k],
+                                                 row["true_target"]["B"]) for k in row["command"])
+            row["target_offset_from_b_m"] = {
+                k: (round(float(np.hypot(*np.subtract(v["center"][:2], row["command"]["B"]["center"][:2]))), 3)
+                    if v and row["command"]["B"] else None) for k, v in row["command"].items()}
             row["expected_target"] = expected[ins["text"]]
             row["correct"] = {k: v == expected[ins["text"]] for k, v in row["true_target"].items()}
             rows.append(row)
@@ -237,7 +245,7 @@ def summary(report: dict) -> dict:
 
 
 def print_tables(report: dict) -> None:
-    out = Console()
+    out = Console(width=None if sys.stdout.isatty() else 150)
     for site in dict.fromkeys(r["site"] for r in report["rows"]):
         t = Table(title=f"{site}: perception runtime s (objects) and ratio to B")
         for c in ("instruction", "B", "OF", "AP", "OF+AP", "OF+AP/B", "grounding ms B→OF+AP", "same as B", "right object"):
