@@ -87,14 +87,17 @@ def texture_modulation(scene: RayScene, hits: Hits, points: np.ndarray, normals:
             m[sel] = 1 + 0.05 * _noise(uu * 60, vv * 60)
         elif k == TILES:
             t = 0.5 * s
-            fu, fv = (uu / t) % 1.0, (vv / t) % 1.0
+            a, b = uu / t, vv / t
+            fu, fv = a % 1.0, b % 1.0
             grout = (np.minimum(fu, 1 - fu) < 0.03) | (np.minimum(fv, 1 - fv) < 0.03)
-            checker = ((np.floor(uu / t) + np.floor(vv / t)) % 2) * 2 - 1
+            checker = ((np.floor(a) + np.floor(b)) % 2) * 2 - 1
             m[sel] = (1 + 0.05 * checker + 0.04 * _noise(uu * 25, vv * 25)) * np.where(grout, 0.7, 1.0)
         elif k == PLANKS:
             w = 0.16 * s
-            plank = np.floor(vv / w)
-            edge = np.minimum((vv / w) % 1.0, 1 - (vv / w) % 1.0) < 0.04
+            q = vv / w
+            plank = np.floor(q)
+            r = q % 1.0
+            edge = np.minimum(r, 1 - r) < 0.04
             m[sel] = (1 + 0.12 * _cell(plank, np.floor(uu / 1.2)) + 0.07 * _noise(uu * 4, vv * 90)) * np.where(edge, 0.75, 1)
         elif k == PLASTER:
             m[sel] = 1 + 0.05 * _noise(uu * 6 * s, vv * 6 * s) + 0.025 * _noise(uu * 50, vv * 50)
