@@ -53,6 +53,8 @@ class FusionConfig(BaseModel):
     radius_max: float = Field(1.5, gt=0, description="largest association radius (m)")
     radius_size_factor: float = Field(0.6, gt=0, description="radius = factor × the larger footprint side")
     default_radius: float = Field(0.4, gt=0, description="radius when no object size is known (bbox off)")
+    class_extent: dict[str, float] = Field(default_factory=lambda: dict(CLASS_EXTENT), description="typical largest "
+                                           "dimension per class (m): the radius is at least factor × this")
     min_observations: int = Field(1, ge=1, description="drop fused objects seen in fewer frames")
     min_confidence: float = Field(0.0, ge=0, le=1, description="drop fused objects with a lower noisy-or confidence")
 

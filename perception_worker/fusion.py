@@ -67,8 +67,14 @@ class Evidence:
         self.observations |= e.observations
 
 
-def radius(cfg: FusionConfig, *sizes: np.ndarray | None) -> float:
+def radius(cfg: FusionConfig, *sizes: np.ndarray | None, cls: str | None = None) -> float:
+    """Association radius: ``factor`` × the larger footprint side measured, or of the class's
+    typical extent when that is larger (a big object seen in part from each side measures
+    small, and two of its sightings would otherwise stay apart), clipped."""
     known = [float(np.max(s[:2])) for s in sizes if s is not None]
+    prior = cfg.class_extent.get(cls) if cls else None
+    if prior is not None:
+        known.append(prior)
     if not known:
         return cfg.default_radius
     return float(np.clip(cfg.radius_size_factor * max(known), cfg.radius_min, cfg.radius_max))
@@ -83,7 +89,7 @@ def fuse_evidence(evidence: Iterable[Evidence], cfg: FusionConfig) -> list[World
                 if c.cls != e.cls or not c.fusable:
                     continue
                 d = float(np.hypot(*(c.center[:2] - e.center[:2])))
-                if d <= radius(cfg, c.size, e.size) and d < best_d:
+                if d <= radius(cfg, c.size, e.size, cls=e.cls) and d < best_d:
                     best, best_d = c, d
         if best is None:
             clusters.append(e)
