@@ -40,17 +40,19 @@ def time_per_frame(model: Path, repeats: int, frames: list[np.ndarray]) -> dict[
         [np.random.default_rng(0).integers(0, 255, (480, 640, 3), np.uint8)]
     for img in images[:5]:
         det.detect(img)
-    total, net = [], []
+    total, net, cpu = [], [], []
     for k in range(repeats):
         img = images[k % len(images)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         det.detect(img)
         total.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         x = np.zeros((1, 3, det.height, det.width), np.float32)
         t0 = time.perf_counter()
         det.session.run(None, {det.input_name: x})
         net.append(time.perf_counter() - t0)
-    return {"ms_per_frame_640x480": 1000 * float(np.median(total)), "ms_network_only": 1000 * float(np.median(net))}
+    return {"ms_per_frame_640x480": 1000 * float(np.median(total)), "ms_network_only": 1000 * float(np.median(net)),
+            "cpu_ms_per_frame_640x480": 1000 * float(np.median(cpu))}
 
 
 @app.command()
@@ -95,7 +97,9 @@ def main(model: Path = typer.Option(SHIPPED, help="ONNX detector"),
             keep("random_val", res)
     t = time_per_frame(model, repeats, sample_images)
     typer.echo(f"one core (onnxruntime, 1 thread): {t['ms_per_frame_640x480']:.1f} ms/frame median for a 640x480 "
-               f"frame (letterbox + network + decoding); network alone {t['ms_network_only']:.1f} ms")
+               f"frame (letterbox + network + decoding); network alone {t['ms_network_only']:.1f} ms; CPU time "
+               f"{t['cpu_ms_per_frame_640x480']:.1f} ms/frame (what one free core takes; the wall time counts "
+               f"waiting for a busy machine)")
     report["timing_one_core"] = {k: round(v, 2) for k, v in t.items()}
     if json_out:
         json_out.parent.mkdir(parents=True, exist_ok=True)

@@ -50,3 +50,15 @@ def test_iou_nms_and_letterbox():
     out, lb = letterbox(img, 320, 320)
     assert out.shape == (320, 320, 3) and lb.scale == 0.5 and lb.pad_y == 40
     np.testing.assert_allclose(lb.to_image(np.array([[0, 40, 320, 280.0]])), [[0, 0, 640, 480]])
+
+
+def test_f1_threshold_picks_the_cut_between_hits_and_false_alarms():
+    from perception_worker.training.metrics import f1_threshold
+    gts = [[("cup", (0, 0, 10, 10)), ("ball", (20, 20, 40, 40))], [("cup", (5, 5, 15, 15))]]
+    dets = [[d("cup", 0.9, (0, 0, 10, 10)), d("ball", 0.7, (20, 20, 40, 40)), d("cup", 0.3, (50, 50, 60, 60))],
+            [d("cup", 0.6, (5, 5, 15, 15)), d("ball", 0.2, (0, 0, 5, 5))]]
+    got = f1_threshold(dets, gts)
+    assert got["threshold"] == pytest.approx(0.6) and got["f1"] == pytest.approx(1.0)
+    assert got["precision"] == pytest.approx(1.0) and got["recall"] == pytest.approx(1.0)
+    assert f1_threshold(dets, gts, floor=0.65)["recall"] == pytest.approx(2 / 3)
+    assert f1_threshold([[]], [[]])["f1"] == 0.0

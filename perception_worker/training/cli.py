@@ -83,10 +83,26 @@ def ship_model(run: Path, extra: dict | None = None) -> Path:
 def ship_model_cmd(run: Path = typer.Option(Path("data/detector/runs/shipped"), help="run folder with best.onnx/.json"),
                    command: str = typer.Option(None, help="the exact training command, if it differs from the card's"),
                    note: str = typer.Option(None, help="a note for the card (e.g. 'interim: training still running')"),
-                   bench: Path = typer.Option(None, help="a bench_detector.py --json result to record in the card")
-                   ) -> None:
+                   bench: Path = typer.Option(None, help="a bench_detector.py --json result to record in the card"),
+                   tune_threshold: bool = typer.Option(True, help="set the card's score threshold to the one with "
+                                                       "the best F1 on the held-apart val split of random scenes"),
+                   root: Path = typer.Option(DEFAULT_ROOT, help="data set folder (val split)")) -> None:
     """Ship a run's best model as shared/detectors/models/cnlu_detector.onnx (+ .json card)."""
     extra: dict = {}
+    if tune_threshold:
+        from perception_worker.training.dataset import load_split
+        from perception_worker.training.metrics import f1_threshold
+        from shared.detectors import load_detector
+        from shared.vocabulary import OBJECT_CLASSES
+        det = load_detector("cnlu", run / "best.onnx")
+        val = load_split(root, "val")
+        choice = f1_threshold([det.detect(v.image, score_threshold=0.05) for v in val],
+                              [[(OBJECT_CLASSES[l], tuple(b)) for l, b in zip(v.labels, v.boxes)] for v in val])
+        extra["score_threshold"] = round(choice["threshold"], 3)
+        extra["score_threshold_choice"] = {"rule": f"best F1 over all classes at IoU 0.5 on the {len(val)} val images",
+                                           **{k: round(v, 4) for k, v in choice.items()}}
+        typer.echo(f"score threshold {choice['threshold']:.3f}: F1 {choice['f1']:.3f}, precision "
+                   f"{choice['precision']:.3f}, recall {choice['recall']:.3f} on val")
     if command:
         extra["command"] = command
     if note:

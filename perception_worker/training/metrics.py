@@ -21,12 +21,12 @@ def average_precision(recall: np.ndarray, precision: np.ndarray) -> float:
     return float(np.sum((r[i + 1] - r[i]) * p[i + 1]))
 
 
-def ap_per_class(detections: Iterable[list[Detection]], truths: Iterable[GroundTruth], iou: float = 0.5,
-                 classes: Sequence[str] | None = None, ignores: Iterable[GroundTruth] | None = None
-                 ) -> dict[str, dict[str, float]]:
-    """Per class: ``ap``, ``n_gt`` and ``n_det`` over a set of frames. Classes without ground
-    truth are left out (their AP is undefined). A detection that matches no ground truth but
-    one of the frame's ``ignores`` boxes (same class, IoU >= ``iou``) is left out too."""
+def match_detections(detections: Iterable[list[Detection]], truths: Iterable[GroundTruth], iou: float = 0.5,
+                     ignores: Iterable[GroundTruth] | None = None
+                     ) -> tuple[dict[str, list[tuple[float, bool]]], dict[str, int]]:
+    """Greedy matching, best score first, per frame and class: per class the ``(score, hit)`` of
+    every detection and the number of ground-truth objects. A detection that matches no ground
+    truth but one of the frame's ``ignores`` boxes (same class, IoU >= ``iou``) is left out."""
     scored: dict[str, list[tuple[float, bool]]] = defaultdict(list)
     n_gt: dict[str, int] = defaultdict(int)
     truths = list(truths)
@@ -59,6 +59,15 @@ def ap_per_class(detections: Iterable[list[Detection]], truths: Iterable[GroundT
                         iou_matrix(np.asarray([d.box]), np.asarray(ign_by_cls[cls])).max() >= iou:
                     continue  # on an ignored object: neither right nor wrong
                 scored[cls].append((d.score, hit))
+    return scored, n_gt
+
+
+def ap_per_class(detections: Iterable[list[Detection]], truths: Iterable[GroundTruth], iou: float = 0.5,
+                 classes: Sequence[str] | None = None, ignores: Iterable[GroundTruth] | None = None
+                 ) -> dict[str, dict[str, float]]:
+    """Per class: ``ap``, ``n_gt`` and ``n_det`` over a set of frames. Classes without ground
+    truth are left out (their AP is undefined). Detections on ``ignores`` boxes are left out."""
+    scored, n_gt = match_detections(detections, truths, iou, ignores)
     out: dict[str, dict[str, float]] = {}
     for cls in (classes if classes is not None else sorted(n_gt)):
         if n_gt.get(cls, 0) == 0:
@@ -75,3 +84,20 @@ def ap_per_class(detections: Iterable[list[Detection]], truths: Iterable[GroundT
 def mean_ap(per_class: dict[str, dict[str, float]], classes: Iterable[str] | None = None) -> float:
     vals = [v["ap"] for c, v in per_class.items() if classes is None or c in set(classes)]
     return float(np.mean(vals)) if vals else float("nan")
+
+
+def f1_threshold(detections: Iterable[list[Detection]], truths: Iterable[GroundTruth], iou: float = 0.5,
+                 ignores: Iterable[GroundTruth] | None = None, floor: float = 0.1) -> dict[str, float]:
+    """The score threshold (at least ``floor``) that maximises F1 over all classes together, with
+    the precision and recall there."""
+    scored, n_gt = match_detections(detections, truths, iou, ignores)
+    s = sorted(((sc, h) for v in scored.values() for sc, h in v if sc >= floor), key=lambda t: -t[0])
+    total = sum(n_gt.values())
+    if not s or total == 0:
+        return {"threshold": floor, "f1": 0.0, "precision": 0.0, "recall": 0.0}
+    tp = np.cumsum([h for _, h in s])
+    n = np.arange(1, len(s) + 1)
+    f1 = 2 * tp / (n + total)
+    k = int(np.argmax(f1))
+    return {"threshold": float(s[k][0]), "f1": float(f1[k]), "precision": float(tp[k] / n[k]),
+            "recall": float(tp[k] / total)}
