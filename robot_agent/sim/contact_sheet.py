@@ -135,7 +135,9 @@ def make_contact_sheet(site: str | Path | Site = "site1", out: str | Path = "out
     camera = RGBDCamera(D435.scaled(scale))
     small = RGBDCamera(D435.scaled(CLASSIFIER_SCALE)) if clf is not None else None
     rng = np.random.default_rng(seed)
-    total = len(shown) * (1 + (warmup if clf is not None else 0))
+    # the classifier frames leading up to each shown frame (2.5 Hz, ending at the shown one)
+    windows = {k: (list(range(k, -1, -CLASSIFIER_EVERY))[:warmup][::-1] if clf is not None else []) for k in shown}
+    total = len(shown) + sum(len(w) for w in windows.values())
     result: list[SheetFrame] = []
     with Progress(TextColumn("[bold]contact sheet[/bold] {task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=console, disable=not progress, transient=False) as bar:
@@ -145,7 +147,7 @@ def make_contact_sheet(site: str | Path | Site = "site1", out: str | Path = "out
             sf = SheetFrame(index=k, stamp=k / CAMERA_HZ, pose=pose, true_label=s.label_at((pose.x, pose.y)))
             if clf is not None:
                 clf.reset()
-                for j in range(max(k - CLASSIFIER_EVERY * (warmup - 1), 0), k + 1, CLASSIFIER_EVERY):
+                for j in windows[k]:
                     frame, _ = small.render(world, poses[j], rng)
                     sf.predicted_label = clf.label_frame(frame.color)
                     bar.advance(task)
