@@ -204,12 +204,23 @@ class Topology:
 
     def start_router(self, host: str, extra: list[str] = (), wait: float = 15.0) -> "Proc":
         """The robot router (``robot``) or the base router (``base``), with shared memory off."""
+        p = self._spawn_router(host, extra)
+        p.wait_for("READY", wait, f"{host} router")
+        return p
+
+    def _spawn_router(self, host: str, extra: list[str] = ()) -> "Proc":
         if host not in ("robot", "base"):
             raise NetnsError("routers run on the robot and the base hosts")
         cfg = ROOT / "deploy" / f"router-{host}.json5"
-        p = self.spawn(host, [sys.executable, "-m", "deploy.router", "--config", str(cfg), "--no-shm", *extra])
-        p.wait_for("READY", wait, f"{host} router")
-        return p
+        return self.spawn(host, [sys.executable, "-m", "deploy.router", "--config", str(cfg), "--no-shm", *extra])
+
+    def start_routers(self, extra_base: list[str] = (), extra_robot: list[str] = (), wait: float = 30.0) -> tuple["Proc", "Proc"]:
+        """Both routers, started together (the robot router keeps dialling the base router until
+        it answers, so the order does not matter); returns (base, robot) once both serve."""
+        base, robot = self._spawn_router("base", extra_base), self._spawn_router("robot", extra_robot)
+        base.wait_for("READY", wait, "base router")
+        robot.wait_for("READY", wait, "robot router")
+        return base, robot
 
 
 class Proc:
@@ -439,8 +450,7 @@ def run_demo(
     rc = 1
     with Topology(tag, uplink_rate) as topo:
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-        topo.start_router("base")
-        topo.start_router("robot")
+        topo.start_routers()
         rc = run_steps(topo, steps, timeout, log=typer.echo)
     typer.echo("demo " + ("passed" if rc == 0 else f"FAILED (exit {rc})") + f"; cnlu-{tag}-* removed")
     raise typer.Exit(rc)
@@ -621,8 +631,7 @@ def demo(
     report, rc = None, 1
     with Topology(tag, uplink_rate) as topo:
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-        topo.start_router("base")
-        topo.start_router("robot")
+        topo.start_routers()
         try:
             report = demo_run(topo, site, robot, agent, detector, instructions, compare_b, rate, duration, drive, log=typer.echo)
         except NetnsError as e:
@@ -657,8 +666,7 @@ def bench_uplink(
     _need_netns()
     py = sys.executable
     with Topology(tag, uplink_rate) as topo:
-        topo.start_router("base")
-        topo.start_router("robot")
+        topo.start_routers()
         oracle = Path(f"/tmp/cnlu-{tag}-oracle.json")
         oracle.write_text("{}")
         try:

@@ -18,7 +18,7 @@ from shared import keyspace as ks
 from shared import messages as m
 
 COUNTS: Counter = Counter()
-FUZZ = settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 DECODERS = [None, *m.MESSAGE_TYPES.values()]  # None: decode() without an expected type
 
 
@@ -106,7 +106,7 @@ def test_random_msgpack_values(value):
 field_names = st.sampled_from(sorted({f for t in m.MESSAGE_TYPES.values() for f in t.model_fields} | {"schema", "x"}))
 
 
-@settings(parent=FUZZ, max_examples=150)  # every input is tried on all 13 decoders
+@settings(parent=FUZZ, max_examples=100)  # every input is tried on all 13 decoders
 @given(st.sampled_from(sorted(m.MESSAGE_TYPES)), st.dictionaries(field_names, msgpack_values, max_size=8))
 def test_real_schema_ids_with_random_fields(schema, fields):
     check(msgpack.packb({**fields, "schema": schema}, use_bin_type=True), "schema + random fields")

@@ -34,8 +34,7 @@ def topo():
 
 
 def _routers(t: Topology, extra_base=(), extra_robot=()):
-    t.start_router("base", list(extra_base))
-    t.start_router("robot", list(extra_robot))
+    t.start_routers(list(extra_base), list(extra_robot))
 
 
 @pytest.mark.timeout(90)

@@ -34,8 +34,7 @@ def probe(*args: str) -> list[str]:
 @pytest.fixture
 def topo():
     with Topology(f"f{os.getpid() % 100000}{next(_ids)}") as t:
-        t.start_router("base")
-        t.start_router("robot")
+        t.start_routers()
         yield t
 
 
