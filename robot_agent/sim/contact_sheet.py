@@ -80,7 +80,7 @@ def load_scene_classifier(site: Site):
     det = load_detector("cnlu")
     try:
         clf = SceneClassifier.load(detector=det, labels=site.labels)
-    except ValueError:  # the model does not know one of the site's labels: use all it knows
+    except (ValueError, KeyError):  # the model does not know one of the site's labels: use all it knows
         clf = SceneClassifier.load(detector=det)
     return clf, f"scene classifier ({DETECTOR_MODEL.name} + {DEFAULT_MODEL.name})"
 
