@@ -62,6 +62,8 @@ class FusionConfig(BaseModel):
 class PipelineConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     min_score: float = Field(0.35, ge=0, le=1, description="detections below this score are ignored")
+    cross_class_iou: float = Field(0.6, gt=0, le=1, description="boxes of different classes overlapping more than "
+                                   "this: only the best-scoring one stands (1: classes do not compete)")
     border_margin: int = Field(2, ge=0, description="a box this close to the left/right image edge is truncated")
     truncated_max_width: float = Field(0.35, gt=0, le=1, description="boxes at the image edge narrower than this "
                                        "share of the image width are truncated (their centre is less certain)")

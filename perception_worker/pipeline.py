@@ -108,7 +108,7 @@ class Pipeline:
         if missing:
             rgb, f = self._image(frame, res)
             with _timed(res.timings, "detect"):
-                found = detect(self.detector, rgb, missing, self.cfg.min_score)
+                found = detect(self.detector, rgb, missing, self.cfg.min_score, self.cfg.cross_class_iou)
             if f != 1:
                 found = [Detection(d.cls, d.score, tuple(v * f for v in d.box)) for d in found]
             for c in missing:

@@ -227,3 +227,22 @@ def test_frames_without_an_asked_detection_do_no_downstream_work(store):
     assert all(r.detections == 0 and not r.objects for r in results)
     assert all("depth" not in f.__dict__ for f in frames)
     assert set().union(*(r.timings for r in results)) <= {"decode", "detect"}
+
+
+def test_classes_compete_before_the_subset_is_taken():
+    from perception_worker.stages.detect import detect
+    from shared.detection import Detection
+
+    class Fixed:
+        classes = ("cup", "ball", "chair")
+
+        def detect(self, image, classes=None):
+            out = [Detection("ball", 0.8, (10, 10, 50, 50)), Detection("cup", 0.5, (12, 11, 50, 52)),
+                   Detection("cup", 0.7, (200, 100, 230, 140)), Detection("chair", 0.9, (100, 50, 300, 400))]
+            return [d for d in out if classes is None or d.cls in classes]
+
+    img = np.zeros((480, 640, 3), np.uint8)
+    # the cup the network scores higher as a ball is not reported as a cup; the cup inside the chair's box is
+    assert [d.box for d in detect(Fixed(), img, ["cup"], 0.3, cross_iou=0.6)] == [(200, 100, 230, 140)]
+    assert len(detect(Fixed(), img, ["cup"], 0.3, cross_iou=1.0)) == 2  # no competition: both cups
+    assert {d.cls for d in detect(Fixed(), img, ["cup", "ball", "chair"], 0.3, cross_iou=0.6)} == {"cup", "ball", "chair"}

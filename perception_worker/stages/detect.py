@@ -1,4 +1,11 @@
-"""``detector(<cls>)``: the object detector on the colour image, reporting only the asked-for classes."""
+"""``detector(<cls>)``: the object detector on the colour image, reporting only the asked-for classes.
+
+The network scores every class in one pass whatever is asked, so the classes compete before
+the subset is taken: where boxes of different classes overlap (IoU above ``cross_iou``) only
+the best-scoring one stands. A cup that the network scores higher as a ball is then not
+reported as a cup when only cups are asked for, and the baseline B (every class) and AP (a
+subset) agree on what each object is.
+"""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -6,22 +13,43 @@ from collections.abc import Sequence
 import numpy as np
 
 from shared.detection import Detection, Detector
+from shared.detectors.boxes import iou_matrix
 
 
-def detect(detector: Detector, rgb: np.ndarray, classes: Sequence[str], min_score: float) -> list[Detection]:
-    """Detections of ``classes`` with score ≥ ``min_score``, boxes clipped to the image, in a stable order."""
+def cross_class_suppression(dets: list[Detection], iou: float) -> list[Detection]:
+    """Drop every detection overlapping a better-scoring one of another class by more than ``iou``."""
+    if len(dets) < 2 or iou >= 1.0:
+        return dets
+    order = sorted(range(len(dets)), key=lambda i: -dets[i].score)
+    boxes = np.array([dets[i].box for i in order], float)
+    ious = iou_matrix(boxes, boxes)
+    keep: list[int] = []
+    for a in range(len(order)):
+        if all(ious[a, b] <= iou or dets[order[a]].cls == dets[order[b]].cls for b in keep):
+            keep.append(a)
+    return [dets[order[a]] for a in sorted(keep)]
+
+
+def detect(detector: Detector, rgb: np.ndarray, classes: Sequence[str], min_score: float,
+           cross_iou: float = 1.0) -> list[Detection]:
+    """Detections of ``classes`` with score ≥ ``min_score``, boxes clipped to the image, in a stable order.
+    ``cross_iou`` < 1: the classes compete first (see the module's note)."""
     if not classes:
         return []
     wanted = set(classes)
     h, w = rgb.shape[:2]
-    out = []
-    for d in detector.detect(rgb, classes=tuple(classes)):
-        if d.cls not in wanted or d.score < min_score:
-            continue  # a detector may ignore the subset; never report what was not asked for
+    found = []
+    compete = cross_iou < 1.0
+    for d in detector.detect(rgb, classes=None if compete else tuple(classes)):
+        if d.score < min_score or not (compete or d.cls in wanted):
+            continue
         x0, y0, x1, y1 = (float(v) for v in d.box)
         x0, x1 = max(0.0, min(x0, x1)), min(float(w), max(x0, x1))
         y0, y1 = max(0.0, min(y0, y1)), min(float(h), max(y0, y1))
         if x1 - x0 >= 2 and y1 - y0 >= 2:
-            out.append(Detection(d.cls, float(d.score), (x0, y0, x1, y1)))
+            found.append(Detection(d.cls, float(d.score), (x0, y0, x1, y1)))
+    if compete:
+        found = cross_class_suppression(found, cross_iou)
+    out = [d for d in found if d.cls in wanted]  # never report what was not asked for
     out.sort(key=lambda d: (d.cls, -d.score, d.box))
     return out
