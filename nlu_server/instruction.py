@@ -43,13 +43,31 @@ class InstructionFailed(RuntimeError):
         self.code = code
 
 
+# Stages a classifier reads the output of: an object's map-frame position (``pose``) and its
+# colour (``color``) are computed from its own points, which ``denoise`` separates from what
+# lies behind the box. Without it the box's background decides both (measured on site 2:
+# seven grey "chairs", metres off, instead of the blue and the black one).
+STAGE_NEEDS = {"pose": ("denoise",), "color": ("denoise",)}
+
+
+def close_classifiers(classifiers: Sequence[str]) -> list[str]:
+    """P* plus the stages its classifiers need (order kept, nothing dropped)."""
+    out = list(dict.fromkeys(classifiers))
+    for c in list(out):
+        for need in STAGE_NEEDS.get(c, ()):
+            if need not in out:
+                out.append(need)
+    return out
+
+
 def perception_request(mode: str, scenes: Sequence[str], classifiers: Sequence[str]
                        ) -> tuple[list[str] | None, list[str] | None]:
-    """(z*, P*) to ask the workers for under ``mode``; ``None`` means all labels / all classifiers."""
+    """(z*, P*) to ask the workers for under ``mode``; ``None`` means all labels / all classifiers.
+    P* is the perception DCG's answer closed under :data:`STAGE_NEEDS`."""
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}")
     z = list(scenes) if mode in ("of", "of+ap") and scenes else None
-    p = list(classifiers) if mode in ("ap", "of+ap") else None
+    p = close_classifiers(classifiers) if mode in ("ap", "of+ap") else None
     return z, p
 
 

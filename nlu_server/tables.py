@@ -214,7 +214,9 @@ def _ofap_request(session, text: str):
     from nlu_server.client import send_instruction
 
     r = send_instruction(session, text, "husky1", "of+ap", timeout=600, dry_run=True, robot_pose=[0.0, 0.0, 0.0])
-    return (r.scenes or None), r.classifiers
+    from nlu_server.instruction import perception_request
+
+    return perception_request("of+ap", r.scenes, r.classifiers)
 
 
 def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20, repeats: int = 3,

@@ -25,6 +25,17 @@ from tests.test_perception_helpers import OBJECTS, render_store, write_store
 pytestmark = pytest.mark.integration
 
 
+def test_the_compact_request_keeps_the_stages_pose_and_colour_read():
+    from nlu_server.instruction import perception_request
+
+    assert perception_request("of+ap", ["office"], ["detector(chair)", "color", "pose"]) == (
+        ["office"], ["detector(chair)", "color", "pose", "denoise"])
+    assert perception_request("ap", ["office"], ["detector(cup)", "pose", "bbox", "denoise"]) == (
+        None, ["detector(cup)", "pose", "bbox", "denoise"])
+    assert perception_request("of", ["kitchen"], ["detector(cup)"]) == (["kitchen"], None)
+    assert perception_request("b", ["kitchen"], ["detector(cup)"]) == (None, None)
+
+
 @pytest.fixture(scope="module")
 def dep(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("e2e")

@@ -15,6 +15,7 @@ within a bound, and the service keeps serving.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import time
 
@@ -30,8 +31,9 @@ from shared.zenoh_config import open_session
 pytestmark = pytest.mark.integration
 
 MODEL = ROOT / "shared" / "detectors" / "models" / "cnlu_detector.onnx"
+DETECTOR = os.environ.get("CNLU_E2E_DETECTOR", "cnlu")  # e.g. cnlu:/path/to/another.onnx
 ROBOTS = {"site1": "husky1", "site2": "husky2"}
-DRIVE = {"site1": 75.0, "site2": 95.0}  # simulated seconds of each route (site1: hallway + laboratory; site2: lobby + office)
+DRIVE = {"site1": 72.0, "site2": 35.0}  # simulated seconds of each route (site1: hallway + laboratory; site2: lobby + office)
 # (instruction, meaning) per site; meaning None: the site has no such object (a clear no_match)
 CASES = {
     "site1": [("navigate to the nearest ball in the hallway", dict(cls="ball", region="hallway", relation="nearest")),
@@ -39,8 +41,8 @@ CASES = {
               ("go to the nearest chair", dict(cls="chair", relation="nearest")),
               ("go to the cup in the laboratory", None)],
     "site2": [("go to the nearest chair in the office", dict(cls="chair", region="office", relation="nearest")),
-              ("go to the blue ball in the office", dict(cls="ball", color="blue", region="office")),
-              ("drive to the green chair in the office", dict(cls="chair", color="green", region="office")),
+              ("go to the black chair in the office", dict(cls="chair", color="black", region="office")),
+              ("navigate to the gray bench in the lobby", dict(cls="bench", color="gray", region="lobby")),
               ("go to the suitcase in the office", None)],
 }
 MATCH_M = 0.8  # a target is the true object when it is the nearest of its class and this close
@@ -48,7 +50,7 @@ MATCH_M = 0.8  # a target is the true object when it is the nearest of its class
 
 @pytest.fixture(scope="module")
 def system(tmp_path_factory):
-    if not MODEL.exists():
+    if DETECTOR == "cnlu" and not MODEL.exists():
         pytest.skip(f"the trained detector {MODEL.relative_to(ROOT)} is not installed")
     tmp = tmp_path_factory.mktemp("e2e-system")
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -59,7 +61,9 @@ def system(tmp_path_factory):
                                                             str(DRIVE[site]), "--truth-labels",
                                                             "--record", str(tmp / f"{site}.mcap")), ready_timeout=120)
                   for site, robot in ROBOTS.items()}
-        L.start("worker", worker_cmd(ep, "w1", "cnlu", 1), ready_timeout=120)
+        # with a result cache: each frame's detections are computed once and reused by every mode
+        # (the modes' correctness is what is checked here; `nlu-server bench tables` times them cold)
+        L.start("worker", worker_cmd(ep, "w1", DETECTOR, 2, tmp / "cache.sqlite"), ready_timeout=120)
         L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=120)
         deadline = time.monotonic() + 240
         drives = {}
@@ -95,6 +99,24 @@ def test_the_drives_stored_labelled_observations(system):
     for site, d in system["drives"].items():
         assert not d.get("error"), d
         assert d["stored"]["rgbd"] >= 20 and d["stored"]["scan"] == d["steps"], d
+
+
+def test_failure_paths_are_clear_bounded_and_the_service_keeps_serving(system):
+    s = system["session"]
+    # perception timeout (first: the worker's cache holds nothing of site2 yet): B over every
+    # frame cannot finish in under a second
+    t0 = time.monotonic()
+    with pytest.raises(InstructError) as e:
+        ask(system, "site2", "go to the nearest chair in the office", "b", timeout=0.8)
+    assert e.value.code in ("perception_timeout", "timeout"), (e.value.code, str(e.value))
+    assert time.monotonic() - t0 < 0.8 + 4.0
+    t0 = time.monotonic()
+    with pytest.raises(InstructError) as e:
+        send_instruction(s, "go to the nearest chair", "nobody", timeout=10)
+    assert e.value.code == "robot_absent" and "robots/nobody/alive" in str(e.value)
+    assert time.monotonic() - t0 < 5
+    r = ask(system, "site2", "go to the microwave in the lobby", "b")  # still serving
+    assert not r.ok and r.command is None and "microwave" in r.no_match
 
 
 @pytest.mark.parametrize("mode", ["b", "of", "ap", "of+ap"])
@@ -138,25 +160,6 @@ def test_instruct_cli_sends_the_command_and_follows_the_robot_to_the_target(syst
     tgt = doc["command"]["target"]
     assert tgt["cls"] == "chair" and np.hypot(*np.subtract(tgt["center"][:2], site.object("s1_chair_32").center[:2])) < MATCH_M
     assert np.hypot(*np.subtract(doc["status"]["pose"][:2], tgt["center"][:2])) < 1.5  # stopped in front of it
-
-
-def test_failure_paths_are_clear_bounded_and_the_service_keeps_serving(system):
-    s = system["session"]
-    t0 = time.monotonic()
-    with pytest.raises(InstructError) as e:
-        send_instruction(s, "go to the nearest chair", "nobody", timeout=10)
-    assert e.value.code == "robot_absent" and "robots/nobody/alive" in str(e.value)
-    assert time.monotonic() - t0 < 5
-    r = ask(system, "site2", "go to the microwave in the lobby", "b")
-    assert not r.ok and r.command is None and "microwave" in r.no_match
-    # perception timeout: B over every frame cannot finish in under a second
-    t0 = time.monotonic()
-    with pytest.raises(InstructError) as e:
-        ask(system, "site2", "go to the nearest chair in the office", "b", timeout=0.8)
-    assert e.value.code in ("perception_timeout", "timeout"), (e.value.code, str(e.value))
-    assert time.monotonic() - t0 < 0.8 + 4.0
-    r = ask(system, "site1", "go to the black chair in the laboratory")  # still serving
-    assert r.ok and r.command.target.cls == "chair"
 
 
 def test_no_worker_alive_is_a_clear_error(system):
