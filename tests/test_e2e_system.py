@@ -42,7 +42,7 @@ CASES = {
               ("go to the cup in the laboratory", None)],
     "site2": [("go to the nearest chair in the office", dict(cls="chair", region="office", relation="nearest")),
               ("go to the black chair in the office", dict(cls="chair", color="black", region="office")),
-              ("navigate to the gray bench in the lobby", dict(cls="bench", color="gray", region="lobby")),
+              ("navigate to the blue chair in the office", dict(cls="chair", color="blue", region="office")),
               ("go to the suitcase in the office", None)],
 }
 MATCH_M = 0.8  # a target is the true object when it is the nearest of its class and this close
