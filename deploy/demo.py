@@ -408,7 +408,7 @@ def execute_one(s, text: str, rob: Robot, site, StatusWatch, send_instruction, I
         tg = r.command.target
         con.print(f"  command {r.command.id}: navigate to {tg.id} ({tg.color} {tg.cls}, {tg.scene}) at "
                   f"({tg.center[0]:.2f}, {tg.center[1]:.2f}) in {r.timings['total'] * 1e3:.0f} ms")
-        if rob.kind != "agent":
+        if rob.kind == "recorded":
             con.print("  (the stand-in robot has no command executor: not followed)")
             return
         last = None
