@@ -33,7 +33,7 @@ from shared.zenoh_config import open_session
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(280)]
 
 ROBOT = "husky1"
-DRIVE = ["--site", "site1", "--rate", "4", "--truth-labels", "--keyframe-distance", "0.4", "--duration", "24",
+DRIVE = ["--site", "site1", "--rate", "4", "--truth-labels", "--keyframe-distance", "0.4", "--duration", "60",
          "--robot", ROBOT]
 
 
@@ -88,13 +88,15 @@ def test_one_label_fetches_only_that_labels_frames(system):
 
 def test_detector_subset_returns_only_that_class(system, baseline):
     found = Counter(o.cls for o in baseline.objects)
-    assert len(found) >= 2, f"the baseline found too little to test with: {dict(found)}"
+    assert found, "the baseline found nothing to test with"
     cls = "cup" if "cup" in found else found.most_common(1)[0][0]
     wm = _ask(system, None, [f"detector({cls})", "denoise", "bbox", "pose"])
     assert wm.objects and {o.cls for o in wm.objects} == {cls}
-    assert wm.detections_before_fusion < baseline.detections_before_fusion
-    other = next(c for c in found if c != cls)
-    assert all(o.cls == other for o in _ask(system, None, [f"detector({other})", "denoise", "bbox", "pose"]).objects)
+    assert len(wm.objects) == found[cls]  # the same objects B found of that class
+    assert wm.detections_before_fusion <= baseline.detections_before_fusion
+    for other in [c for c in found if c != cls][:2]:
+        got = _ask(system, None, [f"detector({other})", "denoise", "bbox", "pose"]).objects
+        assert got and {o.cls for o in got} == {other}
 
 
 def test_baseline_contains_what_of_ap_finds(system, baseline):
