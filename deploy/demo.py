@@ -50,6 +50,12 @@ PAPER = ROOT / "corpus" / "paper_instructions.json"
 ROBOT = "husky1"
 
 
+def plain(msg: str) -> None:
+    """A progress line where no live progress bar can be drawn (output to a file or a pipe)."""
+    if not con.is_terminal:
+        con.print(f"[{time.strftime('%H:%M:%S')}] {msg}")
+
+
 def agent_cli_available() -> bool:
     return importlib.util.find_spec("robot_agent.cli") is not None
 
@@ -277,6 +283,7 @@ def main(
                 t = progress.add_task("router", total=1)
                 L.start("router", router_cmd(ep))
                 progress.update(t, completed=1)
+                plain(f"router listening on {ep}")
                 log_path = (out / f"drive_{site_name}.mcap").resolve()
                 done_marker = log_path.with_suffix(".done")
                 try:
@@ -301,6 +308,8 @@ def main(
                 progress.advance(t)
                 L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=180)
                 progress.advance(t)
+                plain(f"perception worker w1 ({detector.split(':')[0]}) and NLU service nlu1 serving; "
+                      f"robot {rob.kind} started")
                 if robot in ("agent", "replay"):
                     wait_for_drive(ep, rob, site, site_name, progress, drive_timeout)
                     if robot == "agent" and not rob.drive.get("error"):
@@ -311,6 +320,7 @@ def main(
                 con.print(f"drive: {d.get('steps')} steps, stored {d.get('stored')}, {d.get('total_stored')} observations "
                           f"in the store, {d.get('seconds', 0):.0f} s ({d.get('x_real_time', '?')}× real time), "
                           f"localisation ATE {d.get('ate_m', float('nan')):.3f} m")
+            plain("sending the instructions")
             expected = expected_targets(site, site_name)
             worlds: queue.Queue = queue.Queue()
             with open_session(ep) as s:
