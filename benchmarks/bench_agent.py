@@ -163,6 +163,12 @@ def radish(out: Annotated[Path, OUT] = Path("out/bench_agent")) -> None:
         _print(r["log"], r)
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc)."""
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def run_store(log: Path, repeats: int = 5) -> dict:
     from deploy.launch import PY, ChildProcess, RouterProcess, free_port
     from robot_agent.service import fetch
@@ -175,8 +181,8 @@ def run_store(log: Path, repeats: int = 5) -> dict:
         n_rgbd = sum(e.sensor == "rgbd" for e in st.entries)
     ep = f"tcp/127.0.0.1:{free_port()}"
     out: dict = {"log": log.name, "rgbd_frames": n_rgbd}
-    with RouterProcess(["--listen", ep]), \
-            ChildProcess([PY, "-m", "robot_agent.cli", "serve-store", str(log), "--connect", ep], name="store"), \
+    with RouterProcess(["--listen", ep]) as router, \
+            ChildProcess([PY, "-m", "robot_agent.cli", "serve-store", str(log), "--connect", ep], name="store") as srv, \
             open_session(ep) as s:
         fetch(s, f"robots/{robot}/obs/*/odom/000000")  # warm up the route
         first = [fetch(s, f"robots/{robot}/obs/*/rgbd/**")["first_reply_s"] for _ in range(repeats)]
@@ -186,12 +192,17 @@ def run_store(log: Path, repeats: int = 5) -> dict:
             rg = sorted((e for e in st.entries if e.sensor == "rgbd"), key=lambda e: e.stamp)
         if len(rg) >= 100:
             sel = f"robots/{robot}/obs/*/rgbd/*?_time=[{rg[0].stamp!r}..{rg[99].stamp!r}]"
-            times = []
+            times, cpu = [], []
             for _ in range(repeats):
+                c0 = (_cpu_s(srv.pid), _cpu_s(router.pid), time.process_time())
                 r = fetch(s, sel)
+                c1 = (_cpu_s(srv.pid), _cpu_s(router.pid), time.process_time())
                 assert len(r["samples"]) == 100, len(r["samples"])
                 times.append(r["seconds"])
+                cpu.append([b - a for a, b in zip(c0, c1)])
             out["fetch_100_rgbd_s_median"] = round(statistics.median(times), 3)
+            out["fetch_100_rgbd_cpu_s_median"] = {k: round(statistics.median(c[i] for c in cpu), 3)
+                                                  for i, k in enumerate(("store", "router", "client"))}
             out["fetch_100_rgbd_MB"] = round(r["bytes"] / 1e6, 1)
         else:
             out["fetch_100_rgbd_s_median"] = None

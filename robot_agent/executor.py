@@ -42,7 +42,8 @@ class Executor:
         self.bounds = bounds  # (xmin, ymin, xmax, ymax) of the site, with margin; None = unbounded
         self.clock = clock
         self._inbox: queue.Queue[Command | None] = queue.Queue()
-        self._cancel = threading.Event()
+        self._cancel = threading.Event()  # wakes the running command's pacing wait
+        self._latest: str | None = None  # the last command submitted: every earlier one is superseded
         self._closed = threading.Event()
         self._started = False
         self.current: str | None = None
@@ -52,9 +53,11 @@ class Executor:
 
     # -- input -------------------------------------------------------------------------
     def submit(self, cmd: Command) -> None:
-        """Queue a command (called from a zenoh callback: returns at once)."""
-        if self.current is not None:
-            self._cancel.set()  # a new command or a stop preempts the running one
+        """Queue a command (called from a zenoh callback: returns at once). A new command or a
+        stop supersedes every earlier one, running or still queued."""
+        if cmd.robot == self.robot:  # a command for another robot is refused, and cancels nothing
+            self._latest = cmd.id
+            self._cancel.set()
         self._inbox.put(cmd)
 
     def close(self, timeout: float = 5.0) -> None:
@@ -86,8 +89,10 @@ class Executor:
                 self._status(cmd.id, "failed", message=f"command for robot {cmd.robot!r} sent to {self.robot!r}")
                 continue
             if cmd.action == "stop":
-                self._cancel.clear()
                 self._status(cmd.id, "arrived", 1.0, "stopped")
+                continue
+            if self._superseded(cmd):
+                self._status(cmd.id, "cancelled", 0.0, "superseded by a later command")
                 continue
             self._cancel.clear()
             self.current = cmd.id
@@ -98,6 +103,9 @@ class Executor:
                 self._status(cmd.id, "failed", message=f"{type(e).__name__}: {e}")
             finally:
                 self.current = None
+
+    def _superseded(self, cmd: Command) -> bool:
+        return self._latest is not None and self._latest != cmd.id
 
     def goal_for(self, start: Pose2D, cmd: Command) -> Pose2D:
         """Where the robot stops: ``standoff`` short of the target centre, facing it."""
@@ -136,7 +144,7 @@ class Executor:
         t_sim, last_report = 0.0, -1e9
         t0 = time.monotonic()
         while t_sim < total:
-            if self._cancel.is_set():
+            if self._superseded(cmd) or self._closed.is_set():
                 self._status(cmd.id, "cancelled", t_sim / total if total else 0.0, "preempted")
                 return
             t_sim = min(total, t_sim + self.period)
@@ -151,7 +159,7 @@ class Executor:
             # pace in (scaled) real time; wait on the cancel flag so a stop is immediate
             wait = t0 + t_sim / self.rate - time.monotonic()
             if wait > 0 and self._cancel.wait(wait):
-                continue
+                self._cancel.clear()  # woken: the loop head decides whether this command goes on
         self.set_pose(goal)
         self._status(cmd.id, "arrived", 1.0, f"at {cmd.target.id}: {self.standoff:.2f} m from its centre", goal)
 
