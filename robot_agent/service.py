@@ -199,7 +199,14 @@ class StoreQueryable:
             q.reply_err(encode(ErrorMsg(code="bad_selector", message=str(e))), encoding=encoding(ErrorMsg.SCHEMA))
             return 0
         ke = q.key_expr
-        entries = self.store.query(lambda k: ke.intersects(k), time_range)
+
+        def group(robot: str, scene: str, sensor: str) -> int:  # whole (scene, sensor) groups first
+            if robot != self.robot:  # a log may hold other robots' observations: not ours to serve
+                return 0
+            g = f"robots/{robot}/obs/{scene}/{sensor}/*"
+            return 2 if ke.includes(g) else 1 if ke.intersects(g) else 0
+
+        entries = self.store.select(group, lambda k: ke.intersects(k), time_range)
         n = 0
         for e in entries:
             try:

@@ -271,6 +271,7 @@ class ObservationStore:
         self.segments: list[Path] = []
         self.entries: list[ObsEntry] = []
         self.by_key: dict[str, ObsEntry] = {}
+        self.groups: dict[tuple[str, str, str], list[ObsEntry]] = {}  # (robot, scene, sensor) -> entries, write order
         self.problems: list[str] = []
         self._readers: dict[int, object] = {}
         self._writer = None
@@ -295,9 +296,12 @@ class ObservationStore:
 
     def _add(self, e: ObsEntry) -> None:
         if e.key in self.by_key:  # the same key twice: the later write wins, keep the index unique
-            self.entries.remove(self.by_key[e.key])
+            old = self.by_key[e.key]
+            self.entries.remove(old)
+            self.groups[(old.robot, old.scene, old.sensor)].remove(old)
         self.entries.append(e)
         self.by_key[e.key] = e
+        self.groups.setdefault((e.robot, e.scene, e.sensor), []).append(e)
         self._next_seq[e.sensor] = max(self._next_seq.get(e.sensor, 0), e.seq + 1)
 
     def next_seq(self, sensor: str) -> int:
@@ -400,6 +404,23 @@ class ObservationStore:
         with self._lock:
             snapshot = list(self.entries)
         return [e for e in snapshot if lo <= e.stamp <= hi and (matches is None or matches(e.key))]
+
+    def select(self, group: Callable[[str, str, str], int], matches: Callable[[str], bool] | None = None,
+               time_range: tuple[float, float] | None = None) -> list[ObsEntry]:
+        """Like :meth:`query`, but decided per (robot, scene, sensor) group first: ``group`` returns
+        2 (every key of the group matches), 1 (test each key with ``matches``) or 0 (none); in stamp order."""
+        lo, hi = time_range or (-math.inf, math.inf)
+        with self._lock:
+            groups = {g: list(v) for g, v in self.groups.items()}
+        out: list[ObsEntry] = []
+        for g, entries in groups.items():
+            how = group(*g)
+            if how == 2 or (how == 1 and matches is None):
+                out += [e for e in entries if lo <= e.stamp <= hi]
+            elif how == 1:
+                out += [e for e in entries if lo <= e.stamp <= hi and matches(e.key)]
+        out.sort(key=lambda e: e.stamp)
+        return out
 
     def __len__(self) -> int:
         return len(self.entries)
