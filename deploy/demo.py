@@ -244,9 +244,9 @@ def main(
     detector: Annotated[str, typer.Option(help="perception worker's detector: cnlu (the trained one) | cnlu:<onnx> | "
                                           "oracle (true boxes, stand-in robot only: checks the wiring, not the method)")] = "cnlu",
     camera_every: Annotated[int, typer.Option(help="stand-in robot: an RGB-D frame every n-th 10 Hz step")] = 20,
-    processes: Annotated[int, typer.Option(help="frame processes of the perception worker")] = 1,
+    processes: Annotated[int, typer.Option(help="frame processes of the perception worker")] = 2,
     execute: Annotated[bool, typer.Option(help="send the first instruction for real and follow the robot to the target")] = True,
-    drive_timeout: Annotated[float, typer.Option(help="seconds the simulated drive may take")] = 600.0,
+    drive_timeout: Annotated[float, typer.Option(help="seconds the simulated drive may take")] = 1800.0,
     duration: Annotated[Optional[float], typer.Option(help="agent: drive only this many simulated seconds of the route "
                                                       "(quick checks; default the whole route)")] = None,
     fresh: Annotated[bool, typer.Option(help="agent: drive again even if --out holds a previous drive's log")] = False,
