@@ -156,19 +156,36 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
     expected, truth = true_targets(site)
     rows, info = [], {"frames": len(payloads), "megabytes": round(sum(map(len, payloads)) / 1e6, 1)}
     con.print(f"{site}: {len(payloads)} frames ({info['megabytes']} MB); starting the deployment")
+    import queue
+
+    from nlu_server.service import nlu_world_key
+    from shared.messages import WorldModelMsg, decode as decode_msg
+
     with Deployment(payloads, detector, processes, oracle_labels=labels) as dep, open_session(dep.ep) as s:
+        published: queue.Queue = queue.Queue()  # the world model of each instruction (per-stage timings)
+        sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(smp.payload.to_bytes()))
         send_instruction(s, "go to the nearest cup", "husky1", "of+ap", timeout=120, dry_run=True)  # warm-up
         for ins in json.loads(PAPER.read_text())[site]:
             row = {"site": site, "instruction": ins["text"], "runtime": {}, "objects": {}, "grounding_runtime": {},
                    "command": {}, "end_to_end": {}, "frames": {}, "bytes_fetched": {}, "true_target": {}}
             for mode in MODES:
                 key = TABLE_NAMES[mode]
-                runs = []
+                runs, stages = [], []
                 for _ in range(repeats):
+                    while not published.empty():
+                        published.get_nowait()
                     t0 = time.perf_counter()
                     r = send_instruction(s, ins["text"], "husky1", mode, timeout=600, dry_run=True,
                                          robot_pose=[0.0, 0.0, 0.0])
                     runs.append((r, time.perf_counter() - t0))
+                    try:
+                        stages.append(decode_msg(published.get(timeout=2.0), WorldModelMsg).timings)
+                    except queue.Empty:
+                        pass
+                if stages:  # the worker's own per-stage seconds (summed over frames), median over repeats
+                    keys = sorted(set.intersection(*(set(t) for t in stages)))
+                    row.setdefault("stages", {})[key] = {k: round(statistics.median(t[k] for t in stages), 4)
+                                                         for k in keys}
                 r = runs[0][0]
                 row["runtime"][key] = round(statistics.median(x.timings["perception"] for x, _ in runs), 4)
                 row["objects"][key] = r.world_model_size
@@ -191,6 +208,7 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
             row["expected_target"] = expected[ins["text"]]
             row["correct"] = {k: v == expected[ins["text"]] for k, v in row["true_target"].items()}
             rows.append(row)
+        sub.undeclare()
         if figures_dir is not None:
             from nlu_server.figures import world_figure
             from perception_worker.coordinator import request_world_model
