@@ -182,7 +182,8 @@ def run_store(log: Path, repeats: int = 5) -> dict:
     ep = f"tcp/127.0.0.1:{free_port()}"
     out: dict = {"log": log.name, "rgbd_frames": n_rgbd}
     with RouterProcess(["--listen", ep]) as router, \
-            ChildProcess([PY, "-m", "robot_agent.cli", "serve-store", str(log), "--connect", ep], name="store") as srv, \
+            ChildProcess([PY, "-m", "robot_agent.cli", "serve-store", str(log), "--connect", ep,
+                          "--cache-mb", "0"], name="store") as srv, \
             open_session(ep) as s:
         fetch(s, f"robots/{robot}/obs/*/odom/000000")  # warm up the route
         first = [fetch(s, f"robots/{robot}/obs/*/rgbd/**")["first_reply_s"] for _ in range(repeats)]
@@ -217,7 +218,30 @@ def run_store(log: Path, repeats: int = 5) -> dict:
         out["all_labels_rgbd_MB"] = round(total / 1e6, 2)
         out["per_label"] = per
         out["per_label_sum_equals_all"] = sum(v["frames"] for v in per.values()) == len(allr["samples"])
+    out.update(run_store_warm(log, robot, repeats))
     return out
+
+
+def run_store_warm(log: Path, robot: str, repeats: int = 5) -> dict:
+    """The same 100-frame fetch with the agent's payload cache on (default 256 MB): first (cold) and repeated."""
+    from deploy.launch import PY, ChildProcess, RouterProcess, free_port
+    from robot_agent.service import fetch
+    from robot_agent.store import ObservationStore
+    from shared.zenoh_config import open_session
+
+    with ObservationStore(log, read_only=True) as st:
+        rg = sorted((e for e in st.entries if e.sensor == "rgbd"), key=lambda e: e.stamp)
+    if len(rg) < 100:
+        return {}
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sel = f"robots/{robot}/obs/*/rgbd/*?_time=[{rg[0].stamp!r}..{rg[99].stamp!r}]"
+    with RouterProcess(["--listen", ep]), \
+            ChildProcess([PY, "-m", "robot_agent.cli", "serve-store", str(log), "--connect", ep], name="store"), \
+            open_session(ep) as s:
+        fetch(s, f"robots/{robot}/obs/*/odom/000000")
+        times = [fetch(s, sel)["seconds"] for _ in range(repeats + 1)]
+    return {"cached_fetch_100_rgbd_s_first": round(times[0], 3),
+            "cached_fetch_100_rgbd_s_repeat_median": round(statistics.median(times[1:]), 3)}
 
 
 @app.command()

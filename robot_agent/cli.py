@@ -32,6 +32,7 @@ CONNECT = typer.Option("--connect", "-e", help="Zenoh router endpoint, e.g. tcp/
 ROBOT = typer.Option("--robot", "-r", help="robot name: the <robot> chunk of its keys")
 RATE = typer.Option("--rate", help="speed-up over real time (2 = twice as fast; 0 = as fast as possible)")
 VERBOSE = typer.Option("--verbose", "-v", help="debug logging")
+CACHE = typer.Option("--cache-mb", help="memory for encoded payloads of recently served observations (0 = off)", min=0)
 
 def _scene_model() -> Path:
     from robot_agent.scene_classifier import DEFAULT_MODEL
@@ -109,7 +110,8 @@ class _NoLabels:
 
 def run_agent(source, robot: str, store, labeller, connect: Optional[str], rate: float, truth_bounds=None,
               keyframe_distance: float = 0.5, keyframe_angle: float = 15.0, exit_when_done: bool = False,
-              speed: float = 0.5, yaw_rate: float = 0.8, label_mode: str = "", source_name: str = "") -> dict:
+              speed: float = 0.5, yaw_rate: float = 0.8, label_mode: str = "", source_name: str = "",
+              cache_mb: float = 256.0) -> dict:
     """Run the pipeline over ``source``; on Zenoh when ``connect`` is given. Returns a summary."""
     from robot_agent.agent import Agent, AgentConfig
     from robot_agent.store import KeyframePolicy
@@ -189,7 +191,7 @@ def run_agent(source, robot: str, store, labeller, connect: Optional[str], rate:
                             rate=rate, on_start=drive_stop.set, on_pose=on_pose, bounds=truth_bounds)
 
         with RobotService(session, robot, store, scenes=getattr(source, "labels", None) or None,
-                          executor_factory=make_executor) as svc:
+                          executor_factory=make_executor, cache_bytes=int(cache_mb * 2**20)) as svc:
             holder["pub"] = svc.publisher
             agent = Agent(cfg, store, labeller, svc.publisher, start_pose=start_pose or Pose2D(0.0, 0.0, 0.0))
             holder["agent"] = agent
@@ -231,6 +233,7 @@ def sim(
     keyframe_angle: Annotated[float, typer.Option(help="... or degrees turned", min=0)] = 15.0,
     seed: Annotated[int, typer.Option(help="simulator noise seed")] = 0,
     exit_when_done: Annotated[bool, typer.Option("--exit-when-done", help="with --connect: exit after the drive instead of serving until Ctrl-C / SIGTERM")] = False,
+    cache_mb: Annotated[float, CACHE] = 256.0,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Drive a site's route in the simulator: localise, label, store, publish.
@@ -260,7 +263,8 @@ def sim(
     bounds = (x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0)
     try:
         run_agent(source, robot, store, labeller, connect, rate, bounds, keyframe_distance, keyframe_angle,
-                  exit_when_done, source.site.route.speed, source.site.route.yaw_rate, mode, f"sim:{path.stem}")
+                  exit_when_done, source.site.route.speed, source.site.route.yaw_rate, mode, f"sim:{path.stem}",
+                  cache_mb)
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -331,6 +335,7 @@ def serve_store(
     log: Annotated[Path, typer.Argument(help="MCAP log to serve read-only", dir_okay=False)],
     connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = "tcp/127.0.0.1:7447",
     robot: Annotated[Optional[str], typer.Option("--robot", "-r", help="robot whose observations to serve (default: the one the log holds)")] = None,
+    cache_mb: Annotated[float, CACHE] = 256.0,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Serve a recorded log's observations on robots/<robot>/obs/** (with the liveliness token) until Ctrl-C."""
@@ -352,7 +357,7 @@ def serve_store(
         session = open_session(connect)
     except ZenohConfigError as e:
         _fail(str(e))
-    with session, RobotService(session, robot, store, live=False) as svc:
+    with session, RobotService(session, robot, store, live=False, cache_bytes=int(cache_mb * 2**20)) as svc:
         print(f"READY robot={robot} source=store:{log.name} stored={len(store)}", flush=True)
         stop.wait()
         served = svc.queryable.served

@@ -157,12 +157,50 @@ class LivePublisher:
                 pass
 
 
+class PayloadCache:
+    """Encoded payloads of recently served observations, least recently used out first (stored
+    observations never change, so a hit is always right); ``max_bytes=0`` disables it."""
+
+    def __init__(self, max_bytes: int):
+        from collections import OrderedDict
+
+        self.max_bytes = max_bytes
+        self._items: "OrderedDict[str, bytes]" = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+        self.hits = self.misses = 0
+
+    def get(self, key: str) -> bytes | None:
+        with self._lock:
+            v = self._items.get(key)
+            if v is None:
+                self.misses += 1
+                return None
+            self._items.move_to_end(key)
+            self.hits += 1
+            return v
+
+    def put(self, key: str, value: bytes) -> None:
+        if len(value) > self.max_bytes:
+            return
+        with self._lock:
+            if key in self._items:
+                return
+            self._items[key] = value
+            self._bytes += len(value)
+            while self._bytes > self.max_bytes:
+                _, old = self._items.popitem(last=False)
+                self._bytes -= len(old)
+
+
 class StoreQueryable:
     """``robots/<robot>/obs/**``: the stored observations whose keys intersect the get's key expression."""
 
-    def __init__(self, session: zenoh.Session, store: ObservationStore, robot: str, workers: int = 2):
+    def __init__(self, session: zenoh.Session, store: ObservationStore, robot: str, workers: int = 2,
+                 cache_bytes: int = 256 * 2**20):
         self.store = store
         self.robot = robot
+        self.cache = PayloadCache(cache_bytes)
         self._inbox: queue.Queue = queue.Queue()
         self.served = 0
         self.errors = 0
@@ -210,7 +248,10 @@ class StoreQueryable:
         n = 0
         for e in entries:
             try:
-                payload = self.store.payload(e)
+                payload = self.cache.get(e.key)
+                if payload is None:
+                    payload = self.store.payload(e)
+                    self.cache.put(e.key, payload)
             except Exception as err:  # a damaged record: say so, keep serving the rest
                 log.warning("cannot read stored %s: %s", e.key, err)
                 q.reply_err(encode(ErrorMsg(code="damaged", message=f"{e.key}: {err}")),
@@ -280,11 +321,11 @@ class RobotService:
     """All of the robot's declarations on one session; ``with`` closes them in order."""
 
     def __init__(self, session: zenoh.Session, robot: str, store: ObservationStore, scenes: list[str] | None = None,
-                 executor_factory=None, live: bool = True, query_workers: int = 2):
+                 executor_factory=None, live: bool = True, query_workers: int = 2, cache_bytes: int = 256 * 2**20):
         self.session = session
         self.robot = check_chunk(robot, "robot name")
         self.publisher = LivePublisher(session, robot, scenes) if live else None
-        self.queryable = StoreQueryable(session, store, robot, workers=query_workers)
+        self.queryable = StoreQueryable(session, store, robot, workers=query_workers, cache_bytes=cache_bytes)
         self.commands = CommandService(session, robot, executor_factory) if executor_factory else None
         self._token = session.liveliness().declare_token(robot_key(robot, "alive"))
 

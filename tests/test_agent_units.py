@@ -89,3 +89,19 @@ def test_new_command_cancels_the_running_one_and_bad_ones_fail():
     assert out[-1].state == "failed" and "without a target" in out[-1].message
     _, out = run_executor([nav("c5", 500.0, 0.0)], bounds=(-1, -1, 30, 20))
     assert out[-1].state == "failed" and "outside the site" in out[-1].message
+
+
+def test_payload_cache_evicts_least_recently_used():
+    from robot_agent.service import PayloadCache
+
+    c = PayloadCache(10)
+    c.put("a", b"1234")
+    c.put("b", b"1234")
+    assert c.get("a") == b"1234"  # a is now the most recent
+    c.put("c", b"1234")  # 12 bytes > 10: b goes
+    assert c.get("b") is None and c.get("a") == b"1234" and c.get("c") == b"1234"
+    c.put("big", b"x" * 11)  # larger than the cache: not kept
+    assert c.get("big") is None
+    off = PayloadCache(0)
+    off.put("a", b"1")
+    assert off.get("a") is None
