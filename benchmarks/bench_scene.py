@@ -83,6 +83,7 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
          detector: Path = typer.Option(SHIPPED, help="ONNX detector"),
          site_labels: bool = typer.Option(False, help="restrict the classifier to the labels of the site"),
          objects_only: bool = typer.Option(False, help="leave out the model's appearance term (objects only)"),
+         no_odometry: bool = typer.Option(False, help="give the classifier no odometry (no look-ahead correction)"),
          plot: Path = typer.Option(None, help="write a PNG of true vs predicted labels along each route"),
          json_out: Path = typer.Option(None, "--json", help="write accuracy and confusion matrices as JSON"),
          root: Path = typer.Option(SCENE_ROOT)) -> None:
@@ -100,13 +101,15 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
         frames = [f for f in load_frames(path) if f.label]
         labels = load_site(site_path(s)).labels if site_labels else None
         pred = run_route(scene_model, detect_frames(det, frames), labels,
-                         images=None if objects_only else [f.image for f in frames])
+                         images=None if objects_only else [f.image for f in frames],
+                         poses=None if no_odometry else [f.pose for f in frames])
         truth = [f.label for f in frames]
         acc = float(np.mean([p == t for p, t in zip(pred, truth)]))
         names = sorted(set(truth) | set(pred))
         m = confusion(truth, pred, names)
         print_confusion(m, names, f"{s}: {acc:.3f} per-frame accuracy over {len(frames)} route frames"
-                        f"{' (site labels only)' if site_labels else ''}{' (objects only)' if objects_only else ''}",
+                        f"{' (site labels only)' if site_labels else ''}{' (objects only)' if objects_only else ''}"
+                        f"{' (no odometry)' if no_odometry else ''}",
                         console)
         results.append({"site": s, "accuracy": acc, "frames": len(frames), "labels": names,
                         "confusion": m.tolist(), "truth": truth, "pred": pred,
@@ -121,7 +124,7 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
     if json_out and results:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps({"detector": str(detector), "scene_model": str(model), "site_labels": site_labels,
-                                        "objects_only": objects_only,
+                                        "objects_only": objects_only, "odometry": not no_odometry,
                                         "sites": [{k: v for k, v in r.items() if k not in ("truth", "pred", "time_s")}
                                                   for r in results]}, indent=1))
 

@@ -15,6 +15,11 @@ Detections → object/scene co-occurrence model → scene label, smoothed over t
   and spread and texture energy of the floor just ahead and of the image top, ceiling or
   sky; :func:`appearance_features`), learned from the same labelled frames, whose
   log-likelihood is added to the objects' with weight ``appearance.weight``.
+- **Look-ahead**: the camera sees the floor ~1.6 m ahead of the robot and objects further
+  on, so the evidence runs ahead of the robot's own region. Given the robot's odometry
+  (``odom`` in :meth:`SceneClassifier.update`), the label returned is the filtered belief of
+  the moment the robot was ``lookahead_m`` metres back along its path (the place the camera
+  then showed is where the robot is now).
 - **Smoothing**: the robot moves continuously, so the label is the state of a hidden
   Markov chain with a sticky transition (stay with probability ``1 - switch``) and the frame
   evidence, tempered by ``evidence_weight``, as emission; :meth:`SceneClassifier.update`
@@ -25,6 +30,8 @@ The model file (``robot_agent/models/scene_model.json``) records what it was lea
 from __future__ import annotations
 
 import json
+import math
+from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,6 +63,14 @@ def appearance_features(rgb: np.ndarray) -> np.ndarray:
         p = lab[sl].reshape(-1, 3)
         out += [*p.mean(0), *p.std(0), float(gx[sl].mean()), float(gy[sl].mean())]
     return np.asarray(out, np.float64)
+
+
+def floor_lookahead(height: float = 0.45, forward: float = 0.20, vertical_fov_deg: float = 42.0) -> float:
+    """Distance (m) ahead of the robot's centre of the middle row of the floor patch, for a level
+    camera ``height`` m up and ``forward`` m ahead of the centre (D435: 42 degrees vertically)."""
+    y0, y1 = APPEARANCE_PATCHES[0][:2]
+    below = ((y0 + y1) / 2 - 0.5) * 2 * math.tan(math.radians(vertical_fov_deg / 2))  # tan of the angle below the axis
+    return forward + height / below
 
 
 @dataclass
@@ -125,6 +140,7 @@ class SceneModel:
     information: dict[str, float] = field(default_factory=dict)  # bits per class (all classes seen)
     meta: dict = field(default_factory=dict)
     appearance: AppearanceModel | None = None  # optional image-statistics term
+    lookahead_m: float = 0.0          # how far ahead of the robot the evidence lies (used with odometry)
 
     def frame_loglik(self, present: Iterable[str], features: np.ndarray | None = None) -> np.ndarray:
         """log P(frame evidence | scene) for each scene, from the set of detected classes and,
@@ -147,7 +163,8 @@ class SceneModel:
                 "prior": self.prior.round(6).tolist(), "switch": self.switch, "evidence_weight": self.evidence_weight,
                 "score_threshold": self.score_threshold,
                 "information_bits": {k: round(v, 5) for k, v in self.information.items()},
-                "appearance": self.appearance.to_json() if self.appearance is not None else None, "meta": self.meta}
+                "appearance": self.appearance.to_json() if self.appearance is not None else None,
+                "lookahead_m": self.lookahead_m, "meta": self.meta}
 
     @staticmethod
     def from_json(d: dict) -> "SceneModel":
@@ -156,7 +173,8 @@ class SceneModel:
                           prior=np.asarray(d["prior"], float), switch=float(d["switch"]),
                           evidence_weight=float(d["evidence_weight"]), score_threshold=float(d["score_threshold"]),
                           information=dict(d.get("information_bits", {})), meta=dict(d.get("meta", {})),
-                          appearance=AppearanceModel.from_json(app) if app else None)
+                          appearance=AppearanceModel.from_json(app) if app else None,
+                          lookahead_m=float(d.get("lookahead_m", 0.0)))
 
 
 def detected_classes(detections: Iterable[Detection], score_threshold: float) -> set[str]:
@@ -175,7 +193,8 @@ def mutual_information(x: np.ndarray, y: np.ndarray, n_labels: int) -> float:
 def fit_scene_model(frames: Sequence[tuple[set[str], str]], classes: Sequence[str], labels: Sequence[str] | None = None,
                     min_information: float = 0.02, laplace: float = 1.0, switch: float = 0.01,
                     evidence_weight: float = 0.5, score_threshold: float = 0.4, meta: dict | None = None,
-                    appearance_features: np.ndarray | None = None, appearance_weight: float = 1.0) -> SceneModel:
+                    appearance_features: np.ndarray | None = None, appearance_weight: float = 1.0,
+                    lookahead_m: float = 0.0) -> SceneModel:
     """Learn the co-occurrence model from ``(detected classes, true label)`` frames (and, with
     ``appearance_features`` (N, D) of the same frames, the appearance term)."""
     labels = sorted({lab for _, lab in frames}) if labels is None else list(labels)
@@ -192,7 +211,7 @@ def fit_scene_model(frames: Sequence[tuple[set[str], str]], classes: Sequence[st
     return SceneModel(labels=labels, classes=[classes[j] for j in keep], theta=theta.reshape(len(labels), len(keep)),
                       prior=prior, switch=switch, evidence_weight=evidence_weight, score_threshold=score_threshold,
                       information=info, meta={**(meta or {}), "frames_per_label": dict(zip(labels, counts.tolist()))},
-                      appearance=app)
+                      appearance=app, lookahead_m=lookahead_m)
 
 
 class SceneClassifier:
@@ -222,23 +241,38 @@ class SceneClassifier:
     def reset(self) -> None:
         """Forget the past (a new drive)."""
         self.log_belief = np.log(self.model.prior)
+        self._travelled = 0.0
+        self._last_xy: tuple[float, float] | None = None
+        self._trail: deque[tuple[float, int]] = deque()  # (distance travelled, most probable label index)
 
     @property
     def belief(self) -> np.ndarray:
         return np.exp(self.log_belief)
 
-    def update(self, detections: Iterable[Detection], image: np.ndarray | None = None) -> str:
+    def update(self, detections: Iterable[Detection], image: np.ndarray | None = None, odom=None) -> str:
         """One forward-filter step with this frame's detections (and its RGB ``image``, used by
-        the appearance term if the model has one); returns the most probable label."""
+        the appearance term if the model has one); returns the most probable label. With the
+        robot's odometry pose ``odom`` (anything with ``x`` and ``y``, metres) and a model with a
+        look-ahead, the label is that of the belief ``lookahead_m`` metres back along the path."""
         predicted = np.logaddexp.reduce(self.log_belief[:, None] + self.log_transition, axis=0)
         features = appearance_features(image) if image is not None and self.model.appearance is not None else None
         post = predicted + self.model.frame_loglik(detected_classes(detections, self.model.score_threshold), features)
         self.log_belief = post - np.logaddexp.reduce(post)
-        return self.model.labels[int(np.argmax(self.log_belief))]
+        now = int(np.argmax(self.log_belief))
+        if odom is None or self.model.lookahead_m <= 0:
+            return self.model.labels[now]
+        xy = (float(odom.x), float(odom.y))
+        if self._last_xy is not None:
+            self._travelled += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
+        self._last_xy = xy
+        self._trail.append((self._travelled, now))
+        while len(self._trail) > 1 and self._trail[1][0] <= self._travelled - self.model.lookahead_m:
+            self._trail.popleft()
+        return self.model.labels[self._trail[0][1]]
 
-    def label_frame(self, rgb: np.ndarray) -> str:
-        """Run the detector on an RGB frame, then :meth:`update`."""
+    def label_frame(self, rgb: np.ndarray, odom=None) -> str:
+        """Run the detector on an RGB frame, then :meth:`update` (``odom``: the robot's odometry pose)."""
         if self.detector is None:
             raise RuntimeError("SceneClassifier.label_frame needs a detector (SceneClassifier.load(detector=...))")
         wanted = self.model.classes or None
-        return self.update(self.detector.detect(rgb, classes=wanted), image=rgb)
+        return self.update(self.detector.detect(rgb, classes=wanted), image=rgb, odom=odom)

@@ -67,6 +67,29 @@ def train_detector(seed: int = typer.Option(0, help="training seed (weights init
         ship_model(run)
 
 
+@app.command("export-run")
+def export_run(run: Path = typer.Option(Path("data/detector/runs/shipped"), help="run folder with best.pt/best.json")
+               ) -> None:
+    """Export RUN/best.pt to RUN/best.onnx again, its card (RUN/best.json) updated with the
+    checkpoint's evaluation (for a run whose last export was interrupted)."""
+    import torch
+    from perception_worker.training.export import export_onnx
+    from perception_worker.training.model import CenterNetLite
+    from perception_worker.training.train import TrainConfig
+
+    ck = torch.load(run / "best.pt", weights_only=False)
+    cfg = TrainConfig(**ck["config"])
+    card = json.loads((run / "best.json").read_text())
+    ev = ck["eval"]
+    model = CenterNetLite(len(card["classes"]), cfg.width, cfg.neck, cfg.blocks)
+    model.load_state_dict(ck["model"])
+    card.update(val=ev, steps_trained=ev["step"], train_seconds=ev["elapsed_s"])
+    for k in ("input_size", "stride", "onnx_max_abs_diff_vs_torch", "onnx_heat_peak_flips_vs_torch"):
+        card.pop(k, None)
+    export_onnx(model, run / "best.onnx", cfg.input_w, cfg.input_h, card)
+    typer.echo(f"exported {run / 'best.onnx'}: step {ev['step']}, val mAP {ev['map']:.3f} (navigation {ev['map_nav']:.3f})")
+
+
 def ship_model(run: Path, extra: dict | None = None) -> Path:
     """Copy ``run/best.onnx`` and its card to ``shared/detectors/models/`` (the card merged with ``extra``)."""
     SHIPPED.parent.mkdir(parents=True, exist_ok=True)
@@ -129,6 +152,8 @@ def render_sites(sites: list[str] = typer.Option(["site1", "site2"], "--site", h
                  seed: int = typer.Option(0, help="render seed"),
                  workers: int = typer.Option(2, help="spawned render processes"),
                  niceness: int = typer.Option(10, help="niceness of the render processes"),
+                 reverse: bool = typer.Option(False, help="also the route driven backwards (validation drive for "
+                                              "the scene filter's settings)"),
                  root: Path = typer.Option(SCENE_ROOT, help="cache folder (gitignored)")) -> None:
     """Render and cache held-apart site frames: the camera frames of each route (evaluation) and
     random poses inside each site's regions (scene-model training), at 320x240."""
@@ -138,6 +163,8 @@ def render_sites(sites: list[str] = typer.Option(["site1", "site2"], "--site", h
     root.mkdir(parents=True, exist_ok=True)
     tasks = [(s, "route", route_every, seed, str(site_cache(s, "route", root)), niceness) for s in sites]
     tasks += [(s, "random", random_poses, seed, str(site_cache(s, "random", root)), niceness) for s in sites]
+    if reverse:
+        tasks += [(s, "reverse", route_every, seed + 1, str(site_cache(s, "reverse", root)), niceness) for s in sites]
     tasks = [t for t in tasks if not Path(t[4]).exists()]
     with mp.get_context("spawn").Pool(workers) as pool:
         for out in pool.imap_unordered(render_site_task, tasks):
@@ -156,13 +183,18 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
                 switch: float = typer.Option(0.01, help="HMM probability of changing scene between frames"),
                 min_information: float = typer.Option(0.02, help="bits below which a class is not characteristic"),
                 appearance: bool = typer.Option(True, help="add the learned appearance term (floor/ceiling "
-                                                "statistics); --no-appearance: object co-occurrence only")
+                                                "statistics); --no-appearance: object co-occurrence only"),
+                lookahead: bool = typer.Option(True, help="report the belief from where the robot was when the "
+                                               "camera saw the floor it stands on now (needs odometry at run time)"),
+                validate: bool = typer.Option(True, help="choose the filter's switch probability and look-ahead on "
+                                              "the backward drives (render-sites --reverse), if rendered")
                 ) -> None:
     """Learn the scene classifier's object/scene co-occurrence model (and appearance term) from
     random-pose site frames (labelled with their true region) as the trained detector sees them.
     The detection threshold and appearance weight are chosen by cross-validation on these frames."""
     from perception_worker.training.scene import detect_frames, learn_scene_model, pick_hyperparameters
     from perception_worker.training.site_frames import load_frames
+    from robot_agent.scene_classifier import floor_lookahead
     from shared.detectors import load_detector
 
     frames = []
@@ -173,18 +205,40 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
         frames += load_frames(path)
     detector = load_detector("cnlu", model)
     dets = detect_frames(detector, frames)
-    weights = (0.25, 0.5, 1.0, 2.0) if appearance else (None,)
-    threshold, weight, cv_acc = pick_hyperparameters(frames, dets, appearance_weights=weights)
+    weights = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0) if appearance else (None,)
+    choice = pick_hyperparameters(frames, dets, appearance_weights=weights,
+                                  temperatures=(0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0))
+    threshold, weight, cv_acc = choice["threshold"], choice["appearance_weight"], choice["accuracy"]
     meta = {"learned_from": f"{len(frames)} random-pose frames of {', '.join(sites)} (not the route frames)",
             "detector": model.name, "detector_steps_trained": detector.meta.get("steps_trained"),
-            "cross_validated_frame_accuracy": round(cv_acc, 4),
-            "command": "python -m perception_worker.training train-scene" + ("" if appearance else " --no-appearance")}
+            "cross_validation": {"folds": 4, "rule": "lowest log-loss of the true label per frame",
+                                 **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in choice.items()}},
+            "command": "python -m perception_worker.training train-scene" + ("" if appearance else " --no-appearance")
+            + ("" if lookahead else " --no-lookahead")}
     scene_model = learn_scene_model(frames, dets, score_threshold=threshold, min_information=min_information,
-                                    switch=switch, meta=meta, appearance_weight=weight)
+                                    switch=switch, meta=meta, appearance_weight=weight,
+                                    evidence_weight=choice["evidence_weight"],
+                                    lookahead_m=round(floor_lookahead(), 3) if lookahead else 0.0)
+    drives = [(s, site_cache(s, "reverse", root)) for s in sites]
+    if validate and all(p.exists() for _, p in drives):
+        from perception_worker.training.scene import tune_filter
+        from shared.site import load_site, site_path
+        val = [([f for f in load_frames(p) if f.label], load_site(site_path(s)).labels) for s, p in drives]
+        val = [(fr, detect_frames(detector, fr), labels) for fr, labels in val]
+        switches = (0.003, 0.01, 0.03, 0.1)
+        lookaheads = tuple(round(k * floor_lookahead(), 3) for k in (0.0, 0.25, 0.5, 0.75, 1.0)) if lookahead else (0.0,)
+        best = tune_filter(scene_model, val, switches, lookaheads)
+        scene_model.switch, scene_model.lookahead_m = best["switch"], best["lookahead_m"]
+        scene_model.meta["filter_validation"] = {
+            "drives": [f"{s} route driven backwards ({len(fr)} frames)" for (s, _), (fr, _, _) in zip(drives, val)],
+            "rule": "best mean per-frame accuracy over the validation drives", **best}
+        typer.echo(f"filter settings from the backward drives: switch {best['switch']}, look-ahead "
+                   f"{best['lookahead_m']} m (validation accuracy {best['accuracy']:.3f})")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(scene_model.to_json(), indent=1))
     typer.echo(f"wrote {out}: labels {scene_model.labels}, characteristic classes {scene_model.classes}, "
-               f"detection threshold {threshold}, appearance weight {weight}, 4-fold CV per-frame accuracy {cv_acc:.3f}")
+               f"detection threshold {threshold}, appearance weight {weight}, evidence weight "
+               f"{choice['evidence_weight']}, 4-fold CV per-frame accuracy {cv_acc:.3f}, log-loss {choice['log_loss']:.3f}")
 
 
 @app.command("eval-detector")

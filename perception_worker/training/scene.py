@@ -26,7 +26,7 @@ def detect_frames(detector, frames: Sequence[SiteFrame]) -> list[list]:
 def learn_scene_model(frames: Sequence[SiteFrame], detections: Sequence[list], score_threshold: float = 0.4,
                       min_information: float = 0.02, switch: float = 0.01, evidence_weight: float = 0.5,
                       meta: dict | None = None, appearance_weight: float | None = None,
-                      features: np.ndarray | None = None) -> SceneModel:
+                      features: np.ndarray | None = None, lookahead_m: float = 0.0) -> SceneModel:
     """The scene model of labelled frames as the detector saw them; with ``appearance_weight``
     (not None) also the appearance term (``features``: the frames' appearance features, if
     already computed)."""
@@ -37,17 +37,39 @@ def learn_scene_model(frames: Sequence[SiteFrame], detections: Sequence[list], s
         app = features[use] if features is not None else np.stack([appearance_features(frames[i].image) for i in use])
     return fit_scene_model(data, OBJECT_CLASSES, min_information=min_information, switch=switch,
                            evidence_weight=evidence_weight, score_threshold=score_threshold, meta=meta,
-                           appearance_features=app, appearance_weight=appearance_weight or 0.0)
+                           appearance_features=app, appearance_weight=appearance_weight or 0.0,
+                           lookahead_m=lookahead_m)
 
 
 def run_route(model: SceneModel, detections: Sequence[list], labels: Sequence[str] | None = None,
-              images: Sequence[np.ndarray] | None = None) -> list[str]:
-    """Smoothed labels of a route's frames, in order (``images``: the frames, for the appearance term)."""
+              images: Sequence[np.ndarray] | None = None, poses: Sequence | None = None) -> list[str]:
+    """Smoothed labels of a route's frames, in order (``images``: the frames, for the appearance
+    term; ``poses``: the robot's poses, for the look-ahead)."""
     clf = SceneClassifier(model, labels=labels)
     clf.reset()
-    if images is None:
-        return [clf.update(d) for d in detections]
-    return [clf.update(d, image=im) for d, im in zip(detections, images)]
+    n = len(detections)
+    images = images if images is not None else [None] * n
+    poses = poses if poses is not None else [None] * n
+    return [clf.update(d, image=im, odom=p) for d, im, p in zip(detections, images, poses)]
+
+
+def tune_filter(model: SceneModel, drives: Sequence[tuple[Sequence[SiteFrame], Sequence[list], Sequence[str] | None]],
+                switches: Sequence[float], lookaheads: Sequence[float]) -> dict:
+    """The HMM switch probability and look-ahead with the best mean per-frame accuracy over
+    validation drives ``(frames, detections, site labels)`` (not the evaluation route)."""
+    import dataclasses
+    best = {"accuracy": -1.0}
+    for sw in switches:
+        for la in lookaheads:
+            m = dataclasses.replace(model, switch=sw, lookahead_m=la)
+            accs = []
+            for frames, dets, labels in drives:
+                pred = run_route(m, dets, labels, images=[f.image for f in frames], poses=[f.pose for f in frames])
+                accs.append(float(np.mean([p == f.label for p, f in zip(pred, frames)])))
+            if np.mean(accs) > best["accuracy"]:
+                best = {"switch": sw, "lookahead_m": la, "accuracy": float(np.mean(accs)),
+                        "per_drive": [round(a, 4) for a in accs]}
+    return best
 
 
 def confusion(truth: Sequence[str], predicted: Sequence[str], labels: Sequence[str]) -> np.ndarray:
@@ -70,31 +92,44 @@ def frame_accuracy(model: SceneModel, frames: Sequence[SiteFrame], detections: S
 
 def pick_hyperparameters(frames: Sequence[SiteFrame], detections: Sequence[list],
                          thresholds: Sequence[float] = (0.25, 0.3, 0.35, 0.4, 0.5, 0.6),
-                         appearance_weights: Sequence[float | None] = (None,), folds: int = 4
-                         ) -> tuple[float, float | None, float]:
-    """The detection score threshold and appearance weight with the best ``folds``-fold
-    cross-validated per-frame accuracy on the training frames (the route frames are never
-    looked at); returns (threshold, appearance weight, accuracy)."""
+                         appearance_weights: Sequence[float | None] = (None,),
+                         temperatures: Sequence[float] = (0.5,), folds: int = 4) -> dict:
+    """Cross-validated choice (``folds`` folds of the training frames; the route frames are never
+    looked at) of the detection score threshold, the appearance weight and the evidence
+    temperature (``evidence_weight``): the combination whose per-frame posteriors give the
+    lowest log-loss of the true label, i.e. the best-calibrated frame evidence for the HMM.
+    Returns the choice with its cross-validated log-loss and per-frame accuracy."""
     idx = np.arange(len(frames))
     features = None
     if any(w is not None for w in appearance_weights):
         features = np.stack([appearance_features(f.image) for f in frames])
-    best = (thresholds[0], appearance_weights[0], -1.0)
+    best: dict = {"log_loss": np.inf}
     for t in thresholds:
         for w in appearance_weights:
-            accs = []
+            lls, ys = [], []
             for k in range(folds):
                 tr, te = idx[idx % folds != k], idx[idx % folds == k]
                 m = learn_scene_model([frames[i] for i in tr], [detections[i] for i in tr], score_threshold=t,
-                                      appearance_weight=w, features=None if features is None else features[tr])
-                accs.append(frame_accuracy(m, [frames[i] for i in te], [detections[i] for i in te],
-                                           None if (features is None or w is None) else features[te]))
-            if np.mean(accs) > best[2]:
-                best = (t, w, float(np.mean(accs)))
+                                      appearance_weight=w, features=None if features is None else features[tr],
+                                      evidence_weight=1.0)
+                for i in te:
+                    if frames[i].label in m.labels:
+                        lls.append(m.frame_loglik(detected_classes(detections[i], t),
+                                                  None if (features is None or w is None) else features[i]))
+                        ys.append(m.labels.index(frames[i].label))
+            ll, y = np.stack(lls), np.asarray(ys)
+            acc = float(np.mean(ll.argmax(1) == y))
+            for temp in temperatures:
+                z = ll * temp
+                logp = z - np.logaddexp.reduce(z, axis=1, keepdims=True)
+                loss = float(-logp[np.arange(len(y)), y].mean())
+                if loss < best["log_loss"]:
+                    best = {"threshold": t, "appearance_weight": w, "evidence_weight": temp, "log_loss": loss,
+                            "accuracy": acc}
     return best
 
 
 def pick_threshold(frames: Sequence[SiteFrame], detections: Sequence[list],
                    candidates: Sequence[float] = (0.25, 0.3, 0.35, 0.4, 0.5, 0.6)) -> float:
     """The detection score threshold with the best cross-validated per-frame accuracy (objects only)."""
-    return pick_hyperparameters(frames, detections, candidates, (None,), folds=2)[0]
+    return pick_hyperparameters(frames, detections, candidates, (None,), folds=2)["threshold"]

@@ -76,9 +76,11 @@ def _camera(scale: float):
 
 
 def route_frames(site_name: str, scale: float = 0.5, every: int = 1, seed: int = 0, start: int = 0,
-                 stop: int | None = None, limit: int | None = None) -> Iterator[SiteFrame]:
+                 stop: int | None = None, limit: int | None = None, reverse: bool = False) -> Iterator[SiteFrame]:
     """Every ``every``-th camera frame (the robot's camera runs at 5 Hz: every 2nd 10 Hz drive step)
-    of a drive along the site's route, camera frames ``start`` to ``stop``."""
+    of a drive along the site's route, camera frames ``start`` to ``stop``. ``reverse``: the
+    route driven backwards (last pose first, facing the other way), a different drive for
+    validation."""
     from robot_agent.sim.driver import route_trajectory
     from robot_agent.sim.world import SimWorld
     from shared.site import load_site, site_path
@@ -88,6 +90,9 @@ def route_frames(site_name: str, scale: float = 0.5, every: int = 1, seed: int =
     camera = _camera(scale)
     rng = np.random.default_rng([seed, 3])
     camera_poses = route_trajectory(site)[::2]
+    if reverse:
+        camera_poses = [Pose2D(p.x, p.y, float(np.arctan2(np.sin(p.yaw + np.pi), np.cos(p.yaw + np.pi))))
+                        for p in camera_poses[::-1]]
     for n, k in enumerate(range(start, len(camera_poses) if stop is None else stop, every)):
         if limit is not None and n >= limit:
             return
@@ -161,10 +166,14 @@ def load_frames(path) -> list[SiteFrame]:
 
 
 def render_site_task(task: tuple[str, str, int, int, str, int]) -> str:
-    """(site, kind 'route'|'random', n_or_every, seed, out path, niceness) → out path; run in a spawned worker."""
+    """(site, kind 'route'|'reverse'|'random', n_or_every, seed, out path, niceness) → out path; run in a spawned
+    worker."""
     import os
     site, kind, n, seed, out, niceness = task
     os.nice(niceness)
-    frames = list(route_frames(site, every=n, seed=seed) if kind == "route" else random_pose_frames(site, n, seed=seed))
+    if kind in ("route", "reverse"):
+        frames = list(route_frames(site, every=n, seed=seed, reverse=kind == "reverse"))
+    else:
+        frames = list(random_pose_frames(site, n, seed=seed))
     save_frames(out, frames)
     return out
