@@ -392,7 +392,7 @@ def print_results(rows: list[dict], site_name: str) -> None:
         tg = c["target"]
         if tg:
             ok = "✓" if c["true_object"] == r["expected"] else f"✗ true: {r['expected']}"
-            what = f"{tg['color'] or ''} {tg['cls']}, {tg['scene']} = {c['true_object']} {ok}"
+            what = f"{(tg['color'] or '') + ' ' if tg['color'] else ''}{tg['cls']}, {tg['scene']} = {c['true_object']} {ok}"
         else:
             what = f"no match{' ✓' if r['expected'] is None else ' ✗ true: ' + str(r['expected'])}"
         t.add_row(r["instruction"], f"{','.join(c['scenes']) or '-'} / {short_classifiers(c['classifiers'])}", what,
@@ -416,7 +416,7 @@ def execute_one(s, text: str, rob: Robot, site, StatusWatch, send_instruction, I
     with StatusWatch(s, ROBOT) as watch:
         r = send_instruction(s, text, ROBOT, "of+ap", timeout=60, robot_pose=rob.start_pose_map)
         tg = r.command.target
-        con.print(f"  command {r.command.id}: navigate to {tg.id} ({tg.color} {tg.cls}, {tg.scene}) at "
+        con.print(f"  command {r.command.id}: navigate to {tg.id} ({tg.color + ' ' if tg.color else ''}{tg.cls}, {tg.scene}) at "
                   f"({tg.center[0]:.2f}, {tg.center[1]:.2f}) in {r.timings['total'] * 1e3:.0f} ms")
         if rob.kind == "recorded":
             con.print("  (the stand-in robot has no command executor: not followed)")
