@@ -312,12 +312,14 @@ def main(
                       f"robot {rob.kind} started")
                 if robot in ("agent", "replay"):
                     wait_for_drive(ep, rob, site, site_name, progress, drive_timeout)
-                    if robot == "agent" and not rob.drive.get("error"):
+                    if robot == "agent" and reuse:
+                        rob.drive = {**json.loads(done_marker.read_text()), "reused": True}
+                    elif robot == "agent" and not rob.drive.get("error"):
                         done_marker.write_text(json.dumps({"duration": duration, **rob.drive}))
             con.print(rob.note)
             if rob.drive:
                 d = rob.drive
-                con.print(f"drive: {d.get('steps')} steps, stored {d.get('stored')}, {d.get('total_stored')} observations "
+                con.print(f"drive{' (kept from an earlier run)' if d.get('reused') else ''}: {d.get('steps')} steps, stored {d.get('stored')}, {d.get('total_stored')} observations "
                           f"in the store, {d.get('seconds', 0):.0f} s ({d.get('x_real_time', '?')}× real time), "
                           f"localisation ATE {d.get('ate_m', float('nan')):.3f} m")
             plain("sending the instructions")
