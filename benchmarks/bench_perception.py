@@ -13,8 +13,10 @@ Sections (medians over ``--repeats``):
    precision/recall (class correct, centre within 0.3 m in the plane), colour accuracy,
    mean centre error; recall over the observable objects (seen in a frame taken within
    3.5 m of them);
-2. perception runtime (decode + stages + fusion, one process) of B, OF, AP, OF+AP on the
-   six paper instructions, with object counts;
+2. perception runtime (payload decode + stages + fusion, one process, single-threaded) of B,
+   OF, AP, OF+AP on the six paper instructions, with object counts. Reported as the process's
+   CPU time (robust to the other jobs on a shared machine, whose load swings wall time by
+   several times within one run) and as wall time;
 3. the incremental world model: a repeated and an overlapping instruction, cold vs cached;
 4. scale-out: one B request over all frames through a real router with 1, 2, 4 worker
    processes (``--scale``; on a 2-core machine more than 2 cannot help).
@@ -126,7 +128,7 @@ def run(pipe: Pipeline, payloads: list[bytes], symbols: list[str], scenes: list[
     """One world-model build in this process, timed: decode each fetched payload, the stages, fusion.
     Frames outside ``scenes`` are not touched (OF: in a deployment they never cross the network)."""
     plan = parse_classifiers(symbols)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     obs, stage = [], {}
     for p, sc in zip(payloads, scene_of):
         if scenes and sc not in scenes:
@@ -136,6 +138,7 @@ def run(pipe: Pipeline, payloads: list[bytes], symbols: list[str], scenes: list[
         for k, v in r.timings.items():
             stage[k] = stage.get(k, 0.0) + v
     world = fuse(obs, pipe.cfg.fusion)
+    stage["cpu"] = time.process_time() - c0
     return world, time.perf_counter() - t0, stage
 
 
@@ -205,34 +208,40 @@ def main(
         # 2. runtime table
         rows = []
         for ins in paper_instructions(name):
-            row = {"instruction": ins["text"], "runtime": {}, "objects": {}}
+            row = {"instruction": ins["text"], "runtime": {}, "cpu": {}, "objects": {}}
             for mode in MODES[1:]:
                 scenes, symbols = request_for(ins, mode)
                 runs = [run(pipe, payloads, symbols, scenes, scene_of) for _ in range(repeats if mode == "OF+AP" else mode_repeats)]
                 row["runtime"][mode] = statistics.median(r[1] for r in runs)
+                row["cpu"][mode] = statistics.median(r[2]["cpu"] for r in runs)
                 row["objects"][mode] = len(runs[0][0])
                 if mode == "OF+AP":
                     row["stages_OF+AP"] = {k: round(v, 4) for k, v in runs[0][2].items()}
             rows.append(row)
         b_runs += [run(pipe, payloads, B[1], B[0], scene_of) for _ in range(repeats // 2)]
         tb = statistics.median(r[1] for r in b_runs)
+        cb = statistics.median(r[2]["cpu"] for r in b_runs)
         rep["B_runtime_runs"] = [r[1] for r in b_runs]
+        rep["B_cpu_runs"] = [r[2]["cpu"] for r in b_runs]
         rep["B_stages"] = {k: round(v, 4) for k, v in b_runs[0][2].items()}
-        t = Table(title=f"{name}: perception runtime s (objects); B median of {len(b_runs)} (one request for every row), "
-                  f"OF+AP of {repeats}, OF and AP of {mode_repeats}")
-        for c in ["instruction", *MODES, "OF+AP/B"]:
+        t = Table(title=f"{name}: perception CPU time s (objects); B median of {len(b_runs)} (one request for every "
+                  f"row), OF+AP of {repeats}, OF and AP of {mode_repeats}; ratios on CPU time and on wall time")
+        for c in ["instruction", *MODES, "OF+AP/B cpu", "wall"]:
             t.add_column(c)
-        ratios = []
+        ratios, wall_ratios = [], []
         for row in rows:
-            row["runtime"]["B"], row["objects"]["B"] = tb, len(world)
-            row["ratio"] = row["runtime"]["OF+AP"] / tb
+            row["runtime"]["B"], row["cpu"]["B"], row["objects"]["B"] = tb, cb, len(world)
+            row["ratio"] = row["cpu"]["OF+AP"] / cb
+            row["ratio_wall"] = row["runtime"]["OF+AP"] / tb
             ratios.append(row["ratio"])
-            t.add_row(row["instruction"], *(f"{row['runtime'][m]:.2f} ({row['objects'][m]})" for m in MODES),
-                      f"{row['ratio']:.3f}")
+            wall_ratios.append(row["ratio_wall"])
+            t.add_row(row["instruction"], *(f"{row['cpu'][m]:.2f} ({row['objects'][m]})" for m in MODES),
+                      f"{row['ratio']:.3f}", f"{row['ratio_wall']:.3f}")
         con.print(t)
         con.print(f"B stages {rep['B_stages']}")
-        con.print(f"OF+AP/B median {statistics.median(ratios):.3f}, range {min(ratios):.3f}–{max(ratios):.3f}")
-        rep["rows"], rep["ratio_median"] = rows, statistics.median(ratios)
+        con.print(f"OF+AP/B (CPU time) median {statistics.median(ratios):.3f}, range {min(ratios):.3f}–{max(ratios):.3f}; "
+                  f"wall time median {statistics.median(wall_ratios):.3f}")
+        rep["rows"], rep["ratio_median"], rep["ratio_wall_median"] = rows, statistics.median(ratios), statistics.median(wall_ratios)
         # 3. cache
         ins = paper_instructions(name)
         with tempfile.TemporaryDirectory() as tmp:
@@ -240,14 +249,14 @@ def main(
             first = request_for(ins[0], "OF+AP")
             j = next((k for k, i in enumerate(ins[1:], 1) if i["classes"] == ins[0]["classes"] and i["scenes"] == ins[0]["scenes"]), 1)
             overl = request_for(ins[j], "OF+AP")
-            cold = run(cached, payloads, first[1], first[0], scene_of)[1]
-            warm = statistics.median(run(cached, payloads, first[1], first[0], scene_of)[1] for _ in range(repeats))
-            cold_o = statistics.median(run(pipe, payloads, overl[1], overl[0], scene_of)[1] for _ in range(repeats))
-            warm_o = run(cached, payloads, overl[1], overl[0], scene_of)[1]
+            cold = run(cached, payloads, first[1], first[0], scene_of)[2]["cpu"]
+            warm = statistics.median(run(cached, payloads, first[1], first[0], scene_of)[2]["cpu"] for _ in range(repeats))
+            cold_o = statistics.median(run(pipe, payloads, overl[1], overl[0], scene_of)[2]["cpu"] for _ in range(repeats))
+            warm_o = run(cached, payloads, overl[1], overl[0], scene_of)[2]["cpu"]
         rep["cache"] = {"repeated": {"instruction": ins[0]["text"], "cold_s": cold, "cached_s": warm},
                         "overlapping": {"instruction": ins[j]["text"], "after": ins[0]["text"], "cold_s": cold_o,
                                         "cached_s": warm_o}}
-        con.print(f"cache: repeated {ins[0]['text']!r} {cold:.3f} s → {warm:.3f} s (×{cold / warm:.1f}); "
+        con.print(f"cache (CPU s): repeated {ins[0]['text']!r} {cold:.3f} s → {warm:.3f} s (×{cold / warm:.1f}); "
                   f"overlapping {ins[j]['text']!r} after it {cold_o:.3f} s → {warm_o:.3f} s (×{cold_o / warm_o:.1f})")
         # 4. scale-out
         if scale:
