@@ -24,6 +24,7 @@ Everything is stopped at the end, on errors, on Ctrl-C and on SIGTERM (``deploy.
 """
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import json
 import os
@@ -285,9 +286,11 @@ def main(
                 progress.update(t, completed=1)
                 plain(f"router listening on {ep}")
                 log_path = (out / f"drive_{site_name}.mcap").resolve()
+                digest = hashlib.blake2b(site_path(site_name).read_bytes(), digest_size=8).hexdigest()
                 done_marker = log_path.with_suffix(".done")
                 try:
-                    reuse = not fresh and json.loads(done_marker.read_text()).get("duration") == duration
+                    kept = json.loads(done_marker.read_text())
+                    reuse = not fresh and kept.get("duration") == duration and kept.get("site_digest") == digest
                 except (OSError, ValueError):
                     reuse = False
                 if not reuse:  # only a finished drive of the same length is reused
@@ -315,7 +318,7 @@ def main(
                     if robot == "agent" and reuse:
                         rob.drive = {**json.loads(done_marker.read_text()), "reused": True}
                     elif robot == "agent" and not rob.drive.get("error"):
-                        done_marker.write_text(json.dumps({"duration": duration, **rob.drive}))
+                        done_marker.write_text(json.dumps({"duration": duration, "site_digest": digest, **rob.drive}))
             con.print(rob.note)
             if rob.drive:
                 d = rob.drive
