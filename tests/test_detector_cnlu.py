@@ -1,0 +1,90 @@
+"""The ``cnlu`` backend with the shipped, trained model (no torch): its card, detections on
+held-apart rendered frames, the class-subset and score parameters, and resolution
+independence (letterboxing)."""
+import cv2
+import numpy as np
+import pytest
+
+from shared.detection import Detector
+from shared.detectors import load_detector
+from shared.detectors.boxes import iou_matrix
+from shared.detectors.cnlu import DEFAULT_MODEL
+from shared.vocabulary import NAVIGATION_CLASSES, OBJECT_CLASSES
+
+
+def test_the_trained_model_ships_with_its_card():
+    assert DEFAULT_MODEL.exists(), "shared/detectors/models/cnlu_detector.onnx must be in git"
+    assert DEFAULT_MODEL.stat().st_size < 5_000_000  # a few MB at most
+    det = load_detector("cnlu")
+    assert isinstance(det, Detector)
+    assert det.classes == OBJECT_CLASSES
+    card = det.meta
+    assert card["command"].startswith("python -m perception_worker.training train-detector")
+    assert {"seed", "data", "steps_trained", "val"} <= set(card)
+    assert card["data"]["train_images"] > 1000 and card["data"]["data_seed"] == 0
+    assert card["val"]["map_nav"] > 0.3  # a trained model, not an untrained one (see the card for the figures)
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """Sixteen randomised scenes of the training generator drawn with the seeds of the ``test``
+    split (never rendered for training or validation), 320x240, with their true boxes."""
+    from perception_worker.training.dataset import SPLITS
+    from robot_agent.sim.training_data import random_training_sample
+    from shared.camera import D435
+    return [random_training_sample(np.random.default_rng([0, SPLITS["test"], k]), D435.scaled(0.5))
+            for k in range(16)]
+
+
+def match(dets, boxes, iou=0.5):
+    """Greedy same-class matching, best score first: the number of true positives."""
+    used, tp = set(), 0
+    for d in sorted(dets, key=lambda d: -d.score):
+        for k, (cls, box) in enumerate(boxes):
+            if k not in used and cls == d.cls and iou_matrix([d.box], [box])[0, 0] >= iou:
+                used.add(k)
+                tp += 1
+                break
+    return tp
+
+
+def test_detections_on_held_apart_renders_match_the_true_objects(frames):
+    det = load_detector("cnlu")
+    tp = n_det = n_gt = 0
+    for image, boxes in frames:
+        found = det.detect(image)
+        tp, n_det, n_gt = tp + match(found, boxes), n_det + len(found), n_gt + len(boxes)
+        for d in found:
+            assert d.cls in OBJECT_CLASSES and det.score_threshold <= d.score <= 1.0
+            x0, y0, x1, y1 = d.box
+            assert 0 <= x0 < x1 <= 320 and 0 <= y0 < y1 <= 240
+    assert n_gt >= 30
+    # measured with the shipped model: recall 0.45, precision 0.82 at the card's threshold
+    assert tp / n_gt >= 0.3, (tp, n_gt)
+    assert tp / n_det >= 0.6, (tp, n_det)
+
+
+def test_class_subset_and_score_threshold(frames):
+    det = load_detector("cnlu")
+    image = max(frames, key=lambda f: len(f[1]))[0]
+    everything = det.detect(image, score_threshold=0.1)
+    assert len({d.cls for d in everything}) >= 2
+    wanted = sorted({d.cls for d in everything})[:1] + ["umbrella"]
+    subset = det.detect(image, classes=wanted, score_threshold=0.1)
+    assert subset and {d.cls for d in subset} <= set(wanted)
+    assert set(subset) == {d for d in everything if d.cls in wanted}
+    assert det.detect(image, classes=[]) == []
+    strict = det.detect(image, score_threshold=0.6)
+    assert set(strict) <= set(everything) and all(d.score >= 0.6 for d in strict)
+    assert set(NAVIGATION_CLASSES) <= set(det.classes)
+
+
+def test_a_full_resolution_frame_gives_the_same_objects_in_its_own_pixels(frames):
+    det = load_detector("cnlu")
+    image = max(frames, key=lambda f: len(f[1]))[0]
+    small = det.detect(image)
+    big = det.detect(cv2.resize(image, (640, 480), interpolation=cv2.INTER_NEAREST))
+    assert small
+    for d in small:
+        same = [b for b in big if b.cls == d.cls and iou_matrix([np.array(b.box) / 2], [d.box])[0, 0] > 0.8]
+        assert same, d
