@@ -4,7 +4,7 @@
     .venv/bin/python benchmarks/bench_detector.py --every 4       # every 4th route frame
     .venv/bin/python benchmarks/bench_detector.py --json out/bench_detector.json
 
-Site frames are every camera frame of each route (5 Hz), rendered at 320x240 by
+Site frames are every second camera frame of each route (2.5 Hz; the camera runs at 5 Hz), rendered at 320x240 by
 ``python -m perception_worker.training render-sites`` (cached under data/scene/); none of
 them is a training scene. Random scenes are the held-apart ``val`` split of the training
 generator. Timing: onnxruntime with one intra-op thread, a 640x480 frame in (letterbox,

@@ -1,7 +1,7 @@
 """Benchmark of the scene classifier with the trained detector: per-frame accuracy against the
 true region along each site's route, and the confusion matrix.
 
-    .venv/bin/python benchmarks/bench_scene.py              # every camera frame of both routes
+    .venv/bin/python benchmarks/bench_scene.py              # every 2nd camera frame (2.5 Hz) of both routes
     .venv/bin/python benchmarks/bench_scene.py --site-labels  # classifier restricted to the site's labels
     .venv/bin/python benchmarks/bench_scene.py --plot out/scene_labels_route.png --json out/bench_scene.json
 
