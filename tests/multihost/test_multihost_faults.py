@@ -119,8 +119,8 @@ def test_base_router_restart_mid_request_gives_an_answer_or_a_clear_error(topo, 
     while time.monotonic() < deadline:
         ok = topo.run("client", [PY, "-m", "perception_worker.cli", "build", "--robot", "husky1", "--scene", "kitchen",
                                  "--connect", topo.router_endpoint("client"), "--timeout", "8", "--json"], timeout=20)
-        if ok.returncode == 0:
-            break
+        if ok.returncode == 0 and json.loads(ok.stdout)["frames"] == 10:
+            break  # an answer with fewer frames: the robot router has not linked up again yet
         time.sleep(1)
     assert ok is not None and ok.returncode == 0, ok.stderr if ok else "no attempt"
     assert json.loads(ok.stdout)["frames"] == 10
