@@ -246,7 +246,7 @@ def main(
                                           "oracle (true boxes, stand-in robot only: checks the wiring, not the method)")] = "cnlu",
     camera_every: Annotated[int, typer.Option(help="stand-in robot: an RGB-D frame every n-th 10 Hz step")] = 20,
     processes: Annotated[int, typer.Option(help="frame processes of the perception worker")] = 2,
-    execute: Annotated[bool, typer.Option(help="send the first instruction for real and follow the robot to the target")] = True,
+    execute: Annotated[bool, typer.Option(help="send the first grounded instruction for real and follow the robot to the target")] = True,
     drive_timeout: Annotated[float, typer.Option(help="seconds the simulated drive may take")] = 1800.0,
     duration: Annotated[Optional[float], typer.Option(help="agent: drive only this many simulated seconds of the route "
                                                       "(quick checks; default the whole route)")] = None,
@@ -366,8 +366,9 @@ def main(
                 sub.undeclare()
                 print_results(rows, site_name)
 
-                if execute and rows and rows[0]["of+ap"]["ok"]:
-                    execute_one(s, instructions[0]["text"], rob, site, StatusWatch, send_instruction, InstructError)
+                first_ok = next((r["instruction"] for r in rows if r["of+ap"]["ok"]), None)
+                if execute and first_ok:
+                    execute_one(s, first_ok, rob, site, StatusWatch, send_instruction, InstructError)
 
                 with con.status("figures"):
                     figs = write_figures(s, site_name, rows, first_worlds, rob, out)
