@@ -175,11 +175,17 @@ class NLUService:
                                     f"{robot_key(robot, 'alive')} within {self.s.robot_timeout_s:.1f} s")
 
     def perceive(self, robot: str, scenes, classifiers, timeout: float, request_id: str = "") -> WorldModel:
+        t0 = time.monotonic()
         try:
             return request_world_model(self.session, robot, scenes, classifiers, timeout, workers=self.s.workers,
                                        request_id=request_id)
         except PerceptionError as e:
             code = PERCEPTION_CODES.get(e.code, "perception_failed")
+            waited = time.monotonic() - t0
+            if code == "perception_failed" and waited >= 0.95 * timeout:
+                # zenoh ends an unanswered query with a bare 'Timeout' error reply: the time ran out
+                code = "perception_timeout"
+                raise InstructionFailed(code, f"perception did not finish within {timeout:.1f} s ({e})") from None
             raise InstructionFailed(code, f"perception: {e}") from None
 
     def handle(self, req: InstructRequest) -> InstructResult:

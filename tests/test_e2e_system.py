@@ -103,13 +103,13 @@ def test_the_drives_stored_labelled_observations(system):
 
 def test_failure_paths_are_clear_bounded_and_the_service_keeps_serving(system):
     s = system["session"]
-    # perception timeout (first: the worker's cache holds nothing of site2 yet): B over every
-    # frame cannot finish in under a second
+    # perception timeout (first: the worker's cache holds nothing yet): B over site 1's ~80
+    # stored frames (fetch, decode, detect each) cannot finish in 0.3 s
     t0 = time.monotonic()
     with pytest.raises(InstructError) as e:
-        ask(system, "site2", "go to the nearest chair in the office", "b", timeout=0.8)
-    assert e.value.code in ("perception_timeout", "timeout"), (e.value.code, str(e.value))
-    assert time.monotonic() - t0 < 0.8 + 4.0
+        ask(system, "site1", "go to the nearest chair", "b", timeout=0.3)
+    assert e.value.code == "perception_timeout", (e.value.code, str(e.value))
+    assert time.monotonic() - t0 < 0.3 + 4.0
     t0 = time.monotonic()
     with pytest.raises(InstructError) as e:
         send_instruction(s, "go to the nearest chair", "nobody", timeout=10)
