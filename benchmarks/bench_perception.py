@@ -269,7 +269,7 @@ def scale_out(name, payloads, labels, detector, counts, repeats):
     """Real processes: router, a store serving the recorded frames, N workers (one frame process each)."""
     import socket
 
-    from perception_worker.coordinator import request_world_model
+    from perception_worker.coordinator import alive_workers, request_world_model
     from shared.keyspace import obs_key
     from shared.messages import RGBD, decode
     from shared.zenoh_config import open_session
@@ -315,6 +315,9 @@ def scale_out(name, payloads, labels, detector, counts, repeats):
                                               f"w{len(running) + 1}", "--connect", ep, "--detector", spec,
                                               "--processes", "1"]))
                     names = [f"w{i + 1}" for i in range(n)]
+                    deadline = time.monotonic() + 30
+                    while not set(names) <= set(alive_workers(ses)) and time.monotonic() < deadline:
+                        time.sleep(0.2)  # READY is printed before the router has spread the declarations
                     runs = [request_world_model(ses, "husky1", None, None, 600.0, workers=names) for _ in range(repeats)]
                     wall = statistics.median(r.timings["request_wall"] for r in runs)
                     base = base or wall
