@@ -56,11 +56,14 @@ def ask_worker(session: zenoh.Session, worker: str, req: BuildRequest, timeout: 
                 return decode(reply.ok.payload.to_bytes(), WorldModelMsg)
             except DecodeError as e:
                 raise PerceptionError("bad_reply", f"worker {worker} sent an invalid world model: {e}") from None
+        raw = reply.err.payload.to_bytes()
         try:
-            err = decode(reply.err.payload.to_bytes(), ErrorMsg)
-            raise PerceptionError(err.code, f"worker {worker}: {err.message}")
+            err = decode(raw, ErrorMsg)
         except DecodeError:
-            raise PerceptionError("internal", f"worker {worker} failed: {reply.err.payload.to_bytes()[:200]!r}") from None
+            if raw.strip().lower().startswith(b"timeout"):  # zenoh ends an unanswered query with a bare "Timeout"
+                raise PerceptionError("timeout", f"perception worker {worker} did not answer within {timeout:.1f} s") from None
+            raise PerceptionError("internal", f"worker {worker} failed: {raw[:200]!r}") from None
+        raise PerceptionError(err.code, f"worker {worker}: {err.message}")
     waited = timeout - max(0.0, deadline - time.monotonic())
     if time.monotonic() >= deadline - 0.05:
         raise PerceptionError("timeout", f"perception worker {worker} did not answer within {timeout:.1f} s")

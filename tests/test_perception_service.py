@@ -167,3 +167,19 @@ def test_killed_worker_gives_a_clear_error_not_a_hang(deployment):
     w3.wait(5)
     assert e.value.code in ("gone", "timeout") and "w3" in str(e.value)
     assert took < 8.0 + 2.0
+
+
+def test_stopped_worker_times_out_with_a_clear_error(deployment):
+    dep = deployment
+    w4 = _start([PY, "-m", "perception_worker.cli", "serve", "--name", "w4", "--connect", dep["ep"],
+                 "--detector", f"oracle:{dep['tmp'] / 'oracle.json'}", "--processes", "0"])
+    try:
+        os.kill(w4.pid, signal.SIGSTOP)  # alive for the router, never answers
+        t0 = time.monotonic()
+        with pytest.raises(PerceptionError) as e:
+            _ask(dep, ["kitchen"], ["detector(cup)", "pose"], timeout=3.0, workers=["w4"])
+        assert e.value.code == "timeout" and "w4" in str(e.value)
+        assert time.monotonic() - t0 < 3.0 + 2.0
+    finally:
+        os.kill(w4.pid, signal.SIGCONT)
+        _stop(w4)
