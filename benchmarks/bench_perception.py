@@ -303,7 +303,7 @@ def scale_out(name, payloads, labels, detector, counts, repeats):
             start([sys.executable, "-m", "deploy.router", "--listen", ep])
             start([sys.executable, "tests/test_perception_helpers.py", "store", str(Path(tmp) / "store"), "husky1", ep])
             t = Table(title=f"{name}: scale-out, one B request over {len(payloads)} frames")
-            for c in ("workers", "wall s", "speed-up", "objects", "frames"):
+            for c in ("workers", "wall s", "speed-up", "objects", "frames", "fetch s (slowest shard)"):
                 t.add_column(c)
             base = None
             running: list = []
@@ -321,9 +321,11 @@ def scale_out(name, payloads, labels, detector, counts, repeats):
                     runs = [request_world_model(ses, "husky1", None, None, 600.0, workers=names) for _ in range(repeats)]
                     wall = statistics.median(r.timings["request_wall"] for r in runs)
                     base = base or wall
-                    t.add_row(str(n), f"{wall:.2f}", f"{base / wall:.2f}", str(len(runs[0])), str(runs[0].frames))
+                    t.add_row(str(n), f"{wall:.2f}", f"{base / wall:.2f}", str(len(runs[0])), str(runs[0].frames),
+                              f"{statistics.median(r.timings.get('fetch_wall', 0.0) for r in runs):.2f}")
                     result.append({"workers": n, "wall_s": wall, "speed_up": base / wall, "objects": len(runs[0]),
-                                   "frames": runs[0].frames})
+                                   "frames": runs[0].frames,
+                                   "fetch_wall_s": statistics.median(r.timings.get("fetch_wall", 0.0) for r in runs)})
             con.print(t)
             return result
         finally:
