@@ -18,6 +18,7 @@ import zenoh
 
 from shared.keyspace import instruct_key, robot_key
 from shared.messages import DecodeError, ErrorMsg, InstructRequest, InstructResult, Status, decode, encode
+from shared.zenoh_config import alive_names
 
 TERMINAL = ("arrived", "failed", "cancelled")
 
@@ -29,13 +30,7 @@ class InstructError(RuntimeError):
 
 
 def alive_services(session: zenoh.Session, timeout: float = 1.0) -> list[str]:
-    names = set()
-    for r in session.liveliness().get("nlu/*/alive", timeout=timeout):
-        if r.ok is not None:
-            parts = str(r.ok.key_expr).split("/")
-            if len(parts) == 3:
-                names.add(parts[1])
-    return sorted(names)
+    return alive_names(session, "nlu", timeout)
 
 
 def send_instruction(session: zenoh.Session, text: str, robot: str, mode: str = "of+ap", service: str | None = None,

@@ -23,6 +23,7 @@ from shared.geometry import Pose2D
 from shared.keyspace import build_key
 from shared.messages import BuildRequest, DecodeError, ErrorMsg, WorldModelMsg, decode, encode
 from shared.world import WorldModel
+from shared.zenoh_config import alive_names
 
 RETRYABLE = {"timeout", "internal", "no_reply", "gone"}
 
@@ -36,13 +37,7 @@ class PerceptionError(RuntimeError):
 
 
 def alive_workers(session: zenoh.Session, timeout: float = 1.0) -> list[str]:
-    names = set()
-    for r in session.liveliness().get("perception/*/alive", timeout=timeout):
-        if r.ok is not None:
-            parts = str(r.ok.key_expr).split("/")
-            if len(parts) == 3:
-                names.add(parts[1])
-    return sorted(names)
+    return alive_names(session, "perception", timeout)
 
 
 def ask_worker(session: zenoh.Session, worker: str, req: BuildRequest, timeout: float) -> WorldModelMsg:

@@ -51,3 +51,15 @@ def open_session(connect: str | list[str] | None = DEFAULT_ROUTER, **kw):
         where = connect if connect else "(standalone)"
         raise ZenohConfigError(f"cannot open a Zenoh session to {where}: {e}. Is the router running "
                                f"(cnlu-router --listen {DEFAULT_ROUTER})?") from None
+
+
+def alive_names(session, service: str, timeout: float = 1.0) -> list[str]:
+    """Names of the services whose liveliness token ``<service>/<name>/alive`` is up
+    (``service`` is ``nlu`` or ``perception``), sorted."""
+    names = set()
+    for r in session.liveliness().get(f"{service}/*/alive", timeout=timeout):
+        if r.ok is not None:
+            parts = str(r.ok.key_expr).split("/")
+            if len(parts) == 3:
+                names.add(parts[1])
+    return sorted(names)
