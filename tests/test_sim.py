@@ -254,7 +254,8 @@ def test_meshes_are_not_boxes():
     # a ball's silhouette is a disc: it fills pi/4 of its box
     assert abs(_fill(silhouette("ball", (0.22, 0.22, 0.22))) - math.pi / 4) < 0.03
     # a cup: tapered body, and a handle with a hole in it (a row runs body - gap - handle)
-    cup = silhouette("cup", (0.12, 0.09, 0.10), distance=0.45)
+    # (the handle sticks out along the cup's x axis, the long side of its size: seen side-on at yaw 90 deg)
+    cup = silhouette("cup", (0.12, 0.09, 0.10), distance=0.45, yaw=math.pi / 2)
     ys, xs = np.nonzero(cup)
     assert cup.sum() > 2000 and _fill(cup) < 0.85
     rows = [cup[y, xs.min():xs.max() + 1] for y in range(ys.min(), ys.max() + 1)]

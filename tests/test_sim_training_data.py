@@ -40,3 +40,39 @@ def test_labels_match_visible_object_pixels():
                 ys, xs = np.nonzero(s.ids == i)
                 assert (s.classes[i], (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)) not in s.labels
     assert n_labels >= 6
+
+
+def test_shuffled_site_keeps_the_building_and_replaces_every_object():
+    from robot_agent.sim.site_layouts import _clear_of_walls, shuffled_site
+    from shared.site import load_site, site_path
+
+    site = load_site(site_path("site2"))
+    layout = shuffled_site(site, np.random.default_rng(5))
+    assert layout.walls == site.walls and layout.regions == site.regions and layout.furniture == site.furniture
+    assert len(layout.objects) >= 20
+    original = {(o.cls, o.color, round(o.pose[0], 1), round(o.pose[1], 1)) for o in site.objects}
+    assert not original & {(o.cls, o.color, round(o.pose[0], 1), round(o.pose[1], 1)) for o in layout.objects}
+    for o in layout.objects:
+        xy = np.asarray(o.pose[:2])
+        assert site.region_at(xy) is not None, o.id
+        if o.z == 0.0:
+            assert _clear_of_walls(site, xy, 0.05), o.id
+        if o.cls == "car":
+            assert site.label_at(xy) == "parking_lot"
+    again = shuffled_site(site, np.random.default_rng(5))
+    assert [o.model_dump() for o in again.objects] == [o.model_dump() for o in layout.objects]
+
+
+def test_layout_views_box_the_shuffled_objects():
+    from robot_agent.sim.site_layouts import layout_views
+    from shared.site import load_site, site_path
+
+    views = layout_views(load_site(site_path("site1")), np.random.default_rng(2), 6, scale=0.25)
+    assert len(views) == 6
+    boxed = 0
+    for image, boxes in views:
+        assert image.shape == (120, 160, 3) and image.dtype == np.uint8
+        for cls, (x0, y0, x1, y1) in boxes:
+            assert cls in OBJECT_CLASSES and 0 <= x0 < x1 <= 160 and 0 <= y0 < y1 <= 120
+            boxed += 1
+    assert boxed >= 3  # most views are aimed at an object

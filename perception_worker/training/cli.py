@@ -17,6 +17,7 @@ SHIPPED = Path(__file__).resolve().parents[2] / "shared" / "detectors" / "models
 
 # The recipe of the shipped model (see shared/detectors/models/cnlu_detector.json).
 TRAIN_SAMPLES, VAL_SAMPLES = 4700, 600
+SITE_TRAIN_SAMPLES, SITE_VAL_SAMPLES = 3000, 300  # views of shuffled site layouts (robot_agent.sim.site_layouts)
 
 
 @app.command("render-data")
@@ -24,11 +25,15 @@ def render_data(root: Path = typer.Option(DEFAULT_ROOT, help="data set folder (g
                 train: int = typer.Option(TRAIN_SAMPLES, help="training images"),
                 val: int = typer.Option(VAL_SAMPLES, help="held-apart validation images"),
                 seed: int = typer.Option(0, help="data seed (each shard is seeded with (seed, split, shard))"),
+                train_sites: int = typer.Option(SITE_TRAIN_SAMPLES, help="training views of shuffled site layouts"),
+                val_sites: int = typer.Option(SITE_VAL_SAMPLES, help="validation views of shuffled site layouts"),
                 workers: int = typer.Option(2, help="spawned render processes (nice'd)")) -> None:
-    """Render randomised simulator scenes (robot_agent.sim.training_data) to compressed shards."""
+    """Render randomised simulator scenes (robot_agent.sim.training_data) and views of the sites'
+    buildings with shuffled objects (robot_agent.sim.site_layouts) to compressed shards."""
     from perception_worker.training.dataset import render_dataset
-    render_dataset(root, "val", val, seed=seed, workers=workers)
-    render_dataset(root, "train", train, seed=seed, workers=workers)
+    for split, n in (("val", val), ("val_sites", val_sites), ("train", train), ("train_sites", train_sites)):
+        if n:
+            render_dataset(root, split, n, seed=seed, workers=workers)
 
 
 @app.command("train-detector")
@@ -41,27 +46,46 @@ def train_detector(seed: int = typer.Option(0, help="training seed (weights init
                    ship: bool = typer.Option(False, help="copy the best model to shared/detectors/models/"),
                    time_budget: float = typer.Option(None, help="anneal the learning rate over this many seconds "
                                                      "and stop then, if that comes before --steps"),
+                   init: Path = typer.Option(None, help="start from the weights of this checkpoint (a run's best.pt); "
+                                             "fresh optimiser"),
+                   lr: float = typer.Option(None, help="peak learning rate"),
+                   sites: bool = typer.Option(True, help="also train/validate on views of shuffled site layouts "
+                                              "(train_sites/val_sites splits)"),
                    no_render: bool = typer.Option(False, help="do not render missing data first; pick up shards "
                                                   "rendered meanwhile by render-data at every evaluation")) -> None:
     """Train the detector (resumes from RUN/last.pt), exporting every new best to RUN/best.onnx."""
     from perception_worker.training.dataset import load_split, render_dataset
     from perception_worker.training.train import TrainConfig, train
 
+    splits = [("val", VAL_SAMPLES), ("train", TRAIN_SAMPLES)]
+    if sites:
+        splits += [("val_sites", SITE_VAL_SAMPLES), ("train_sites", SITE_TRAIN_SAMPLES)]
     if not no_render:
-        for split, n in (("val", VAL_SAMPLES), ("train", TRAIN_SAMPLES)):
+        for split, n in splits:
             render_dataset(root, split, n, seed=data_seed)
-    cfg = TrainConfig(seed=seed, time_budget_s=time_budget)
+    cfg = TrainConfig(seed=seed, time_budget_s=time_budget, init=str(init) if init else None)
     if steps:
         cfg.steps = steps
     if batch:
         cfg.batch = batch
-    train_set, val_set = load_split(root, "train"), load_split(root, "val")
-    recipe = {"data": {"generator": "robot_agent.sim.training_data.random_training_sample", "data_seed": data_seed,
-                       "train_images": len(train_set), "val_images": len(val_set), "resolution": [320, 240]},
+    if lr:
+        cfg.lr = lr
+
+    def load(kind: str) -> list:
+        return [s for split, _ in splits if split.startswith(kind) for s in load_split(root, split)]
+
+    train_set, val_set = load("train"), load("val")
+    generators = ["robot_agent.sim.training_data.random_training_sample"] + (
+        ["robot_agent.sim.site_layouts.layout_views"] if sites else [])
+    recipe = {"data": {"generator": " + ".join(generators), "data_seed": data_seed,
+                       "train_images": len(train_set), "val_images": len(val_set), "resolution": [320, 240],
+                       "splits": {split: len(load_split(root, split)) for split, _ in splits}},
               "seed": seed, "command": "python -m perception_worker.training train-detector " + " ".join(
                   f"--{k.replace('_', '-')} {v}" for k, v in (("seed", seed), ("data_seed", data_seed), ("steps", steps),
-                                                             ("batch", batch), ("time_budget", time_budget)) if v is not None)}
-    best = train(cfg, train_set, val_set, run, card=recipe, refresh=lambda: load_split(root, "train"))
+                                                             ("batch", batch), ("time_budget", time_budget),
+                                                             ("init", init), ("lr", lr)) if v is not None)
+              + ("" if sites else " --no-sites")}
+    best = train(cfg, train_set, val_set, run, card=recipe, refresh=lambda: load("train"))
     typer.echo(json.dumps({"best": best}, indent=1))
     if ship:
         ship_model(run)

@@ -20,7 +20,12 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from shared.vocabulary import OBJECT_CLASSES
 
-SPLITS = {"train": 0, "val": 1, "test": 2}
+SPLITS = {"train": 0, "val": 1, "test": 2, "train_sites": 3, "val_sites": 4}
+SITE_LAYOUT_SPLITS = ("train_sites", "val_sites")
+LAYOUT_SITES = ("site1", "site2")
+VIEWS_PER_LAYOUT = 5
+GENERATORS = {"random": "robot_agent.sim.training_data.random_training_sample",
+              "site_layout": "robot_agent.sim.site_layouts.layout_views"}
 DEFAULT_ROOT = Path(__file__).resolve().parents[2] / "data" / "detector"
 
 
@@ -42,15 +47,10 @@ def _init_worker(niceness: int) -> None:
 def render_shard(task: tuple[int, int, int, int, str, float]) -> tuple[int, int, float]:
     """Render one shard; returns (shard, images, seconds)."""
     seed, split_id, shard, n, out_dir, scale = task
-    from robot_agent.sim.training_data import random_training_sample  # the simulator, imported in the worker
-    from shared.camera import D435
-
     rng = np.random.default_rng([seed, split_id, shard])
-    intr = D435.scaled(scale)
     images, counts, labels, boxes = [], [], [], []
     t0 = time.perf_counter()
-    for _ in range(n):
-        rgb, objs = random_training_sample(rng, intr)
+    for rgb, objs in _samples(split_id, n, rng, scale):
         images.append(rgb)
         counts.append(len(objs))
         for cls, box in objs:
@@ -64,6 +64,25 @@ def render_shard(task: tuple[int, int, int, int, str, float]) -> tuple[int, int,
     return shard, n, time.perf_counter() - t0
 
 
+def _samples(split_id: int, n: int, rng: np.random.Generator, scale: float):
+    """``n`` (image, boxes) pairs of a split: random scenes, or views of shuffled site layouts."""
+    if split_id in (SPLITS[s] for s in SITE_LAYOUT_SPLITS):
+        from robot_agent.sim.site_layouts import layout_views  # the simulator, imported in the worker
+        from shared.site import load_site, site_path
+        sites = [load_site(site_path(s)) for s in LAYOUT_SITES]
+        made = 0
+        while made < n:
+            for view in layout_views(sites[int(rng.integers(len(sites)))], rng, min(VIEWS_PER_LAYOUT, n - made), scale):
+                made += 1
+                yield view
+        return
+    from robot_agent.sim.training_data import random_training_sample
+    from shared.camera import D435
+    intr = D435.scaled(scale)
+    for _ in range(n):
+        yield random_training_sample(rng, intr)
+
+
 def render_dataset(root: Path, split: str, samples: int, seed: int = 0, shard_size: int = 100, workers: int = 2,
                    niceness: int = 10, scale: float = 0.5) -> Path:
     """Render ``samples`` images of ``split`` under ``root/split`` (existing shards are kept)."""
@@ -72,7 +91,8 @@ def render_dataset(root: Path, split: str, samples: int, seed: int = 0, shard_si
     n_shards = (samples + shard_size - 1) // shard_size
     tasks = [(seed, SPLITS[split], s, min(shard_size, samples - s * shard_size), str(out), scale)
              for s in range(n_shards) if not (out / f"shard_{s:04d}.npz").exists()]
-    (out / "recipe.json").write_text(json.dumps({"generator": "robot_agent.sim.training_data.random_training_sample",
+    generator = GENERATORS["site_layout" if split in SITE_LAYOUT_SPLITS else "random"]
+    (out / "recipe.json").write_text(json.dumps({"generator": generator,
                                                  "seed": seed, "split": split, "samples": samples,
                                                  "shard_size": shard_size, "scale": scale,
                                                  "classes": list(OBJECT_CLASSES)}, indent=1))

@@ -41,6 +41,7 @@ class TrainConfig(BaseModel):
     input_h: int = 240
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
     time_budget_s: float | None = None
+    init: str | None = None  # start from this checkpoint's weights (fine-tuning)
 
 
 def make_batch(samples: list[Sample], idx: np.ndarray, rng: np.random.Generator, cfg: TrainConfig,
@@ -109,6 +110,9 @@ def train(cfg: TrainConfig, train_set: list[Sample], val_set: list[Sample], run_
                              {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
     start, best, elapsed0 = 0, {"map": -1.0}, 0.0
     last = run_dir / "last.pt"
+    if cfg.init and not last.exists():
+        model.load_state_dict(torch.load(cfg.init, weights_only=False)["model"])
+        log({"event": "init", "from": cfg.init})
     if last.exists():
         ck = torch.load(last, weights_only=False)
         model.load_state_dict(ck["model"])

@@ -137,7 +137,7 @@ def _torus(center, radius, tube, mat=BODY, plane="xz", arc=None) -> Part:
 def _cup() -> list[Part]:
     r, h = 0.04, 0.10
     return [_frustum(0, h, r * 0.85, r, BODY), _cyl((0, 0, h - 0.004), r * 0.88, 0.01, DARK),
-            _torus((0, -r - 0.018, h * 0.5), 0.025, 0.007, BODY, plane="yz")]
+            _torus((r + 0.018, 0, h * 0.5), 0.025, 0.007, BODY, plane="xz")]
 
 
 def _ball() -> list[Part]:
