@@ -10,7 +10,9 @@
   route as fast as it goes, pinned to one core: ATE against the simulator's ground truth
   (target ≤ 5 cm) and speed vs real time (target ≥ 2×). The recording feeds ``store``.
 - radish: the real Intel / MIT CSAIL logs: consecutive-scan corrections > 0.5 m or 10° vs
-  odometry (target 0), ms per scan, a map PNG per log.
+  odometry (target 0) and how many of them independent scan-to-scan matching confirms as
+  odometry errors, the same vs the localiser's motion prior, map sharpness (occupied 5 cm
+  cells), ms per scan, a map PNG per log.
 - store: a recorded log served by ``robot-agent serve-store`` through a local router: first
   reply latency (target ≤ 50 ms), 100 RGB-D frames fetched (target ≤ 1 s), and bytes
   fetched for one scene label vs all labels (OF's share).
@@ -143,14 +145,19 @@ def ate(site: Annotated[list[str], typer.Option(help="sites")] = ["site1", "site
 
 
 def run_radish(out: Path) -> list[dict]:
-    from robot_agent.offline import localize_log, render_map, segment_stats
+    from robot_agent.offline import (confirmed_corrections, localize_log, occupied_cells, render_map, segment_stats,
+                                     world_points)
 
     res = []
     for log in sorted(RADISH.glob("*.clf.bz2")):
         r = localize_log(log)
-        png = render_map(r, out / f"{log.name.split('.')[0]}_map.png", title=f"{log.name}: {len(r.scans)} scans, "
-                         f"{r.large} large corrections, {r.ms_per_scan:.2f} ms/scan")
+        large, confirmed = confirmed_corrections(r)
+        png = render_map(r, out / f"{log.name.split('.')[0]}_map.png", title=f"{log.name}: {len(r.scans)} scans, {r.ms_per_scan:.2f} ms/scan\n"
+                         f"{r.large} corrections > 0.5 m / 10° vs odometry ({confirmed} confirmed as odometry errors), "
+                         f"{r.large_vs_prior} vs the motion prior")
         res.append({"log": log.name, "scans": len(r.scans), "large_corrections": r.large,
+                    "large_confirmed_odometry_errors": confirmed, "large_vs_motion_prior": r.large_vs_prior,
+                    "odometry_weight": r.config.odometry_weight, "occupied_5cm_cells": occupied_cells(world_points(r)),
                     "ms_per_scan": round(r.ms_per_scan, 2), **{k: round(v, 4) for k, v in segment_stats(r).items()},
                     "map": str(png)})
     return res

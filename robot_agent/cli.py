@@ -436,8 +436,8 @@ def localize(
         _fail(str(e))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(tum_lines(res)) + "\n")
-    typer.echo(f"{len(res.scans)} scans → {out}; {res.large} corrections > 0.5 m / 10° vs odometry; "
-               f"{res.ms_per_scan:.2f} ms/scan")
+    typer.echo(f"{len(res.scans)} scans → {out}; {res.large} corrections > 0.5 m / 10° vs odometry, "
+               f"{res.large_vs_prior} vs the motion prior; {res.ms_per_scan:.2f} ms/scan")
     if map_png is not None:
         typer.echo(f"map → {render_map(res, map_png, title=log.name)}")
 

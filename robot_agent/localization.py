@@ -45,6 +45,8 @@ class LocalizerConfig(BaseModel):
                                 "lines rather than sparse samples (sparse far walls bias it against the motion)")
     densify_max_gap: float = Field(0.5, gt=0, description="neighbouring beam end points further apart than this (m) "
                                    "are not joined (a depth edge)")
+    odometry_weight: float = Field(1.0, ge=0, le=1, description="motion prior: this share of the odometry increment, "
+                                   "the rest kiss-icp's constant-velocity prediction (1 = odometry only)")
     register_margin: float = Field(1.0, ge=0, description="register only points closer than max_range minus this (m), "
                                    "but map them all: the map then always reaches beyond what is registered, so new "
                                    "points at the range limit cannot pull the estimate back towards the map's edge")
@@ -103,6 +105,7 @@ class Step:
     pose: Pose2D  # estimate, map frame
     correction: Pose2D  # ICP's change relative to the odometry prediction
     points: int
+    prior_correction: Pose2D | None = None  # ... relative to the motion prior it started from (see odometry_weight)
 
 
 class PlanarLocalizer:
@@ -143,7 +146,8 @@ class PlanarLocalizer:
         self._last_odom = odom_m
         pts = scan_points(ranges, angle_min, angle_increment, cfg.max_range, cfg.min_range, mount)
         before = self._icp.last_pose.copy()
-        predicted = planar(before @ delta)
+        by_odometry = planar(before @ delta)
+        predicted = planar(before @ self._prior(delta))
         # odometry that disagrees with the last estimated motion is suspect (slip, glitch)
         surprise = Pose2D.from_matrix(np.linalg.inv(self._icp.last_delta) @ delta)
         suspect = self._exceeds(surprise, 2.0)
@@ -155,8 +159,17 @@ class PlanarLocalizer:
         icp.last_delta = np.linalg.inv(before) @ new_pose
         icp.last_pose = new_pose
         self.frames += 1
-        corr = Pose2D.from_matrix(np.linalg.inv(predicted) @ new_pose)
-        return Step(self.pose, corr, len(pts))
+        corr = Pose2D.from_matrix(np.linalg.inv(by_odometry) @ new_pose)
+        return Step(self.pose, corr, len(pts), Pose2D.from_matrix(np.linalg.inv(predicted) @ new_pose))
+
+    def _prior(self, odom_delta: np.ndarray) -> np.ndarray:
+        """The motion prior: the odometry increment, blended (per x, y, yaw) with the last estimated motion."""
+        w = self.config.odometry_weight
+        if w >= 1.0 or self.frames < 2:
+            return odom_delta
+        o, v = Pose2D.from_matrix(odom_delta), Pose2D.from_matrix(self._icp.last_delta)
+        return Pose2D(w * o.x + (1 - w) * v.x, w * o.y + (1 - w) * v.y,
+                      w * o.yaw + (1 - w) * wrap_angle(v.yaw)).matrix4()
 
     def _exceeds(self, d: Pose2D, scale: float = 1.0) -> bool:
         cfg = self.config

@@ -19,7 +19,13 @@ from shared.geometry import Pose2D, yaw_to_quaternion
 # Correspondences up to 0.9 m (3 x 0.3) absorb odometry errors; the kernel (k acts as a squared
 # scale, ~10 cm) and the raw scan points keep the estimate from sliding (maps 14-18 % sharper by
 # occupied cells than with kernel = threshold on kiss-icp's subsample; no more large corrections).
-CARMEN_CONFIG = LocalizerConfig(max_range=50.0, voxel_size=0.2, fixed_threshold=0.3, kernel=0.01, register_raw=True)
+# The motion prior is half odometry, half the last estimated motion: both logs' odometry jumps
+# (MIT CSAIL: heading increments of 30-50° where the scans turned 15-20°, steps with no odometry
+# while the robot moved), and the blend made both maps sharper than odometry alone (occupied 5 cm
+# cells, fewer = sharper; Intel 98 335 -> 87 575, MIT 59 758 -> 51 886; weight 0.3: 114 999 / 48 119,
+# 0.7 on MIT: 52 407, constant velocity alone on MIT: 58 164).
+CARMEN_CONFIG = LocalizerConfig(max_range=50.0, voxel_size=0.2, fixed_threshold=0.3, kernel=0.01, register_raw=True,
+                                odometry_weight=0.5)
 
 
 @dataclass
@@ -29,7 +35,9 @@ class LogResult:
     corrections: list[Pose2D]
     seconds: float
     config: LocalizerConfig
-    large: int = field(default=0)
+    large: int = field(default=0)  # corrections > 0.5 m / 10° relative to the log's odometry
+    prior_corrections: list[Pose2D] = field(default_factory=list)
+    large_vs_prior: int = field(default=0)  # ... relative to the motion prior (odometry blended with the last motion)
 
     @property
     def ms_per_scan(self) -> float:
@@ -42,17 +50,19 @@ def localize_scans(scans: list[LaserRecord], config: LocalizerConfig = CARMEN_CO
     pose unless ``start_pose`` is given."""
     start = start_pose if start_pose is not None else scans[0].odom
     loc = PlanarLocalizer(config, start)
-    poses, corr = [], []
+    poses, corr, prior = [], [], []
     t0 = time.perf_counter()
     for i, s in enumerate(scans):
         step = loc.update(s.ranges, s.angle_min, s.angle_increment, s.odom, Pose2D(0.0, 0.0, s.mount_yaw))
         poses.append(step.pose)
         corr.append(step.correction)
+        prior.append(step.prior_correction)
         if progress is not None:
             progress(i)
     dt = time.perf_counter() - t0
-    res = LogResult(scans, poses, corr, dt, config)
+    res = LogResult(scans, poses, corr, dt, config, prior_corrections=prior)
     res.large = sum(is_large(c) for c in corr[1:])
+    res.large_vs_prior = sum(is_large(c) for c in prior[1:])
     return res
 
 
@@ -174,9 +184,11 @@ def match_scans(prev: LaserRecord, cur: LaserRecord, init: Pose2D, max_range: fl
     return best
 
 
-def confirmed_corrections(result: LogResult, tol_m: float = 0.1, tol_deg: float = 2.0) -> tuple[int, int]:
-    """For every large correction: does independent scan-to-scan matching agree with the estimate
-    (within ``tol``) rather than with odometry? Returns (large, confirmed)."""
+def confirmed_corrections(result: LogResult, tol_m: float = 0.25, tol_deg: float = 5.0) -> tuple[int, int]:
+    """For every large correction: is it the odometry that was wrong? Independent scan-to-scan
+    matching (the scan against the previous one alone, no map, no odometry beyond the start
+    guess) must disagree with the odometry step by more than the large-correction bounds and
+    agree with the estimate within ``tol``. Returns (large, confirmed)."""
     large = confirmed = 0
     for i in range(1, len(result.scans)):
         if not is_large(result.corrections[i]):
@@ -186,6 +198,6 @@ def confirmed_corrections(result: LogResult, tol_m: float = 0.1, tol_deg: float 
         odo = result.scans[i - 1].odom.between(result.scans[i].odom)
         ref, _ = match_scans(result.scans[i - 1], result.scans[i], odo)
         de = ref.between(est)
-        if math.hypot(de.x, de.y) <= tol_m and abs(math.degrees(de.yaw)) <= tol_deg:
+        if is_large(ref.between(odo)) and math.hypot(de.x, de.y) <= tol_m and abs(math.degrees(de.yaw)) <= tol_deg:
             confirmed += 1
     return large, confirmed

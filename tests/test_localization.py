@@ -139,3 +139,46 @@ def test_real_intel_slice_has_no_large_corrections():
     assert f[0] == scans[10].stamp_text and len(f) == 8
     yaw = quaternion_to_yaw(*map(float, f[4:8]))
     assert yaw == pytest.approx(res.poses[10].yaw, abs=1e-6)
+
+
+def _laser_log(truth, odo, rng):
+    recs = []
+    for k, (t, o) in enumerate(zip(truth, odo)):
+        r, a0, inc = cast(t, rng=rng)
+        recs.append(LaserRecord("FLASER", r.astype(np.float32), a0, inc, o, o, float(k), f"{k}.0"))
+    return recs
+
+
+def test_a_large_correction_of_bad_odometry_is_confirmed_by_scan_matching():
+    """Odometry overstates one turn by 25° (as the MIT CSAIL log does): the localiser follows
+    the scans, and the independent scan-to-scan check puts the error on the odometry."""
+    from robot_agent.offline import confirmed_corrections
+
+    rng = np.random.default_rng(4)
+    truth = [Pose2D(2.0 + 0.08 * k, 4.0, math.radians(3.0 * k)) for k in range(25)]
+    odo = [truth[0]]
+    for k in range(1, len(truth)):
+        d = truth[k - 1].between(truth[k])
+        if k == 12:
+            d = d.compose(Pose2D(0, 0, math.radians(25)))
+        odo.append(odo[-1].compose(d))
+    cfg = LocalizerConfig(max_range=12.0, voxel_size=0.1, odometry_weight=0.5)
+    res = localize_scans(_laser_log(truth, odo, rng), cfg)
+    assert res.large == 1 and is_large(res.corrections[12])
+    assert confirmed_corrections(res) == (1, 1)
+    assert abs(math.degrees(res.poses[-1].yaw) - 72.0) < 1.0
+    # with the motion prior half the odometry, the prior is off by ~12.5°, still a large correction
+    assert is_large(res.prior_corrections[12])
+
+
+def test_correct_odometry_is_not_confirmed_as_an_error():
+    from robot_agent.offline import LogResult, confirmed_corrections
+
+    rng = np.random.default_rng(5)
+    truth = [Pose2D(2.0 + 0.1 * k, 4.0, 0.0) for k in range(10)]
+    scans = _laser_log(truth, truth, rng)
+    wrong = list(truth)
+    wrong[5:] = [p.compose(Pose2D(0, 0, math.radians(20))) for p in truth[5:]]  # an estimate that turned for nothing
+    corr = [Pose2D(0, 0, 0)] + [a.between(b).between(c.between(d)) for a, b, c, d in zip(truth, truth[1:], wrong, wrong[1:])]
+    res = LogResult(scans, wrong, corr, 0.0, CARMEN_CONFIG)
+    assert confirmed_corrections(res) == (1, 0)
