@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from robot_agent import mcap_schemas as ms
 from shared.geometry import Pose2D, wrap_angle
-from shared.keyspace import obs_key
+from shared.keyspace import KeyError_, check_chunk, obs_key, scene_chunk
 from shared.messages import Message, encode
 from shared.vocabulary import SENSORS
 
@@ -180,6 +180,13 @@ def index_segment(path: Path, seg_no: int) -> SegmentIndex:
                         problem = f"{path.name}: damaged channel record at byte {pos}; indexing stopped there"
                         break
                     if "stream" in meta and "scene" in meta and "robot" in meta:
+                        try:  # a damaged name would make a key no query can match (or no key at all)
+                            scene_chunk(meta["scene"])
+                            check_chunk(meta["robot"], "robot name")
+                        except KeyError_:
+                            problem = (f"{path.name}: damaged channel record at byte {pos} (robot {meta['robot']!r}, "
+                                       f"scene {meta['scene']!r}); indexing stopped there")
+                            break
                         channels[cid] = (meta["stream"], meta["scene"])
                         robots[cid] = meta["robot"]
                 elif op == OP_FOOTER:
