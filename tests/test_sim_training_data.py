@@ -76,3 +76,21 @@ def test_layout_views_box_the_shuffled_objects():
             assert cls in OBJECT_CLASSES and 0 <= x0 < x1 <= 160 and 0 <= y0 < y1 <= 120
             boxed += 1
     assert boxed >= 3  # most views are aimed at an object
+
+
+def test_dataset_renders_and_reloads_both_kinds_of_split(tmp_path):
+    from perception_worker.training.dataset import load_split, render_dataset
+
+    for split in ("val", "val_sites"):
+        render_dataset(tmp_path, split, 3, seed=1, shard_size=2, workers=1, niceness=0, scale=0.25)
+    random_split, site_split = load_split(tmp_path, "val"), load_split(tmp_path, "val_sites")
+    assert len(random_split) == 3 and len(site_split) == 3
+    for s in random_split + site_split:
+        assert s.image.shape == (120, 160, 3) and len(s.boxes) == len(s.labels)
+        assert all(0 <= l < len(OBJECT_CLASSES) for l in s.labels)
+    import json
+    assert "site_layouts" in json.loads((tmp_path / "val_sites" / "recipe.json").read_text())["generator"]
+    # a shard is reproduced exactly from its seed
+    again = tmp_path / "again"
+    render_dataset(again, "val_sites", 3, seed=1, shard_size=2, workers=1, niceness=0, scale=0.25)
+    assert all(np.array_equal(a.image, b.image) for a, b in zip(site_split, load_split(again, "val_sites")))
