@@ -151,7 +151,7 @@ def run_radish(out: Path) -> list[dict]:
     res = []
     for log in sorted(RADISH.glob("*.clf.bz2")):
         r = localize_log(log)
-        large, confirmed = confirmed_corrections(r)
+        _, confirmed = confirmed_corrections(r)
         png = render_map(r, out / f"{log.name.split('.')[0]}_map.png", title=f"{log.name}: {len(r.scans)} scans, {r.ms_per_scan:.2f} ms/scan\n"
                          f"{r.large} corrections > 0.5 m / 10° vs odometry ({confirmed} confirmed as odometry errors), "
                          f"{r.large_vs_prior} vs the motion prior")

@@ -104,16 +104,22 @@ def test_map_frame_is_site_frame_via_start_pose():
     assert (p.x, p.y, p.yaw) == pytest.approx((2.0, 3.0, 0.7), abs=1e-9)
 
 
+def odometry_with_false_turn(truth: list[Pose2D], at: int, degrees: float) -> list[Pose2D]:
+    """Odometry that follows ``truth`` exactly but adds a turn of ``degrees`` to step ``at``."""
+    odo = [truth[0]]
+    for k in range(1, len(truth)):
+        d = truth[k - 1].between(truth[k])
+        if k == at:
+            d = d.compose(Pose2D(0, 0, math.radians(degrees)))
+        odo.append(odo[-1].compose(d))
+    return odo
+
+
 def test_odometry_glitch_is_recovered():
     """Odometry reports a 15° turn that did not happen: the re-check must reject it."""
     rng = np.random.default_rng(1)
     truth = [Pose2D(1.5 + 0.1 * k, 4.0, 0.0) for k in range(30)]
-    odo = [truth[0]]
-    for k in range(1, len(truth)):
-        d = truth[k - 1].between(truth[k])
-        if k == 15:
-            d = d.compose(Pose2D(0, 0, math.radians(15)))
-        odo.append(odo[-1].compose(d))
+    odo = odometry_with_false_turn(truth, 15, 15.0)
     loc = PlanarLocalizer(LocalizerConfig(max_range=12.0, voxel_size=0.1), truth[0])
     steps = [loc.update(*cast(t, rng=rng), o) for t, o in zip(truth, odo)]
     assert is_large(steps[15].correction)  # the correction undoes the glitch
@@ -156,12 +162,7 @@ def test_a_large_correction_of_bad_odometry_is_confirmed_by_scan_matching():
 
     rng = np.random.default_rng(4)
     truth = [Pose2D(2.0 + 0.08 * k, 4.0, math.radians(3.0 * k)) for k in range(25)]
-    odo = [truth[0]]
-    for k in range(1, len(truth)):
-        d = truth[k - 1].between(truth[k])
-        if k == 12:
-            d = d.compose(Pose2D(0, 0, math.radians(25)))
-        odo.append(odo[-1].compose(d))
+    odo = odometry_with_false_turn(truth, 12, 25.0)
     cfg = LocalizerConfig(max_range=12.0, voxel_size=0.1, odometry_weight=0.5)
     res = localize_scans(_laser_log(truth, odo, rng), cfg)
     assert res.large == 1 and is_large(res.corrections[12])

@@ -43,7 +43,7 @@ def test_labels_match_visible_object_pixels():
 
 
 def test_shuffled_site_keeps_the_building_and_replaces_every_object():
-    from robot_agent.sim.site_layouts import _clear_of_walls, shuffled_site
+    from robot_agent.sim.site_layouts import _clear_of_walls, shuffled_site, wall_segments
     from shared.site import load_site, site_path
 
     site = load_site(site_path("site2"))
@@ -56,7 +56,7 @@ def test_shuffled_site_keeps_the_building_and_replaces_every_object():
         xy = np.asarray(o.pose[:2])
         assert site.region_at(xy) is not None, o.id
         if o.z == 0.0:
-            assert _clear_of_walls(site, xy, 0.05), o.id
+            assert _clear_of_walls(wall_segments(site), xy, 0.05), o.id
         if o.cls == "car":
             assert site.label_at(xy) == "parking_lot"
     again = shuffled_site(site, np.random.default_rng(5))

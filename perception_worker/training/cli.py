@@ -71,21 +71,25 @@ def train_detector(seed: int = typer.Option(0, help="training seed (weights init
     if lr:
         cfg.lr = lr
 
-    def load(kind: str) -> list:
-        return [s for split, _ in splits if split.startswith(kind) for s in load_split(root, split)]
+    def load(kind: str) -> dict[str, list]:
+        return {split: load_split(root, split) for split, _ in splits if split.startswith(kind)}
 
-    train_set, val_set = load("train"), load("val")
+    def joined(parts: dict[str, list]) -> list:
+        return [s for samples in parts.values() for s in samples]
+
+    train_parts, val_parts = load("train"), load("val")
+    train_set, val_set = joined(train_parts), joined(val_parts)
     generators = ["robot_agent.sim.training_data.random_training_sample"] + (
         ["robot_agent.sim.site_layouts.layout_views"] if sites else [])
     recipe = {"data": {"generator": " + ".join(generators), "data_seed": data_seed,
                        "train_images": len(train_set), "val_images": len(val_set), "resolution": [320, 240],
-                       "splits": {split: len(load_split(root, split)) for split, _ in splits}},
+                       "splits": {split: len(v) for split, v in {**val_parts, **train_parts}.items()}},
               "seed": seed, "command": "python -m perception_worker.training train-detector " + " ".join(
                   f"--{k.replace('_', '-')} {v}" for k, v in (("seed", seed), ("data_seed", data_seed), ("steps", steps),
                                                              ("batch", batch), ("time_budget", time_budget),
                                                              ("init", init), ("lr", lr)) if v is not None)
               + ("" if sites else " --no-sites")}
-    best = train(cfg, train_set, val_set, run, card=recipe, refresh=lambda: load("train"))
+    best = train(cfg, train_set, val_set, run, card=recipe, refresh=lambda: joined(load("train")))
     typer.echo(json.dumps({"best": best}, indent=1))
     if ship:
         ship_model(run)

@@ -29,10 +29,10 @@ OUTDOOR_ONLY = ("car",)
 Box = tuple[float, float, float, float]
 
 
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    d = b - a
-    t = float(np.clip(np.dot(p - a, d) / max(np.dot(d, d), 1e-9), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + t * d)))
+def wall_segments(site: Site) -> np.ndarray:
+    """The site's solid wall pieces as rows ``(ax, ay, bx, by, half thickness)``."""
+    rows = [(*a, *b, w.thickness / 2) for w in site.walls for a, b in w.solid_segments()]
+    return np.asarray(rows, float).reshape(-1, 5)
 
 
 def _in_furniture(site: Site, xy: np.ndarray, margin: float) -> bool:
@@ -46,19 +46,26 @@ def _in_furniture(site: Site, xy: np.ndarray, margin: float) -> bool:
     return False
 
 
-def _clear_of_walls(site: Site, xy: np.ndarray, margin: float) -> bool:
-    for w in site.walls:
-        for a, b in w.solid_segments():
-            if _segment_distance(xy, a, b) < margin + w.thickness / 2:
-                return False
-    return True
+def _clear_of_walls(walls: np.ndarray, xy: np.ndarray, margin: float) -> bool:
+    """Whether ``xy`` lies at least ``margin`` from every wall piece of :func:`wall_segments`."""
+    a, d = walls[:, 0:2], walls[:, 2:4] - walls[:, 0:2]
+    t = np.clip(np.einsum("ij,ij->i", xy - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-9), 0.0, 1.0)
+    dist = np.linalg.norm(xy - (a + t[:, None] * d), axis=1)
+    return bool(np.all(dist >= margin + walls[:, 4]))
 
 
 def shuffled_site(site: Site, rng: np.random.Generator, n_objects: tuple[int, int] = (25, 45)) -> Site:
     """The site with new, randomly drawn and placed objects (see the module docstring)."""
     outdoor = [r for r in site.regions if r.label == "parking_lot"]
     classes = [c for c in OBJECT_CLASSES if c not in OUTDOOR_ONLY or outdoor]
-    areas = np.array([max(_polygon_area(r.polygon), 1e-3) for r in site.regions])
+    walls = wall_segments(site)
+    furniture = list(site.furniture)
+
+    def by_area(regions):
+        w = np.array([max(_polygon_area(r.polygon), 1e-3) for r in regions])
+        return regions, w / w.sum()
+
+    pools = {"outdoor": by_area(outdoor) if outdoor else None, "any": by_area(list(site.regions))}
     placed: list[tuple[np.ndarray, float]] = []
     tops: list[tuple[np.ndarray, float]] = []
     objects: list[SiteObject] = []
@@ -68,7 +75,6 @@ def shuffled_site(site: Site, rng: np.random.Generator, n_objects: tuple[int, in
         r = 0.5 * float(np.hypot(size[0], size[1]))
         yaw = float(rng.uniform(-np.pi, np.pi))
         pos, z = None, 0.0
-        furniture = list(site.furniture)
         if cls in ON_TOP and furniture and rng.random() < 0.5:
             f = furniture[int(rng.integers(len(furniture)))]
             L, W, H = f.size
@@ -83,13 +89,12 @@ def shuffled_site(site: Site, rng: np.random.Generator, n_objects: tuple[int, in
                     tops.append((xy, r))
                     break
         if pos is None:
-            pool = outdoor if cls in OUTDOOR_ONLY else site.regions
-            weights = np.array([max(_polygon_area(g.polygon), 1e-3) for g in pool]) if pool is not site.regions else areas
+            pool, weights = pools["outdoor" if cls in OUTDOOR_ONLY else "any"]
             for _ in range(30):
-                region = pool[int(rng.choice(len(pool), p=weights / weights.sum()))]
+                region = pool[int(rng.choice(len(pool), p=weights))]
                 poly = np.asarray(region.polygon, float)
                 xy = rng.uniform(poly.min(0), poly.max(0))
-                if (site.region_at(xy) is region and _clear_of_walls(site, xy, r + 0.1)
+                if (site.region_at(xy) is region and _clear_of_walls(walls, xy, r + 0.1)
                         and not _in_furniture(site, xy, r + 0.05)
                         and all(np.linalg.norm(xy - q) > r + rq + 0.1 for q, rq in placed)):
                     pos = xy
@@ -108,7 +113,7 @@ def _polygon_area(poly) -> float:
     return 0.5 * abs(float(np.dot(p[:, 0], np.roll(p[:, 1], 1)) - np.dot(p[:, 1], np.roll(p[:, 0], 1))))
 
 
-def _view_pose(site: Site, rng: np.random.Generator, target: SiteObject | None) -> Pose2D | None:
+def _view_pose(site: Site, walls: np.ndarray, rng: np.random.Generator, target: SiteObject | None) -> Pose2D | None:
     if target is None:
         x0, y0, x1, y1 = site.bounds
         xy = rng.uniform([x0, y0], [x1, y1])
@@ -119,7 +124,7 @@ def _view_pose(site: Site, rng: np.random.Generator, target: SiteObject | None) 
         a = float(rng.uniform(-np.pi, np.pi))
         xy = np.asarray(target.pose[:2]) - d * np.array([np.cos(a), np.sin(a)])
         yaw = a + float(rng.normal(0.0, 0.3))
-    if site.region_at(xy) is None or not _clear_of_walls(site, xy, 0.35) or _in_furniture(site, xy, 0.3):
+    if site.region_at(xy) is None or not _clear_of_walls(walls, xy, 0.35) or _in_furniture(site, xy, 0.3):
         return None
     if any(np.linalg.norm(xy - np.asarray(o.pose[:2])) < 0.5 * float(np.hypot(*o.size[:2])) + 0.3
            for o in site.objects if o.z == 0.0):
@@ -138,12 +143,13 @@ def layout_views(site: Site, rng: np.random.Generator, views: int, scale: float 
     camera = _camera(scale)
     if rng.random() < 0.5:
         camera.lighting = Lighting.random(rng)
+    walls = wall_segments(layout)
     out = []
     for _ in range(50 * views):
         if len(out) >= views:
             break
         aim = layout.objects and rng.random() < aimed
-        pose = _view_pose(layout, rng, layout.objects[int(rng.integers(len(layout.objects)))] if aim else None)
+        pose = _view_pose(layout, walls, rng, layout.objects[int(rng.integers(len(layout.objects)))] if aim else None)
         if pose is None:
             continue
         frame, truth = camera.render(world, pose, rng)
