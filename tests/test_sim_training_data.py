@@ -94,3 +94,16 @@ def test_dataset_renders_and_reloads_both_kinds_of_split(tmp_path):
     again = tmp_path / "again"
     render_dataset(again, "val_sites", 3, seed=1, shard_size=2, workers=1, niceness=0, scale=0.25)
     assert all(np.array_equal(a.image, b.image) for a, b in zip(site_split, load_split(again, "val_sites")))
+
+
+def test_shuffled_sinks_are_mostly_set_into_a_counter_front_to_the_room():
+    from robot_agent.sim.site_layouts import shuffled_site
+    from shared.site import load_site, site_path
+
+    site = load_site(site_path("site1"))
+    counter = next(f for f in site.furniture if f.kind == "counter")   # along y = 0.35, wall behind at y = 0
+    sinks = [o for seed in range(30) for o in shuffled_site(site, np.random.default_rng(seed)).objects if o.cls == "sink"]
+    inside = [o for o in sinks if abs(o.pose[1] - counter.pose[1]) < 1e-6
+              and abs(o.pose[0] - counter.pose[0]) <= counter.size[0] / 2]
+    assert len(sinks) >= 20 and 0.5 <= len(inside) / len(sinks) <= 0.9
+    assert all(o.z == 0.0 and abs(o.pose[2] - np.pi / 2) < 1e-6 for o in inside)   # faces +y, away from the wall

@@ -8,9 +8,10 @@ detector the arrangement it is measured on:
 1. :func:`shuffled_site` keeps a site's walls, regions, floors and furniture and replaces its
    objects by new ones: random classes (cars only outdoors), random colours, jittered sizes,
    random places on the floor of a random region or on a furniture top, clear of walls,
-   furniture and each other. None of the site's own objects (class, colour, place) is kept.
+   furniture and each other; sinks mostly set into a counter, front to the room, as the
+   sites build them. None of the site's own objects (class, colour, place) is kept.
 2. :func:`layout_views` renders camera views of that layout: most look at one of the new
-   objects from 0.6-4 m (cars from further), the rest are random collision-free poses.
+   objects from 0.6-5 m (cars from further), the rest are random collision-free poses.
 3. Boxes follow the evaluation's rule (``perception_worker.training.site_frames``): an object
    counts when enough of it is visible and at least half of its projected box is in the image.
 """
@@ -26,6 +27,8 @@ from shared.vocabulary import COLORS, OBJECT_CLASSES
 
 ON_TOP = ("cup", "keyboard", "laptop", "monitor", "microwave", "ball", "potted_plant")
 OUTDOOR_ONLY = ("car",)
+IN_COUNTER = ("sink",)
+IN_COUNTER_SHARE = 0.7
 Box = tuple[float, float, float, float]
 
 
@@ -46,6 +49,31 @@ def _in_furniture(site: Site, xy: np.ndarray, margin: float) -> bool:
     return False
 
 
+def _wall_distance(walls: np.ndarray, xy: np.ndarray) -> float:
+    a, d = walls[:, 0:2], walls[:, 2:4] - walls[:, 0:2]
+    t = np.clip(np.einsum("ij,ij->i", xy - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-9), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(xy - (a + t[:, None] * d), axis=1) - walls[:, 4]))
+
+
+def _in_counter(counter, size: np.ndarray, walls: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
+    """A place along ``counter``'s long side for a fixture of ``size`` (depth, width, height), front to the room."""
+    L, W, _ = counter.size
+    fx, fy, fyaw = counter.pose
+    long_axis = 0 if L >= W else 1
+    length = counter.size[long_axis]
+    if length < size[1]:
+        return None
+    axis_yaw = fyaw + (0.0 if long_axis == 0 else np.pi / 2)
+    u = rng.uniform(-length / 2 + size[1] / 2, length / 2 - size[1] / 2)
+    xy = np.array([fx, fy]) + u * np.array([np.cos(axis_yaw), np.sin(axis_yaw)])
+    normal = axis_yaw + np.pi / 2
+    fronts = [normal, normal + np.pi]
+    depth = min(L, W)
+    reach = [_wall_distance(walls, xy + (depth / 2 + 0.3) * np.array([np.cos(a), np.sin(a)])) for a in fronts]
+    yaw = fronts[int(np.argmax(reach))]
+    return xy, float(np.arctan2(np.sin(yaw), np.cos(yaw)))
+
+
 def _clear_of_walls(walls: np.ndarray, xy: np.ndarray, margin: float) -> bool:
     """Whether ``xy`` lies at least ``margin`` from every wall piece of :func:`wall_segments`."""
     a, d = walls[:, 0:2], walls[:, 2:4] - walls[:, 0:2]
@@ -60,6 +88,7 @@ def shuffled_site(site: Site, rng: np.random.Generator, n_objects: tuple[int, in
     classes = [c for c in OBJECT_CLASSES if c not in OUTDOOR_ONLY or outdoor]
     walls = wall_segments(site)
     furniture = list(site.furniture)
+    counters = [f for f in furniture if f.kind == "counter"]
 
     def by_area(regions):
         w = np.array([max(_polygon_area(r.polygon), 1e-3) for r in regions])
@@ -75,7 +104,14 @@ def shuffled_site(site: Site, rng: np.random.Generator, n_objects: tuple[int, in
         r = 0.5 * float(np.hypot(size[0], size[1]))
         yaw = float(rng.uniform(-np.pi, np.pi))
         pos, z = None, 0.0
-        if cls in ON_TOP and furniture and rng.random() < 0.5:
+        if cls in IN_COUNTER and counters and rng.random() < IN_COUNTER_SHARE:
+            for _ in range(6):
+                placed_in = _in_counter(counters[int(rng.integers(len(counters)))], size, walls, rng)
+                if placed_in is not None and all(np.linalg.norm(placed_in[0] - q) > r + rq for q, rq in tops):
+                    pos, yaw = placed_in
+                    tops.append((pos, r))
+                    break
+        if pos is None and cls in ON_TOP and furniture and rng.random() < 0.5:
             f = furniture[int(rng.integers(len(furniture)))]
             L, W, H = f.size
             fx, fy, fyaw = f.pose
@@ -119,7 +155,7 @@ def _view_pose(site: Site, walls: np.ndarray, rng: np.random.Generator, target: 
         xy = rng.uniform([x0, y0], [x1, y1])
         yaw = float(rng.uniform(-np.pi, np.pi))
     else:
-        far = 9.0 if target.cls == "car" else 4.0
+        far = 9.0 if target.cls == "car" else 5.0
         d = float(rng.uniform(0.6 if target.cls != "car" else 3.0, far))
         a = float(rng.uniform(-np.pi, np.pi))
         xy = np.asarray(target.pose[:2]) - d * np.array([np.cos(a), np.sin(a)])
