@@ -36,7 +36,7 @@ from robot_agent.sim.driver import route_trajectory  # noqa: E402
 from robot_agent.sim.lidar import Lidar  # noqa: E402
 from robot_agent.sim.rays import camera_rays  # noqa: E402
 from robot_agent.sim.rgbd import RGBDCamera  # noqa: E402
-from robot_agent.sim.shading import shade  # noqa: E402
+from robot_agent.sim.shading import shade, shade_image, to_uint8  # noqa: E402
 from robot_agent.sim.world import SimWorld  # noqa: E402
 from shared.camera import D435  # noqa: E402
 from shared.site import load_site, site_path  # noqa: E402
@@ -57,23 +57,43 @@ def _timed(fn, items) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(wall), np.asarray(cpu)
 
 
+def reference_render(cam: RGBDCamera, world: SimWorld, pose, rng) -> None:
+    """The numpy reference of ``RGBDCamera.render``: every pixel cast, numpy shading and depth model."""
+    h, w = cam.intrinsics.height, cam.intrinsics.width
+    rays = camera_rays(cam.intrinsics, cam.world_from_camera(pose))
+    hits = world.scene.cast(rays, nthreads=1)
+    to_uint8(shade(world.scene, hits, rays[:, :3], rays[:, 3:], cam.lighting, rng), h, w)
+    cam._depth_reference(hits.t.reshape(h, w), world, hits, rng)
+    world.scene.object_ids(hits)
+
+
 def bench_camera(world: SimWorld, poses, scale: float, seed: int = 0) -> dict:
     cam = RGBDCamera(D435.scaled(scale))
+    h, w = cam.intrinsics.height, cam.intrinsics.width
     rng = np.random.default_rng(seed)
-    cam.render(world, poses[0], rng)  # warm caches (ray directions, templates)
+    cam.render(world, poses[0], rng)  # warm caches (ray directions, templates, compiled kernels)
+    reference_render(cam, world, poses[0], rng)
     wall, cpu = _timed(lambda p: cam.render(world, p, rng), poses)
-    # where the time goes (CPU medians): ray generation + cast, shading
+    ref_wall, ref_cpu = _timed(lambda p: reference_render(cam, world, p, rng), poses)
+    # where the time goes (CPU medians): ray cast (coarse to fine / every pixel), shading (kernel / numpy)
     rays = [camera_rays(cam.intrinsics, cam.world_from_camera(p)) for p in poses[:10]]
-    _, c_cast = _timed(lambda r: world.scene.cast(r, nthreads=1), rays)
-    hits = [world.scene.cast(r, nthreads=1) for r in rays]
-    _, c_shade = _timed(lambda k: shade(world.scene, hits[k], rays[k][:, :3], rays[k][:, 3:], cam.lighting, rng),
-                        range(len(rays)))
+    _, c_cast = _timed(lambda r: world.scene.cast_image(r, h, w, nthreads=1), rays)
+    _, c_cast_all = _timed(lambda r: world.scene.cast(r, nthreads=1), rays)
+    hits = [world.scene.cast_image(r, h, w, nthreads=1) for r in rays]
+    _, c_shade = _timed(lambda k: shade_image(world.scene, hits[k], rays[k][:, :3], rays[k][:, 3:], cam.lighting, rng,
+                                              h, w), range(len(rays)))
+    _, c_shade_np = _timed(lambda k: shade(world.scene, hits[k], rays[k][:, :3], rays[k][:, 3:], cam.lighting, rng),
+                           range(len(rays)))
     _, c_depth = _timed(lambda p: cam.render(world, p, rng, color=False), poses[:10])
-    return {"resolution": f"{cam.intrinsics.width}x{cam.intrinsics.height}", "frames": len(poses),
-            "wall_ms": float(np.median(wall) * 1e3), "cpu_ms": float(np.median(cpu) * 1e3),
-            "fps_wall": float(1 / np.median(wall)), "fps_cpu": float(1 / np.median(cpu)),
-            "cast_cpu_ms": float(np.median(c_cast) * 1e3), "shade_cpu_ms": float(np.median(c_shade) * 1e3),
-            "depth_ids_only_cpu_ms": float(np.median(c_depth) * 1e3)}
+    ms = lambda x: float(np.median(x) * 1e3)  # noqa: E731
+    return {"resolution": f"{w}x{h}", "frames": len(poses),
+            "wall_ms": ms(wall), "cpu_ms": ms(cpu), "fps_wall": float(1 / np.median(wall)),
+            "fps_cpu": float(1 / np.median(cpu)),
+            "reference_wall_ms": ms(ref_wall), "reference_cpu_ms": ms(ref_cpu),
+            "reference_fps_cpu": float(1 / np.median(ref_cpu)), "speedup_cpu": float(np.median(ref_cpu) / np.median(cpu)),
+            "cast_cpu_ms": ms(c_cast), "cast_every_pixel_cpu_ms": ms(c_cast_all),
+            "shade_cpu_ms": ms(c_shade), "shade_numpy_cpu_ms": ms(c_shade_np),
+            "depth_ids_only_cpu_ms": ms(c_depth)}
 
 
 def bench_lidar(world: SimWorld, poses, seed: int = 0) -> dict:
@@ -106,11 +126,16 @@ def main(site: str = typer.Option("site1", help="site name or file"),
         t.add_row(f"RGB-D {c['resolution']}", f"{c['wall_ms']:.1f}", f"{c['cpu_ms']:.1f}", f"{c['fps_wall']:.1f}",
                   f"{c['fps_cpu']:.1f}", ">= 20" if c["resolution"] == "640x480" else "",
                   f"{c['cast_cpu_ms']:.1f}", f"{c['shade_cpu_ms']:.1f}", f"{c['depth_ids_only_cpu_ms']:.1f}")
+        t.add_row(f"  numpy reference", f"{c['reference_wall_ms']:.1f}", f"{c['reference_cpu_ms']:.1f}", "",
+                  f"{c['reference_fps_cpu']:.1f}", f"x{c['speedup_cpu']:.2f}", f"{c['cast_every_pixel_cpu_ms']:.1f}",
+                  f"{c['shade_numpy_cpu_ms']:.1f}", "")
     t.add_row(f"LIDAR {lid['beams']} beams", f"{lid['wall_ms']:.3f}", f"{lid['cpu_ms']:.3f}",
               f"{lid['scans_per_s_wall']:.0f}", f"{lid['scans_per_s_cpu']:.0f}", ">= 1000", "", "", "")
-    t.caption = (f"medians; wall and CPU (process) time; breakdown in CPU ms: ray cast, shading, a frame without "
-                 f"colour (rays + cast + depth + ids); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} "
-                 f"cores while measuring")
+    t.caption = (f"medians; wall and CPU (process) time; breakdown in CPU ms: ray cast (coarse to fine; reference "
+                 f"row: every pixel), shading (compiled kernel; reference row: numpy), a frame without colour "
+                 f"(rays + cast + depth + ids); reference row: the numpy reference renderer in the same run, x = its "
+                 f"CPU time / the renderer's; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores while "
+                 f"measuring")
     console.print(t)
     if json_out:
         json_out.parent.mkdir(parents=True, exist_ok=True)

@@ -37,7 +37,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || ! grep -qx "$extras" 
   echo "[setup] installing compact-nlu[$extras] into .venv"
   .venv/bin/python -m pip install -q --upgrade pip 2>&1 | grep -v "^WARNING: Location" || true
   .venv/bin/python -m pip install -q -e ".[$extras]" 2>&1 | grep -v "^WARNING: Location" || true
-  .venv/bin/python -c "import open3d, zenoh, kiss_icp, mcap, cv2, onnxruntime" \
+  .venv/bin/python -c "import open3d, zenoh, kiss_icp, mcap, cv2, onnxruntime, numba" \
     || { echo "[setup] ERROR: the install did not complete (see above)" >&2; exit 1; }
   echo "$extras" > "$stamp"
 fi

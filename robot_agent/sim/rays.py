@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-import cv2
 import numpy as np
 
 from shared.camera import Intrinsics
@@ -28,12 +27,14 @@ def optical_directions(intr: Intrinsics) -> np.ndarray:
 
 def camera_rays(intr: Intrinsics, world_from_camera: np.ndarray) -> np.ndarray:
     """(H*W, 6) float32 rays [origin, direction] in the world frame."""
+    from robot_agent.sim.kernels import transform_rays
+
     d = optical_directions(intr)
     rays = np.empty((len(d), 6), np.float32)
-    rays[:, :3] = world_from_camera[:3, 3]
-    # cv2.transform, not @: a multi-threaded BLAS call costs ~30x more than it saves on a busy
-    # machine; cv2.transform gives the same float32 values as the plain dot product, 2x faster
-    rays[:, 3:] = cv2.transform(d.reshape(-1, 1, 3), world_from_camera[:3, :3].astype(np.float32)).reshape(-1, 3)
+    # one compiled pass (a BLAS matmul is multi-threaded and slower on a busy machine; filling
+    # origins and directions as numpy slices costs 4 ms a 640x480 frame)
+    m = np.asarray(world_from_camera, np.float32)
+    transform_rays(d, np.ascontiguousarray(m[:3, :3]), np.ascontiguousarray(m[:3, 3]), rays)
     return rays
 
 

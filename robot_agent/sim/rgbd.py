@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from robot_agent.sim.rays import camera_rays
-from robot_agent.sim.shading import Lighting, shade, to_uint8
+from robot_agent.sim.shading import Lighting, shade_image
 from robot_agent.sim.world import OUTDOOR_LABELS, SimWorld
 from shared.camera import D435, DEFAULT_EXTRINSICS, Intrinsics
 from shared.geometry import Pose2D
@@ -33,6 +33,9 @@ class CameraConfig(BaseModel):
     speckle_dropout: float = Field(0.003, ge=0, le=1, description="random drop probability")
     exposure_jitter: float = Field(0.04, ge=0, description="frame-to-frame auto-exposure variation")
     nthreads: int = Field(1, ge=0, description="ray-casting threads (0 = all cores)")
+    coarse_to_fine: bool = Field(True, description="cast the even rows and columns, intersect the pixels between "
+                                                   "samples on one triangle directly (about 2x faster; detail under "
+                                                   "2 px between samples can be missed)")
 
     @staticmethod
     def ideal() -> "CameraConfig":
@@ -80,8 +83,9 @@ class RGBDCamera:
         cfg, intr = self.config, self.intrinsics
         rng = rng if rng is not None else np.random.default_rng(0)
         rays = camera_rays(intr, self.world_from_camera(pose))
-        hits = world.scene.cast(rays, nthreads=cfg.nthreads)
         h, w = intr.height, intr.width
+        hits = (world.scene.cast_image(rays, h, w, nthreads=cfg.nthreads) if cfg.coarse_to_fine
+                else world.scene.cast(rays, nthreads=cfg.nthreads))
         label = world.label_at((pose.x, pose.y))
         if color:
             light = self.lighting
@@ -89,7 +93,7 @@ class RGBDCamera:
                 light = replace(light, exposure=light.exposure * float(np.exp(rng.normal(0, cfg.exposure_jitter))))
             if label in OUTDOOR_LABELS:
                 light = replace(light, sun=light.sun * 1.3, ambient=light.ambient * 1.15)
-            img = to_uint8(shade(world.scene, hits, rays[:, :3], rays[:, 3:], light, rng), h, w)
+            img = shade_image(world.scene, hits, rays[:, :3], rays[:, 3:], light, rng, h, w)
         else:
             img = np.zeros((h, w, 3), np.uint8)
         z = hits.t.reshape(h, w)
@@ -99,6 +103,18 @@ class RGBDCamera:
         return frame, GroundTruth(pose=pose, ids=ids, label=label, depth=z)
 
     def _depth(self, z: np.ndarray, world: SimWorld, hits, rng: np.random.Generator) -> np.ndarray:
+        """The depth model (module docstring) by the compiled kernel; noise seeded from ``rng``."""
+        from robot_agent.sim.kernels import NORMALS, depth_pixels
+
+        cfg = self.config
+        out = np.empty(z.shape, np.uint16)
+        dark = (world.scene.dark[hits.tri] & hits.hit) if cfg.dark_dropout > 0 else np.zeros(z.size, bool)
+        depth_pixels(np.ascontiguousarray(z, np.float32), dark, cfg.depth_min, cfg.depth_max, cfg.depth_noise,
+                     cfg.edge_dropout, cfg.dark_dropout, cfg.speckle_dropout, NORMALS, int(rng.integers(1 << 30)), out)
+        return out
+
+    def _depth_reference(self, z: np.ndarray, world: SimWorld, hits, rng: np.random.Generator) -> np.ndarray:
+        """The same depth model in numpy (the reference the kernel is tested against)."""
         cfg = self.config
         zn = z.astype(np.float32).copy()
         valid = np.isfinite(zn) & (zn >= cfg.depth_min) & (zn <= cfg.depth_max)

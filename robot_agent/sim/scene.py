@@ -84,7 +84,7 @@ class RayScene:
 
     def __init__(self, scene: o3d.t.geometry.RaycastingScene, tri_offset: np.ndarray, albedo: np.ndarray,
                  normals: np.ndarray, texture: np.ndarray, tex_scale: np.ndarray, obj_index: np.ndarray,
-                 kinds: list[str]):
+                 kinds: list[str], corners: np.ndarray | None = None):
         self.scene = scene
         self.tri_offset = tri_offset  # (G,) first global triangle of each geometry
         self.albedo = albedo          # (T,3)
@@ -93,6 +93,7 @@ class RayScene:
         self.tex_scale = tex_scale    # (G,)
         self.obj_index = obj_index    # (G,) object index or -1
         self.kinds = kinds            # (G,) what each geometry is: object/wall/floor/...
+        self.corners = corners        # (T,3,3) corner positions (for the coarse-to-fine cast)
         self.dark = albedo.max(axis=1) < 0.12  # (T,) surfaces a stereo IR camera often misses
         self.face_normal = np.ascontiguousarray(normals[:, 0])           # (T,3)
         self.curved = np.any(np.abs(normals - normals[:, :1]) > 1e-6, axis=(1, 2))  # (T,) corner normals differ
@@ -112,6 +113,28 @@ class RayScene:
         tri += r["primitive_ids"].numpy().view(np.int32)
         tri[~hit] = 0
         return Hits(t=t, hit=hit, tri=tri, uv=r["primitive_uvs"].numpy(), geometry=gid)
+
+    def cast_image(self, rays: np.ndarray, height: int, width: int, nthreads: int = 1) -> Hits:
+        """:meth:`cast` for an image of rays (row-major, ``height`` x ``width``), coarse to fine:
+        the even rows and columns are cast, the pixels between samples on one triangle are
+        intersected with it directly, the rest are cast (see ``kernels.coarse_to_fine``)."""
+        from robot_agent.sim.kernels import coarse_to_fine
+
+        rays = np.ascontiguousarray(rays.reshape(-1, 6), np.float32)
+        grid = rays.reshape(height, width, 6)
+        coarse = self.cast(np.ascontiguousarray(grid[::2, ::2]).reshape(-1, 6), nthreads)
+        hc, wc = (height + 1) // 2, (width + 1) // 2
+        n = height * width
+        t, tri = np.empty(n, np.float32), np.empty(n, np.int64)
+        uv, geom, need = np.empty((n, 2), np.float32), np.empty(n, np.int32), np.empty(n, np.bool_)
+        coarse_to_fine(rays, height, width, coarse.t.reshape(hc, wc), coarse.tri.reshape(hc, wc),
+                       coarse.uv.reshape(hc, wc, 2), coarse.geometry.reshape(hc, wc), self.corners,
+                       t, tri, uv, geom, need)
+        rest = np.flatnonzero(need)
+        if len(rest):
+            fine = self.cast(rays[rest], nthreads)
+            t[rest], tri[rest], uv[rest], geom[rest] = fine.t, fine.tri, fine.uv, fine.geometry
+        return Hits(t=t, hit=np.isfinite(t), tri=tri, uv=uv, geometry=geom)
 
     def cast_depth(self, rays: np.ndarray, nthreads: int = 1) -> np.ndarray:
         """Only the hit distances (cheaper: for LIDAR scans)."""
@@ -188,7 +211,7 @@ class SceneBuilder:
 
     def build(self) -> RayScene:
         scene = o3d.t.geometry.RaycastingScene()
-        offsets, albedo, normals = [], [], []
+        offsets, albedo, normals, corners = [], [], [], []
         tex, scale, obj, kinds = [], [], [], []
         total = 0
         for v, t, a, n, tx, ts, oi, kind in self._geoms:
@@ -198,9 +221,11 @@ class SceneBuilder:
             total += len(t)
             albedo.append(a)
             normals.append(n)
+            corners.append(np.asarray(v, np.float32)[t])
             tex.append(tx)
             scale.append(ts)
             obj.append(oi)
             kinds.append(kind)
         return RayScene(scene, np.asarray(offsets, np.int64), np.concatenate(albedo), np.concatenate(normals),
-                        np.asarray(tex, np.int64), np.asarray(scale, np.float32), np.asarray(obj, np.int64), kinds)
+                        np.asarray(tex, np.int64), np.asarray(scale, np.float32), np.asarray(obj, np.int64), kinds,
+                        np.concatenate(corners))

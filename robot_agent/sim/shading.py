@@ -5,6 +5,7 @@ gradient where nothing is hit, then sensor effects (exposure, white balance, noi
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -147,6 +148,32 @@ def shade(scene: RayScene, hits: Hits, origins: np.ndarray, dirs: np.ndarray, li
     if light.gamma != 1.0:
         col **= np.float32(1.0 / light.gamma)
     return col
+
+
+@lru_cache(maxsize=64)
+def _tone(gamma: float) -> np.ndarray:
+    from robot_agent.sim.kernels import tone_curve
+    return tone_curve(gamma)
+
+
+def shade_image(scene: RayScene, hits: Hits, origins: np.ndarray, dirs: np.ndarray, light: Lighting,
+                rng: np.random.Generator | None, height: int, width: int) -> np.ndarray:
+    """The colour image (height, width, 3) uint8 of :func:`shade`'s model, by the compiled kernel
+    (:mod:`robot_agent.sim.kernels`); its sensor noise is seeded from ``rng``."""
+    from robot_agent.sim import kernels
+
+    out = np.empty((len(dirs), 3), np.uint8)
+    noise = float(light.noise) if rng is not None else 0.0
+    seed = int(rng.integers(1 << 30)) if rng is not None else 0
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731  (strided views are read in place)
+    kernels.shade_pixels(f32(origins), f32(dirs), f32(hits.t), hits.tri, f32(hits.uv), hits.geometry,
+                         scene.face_normal, scene.normals, scene.curved, scene.albedo, scene.texture, scene.tex_scale,
+                         scene.obj_index, _NOISE_FLAT, _HASH, kernels.NORMALS,
+                         float(light.ambient), np.asarray(light.sun_dir, np.float64), float(light.sun), float(light.fill),
+                         float(light.specular), np.asarray(light.tint, np.float64), float(light.exposure), noise,
+                         np.asarray(light.sky_horizon, np.float64), np.asarray(light.sky_zenith, np.float64), seed,
+                         _tone(float(light.gamma)), out)
+    return out.reshape(height, width, 3)
 
 
 def to_uint8(col: np.ndarray, height: int, width: int) -> np.ndarray:
