@@ -91,7 +91,7 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
     import json
     console = Console(width=200)
     scene_model = SceneModel.from_json(json.loads(model.read_text()))
-    det = load_detector("cnlu", detector, threads=1)
+    det = load_detector("cnlu", detector, threads=1, passes="base")  # as the robot runs it
     results = []
     for s in sites:
         path = site_cache(s, "route", root)

@@ -24,7 +24,7 @@ from perception_worker.stages import color as color_stage
 from perception_worker.stages import denoise as denoise_stage
 from perception_worker.stages.detect import detect
 from perception_worker.stages.pose import to_map
-from shared.detection import Detection, Detector
+from shared.detection import Detection, Detector, detector_passes
 from shared.vocabulary import detector_symbol
 
 
@@ -57,7 +57,8 @@ class Pipeline:
         self.detector = detector
         self.cfg = cfg or PipelineConfig()
         self.cache = cache if cache is not None else NullCache()
-        self.namespace = f"{detector_id}:{self.cfg.fingerprint()}"
+        model = getattr(detector, "fingerprint", None)   # new weights or passes: new cache entries
+        self.namespace = f"{detector_id}{'@' + model if isinstance(model, str) else ''}:{self.cfg.fingerprint()}"
         self._factors: dict[tuple[int, int], int] = {}
 
     # -- cache helpers -------------------------------------------------------------------
@@ -81,15 +82,17 @@ class Pipeline:
                 getattr(frame, what)
         return getattr(frame, what)
 
-    def _factor(self, frame: Frame) -> int:
-        size = (frame.intrinsics.width, frame.intrinsics.height)
-        if size not in self._factors:
-            self._factors[size] = reduction_for(self.detector, *size)
-        return self._factors[size]
+    def _factor(self, frame: Frame, detector: Detector) -> int:
+        key = (frame.intrinsics.width, frame.intrinsics.height, getattr(detector, "width", None),
+               getattr(detector, "height", None))
+        if key not in self._factors:
+            self._factors[key] = reduction_for(detector, *key[:2])
+        return self._factors[key]
 
-    def _image(self, frame: Frame, res: FrameResult) -> tuple[np.ndarray, int]:
-        """The colour image at the resolution the detector works at (see :func:`reduction_for`), and its factor."""
-        f = self._factor(frame)
+    def _image(self, frame: Frame, res: FrameResult, detector: Detector | None = None) -> tuple[np.ndarray, int]:
+        """The colour image at the resolution ``detector`` (default: the pipeline's) works at (see
+        :func:`reduction_for`), and its factor."""
+        f = self._factor(frame, detector or self.detector)
         if not frame.has_rgb(f):
             with _timed(res.timings, "decode"):
                 frame.rgb_at(f)
@@ -106,11 +109,15 @@ class Pipeline:
             else:
                 out[c] = [Detection(c, s, tuple(b)) for s, b in v]
         if missing:
-            rgb, f = self._image(frame, res)
-            with _timed(res.timings, "detect"):
-                found = detect(self.detector, rgb, missing, self.cfg.min_score, self.cfg.cross_class_iou)
-            if f != 1:
-                found = [Detection(d.cls, d.score, tuple(v * f for v in d.box)) for d in found]
+            found = []
+            # each pass of the detector (its own input size) on the image decoded at its size; a
+            # pass runs only when one of its classes is asked for, and its classes compete among
+            # themselves only, so what a pass reports does not depend on what else is asked
+            for part, asked in detector_passes(self.detector, missing):
+                rgb, f = self._image(frame, res, part)
+                with _timed(res.timings, "detect"):
+                    got = detect(part, rgb, asked, self.cfg.min_score, self.cfg.cross_class_iou)
+                found += [Detection(d.cls, d.score, tuple(v * f for v in d.box)) for d in got] if f != 1 else got
             for c in missing:
                 out[c] = [d for d in found if d.cls == c]
                 self._put(frame, detector_symbol(c), [[d.score, list(d.box)] for d in out[c]])

@@ -82,7 +82,8 @@ class ClassifierLabeller:
         from robot_agent.scene_classifier import SceneClassifier
         from shared.detectors import load_detector
 
-        det = load_detector(detector, None)
+        # the robot runs the detector's base pass only (what the scene model was learned with)
+        det = load_detector(detector, None, **({"passes": "base"} if detector == "cnlu" else {}))
         self.clf = SceneClassifier.load(model, detector=det, labels=labels or None)
         self.current: str | None = None
 

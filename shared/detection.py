@@ -28,3 +28,13 @@ class Detector(Protocol):
     classes: tuple[str, ...]
 
     def detect(self, image: np.ndarray, classes: Iterable[str] | None = None) -> list[Detection]: ...
+
+
+def detector_passes(detector: Detector, classes: Iterable[str]) -> list[tuple[Detector, list[str]]]:
+    """The parts of ``detector`` that report ``classes``, each with the asked classes it reports:
+    the passes of a multi-pass detector (``split``, e.g. one per input size), else the detector
+    itself with every asked class."""
+    split = getattr(detector, "split", None)
+    if callable(split):
+        return split(classes)
+    return [(detector, list(classes))]

@@ -80,7 +80,7 @@ def test_class_subset_and_score_threshold(frames):
 
 
 def test_a_full_resolution_frame_gives_the_same_objects_in_its_own_pixels(frames):
-    det = load_detector("cnlu")
+    det = load_detector("cnlu", passes="base")   # one input size: letterboxing alone
     image = max(frames, key=lambda f: len(f[1]))[0]
     small = det.detect(image)
     big = det.detect(cv2.resize(image, (640, 480), interpolation=cv2.INTER_NEAREST))
@@ -88,3 +88,49 @@ def test_a_full_resolution_frame_gives_the_same_objects_in_its_own_pixels(frames
     for d in small:
         same = [b for b in big if b.cls == d.cls and iou_matrix([np.array(b.box) / 2], [d.box])[0, 0] > 0.8]
         assert same, d
+
+
+def test_each_class_is_reported_by_one_pass_which_runs_only_when_asked(frames):
+    det = load_detector("cnlu")
+    base = load_detector("cnlu", passes="base")
+    assert len(base.passes) == 1 and base.passes[0].classes == frozenset(OBJECT_CLASSES)
+    owners = [p for p in det.passes for c in p.classes]
+    assert sorted(c for p in det.passes for c in p.classes) == sorted(OBJECT_CLASSES) and len(owners) == 16
+    image = cv2.resize(max(frames, key=lambda f: len(f[1]))[0], (640, 480))
+    everything = set(det.detect(image, score_threshold=0.1))
+    for p in det.passes:
+        if not p.classes:
+            continue
+        c = sorted(p.classes)[0]
+        assert det.passes_for([c]) == [p.name]
+        assert [part.name for part, _ in det.split([c])] == [p.name]
+        mine = {d for d in everything if d.cls in p.classes}
+        part = next(q for q, _ in det.split(p.classes))
+        assert set(part.detect(image, score_threshold=0.1)) == mine   # a pass alone = its share of detect()
+        assert set(det.detect(image, classes=[c], score_threshold=0.1)) == {d for d in mine if d.cls == c}
+    assert det.passes_for(None) == [p.name for p in det.passes]
+
+
+def test_a_card_with_passes_splits_the_classes_between_its_models(tmp_path, frames):
+    import json
+    import shutil
+
+    shutil.copyfile(DEFAULT_MODEL, tmp_path / "m.onnx")
+    shutil.copyfile(DEFAULT_MODEL, tmp_path / "m_second.onnx")
+    card = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
+    first, second = list(OBJECT_CLASSES[:8]), list(OBJECT_CLASSES[8:])
+    card["passes"] = [{"input_size": card["input_size"], "classes": first},
+                      {"input_size": card["input_size"], "classes": second, "file": "m_second.onnx",
+                       "score_threshold": 0.5}]
+    (tmp_path / "m.json").write_text(json.dumps(card))
+    det, one = load_detector("cnlu", tmp_path / "m.onnx"), load_detector("cnlu", tmp_path / "m.onnx", passes="base")
+    assert [p.name for p in det.passes] == ["320x240", "320x240"] and one.passes[0].classes == frozenset(OBJECT_CLASSES)
+    assert det.fingerprint != one.fingerprint
+    for image, _ in frames[:6]:
+        low = one.detect(image, score_threshold=det.score_threshold)
+        high = one.detect(image, score_threshold=0.5)
+        expect = {d for d in low if d.cls in first} | {d for d in high if d.cls in second}
+        assert set(det.detect(image)) == expect
+        assert det.detect(image, classes=first[:2]) == [d for d in det.detect(image) if d.cls in first[:2]]
+    with pytest.raises(ValueError):
+        load_detector("cnlu", passes="some")

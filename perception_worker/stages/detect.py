@@ -1,10 +1,12 @@
 """``detector(<cls>)``: the object detector on the colour image, reporting only the asked-for classes.
 
-The network scores every class in one pass whatever is asked, so the classes compete before
-the subset is taken: where boxes of different classes overlap (IoU above ``cross_iou``) only
-the best-scoring one stands. A cup that the network scores higher as a ball is then not
-reported as a cup when only cups are asked for, and the baseline B (every class) and AP (a
-subset) agree on what each object is.
+A network pass scores all of its classes whatever is asked, so they compete before the subset
+is taken: where boxes of different classes overlap (IoU above ``cross_iou``) only the
+best-scoring one stands. A cup that the network scores higher as a ball is then not reported
+as a cup when only cups are asked for, and the baseline B (every class) and AP (a subset)
+agree on what each object is. ``detector`` here is one pass (see
+``shared.detection.detector_passes``): the classes of one pass compete, those of different
+passes do not, so a pass that is not needed for the asked classes is not run.
 """
 from __future__ import annotations
 

@@ -119,15 +119,44 @@ def export_run(run: Path = typer.Option(Path("data/detector/runs/shipped"), help
 
 
 def ship_model(run: Path, extra: dict | None = None) -> Path:
-    """Copy ``run/best.onnx`` and its card to ``shared/detectors/models/`` (the card merged with ``extra``)."""
+    """Copy ``run/best.onnx`` and its card to ``shared/detectors/models/`` (the card merged with ``extra``),
+    with the passes of ``run/passes.json`` (``choose-passes``) where there is one."""
     SHIPPED.parent.mkdir(parents=True, exist_ok=True)
     card = json.loads((run / "best.json").read_text())
     card.update(extra or {})
+    for old in SHIPPED.parent.glob(f"{SHIPPED.stem}_*.onnx"):
+        old.unlink()
+    card.pop("passes", None)
+    card.pop("pass_choice", None)
+    if (run / "passes.json").exists():
+        chosen = json.loads((run / "passes.json").read_text())
+        for spec in chosen["passes"][1:]:
+            target = f"{SHIPPED.stem}_{spec['input_size'][0]}x{spec['input_size'][1]}.onnx"
+            shutil.copyfile(run / spec["file"], SHIPPED.parent / target)
+            spec["file"] = target
+        card.update(chosen)
     shutil.copyfile(run / "best.onnx", SHIPPED)
     SHIPPED.with_suffix(".json").write_text(json.dumps(card, indent=1))
     typer.echo(f"shipped {run / 'best.onnx'} ({SHIPPED.stat().st_size / 1e6:.2f} MB, step {card.get('steps_trained')}, "
                f"val mAP {card.get('val', {}).get('map', float('nan')):.3f}) -> {SHIPPED}")
     return SHIPPED
+
+
+@app.command("choose-passes")
+def choose_passes_cmd(run: Path = typer.Option(Path("data/detector/runs/shipped"), help="run folder with best.pt/.json"),
+                      views: int = typer.Option(800, min=20, help="held-apart 640x480 site-layout views"),
+                      seed: int = typer.Option(0, help="seed of the views (split pass_sites)"),
+                      margin: float = typer.Option(0.02, help="AP gain a class needs to move to a larger pass")) -> None:
+    """Choose per class the input size (pass) the detector reports it at; writes RUN/passes.json
+    (``ship-model`` puts it in the card). Needs torch (exports RUN/best.pt at each size)."""
+    from perception_worker.training.passes import choose_passes
+
+    result = choose_passes(run, views=views, seed=seed, margin=margin)
+    for spec in result["passes"]:
+        typer.echo(f"pass {spec['input_size'][0]}x{spec['input_size'][1]}: {', '.join(spec['classes']) or '-'}")
+    for cls, aps in result["pass_choice"]["ap"].items():
+        typer.echo(f"  {cls:18s} " + "  ".join(f"{n} {v:.3f}" for n, v in aps.items()))
+    typer.echo(f"wrote {run / 'passes.json'}")
 
 
 @app.command("ship-model")
@@ -145,7 +174,7 @@ def ship_model_cmd(run: Path = typer.Option(Path("data/detector/runs/shipped"), 
         from perception_worker.training.metrics import f1_threshold
         from shared.detectors import load_detector
         from shared.vocabulary import OBJECT_CLASSES
-        det = load_detector("cnlu", run / "best.onnx")
+        det = load_detector("cnlu", run / "best.onnx", passes="base")
         val = load_split(root, "val")
         choice = f1_threshold([det.detect(v.image, score_threshold=0.05) for v in val],
                               [[(OBJECT_CLASSES[l], tuple(b)) for l, b in zip(v.labels, v.boxes)] for v in val])
@@ -231,7 +260,7 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
         if not path.exists():
             raise typer.BadParameter(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}`")
         frames += load_frames(path)
-    detector = load_detector("cnlu", model)
+    detector = load_detector("cnlu", model, passes="base")  # as the robot runs it
     dets = detect_frames(detector, frames)
     weights = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0) if appearance else (None,)
     choice = pick_hyperparameters(frames, dets, appearance_weights=weights,

@@ -20,8 +20,8 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from shared.vocabulary import OBJECT_CLASSES
 
-SPLITS = {"train": 0, "val": 1, "test": 2, "train_sites": 3, "val_sites": 4}
-SITE_LAYOUT_SPLITS = ("train_sites", "val_sites")
+SPLITS = {"train": 0, "val": 1, "test": 2, "train_sites": 3, "val_sites": 4, "pass_sites": 5}
+SITE_LAYOUT_SPLITS = ("train_sites", "val_sites", "pass_sites")
 LAYOUT_SITES = ("site1", "site2")
 VIEWS_PER_LAYOUT = 5
 GENERATORS = {"random": "robot_agent.sim.training_data.random_training_sample",

@@ -30,7 +30,7 @@ def evaluate_detector(detector, frames: Iterable[tuple[np.ndarray, list[tuple[st
 
 
 def evaluate_onnx(model: Path, frames: list[Frame], threshold: float = 0.05) -> dict:
-    det = load_detector("cnlu", model)
+    det = load_detector("cnlu", model, passes="base")
     return evaluate_detector(det, ((img, [(OBJECT_CLASSES[l], tuple(b)) for l, b in zip(lab, box)])
                                    for img, box, lab in frames), threshold)
 
