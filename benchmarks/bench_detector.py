@@ -4,11 +4,16 @@
     .venv/bin/python benchmarks/bench_detector.py --every 4       # every 4th route frame
     .venv/bin/python benchmarks/bench_detector.py --json out/bench_detector.json
 
-Site frames are every second camera frame of each route (2.5 Hz; the camera runs at 5 Hz), rendered at 320x240 by
-``python -m perception_worker.training render-sites`` (cached under data/scene/); none of
-them is a training scene. Random scenes are the held-apart ``val`` split of the training
-generator. Timing: onnxruntime with one intra-op thread, a 640x480 frame in (letterbox,
-inference, decoding), median of ``--repeats`` runs after warm-up.
+Site frames are every second camera frame of each route (2.5 Hz; the camera runs at 5 Hz);
+none of them is a training scene. They are evaluated at the camera's 640x480 (what the
+perception worker gets; rendered by ``python -m perception_worker.training render-sites
+--scale 1.0 --no-random``, cached under data/scene/) with the deployed detector (every class
+from its pass, see ``shared.detectors.cnlu``) and, side by side, with the base pass alone (what
+the robot's scene classifier runs), and at 320x240 with the base pass (``render-sites``).
+Random scenes are the held-apart ``val`` split of the training generator (320x240, base pass).
+Timing: onnxruntime with one intra-op thread, a 640x480 frame in (letterbox, inference,
+decoding), median of ``--repeats`` runs after warm-up, for every class (all passes), for the
+base pass, and for each pass alone.
 """
 from __future__ import annotations
 
@@ -33,26 +38,32 @@ from shared.vocabulary import OBJECT_CLASSES  # noqa: E402
 app = typer.Typer(add_completion=False)
 
 
+def _time(fn, images, repeats):
+    for img in images[:5]:
+        fn(img)
+    wall, cpu = [], []
+    for k in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn(images[k % len(images)])
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return 1000 * float(np.median(wall)), 1000 * float(np.median(cpu))
+
+
 def time_per_frame(model: Path, repeats: int, frames: list[np.ndarray]) -> dict[str, float]:
-    det = load_detector("cnlu", model, threads=1)
     import cv2
+    det = load_detector("cnlu", model, threads=1)
+    base = load_detector("cnlu", model, threads=1, passes="base")
     images = [cv2.resize(f, (640, 480), interpolation=cv2.INTER_LINEAR) for f in frames] or \
         [np.random.default_rng(0).integers(0, 255, (480, 640, 3), np.uint8)]
-    for img in images[:5]:
-        det.detect(img)
-    total, net, cpu = [], [], []
-    for k in range(repeats):
-        img = images[k % len(images)]
-        t0, c0 = time.perf_counter(), time.process_time()
-        det.detect(img)
-        total.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-        x = np.zeros((1, 3, det.height, det.width), np.float32)
-        t0 = time.perf_counter()
-        det.session.run(None, {det.input_name: x})
-        net.append(time.perf_counter() - t0)
-    return {"ms_per_frame_640x480": 1000 * float(np.median(total)), "ms_network_only": 1000 * float(np.median(net)),
-            "cpu_ms_per_frame_640x480": 1000 * float(np.median(cpu))}
+    out = {}
+    out["ms_per_frame_640x480"], out["cpu_ms_per_frame_640x480"] = _time(det.detect, images, repeats)
+    out["base_ms_per_frame_640x480"], out["base_cpu_ms_per_frame_640x480"] = _time(base.detect, images, repeats)
+    for part, _ in det.split(None):
+        out[f"pass_{part.name}_ms"], _ = _time(part.detect, images, repeats)
+    x = np.zeros((1, 3, base.height, base.width), np.float32)
+    out["ms_network_only_base"], _ = _time(lambda _: base.session.run(None, {base.input_name: x}), images, repeats)
+    return out
 
 
 @app.command()
@@ -66,40 +77,51 @@ def main(model: Path = typer.Option(SHIPPED, help="ONNX detector"),
     """mAP@0.5 per class on held-apart site-route renders and random scenes; ms/frame on one core."""
     import json
     det = load_detector("cnlu", model, threads=1)
-    sample_images, report, pooled = [], {"model": str(model), "steps_trained": det.meta.get("steps_trained")}, []
+    base = load_detector("cnlu", model, threads=1, passes="base")
+    passes = {p.name: sorted(p.classes) for p in det.passes}
+    report = {"model": str(model), "steps_trained": det.meta.get("steps_trained"), "passes": passes}
+    sample_images: list = []
 
     def keep(name: str, res: dict) -> None:
         report[name] = {"frames": res["frames"], "map_nav": round(res["map_nav"], 4), "map": round(res["map"], 4),
                         "ap": {c: round(v["ap"], 4) for c, v in res["per_class"].items()},
                         "objects": {c: v["n_gt"] for c, v in res["per_class"].items()}}
 
-    for s in sites:
-        path = site_cache(s, "route", root)
-        if not path.exists():
-            typer.echo(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}`")
-            continue
-        frames = load_frames(path)[::every]
-        sample_images += [f.image for f in frames[:: max(1, len(frames) // 50)]]
-        res = evaluate_detector(det, [(f.image, f.boxes) for f in frames], ignores=[f.ignore for f in frames])
-        print_table(res, f"{s} route frames (every {every})")
-        keep(f"{s}_route", res)
-        pooled += frames
-    if len(sites) > 1 and pooled:
-        res = evaluate_detector(det, [(f.image, f.boxes) for f in pooled], ignores=[f.ignore for f in pooled])
-        print_table(res, f"{' + '.join(sites)} route frames together (every {every})")
-        keep("sites_route", res)
+    runs = [("", det, 1.0, "640x480, deployed passes"), ("_base", base, 1.0, "640x480, base pass alone"),
+            ("_320", base, 0.5, "320x240, base pass")]
+    for suffix, d, scale, what in runs:
+        pooled = []
+        for s in sites:
+            path = site_cache(s, "route", root, scale)
+            if not path.exists():
+                flag = "" if scale == 0.5 else f" --scale {scale} --no-random"
+                typer.echo(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}{flag}`")
+                continue
+            frames = load_frames(path)[::every]
+            if suffix == "":
+                sample_images += [f.image for f in frames[:: max(1, len(frames) // 50)]]
+            res = evaluate_detector(d, [(f.image, f.boxes) for f in frames], ignores=[f.ignore for f in frames])
+            print_table(res, f"{s} route frames (every {every}), {what}")
+            keep(f"{s}_route{suffix}", res)
+            pooled += frames
+            del frames
+        if len(sites) > 1 and pooled:
+            res = evaluate_detector(d, [(f.image, f.boxes) for f in pooled], ignores=[f.ignore for f in pooled])
+            print_table(res, f"{' + '.join(sites)} route frames together (every {every}), {what}")
+            keep(f"sites_route{suffix}", res)
     if random_scenes:
         val = load_split(DEFAULT_ROOT, "val", random_scenes)
         if val:
-            res = evaluate_detector(det, [(v.image, [(OBJECT_CLASSES[l], tuple(b)) for l, b in zip(v.labels, v.boxes)])
-                                          for v in val])
-            print_table(res, "held-apart random scenes")
+            res = evaluate_detector(base, [(v.image, [(OBJECT_CLASSES[l], tuple(b)) for l, b in zip(v.labels, v.boxes)])
+                                           for v in val])
+            print_table(res, "held-apart random scenes (320x240, base pass)")
             keep("random_val", res)
     t = time_per_frame(model, repeats, sample_images)
-    typer.echo(f"one core (onnxruntime, 1 thread): {t['ms_per_frame_640x480']:.1f} ms/frame median for a 640x480 "
-               f"frame (letterbox + network + decoding); network alone {t['ms_network_only']:.1f} ms; CPU time "
-               f"{t['cpu_ms_per_frame_640x480']:.1f} ms/frame (what one free core takes; the wall time counts "
-               f"waiting for a busy machine)")
+    typer.echo(f"passes: " + "; ".join(f"{n}: {', '.join(c)}" for n, c in passes.items()))
+    typer.echo(f"one core (onnxruntime, 1 thread), a 640x480 frame (letterbox + network + decoding), median: every "
+               f"class {t['ms_per_frame_640x480']:.1f} ms (CPU {t['cpu_ms_per_frame_640x480']:.1f} ms); base pass "
+               f"alone {t['base_ms_per_frame_640x480']:.1f} ms; " +
+               "; ".join(f"pass {k[5:-3]} {v:.1f} ms" for k, v in t.items() if k.startswith("pass_")))
     report["timing_one_core"] = {k: round(v, 2) for k, v in t.items()}
     if json_out:
         json_out.parent.mkdir(parents=True, exist_ok=True)

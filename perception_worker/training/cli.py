@@ -196,8 +196,11 @@ SCENE_ROOT = Path(__file__).resolve().parents[2] / "data" / "scene"
 RANDOM_POSES_PER_SITE = 300
 
 
-def site_cache(site: str, kind: str, root: Path = SCENE_ROOT) -> Path:
-    return root / f"{site}_{kind}.npz"
+def site_cache(site: str, kind: str, root: Path = SCENE_ROOT, scale: float = 0.5) -> Path:
+    """The cache file of a site's frames; 320x240 (``scale`` 0.5) unsuffixed, other sizes ``_WxH``."""
+    if scale == 0.5:
+        return root / f"{site}_{kind}.npz"
+    return root / f"{site}_{kind}_{round(640 * scale)}x{round(480 * scale)}.npz"
 
 
 @app.command("render-sites")
@@ -211,17 +214,23 @@ def render_sites(sites: list[str] = typer.Option(["site1", "site2"], "--site", h
                  niceness: int = typer.Option(10, help="niceness of the render processes"),
                  reverse: bool = typer.Option(False, help="also the route driven backwards (validation drive for "
                                               "the scene filter's settings)"),
+                 scale: float = typer.Option(0.5, help="resolution as a fraction of the camera's 640x480 (1.0: what "
+                                             "the perception worker gets)"),
+                 random_frames: bool = typer.Option(True, "--random/--no-random", help="also the random-pose frames"),
                  root: Path = typer.Option(SCENE_ROOT, help="cache folder (gitignored)")) -> None:
     """Render and cache held-apart site frames: the camera frames of each route (evaluation) and
-    random poses inside each site's regions (scene-model training), at 320x240."""
+    random poses inside each site's regions (scene-model training), at 320x240 by default."""
     import multiprocessing as mp
     from perception_worker.training.site_frames import render_site_task
 
     root.mkdir(parents=True, exist_ok=True)
-    tasks = [(s, "route", route_every, seed, str(site_cache(s, "route", root)), niceness) for s in sites]
-    tasks += [(s, "random", random_poses, seed, str(site_cache(s, "random", root)), niceness) for s in sites]
+    tasks = [(s, "route", route_every, seed, str(site_cache(s, "route", root, scale)), niceness, scale) for s in sites]
+    if random_frames:
+        tasks += [(s, "random", random_poses, seed, str(site_cache(s, "random", root, scale)), niceness, scale)
+                  for s in sites]
     if reverse:
-        tasks += [(s, "reverse", route_every, seed + 1, str(site_cache(s, "reverse", root)), niceness) for s in sites]
+        tasks += [(s, "reverse", route_every, seed + 1, str(site_cache(s, "reverse", root, scale)), niceness, scale)
+                  for s in sites]
     tasks = [t for t in tasks if not Path(t[4]).exists()]
     with mp.get_context("spawn").Pool(workers) as pool:
         for out in pool.imap_unordered(render_site_task, tasks):

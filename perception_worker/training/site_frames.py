@@ -165,15 +165,16 @@ def load_frames(path) -> list[SiteFrame]:
                       int(d["seqs"][i])) for i in range(len(d["images"]))]
 
 
-def render_site_task(task: tuple[str, str, int, int, str, int]) -> str:
-    """(site, kind 'route'|'reverse'|'random', n_or_every, seed, out path, niceness) → out path; run in a spawned
-    worker."""
+def render_site_task(task: tuple) -> str:
+    """(site, kind 'route'|'reverse'|'random', n_or_every, seed, out path, niceness[, scale]) → out path; run in a
+    spawned worker. ``scale``: of 640x480 (default 0.5)."""
     import os
-    site, kind, n, seed, out, niceness = task
+    site, kind, n, seed, out, niceness = task[:6]
+    scale = task[6] if len(task) > 6 else 0.5
     os.nice(niceness)
     if kind in ("route", "reverse"):
-        frames = list(route_frames(site, every=n, seed=seed, reverse=kind == "reverse"))
+        frames = list(route_frames(site, scale=scale, every=n, seed=seed, reverse=kind == "reverse"))
     else:
-        frames = list(random_pose_frames(site, n, seed=seed))
+        frames = list(random_pose_frames(site, n, seed=seed, scale=scale))
     save_frames(out, frames)
     return out
