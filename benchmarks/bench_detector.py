@@ -7,9 +7,9 @@
 Site frames are every second camera frame of each route (2.5 Hz; the camera runs at 5 Hz);
 none of them is a training scene. They are evaluated at the camera's 640x480 (what the
 perception worker gets; rendered by ``python -m perception_worker.training render-sites
---scale 1.0 --no-random``, cached under data/scene/) with the deployed detector (every class
-from its pass, see ``shared.detectors.cnlu``) and, side by side, with the base pass alone (what
-the robot's scene classifier runs), and at 320x240 with the base pass (``render-sites``).
+--scale 1.0 --no-random``, cached under data/scene/) and at 320x240 (``render-sites``). A model
+whose card has several passes (``shared.detectors.cnlu``) is also evaluated with its base pass
+alone.
 Random scenes are the held-apart ``val`` split of the training generator (320x240, base pass).
 Timing: onnxruntime with one intra-op thread, a 640x480 frame in (letterbox, inference,
 decoding), median of ``--repeats`` runs after warm-up, for every class (all passes), for the
@@ -87,8 +87,10 @@ def main(model: Path = typer.Option(SHIPPED, help="ONNX detector"),
                         "ap": {c: round(v["ap"], 4) for c, v in res["per_class"].items()},
                         "objects": {c: v["n_gt"] for c, v in res["per_class"].items()}}
 
-    runs = [("", det, 1.0, "640x480, deployed passes"), ("_base", base, 1.0, "640x480, base pass alone"),
-            ("_320", base, 0.5, "320x240, base pass")]
+    runs = [("", det, 1.0, "640x480" + (", deployed passes" if len(det.passes) > 1 else ""))]
+    if len(det.passes) > 1:
+        runs.append(("_base", base, 1.0, "640x480, base pass alone"))
+    runs.append(("_320", base, 0.5, "320x240"))
     for suffix, d, scale, what in runs:
         pooled = []
         for s in sites:

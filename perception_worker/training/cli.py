@@ -118,9 +118,9 @@ def export_run(run: Path = typer.Option(Path("data/detector/runs/shipped"), help
     typer.echo(f"exported {run / 'best.onnx'}: step {ev['step']}, val mAP {ev['map']:.3f} (navigation {ev['map_nav']:.3f})")
 
 
-def ship_model(run: Path, extra: dict | None = None) -> Path:
-    """Copy ``run/best.onnx`` and its card to ``shared/detectors/models/`` (the card merged with ``extra``),
-    with the passes of ``run/passes.json`` (``choose-passes``) where there is one."""
+def ship_model(run: Path, extra: dict | None = None, passes: bool = False) -> Path:
+    """Copy ``run/best.onnx`` and its card to ``shared/detectors/models/`` (the card merged with ``extra``);
+    ``passes``: with the passes of ``run/passes.json`` (``choose-passes``) and their exports."""
     SHIPPED.parent.mkdir(parents=True, exist_ok=True)
     card = json.loads((run / "best.json").read_text())
     card.update(extra or {})
@@ -128,7 +128,7 @@ def ship_model(run: Path, extra: dict | None = None) -> Path:
         old.unlink()
     card.pop("passes", None)
     card.pop("pass_choice", None)
-    if (run / "passes.json").exists():
+    if passes:
         chosen = json.loads((run / "passes.json").read_text())
         for spec in chosen["passes"][1:]:
             target = f"{SHIPPED.stem}_{spec['input_size'][0]}x{spec['input_size'][1]}.onnx"
@@ -166,7 +166,9 @@ def ship_model_cmd(run: Path = typer.Option(Path("data/detector/runs/shipped"), 
                    bench: Path = typer.Option(None, help="a bench_detector.py --json result to record in the card"),
                    tune_threshold: bool = typer.Option(True, help="set the card's score threshold to the one with "
                                                        "the best F1 on the held-apart val split of random scenes"),
-                   root: Path = typer.Option(DEFAULT_ROOT, help="data set folder (val split)")) -> None:
+                   root: Path = typer.Option(DEFAULT_ROOT, help="data set folder (val split)"),
+                   passes: bool = typer.Option(False, help="ship the passes chosen by choose-passes (RUN/passes.json) "
+                                               "too; off: one pass at the training size")) -> None:
     """Ship a run's best model as shared/detectors/models/cnlu_detector.onnx (+ .json card)."""
     extra: dict = {}
     if tune_threshold:
@@ -189,7 +191,7 @@ def ship_model_cmd(run: Path = typer.Option(Path("data/detector/runs/shipped"), 
         extra["note"] = note
     if bench:
         extra["benchmark"] = json.loads(bench.read_text())
-    ship_model(run, extra)
+    ship_model(run, extra, passes=passes)
 
 
 SCENE_ROOT = Path(__file__).resolve().parents[2] / "data" / "scene"
