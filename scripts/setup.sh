@@ -41,4 +41,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || ! grep -qx "$extras" 
     || { echo "[setup] ERROR: the install did not complete (see above)" >&2; exit 1; }
   echo "$extras" > "$stamp"
 fi
+# compile the simulator's camera kernels once (numba caches them next to the source)
+.venv/bin/python -m robot_agent.sim.rgbd >/dev/null 2>&1 || echo "[setup] WARNING: could not pre-compile the camera kernels"
 echo "[setup] ready: $(.venv/bin/python --version), $(.venv/bin/python -c 'import zenoh; print("zenoh", zenoh.__version__ if hasattr(zenoh, "__version__") else "1.x")')"

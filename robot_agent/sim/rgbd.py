@@ -140,3 +140,24 @@ class RGBDCamera:
         zn[drop] = 0
         mm = np.rint(zn * 1000.0)
         return np.clip(mm, 0, 65535).astype(np.uint16)
+
+
+def warm_up() -> float:
+    """Compile (or load from the on-disk cache) the camera's kernels by rendering one tiny frame of
+    site 1 both ways; returns the seconds it took. ``scripts/setup.sh`` runs it, so that the first
+    frame a process renders does not wait for the compiler."""
+    import time
+
+    from shared.site import load_site, site_path
+
+    t0 = time.perf_counter()
+    site = load_site(site_path("site1"))
+    world = SimWorld.from_site(site)
+    for c2f in (True, False):
+        cam = RGBDCamera(D435.scaled(0.05), config=CameraConfig(coarse_to_fine=c2f))
+        cam.render(world, site.start, np.random.default_rng(0))
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    print(f"camera kernels ready in {warm_up():.1f} s")
