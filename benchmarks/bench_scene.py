@@ -86,15 +86,20 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
          no_odometry: bool = typer.Option(False, help="give the classifier no odometry (no look-ahead correction)"),
          plot: Path = typer.Option(None, help="write a PNG of true vs predicted labels along each route"),
          json_out: Path = typer.Option(None, "--json", help="write accuracy and confusion matrices as JSON"),
-         root: Path = typer.Option(SCENE_ROOT)) -> None:
+         root: Path = typer.Option(SCENE_ROOT),
+         scale: float = typer.Option(None, help="route frames of this resolution (fraction of 640x480; default: "
+                                     "the scene model's)")) -> None:
     """Per-frame scene-label accuracy and confusion matrix along each site's route."""
     import json
     console = Console(width=200)
     scene_model = SceneModel.from_json(json.loads(model.read_text()))
-    det = load_detector("cnlu", detector, threads=1, passes="base")  # as the robot runs it
+    passes = scene_model.meta.get("detector_passes", "base")
+    if scale is None:
+        scale = scene_model.meta.get("frame_size", [320, 240])[0] / 640
+    det = load_detector("cnlu", detector, threads=1, passes=passes)  # as the robot runs it
     results = []
     for s in sites:
-        path = site_cache(s, "route", root)
+        path = site_cache(s, "route", root, scale)
         if not path.exists():
             console.print(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}`")
             continue

@@ -82,9 +82,10 @@ class ClassifierLabeller:
         from robot_agent.scene_classifier import SceneClassifier
         from shared.detectors import load_detector
 
-        # the robot runs the detector's base pass only (what the scene model was learned with)
-        det = load_detector(detector, None, **({"passes": "base"} if detector == "cnlu" else {}))
-        self.clf = SceneClassifier.load(model, detector=det, labels=labels or None)
+        self.clf = SceneClassifier.load(model, labels=labels or None)
+        # the detector passes the scene model was learned with (its card: base = one 320x240 pass)
+        passes = self.clf.model.meta.get("detector_passes", "base")
+        self.clf.detector = load_detector(detector, None, **({"passes": passes} if detector == "cnlu" else {}))
         self.current: str | None = None
 
     def label(self, frame: SensorFrame, image: RGBDImage | None) -> str | None:

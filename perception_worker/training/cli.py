@@ -255,7 +255,11 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
                 lookahead: bool = typer.Option(True, help="report the belief from where the robot was when the "
                                                "camera saw the floor it stands on now (needs odometry at run time)"),
                 validate: bool = typer.Option(True, help="choose the filter's switch probability and look-ahead on "
-                                              "the backward drives (render-sites --reverse), if rendered")
+                                              "the backward drives (render-sites --reverse), if rendered"),
+                passes: str = typer.Option("base", help="detector passes the robot runs: base (the first pass for "
+                                           "every class) or all (each class from its pass; see the detector card)"),
+                scale: float = typer.Option(0.5, help="frame caches of this resolution (fraction of 640x480; "
+                                            "render-sites --scale)")
                 ) -> None:
     """Learn the scene classifier's object/scene co-occurrence model (and appearance term) from
     random-pose site frames (labelled with their true region) as the trained detector sees them.
@@ -267,11 +271,12 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
 
     frames = []
     for s in sites:
-        path = site_cache(s, "random", root)
+        path = site_cache(s, "random", root, scale)
         if not path.exists():
-            raise typer.BadParameter(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}`")
+            raise typer.BadParameter(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}"
+                                     f"{'' if scale == 0.5 else f' --scale {scale}'}`")
         frames += load_frames(path)
-    detector = load_detector("cnlu", model, passes="base")  # as the robot runs it
+    detector = load_detector("cnlu", model, passes=passes)  # as the robot runs it
     dets = detect_frames(detector, frames)
     weights = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0) if appearance else (None,)
     choice = pick_hyperparameters(frames, dets, appearance_weights=weights,
@@ -279,15 +284,17 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
     threshold, weight, cv_acc = choice["threshold"], choice["appearance_weight"], choice["accuracy"]
     meta = {"learned_from": f"{len(frames)} random-pose frames of {', '.join(sites)} (not the route frames)",
             "detector": model.name, "detector_steps_trained": detector.meta.get("steps_trained"),
+            "detector_passes": passes, "frame_size": [round(640 * scale), round(480 * scale)],
             "cross_validation": {"folds": 4, "rule": "lowest log-loss of the true label per frame",
                                  **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in choice.items()}},
             "command": "python -m perception_worker.training train-scene" + ("" if appearance else " --no-appearance")
-            + ("" if lookahead else " --no-lookahead")}
+            + ("" if lookahead else " --no-lookahead") + ("" if passes == "base" else f" --passes {passes}")
+            + ("" if scale == 0.5 else f" --scale {scale}")}
     scene_model = learn_scene_model(frames, dets, score_threshold=threshold, min_information=min_information,
                                     switch=switch, meta=meta, appearance_weight=weight,
                                     evidence_weight=choice["evidence_weight"],
                                     lookahead_m=round(floor_lookahead(), 3) if lookahead else 0.0)
-    drives = [(s, site_cache(s, "reverse", root)) for s in sites]
+    drives = [(s, site_cache(s, "reverse", root, scale)) for s in sites]
     if validate and all(p.exists() for _, p in drives):
         from perception_worker.training.scene import tune_filter
         from shared.site import load_site, site_path

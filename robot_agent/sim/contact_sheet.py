@@ -77,11 +77,11 @@ def load_scene_classifier(site: Site):
             return None, f"{p.relative_to(Path(__file__).resolve().parents[2])} not found"
     from shared.detectors import load_detector
 
-    det = load_detector("cnlu", passes="base")  # the robot's scene classifier runs the base pass
     try:
-        clf = SceneClassifier.load(detector=det, labels=site.labels)
+        clf = SceneClassifier.load(labels=site.labels)
     except (ValueError, KeyError):  # the model does not know one of the site's labels: use all it knows
-        clf = SceneClassifier.load(detector=det)
+        clf = SceneClassifier.load()
+    clf.detector = load_detector("cnlu", passes=clf.model.meta.get("detector_passes", "base"))  # as the robot runs it
     return clf, f"scene classifier ({DETECTOR_MODEL.name} + {DEFAULT_MODEL.name})"
 
 
