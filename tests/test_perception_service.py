@@ -174,6 +174,11 @@ def test_stopped_worker_times_out_with_a_clear_error(deployment):
     w4 = _start([PY, "-m", "perception_worker.cli", "serve", "--name", "w4", "--connect", dep["ep"],
                  "--detector", f"oracle:{dep['tmp'] / 'oracle.json'}", "--processes", "0"])
     try:
+        from perception_worker.coordinator import alive_workers
+        with open_session(dep["ep"]) as s:   # its liveliness token has reached the router (a loaded machine is slow)
+            deadline = time.monotonic() + 15
+            while "w4" not in alive_workers(s) and time.monotonic() < deadline:
+                time.sleep(0.1)
         os.kill(w4.pid, signal.SIGSTOP)  # alive for the router, never answers
         t0 = time.monotonic()
         with pytest.raises(PerceptionError) as e:

@@ -121,8 +121,13 @@ def test_uplink_down_then_up_links_again_on_its_own(topo, tmp_path):
     for p, token, what in ((agent, "READY", "agent"), (worker, "READY", "worker"), (nlu, "READY", "NLU service"), (cmd_sub, '"ready"', "sub")):
         p.wait_for(token, 120, what)
     assert topo.run("compute", probe("pub", "robots/husky1/cmd", "--connect", compute_ep, "--wait-matching", "10"), timeout=20).returncode == 0
-    before = _served_keys(topo, "client")
-    rgbd_before = sum("/rgbd/" in k for k in before)
+    deadline = time.monotonic() + 30   # the drive stores an RGB-D frame every ~1 s of real time
+    while True:
+        before = _served_keys(topo, "client")
+        rgbd_before = sum("/rgbd/" in k for k in before)
+        if rgbd_before >= 1 or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
     assert rgbd_before >= 1
 
     topo.set_uplink(False)
