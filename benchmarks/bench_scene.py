@@ -80,7 +80,7 @@ def print_confusion(m: np.ndarray, labels: list[str], title: str, console: Conso
 @app.command()
 def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
          model: Path = typer.Option(DEFAULT_MODEL, help="scene model"),
-         detector: Path = typer.Option(SHIPPED, help="ONNX detector"),
+         detector: Path = typer.Option(None, help="ONNX detector (default: the one the scene model names)"),
          site_labels: bool = typer.Option(False, help="restrict the classifier to the labels of the site"),
          objects_only: bool = typer.Option(False, help="leave out the model's appearance term (objects only)"),
          no_odometry: bool = typer.Option(False, help="give the classifier no odometry (no look-ahead correction)"),
@@ -96,6 +96,8 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
     passes = scene_model.meta.get("detector_passes", "base")
     if scale is None:
         scale = scene_model.meta.get("frame_size", [320, 240])[0] / 640
+    from robot_agent.scene_classifier import scene_detector_path
+    detector = detector or scene_detector_path(scene_model) or SHIPPED   # default: the model's own detector
     det = load_detector("cnlu", detector, threads=1, passes=passes)  # as the robot runs it
     results = []
     for s in sites:

@@ -79,13 +79,11 @@ class ClassifierLabeller:
     needs_images = True
 
     def __init__(self, labels: list[str] | None = None, model: str | None = None, detector: str = "cnlu"):
-        from robot_agent.scene_classifier import SceneClassifier
-        from shared.detectors import load_detector
+        from robot_agent.scene_classifier import SceneClassifier, load_scene_detector
 
         self.clf = SceneClassifier.load(model, labels=labels or None)
-        # the detector passes the scene model was learned with (its card: base = one 320x240 pass)
-        passes = self.clf.model.meta.get("detector_passes", "base")
-        self.clf.detector = load_detector(detector, None, **({"passes": passes} if detector == "cnlu" else {}))
+        # the detector (file and passes) the scene model was learned with
+        self.clf.detector = load_scene_detector(self.clf.model, detector)
         self.current: str | None = None
 
     def label(self, frame: SensorFrame, image: RGBDImage | None) -> str | None:

@@ -177,6 +177,25 @@ class SceneModel:
                           lookahead_m=float(d.get("lookahead_m", 0.0)))
 
 
+def scene_detector_path(model: "SceneModel", models_dir: Path | None = None) -> Path | None:
+    """The detector file a scene model was learned with, where it ships beside the model
+    (``meta["detector"]`` in ``robot_agent/models/``); None: the project's shipped detector."""
+    name = model.meta.get("detector")
+    path = (models_dir or DEFAULT_MODEL.parent) / name if isinstance(name, str) else None
+    return path if path is not None and path.exists() and path.suffix == ".onnx" else None
+
+
+def load_scene_detector(model: "SceneModel", kind: str = "cnlu", threads: int = 1):
+    """The detector as the scene model was learned with it: its file and its passes (``cnlu``);
+    another kind (``yolo``: a user's model) is loaded as is."""
+    from shared.detectors import load_detector
+
+    if kind != "cnlu":
+        return load_detector(kind, None)
+    return load_detector("cnlu", scene_detector_path(model), threads=threads,
+                         passes=model.meta.get("detector_passes", "base"))
+
+
 def detected_classes(detections: Iterable[Detection], score_threshold: float) -> set[str]:
     return {d.cls for d in detections if d.score >= score_threshold}
 

@@ -75,14 +75,14 @@ def load_scene_classifier(site: Site):
     for p in (DETECTOR_MODEL, DETECTOR_MODEL.with_suffix(".json"), DEFAULT_MODEL):
         if not p.exists():
             return None, f"{p.relative_to(Path(__file__).resolve().parents[2])} not found"
-    from shared.detectors import load_detector
+    from robot_agent.scene_classifier import load_scene_detector
 
     try:
         clf = SceneClassifier.load(labels=site.labels)
     except (ValueError, KeyError):  # the model does not know one of the site's labels: use all it knows
         clf = SceneClassifier.load()
-    clf.detector = load_detector("cnlu", passes=clf.model.meta.get("detector_passes", "base"))  # as the robot runs it
-    return clf, f"scene classifier ({DETECTOR_MODEL.name} + {DEFAULT_MODEL.name})"
+    clf.detector = load_scene_detector(clf.model)  # as the robot runs it
+    return clf, f"scene classifier ({clf.detector.path.name} + {DEFAULT_MODEL.name})"
 
 
 def pick_frames(world: SimWorld, poses: list[Pose2D], frames: int, warmup: int, every: int = 8) -> list[int]:
