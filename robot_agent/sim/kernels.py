@@ -19,6 +19,9 @@ from numba import njit
 from robot_agent.sim.scene import ASPHALT, GRAIN, PLAIN, PLANKS, PLASTER, TILES
 
 TABLE_BITS = 16
+# compile options of the per-image kernels: no Python division-by-zero checks, and the float
+# relaxations that keep infinities and NaN meaningful (misses are t = inf)
+FAST = {"cache": True, "error_model": "numpy", "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
 NORMALS = np.random.default_rng(2024).standard_normal(1 << TABLE_BITS).astype(np.float32)
 
 
@@ -87,7 +90,7 @@ def _texture(kind: int, s: float, u: float, v: float, tile: np.ndarray, cells: n
     return 1.0
 
 
-@njit(cache=True)
+@njit(**FAST)
 def shade_pixels(origins, dirs, t_hit, tri, uv, geometry,
                  face_normal, corner_normals, curved, albedo, texture, tex_scale, obj_index,
                  tile, cells, table,
@@ -151,7 +154,7 @@ def shade_pixels(origins, dirs, t_hit, tri, uv, geometry,
             out[i, c] = tone[int(x * steps + 0.5)]
 
 
-@njit(cache=True)
+@njit(**FAST)
 def depth_pixels(z, hit_dark, depth_min, depth_max, depth_noise, edge_dropout, dark_dropout, speckle_dropout,
                  table, seed, out):
     """The stereo depth model of ``RGBDCamera`` into ``out`` (H, W) uint16 millimetres (0: no return)."""
@@ -188,7 +191,7 @@ def depth_pixels(z, hit_dark, depth_min, depth_max, depth_noise, edge_dropout, d
             out[r, c] = np.uint16(min(max(mm, 0.0), 65535.0))
 
 
-@njit(cache=True)
+@njit(**FAST)
 def coarse_to_fine(rays, height, width, c_t, c_tri, c_uv, c_geom, corners,
                    t, tri, uv, geom, need):
     """Fill full-resolution hits from hits cast at the even rows and columns.
@@ -248,7 +251,7 @@ def coarse_to_fine(rays, height, width, c_t, c_tri, c_uv, c_geom, corners,
             geom[i] = c_geom[r0, c0]
 
 
-@njit(cache=True)
+@njit(**FAST)
 def transform_rays(directions, rotation, origin, out):
     """``out[i] = [origin, rotation @ directions[i]]`` (N, 6) float32: camera rays in the world frame."""
     r = rotation
