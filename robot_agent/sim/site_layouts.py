@@ -50,6 +50,7 @@ def _in_furniture(site: Site, xy: np.ndarray, margin: float) -> bool:
 
 
 def _wall_distance(walls: np.ndarray, xy: np.ndarray) -> float:
+    """Distance from ``xy`` to the nearest wall surface (pieces of :func:`wall_segments`)."""
     a, d = walls[:, 0:2], walls[:, 2:4] - walls[:, 0:2]
     t = np.clip(np.einsum("ij,ij->i", xy - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-9), 0.0, 1.0)
     return float(np.min(np.linalg.norm(xy - (a + t[:, None] * d), axis=1) - walls[:, 4]))
@@ -76,10 +77,7 @@ def _in_counter(counter, size: np.ndarray, walls: np.ndarray, rng: np.random.Gen
 
 def _clear_of_walls(walls: np.ndarray, xy: np.ndarray, margin: float) -> bool:
     """Whether ``xy`` lies at least ``margin`` from every wall piece of :func:`wall_segments`."""
-    a, d = walls[:, 0:2], walls[:, 2:4] - walls[:, 0:2]
-    t = np.clip(np.einsum("ij,ij->i", xy - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-9), 0.0, 1.0)
-    dist = np.linalg.norm(xy - (a + t[:, None] * d), axis=1)
-    return bool(np.all(dist >= margin + walls[:, 4]))
+    return _wall_distance(walls, xy) >= margin
 
 
 def shuffled_site(site: Site, rng: np.random.Generator, n_objects: tuple[int, int] = (25, 45)) -> Site:

@@ -118,14 +118,7 @@ class CnluDetector:
 
     def detect(self, image: np.ndarray, classes: Iterable[str] | None = None,
                score_threshold: float | None = None) -> list[Detection]:
-        wanted = None if classes is None else set(classes)
-        out: list[Detection] = []
-        for p in self.passes:
-            report = p.classes if wanted is None else p.classes & wanted
-            if report:
-                out += self._detect_pass(p, image, report, p.score_threshold if score_threshold is None
-                                         else score_threshold)
-        return out
+        return [d for part, asked in self.split(classes) for d in part.detect(image, asked, score_threshold)]
 
     def _detect_pass(self, p: _Pass, image: np.ndarray, report: frozenset[str] | set[str],
                      thr: float) -> list[Detection]:
