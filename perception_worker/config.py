@@ -23,7 +23,8 @@ class DenoiseConfig(BaseModel):
     depth_gap: float = Field(0.12, gt=0, description="a jump in depth larger than this splits clusters (m)")
     min_share: float = Field(0.2, gt=0, le=1, description="the object is the nearest depth cluster with this share of the largest one")
     min_central: float = Field(0.15, ge=0, le=1, description="... and at least this share of the box's middle")
-    min_extent: float = Field(0.5, ge=0, le=1, description="... and spans at least this share of the box's width and height")
+    min_extent: float = Field(0.35, ge=0, le=1, description="... and spans at least this share of the box's width and height "
+                              "(5th-95th percentile: a cone, narrow at the top, spans about 0.45 of its box)")
     min_in_range: float = Field(0.5, ge=0, le=1, description="drop a detection when less of its object's cluster "
                                 "than this lies within max_range")
     class_extent: dict[str, float] = Field(default_factory=lambda: dict(CLASS_EXTENT),

@@ -246,3 +246,27 @@ def test_classes_compete_before_the_subset_is_taken():
     assert [d.box for d in detect(Fixed(), img, ["cup"], 0.3, cross_iou=0.6)] == [(200, 100, 230, 140)]
     assert len(detect(Fixed(), img, ["cup"], 0.3, cross_iou=1.0)) == 2  # no competition: both cups
     assert {d.cls for d in detect(Fixed(), img, ["cup", "ball", "chair"], 0.3, cross_iou=0.6)} == {"cup", "ball", "chair"}
+
+
+def test_denoise_keeps_a_cone_whose_outline_is_a_triangle():
+    """A cone is narrow at the top: its depth pixels span well under its box's full width at
+    most heights. It must still be taken for the object, not the wall seen around it."""
+    from perception_worker.config import DenoiseConfig
+
+    k = D435
+    depth = np.full((k.height, k.width), 9.0, np.float32)  # a far wall
+    x0, y0, x1, y1 = 260, 160, 380, 370  # 2 m away, standing on the floor
+    rows = np.arange(y0, y1)
+    for v in rows:  # the body widens linearly from its tip to 0.6 of the box (its base plate,
+        half = 0.3 * (x1 - x0) * (v - y0) / (y1 - y0)  # wider, lies below the floor cut)
+        c = (x0 + x1) / 2
+        depth[v, int(c - half):int(c + half) + 1] = 2.0
+    crop = denoise(depth, (x0, y0, x1, y1), k, DEFAULT_EXTRINSICS, DenoiseConfig(), "cone")
+    assert crop is not None
+    assert np.median(crop.cam_range) == pytest.approx(2.0, abs=0.05)
+    # its pixels span about 0.4 of the box's width (5th-95th percentile)
+    assert denoise(depth, (x0, y0, x1, y1), k, DEFAULT_EXTRINSICS, DenoiseConfig(min_extent=0.5), "cone") is None
+    # a thin thing across the box (a rail before a far plant) is still not taken for the object
+    rail = np.full((k.height, k.width), 9.0, np.float32)
+    rail[300:318, x0:x1] = 2.0
+    assert denoise(rail, (x0, y0, x1, y1), k, DEFAULT_EXTRINSICS, DenoiseConfig(), "cone") is None
