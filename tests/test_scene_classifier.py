@@ -125,3 +125,18 @@ def test_the_appearance_term_labels_frames_without_characteristic_objects(tmp_pa
     assert clf.update([]) == "kitchen"  # no image: the appearance term is left out
     only = SceneClassifier(m, labels=["office"])
     assert only.update([], image=floor_image(rng, floors["kitchen"])) == "office"
+
+
+def test_random_pose_frames_can_be_split_evenly_over_the_scene_labels():
+    """Uniform over the area, site 1's storage room is rarely sampled; ``per_region`` gives every
+    label the same share, each frame labelled with the region its pose lies in."""
+    from collections import Counter
+
+    from perception_worker.training.site_frames import random_pose_frames
+    from shared.site import load_site, site_path
+
+    site = load_site(site_path("site1"))
+    labels = sorted({r.label for r in site.regions})
+    frames = list(random_pose_frames("site1", 2 * len(labels), seed=3, scale=0.125, per_region=True))
+    assert Counter(f.label for f in frames) == Counter({lab: 2 for lab in labels})
+    assert all(site.label_at((f.pose.x, f.pose.y)) == f.label for f in frames)

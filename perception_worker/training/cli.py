@@ -219,6 +219,8 @@ def render_sites(sites: list[str] = typer.Option(["site1", "site2"], "--site", h
                  scale: float = typer.Option(0.5, help="resolution as a fraction of the camera's 640x480 (1.0: what "
                                              "the perception worker gets)"),
                  random_frames: bool = typer.Option(True, "--random/--no-random", help="also the random-pose frames"),
+                 per_region: bool = typer.Option(False, help="random-pose frames split evenly over each site's scene "
+                                                 "labels (default: uniform over the site's area)"),
                  root: Path = typer.Option(SCENE_ROOT, help="cache folder (gitignored)")) -> None:
     """Render and cache held-apart site frames: the camera frames of each route (evaluation) and
     random poses inside each site's regions (scene-model training), at 320x240 by default."""
@@ -228,8 +230,8 @@ def render_sites(sites: list[str] = typer.Option(["site1", "site2"], "--site", h
     root.mkdir(parents=True, exist_ok=True)
     tasks = [(s, "route", route_every, seed, str(site_cache(s, "route", root, scale)), niceness, scale) for s in sites]
     if random_frames:
-        tasks += [(s, "random", random_poses, seed, str(site_cache(s, "random", root, scale)), niceness, scale)
-                  for s in sites]
+        tasks += [(s, "random", random_poses, seed, str(site_cache(s, "random", root, scale)), niceness, scale,
+                   per_region) for s in sites]
     if reverse:
         tasks += [(s, "reverse", route_every, seed + 1, str(site_cache(s, "reverse", root, scale)), niceness, scale)
                   for s in sites]
@@ -289,7 +291,7 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
                                  **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in choice.items()}},
             "command": "python -m perception_worker.training train-scene" + ("" if appearance else " --no-appearance")
             + ("" if lookahead else " --no-lookahead") + ("" if passes == "base" else f" --passes {passes}")
-            + ("" if scale == 0.5 else f" --scale {scale}")}
+            + ("" if scale == 0.5 else f" --scale {scale}") + ("" if root == SCENE_ROOT else f" --root {root}")}
     scene_model = learn_scene_model(frames, dets, score_threshold=threshold, min_information=min_information,
                                     switch=switch, meta=meta, appearance_weight=weight,
                                     evidence_weight=choice["evidence_weight"],

@@ -103,8 +103,14 @@ def route_frames(site_name: str, scale: float = 0.5, every: int = 1, seed: int =
 
 
 def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5,
-                       clearance: float = 0.5) -> Iterator[SiteFrame]:
-    """``n`` frames from random poses inside the site's regions, at least ``clearance`` m from any wall."""
+                       clearance: float = 0.5, per_region: bool = False) -> Iterator[SiteFrame]:
+    """``n`` frames from random poses inside the site's regions, at least ``clearance`` m from any wall.
+
+    Poses are uniform over the site's area, so a small room gets few frames (site 1's storage
+    room: 13 of 300). ``per_region``: the same number of frames in every scene label instead
+    (``n`` split evenly, remainder to the first labels), the balance the scene model's uniform
+    prior assumes, so a small room's co-occurrence and appearance statistics are estimated
+    from as many frames as a large one's."""
     from robot_agent.sim.lidar import Lidar
     from robot_agent.sim.world import SimWorld
     from shared.site import load_site, site_path
@@ -115,13 +121,17 @@ def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5
     lidar = Lidar()
     rng = np.random.default_rng([seed, 7])
     x0, y0, x1, y1 = site.bounds
+    quota = None
+    if per_region:
+        labels = sorted({r.label for r in site.regions})
+        quota = {lab: n // len(labels) + (i < n % len(labels)) for i, lab in enumerate(labels)}
     made = 0
-    for _ in range(100 * n):
+    for _ in range(1000 * n if per_region else 100 * n):
         if made >= n:
             return
         pose = Pose2D(float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)), float(rng.uniform(-np.pi, np.pi)))
         label = site.label_at((pose.x, pose.y))
-        if label is None:
+        if label is None or (quota is not None and quota[label] <= 0):
             continue
         ranges = lidar.scan(world, pose, rng).ranges
         if np.nanmin(np.where(np.isfinite(ranges), ranges, np.inf)) < clearance:
@@ -130,6 +140,8 @@ def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5
         boxes, ignore = ground_truth_boxes(world, camera, pose, truth.ids)
         yield SiteFrame(frame.color, truth.label, boxes, ignore, pose, made)
         made += 1
+        if quota is not None:
+            quota[label] -= 1
 
 
 def save_frames(path, frames: list[SiteFrame]) -> None:
@@ -166,15 +178,16 @@ def load_frames(path) -> list[SiteFrame]:
 
 
 def render_site_task(task: tuple) -> str:
-    """(site, kind 'route'|'reverse'|'random', n_or_every, seed, out path, niceness[, scale]) → out path; run in a
-    spawned worker. ``scale``: of 640x480 (default 0.5)."""
+    """(site, kind 'route'|'reverse'|'random', n_or_every, seed, out path, niceness[, scale[, per_region]]) → out
+    path; run in a spawned worker. ``scale``: of 640x480 (default 0.5); ``per_region``: see :func:`random_pose_frames`."""
     import os
     site, kind, n, seed, out, niceness = task[:6]
     scale = task[6] if len(task) > 6 else 0.5
+    per_region = bool(task[7]) if len(task) > 7 else False
     os.nice(niceness)
     if kind in ("route", "reverse"):
         frames = list(route_frames(site, scale=scale, every=n, seed=seed, reverse=kind == "reverse"))
     else:
-        frames = list(random_pose_frames(site, n, seed=seed, scale=scale))
+        frames = list(random_pose_frames(site, n, seed=seed, scale=scale, per_region=per_region))
     save_frames(out, frames)
     return out
