@@ -155,7 +155,7 @@ class _LocalInstruct:
     def __init__(self, site: str, detector: str, processes: int, camera_every: int = 20):
         from nlu_server.tables import Deployment, record_site
 
-        payloads, labels = record_site(site, camera_every)
+        payloads, labels, _ = record_site(site, camera_every)
         self.frames = len(payloads)
         self.dep = Deployment(payloads, detector, processes, oracle_labels=labels).__enter__()
         self.ep = self.dep.ep

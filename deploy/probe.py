@@ -190,7 +190,7 @@ def recorded_route(robot: str, site: str, camera_every: int = 20) -> tuple[list[
     from shared.keyspace import obs_key
     from shared.messages import RGBD, decode, encode
 
-    payloads, labels = record_site(site, camera_every)
+    payloads, labels, _ = record_site(site, camera_every)
     items = []
     for p in payloads:
         m = decode(p, RGBD)

@@ -51,24 +51,30 @@ def machine() -> dict:
             "date": datetime.now(timezone.utc).isoformat(timespec="seconds")}
 
 
-def record_site(site: str, camera_every: int) -> tuple[list[bytes], dict]:
-    """The route's frames of ``site`` (payloads) and oracle labels, rendered once and cached."""
+def record_site(site: str, camera_every: int) -> tuple[list[bytes], dict, set[str]]:
+    """The route's frames of ``site`` (payloads), oracle labels and the ids of the *observable*
+    true objects (seen, ≥ 30 pixels, in a frame taken within the depth stage's 3.5 m of them:
+    what any perception of these frames could find), rendered once and cached."""
     sys.path.insert(0, str(ROOT))
-    from benchmarks.bench_perception import record
+    from benchmarks.bench_perception import observable, record, true_objects_map
 
-    rec = record(site, camera_every)  # (payloads, oracle labels, positions[, visible objects])
-    return rec[0], rec[1]
+    payloads, labels, positions, visible = record(site, camera_every)
+    seen = {t[0] for t in observable(true_objects_map(site), positions, visible)}
+    return payloads, labels, seen
 
 
-def true_targets(site_name: str) -> tuple[dict, list]:
+def true_targets(site_name: str, only: set[str] | None = None) -> tuple[dict, list]:
     """Per paper instruction: the object the grounding model picks in the true world (map frame
-    = the start pose's frame), and the true objects in that frame."""
+    = the start pose's frame), and the true objects in that frame. ``only``: a world of just
+    these objects (the observable ones)."""
     from nlu_server.nlu import NLU
     from shared.site import load_site, site_path
     from shared.world import true_world
 
     site = load_site(site_path(site_name))
     world = true_world(site, Pose2D(0.0, 0.0, 0.0))
+    if only is not None:
+        world.objects = [o for o in world.objects if o.id in only]
     inv = site.start.inverse()
     for o in world.objects:
         o.center = np.array([*inv.transform_points(np.asarray(o.center[:2])[None, :])[0], o.center[2]])
@@ -152,8 +158,9 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
     from shared.zenoh_config import open_session
 
     with con.status(f"{site}: recording the route's frames"):
-        payloads, labels = record_site(site, camera_every)
+        payloads, labels, seen = record_site(site, camera_every)
     expected, truth = true_targets(site)
+    reachable, _ = true_targets(site, only=seen)
     rows, info = [], {"frames": len(payloads), "megabytes": round(sum(map(len, payloads)) / 1e6, 1)}
     con.print(f"{site}: {len(payloads)} frames ({info['megabytes']} MB); starting the deployment")
     import queue
@@ -207,6 +214,10 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
                     if v and row["command"]["B"] else None) for k, v in row["command"].items()}
             row["expected_target"] = expected[ins["text"]]
             row["correct"] = {k: v == expected[ins["text"]] for k, v in row["true_target"].items()}
+            # the same judged among the objects the stored frames show within 3.5 m: a target the
+            # route never brings into range cannot be grounded from these observations
+            row["expected_target_observable"] = reachable[ins["text"]]
+            row["correct_observable"] = {k: v == reachable[ins["text"]] for k, v in row["true_target"].items()}
             rows.append(row)
         sub.undeclare()
         if figures_dir is not None:
@@ -260,6 +271,8 @@ def summary(report: dict) -> dict:
             "ofap_over_b_min": round(min(ratios), 4), "ofap_over_b_max": round(max(ratios), 4),
             "same_command_as_b": sum(r["same_command_as_b"] for r in rows),
             "correct": {k: sum(r["correct"][k] for r in rows) for k in ("B", "OF", "AP", "OF+AP")},
+            "correct_observable": {k: sum(r.get("correct_observable", r["correct"])[k] for r in rows)
+                                   for k in ("B", "OF", "AP", "OF+AP")},
             "end_to_end_ofap_median_s": round(statistics.median(r["end_to_end"]["OF+AP"] for r in rows), 4),
             "end_to_end_ofap_max_s": round(max(r["end_to_end"]["OF+AP"] for r in rows), 4)}
 
@@ -280,7 +293,7 @@ def print_tables(report: dict) -> None:
     s = summary(report)
     out.print(f"OF+AP/B median {s['ofap_over_b_median']:.3f} (range {s['ofap_over_b_min']:.3f}–{s['ofap_over_b_max']:.3f}) "
               f"over {s['rows']} rows; same command as B on {s['same_command_as_b']}/{s['rows']}; right object "
-              f"{s['correct']}; end-to-end instruction→command OF+AP median {s['end_to_end_ofap_median_s']:.2f} s, "
+              f"{s['correct']} (among the objects the frames show within 3.5 m: {s['correct_observable']}); end-to-end instruction→command OF+AP median {s['end_to_end_ofap_median_s']:.2f} s, "
               f"max {s['end_to_end_ofap_max_s']:.2f} s")
     out.print(f"machine: {report['machine']['cpu']} ×{report['machine']['cores']}, load {report['machine']['load_avg_1m']}, "
               f"detector {report['machine']['detector']}")
