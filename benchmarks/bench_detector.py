@@ -9,7 +9,10 @@ none of them is a training scene. They are evaluated at the camera's 640x480 (wh
 perception worker gets; rendered by ``python -m perception_worker.training render-sites
 --scale 1.0 --no-random``, cached under data/scene/) and at 320x240 (``render-sites``). A model
 whose card has several passes (``shared.detectors.cnlu``) is also evaluated with its base pass
-alone.
+alone. The pooled 640x480 route frames are scored a second time on the objects the perception
+pipeline can place: ground truth and detections whose box could frame an object of its class
+within the depth stage's 3.5 m (``within_reach``, the gate applied before depth is decoded);
+the rest is ignored.
 Random scenes are the held-apart ``val`` split of the training generator (320x240, base pass).
 Timing: onnxruntime with one intra-op thread, a 640x480 frame in (letterbox, inference,
 decoding), median of ``--repeats`` runs after warm-up, for every class (all passes), for the
@@ -111,6 +114,19 @@ def main(model: Path = typer.Option(SHIPPED, help="ONNX detector"),
             res = evaluate_detector(d, [(f.image, f.boxes) for f in pooled], ignores=[f.ignore for f in pooled])
             print_table(res, f"{' + '.join(sites)} route frames together (every {every}), {what}")
             keep(f"sites_route{suffix}", res)
+        if suffix == "" and pooled:
+            # what the world model is built from: the objects the pipeline's range gate lets
+            # through (a box that could frame its class within 3.5 m), detections likewise
+            from perception_worker.config import DenoiseConfig
+            from perception_worker.stages.denoise import within_reach
+            from shared.camera import D435
+            dn = DenoiseConfig()
+            in_reach = lambda c, b: within_reach(b, D435, dn.class_extent.get(c), dn.max_range, dn.gate_ratio)  # noqa: E731
+            res = evaluate_detector(d, [(f.image, f.boxes) for f in pooled], ignores=[f.ignore for f in pooled],
+                                    keep=in_reach)
+            print_table(res, f"{' + '.join(sites)} route frames, objects within the depth stage's reach "
+                             f"({dn.max_range} m), {what}")
+            keep("sites_route_in_reach", res)
     if random_scenes:
         val = load_split(DEFAULT_ROOT, "val", random_scenes)
         if val:

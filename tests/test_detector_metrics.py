@@ -62,3 +62,23 @@ def test_f1_threshold_picks_the_cut_between_hits_and_false_alarms():
     assert got["precision"] == pytest.approx(1.0) and got["recall"] == pytest.approx(1.0)
     assert f1_threshold(dets, gts, floor=0.65)["recall"] == pytest.approx(2 / 3)
     assert f1_threshold([[]], [[]])["f1"] == 0.0
+
+
+def test_evaluation_can_score_only_what_a_gate_keeps():
+    """``keep`` drops detections and turns the ground truth it rejects into ignored boxes: a missed
+    far (small) object no longer lowers AP, and a detection on it is no false positive."""
+    from perception_worker.training.evaluate import evaluate_detector
+
+    near, far = (100.0, 100.0, 200.0, 220.0), (400.0, 200.0, 410.0, 212.0)
+
+    class Fixed:
+        def detect(self, image, classes=None, score_threshold=None):
+            return [Detection("chair", 0.9, near), Detection("chair", 0.8, (300.0, 300.0, 312.0, 310.0))]
+
+    frames = [(np.zeros((480, 640, 3), np.uint8), [("chair", near), ("chair", far)])]
+    everything = evaluate_detector(Fixed(), frames)
+    assert everything["per_class"]["chair"]["ap"] == pytest.approx(0.5, abs=0.01)  # one of two found
+    big = lambda c, b: (b[2] - b[0]) >= 50  # noqa: E731
+    gated = evaluate_detector(Fixed(), frames, keep=big)
+    assert gated["per_class"]["chair"]["n_gt"] == 1
+    assert gated["per_class"]["chair"]["ap"] == pytest.approx(1.0)

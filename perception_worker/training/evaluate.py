@@ -2,7 +2,7 @@
 mAP@0.5 per class on labelled frames, printed as a table."""
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -17,12 +17,25 @@ Frame = tuple[np.ndarray, np.ndarray, np.ndarray]  # image, boxes (N, 4), class 
 
 
 def evaluate_detector(detector, frames: Iterable[tuple[np.ndarray, list[tuple[str, tuple]]]],
-                      threshold: float = 0.05, ignores: list | None = None) -> dict:
+                      threshold: float = 0.05, ignores: list | None = None,
+                      keep: Callable[[str, tuple], bool] | None = None) -> dict:
     """mAP@0.5 of ``detector`` on ``(image, [(cls, box)])`` frames; detections above ``threshold``.
-    ``ignores``: per frame, ``(cls, box)`` objects a detection may hit without counting either way."""
+    ``ignores``: per frame, ``(cls, box)`` objects a detection may hit without counting either way.
+    ``keep(cls, box)``: only the objects and detections it accepts are scored (the others' ground
+    truth becomes ignored), e.g. what the perception pipeline's range gate lets through."""
     dets, truths = [], []
-    for image, gt in frames:
-        dets.append(detector.detect(image, score_threshold=threshold))
+    ignores = [list(i) for i in ignores] if ignores is not None else None
+    for k, (image, gt) in enumerate(frames):
+        found = detector.detect(image, score_threshold=threshold)
+        if keep is not None:
+            found = [d for d in found if keep(d.cls, d.box)]
+            if ignores is None:
+                ignores = []
+            while len(ignores) <= k:
+                ignores.append([])
+            ignores[k] += [(c, b) for c, b in gt if not keep(c, b)]
+            gt = [(c, b) for c, b in gt if keep(c, b)]
+        dets.append(found)
         truths.append(gt)
     per = ap_per_class(dets, truths, classes=OBJECT_CLASSES, ignores=ignores)
     return {"map": mean_ap(per), "map_nav": mean_ap(per, NAVIGATION_CLASSES), "per_class": per,
