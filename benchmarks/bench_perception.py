@@ -168,11 +168,13 @@ def quality(world, truth, positions, visible, radius=3.5, tol=0.3):
             match[j] = (i, d)
     near_ids = {t[0] for t in near}
     rec = sum(1 for j in match if truth[j][0] in near_ids) / max(len(near), 1)
+    found = {truth[j][0] for j in match}
     prec = len(match) / max(len(world), 1)
     cols = [world[i].color == truth[j][2] for j, (i, _) in match.items() if world[i].color]
     err = [d for _, d in match.values()]
     return {"objects": len(world), "observable": len(near), "matched": len(match), "precision": prec, "recall": rec,
-            "color_acc": float(np.mean(cols)) if cols else float("nan"), "centre_err": float(np.mean(err)) if err else float("nan")}
+            "color_acc": float(np.mean(cols)) if cols else float("nan"), "centre_err": float(np.mean(err)) if err else float("nan"),
+            "missed": sorted(t[0] for t in near if t[0] not in found)}
 
 
 @app.command()

@@ -117,17 +117,15 @@ class Deployment:
 
     def __enter__(self) -> "Deployment":
         from deploy.launch import PY, Launcher, free_port, nlu_cmd, router_cmd, worker_cmd
-        from shared.keyspace import obs_key
+        from robot_agent.store import ObservationStore
         from shared.messages import RGBD, decode
-        from tests.test_perception_helpers import write_store
 
         self._tmp = tempfile.TemporaryDirectory(prefix="cnlu-tables-")
         tmp = Path(self._tmp.name)
-        items = []
-        for p in self.payloads:
-            m = decode(p, RGBD)
-            items.append((obs_key(self.robot, m.scene, "rgbd", m.seq), p))
-        write_store(tmp / "store", items)
+        # the robot's own store (an MCAP log) served by the robot agent, as on the robot
+        with ObservationStore(tmp / "store.mcap", self.robot) as store:
+            for p in self.payloads:
+                store.append(decode(p, RGBD).model_copy(update={"robot": self.robot}))
         spec = self.detector
         if self.detector == "oracle":
             from perception_worker.oracle import OracleDetector
@@ -137,7 +135,8 @@ class Deployment:
         self.launcher = Launcher(log=open(tmp / "deployment.log", "w")).__enter__()
         try:
             self.launcher.start("router", router_cmd(self.ep))
-            self.launcher.start("store", [PY, "tests/test_perception_helpers.py", "store", str(tmp / "store"), self.robot, self.ep])
+            self.launcher.start("store", [PY, "-m", "robot_agent.cli", "serve-store", str(tmp / "store.mcap"),
+                                          "--robot", self.robot, "--connect", self.ep], ready_timeout=60)
             self.launcher.start("worker", worker_cmd(self.ep, "w1", spec, self.processes), ready_timeout=120)
             self.launcher.start("nlu", nlu_cmd(self.ep, "nlu1"), ready_timeout=120)
         except BaseException:

@@ -24,6 +24,9 @@ def serve(
     cache: Annotated[Optional[Path], typer.Option(help="SQLite file of the incremental world model (default: none)")] = None,
     config: Annotated[Optional[Path], typer.Option(help="pipeline config JSON (perception_worker.config.PipelineConfig)")] = None,
     robot_timeout: Annotated[float, typer.Option(help="seconds to wait for a robot's liveliness token")] = 2.0,
+    depth_on_demand: Annotated[bool, typer.Option(help="when P* asks for some classes only, fetch observations "
+                                                  "without depth first and a frame's depth image only when a "
+                                                  "detection needs it")] = True,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Serve world-model builds until Ctrl-C / SIGTERM; prints READY when serving."""
@@ -37,7 +40,8 @@ def serve(
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     settings = WorkerSettings(name=name, detector=detector, cache_path=str(cache) if cache else None,
-                              processes=processes, robot_timeout_s=robot_timeout, pipeline=cfg)
+                              processes=processes, robot_timeout_s=robot_timeout, pipeline=cfg,
+                              depth_on_demand=depth_on_demand)
     run(settings, connect, stop, ready=lambda: print("READY", flush=True))
 
 

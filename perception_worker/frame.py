@@ -2,7 +2,6 @@
 only when a detection needs 3D points."""
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -11,7 +10,7 @@ import numpy as np
 
 from shared.camera import Intrinsics
 from shared.geometry import Pose2D
-from shared.messages import RGBD, DecodeError, decode
+from shared.messages import RGBD, DecodeError, decode, observation_digest
 
 
 _REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
@@ -21,9 +20,13 @@ class FrameError(ValueError):
     """An observation whose payload or images cannot be decoded."""
 
 
+class DepthMissing(FrameError):
+    """The frame was fetched without its depth image (``_parts=color``) and a stage needs it."""
+
+
 def payload_digest(payload: bytes) -> str:
     """Fingerprint of a stored observation: a changed store entry gets a new digest."""
-    return hashlib.blake2b(payload, digest_size=12).hexdigest()
+    return observation_digest(payload)
 
 
 @dataclass
@@ -33,12 +36,29 @@ class Frame:
     _decoded: dict = field(default_factory=dict, repr=False)
 
     @staticmethod
-    def from_payload(payload: bytes) -> "Frame":
+    def from_payload(payload: bytes, digest: str | None = None) -> "Frame":
+        """``digest``: the whole stored observation's (from the reply's attachment) when the
+        payload is a partial reply; by default the payload's own."""
         try:
             msg = decode(payload, RGBD)
         except DecodeError as e:
             raise FrameError(str(e)) from None
-        return Frame(msg, payload_digest(bytes(payload)))
+        return Frame(msg, digest or payload_digest(bytes(payload)))
+
+    @property
+    def has_depth(self) -> bool:
+        return len(self.msg.depth_png) > 0
+
+    def add_depth(self, payload: bytes) -> None:
+        """Complete a colour-only frame with the depth image of a ``_parts=depth`` reply."""
+        try:
+            other = decode(payload, RGBD)
+        except DecodeError as e:
+            raise FrameError(str(e)) from None
+        if (other.robot, other.seq) != (self.msg.robot, self.msg.seq):
+            raise FrameError(f"depth reply is for {other.robot}/{other.seq}, not {self.msg.robot}/{self.msg.seq}")
+        self.msg.depth_png = other.depth_png
+        self.__dict__.pop("depth", None)
 
     @property
     def seq(self) -> int:
@@ -95,6 +115,8 @@ class Frame:
     @cached_property
     def depth(self) -> np.ndarray:
         """Depth in metres (0 = no return)."""
+        if not self.has_depth:
+            raise DepthMissing(f"frame {self.seq}: fetched without its depth image")
         buf = np.frombuffer(self.msg.depth_png, np.uint8)
         img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
         if img is None or img.ndim != 2:

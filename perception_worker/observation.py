@@ -52,14 +52,25 @@ class FrameResult:
     timings: dict[str, float] = field(default_factory=lambda: defaultdict(float))
     cache_hits: int = 0
     cache_misses: int = 0
+    needs_depth: bool = False  # returned before the geometry stages: fetch the depth image, process again
+    pending: dict | None = None  # then: the detector's results (class → [[score, box], ...]) to reuse
 
     def to_dict(self) -> dict:
         return {"seq": self.seq, "scene": self.scene, "robot_pose": list(self.robot_pose),
                 "objects": [o.to_dict() for o in self.objects], "detections": self.detections,
-                "timings": dict(self.timings), "cache_hits": self.cache_hits, "cache_misses": self.cache_misses}
+                "timings": dict(self.timings), "cache_hits": self.cache_hits, "cache_misses": self.cache_misses,
+                "needs_depth": self.needs_depth, "pending": self.pending}
 
     @staticmethod
     def from_dict(d: dict) -> "FrameResult":
         r = FrameResult(d["seq"], d["scene"], tuple(d["robot_pose"]), [ObjectObservation.from_dict(o) for o in d["objects"]],
-                        d["detections"], defaultdict(float, d["timings"]), d["cache_hits"], d["cache_misses"])
+                        d["detections"], defaultdict(float, d["timings"]), d["cache_hits"], d["cache_misses"],
+                        bool(d.get("needs_depth", False)), d.get("pending"))
         return r
+
+    def merge_timings(self, earlier: "FrameResult") -> None:
+        """Add the stage times and cache counts of an earlier pass over the same frame."""
+        for k, v in earlier.timings.items():
+            self.timings[k] += v
+        self.cache_hits += earlier.cache_hits
+        self.cache_misses += earlier.cache_misses

@@ -16,7 +16,7 @@ import numpy as np
 
 from perception_worker.cache import NullCache, ResultCache
 from perception_worker.config import PipelineConfig
-from perception_worker.frame import Frame
+from perception_worker.frame import DepthMissing, Frame
 from perception_worker.observation import FrameResult, ObjectObservation
 from perception_worker.plan import Plan
 from perception_worker.stages import bbox as bbox_stage
@@ -205,11 +205,32 @@ class Pipeline:
         return out
 
     # -- the frame -----------------------------------------------------------------------
-    def process(self, frame: Frame, plan: Plan) -> FrameResult:
+    def process(self, frame: Frame, plan: Plan, detections: dict[str, list] | None = None,
+                defer_depth: bool = False) -> FrameResult:
+        """The frame's observations under ``plan``. ``detections`` (class → ``[[score, box], …]``):
+        what the detector already reported on this frame, not run again. ``defer_depth``: the
+        frame came without its depth image; when a detection needs it, the result is returned
+        early with ``needs_depth`` set and the detections kept (``pending``), for the caller to
+        fetch the depth and process the frame again with them."""
         res = FrameResult(frame.seq, frame.scene, frame.pose.as_tuple())
         if plan.empty:
             return res
-        for cls, dets in self._detections(frame, plan, res).items():
+        if detections is not None:
+            found = {c: [Detection(c, sc, tuple(b)) for sc, b in detections.get(c, [])] for c in plan.classes}
+        else:
+            found = self._detections(frame, plan, res)
+        if defer_depth and not frame.has_depth:
+            try:
+                return self._observe(frame, plan, found, res)
+            except DepthMissing:
+                res.objects, res.needs_depth = [], True
+                res.pending = {c: [[d.score, list(d.box)] for d in ds] for c, ds in found.items()}
+                return res
+        return self._observe(frame, plan, found, res)
+
+    def _observe(self, frame: Frame, plan: Plan, found: dict[str, list[Detection]], res: FrameResult) -> FrameResult:
+        res.detections = 0
+        for cls, dets in found.items():
             res.detections += len(dets)
             if not dets:
                 continue

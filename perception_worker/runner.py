@@ -38,18 +38,25 @@ def _init(detector_spec: str, cfg_json: str | None, cache_path: str | None) -> N
     _PIPELINE = make_pipeline(detector_spec, cfg_json, cache_path)
 
 
-def process_payload(payload: bytes, plan: Plan) -> dict:
+def process_payload(payload: bytes, plan: Plan, **kw) -> dict:
     """Decode and process one stored observation; ``{"ok": FrameResult dict}`` or ``{"error": reason, "seq": ...}``."""
     assert _PIPELINE is not None, "worker process not initialised"
-    return run_one(_PIPELINE, payload, plan)
+    return run_one(_PIPELINE, payload, plan, **kw)
 
 
-def run_one(pipeline: Pipeline, payload: bytes, plan: Plan) -> dict:
+def run_one(pipeline: Pipeline, payload: bytes, plan: Plan, digest: str | None = None, colour_only: bool = False,
+            depth: bytes | None = None, detections: dict | None = None) -> dict:
+    """``digest``: the stored observation's (a partial reply's attachment). A ``colour_only``
+    payload (``_parts=color``) is processed until a detection needs depth (``needs_depth`` in the
+    result); ``depth`` (a ``_parts=depth`` reply) and that result's ``pending`` detections
+    complete it."""
     seq = None
     try:
-        frame = Frame.from_payload(payload)
+        frame = Frame.from_payload(payload, digest)
         seq = frame.seq
-        return {"ok": pipeline.process(frame, plan).to_dict()}
+        if depth is not None:
+            frame.add_depth(depth)
+        return {"ok": pipeline.process(frame, plan, detections, defer_depth=colour_only and depth is None).to_dict()}
     except FrameError as e:
         return {"error": str(e), "seq": seq}
     except Exception as e:  # a bug or a detector failure on one frame must not stop the request
@@ -71,11 +78,12 @@ class FrameRunner:
             self.pool = None
             self.pipeline = make_pipeline(detector_spec, cfg_json, cache_path)
 
-    def submit(self, payload: bytes, plan: Plan) -> Future:
+    def submit(self, payload: bytes, plan: Plan, **kw) -> Future:
+        """Process one payload (keywords: see :func:`run_one`)."""
         if self.pool is not None:
-            return self.pool.submit(process_payload, payload, plan)
+            return self.pool.submit(process_payload, payload, plan, **kw)
         f: Future = Future()
-        f.set_result(run_one(self.pipeline, payload, plan))
+        f.set_result(run_one(self.pipeline, payload, plan, **kw))
         return f
 
     def close(self) -> None:

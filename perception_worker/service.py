@@ -19,6 +19,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
+import msgpack
 import zenoh
 
 from perception_worker.builder import WorldModelBuilder
@@ -28,7 +29,7 @@ from perception_worker.plan import UnknownClassifier, parse_classifiers
 from perception_worker.runner import FrameRunner
 from shared.keyspace import UNLABELLED, KeyError_, build_key, check_chunk, parse_obs_key, robot_key
 from shared.messages import ENCODING, BuildRequest, DecodeError, ErrorMsg, WorldModelMsg, decode, encode
-from shared.vocabulary import SCENE_LABELS
+from shared.vocabulary import OBJECT_CLASSES, SCENE_LABELS
 
 log = logging.getLogger("cnlu.perception")
 
@@ -76,6 +77,7 @@ class WorkerSettings:
     processes: int = 2
     robot_timeout_s: float = 2.0
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    depth_on_demand: bool = True  # AP: fetch a frame's depth image only when a detection needs it
 
 
 class PerceptionWorker:
@@ -163,15 +165,23 @@ class PerceptionWorker:
                              f"{robot_key(req.robot, 'alive')} within {self.s.robot_timeout_s:.1f} s")
         return plan
 
+    def colour_first(self, plan) -> bool:
+        """Whether to fetch the observations without their depth images first: when P* asks for
+        some of the detector's classes only (AP), most frames show none of them within reach,
+        and a frame's depth image (five sixths of its bytes) is fetched only for those that do."""
+        return self.s.depth_on_demand and len(plan.classes) < len(OBJECT_CLASSES)
+
     def build(self, req: BuildRequest) -> WorldModelMsg:
         t_start = time.perf_counter()
         plan = self._check(req)
         builder = WorldModelBuilder(plan, req.scenes, self.s.pipeline.fusion, partial=req.shard is not None)
         sels, filter_seq = selectors(req.robot, req.scenes, req.shard)
+        colour_only = self.colour_first(plan)
         inbox: queue.Queue = queue.Queue()
         deadline = time.monotonic() + req.timeout_s
         for sel in sels:
-            self.session.get(sel, zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None)),
+            self.session.get(sel + ("?_parts=color" if colour_only else ""),
+                             zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None)),
                              consolidation=zenoh.ConsolidationMode.NONE, timeout=req.timeout_s)
         pending, open_gets, store_errors = [], len(sels), []
         t_fetch0 = time.perf_counter()
@@ -189,23 +199,51 @@ class PerceptionWorker:
                 continue
             sample = reply.ok
             payload = sample.payload.to_bytes()
+            key = str(sample.key_expr)
             try:
-                k = parse_obs_key(str(sample.key_expr))
+                k = parse_obs_key(key)
             except KeyError_ as e:
                 builder.skip(None, str(e), len(payload))
                 continue
             if filter_seq and k.seq % req.shard[1] != req.shard[0]:
                 continue  # not ours (only when the shard cannot be written as key expressions)
-            pending.append((k.seq, len(payload), self.runner.submit(payload, plan)))
+            digest = _attachment_digest(sample)
+            fut = self.runner.submit(payload, plan, digest=digest, colour_only=colour_only)
+            pending.append((key, k.seq, payload, digest, len(payload), fut))
         fetch_wall = time.perf_counter() - t_fetch0
-        for seq, nbytes, fut in pending:
-            left = deadline - time.monotonic()
-            try:
-                out = fut.result(timeout=max(left, 0.05))
-            except TimeoutError:
-                raise BuildError("timeout", f"perception did not finish within {req.timeout_s:.1f} s") from None
+        depth_fetch = _DepthFetch(self.session, deadline) if colour_only else None
+        later = []  # (seq, nbytes, first pass, future) of frames processed again with their depth
+
+        def take_depths(block: bool) -> None:
+            for key, seq, payload, digest, nbytes, first, depth in depth_fetch.arrived(block):
+                if depth is None:
+                    log.warning("skipping observation %s of %s: its depth image did not arrive", seq, req.robot)
+                    builder.skip(seq, "depth image not received", nbytes)
+                    continue
+                fut = self.runner.submit(payload, plan, digest=digest, depth=depth, detections=first.pending)
+                later.append((seq, nbytes + len(depth), first, fut))
+
+        for key, seq, payload, digest, nbytes, fut in pending:
+            out = self._result(fut, deadline, req)
+            if "ok" not in out:
+                log.warning("skipping observation %s of %s: %s", seq, req.robot, out["error"])
+                builder.skip(seq, out["error"], nbytes)
+                continue
+            r = FrameResult.from_dict(out["ok"])
+            if r.needs_depth:
+                depth_fetch.request(key, seq, payload, digest, nbytes, r)
+            else:
+                builder.add(r, nbytes)
+            if depth_fetch is not None:
+                take_depths(block=False)
+        while depth_fetch is not None and depth_fetch.outstanding:
+            take_depths(block=True)
+        for seq, nbytes, first, fut in later:
+            out = self._result(fut, deadline, req)
             if "ok" in out:
-                builder.add(FrameResult.from_dict(out["ok"]), nbytes)
+                r = FrameResult.from_dict(out["ok"])
+                r.merge_timings(first)
+                builder.add(r, nbytes)
             else:
                 log.warning("skipping observation %s of %s: %s", seq, req.robot, out["error"])
                 builder.skip(seq, out["error"], nbytes)
@@ -213,11 +251,80 @@ class PerceptionWorker:
             log.warning("the store answered with an error: %r", e)
         wm = builder.finish()
         wm.timings["fetch_wall"] = fetch_wall
+        wm.timings["depth_fetched"] = float(depth_fetch.requested if depth_fetch else wm.frames)
         wm.timings["wall"] = time.perf_counter() - t_start
         wm.timings["store_errors"] = float(len(store_errors))
         log.info("built %d objects from %d frames (%d bytes, %d skipped) for %s in %.3f s", len(wm), wm.frames,
                  wm.bytes_fetched, len(builder.skipped), req.robot, wm.timings["wall"])
         return wm.to_msg(req.robot, worker=self.s.name)
+
+    @staticmethod
+    def _result(fut, deadline: float, req: BuildRequest) -> dict:
+        try:
+            return fut.result(timeout=max(deadline - time.monotonic(), 0.05))
+        except TimeoutError:
+            raise BuildError("timeout", f"perception did not finish within {req.timeout_s:.1f} s") from None
+
+
+def _attachment_digest(sample: zenoh.Sample) -> str | None:
+    """The stored observation's digest from a store reply's attachment (None when absent)."""
+    att = sample.attachment
+    if att is None:
+        return None
+    try:
+        meta = msgpack.unpackb(att.to_bytes(), raw=False)
+    except Exception:
+        return None
+    d = meta.get("digest") if isinstance(meta, dict) else None
+    return d if isinstance(d, str) else None
+
+
+class _DepthFetch:
+    """The depth images of colour-only frames, one get (``<key>?_parts=depth``) per frame, issued
+    as soon as a frame's detections turn out to need them; replies are collected as they come."""
+
+    def __init__(self, session: zenoh.Session, deadline: float):
+        self.session, self.deadline = session, deadline
+        self.inbox: queue.Queue = queue.Queue()
+        self.waiting: dict[int, tuple] = {}
+        self.got: dict[int, bytes] = {}
+        self.requested = 0
+
+    @property
+    def outstanding(self) -> int:
+        return len(self.waiting)
+
+    def request(self, key: str, seq: int, *context) -> None:
+        self.waiting[seq] = (key, seq, *context)
+        self.requested += 1
+        left = max(self.deadline - time.monotonic(), 0.05)
+        self.session.get(f"{key}?_parts=depth",
+                         zenoh.handlers.Callback(lambda r, seq=seq: self.inbox.put((seq, r)),
+                                                 lambda seq=seq: self.inbox.put((seq, None))),
+                         consolidation=zenoh.ConsolidationMode.NONE, timeout=left)
+
+    def arrived(self, block: bool):
+        """``(*context, depth payload or None)`` of each frame whose get has finished."""
+        done = []
+        while self.waiting:
+            try:
+                if block:
+                    seq, reply = self.inbox.get(timeout=max(0.05, self.deadline - time.monotonic()))
+                else:
+                    seq, reply = self.inbox.get_nowait()
+            except queue.Empty:
+                if block:
+                    raise BuildError("timeout", "the robot's store did not send the depth images in time") from None
+                break
+            if reply is not None:
+                if reply.ok is not None and seq not in self.got:
+                    self.got[seq] = reply.ok.payload.to_bytes()
+                continue
+            if seq in self.waiting:  # the get is finished
+                done.append((*self.waiting.pop(seq), self.got.pop(seq, None)))
+                if block:
+                    break
+        return done
 
 
 def serve(settings: WorkerSettings, connect: str | list[str], stop: threading.Event, ready=None) -> None:

@@ -9,7 +9,9 @@ queryable and the command subscriber. Everything zenoh-specific of the robot liv
 - :class:`StoreQueryable` answers gets on ``robots/<robot>/obs/**`` with exactly the stored
   observations whose keys intersect the query's key expression, one reply each (clients
   use ``ConsolidationMode.NONE`` to receive them as they come), honouring
-  ``_time=[t0..t1]``; a malformed selector gets one ``reply_err`` with a
+  ``_time=[t0..t1]`` and ``_parts=color|depth|all`` (an RGB-D observation with only its colour
+  image or only its depth image; the attachment carries stamp, seq and the digest of the
+  whole stored observation); a malformed selector gets one ``reply_err`` with a
   ``cnlu.Error/1`` payload. Queries are handed from the zenoh callback to worker threads.
 - :class:`CommandService` subscribes to ``robots/<robot>/cmd``, decodes each
   :class:`shared.messages.Command` and hands it to the :class:`robot_agent.executor.Executor`;
@@ -25,20 +27,20 @@ import math
 import queue
 import threading
 import time
-from collections import defaultdict
+from collections import OrderedDict, defaultdict
 
 import msgpack
 import zenoh
 
 from robot_agent.store import ObservationStore, parse_time_range
 from shared.keyspace import (SEQ_WIDTH, UNLABELLED, KeyError_, check_chunk, live_key, obs_queryable, robot_key)
-from shared.messages import (ENCODING, Command, DecodeError, ErrorMsg, Message, PoseMsg, SceneMsg, Status, decode,
-                             encode)
+from shared.messages import (ENCODING, RGBD_PARTS, Command, DecodeError, ErrorMsg, Message, PoseMsg, SceneMsg, Status,
+                             decode, encode, observation_digest, rgbd_part)
 from shared.vocabulary import SCENE_LABELS, SENSORS
 
 log = logging.getLogger("cnlu.agent.service")
 
-SELECTOR_PARAMETERS = ("_time",)
+SELECTOR_PARAMETERS = ("_time", "_parts")
 SCHEMA_OF = {"rgbd": "cnlu.RGBD/1", "scan": "cnlu.Scan/1", "odom": "cnlu.Odom/1"}
 
 
@@ -79,6 +81,9 @@ def check_selector(key_expr: str, parameters: dict[str, str], now: float | None 
     if seq is not None and not seq.isdigit():
         raise SelectorError(f"observation seq {seq!r} in {key_expr!r} is not a number "
                             f"(keys end in a {SEQ_WIDTH}-digit counter)")
+    if parameters.get("_parts", "all") not in RGBD_PARTS:
+        raise SelectorError(f"_parts={parameters['_parts']}: expected one of {', '.join(RGBD_PARTS)} "
+                            "(RGB-D observations: colour image only, depth image only, or both)")
     if "_time" in parameters:
         try:
             return parse_time_range(parameters["_time"], now)
@@ -201,6 +206,8 @@ class StoreQueryable:
         self.store = store
         self.robot = robot
         self.cache = PayloadCache(cache_bytes)
+        self._digests: "OrderedDict[str, str]" = OrderedDict()  # key → whole payload's digest (bounded)
+        self._digest_lock = threading.Lock()
         self._inbox: queue.Queue = queue.Queue()
         self.served = 0
         self.errors = 0
@@ -226,6 +233,17 @@ class StoreQueryable:
             finally:
                 q.drop()
 
+    def _digest(self, key: str, payload: bytes) -> str:
+        with self._digest_lock:
+            d = self._digests.get(key)
+        if d is None:
+            d = observation_digest(payload)
+            with self._digest_lock:
+                self._digests[key] = d
+                while len(self._digests) > 200_000:
+                    self._digests.popitem(last=False)
+        return d
+
     def answer(self, q: zenoh.Query) -> int:
         key_expr = str(q.key_expr)
         params = {k: v for k, v in dict(q.parameters).items()}
@@ -244,6 +262,7 @@ class StoreQueryable:
             g = f"robots/{robot}/obs/{scene}/{sensor}/*"
             return 2 if ke.includes(g) else 1 if ke.intersects(g) else 0
 
+        part = params.get("_parts", "all")
         entries = self.store.select(group, lambda k: ke.intersects(k), time_range)
         n = 0
         for e in entries:
@@ -252,13 +271,17 @@ class StoreQueryable:
                 if payload is None:
                     payload = self.store.payload(e)
                     self.cache.put(e.key, payload)
+                digest = self._digest(e.key, payload)
+                if e.sensor == "rgbd" and part != "all":
+                    payload = rgbd_part(payload, part)
             except Exception as err:  # a damaged record: say so, keep serving the rest
                 log.warning("cannot read stored %s: %s", e.key, err)
                 q.reply_err(encode(ErrorMsg(code="damaged", message=f"{e.key}: {err}")),
                             encoding=encoding(ErrorMsg.SCHEMA))
                 continue
+            # the digest is the whole stored observation's, also in a partial reply
             q.reply(e.key, payload, encoding=encoding(SCHEMA_OF[e.sensor]),
-                    attachment=msgpack.packb({"stamp": e.stamp, "seq": e.seq}),
+                    attachment=msgpack.packb({"stamp": e.stamp, "seq": e.seq, "digest": digest}),
                     congestion_control=zenoh.CongestionControl.BLOCK)
             n += 1
         self.served += n

@@ -7,6 +7,7 @@ compressed: colour as JPEG, depth as 16-bit PNG in millimetres.
 """
 from __future__ import annotations
 
+import hashlib
 from typing import Any, ClassVar, Literal, TypeVar
 
 import msgpack
@@ -191,6 +192,32 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
 }
 
 M = TypeVar("M", bound=Message)
+
+
+RGBD_PARTS = ("all", "color", "depth")
+
+
+def observation_digest(payload: bytes | bytearray | memoryview) -> str:
+    """Fingerprint of a stored observation's whole payload: a changed store entry gets a new
+    one, and a partial reply (``_parts=color``) carries its observation's in the attachment."""
+    return hashlib.blake2b(bytes(payload), digest_size=12).hexdigest()
+
+
+def rgbd_part(payload: bytes, part: str) -> bytes:
+    """An encoded RGBD payload with only its colour image (``color``: the depth image left empty)
+    or only its depth image (``depth``); ``all`` returns it unchanged."""
+    if part == "all":
+        return payload
+    if part not in RGBD_PARTS:
+        raise ValueError(f"unknown RGBD part {part!r}; known: {', '.join(RGBD_PARTS)}")
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+    except Exception:
+        return payload  # not a message at all: served as stored, for the receiver to report
+    if not isinstance(body, dict) or body.get("schema") != RGBD.SCHEMA:
+        return payload
+    body["depth_png" if part == "color" else "color_jpeg"] = b""
+    return msgpack.packb(body, use_bin_type=True)
 
 
 def encode(msg: Message) -> bytes:

@@ -152,6 +152,21 @@ def test_drive_store_query_live_cmd_restart_crash_replay(deployment):
     assert not ranged["errors"]
     assert sorted(decode(p).seq for _, p in ranged["samples"]) == [m.seq for m in odo[10:41]]
 
+    # --- one image of each RGB-D observation (_parts), with the whole observation's digest ---
+    from shared.messages import RGBD, observation_digest
+    some = f"robots/{ROBOT}/obs/*/rgbd/*"
+    whole = {k: p for k, p in everything["samples"] if parse_obs_key(k).sensor == "rgbd"}
+    for part in ("color", "depth"):
+        got = fetch(s, f"{some}?_parts={part}")
+        assert not got["errors"] and {k for k, _ in got["samples"]} == set(whole)
+        for key, payload in got["samples"][::5]:
+            m, full = decode(payload, RGBD), decode(whole[key], RGBD)
+            assert (m.depth_png == b"") == (part == "color") and (m.color_jpeg == b"") == (part == "depth")
+            assert (m.color_jpeg or m.depth_png) == (full.color_jpeg if part == "color" else full.depth_png)
+        assert got["bytes"] < sum(len(p) for p in whole.values())
+    digests = _digests(s, f"{some}?_parts=color")
+    assert digests and all(digests[k] == observation_digest(whole[k]) for k in digests)
+
     # --- bad input --------------------------------------------------------------------------
     for bad, why in [(f"robots/{ROBOT}/obs/**?_time=[yesterday..]", "_time"),
                      (f"robots/{ROBOT}/obs/kitchenette/rgbd/**", "unknown scene label"),
@@ -272,3 +287,20 @@ def test_standalone_errors(tmp_path):
     assert res["cut"][0] == 0, res["cut"][2]
     info = json.loads(res["cut"][1])
     assert info["observations"] == 7 and info["problems"], info  # all but the cut one
+
+
+def _digests(session, selector: str) -> dict[str, str]:
+    """Key → the digest in each reply's attachment."""
+    import queue
+
+    import msgpack
+    import zenoh
+
+    inbox: queue.Queue = queue.Queue()
+    session.get(selector, zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None)),
+                consolidation=zenoh.ConsolidationMode.NONE, timeout=20)
+    out = {}
+    while (r := inbox.get(timeout=30)) is not None:
+        if r.ok is not None and r.ok.attachment is not None:
+            out[str(r.ok.key_expr)] = msgpack.unpackb(r.ok.attachment.to_bytes(), raw=False).get("digest")
+    return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 import queue
 
+import numpy as np
 import pytest
 
 from robot_agent.executor import Executor
@@ -27,10 +28,30 @@ def test_good_selectors(ke):
     ("robots/husky1/obs/**", {"_time": "[3..1]"}, "start after end"),
     ("robots/husky1/obs/**", {"_time": "yesterday"}, "_time"),
     ("robots/husky1/obs/**", {"limit": "3"}, "unknown selector parameter"),
+    ("robots/husky1/obs/**", {"_parts": "rgb"}, "_parts=rgb: expected one of all, color, depth"),
 ])
 def test_bad_selectors(ke, params, why):
     with pytest.raises(SelectorError, match=why):
         check_selector(ke, params)
+
+
+def test_rgbd_parts_keep_one_image_and_leave_other_payloads_alone():
+    from perception_worker.frame import encode_rgbd
+    from shared.camera import D435, DEFAULT_EXTRINSICS
+    from shared.messages import RGBD, decode, encode, observation_digest, rgbd_part
+
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (D435.height, D435.width, 3), np.uint8)
+    depth = rng.uniform(0.5, 5.0, (D435.height, D435.width)).astype(np.float32)
+    full = encode(encode_rgbd("husky1", 7, "kitchen", Pose2D(1, 2, 0.5), rgb, depth, D435, DEFAULT_EXTRINSICS))
+    colour, only_depth = decode(rgbd_part(full, "color"), RGBD), decode(rgbd_part(full, "depth"), RGBD)
+    whole = decode(full, RGBD)
+    assert colour.color_jpeg == whole.color_jpeg and colour.depth_png == b""
+    assert only_depth.depth_png == whole.depth_png and only_depth.color_jpeg == b""
+    assert (colour.seq, colour.pose, only_depth.intrinsics) == (7, whole.pose, whole.intrinsics)
+    assert len(rgbd_part(full, "color")) < 0.5 * len(full)  # the depth image is most of the bytes
+    assert rgbd_part(full, "all") is full and rgbd_part(b"\x00garbage", "color") == b"\x00garbage"
+    assert observation_digest(full) != observation_digest(rgbd_part(full, "color"))
 
 
 def test_time_range_is_parsed():

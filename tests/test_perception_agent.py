@@ -63,6 +63,7 @@ def system(tmp_path_factory):
             time.sleep(0.2)
         assert done is not None and "error" not in done, list(agent.output)[-20:]
         L.start("w1", worker_cmd(ep, "w1", spec, 1), ready_timeout=90)
+        L.start("w-full", worker_cmd(ep, "wfull", spec, 1, None, "--no-depth-on-demand"), ready_timeout=90)
         with open_session(ep) as s:
             yield {"ep": ep, "L": L, "s": s, "spec": spec, "done": done}
 
@@ -80,10 +81,33 @@ def test_one_label_fetches_only_that_labels_frames(system):
     direct = {sc: fetch(system["s"], f"robots/{ROBOT}/obs/{sc}/rgbd/**") for sc in ("hallway", "laboratory")}
     assert all(d["samples"] and not d["errors"] for d in direct.values()), {k: len(v["samples"]) for k, v in direct.items()}
     for scene, d in direct.items():
+        # every classifier: the whole observations of that label, nothing else
+        b = _ask(system, [scene], None)
+        assert b.frames == len(d["samples"]) and b.timings["frames_skipped"] == 0
+        assert b.bytes_fetched == sum(len(p) for _, p in d["samples"])
+        # one class: the label's colour images, and a depth image only where that class was seen
+        colour = fetch(system["s"], f"robots/{ROBOT}/obs/{scene}/rgbd/**?_parts=color")
+        depth = {k: len(p) for k, p in fetch(system["s"], f"robots/{ROBOT}/obs/{scene}/rgbd/**?_parts=depth")["samples"]}
         wm = _ask(system, [scene], ["detector(chair)", "pose"])
         assert wm.frames == len(d["samples"]) and wm.timings["frames_skipped"] == 0
-        assert wm.bytes_fetched == sum(len(p) for _, p in d["samples"])
+        n_depth = int(wm.timings["depth_fetched"])
+        seen = {s for o in wm.objects for s in o.observations}
+        assert len(seen) <= n_depth < wm.frames
+        base = sum(len(p) for _, p in colour["samples"])
+        assert base + n_depth * min(depth.values()) <= wm.bytes_fetched <= base + n_depth * max(depth.values())
+        assert wm.bytes_fetched < b.bytes_fetched
         assert {o.scene for o in wm.objects} <= {scene}
+
+
+def test_depth_on_demand_builds_the_same_world_model_from_fewer_bytes(system, baseline):
+    cls = Counter(o.cls for o in baseline.objects).most_common(1)[0][0]
+    ask = [f"detector({cls})", "denoise", "bbox", "color", "pose"]
+    lean, full = _ask(system, None, ask), _ask(system, None, ask, workers=("wfull",))
+    assert lean.objects and full.timings["depth_fetched"] == full.frames == lean.frames
+    assert lean.timings["depth_fetched"] < lean.frames and lean.bytes_fetched < 0.7 * full.bytes_fetched
+    assert [(o.id, o.cls, o.color, o.observations) for o in lean.objects] == \
+        [(o.id, o.cls, o.color, o.observations) for o in full.objects]
+    assert all(np.allclose(a.center, b.center) for a, b in zip(lean.objects, full.objects))
 
 
 def test_detector_subset_returns_only_that_class(system, baseline):
