@@ -367,7 +367,7 @@ def serve_store(
 
 @app.command()
 def get(
-    selector: Annotated[str, typer.Argument(help="key expression [+ ?_time=[t0..t1]], e.g. 'robots/husky1/obs/kitchen/rgbd/**'")],
+    selector: Annotated[str, typer.Argument(help="key expression [+ ?_time=[t0..t1]] [+ _parts=color|depth for RGB-D], e.g. 'robots/husky1/obs/kitchen/rgbd/**'")],
     connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = "tcp/127.0.0.1:7447",
     timeout: Annotated[float, typer.Option(help="seconds")] = 30.0,
     out: Annotated[Optional[Path], typer.Option("--out", help="write each payload to DIR/<key with / as __>.msgpack", file_okay=False)] = None,
