@@ -270,3 +270,36 @@ def test_denoise_keeps_a_cone_whose_outline_is_a_triangle():
     rail = np.full((k.height, k.width), 9.0, np.float32)
     rail[300:318, x0:x1] = 2.0
     assert denoise(rail, (x0, y0, x1, y1), k, DEFAULT_EXTRINSICS, DenoiseConfig(), "cone") is None
+
+
+def test_a_colour_only_frame_asks_for_its_depth_and_is_finished_with_its_detections(store):
+    """Depth on demand: a frame fetched without its depth image (``_parts=color``) comes back
+    with ``needs_depth`` and its detections when one needs 3D points; completed with the depth
+    image and those detections it gives the same observations as the whole frame, without
+    running the detector again. A whole frame with a missing depth image is an error."""
+    from perception_worker.frame import DepthMissing
+    from shared.messages import rgbd_part
+
+    items, oracle = store
+    plan = parse_classifiers(["detector(cup)", "denoise", "bbox", "color", "pose"])
+    pipe = Pipeline(oracle)
+    asked = []
+    for key, payload in items:
+        if "/kitchen/" not in key:
+            continue
+        whole = pipe.process(Frame.from_payload(payload), plan)
+        first = pipe.process(Frame.from_payload(rgbd_part(payload, "color"), "d"), plan, defer_depth=True)
+        if not first.needs_depth:
+            assert first.objects == whole.objects == []  # nothing to place: no depth needed
+            continue
+        asked.append(payload)
+        assert first.objects == [] and set(first.pending) == {"cup"} and "detect" in first.timings
+        frame = Frame.from_payload(rgbd_part(payload, "color"), "d")
+        frame.add_depth(rgbd_part(payload, "depth"))
+        done = pipe.process(frame, plan, first.pending)
+        assert "detect" not in done.timings  # the detector did not run again
+        assert [(o.cls, o.color, o.box) for o in done.objects] == [(o.cls, o.color, o.box) for o in whole.objects]
+        assert all(np.allclose(a.center, b.center) for a, b in zip(done.objects, whole.objects))
+    assert len(asked) >= 2
+    with pytest.raises(DepthMissing):
+        pipe.process(Frame.from_payload(rgbd_part(asked[0], "color")), plan)
