@@ -25,6 +25,8 @@ class DenoiseConfig(BaseModel):
     min_central: float = Field(0.15, ge=0, le=1, description="... and at least this share of the box's middle")
     min_extent: float = Field(0.35, ge=0, le=1, description="... and spans at least this share of the box's width and height "
                               "(5th-95th percentile: a cone, narrow at the top, spans about 0.45 of its box)")
+    depth_trim: float = Field(1.0, ge=0, description="keep the object's cluster only this many class extents "
+                              "beyond its nearest points (0: no trim)")
     min_in_range: float = Field(0.5, ge=0, le=1, description="drop a detection when less of its object's cluster "
                                 "than this lies within max_range")
     class_extent: dict[str, float] = Field(default_factory=lambda: dict(CLASS_EXTENT),

@@ -303,3 +303,25 @@ def test_a_colour_only_frame_asks_for_its_depth_and_is_finished_with_its_detecti
     assert len(asked) >= 2
     with pytest.raises(DepthMissing):
         pipe.process(Frame.from_payload(rgbd_part(asked[0], "color")), plan)
+
+
+def test_denoise_cuts_a_surface_that_runs_on_behind_the_object():
+    """An open umbrella before a wall seen at a grazing angle: the wall's depth runs from in front
+    of the canopy to far beyond it without a gap, so canopy and wall are one range cluster, most
+    of it beyond 3.5 m. An object reaches no deeper than its size: the cluster is cut at the
+    class's extent behind its nearest points, and the umbrella is placed."""
+    from perception_worker.config import DenoiseConfig
+
+    k = D435
+    x0, y0, x1, y1 = 200, 120, 440, 330
+    depth = np.zeros((k.height, k.width), np.float32)
+    cols = np.arange(k.width)
+    depth[:, :] = np.clip(3.1 + (cols - x0) / (x1 - x0) * 4.9, 3.1, 8.0)[None, :]  # the wall: 3.1 m → 8 m
+    depth[y0:y0 + 40, x0 + 20:x1 - 20] = 3.2  # the canopy
+    depth[y0 + 40:y1, 318:322] = 3.25  # the pole
+    box = (x0, y0, x1, y1)
+    assert denoise(depth, box, k, DEFAULT_EXTRINSICS, DenoiseConfig(depth_trim=0.0), "umbrella") is None
+    crop = denoise(depth, box, k, DEFAULT_EXTRINSICS, DenoiseConfig(), "umbrella")
+    assert crop is not None
+    assert crop.cam_range.max() <= crop.cam_range.min() + 0.95 + 0.05
+    assert np.median(crop.cam_range) < 3.5

@@ -152,6 +152,12 @@ def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg:
     if mask is None:
         return None
     crop = _select(crop, mask)
+    extent = cfg.class_extent.get(cls) if cls else None
+    if extent is not None and cfg.depth_trim > 0:
+        # an object reaches no deeper than its size: the rest of its range cluster is a surface
+        # that runs on behind it without a gap (a wall seen at a grazing angle)
+        near = float(np.percentile(crop.cam_range, 5))
+        crop = _select(crop, crop.cam_range <= near + cfg.depth_trim * extent)
     if not plausible_size(crop, box, k, cfg.class_extent.get(cls) if cls else None, cfg.size_ratio):
         return None
     inside = crop.cam_range <= cfg.max_range
