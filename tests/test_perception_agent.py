@@ -108,6 +108,11 @@ def test_depth_on_demand_builds_the_same_world_model_from_fewer_bytes(system, ba
     assert [(o.id, o.cls, o.color, o.observations) for o in lean.objects] == \
         [(o.id, o.cls, o.color, o.observations) for o in full.objects]
     assert all(np.allclose(a.center, b.center) for a, b in zip(lean.objects, full.objects))
+    # split in two shards (both served by w1): the same frames, bytes and depth images, merged
+    halves = _ask(system, None, ask, workers=("w1", "w1"))
+    assert (halves.frames, halves.bytes_fetched, halves.timings["depth_fetched"]) == \
+        (lean.frames, lean.bytes_fetched, lean.timings["depth_fetched"])
+    assert sorted((o.cls, o.color) for o in halves.objects) == sorted((o.cls, o.color) for o in lean.objects)
 
 
 def test_detector_subset_returns_only_that_class(system, baseline):
