@@ -414,6 +414,12 @@ def print_results(rows: list[dict], site_name: str) -> None:
                   f"{sum(r['same_command_as_b'] for r in rows)}/{len(rows)}; the true object on {right}/{len(rows)}; "
                   f"end-to-end instruction→command (OF+AP) median "
                   f"{statistics.median(r['of+ap']['end_to_end_s'] for r in rows):.2f} s")
+    fetched = [(r["b"]["bytes_fetched"], r["of+ap"]["bytes_fetched"]) for r in rows if r["b"]["bytes_fetched"]]
+    if fetched:
+        con.print(f"fetched from the robot per instruction: B {statistics.median(b for b, _ in fetched) / 1e6:.1f} MB, "
+                  f"OF+AP median {statistics.median(o for _, o in fetched) / 1e6:.1f} MB "
+                  f"({statistics.median(o / b for b, o in fetched):.1%} of B's; z* only, depth images only where "
+                  f"an asked-for object was detected)")
 
 
 def execute_one(s, text: str, rob: Robot, site, StatusWatch, send_instruction, InstructError) -> None:
