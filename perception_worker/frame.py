@@ -24,11 +24,6 @@ class DepthMissing(FrameError):
     """The frame was fetched without its depth image (``_parts=color``) and a stage needs it."""
 
 
-def payload_digest(payload: bytes) -> str:
-    """Fingerprint of a stored observation: a changed store entry gets a new digest."""
-    return observation_digest(payload)
-
-
 @dataclass
 class Frame:
     msg: RGBD
@@ -43,7 +38,7 @@ class Frame:
             msg = decode(payload, RGBD)
         except DecodeError as e:
             raise FrameError(str(e)) from None
-        return Frame(msg, digest or payload_digest(bytes(payload)))
+        return Frame(msg, digest or observation_digest(payload))
 
     @property
     def has_depth(self) -> bool:

@@ -229,7 +229,6 @@ class Pipeline:
         return self._observe(frame, plan, found, res)
 
     def _observe(self, frame: Frame, plan: Plan, found: dict[str, list[Detection]], res: FrameResult) -> FrameResult:
-        res.detections = 0
         for cls, dets in found.items():
             res.detections += len(dets)
             if not dets:

@@ -158,7 +158,7 @@ def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg:
         # that runs on behind it without a gap (a wall seen at a grazing angle)
         near = float(np.percentile(crop.cam_range, 5))
         crop = _select(crop, crop.cam_range <= near + cfg.depth_trim * extent)
-    if not plausible_size(crop, box, k, cfg.class_extent.get(cls) if cls else None, cfg.size_ratio):
+    if not plausible_size(crop, box, k, extent, cfg.size_ratio):
         return None
     inside = crop.cam_range <= cfg.max_range
     if inside.mean() < cfg.min_in_range:

@@ -23,21 +23,18 @@ def evaluate_detector(detector, frames: Iterable[tuple[np.ndarray, list[tuple[st
     ``ignores``: per frame, ``(cls, box)`` objects a detection may hit without counting either way.
     ``keep(cls, box)``: only the objects and detections it accepts are scored (the others' ground
     truth becomes ignored), e.g. what the perception pipeline's range gate lets through."""
-    dets, truths = [], []
-    ignores = [list(i) for i in ignores] if ignores is not None else None
+    dets, truths, ignored = [], [], []
     for k, (image, gt) in enumerate(frames):
         found = detector.detect(image, score_threshold=threshold)
+        ign = list(ignores[k]) if ignores is not None else []
         if keep is not None:
             found = [d for d in found if keep(d.cls, d.box)]
-            if ignores is None:
-                ignores = []
-            while len(ignores) <= k:
-                ignores.append([])
-            ignores[k] += [(c, b) for c, b in gt if not keep(c, b)]
+            ign += [(c, b) for c, b in gt if not keep(c, b)]
             gt = [(c, b) for c, b in gt if keep(c, b)]
         dets.append(found)
         truths.append(gt)
-    per = ap_per_class(dets, truths, classes=OBJECT_CLASSES, ignores=ignores)
+        ignored.append(ign)
+    per = ap_per_class(dets, truths, classes=OBJECT_CLASSES, ignores=ignored)
     return {"map": mean_ap(per), "map_nav": mean_ap(per, NAVIGATION_CLASSES), "per_class": per,
             "frames": len(truths)}
 
