@@ -24,7 +24,7 @@ from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from perception_worker.training.cli import SCENE_ROOT, SHIPPED, site_cache  # noqa: E402
-from perception_worker.training.scene import confusion, detect_frames, run_route  # noqa: E402
+from perception_worker.training.scene import confusion, detect_frames, run_route, simulate_scans  # noqa: E402
 from perception_worker.training.site_frames import load_frames  # noqa: E402
 from robot_agent.scene_classifier import DEFAULT_MODEL, SceneModel  # noqa: E402
 from shared.detectors import load_detector  # noqa: E402
@@ -84,6 +84,7 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
          site_labels: bool = typer.Option(False, help="restrict the classifier to the labels of the site"),
          objects_only: bool = typer.Option(False, help="leave out the model's appearance term (objects only)"),
          no_odometry: bool = typer.Option(False, help="give the classifier no odometry (no look-ahead correction)"),
+         no_scan: bool = typer.Option(False, help="give the classifier no LIDAR scans (no room-shape term)"),
          plot: Path = typer.Option(None, help="write a PNG of true vs predicted labels along each route"),
          json_out: Path = typer.Option(None, "--json", help="write accuracy and confusion matrices as JSON"),
          root: Path = typer.Option(SCENE_ROOT),
@@ -109,14 +110,16 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
         labels = load_site(site_path(s)).labels if site_labels else None
         pred = run_route(scene_model, detect_frames(det, frames), labels,
                          images=None if objects_only else [f.image for f in frames],
-                         poses=None if no_odometry else [f.pose for f in frames])
+                         poses=None if no_odometry else [f.pose for f in frames],
+                         scans=None if no_scan or scene_model.room is None else simulate_scans(s, frames, seed=2))
         truth = [f.label for f in frames]
         acc = float(np.mean([p == t for p, t in zip(pred, truth)]))
         names = sorted(set(truth) | set(pred))
         m = confusion(truth, pred, names)
         print_confusion(m, names, f"{s}: {acc:.3f} per-frame accuracy over {len(frames)} route frames"
                         f"{' (site labels only)' if site_labels else ''}{' (objects only)' if objects_only else ''}"
-                        f"{' (no odometry)' if no_odometry else ''}",
+                        f"{' (no odometry)' if no_odometry else ''}"
+                        f"{' (no scans)' if no_scan and scene_model.room is not None else ''}",
                         console)
         results.append({"site": s, "accuracy": acc, "frames": len(frames), "labels": names,
                         "confusion": m.tolist(), "truth": truth, "pred": pred,
@@ -132,6 +135,7 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps({"detector": str(detector), "scene_model": str(model), "site_labels": site_labels,
                                         "objects_only": objects_only, "odometry": not no_odometry,
+                                        "scans": scene_model.room is not None and not no_scan,
                                         "sites": [{k: v for k, v in r.items() if k not in ("truth", "pred", "time_s")}
                                                   for r in results]}, indent=1))
 

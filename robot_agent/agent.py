@@ -88,7 +88,7 @@ class ClassifierLabeller:
 
     def label(self, frame: SensorFrame, image: RGBDImage | None) -> str | None:
         if image is not None:
-            self.current = self.clf.label_frame(image.color, odom=frame.odom)
+            self.current = self.clf.label_frame(image.color, odom=frame.odom, scan=frame.ranges)
         return self.current
 
 

@@ -15,6 +15,12 @@ Detections → object/scene co-occurrence model → scene label, smoothed over t
   and spread and texture energy of the floor just ahead and of the image top, ceiling or
   sky; :func:`appearance_features`), learned from the same labelled frames, whose
   log-likelihood is added to the objects' with weight ``appearance.weight``.
+- **Room-shape term** (learned, :func:`fit_room_model`, optional): the planar LIDAR sees the
+  room the robot stands in, objects or not (a 3 m wide hallway, a small storage room, the open
+  parking lot). The model may add a Gaussian class-conditional model of rotation-invariant
+  statistics of the scan (:func:`scan_features`: range quantiles, the area and the spread of
+  the scanned outline, the share of far returns; rooms of one size and shape look alike to it), with weight ``room.weight``; it is used only
+  for scans of the geometry it was learned from (``room_beams`` beams over 360 degrees).
 - **Look-ahead**: the camera sees the floor ~1.6 m ahead of the robot and objects further
   on, so the evidence runs ahead of the robot's own region. Given the robot's odometry
   (``odom`` in :meth:`SceneClassifier.update`), the label returned is the filtered belief of
@@ -65,6 +71,27 @@ def appearance_features(rgb: np.ndarray) -> np.ndarray:
     return np.asarray(out, np.float64)
 
 
+SCAN_CLIP = 25.0      # no return (inf) counts as this range (m), the simulated LIDAR's maximum
+SCAN_OUTLINE_CLIP = 10.0  # ranges are clipped here for the outline's spread (doorways and windows do not dominate it)
+SCAN_FAR = 8.0        # a return beyond this counts as far (open space, a long corridor)
+
+
+def scan_features(ranges: np.ndarray) -> np.ndarray:
+    """Rotation-invariant statistics of a 360-degree planar scan (beams evenly spaced, ``inf`` = no
+    return): quantiles 5/25/50/75/95 % of log range, log area of the scanned outline, log of the
+    two standard deviations of the outline's points (principal axes; a corridor is long and
+    narrow) and the share of far returns (9 values)."""
+    r = np.asarray(ranges, float)
+    r = np.where(np.isfinite(r), r, SCAN_CLIP).clip(0.1, SCAN_CLIP)
+    a = np.linspace(-np.pi, np.pi, len(r), endpoint=False)
+    x, y = r * np.cos(a), r * np.sin(a)
+    area = 0.5 * abs(float(np.sum(x * np.roll(y, -1) - y * np.roll(x, -1))))
+    rc = np.minimum(r, SCAN_OUTLINE_CLIP)
+    spread = np.sort(np.linalg.eigvalsh(np.cov(np.stack([rc * np.cos(a), rc * np.sin(a)]))))
+    return np.array([*np.quantile(np.log(r), [0.05, 0.25, 0.5, 0.75, 0.95]), math.log(area + 1.0),
+                     0.5 * math.log(spread[1] + 1e-3), 0.5 * math.log(spread[0] + 1e-3), float(np.mean(r > SCAN_FAR))])
+
+
 def floor_lookahead(height: float = 0.45, forward: float = 0.20, vertical_fov_deg: float = 42.0) -> float:
     """Distance (m) ahead of the robot's centre of the middle row of the floor patch, for a level
     camera ``height`` m up and ``forward`` m ahead of the centre (D435: 42 degrees vertically)."""
@@ -74,8 +101,9 @@ def floor_lookahead(height: float = 0.45, forward: float = 0.20, vertical_fov_de
 
 
 @dataclass
-class AppearanceModel:
-    """Gaussian class-conditional model of standardised :func:`appearance_features`."""
+class GaussianTerm:
+    """Gaussian class-conditional model of standardised features (:func:`appearance_features`,
+    :func:`scan_features`)."""
 
     center: np.ndarray      # (D,) feature mean over all training frames
     scale: np.ndarray       # (D,) feature standard deviation
@@ -89,9 +117,9 @@ class AppearanceModel:
         d = z[None, :] - self.means
         return -0.5 * (np.einsum("sd,sde,se->s", d, self.precisions, d) + self.logdets)
 
-    def subset(self, idx: Sequence[int]) -> "AppearanceModel":
+    def subset(self, idx: Sequence[int]) -> "GaussianTerm":
         idx = list(idx)
-        return AppearanceModel(self.center, self.scale, self.means[idx], self.precisions[idx], self.logdets[idx],
+        return GaussianTerm(self.center, self.scale, self.means[idx], self.precisions[idx], self.logdets[idx],
                                self.weight)
 
     def to_json(self) -> dict:
@@ -100,15 +128,18 @@ class AppearanceModel:
                 "means": self.means.round(6).tolist(), "covariances": cov.round(6).tolist(), "weight": self.weight}
 
     @staticmethod
-    def from_json(d: dict) -> "AppearanceModel":
+    def from_json(d: dict) -> "GaussianTerm":
         cov = np.asarray(d["covariances"], float)
-        return AppearanceModel(np.asarray(d["center"], float), np.asarray(d["scale"], float),
+        return GaussianTerm(np.asarray(d["center"], float), np.asarray(d["scale"], float),
                                np.asarray(d["means"], float), np.linalg.inv(cov), np.linalg.slogdet(cov)[1],
                                float(d["weight"]))
 
 
+AppearanceModel = GaussianTerm  # the image-statistics term
+
+
 def fit_appearance_model(features: np.ndarray, y: np.ndarray, n_labels: int, weight: float = 1.0,
-                         shrink: float = 20.0, ridge: float = 0.3) -> AppearanceModel:
+                         shrink: float = 20.0, ridge: float = 0.3) -> GaussianTerm:
     """Per-scene mean and covariance of the standardised features; each covariance is shrunk
     towards the pooled one with ``shrink`` pseudo-frames and regularised with ``ridge`` * I."""
     X = np.asarray(features, float)
@@ -125,7 +156,12 @@ def fit_appearance_model(features: np.ndarray, y: np.ndarray, n_labels: int, wei
         a = len(r) / (len(r) + shrink)
         covs.append(a * own + (1 - a) * pooled + ridge * np.eye(dim))
     covs = np.stack(covs)
-    return AppearanceModel(center, scale, means, np.linalg.inv(covs), np.linalg.slogdet(covs)[1], weight)
+    return GaussianTerm(center, scale, means, np.linalg.inv(covs), np.linalg.slogdet(covs)[1], weight)
+
+
+def fit_room_model(scans: np.ndarray, y: np.ndarray, n_labels: int, weight: float = 1.0) -> GaussianTerm:
+    """The room-shape term: the same Gaussian model over :func:`scan_features` (N, 9) of labelled frames."""
+    return fit_appearance_model(scans, y, n_labels, weight=weight)
 
 
 @dataclass
@@ -141,22 +177,36 @@ class SceneModel:
     meta: dict = field(default_factory=dict)
     appearance: AppearanceModel | None = None  # optional image-statistics term
     lookahead_m: float = 0.0          # how far ahead of the robot the evidence lies (used with odometry)
+    room: GaussianTerm | None = None  # optional room-shape (LIDAR) term
+    room_beams: int = 0               # beams over 360 degrees of the scans the room term was learned from
 
-    def frame_loglik(self, present: Iterable[str], features: np.ndarray | None = None) -> np.ndarray:
+    def frame_loglik(self, present: Iterable[str], features: np.ndarray | None = None,
+                     scan: np.ndarray | None = None) -> np.ndarray:
         """log P(frame evidence | scene) for each scene, from the set of detected classes and,
-        if given and the model has an appearance term, the frame's :func:`appearance_features`."""
+        if given and the model has the terms, the frame's :func:`appearance_features` and the
+        :func:`scan_features` of the scan taken with it."""
         x = np.array([c in set(present) for c in self.classes], float)
         ll = np.log(self.theta) @ x + np.log1p(-self.theta) @ (1 - x)
         if features is not None and self.appearance is not None:
             ll = ll + self.appearance.weight * self.appearance.loglik(features)
+        if scan is not None and self.room is not None:
+            ll = ll + self.room.weight * self.room.loglik(scan)
         return ll * self.evidence_weight
+
+    def scan_evidence(self, ranges: np.ndarray | None) -> np.ndarray | None:
+        """The :func:`scan_features` of a scan the room term can use (None: no term, no scan, or
+        a scan of another geometry than the term was learned from)."""
+        if self.room is None or ranges is None or len(ranges) != self.room_beams:
+            return None
+        return scan_features(ranges)
 
     def subset(self, labels: Sequence[str]) -> "SceneModel":
         """The model restricted to some scenes (e.g. the labels of one site)."""
         idx = [self.labels.index(lab) for lab in labels]
         return SceneModel(**{**self.__dict__, "labels": [self.labels[i] for i in idx], "theta": self.theta[idx],
                              "prior": self.prior[idx] / self.prior[idx].sum(),
-                             "appearance": self.appearance.subset(idx) if self.appearance is not None else None})
+                             "appearance": self.appearance.subset(idx) if self.appearance is not None else None,
+                             "room": self.room.subset(idx) if self.room is not None else None})
 
     def to_json(self) -> dict:
         return {"labels": self.labels, "classes": self.classes, "theta": self.theta.round(6).tolist(),
@@ -164,7 +214,9 @@ class SceneModel:
                 "score_threshold": self.score_threshold,
                 "information_bits": {k: round(v, 5) for k, v in self.information.items()},
                 "appearance": self.appearance.to_json() if self.appearance is not None else None,
-                "lookahead_m": self.lookahead_m, "meta": self.meta}
+                "lookahead_m": self.lookahead_m,
+                "room": self.room.to_json() if self.room is not None else None, "room_beams": self.room_beams,
+                "meta": self.meta}
 
     @staticmethod
     def from_json(d: dict) -> "SceneModel":
@@ -174,7 +226,9 @@ class SceneModel:
                           evidence_weight=float(d["evidence_weight"]), score_threshold=float(d["score_threshold"]),
                           information=dict(d.get("information_bits", {})), meta=dict(d.get("meta", {})),
                           appearance=AppearanceModel.from_json(app) if app else None,
-                          lookahead_m=float(d.get("lookahead_m", 0.0)))
+                          lookahead_m=float(d.get("lookahead_m", 0.0)),
+                          room=GaussianTerm.from_json(d["room"]) if d.get("room") else None,
+                          room_beams=int(d.get("room_beams", 0)))
 
 
 def scene_detector_path(model: "SceneModel", models_dir: Path | None = None) -> Path | None:
@@ -268,14 +322,21 @@ class SceneClassifier:
     def belief(self) -> np.ndarray:
         return np.exp(self.log_belief)
 
-    def update(self, detections: Iterable[Detection], image: np.ndarray | None = None, odom=None) -> str:
+    def update(self, detections: Iterable[Detection], image: np.ndarray | None = None, odom=None,
+               scan: np.ndarray | None = None, features: np.ndarray | None = None) -> str:
         """One forward-filter step with this frame's detections (and its RGB ``image``, used by
-        the appearance term if the model has one); returns the most probable label. With the
-        robot's odometry pose ``odom`` (anything with ``x`` and ``y``, metres) and a model with a
-        look-ahead, the label is that of the belief ``lookahead_m`` metres back along the path."""
+        the appearance term, and the LIDAR ``scan`` ranges taken with it, used by the room-shape
+        term, where the model has them); returns the most probable label. With the robot's
+        odometry pose ``odom`` (anything with ``x`` and ``y``, metres) and a model with a
+        look-ahead, the label is that of the belief ``lookahead_m`` metres back along the path.
+        ``features``: the image's :func:`appearance_features`, if already computed."""
         predicted = np.logaddexp.reduce(self.log_belief[:, None] + self.log_transition, axis=0)
-        features = appearance_features(image) if image is not None and self.model.appearance is not None else None
-        post = predicted + self.model.frame_loglik(detected_classes(detections, self.model.score_threshold), features)
+        if features is None and image is not None and self.model.appearance is not None:
+            features = appearance_features(image)
+        elif self.model.appearance is None:
+            features = None
+        post = predicted + self.model.frame_loglik(detected_classes(detections, self.model.score_threshold), features,
+                                                   self.model.scan_evidence(scan))
         self.log_belief = post - np.logaddexp.reduce(post)
         now = int(np.argmax(self.log_belief))
         if odom is None or self.model.lookahead_m <= 0:
@@ -289,9 +350,10 @@ class SceneClassifier:
             self._trail.popleft()
         return self.model.labels[self._trail[0][1]]
 
-    def label_frame(self, rgb: np.ndarray, odom=None) -> str:
-        """Run the detector on an RGB frame, then :meth:`update` (``odom``: the robot's odometry pose)."""
+    def label_frame(self, rgb: np.ndarray, odom=None, scan: np.ndarray | None = None) -> str:
+        """Run the detector on an RGB frame, then :meth:`update` (``odom``: the robot's odometry
+        pose; ``scan``: the LIDAR ranges of the same moment)."""
         if self.detector is None:
             raise RuntimeError("SceneClassifier.label_frame needs a detector (SceneClassifier.load(detector=...))")
         wanted = self.model.classes or None
-        return self.update(self.detector.detect(rgb, classes=wanted), image=rgb, odom=odom)
+        return self.update(self.detector.detect(rgb, classes=wanted), image=rgb, odom=odom, scan=scan)

@@ -1,6 +1,6 @@
 """The shipped scene classifier with the shipped (trained) detector on a short stretch of
 site 1's route, from the hallway into the kitchen, as the robot would run it: camera frames
-and odometry in, one label per frame out."""
+odometry and the LIDAR scan taken with each frame in, one label per frame out."""
 import numpy as np
 
 from robot_agent.scene_classifier import DEFAULT_MODEL as SCENE_MODEL
@@ -12,6 +12,7 @@ def test_the_models_ship_in_the_repository():
 
 
 def test_short_route_hallway_to_kitchen_with_the_trained_detector():
+    from perception_worker.training.scene import simulate_scans
     from perception_worker.training.site_frames import route_frames
     from robot_agent.scene_classifier import SceneClassifier
     from shared.detectors import load_detector
@@ -23,7 +24,9 @@ def test_short_route_hallway_to_kitchen_with_the_trained_detector():
     assert truth[0] == "hallway" and truth[-1] == "kitchen"
     clf = SceneClassifier.load(detector=load_detector("cnlu"), labels=load_site(site_path("site1")).labels)
     clf.reset()
-    pred = [clf.label_frame(f.image, odom=f.pose) for f in frames]
+    assert clf.model.room is not None
+    scans = simulate_scans("site1", frames)
+    pred = [clf.label_frame(f.image, odom=f.pose, scan=r) for f, r in zip(frames, scans)]
     accuracy = np.mean([p == t for p, t in zip(pred, truth)])
     assert accuracy >= 0.85, list(zip(truth, pred))
     # a cold start in mid-route has no history: the first few labels may be wrong (with the

@@ -261,7 +261,9 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
                 passes: str = typer.Option("base", help="detector passes the robot runs: base (the first pass for "
                                            "every class) or all (each class from its pass; see the detector card)"),
                 scale: float = typer.Option(0.5, help="frame caches of this resolution (fraction of 640x480; "
-                                            "render-sites --scale)")
+                                            "render-sites --scale)"),
+                room: bool = typer.Option(True, help="add the learned room-shape term (statistics of the LIDAR scan "
+                                          "taken with each frame; its weight chosen on the backward drives)")
                 ) -> None:
     """Learn the scene classifier's object/scene co-occurrence model (and appearance term) from
     random-pose site frames (labelled with their true region) as the trained detector sees them.
@@ -290,32 +292,118 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
             "cross_validation": {"folds": 4, "rule": "lowest log-loss of the true label per frame",
                                  **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in choice.items()}},
             "command": "python -m perception_worker.training train-scene" + ("" if appearance else " --no-appearance")
-            + ("" if lookahead else " --no-lookahead") + ("" if passes == "base" else f" --passes {passes}")
+            + ("" if lookahead else " --no-lookahead") + ("" if room else " --no-room")
+            + ("" if passes == "base" else f" --passes {passes}")
             + ("" if scale == 0.5 else f" --scale {scale}") + ("" if root == SCENE_ROOT else f" --root {root}")}
     scene_model = learn_scene_model(frames, dets, score_threshold=threshold, min_information=min_information,
                                     switch=switch, meta=meta, appearance_weight=weight,
                                     evidence_weight=choice["evidence_weight"],
                                     lookahead_m=round(floor_lookahead(), 3) if lookahead else 0.0)
-    drives = [(s, site_cache(s, "reverse", root, scale)) for s in sites]
-    if validate and all(p.exists() for _, p in drives):
-        from perception_worker.training.scene import tune_filter
-        from shared.site import load_site, site_path
-        val = [([f for f in load_frames(p) if f.label], load_site(site_path(s)).labels) for s, p in drives]
-        val = [(fr, detect_frames(detector, fr), labels) for fr, labels in val]
-        switches = (0.003, 0.01, 0.03, 0.1)
-        lookaheads = tuple(round(k * floor_lookahead(), 3) for k in (0.0, 0.25, 0.5, 0.75, 1.0)) if lookahead else (0.0,)
-        best = tune_filter(scene_model, val, switches, lookaheads)
-        scene_model.switch, scene_model.lookahead_m = best["switch"], best["lookahead_m"]
-        scene_model.meta["filter_validation"] = {
-            "drives": [f"{s} route driven backwards ({len(fr)} frames)" for (s, _), (fr, _, _) in zip(drives, val)],
-            "rule": "best mean per-frame accuracy over the validation drives", **best}
-        typer.echo(f"filter settings from the backward drives: switch {best['switch']}, look-ahead "
-                   f"{best['lookahead_m']} m (validation accuracy {best['accuracy']:.3f})")
+    if room:
+        from perception_worker.training.scene import add_room_term, simulate_scans
+        scans = [r for s in sites for r in simulate_scans(s, load_frames(site_cache(s, "random", root, scale)))]
+        scene_model = add_room_term(scene_model, frames, scans)
+        scene_model.meta["room_term"] = {"learned_from": scene_model.meta["learned_from"] + ", with the simulated "
+                                         "LIDAR's scan at each frame's pose"}
+    if validate:
+        _validate_filter(scene_model, sites, _validation_drives(sites, root, scale, detector, room), lookahead)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(scene_model.to_json(), indent=1))
     typer.echo(f"wrote {out}: labels {scene_model.labels}, characteristic classes {scene_model.classes}, "
                f"detection threshold {threshold}, appearance weight {weight}, evidence weight "
                f"{choice['evidence_weight']}, 4-fold CV per-frame accuracy {cv_acc:.3f}, log-loss {choice['log_loss']:.3f}")
+
+
+ROOM_WEIGHTS = (0.25, 0.5, 1.0, 2.0)
+
+
+def _validation_drives(sites: list[str], root: Path, scale: float, detector, scans: bool) -> list | None:
+    """The sites' backward drives (``render-sites --reverse``) as ``tune_filter`` takes them, with
+    the simulated scans where asked; None where they are not rendered."""
+    from perception_worker.training.scene import detect_frames, simulate_scans
+    from perception_worker.training.site_frames import load_frames
+    from shared.site import load_site, site_path
+
+    paths = [site_cache(s, "reverse", root, scale) for s in sites]
+    if not all(p.exists() for p in paths):
+        return None
+    val = []
+    for s, p in zip(sites, paths):
+        fr = [f for f in load_frames(p) if f.label]
+        val.append((fr, detect_frames(detector, fr), load_site(site_path(s)).labels,
+                    simulate_scans(s, fr, seed=1) if scans else None))
+    return val
+
+
+def _validate_filter(scene_model, sites: list[str], val: list | None, lookahead: bool) -> None:
+    """Choose the filter's switch probability and look-ahead (and the room-shape term's weight)
+    on the validation drives; records the choice in the model's meta."""
+    from perception_worker.training.scene import tune_filter
+    from robot_agent.scene_classifier import floor_lookahead
+
+    if val is None:
+        typer.echo("no backward drives rendered (render-sites --reverse): filter settings left as they are")
+        return
+    switches = (0.003, 0.01, 0.03, 0.1)
+    lookaheads = tuple(round(k * floor_lookahead(), 3) for k in (0.0, 0.25, 0.5, 0.75, 1.0)) if lookahead else (0.0,)
+    best = tune_filter(scene_model, val, switches, lookaheads,
+                       room_weights=ROOM_WEIGHTS if scene_model.room is not None else (None,))
+    scene_model.switch, scene_model.lookahead_m = best["switch"], best["lookahead_m"]
+    if "room_weight" in best:
+        scene_model.room.weight = best["room_weight"]
+    scene_model.meta["filter_validation"] = {
+        "drives": [f"{s} route driven backwards ({len(fr)} frames)" for s, (fr, *_) in zip(sites, val)],
+        "rule": "best mean per-frame accuracy over the validation drives", **best}
+    typer.echo(f"filter settings from the backward drives: switch {best['switch']}, look-ahead "
+               f"{best['lookahead_m']} m" + (f", room-shape weight {best['room_weight']}" if "room_weight" in best else "")
+               + f" (validation accuracy {best['accuracy']:.3f})")
+
+
+@app.command("add-room-term")
+def add_room_term_cmd(model: Path = typer.Option(SCENE_MODEL, help="scene model to extend"),
+                      out: Path = typer.Option(SCENE_MODEL, help="where to write the extended model"),
+                      sites: list[str] = typer.Option(["site1", "site2"], "--site", help="sites whose random-pose "
+                                                      "frames the term learns from"),
+                      root: Path = typer.Option(SCENE_ROOT, help="frame cache (render-sites)"),
+                      keep_if_worse: bool = typer.Option(False, help="write the model even if the backward drives "
+                                                         "label worse with the term")) -> None:
+    """Add the room-shape term (statistics of the LIDAR scan taken with each frame) to a learned
+    scene model, from the random-pose frames of the sites and the simulated scans at their
+    poses; its weight, the switch probability and the look-ahead are chosen again on the
+    backward drives. The model is written only if those drives are labelled better than without."""
+    import copy
+    from perception_worker.training.scene import add_room_term, simulate_scans
+    from perception_worker.training.site_frames import load_frames
+    from robot_agent.scene_classifier import SceneModel, load_scene_detector
+
+    from perception_worker.training.scene import tune_filter
+
+    base = SceneModel.from_json(json.loads(model.read_text()))
+    scale = base.meta.get("frame_size", [320, 240])[0] / 640
+    detector = load_scene_detector(base)
+    val = _validation_drives(sites, root, scale, detector, scans=True)
+    if val is None:
+        raise typer.BadParameter("the backward drives are not rendered: run `python -m perception_worker.training "
+                                 "render-sites --reverse` first")
+    before = tune_filter(base, val, (base.switch,), (base.lookahead_m,))["accuracy"]  # the model as it is
+    frames, scans = [], []
+    for s in sites:
+        fr = load_frames(site_cache(s, "random", root, scale))
+        frames += fr
+        scans += simulate_scans(s, fr)
+    extended = add_room_term(copy.deepcopy(base), frames, scans)
+    extended.meta["room_term"] = {
+        "learned_from": f"{len(frames)} random-pose frames of {', '.join(sites)} with the simulated LIDAR's scan at "
+                        f"each frame's pose (not the route frames)",
+        "command": "python -m perception_worker.training add-room-term", "validation_before": before}
+    _validate_filter(extended, sites, val, lookahead=base.lookahead_m > 0)
+    after = extended.meta["filter_validation"]["accuracy"]
+    if after <= before and not keep_if_worse:
+        typer.echo(f"not written: the backward drives are labelled {after:.4f} with the term, {before:.4f} without")
+        raise typer.Exit(1)
+    out.write_text(json.dumps(extended.to_json(), indent=1))
+    typer.echo(f"wrote {out}: room-shape term weight {extended.room.weight} (backward drives {before:.4f} -> "
+               f"{after:.4f})")
 
 
 @app.command("eval-detector")

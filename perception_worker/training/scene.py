@@ -13,7 +13,7 @@ import numpy as np
 
 from perception_worker.training.site_frames import SiteFrame
 from robot_agent.scene_classifier import (SceneClassifier, SceneModel, appearance_features, detected_classes,
-                                          fit_scene_model)
+                                          fit_room_model, fit_scene_model, scan_features)
 from shared.vocabulary import OBJECT_CLASSES
 
 DETECTION_FLOOR = 0.2  # keep detections down to this score so the model's threshold can be tuned later
@@ -41,34 +41,70 @@ def learn_scene_model(frames: Sequence[SiteFrame], detections: Sequence[list], s
                            lookahead_m=lookahead_m)
 
 
+def simulate_scans(site: str, frames: Sequence[SiteFrame], seed: int = 0) -> list[np.ndarray]:
+    """The simulated LIDAR's ranges at each frame's pose (the scan the robot takes with that
+    camera frame; range noise and dropouts seeded with ``seed``)."""
+    from robot_agent.sim.lidar import Lidar
+    from robot_agent.sim.world import SimWorld
+    from shared.site import load_site, site_path
+
+    world, lidar, rng = SimWorld.from_site(load_site(site_path(site))), Lidar(), np.random.default_rng(seed)
+    return [lidar.scan(world, f.pose, rng).ranges for f in frames]
+
+
 def run_route(model: SceneModel, detections: Sequence[list], labels: Sequence[str] | None = None,
-              images: Sequence[np.ndarray] | None = None, poses: Sequence | None = None) -> list[str]:
+              images: Sequence[np.ndarray] | None = None, poses: Sequence | None = None,
+              scans: Sequence[np.ndarray] | None = None, features: np.ndarray | None = None) -> list[str]:
     """Smoothed labels of a route's frames, in order (``images``: the frames, for the appearance
-    term; ``poses``: the robot's poses, for the look-ahead)."""
+    term, or ``features``: their appearance features; ``poses``: the robot's poses, for the
+    look-ahead; ``scans``: the LIDAR ranges taken with each frame, for the room-shape term)."""
     clf = SceneClassifier(model, labels=labels)
     clf.reset()
     n = len(detections)
     images = images if images is not None else [None] * n
+    feats = features if features is not None else [None] * n
     poses = poses if poses is not None else [None] * n
-    return [clf.update(d, image=im, odom=p) for d, im, p in zip(detections, images, poses)]
+    scans = scans if scans is not None else [None] * n
+    return [clf.update(d, image=im, odom=p, scan=r, features=x)
+            for d, im, p, r, x in zip(detections, images, poses, scans, feats)]
 
 
-def tune_filter(model: SceneModel, drives: Sequence[tuple[Sequence[SiteFrame], Sequence[list], Sequence[str] | None]],
-                switches: Sequence[float], lookaheads: Sequence[float]) -> dict:
-    """The HMM switch probability and look-ahead with the best mean per-frame accuracy over
-    validation drives ``(frames, detections, site labels)`` (not the evaluation route)."""
+def add_room_term(model: SceneModel, frames: Sequence[SiteFrame], scans: Sequence[np.ndarray],
+                  weight: float = 1.0) -> SceneModel:
+    """The model with a room-shape term learned from labelled frames and the scans taken with them."""
     import dataclasses
+    use = [i for i, f in enumerate(frames) if f.label in model.labels]
+    y = np.array([model.labels.index(frames[i].label) for i in use])
+    feats = np.stack([scan_features(scans[i]) for i in use])
+    return dataclasses.replace(model, room=fit_room_model(feats, y, len(model.labels), weight=weight),
+                               room_beams=len(scans[0]))
+
+
+Drive = tuple[Sequence[SiteFrame], Sequence[list], Sequence[str] | None, Sequence[np.ndarray] | None]
+
+
+def tune_filter(model: SceneModel, drives: Sequence[Drive], switches: Sequence[float], lookaheads: Sequence[float],
+                room_weights: Sequence[float | None] = (None,)) -> dict:
+    """The HMM switch probability and look-ahead (and, for a model with a room-shape term, its
+    weight) with the best mean per-frame accuracy over validation drives ``(frames, detections,
+    site labels, scans)`` (not the evaluation route)."""
+    import dataclasses
+    features = [np.stack([appearance_features(f.image) for f in frames]) if model.appearance is not None else None
+                for frames, *_ in drives]  # once per drive, not once per setting
     best = {"accuracy": -1.0}
-    for sw in switches:
-        for la in lookaheads:
-            m = dataclasses.replace(model, switch=sw, lookahead_m=la)
-            accs = []
-            for frames, dets, labels in drives:
-                pred = run_route(m, dets, labels, images=[f.image for f in frames], poses=[f.pose for f in frames])
-                accs.append(float(np.mean([p == f.label for p, f in zip(pred, frames)])))
-            if np.mean(accs) > best["accuracy"]:
-                best = {"switch": sw, "lookahead_m": la, "accuracy": float(np.mean(accs)),
-                        "per_drive": [round(a, 4) for a in accs]}
+    for rw in room_weights:
+        room = dataclasses.replace(model.room, weight=rw) if rw is not None and model.room is not None else model.room
+        for sw in switches:
+            for la in lookaheads:
+                m = dataclasses.replace(model, switch=sw, lookahead_m=la, room=room)
+                accs = []
+                for (frames, dets, labels, scans), feats in zip(drives, features):
+                    pred = run_route(m, dets, labels, poses=[f.pose for f in frames], scans=scans, features=feats)
+                    accs.append(float(np.mean([p == f.label for p, f in zip(pred, frames)])))
+                if np.mean(accs) > best["accuracy"]:
+                    best = {"switch": sw, "lookahead_m": la, "accuracy": float(np.mean(accs)),
+                            "per_drive": [round(a, 4) for a in accs],
+                            **({"room_weight": room.weight} if room is not None else {})}
     return best
 
 
