@@ -85,8 +85,15 @@ class ClassifierLabeller:
         # the detector (file and passes) the scene model was learned with
         self.clf.detector = load_scene_detector(self.clf.model, detector)
         self.current: str | None = None
+        self._scan_checked = False
 
     def label(self, frame: SensorFrame, image: RGBDImage | None) -> str | None:
+        if image is not None and not self._scan_checked and self.clf.model.room is not None:
+            self._scan_checked = True
+            beams = None if frame.ranges is None else len(frame.ranges)
+            if beams != self.clf.model.room_beams:
+                log.warning("scene classifier: the room-shape term is not used (it was learned from %d-beam 360° "
+                            "scans, this robot's scans have %s beams)", self.clf.model.room_beams, beams or "no")
         if image is not None:
             self.current = self.clf.label_frame(image.color, odom=frame.odom, scan=frame.ranges)
         return self.current

@@ -126,3 +126,27 @@ def test_add_room_term_and_tune_its_weight_on_a_validation_drive():
     best = tune_filter(m, [(drive, [[]] * len(drive), None, dscans)], (0.01, 0.1), (0.0,), room_weights=(0.25, 1.0))
     assert best["accuracy"] >= 0.9 and best["room_weight"] in (0.25, 1.0)
     assert tune_filter(base, [(drive, [[]] * len(drive), None, None)], (0.01,), (0.0,))["accuracy"] == 0.5
+
+
+def test_the_robots_labeller_passes_its_scans_and_says_when_they_do_not_fit_the_term(caplog):
+    """``ClassifierLabeller`` (the agent's scene sensor) gives the classifier each camera frame's
+    scan; a LIDAR of another geometry than the term was learned from is named once in the log."""
+    import logging
+
+    from robot_agent.agent import ClassifierLabeller
+    from robot_agent.sources import RGBDImage, SensorFrame
+    from shared.geometry import Pose2D
+
+    image = RGBDImage(np.full((240, 320, 3), 120, np.uint8), np.zeros((240, 320), np.uint16),
+                      [320, 240, 300.0, 300.0, 160.0, 120.0], np.eye(4))
+    hallway = box_scan(3.0, 30.0, 1.5, 12.0)
+    for ranges, warned in ((hallway, False), (hallway[::2], True)):
+        lab = ClassifierLabeller(labels=["hallway", "kitchen", "storage"])
+        seen = []
+        lab.clf.update = lambda dets, image=None, odom=None, scan=None: seen.append(scan) or "hallway"
+        with caplog.at_level(logging.WARNING, logger="cnlu.agent"):
+            caplog.clear()
+            for k in range(3):
+                assert lab.label(SensorFrame(stamp=k * 0.1, odom=Pose2D(0.0, 0.0, 0.0), ranges=ranges), image) == "hallway"
+        assert len(seen) == 3 and all(s is ranges for s in seen)
+        assert ["room-shape term is not used" in r.message for r in caplog.records] == ([True] if warned else [])
