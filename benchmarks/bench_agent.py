@@ -8,7 +8,9 @@
 - drive: the agent's whole pipeline (kiss-icp localisation, scene labels, MCAP store,
   live publishing through a local router to a subscriber of one scene's scans) over a site's
   route as fast as it goes, pinned to one core: ATE against the simulator's ground truth
-  (target ≤ 5 cm) and speed vs real time (target ≥ 2×). The recording feeds ``store``.
+  (target ≤ 5 cm) and speed vs real time (target ≥ 2×); with ``--classifier`` the scene
+  classifier labels the frames (else the true region) and ``label_accuracy`` is the share of
+  the frames it labelled with their true region. The recording feeds ``store``.
 - radish: the real Intel / MIT CSAIL logs: consecutive-scan corrections > 0.5 m or 10° vs
   odometry (target 0) and how many of them independent scan-to-scan matching confirms as
   odometry errors, the same vs the localiser's motion prior, map sharpness (occupied 5 cm
@@ -44,6 +46,23 @@ def _print(title: str, d: dict) -> None:
         typer.echo(f"  {k}: {v}")
 
 
+class ScoredLabeller:
+    """The agent's labeller, scored: of the frames it labels from an image, the share whose label
+    is the simulator's true region (the scene classifier as the robot runs it: its own odometry,
+    scans and keyframes)."""
+
+    def __init__(self, inner):
+        self.inner, self.needs_images = inner, getattr(inner, "needs_images", False)
+        self.frames = self.right = 0
+
+    def label(self, frame, image):
+        label = self.inner.label(frame, image)
+        if image is not None and frame.true_label is not None:
+            self.frames += 1
+            self.right += label == frame.true_label
+        return label
+
+
 def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: bool = True, one_core: bool = True) -> dict:
     from deploy.launch import RouterProcess, free_port
     from robot_agent.agent import Agent, AgentConfig, ClassifierLabeller, TruthLabeller
@@ -61,7 +80,7 @@ def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: boo
         p.unlink()
     src = SimSource(site_path(site), duration=duration, epoch=time.time())
     use_clf = not truth_labels and DEFAULT_MODEL.exists() and SCENE_MODEL.exists()
-    labeller = ClassifierLabeller(labels=src.labels) if use_clf else TruthLabeller()
+    labeller = ScoredLabeller(ClassifierLabeller(labels=src.labels) if use_clf else TruthLabeller())
     ep = f"tcp/127.0.0.1:{free_port()}"
     received = {"n": 0, "bytes": 0}
     with RouterProcess(["--listen", ep]):
@@ -98,6 +117,8 @@ def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: boo
             "stage_s": {k: round(v, 2) for k, v in stats.stage_seconds.items()},
             "sim_step_s": round(stats.seconds - sum(stats.stage_seconds.values()), 2),
             "live_frames_received": received["n"], "live_frames_sent": sum(pub.sent_frames.values()),
+            "labelled_frames": labeller.frames,
+            "label_accuracy": round(labeller.right / labeller.frames, 4) if labeller.frames else None,
             "log": str(log)}
 
 
