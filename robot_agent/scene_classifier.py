@@ -8,19 +8,20 @@ Detections → object/scene co-occurrence model → scene label, smoothed over t
   misses and false alarms are part of the model). Classes whose detection carries little
   information about the scene (mutual information with the label under ``min_information``
   bits) are not characteristic of any scene and are ignored.
-- **Appearance term** (learned, :func:`fit_appearance_model`, optional): on the sites most
+- **Appearance term** (learned, :func:`fit_gaussian_term`, optional): on the sites most
   camera frames show no object of the robot's own region (a third to a half of the route
   frames show no object at all), so object co-occurrence alone cannot label every frame.
   The model may add a Gaussian class-conditional model of a few image statistics (colour mean
   and spread and texture energy of the floor just ahead and of the image top, ceiling or
   sky; :func:`appearance_features`), learned from the same labelled frames, whose
   log-likelihood is added to the objects' with weight ``appearance.weight``.
-- **Room-shape term** (learned, :func:`fit_room_model`, optional): the planar LIDAR sees the
-  room the robot stands in, objects or not (a 3 m wide hallway, a small storage room, the open
-  parking lot). The model may add a Gaussian class-conditional model of rotation-invariant
+- **Room-shape term** (learned, :func:`fit_gaussian_term`, optional): the planar LIDAR sees
+  the room the robot stands in, objects or not (a 3 m wide hallway, a small storage room, the
+  open parking lot). The model may add the same kind of Gaussian model over rotation-invariant
   statistics of the scan (:func:`scan_features`: range quantiles, the area and the spread of
-  the scanned outline, the share of far returns; rooms of one size and shape look alike to it), with weight ``room.weight``; it is used only
-  for scans of the geometry it was learned from (``room_beams`` beams over 360 degrees).
+  the scanned outline, the share of far returns; rooms of one size and shape look alike to
+  it), with weight ``room.weight``; it is used only for scans of the geometry it was learned
+  from (``room_beams`` beams over 360 degrees).
 - **Look-ahead**: the camera sees the floor ~1.6 m ahead of the robot and objects further
   on, so the evidence runs ahead of the robot's own region. Given the robot's odometry
   (``odom`` in :meth:`SceneClassifier.update`), the label returned is the filtered belief of
@@ -120,7 +121,7 @@ class GaussianTerm:
     def subset(self, idx: Sequence[int]) -> "GaussianTerm":
         idx = list(idx)
         return GaussianTerm(self.center, self.scale, self.means[idx], self.precisions[idx], self.logdets[idx],
-                               self.weight)
+                            self.weight)
 
     def to_json(self) -> dict:
         cov = np.linalg.inv(self.precisions)
@@ -131,17 +132,15 @@ class GaussianTerm:
     def from_json(d: dict) -> "GaussianTerm":
         cov = np.asarray(d["covariances"], float)
         return GaussianTerm(np.asarray(d["center"], float), np.asarray(d["scale"], float),
-                               np.asarray(d["means"], float), np.linalg.inv(cov), np.linalg.slogdet(cov)[1],
-                               float(d["weight"]))
+                            np.asarray(d["means"], float), np.linalg.inv(cov), np.linalg.slogdet(cov)[1],
+                            float(d["weight"]))
 
 
-AppearanceModel = GaussianTerm  # the image-statistics term
-
-
-def fit_appearance_model(features: np.ndarray, y: np.ndarray, n_labels: int, weight: float = 1.0,
-                         shrink: float = 20.0, ridge: float = 0.3) -> GaussianTerm:
-    """Per-scene mean and covariance of the standardised features; each covariance is shrunk
-    towards the pooled one with ``shrink`` pseudo-frames and regularised with ``ridge`` * I."""
+def fit_gaussian_term(features: np.ndarray, y: np.ndarray, n_labels: int, weight: float = 1.0,
+                      shrink: float = 20.0, ridge: float = 0.3) -> GaussianTerm:
+    """Per-scene mean and covariance of the standardised features (N, D) of labelled frames
+    (the appearance term, the room-shape term); each covariance is shrunk towards the pooled
+    one with ``shrink`` pseudo-frames and regularised with ``ridge`` * I."""
     X = np.asarray(features, float)
     center, scale = X.mean(0), X.std(0) + 1e-6
     Z = (X - center) / scale
@@ -159,11 +158,6 @@ def fit_appearance_model(features: np.ndarray, y: np.ndarray, n_labels: int, wei
     return GaussianTerm(center, scale, means, np.linalg.inv(covs), np.linalg.slogdet(covs)[1], weight)
 
 
-def fit_room_model(scans: np.ndarray, y: np.ndarray, n_labels: int, weight: float = 1.0) -> GaussianTerm:
-    """The room-shape term: the same Gaussian model over :func:`scan_features` (N, 9) of labelled frames."""
-    return fit_appearance_model(scans, y, n_labels, weight=weight)
-
-
 @dataclass
 class SceneModel:
     labels: list[str]                 # scene labels (states)
@@ -175,7 +169,7 @@ class SceneModel:
     score_threshold: float = 0.4      # detections below this score are not evidence
     information: dict[str, float] = field(default_factory=dict)  # bits per class (all classes seen)
     meta: dict = field(default_factory=dict)
-    appearance: AppearanceModel | None = None  # optional image-statistics term
+    appearance: GaussianTerm | None = None  # optional image-statistics term
     lookahead_m: float = 0.0          # how far ahead of the robot the evidence lies (used with odometry)
     room: GaussianTerm | None = None  # optional room-shape (LIDAR) term
     room_beams: int = 0               # beams over 360 degrees of the scans the room term was learned from
@@ -225,7 +219,7 @@ class SceneModel:
                           prior=np.asarray(d["prior"], float), switch=float(d["switch"]),
                           evidence_weight=float(d["evidence_weight"]), score_threshold=float(d["score_threshold"]),
                           information=dict(d.get("information_bits", {})), meta=dict(d.get("meta", {})),
-                          appearance=AppearanceModel.from_json(app) if app else None,
+                          appearance=GaussianTerm.from_json(app) if app else None,
                           lookahead_m=float(d.get("lookahead_m", 0.0)),
                           room=GaussianTerm.from_json(d["room"]) if d.get("room") else None,
                           room_beams=int(d.get("room_beams", 0)))
@@ -280,7 +274,7 @@ def fit_scene_model(frames: Sequence[tuple[set[str], str]], classes: Sequence[st
     prior = np.full(len(labels), 1.0 / len(labels))
     app = None
     if appearance_features is not None:
-        app = fit_appearance_model(appearance_features, y, len(labels), weight=appearance_weight)
+        app = fit_gaussian_term(appearance_features, y, len(labels), weight=appearance_weight)
     return SceneModel(labels=labels, classes=[classes[j] for j in keep], theta=theta.reshape(len(labels), len(keep)),
                       prior=prior, switch=switch, evidence_weight=evidence_weight, score_threshold=score_threshold,
                       information=info, meta={**(meta or {}), "frames_per_label": dict(zip(labels, counts.tolist()))},

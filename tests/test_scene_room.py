@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from robot_agent.scene_classifier import SceneClassifier, fit_room_model, fit_scene_model, scan_features
+from robot_agent.scene_classifier import SceneClassifier, fit_gaussian_term, fit_scene_model, scan_features
 
 BEAMS = 720
 
@@ -51,7 +51,7 @@ def rooms_model(rng):
             scans.append(scan_features(box_scan(w, d, x, y, rng)))
     m = fit_scene_model(frames, ("chair",), switch=0.05, evidence_weight=0.5)
     y = np.array([m.labels.index(lab) for _, lab in frames])
-    m.room, m.room_beams = fit_room_model(np.stack(scans), y, len(m.labels)), BEAMS
+    m.room, m.room_beams = fit_gaussian_term(np.stack(scans), y, len(m.labels)), BEAMS
     return m
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from perception_worker.training.site_frames import SiteFrame
 from robot_agent.scene_classifier import (SceneClassifier, SceneModel, appearance_features, detected_classes,
-                                          fit_room_model, fit_scene_model, scan_features)
+                                          fit_gaussian_term, fit_scene_model, scan_features)
 from shared.vocabulary import OBJECT_CLASSES
 
 DETECTION_FLOOR = 0.2  # keep detections down to this score so the model's threshold can be tuned later
@@ -76,7 +76,7 @@ def add_room_term(model: SceneModel, frames: Sequence[SiteFrame], scans: Sequenc
     use = [i for i, f in enumerate(frames) if f.label in model.labels]
     y = np.array([model.labels.index(frames[i].label) for i in use])
     feats = np.stack([scan_features(scans[i]) for i in use])
-    return dataclasses.replace(model, room=fit_room_model(feats, y, len(model.labels), weight=weight),
+    return dataclasses.replace(model, room=fit_gaussian_term(feats, y, len(model.labels), weight=weight),
                                room_beams=len(scans[0]))
 
 
