@@ -140,3 +140,25 @@ def test_random_pose_frames_can_be_split_evenly_over_the_scene_labels():
     frames = list(random_pose_frames("site1", 2 * len(labels), seed=3, scale=0.125, per_region=True))
     assert Counter(f.label for f in frames) == Counter({lab: 2 for lab in labels})
     assert all(site.label_at((f.pose.x, f.pose.y)) == f.label for f in frames)
+
+
+def test_the_scene_models_training_poses_are_listed_and_rendered_where_listed():
+    """``corpus/scene_poses.json`` holds the 300 poses per site the shipped scene model learned
+    from; ``random_pose_frames(poses=…)`` renders exactly those, and a fresh draw's poses come
+    from a random stream of their own (rendering does not move them)."""
+    from perception_worker.training.site_frames import _random_poses, random_pose_frames, scene_training_poses
+    from robot_agent.sim.world import SimWorld
+    from shared.site import load_site, site_path
+
+    for name in ("site1", "site2"):
+        site = load_site(site_path(name))
+        listed = scene_training_poses(name)
+        assert len(listed) == 300 and all(site.label_at((p.x, p.y)) is not None for p in listed)
+    listed = scene_training_poses("site1")[:3]
+    frames = list(random_pose_frames("site1", 0, scale=0.125, poses=listed))
+    assert [f.pose for f in frames] == listed
+    assert [f.label for f in frames] == [load_site(site_path("site1")).label_at((p.x, p.y)) for p in listed]
+    site = load_site(site_path("site1"))
+    drawn = list(_random_poses(site, SimWorld.from_site(site), 3, 5, 0.5, False))
+    assert [f.pose for f in random_pose_frames("site1", 3, seed=5, scale=0.125)] == drawn
+    assert scene_training_poses("no_such_site") is None

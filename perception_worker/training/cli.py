@@ -221,17 +221,23 @@ def render_sites(sites: list[str] = typer.Option(["site1", "site2"], "--site", h
                  random_frames: bool = typer.Option(True, "--random/--no-random", help="also the random-pose frames"),
                  per_region: bool = typer.Option(False, help="random-pose frames split evenly over each site's scene "
                                                  "labels (default: uniform over the site's area)"),
+                 sample_poses: bool = typer.Option(False, help="draw new random poses even for a site that "
+                                                   "corpus/scene_poses.json lists (the poses the shipped scene "
+                                                   "model was learned from, rendered by default)"),
                  root: Path = typer.Option(SCENE_ROOT, help="cache folder (gitignored)")) -> None:
     """Render and cache held-apart site frames: the camera frames of each route (evaluation) and
-    random poses inside each site's regions (scene-model training), at 320x240 by default."""
+    random poses inside each site's regions (scene-model training), at 320x240 by default. A
+    site listed in corpus/scene_poses.json gets its random-pose frames at the listed poses."""
     import multiprocessing as mp
-    from perception_worker.training.site_frames import render_site_task
+    from perception_worker.training.site_frames import render_site_task, scene_training_poses
 
     root.mkdir(parents=True, exist_ok=True)
     tasks = [(s, "route", route_every, seed, str(site_cache(s, "route", root, scale)), niceness, scale) for s in sites]
     if random_frames:
-        tasks += [(s, "random", random_poses, seed, str(site_cache(s, "random", root, scale)), niceness, scale,
-                   per_region) for s in sites]
+        for s in sites:
+            listed = None if (sample_poses or per_region) else scene_training_poses(s)
+            tasks.append((s, "random", random_poses, seed, str(site_cache(s, "random", root, scale)), niceness, scale,
+                          per_region, None if listed is None else [p.as_tuple() for p in listed]))
     if reverse:
         tasks += [(s, "reverse", route_every, seed + 1, str(site_cache(s, "reverse", root, scale)), niceness, scale)
                   for s in sites]
@@ -291,7 +297,8 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
             "detector_passes": passes, "frame_size": [round(640 * scale), round(480 * scale)],
             "cross_validation": {"folds": 4, "rule": "lowest log-loss of the true label per frame",
                                  **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in choice.items()}},
-            "command": "python -m perception_worker.training train-scene" + ("" if appearance else " --no-appearance")
+            "command": "python -m perception_worker.training train-scene"
+            + ("" if model == SHIPPED else f" --model {_repo_relative(model)}") + ("" if appearance else " --no-appearance")
             + ("" if lookahead else " --no-lookahead") + ("" if room else " --no-room")
             + ("" if passes == "base" else f" --passes {passes}")
             + ("" if scale == 0.5 else f" --scale {scale}") + ("" if root == SCENE_ROOT else f" --root {root}")}
@@ -312,6 +319,14 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
     typer.echo(f"wrote {out}: labels {scene_model.labels}, characteristic classes {scene_model.classes}, "
                f"detection threshold {threshold}, appearance weight {weight}, evidence weight "
                f"{choice['evidence_weight']}, 4-fold CV per-frame accuracy {cv_acc:.3f}, log-loss {choice['log_loss']:.3f}")
+
+
+def _repo_relative(path: Path) -> str:
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return str(path.resolve().relative_to(root))
+    except ValueError:
+        return str(path)
 
 
 ROOM_WEIGHTS = (0.25, 0.5, 1.0, 2.0)

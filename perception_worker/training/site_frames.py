@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -102,22 +103,47 @@ def route_frames(site_name: str, scale: float = 0.5, every: int = 1, seed: int =
         yield SiteFrame(frame.color, truth.label, boxes, ignore, pose, 2 * k)
 
 
+SCENE_POSES = Path(__file__).resolve().parents[2] / "corpus" / "scene_poses.json"
+
+
+def scene_training_poses(site_name: str, path: Path = SCENE_POSES) -> list[Pose2D] | None:
+    """The random poses the shipped scene model was learned from (``corpus/scene_poses.json``:
+    ``{site: [[x, y, yaw], ...]}``), or None for a site it does not list."""
+    if not path.exists():
+        return None
+    import json
+    listed = json.loads(path.read_text()).get(site_name)
+    return [Pose2D(*map(float, p)) for p in listed] if listed else None
+
+
 def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5,
-                       clearance: float = 0.5, per_region: bool = False) -> Iterator[SiteFrame]:
+                       clearance: float = 0.5, per_region: bool = False,
+                       poses: list[Pose2D] | None = None) -> Iterator[SiteFrame]:
     """``n`` frames from random poses inside the site's regions, at least ``clearance`` m from any wall.
 
     Poses are uniform over the site's area, so a small room gets few frames (site 1's storage
     room: 13 of 300). ``per_region``: the same number of frames in every scene label instead
     (``n`` split evenly, remainder to the first labels), the balance the scene model's uniform
     prior assumes, so a small room's co-occurrence and appearance statistics are estimated
-    from as many frames as a large one's."""
-    from robot_agent.sim.lidar import Lidar
+    from as many frames as a large one's. ``poses``: render these instead of drawing ``n``
+    (:func:`scene_training_poses`). The poses are drawn from a random stream of their own, so
+    a change in how frames are rendered does not move them."""
     from robot_agent.sim.world import SimWorld
     from shared.site import load_site, site_path
 
     site = load_site(site_path(site_name))
     world = SimWorld.from_site(site)
     camera = _camera(scale)
+    render_rng = np.random.default_rng([seed, 8])
+    for k, pose in enumerate(poses if poses is not None else _random_poses(site, world, n, seed, clearance, per_region)):
+        frame, truth = camera.render(world, pose, render_rng)
+        boxes, ignore = ground_truth_boxes(world, camera, pose, truth.ids)
+        yield SiteFrame(frame.color, truth.label, boxes, ignore, pose, k)
+
+
+def _random_poses(site, world, n: int, seed: int, clearance: float, per_region: bool) -> Iterator[Pose2D]:
+    from robot_agent.sim.lidar import Lidar
+
     lidar = Lidar()
     rng = np.random.default_rng([seed, 7])
     x0, y0, x1, y1 = site.bounds
@@ -136,9 +162,7 @@ def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5
         ranges = lidar.scan(world, pose, rng).ranges
         if np.nanmin(np.where(np.isfinite(ranges), ranges, np.inf)) < clearance:
             continue
-        frame, truth = camera.render(world, pose, rng)
-        boxes, ignore = ground_truth_boxes(world, camera, pose, truth.ids)
-        yield SiteFrame(frame.color, truth.label, boxes, ignore, pose, made)
+        yield pose
         made += 1
         if quota is not None:
             quota[label] -= 1
@@ -178,16 +202,18 @@ def load_frames(path) -> list[SiteFrame]:
 
 
 def render_site_task(task: tuple) -> str:
-    """(site, kind 'route'|'reverse'|'random', n_or_every, seed, out path, niceness[, scale[, per_region]]) → out
-    path; run in a spawned worker. ``scale``: of 640x480 (default 0.5); ``per_region``: see :func:`random_pose_frames`."""
+    """(site, kind 'route'|'reverse'|'random', n_or_every, seed, out path, niceness[, scale[, per_region[, poses]]])
+    → out path; run in a spawned worker. ``scale``: of 640x480 (default 0.5); ``per_region``, ``poses``
+    ([[x, y, yaw], ...]): see :func:`random_pose_frames`."""
     import os
     site, kind, n, seed, out, niceness = task[:6]
     scale = task[6] if len(task) > 6 else 0.5
     per_region = bool(task[7]) if len(task) > 7 else False
+    poses = [Pose2D(*p) for p in task[8]] if len(task) > 8 and task[8] is not None else None
     os.nice(niceness)
     if kind in ("route", "reverse"):
         frames = list(route_frames(site, scale=scale, every=n, seed=seed, reverse=kind == "reverse"))
     else:
-        frames = list(random_pose_frames(site, n, seed=seed, scale=scale, per_region=per_region))
+        frames = list(random_pose_frames(site, n, seed=seed, scale=scale, per_region=per_region, poses=poses))
     save_frames(out, frames)
     return out
