@@ -274,18 +274,22 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
     """Learn the scene classifier's object/scene co-occurrence model (and appearance term) from
     random-pose site frames (labelled with their true region) as the trained detector sees them.
     The detection threshold and appearance weight are chosen by cross-validation on these frames."""
-    from perception_worker.training.scene import detect_frames, learn_scene_model, pick_hyperparameters
+    from perception_worker.training.scene import (add_room_term, detect_frames, learn_scene_model,
+                                                  pick_hyperparameters, simulate_scans)
     from perception_worker.training.site_frames import load_frames
     from robot_agent.scene_classifier import floor_lookahead
     from shared.detectors import load_detector
 
-    frames = []
+    frames, scans = [], []
     for s in sites:
         path = site_cache(s, "random", root, scale)
         if not path.exists():
             raise typer.BadParameter(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}"
                                      f"{'' if scale == 0.5 else f' --scale {scale}'}`")
-        frames += load_frames(path)
+        site_frames = load_frames(path)
+        frames += site_frames
+        if room:
+            scans += simulate_scans(s, site_frames)
     detector = load_detector("cnlu", model, passes=passes)  # as the robot runs it
     dets = detect_frames(detector, frames)
     weights = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0) if appearance else (None,)
@@ -307,8 +311,6 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
                                     evidence_weight=choice["evidence_weight"],
                                     lookahead_m=round(floor_lookahead(), 3) if lookahead else 0.0)
     if room:
-        from perception_worker.training.scene import add_room_term, simulate_scans
-        scans = [r for s in sites for r in simulate_scans(s, load_frames(site_cache(s, "random", root, scale)))]
         scene_model = add_room_term(scene_model, frames, scans)
         scene_model.meta["room_term"] = {"learned_from": scene_model.meta["learned_from"] + ", with the simulated "
                                          "LIDAR's scan at each frame's pose"}
@@ -387,11 +389,10 @@ def add_room_term_cmd(model: Path = typer.Option(SCENE_MODEL, help="scene model 
     poses; its weight, the switch probability and the look-ahead are chosen again on the
     backward drives. The model is written only if those drives are labelled better than without."""
     import copy
-    from perception_worker.training.scene import add_room_term, simulate_scans
+
+    from perception_worker.training.scene import add_room_term, simulate_scans, tune_filter
     from perception_worker.training.site_frames import load_frames
     from robot_agent.scene_classifier import SceneModel, load_scene_detector
-
-    from perception_worker.training.scene import tune_filter
 
     base = SceneModel.from_json(json.loads(model.read_text()))
     scale = base.meta.get("frame_size", [320, 240])[0] / 640
