@@ -209,7 +209,8 @@ class PerceptionWorker:
                 continue  # not ours (only when the shard cannot be written as key expressions)
             digest = _attachment_digest(sample)
             fut = self.runner.submit(payload, plan, digest=digest, colour_only=colour_only)
-            pending.append((key, k.seq, payload, digest, len(payload), fut))
+            # the colour-only payload is kept for its second pass with the depth image
+            pending.append((key, k.seq, payload if colour_only else None, digest, len(payload), fut))
         fetch_wall = time.perf_counter() - t_fetch0
         depth_fetch = _DepthFetch(self.session, deadline) if colour_only else None
         later = []  # (seq, nbytes, first pass, future) of frames processed again with their depth

@@ -90,8 +90,8 @@ class ClassifierLabeller:
     def label(self, frame: SensorFrame, image: RGBDImage | None) -> str | None:
         if image is not None and not self._scan_checked and self.clf.model.room is not None:
             self._scan_checked = True
-            beams = None if frame.ranges is None else len(frame.ranges)
-            if beams != self.clf.model.room_beams:
+            if self.clf.model.scan_evidence(frame.ranges) is None:
+                beams = None if frame.ranges is None else len(frame.ranges)
                 log.warning("scene classifier: the room-shape term is not used (it was learned from %d-beam 360° "
                             "scans, this robot's scans have %s beams)", self.clf.model.room_beams, beams or "no")
         if image is not None:

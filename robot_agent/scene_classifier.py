@@ -327,8 +327,6 @@ class SceneClassifier:
         predicted = np.logaddexp.reduce(self.log_belief[:, None] + self.log_transition, axis=0)
         if features is None and image is not None and self.model.appearance is not None:
             features = appearance_features(image)
-        elif self.model.appearance is None:
-            features = None
         post = predicted + self.model.frame_loglik(detected_classes(detections, self.model.score_threshold), features,
                                                    self.model.scan_evidence(scan))
         self.log_belief = post - np.logaddexp.reduce(post)

@@ -274,22 +274,11 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
     """Learn the scene classifier's object/scene co-occurrence model (and appearance term) from
     random-pose site frames (labelled with their true region) as the trained detector sees them.
     The detection threshold and appearance weight are chosen by cross-validation on these frames."""
-    from perception_worker.training.scene import (add_room_term, detect_frames, learn_scene_model,
-                                                  pick_hyperparameters, simulate_scans)
-    from perception_worker.training.site_frames import load_frames
+    from perception_worker.training.scene import add_room_term, detect_frames, learn_scene_model, pick_hyperparameters
     from robot_agent.scene_classifier import floor_lookahead
     from shared.detectors import load_detector
 
-    frames, scans = [], []
-    for s in sites:
-        path = site_cache(s, "random", root, scale)
-        if not path.exists():
-            raise typer.BadParameter(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}"
-                                     f"{'' if scale == 0.5 else f' --scale {scale}'}`")
-        site_frames = load_frames(path)
-        frames += site_frames
-        if room:
-            scans += simulate_scans(s, site_frames)
+    frames, scans = _random_pose_frames(sites, root, scale, room)
     detector = load_detector("cnlu", model, passes=passes)  # as the robot runs it
     dets = detect_frames(detector, frames)
     weights = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0) if appearance else (None,)
@@ -321,6 +310,25 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
     typer.echo(f"wrote {out}: labels {scene_model.labels}, characteristic classes {scene_model.classes}, "
                f"detection threshold {threshold}, appearance weight {weight}, evidence weight "
                f"{choice['evidence_weight']}, 4-fold CV per-frame accuracy {cv_acc:.3f}, log-loss {choice['log_loss']:.3f}")
+
+
+def _random_pose_frames(sites: list[str], root: Path, scale: float, scans: bool) -> tuple[list, list]:
+    """The sites' cached random-pose frames (``render-sites``) and, where asked, the simulated
+    LIDAR scan at each frame's pose."""
+    from perception_worker.training.scene import simulate_scans
+    from perception_worker.training.site_frames import load_frames
+
+    frames, ranges = [], []
+    for s in sites:
+        path = site_cache(s, "random", root, scale)
+        if not path.exists():
+            raise typer.BadParameter(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}"
+                                     f"{'' if scale == 0.5 else f' --scale {scale}'}`")
+        site_frames = load_frames(path)
+        frames += site_frames
+        if scans:
+            ranges += simulate_scans(s, site_frames)
+    return frames, ranges
 
 
 def _repo_relative(path: Path) -> str:
@@ -390,8 +398,7 @@ def add_room_term_cmd(model: Path = typer.Option(SCENE_MODEL, help="scene model 
     backward drives. The model is written only if those drives are labelled better than without."""
     import copy
 
-    from perception_worker.training.scene import add_room_term, simulate_scans, tune_filter
-    from perception_worker.training.site_frames import load_frames
+    from perception_worker.training.scene import add_room_term, tune_filter
     from robot_agent.scene_classifier import SceneModel, load_scene_detector
 
     base = SceneModel.from_json(json.loads(model.read_text()))
@@ -402,11 +409,7 @@ def add_room_term_cmd(model: Path = typer.Option(SCENE_MODEL, help="scene model 
         raise typer.BadParameter("the backward drives are not rendered: run `python -m perception_worker.training "
                                  "render-sites --reverse` first")
     before = tune_filter(base, val, (base.switch,), (base.lookahead_m,))["accuracy"]  # the model as it is
-    frames, scans = [], []
-    for s in sites:
-        fr = load_frames(site_cache(s, "random", root, scale))
-        frames += fr
-        scans += simulate_scans(s, fr)
+    frames, scans = _random_pose_frames(sites, root, scale, scans=True)
     extended = add_room_term(copy.deepcopy(base), frames, scans)
     extended.meta["room_term"] = {
         "learned_from": f"{len(frames)} random-pose frames of {', '.join(sites)} with the simulated LIDAR's scan at "
