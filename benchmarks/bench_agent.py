@@ -64,13 +64,13 @@ class ScoredLabeller:
 
 
 def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: bool = True, one_core: bool = True) -> dict:
-    from deploy.launch import RouterProcess, free_port
+    from experiments.launch import RouterProcess, free_port
     from robot_agent.agent import Agent, AgentConfig, ClassifierLabeller, TruthLabeller
     from robot_agent.scene_classifier import DEFAULT_MODEL as SCENE_MODEL
     from robot_agent.service import LivePublisher
-    from robot_agent.sources import SimSource
+    from robot_agent.sim_source import SimSource
     from robot_agent.store import ObservationStore, segment_paths
-    from shared.detectors.cnlu import DEFAULT_MODEL
+    from detectors.cnlu import DEFAULT_MODEL
     from shared.site import site_path
     from shared.zenoh_config import open_session
 
@@ -136,7 +136,7 @@ def run_localisation_only(site: str, duration: Optional[float]) -> dict:
     import numpy as np
 
     from robot_agent.localization import SIM_CONFIG, PlanarLocalizer
-    from robot_agent.sources import SimSource
+    from robot_agent.sim_source import SimSource
     from shared.site import site_path
 
     src = SimSource(site_path(site), duration=duration)
@@ -198,7 +198,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def run_store(log: Path, repeats: int = 5) -> dict:
-    from deploy.launch import PY, ChildProcess, RouterProcess, free_port
+    from experiments.launch import PY, ChildProcess, RouterProcess, free_port
     from robot_agent.service import fetch
     from robot_agent.store import ObservationStore
     from shared.zenoh_config import open_session
@@ -252,7 +252,7 @@ def run_store(log: Path, repeats: int = 5) -> dict:
 
 def run_store_warm(log: Path, robot: str, repeats: int = 5) -> dict:
     """The same 100-frame fetch with the agent's payload cache on (default 256 MB): first (cold) and repeated."""
-    from deploy.launch import PY, ChildProcess, RouterProcess, free_port
+    from experiments.launch import PY, ChildProcess, RouterProcess, free_port
     from robot_agent.service import fetch
     from robot_agent.store import ObservationStore
     from shared.zenoh_config import open_session

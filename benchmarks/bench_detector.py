@@ -6,9 +6,9 @@
 
 Site frames are every second camera frame of each route (2.5 Hz; the camera runs at 5 Hz);
 none of them is a training scene. They are evaluated at the camera's 640x480 (what the
-perception worker gets; rendered by ``python -m perception_worker.training render-sites
+perception worker gets; rendered by ``python -m training render-sites
 --scale 1.0 --no-random``, cached under data/scene/) and at 320x240 (``render-sites``). A model
-whose card has several passes (``shared.detectors.cnlu``) is also evaluated with its base pass
+whose card has several passes (``detectors.cnlu``) is also evaluated with its base pass
 alone. The pooled 640x480 route frames are scored a second time on the objects the perception
 pipeline can place: ground truth and detections whose box could frame an object of its class
 within the depth stage's 3.5 m (``within_reach``, the gate applied before depth is decoded);
@@ -31,11 +31,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 import typer  # noqa: E402
 
-from perception_worker.training.cli import SCENE_ROOT, SHIPPED, site_cache  # noqa: E402
-from perception_worker.training.dataset import DEFAULT_ROOT, load_split  # noqa: E402
-from perception_worker.training.evaluate import evaluate_detector, print_table  # noqa: E402
-from perception_worker.training.site_frames import load_frames  # noqa: E402
-from shared.detectors import load_detector  # noqa: E402
+from training.cli import SCENE_ROOT, SHIPPED, site_cache  # noqa: E402
+from training.dataset import DEFAULT_ROOT, load_split  # noqa: E402
+from training.evaluate import evaluate_detector, print_table  # noqa: E402
+from training.site_frames import load_frames  # noqa: E402
+from detectors import load_detector  # noqa: E402
 from shared.vocabulary import OBJECT_CLASSES  # noqa: E402
 
 app = typer.Typer(add_completion=False)
@@ -100,7 +100,7 @@ def main(model: Path = typer.Option(SHIPPED, help="ONNX detector"),
             path = site_cache(s, "route", root, scale)
             if not path.exists():
                 flag = "" if scale == 0.5 else f" --scale {scale} --no-random"
-                typer.echo(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}{flag}`")
+                typer.echo(f"{path} missing: run `python -m training render-sites --site {s}{flag}`")
                 continue
             frames = load_frames(path)[::every]
             if suffix == "":

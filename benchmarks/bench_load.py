@@ -148,12 +148,12 @@ def run_load(cfg: dict) -> dict:
 
 class _LocalInstruct:
     """Router + store of the site's recorded route + one perception worker + the NLU service
-    (:class:`nlu_server.tables.Deployment`), stopped by PID whatever happens."""
+    (:class:`experiments.tables.Deployment`), stopped by PID whatever happens."""
 
     name = "nlu1"
 
     def __init__(self, site: str, detector: str, processes: int, camera_every: int = 20):
-        from nlu_server.tables import Deployment, record_site
+        from experiments.tables import Deployment, record_site
 
         payloads, labels, _ = record_site(site, camera_every)
         self.frames = len(payloads)
@@ -175,7 +175,7 @@ class _Local:
     """Router + stand-in store + workers on loopback, stopped by PID."""
 
     def __init__(self, workers: int, processes: int = 1):
-        from deploy.launch import RouterProcess, free_port
+        from experiments.launch import RouterProcess, free_port
 
         self.processes = processes
         self.ep = f"tcp/127.0.0.1:{free_port()}"

@@ -47,63 +47,14 @@ from perception_worker.config import PipelineConfig  # noqa: E402
 from perception_worker.frame import Frame  # noqa: E402
 from perception_worker.fusion import fuse  # noqa: E402
 from perception_worker.modes import MODES, paper_instructions, request_for  # noqa: E402
-from perception_worker.oracle import OracleDetector, boxes_from_ids  # noqa: E402
+from simulator.oracle import OracleDetector  # noqa: E402
+from experiments.route import observable, quality, record, true_objects_map  # noqa: E402
 from perception_worker.pipeline import Pipeline  # noqa: E402
 from perception_worker.plan import parse_classifiers  # noqa: E402
 from shared.site import load_site, site_path  # noqa: E402
 
 app = typer.Typer(add_completion=False, help=__doc__)
 con = Console()
-DATA = ROOT / "data" / "bench"
-
-
-def record(site_name: str, camera_every: int, robot: str = "husky1") -> tuple[list[bytes], dict, np.ndarray]:
-    """Payloads of the route's RGB-D frames, oracle labels by image digest, camera positions (map frame)."""
-    from perception_worker.frame import encode_rgbd
-    from robot_agent.sim.driver import DriveConfig, RouteDriver
-    from robot_agent.sim.world import SimWorld
-
-    import hashlib
-
-    digest = hashlib.blake2b(site_path(site_name).read_bytes(), digest_size=4).hexdigest()
-    path = DATA / f"{site_name}-{digest}-every{camera_every}-v2.msgpack"  # a changed site file is re-rendered
-    if path.exists():
-        d = msgpack.unpackb(path.read_bytes(), raw=False)
-        return d["payloads"], d["oracle"], np.asarray(d["positions"]), d["visible"]
-    site = load_site(site_path(site_name))
-    world = SimWorld.from_site(site)
-    drv = RouteDriver(world, config=DriveConfig(camera_every=camera_every))
-    payloads, oracle, positions, visible = [], OracleDetector(), [], []
-    t0 = time.perf_counter()
-    with con.status(f"rendering {site_name} ({len(drv) // camera_every} frames)"):
-        for step in drv:
-            if step.frame is None:
-                continue
-            f = step.frame
-            msg = encode_rgbd(robot, len(payloads), step.label or "unknown", step.pose_map, f.color,
-                              f.depth.astype(np.float32) * f.depth_scale, f.intrinsics, f.extrinsics, stamp=step.stamp)
-            from shared.messages import encode
-            payloads.append(encode(msg))
-            classes = [site.object(i).cls for i in world.object_ids]
-            oracle.register(Frame.from_payload(payloads[-1]).rgb, boxes_from_ids(step.truth.ids, classes))
-            positions.append(step.pose_map.as_tuple()[:2])
-            visible.append(visible_objects(step.truth, world.object_ids))
-    con.print(f"rendered {len(payloads)} frames of {site_name} in {time.perf_counter() - t0:.0f} s")
-    DATA.mkdir(parents=True, exist_ok=True)
-    labels = {k: [[c, list(b)] for c, b in v] for k, v in oracle.labels.items()}
-    path.write_bytes(msgpack.packb({"payloads": payloads, "oracle": labels, "positions": positions,
-                                    "visible": visible}, use_bin_type=True))
-    return payloads, labels, np.asarray(positions), visible
-
-
-def visible_objects(truth, object_ids, min_pixels: int = 30) -> list[list]:
-    """Ground truth of one frame: ``[site id, visible pixels, median true depth (m)]`` per object seen."""
-    out = []
-    for i, n in truth.object_pixels().items():
-        if n >= min_pixels:
-            z = truth.depth[truth.ids == i]
-            out.append([object_ids[i], int(n), float(np.median(z[np.isfinite(z)])) if np.isfinite(z).any() else 1e9])
-    return out
 
 
 def make_detector(spec: str, oracle_labels: dict):
@@ -112,16 +63,6 @@ def make_detector(spec: str, oracle_labels: dict):
         return OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in oracle_labels.items()})
     from perception_worker.runner import load_detector_spec
     return load_detector_spec(spec)
-
-
-def true_objects_map(site_name: str):
-    site = load_site(site_path(site_name))
-    inv = site.start.inverse()
-    out = []
-    for o in site.objects:
-        xy = inv.transform_points(np.asarray(o.pose[:2])[None, :])[0]
-        out.append((o.id, o.cls, o.color, xy, site.object_scene(o)))
-    return out
 
 
 def run(pipe: Pipeline, payloads: list[bytes], symbols: list[str], scenes: list[str] | None, scene_of: list[str]):
@@ -140,41 +81,6 @@ def run(pipe: Pipeline, payloads: list[bytes], symbols: list[str], scenes: list[
     world = fuse(obs, pipe.cfg.fusion)
     stage["cpu"] = time.process_time() - c0
     return world, time.perf_counter() - t0, stage
-
-
-def observable(truth, positions, visible, radius=3.5):
-    """The true objects the robot could have perceived: seen (≥ 30 pixels) in some frame taken
-    within ``radius`` of the object (the depth stage's range) — near the route *and* in view."""
-    where = {t[0]: t[3] for t in truth}
-    seen = set()
-    for pos, vis in zip(positions, visible):
-        for oid, _, _ in vis:
-            if oid in where and float(np.hypot(*(np.asarray(pos) - where[oid]))) <= radius:
-                seen.add(oid)
-    return [t for t in truth if t[0] in seen]
-
-
-def quality(world, truth, positions, visible, radius=3.5, tol=0.3):
-    """Precision: world objects matched one-to-one to a true object (class correct, plane centre
-    within ``tol``) over all world objects; recall: matched observable objects over the
-    observable ones (:func:`observable`)."""
-    near = observable(truth, positions, visible, radius)
-    pairs = sorted(((float(np.hypot(*(w.center[:2] - t[3]))), i, j) for i, w in enumerate(world)
-                    for j, t in enumerate(truth) if w.cls == t[1]))
-    used_w, used_t, match = set(), set(), {}
-    for d, i, j in pairs:
-        if d <= tol and i not in used_w and j not in used_t:
-            used_w.add(i), used_t.add(j)
-            match[j] = (i, d)
-    near_ids = {t[0] for t in near}
-    rec = sum(1 for j in match if truth[j][0] in near_ids) / max(len(near), 1)
-    found = {truth[j][0] for j in match}
-    prec = len(match) / max(len(world), 1)
-    cols = [world[i].color == truth[j][2] for j, (i, _) in match.items() if world[i].color]
-    err = [d for _, d in match.values()]
-    return {"objects": len(world), "observable": len(near), "matched": len(match), "precision": prec, "recall": rec,
-            "color_acc": float(np.mean(cols)) if cols else float("nan"), "centre_err": float(np.mean(err)) if err else float("nan"),
-            "missed": sorted(t[0] for t in near if t[0] not in found)}
 
 
 @app.command()
@@ -303,7 +209,7 @@ def scale_out(name, payloads, labels, detector, counts, repeats):
 
         try:
             start([sys.executable, "-m", "deploy.router", "--listen", ep])
-            start([sys.executable, "tests/test_perception_helpers.py", "store", str(Path(tmp) / "store"), "husky1", ep])
+            start([sys.executable, "-m", "experiments.route", "store", str(Path(tmp) / "store"), "husky1", ep])
             t = Table(title=f"{name}: scale-out, one B request over {len(payloads)} frames")
             for c in ("workers", "wall s", "speed-up", "objects", "frames", "fetch s (slowest shard)"):
                 t.add_column(c)

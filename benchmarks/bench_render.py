@@ -32,12 +32,12 @@ import typer  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from robot_agent.sim.driver import route_trajectory  # noqa: E402
-from robot_agent.sim.lidar import Lidar  # noqa: E402
-from robot_agent.sim.rays import camera_rays  # noqa: E402
-from robot_agent.sim.rgbd import RGBDCamera  # noqa: E402
-from robot_agent.sim.shading import shade, shade_image, to_uint8  # noqa: E402
-from robot_agent.sim.world import SimWorld  # noqa: E402
+from simulator.driver import route_trajectory  # noqa: E402
+from simulator.lidar import Lidar  # noqa: E402
+from simulator.rays import camera_rays  # noqa: E402
+from simulator.rgbd import RGBDCamera  # noqa: E402
+from simulator.shading import shade, shade_image, to_uint8  # noqa: E402
+from simulator.world import SimWorld  # noqa: E402
 from shared.camera import D435  # noqa: E402
 from shared.site import load_site, site_path  # noqa: E402
 

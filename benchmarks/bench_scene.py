@@ -5,7 +5,7 @@ true region along each site's route, and the confusion matrix.
     .venv/bin/python benchmarks/bench_scene.py --site-labels  # classifier restricted to the site's labels
     .venv/bin/python benchmarks/bench_scene.py --plot out/scene_labels_route.png --json out/bench_scene.json
 
-Route frames come from ``python -m perception_worker.training render-sites`` (cached in
+Route frames come from ``python -m training render-sites`` (cached in
 data/scene/, 320x240); the scene model (robot_agent/models/scene_model.json) was learned
 from random-pose frames, not from these.
 """
@@ -23,11 +23,11 @@ import typer  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from perception_worker.training.cli import SCENE_ROOT, SHIPPED, site_cache  # noqa: E402
-from perception_worker.training.scene import confusion, detect_frames, run_route, simulate_scans  # noqa: E402
-from perception_worker.training.site_frames import load_frames  # noqa: E402
+from training.cli import SCENE_ROOT, SHIPPED, site_cache  # noqa: E402
+from training.scene import confusion, detect_frames, run_route, simulate_scans  # noqa: E402
+from training.site_frames import load_frames  # noqa: E402
 from robot_agent.scene_classifier import DEFAULT_MODEL, SceneModel  # noqa: E402
-from shared.detectors import load_detector  # noqa: E402
+from detectors import load_detector  # noqa: E402
 from shared.site import load_site, site_path  # noqa: E402
 
 app = typer.Typer(add_completion=False)
@@ -104,7 +104,7 @@ def main(sites: list[str] = typer.Option(["site1", "site2"], "--site"),
     for s in sites:
         path = site_cache(s, "route", root, scale)
         if not path.exists():
-            console.print(f"{path} missing: run `python -m perception_worker.training render-sites --site {s}`")
+            console.print(f"{path} missing: run `python -m training render-sites --site {s}`")
             continue
         frames = [f for f in load_frames(path) if f.label]
         labels = load_site(site_path(s)).labels if site_labels else None

@@ -52,9 +52,9 @@ def route_stats(site: Site, camera_hz: float = 5.0, scale: float = 0.5, max_rang
                 min_pixels: int = 30) -> SiteStats:
     """Frame shares and objects seen per label along the site's route (camera frames at
     ``camera_hz``, id images rendered at ``scale`` of the D435 resolution)."""
-    from robot_agent.sim.driver import route_trajectory
-    from robot_agent.sim.rgbd import CameraConfig, RGBDCamera
-    from robot_agent.sim.world import SimWorld
+    from simulator.driver import route_trajectory
+    from simulator.rgbd import CameraConfig, RGBDCamera
+    from simulator.world import SimWorld
     from shared.camera import D435
 
     world = SimWorld.from_site(site)
@@ -94,7 +94,7 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
 def route_clearance(site: Site, rate_hz: float = 5.0) -> tuple[float, str]:
     """Smallest distance from the driven route to any obstacle footprint (objects,
     furniture, solid wall pieces), and what that obstacle is."""
-    from robot_agent.sim.driver import route_trajectory
+    from simulator.driver import route_trajectory
 
     p = np.array([[q.x, q.y] for q in route_trajectory(site, rate_hz)])
     best, what = np.inf, ""

@@ -20,7 +20,7 @@ One run, all on this machine, every part a real process talking over a real Zeno
 6. the figures (PNG) in ``--out``: the Fig. 4-style panels over the floor plan, the runtime bars,
    and the drive's contact sheet when the simulator provides one.
 
-Everything is stopped at the end, on errors, on Ctrl-C and on SIGTERM (``deploy.launch.Launcher``).
+Everything is stopped at the end, on errors, on Ctrl-C and on SIGTERM (``experiments.launch.Launcher``).
 """
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from deploy.launch import PY, ROOT, Launcher, agent_cmd, free_port, nlu_cmd, router_cmd, worker_cmd
+from experiments.launch import PY, ROOT, Launcher, agent_cmd, free_port, nlu_cmd, router_cmd, worker_cmd
 
 app = typer.Typer(add_completion=False, help=__doc__.split("\n\n")[0])
 con = Console(width=None if sys.stdout.isatty() else 120)
@@ -66,7 +66,7 @@ _ROUTE_M: dict[str, float] = {}
 
 def route_length(site) -> float:
     if site.name not in _ROUTE_M:
-        from robot_agent.sim.driver import route_trajectory
+        from simulator.driver import route_trajectory
 
         xy = np.array([[p.x, p.y] for p in route_trajectory(site)])
         _ROUTE_M[site.name] = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
@@ -158,24 +158,22 @@ def wait_for_drive(ep: str, rob: Robot, site, site_name: str, progress: Progress
 
 def start_recorded(L: Launcher, ep: str, site_name: str, tmp: Path, camera_every: int, progress: Progress) -> Robot:
     """Stand-in robot: the route's frames rendered by the simulator (true labels and poses), served as stored observations."""
-    sys.path.insert(0, str(ROOT))
-    from benchmarks.bench_perception import record
+    from experiments.route import record, write_store
     from shared.geometry import Pose2D
     from shared.keyspace import obs_key
     from shared.messages import RGBD, decode
     from shared.site import load_site, site_path
-    from tests.test_perception_helpers import write_store
 
     task = progress.add_task(f"robot (stand-in): rendering {site_name}'s route", total=None)
     rec = record(site_name, camera_every, ROBOT)
-    from perception_worker.oracle import OracleDetector
+    from simulator.oracle import OracleDetector
     OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in rec[1].items()}).save(tmp / "oracle.json")
     items = []
     for p in rec[0]:
         m = decode(p, RGBD)
         items.append((obs_key(ROBOT, m.scene, "rgbd", m.seq), p))
     write_store(tmp / "store", items)
-    L.start("store", [PY, "tests/test_perception_helpers.py", "store", str(tmp / "store"), ROBOT, ep])
+    L.start("store", [PY, "-m", "experiments.route", "store", str(tmp / "store"), ROBOT, ep])
     progress.update(task, total=1, completed=1)
     site = load_site(site_path(site_name))
     return Robot("recorded", site.start, [0.0, 0.0, 0.0],
@@ -446,7 +444,7 @@ def execute_one(s, text: str, rob: Robot, site, StatusWatch, send_instruction, I
 
 
 def write_figures(s, site_name: str, rows: list[dict], worlds: dict, rob: Robot, out: Path) -> list[Path]:
-    from nlu_server.figures import table_bar_chart, world_figure
+    from experiments.figures import table_bar_chart, world_figure
 
     figs = []
     if "b" in worlds and "of+ap" in worlds:
@@ -462,12 +460,12 @@ def write_figures(s, site_name: str, rows: list[dict], worlds: dict, rob: Robot,
 
 def contact_sheet(site_name: str, out: Path, L: Launcher) -> list[Path]:
     """The simulator's contact sheet of the drive (another part provides it), when it is installed."""
-    if importlib.util.find_spec("robot_agent.sim.contact_sheet") is None:
-        con.print("contact sheet: robot_agent.sim.contact_sheet is not installed; skipped")
+    if importlib.util.find_spec("experiments.contact_sheet") is None:
+        con.print("contact sheet: experiments.contact_sheet is not installed; skipped")
         return []
     path = out / f"contact_sheet_{site_name}.png"
     try:
-        p = subprocess.run([PY, "-m", "robot_agent.sim.contact_sheet", "--site", site_name, "--out", str(path)],
+        p = subprocess.run([PY, "-m", "experiments.contact_sheet", "--site", site_name, "--out", str(path)],
                            cwd=ROOT, capture_output=True, text=True, timeout=180)
     except subprocess.TimeoutExpired:
         con.print("[yellow]contact sheet: timed out after 180 s; skipped[/yellow]")

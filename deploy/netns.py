@@ -478,7 +478,7 @@ def _same_object(a: dict | None, b: dict | None, tol: float = 0.3) -> bool:
 
 def detector_model_available() -> bool:
     """Whether the trained detector (``perception-worker --detector cnlu``) is installed."""
-    from shared.detectors.cnlu import DEFAULT_MODEL
+    from detectors.cnlu import DEFAULT_MODEL
 
     return DEFAULT_MODEL.exists()
 

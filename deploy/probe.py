@@ -186,7 +186,7 @@ def recorded_route(robot: str, site: str, camera_every: int = 20) -> tuple[list[
     """The simulator's recording of ``site``'s route (the RGB-D frames ``nlu-server bench
     tables`` uses, rendered once and cached under ``data/bench/``) under the store's keys, and
     the oracle detector's labels for those frames."""
-    from nlu_server.tables import record_site
+    from experiments.tables import record_site
     from shared.keyspace import obs_key
     from shared.messages import RGBD, decode, encode
 
@@ -223,7 +223,7 @@ def store(connect: ConnectOpt = "tcp/127.0.0.1:7447", robot: Annotated[str, type
     if site:
         items, labels = recorded_route(robot, site)
         if oracle_out:
-            from perception_worker.oracle import OracleDetector
+            from simulator.oracle import OracleDetector
 
             OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in labels.items()}).save(oracle_out)
     else:

@@ -177,11 +177,10 @@ def ground(instruction: str = typer.Argument(..., help="the instruction, quoted"
         raise typer.Exit(1)
 
 
-# the instruction service and the paper's results live in nlu_server/service_cli.py
-from nlu_server.service_cli import bench_app, serve as _serve  # noqa: E402
+# the instruction service lives in nlu_server/service_cli.py; ``nlu-server bench`` is added by experiments/cli.py
+from nlu_server.service_cli import serve as _serve  # noqa: E402
 
 app.command("serve")(_serve)
-app.add_typer(bench_app, name="bench")
 
 
 if __name__ == "__main__":  # pragma: no cover

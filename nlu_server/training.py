@@ -67,7 +67,7 @@ def accuracy(model: DCG, examples: list[Example], trees=None) -> dict:
 
 def handwritten_examples(path: Path = HANDWRITTEN, seed: int = 11) -> list[tuple[dict, Example | None]]:
     """Each hand-written line with a world drawn for its meaning and the derived root answers."""
-    from corpus.generator import Meaning, instruction_tree, world_for
+    from nlu_server.generator import Meaning, instruction_tree, world_for
 
     rng = random.Random(seed)
     out = []
@@ -123,7 +123,7 @@ def evaluate_handwritten(nlu: NLU, path: Path = HANDWRITTEN) -> dict:
 
 
 def _nomatch_world():
-    from corpus.generator import Meaning, world_for
+    from nlu_server.generator import Meaning, world_for
 
     return world_for(random.Random(3), Meaning("cup", None, "kitchen", "farthest"))[0]
 

@@ -21,9 +21,9 @@ def load_detector_spec(spec: str):
     """``cnlu`` (the shipped model), ``cnlu:<path>``, ``yolo:<path>``, or ``oracle:<labels.json>`` (tests only)."""
     kind, _, path = spec.partition(":")
     if kind == "oracle":
-        from perception_worker.oracle import OracleDetector
+        from simulator.oracle import OracleDetector
         return OracleDetector.load(path)
-    from shared.detectors import load_detector
+    from detectors import load_detector
     return load_detector(kind, path or None)
 
 

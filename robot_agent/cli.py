@@ -80,7 +80,7 @@ def _open_store(path: Path, robot: str | None, read_only: bool = False):
 
 def _labeller(truth: bool, labels: list[str], source_has_truth: bool):
     from robot_agent.agent import ClassifierLabeller, TruthLabeller
-    from shared.detectors.cnlu import DEFAULT_MODEL as DETECTOR_MODEL
+    from detectors.cnlu import DEFAULT_MODEL as DETECTOR_MODEL
 
     if truth:
         if not source_has_truth:
@@ -241,7 +241,8 @@ def sim(
     Prints READY (with --connect) when serving, DRIVE-DONE {json} after the drive, and
     serves until Ctrl-C / SIGTERM (a navigate command on robots/<robot>/cmd preempts the drive)."""
     _logging(verbose)
-    from robot_agent.sources import SimSource, SourceError
+    from robot_agent.sim_source import SimSource  # the simulator: only this command imports it
+    from robot_agent.sources import SourceError
     from shared.keyspace import KeyError_, check_chunk
     from shared.site import site_path
 

@@ -236,7 +236,7 @@ def scene_detector_path(model: "SceneModel", models_dir: Path | None = None) -> 
 def load_scene_detector(model: "SceneModel", kind: str = "cnlu", threads: int = 1):
     """The detector as the scene model was learned with it: its file and its passes (``cnlu``);
     another kind (``yolo``: a user's model) is loaded as is."""
-    from shared.detectors import load_detector
+    from detectors import load_detector
 
     if kind != "cnlu":
         return load_detector(kind, None)

@@ -42,5 +42,5 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || ! grep -qx "$extras" 
   echo "$extras" > "$stamp"
 fi
 # compile the simulator's camera kernels once (numba caches them next to the source)
-.venv/bin/python -m robot_agent.sim.rgbd >/dev/null 2>&1 || echo "[setup] WARNING: could not pre-compile the camera kernels"
+.venv/bin/python -m simulator.rgbd >/dev/null 2>&1 || echo "[setup] WARNING: could not pre-compile the camera kernels"
 echo "[setup] ready: $(.venv/bin/python --version), $(.venv/bin/python -c 'import zenoh; print("zenoh", zenoh.__version__ if hasattr(zenoh, "__version__") else "1.x")')"

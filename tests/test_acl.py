@@ -12,7 +12,7 @@ zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
 from deploy.acl import AclPlan, config_text  # noqa: E402
-from deploy.launch import RouterProcess, free_port  # noqa: E402
+from experiments.launch import RouterProcess, free_port  # noqa: E402
 from deploy.tls.certs import generate  # noqa: E402
 from deploy.tls.settings import apply_tls  # noqa: E402
 from shared.zenoh_config import session_config  # noqa: E402

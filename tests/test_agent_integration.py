@@ -24,7 +24,7 @@ import msgpack
 import pytest
 import zenoh
 
-from deploy.launch import PY, Launcher, free_port, router_cmd
+from experiments.launch import PY, Launcher, free_port, router_cmd
 from robot_agent.service import FetchError, fetch
 from shared.keyspace import parse_obs_key, robot_key
 from shared.messages import ENCODING, Command, Odom, Status, Target, decode, encode

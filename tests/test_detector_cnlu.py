@@ -6,20 +6,20 @@ import numpy as np
 import pytest
 
 from shared.detection import Detector
-from shared.detectors import load_detector
-from shared.detectors.boxes import iou_matrix
-from shared.detectors.cnlu import DEFAULT_MODEL
+from detectors import load_detector
+from detectors.boxes import iou_matrix
+from detectors.cnlu import DEFAULT_MODEL
 from shared.vocabulary import NAVIGATION_CLASSES, OBJECT_CLASSES
 
 
 def test_the_trained_model_ships_with_its_card():
-    assert DEFAULT_MODEL.exists(), "shared/detectors/models/cnlu_detector.onnx must be in git"
+    assert DEFAULT_MODEL.exists(), "detectors/models/cnlu_detector.onnx must be in git"
     assert DEFAULT_MODEL.stat().st_size < 5_000_000  # a few MB at most
     det = load_detector("cnlu")
     assert isinstance(det, Detector)
     assert det.classes == OBJECT_CLASSES
     card = det.meta
-    assert card["command"].startswith("python -m perception_worker.training train-detector")
+    assert card["command"].startswith("python -m training train-detector")
     assert {"seed", "data", "steps_trained", "val"} <= set(card)
     assert card["data"]["train_images"] > 1000 and card["data"]["data_seed"] == 0
     assert card["val"]["map_nav"] > 0.3  # a trained model, not an untrained one (see the card for the figures)
@@ -29,8 +29,8 @@ def test_the_trained_model_ships_with_its_card():
 def frames():
     """Sixteen randomised scenes of the training generator drawn with the seeds of the ``test``
     split (never rendered for training or validation), 320x240, with their true boxes."""
-    from perception_worker.training.dataset import SPLITS
-    from robot_agent.sim.training_data import random_training_sample
+    from training.dataset import SPLITS
+    from simulator.training_data import random_training_sample
     from shared.camera import D435
     return [random_training_sample(np.random.default_rng([0, SPLITS["test"], k]), D435.scaled(0.5))
             for k in range(16)]

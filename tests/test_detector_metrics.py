@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from perception_worker.training.metrics import ap_per_class, mean_ap
+from training.metrics import ap_per_class, mean_ap
 from shared.detection import Detection
-from shared.detectors.boxes import iou_matrix, letterbox, nms
+from detectors.boxes import iou_matrix, letterbox, nms
 
 
 def d(cls, score, box):
@@ -53,7 +53,7 @@ def test_iou_nms_and_letterbox():
 
 
 def test_f1_threshold_picks_the_cut_between_hits_and_false_alarms():
-    from perception_worker.training.metrics import f1_threshold
+    from training.metrics import f1_threshold
     gts = [[("cup", (0, 0, 10, 10)), ("ball", (20, 20, 40, 40))], [("cup", (5, 5, 15, 15))]]
     dets = [[d("cup", 0.9, (0, 0, 10, 10)), d("ball", 0.7, (20, 20, 40, 40)), d("cup", 0.3, (50, 50, 60, 60))],
             [d("cup", 0.6, (5, 5, 15, 15)), d("ball", 0.2, (0, 0, 5, 5))]]
@@ -67,7 +67,7 @@ def test_f1_threshold_picks_the_cut_between_hits_and_false_alarms():
 def test_evaluation_can_score_only_what_a_gate_keeps():
     """``keep`` drops detections and turns the ground truth it rejects into ignored boxes: a missed
     far (small) object no longer lowers AP, and a detection on it is no false positive."""
-    from perception_worker.training.evaluate import evaluate_detector
+    from training.evaluate import evaluate_detector
 
     near, far = (100.0, 100.0, 200.0, 220.0), (400.0, 200.0, 410.0, 212.0)
 

@@ -4,13 +4,13 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from perception_worker.training.augment import AugmentConfig, augment  # noqa: E402
-from perception_worker.training.dataset import Sample  # noqa: E402
-from perception_worker.training.model import CenterNetLite  # noqa: E402
-from perception_worker.training.targets import build_targets  # noqa: E402
-from perception_worker.training.train import TrainConfig, make_batch  # noqa: E402
-from perception_worker.training.loss import detection_loss  # noqa: E402
-from shared.detectors.cnlu import decode_centernet  # noqa: E402
+from training.augment import AugmentConfig, augment  # noqa: E402
+from training.dataset import Sample  # noqa: E402
+from training.model import CenterNetLite  # noqa: E402
+from training.targets import build_targets  # noqa: E402
+from training.train import TrainConfig, make_batch  # noqa: E402
+from training.loss import detection_loss  # noqa: E402
+from detectors.cnlu import decode_centernet  # noqa: E402
 
 
 def synthetic_samples(n: int, rng: np.random.Generator) -> list[Sample]:
@@ -90,8 +90,8 @@ def test_a_few_training_steps_reduce_the_loss_and_export_matches_torch(tmp_path)
         after = float(detection_loss(model.eval().forward_train(fixed[0]), fixed[1])[0])
     assert after < 0.7 * before
 
-    from perception_worker.training.export import export_onnx
-    from shared.detectors import load_detector
+    from training.export import export_onnx
+    from detectors import load_detector
     path = export_onnx(model, tmp_path / "tiny.onnx", 128, 96, {"classes": ["red", "blue"], "seed": 0})
     det = load_detector("cnlu", path, score_threshold=0.01)
     assert det.classes == ("red", "blue")

@@ -8,8 +8,8 @@ onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
 from shared.detection import Detector  # noqa: E402
-from shared.detectors import load_detector  # noqa: E402
-from shared.detectors.yolo import COCO_NAMES, COCO_TO_CNLU  # noqa: E402
+from detectors import load_detector  # noqa: E402
+from detectors.yolo import COCO_NAMES, COCO_TO_CNLU  # noqa: E402
 
 NC = len(COCO_NAMES)
 

@@ -16,11 +16,12 @@ import time
 import numpy as np
 import pytest
 
-from deploy.launch import PY, ROOT, Launcher, child_env, free_port, nlu_cmd, router_cmd, worker_cmd
+from experiments.launch import PY, ROOT, Launcher, child_env, free_port, nlu_cmd, router_cmd, worker_cmd
 from nlu_server.client import InstructError, alive_services, send_instruction
 from shared.messages import Command, decode
 from shared.zenoh_config import open_session
-from tests.test_perception_helpers import OBJECTS, render_store, write_store
+from experiments.route import write_store
+from tests.test_perception_helpers import OBJECTS, render_store
 
 pytestmark = pytest.mark.integration
 
@@ -49,8 +50,8 @@ def dep(tmp_path_factory):
     with Launcher() as L, open(tmp / "log.txt", "w") as log:
         L.log = log
         L.start("router", router_cmd(ep))
-        L.start("store", [PY, "tests/test_perception_helpers.py", "store", str(tmp / "store"), "husky1", ep])
-        L.start("slowstore", [PY, "tests/test_perception_helpers.py", "store", str(tmp / "slow"), "slowbot", ep, "0.4"])
+        L.start("store", [PY, "-m", "experiments.route", "store", str(tmp / "store"), "husky1", ep])
+        L.start("slowstore", [PY, "-m", "experiments.route", "store", str(tmp / "slow"), "slowbot", ep, "0.4"])
         L.start("worker", worker_cmd(ep, "w1", f"oracle:{tmp / 'oracle.json'}", 0))
         L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=120)
         with open_session(ep) as s:

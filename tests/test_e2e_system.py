@@ -22,9 +22,9 @@ import time
 import numpy as np
 import pytest
 
-from deploy.launch import PY, ROOT, Launcher, agent_cmd, child_env, free_port, nlu_cmd, router_cmd, worker_cmd
+from experiments.launch import PY, ROOT, Launcher, agent_cmd, child_env, free_port, nlu_cmd, router_cmd, worker_cmd
 from nlu_server.client import InstructError, send_instruction
-from nlu_server.tables import expected_object
+from experiments.tables import expected_object
 from shared.site import load_site, site_path
 from shared.zenoh_config import open_session
 

@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 
 zenoh = pytest.importorskip("zenoh")
 
-from deploy.launch import RouterProcess, free_port  # noqa: E402
+from experiments.launch import RouterProcess, free_port  # noqa: E402
 from shared import messages as m  # noqa: E402
 from shared.zenoh_config import open_session  # noqa: E402
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from corpus.generator import generate
+from nlu_server.generator import generate
 from nlu_server.cli import app
 from nlu_server.examples import save
 from shared.site import load_site

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from corpus.generator import generate
+from nlu_server.generator import generate
 from nlu_server import symbols as sy
 from nlu_server.dcg import DCG
 from nlu_server.nlu import NLU

@@ -3,7 +3,7 @@ import itertools
 
 import pytest
 
-from corpus.generator import Meaning, generate, instruction_tree, world_for
+from nlu_server.generator import Meaning, generate, instruction_tree, world_for
 from nlu_server import symbols as sy
 from nlu_server.derivation import derive, supports
 from nlu_server.tree import Phrase
@@ -104,10 +104,10 @@ def test_corpus_files_match_the_derivation():
 
 
 def test_corpus_files_are_the_generators_output():
-    """The committed corpus is exactly what ``python -m corpus.generator`` (n 800, seed 7) writes."""
+    """The committed corpus is exactly what ``python -m nlu_server.generator`` (n 800, seed 7) writes."""
     import json
 
-    from corpus.generator import split
+    from nlu_server.generator import split
     from nlu_server.examples import CORPUS_DIR, example_to_json
 
     train, test = split(generate(800, 7), seed=7)

@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from corpus.generator import generate
+from nlu_server.generator import generate
 from nlu_server.examples import HANDWRITTEN
 from nlu_server.nlu import NLU
 from nlu_server.parser import ParseError, Parser, edit_distance, tokenize

@@ -9,7 +9,7 @@ laboratory) and serves its observation store (``robots/<robot>/obs/**``); a
 - the baseline B holds what OF+AP finds for the asked class and label;
 - a worker killed in the middle of a request leaves the requester with a clear error in time.
 
-The detector is the shipped model (``shared/detectors/models/cnlu_detector.onnx``), or the
+The detector is the shipped model (``detectors/models/cnlu_detector.onnx``), or the
 one named by ``CNLU_TEST_DETECTOR`` (a ``--detector`` spec); without one the module is skipped.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from deploy.launch import PY, Launcher, free_port, router_cmd, worker_cmd
+from experiments.launch import PY, Launcher, free_port, router_cmd, worker_cmd
 from perception_worker.coordinator import PerceptionError, request_world_model
 from perception_worker.modes import request_for
 from robot_agent.service import fetch
@@ -41,7 +41,7 @@ def _detector_spec() -> str:
     spec = os.environ.get("CNLU_TEST_DETECTOR")
     if spec:
         return spec
-    from shared.detectors.cnlu import DEFAULT_MODEL
+    from detectors.cnlu import DEFAULT_MODEL
     if not DEFAULT_MODEL.exists() or not DEFAULT_MODEL.with_suffix(".json").exists():
         pytest.skip(f"no trained detector at {DEFAULT_MODEL} (set CNLU_TEST_DETECTOR to a --detector spec)")
     return "cnlu"

@@ -1,15 +1,11 @@
-"""Helpers for the perception tests (no tests here): a rendered scene of known objects, and a
-minimal observation store process serving its frames on ``robots/<robot>/obs/**`` with a
-liveliness token, run as ``python tests/test_perception_helpers.py store DIR ROBOT ENDPOINT``.
-
-Used until/alongside the robot agent's own store; the frames are rendered with the
-simulator's ray caster and boxes come from its ground-truth id image (oracle detector).
+"""Helpers for the perception tests (no tests here): a rendered scene of known objects, served
+by ``python -m experiments.route store DIR ROBOT ENDPOINT`` (:func:`experiments.route.write_store`
+lays it out). The frames are rendered with the simulator's ray caster and boxes come from its
+ground-truth id image (oracle detector).
 """
 from __future__ import annotations
 
 import sys
-import threading
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -17,7 +13,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from perception_worker.frame import Frame, encode_rgbd  # noqa: E402
-from perception_worker.oracle import OracleDetector, TestObject, render_views  # noqa: E402
+from simulator.oracle import OracleDetector, TestObject, render_views  # noqa: E402
 from shared.camera import D435, DEFAULT_EXTRINSICS  # noqa: E402
 from shared.geometry import Pose2D  # noqa: E402
 from shared.keyspace import obs_key  # noqa: E402
@@ -51,44 +47,3 @@ def render_store(robot: str = "husky1", room: float = 8.0):
             items.append((obs_key(robot, scene, "rgbd", seq), payload))
             seq += 1
     return items, oracle
-
-
-def write_store(directory: Path, items) -> None:
-    directory.mkdir(parents=True, exist_ok=True)
-    for key, payload in items:
-        (directory / (key.replace("/", "__") + ".bin")).write_bytes(payload)
-
-
-def run_store(directory: str, robot: str, connect: str, delay: float = 0.0) -> None:
-    """Serve the payloads in ``directory`` until stdin closes (prints READY)."""
-    import zenoh
-
-    from shared.keyspace import obs_queryable, robot_key
-    from shared.zenoh_config import open_session
-
-    items = [(p.stem.replace("__", "/"), p.read_bytes()) for p in sorted(Path(directory).glob("*.bin"))]
-    with open_session(connect) as s:
-        queryable = s.declare_queryable(obs_queryable(robot))
-        token = s.liveliness().declare_token(robot_key(robot, "alive"))
-
-        def answer():
-            for q in queryable:  # channel handler: replies are sent from this thread, not a zenoh callback
-                with q:
-                    for key, payload in items:
-                        if q.key_expr.intersects(key):
-                            if delay:
-                                time.sleep(delay)
-                            q.reply(key, payload)
-
-        threading.Thread(target=answer, daemon=True).start()
-        print("READY", flush=True)
-        sys.stdin.read()
-        token.undeclare()
-        queryable.undeclare()
-
-
-if __name__ == "__main__":
-    if len(sys.argv) in (5, 6) and sys.argv[1] == "store":
-        run_store(sys.argv[2], sys.argv[3], sys.argv[4], float(sys.argv[5]) if len(sys.argv) == 6 else 0.0)
-    else:
-        sys.exit("usage: test_perception_helpers.py store DIR ROBOT ENDPOINT [DELAY_S]")

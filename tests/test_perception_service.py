@@ -20,7 +20,8 @@ from perception_worker.coordinator import PerceptionError, request_world_model
 from perception_worker.modes import request_for
 from shared.messages import RGBD, encode
 from shared.zenoh_config import open_session
-from tests.test_perception_helpers import render_store, write_store
+from experiments.route import write_store
+from tests.test_perception_helpers import render_store
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parent.parent
@@ -77,8 +78,8 @@ def deployment(tmp_path_factory):
     ep = f"tcp/127.0.0.1:{_port()}"
     procs = [_start([PY, "-m", "deploy.router", "--listen", ep])]
     try:
-        procs.append(_start([PY, "tests/test_perception_helpers.py", "store", str(tmp / "store"), "husky1", ep]))
-        procs.append(_start([PY, "tests/test_perception_helpers.py", "store", str(tmp / "slow"), "slowbot", ep, "0.4"]))
+        procs.append(_start([PY, "-m", "experiments.route", "store", str(tmp / "store"), "husky1", ep]))
+        procs.append(_start([PY, "-m", "experiments.route", "store", str(tmp / "slow"), "slowbot", ep, "0.4"]))
         procs.append(_start([PY, "-m", "perception_worker.cli", "serve", "--name", "w1", "--connect", ep,
                              "--detector", f"oracle:{tmp / 'oracle.json'}", "--processes", "1", "--robot-timeout", "1"]))
         yield {"ep": ep, "items": good, "bad": dict(bad), "tmp": tmp, "procs": procs}

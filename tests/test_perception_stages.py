@@ -57,7 +57,7 @@ def test_modes_from_paper_instructions():
 # --- stages ----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", sorted(REFERENCE_RGB) + ["white", "gray", "black"])
 def test_color_names_survive_shading(name):
-    from robot_agent.sim.palette import COLOR_RGB
+    from simulator.palette import COLOR_RGB
 
     base = np.asarray(COLOR_RGB[name], np.float32)
     rng = np.random.default_rng(1)
@@ -190,7 +190,7 @@ def test_fusion_filters_weak_single_sightings():
 
 
 def test_dark_and_desaturated_colours_keep_their_names():
-    from robot_agent.sim.palette import COLOR_RGB
+    from simulator.palette import COLOR_RGB
 
     rng = np.random.default_rng(2)
     for name in sorted(REFERENCE_RGB):

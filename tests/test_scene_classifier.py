@@ -132,7 +132,7 @@ def test_random_pose_frames_can_be_split_evenly_over_the_scene_labels():
     label the same share, each frame labelled with the region its pose lies in."""
     from collections import Counter
 
-    from perception_worker.training.site_frames import random_pose_frames
+    from training.site_frames import random_pose_frames
     from shared.site import load_site, site_path
 
     site = load_site(site_path("site1"))
@@ -146,8 +146,8 @@ def test_the_scene_models_training_poses_are_listed_and_rendered_where_listed():
     """``corpus/scene_poses.json`` holds the 300 poses per site the shipped scene model learned
     from; ``random_pose_frames(poses=…)`` renders exactly those, and a fresh draw's poses come
     from a random stream of their own (rendering does not move them)."""
-    from perception_worker.training.site_frames import _random_poses, random_pose_frames, scene_training_poses
-    from robot_agent.sim.world import SimWorld
+    from training.site_frames import _random_poses, random_pose_frames, scene_training_poses
+    from simulator.world import SimWorld
     from shared.site import load_site, site_path
 
     for name in ("site1", "site2"):

@@ -4,7 +4,7 @@ odometry and the LIDAR scan taken with each frame in, one label per frame out.""
 import numpy as np
 
 from robot_agent.scene_classifier import DEFAULT_MODEL as SCENE_MODEL
-from shared.detectors.cnlu import DEFAULT_MODEL as DETECTOR
+from detectors.cnlu import DEFAULT_MODEL as DETECTOR
 
 
 def test_the_models_ship_in_the_repository():
@@ -12,10 +12,10 @@ def test_the_models_ship_in_the_repository():
 
 
 def test_short_route_hallway_to_kitchen_with_the_trained_detector():
-    from perception_worker.training.scene import simulate_scans
-    from perception_worker.training.site_frames import route_frames
+    from training.scene import simulate_scans
+    from training.site_frames import route_frames
     from robot_agent.scene_classifier import SceneClassifier
-    from shared.detectors import load_detector
+    from detectors import load_detector
     from shared.site import load_site, site_path
 
     # camera frames 400..560 of site 1's route, every 4th (0.8 s apart): hallway, then kitchen from frame 462

@@ -83,8 +83,8 @@ def test_the_shipped_room_term_favours_rooms_of_the_true_shape_on_the_simulated_
     """Site 1, the simulator's LIDAR (ray casting against the site's walls and objects): the
     hallway (3 m wide) and the kitchen (20 x 8 m) by their shape; the storage (6 x 8 m) and the
     conference room (8 x 8 m), like the office and the laboratory (17 x 9 m each), share one."""
-    from robot_agent.sim.lidar import Lidar
-    from robot_agent.sim.world import SimWorld
+    from simulator.lidar import Lidar
+    from simulator.world import SimWorld
     from shared.geometry import Pose2D
     from shared.site import load_site, site_path
 
@@ -100,8 +100,8 @@ def test_the_shipped_room_term_favours_rooms_of_the_true_shape_on_the_simulated_
 def test_add_room_term_and_tune_its_weight_on_a_validation_drive():
     """``add_room_term`` learns the term from labelled frames and their scans; ``tune_filter``
     picks its weight with the switch and look-ahead by the drive's per-frame accuracy."""
-    from perception_worker.training.scene import add_room_term, run_route, tune_filter
-    from perception_worker.training.site_frames import SiteFrame
+    from training.scene import add_room_term, run_route, tune_filter
+    from training.site_frames import SiteFrame
     from shared.geometry import Pose2D
 
     rng = np.random.default_rng(2)

@@ -7,11 +7,11 @@ import open3d as o3d
 import pytest
 from matplotlib.path import Path as MplPath
 
-from robot_agent.sim.driver import DriveConfig, RouteDriver
-from robot_agent.sim.lidar import Lidar, LidarConfig
-from robot_agent.sim.odometry import WheelOdometry
-from robot_agent.sim.rgbd import CameraConfig, RGBDCamera
-from robot_agent.sim.world import SimWorld
+from simulator.driver import DriveConfig, RouteDriver
+from simulator.lidar import Lidar, LidarConfig
+from simulator.odometry import WheelOdometry
+from simulator.rgbd import CameraConfig, RGBDCamera
+from simulator.world import SimWorld
 from shared.camera import D435
 from shared.geometry import Pose2D
 from shared.site import Site, load_site, site_path
@@ -275,7 +275,7 @@ def test_meshes_are_not_boxes():
 # --- contact sheet ------------------------------------------------------------------------------
 def test_contact_sheet(tmp_path, monkeypatch):
     from robot_agent.scene_classifier import SceneClassifier, SceneModel
-    from robot_agent.sim import contact_sheet as cs
+    from experiments import contact_sheet as cs
     from shared.detection import Detection
 
     site = load_site(site_path("site2"))

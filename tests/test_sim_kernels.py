@@ -1,4 +1,4 @@
-"""The camera's compiled kernels against the numpy reference model (robot_agent.sim.kernels)."""
+"""The camera's compiled kernels against the numpy reference model (simulator.kernels)."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -6,11 +6,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from robot_agent.sim.driver import route_trajectory
-from robot_agent.sim.rays import camera_rays
-from robot_agent.sim.rgbd import CameraConfig, RGBDCamera
-from robot_agent.sim.shading import Lighting, shade, shade_image, to_uint8
-from robot_agent.sim.world import SimWorld
+from simulator.driver import route_trajectory
+from simulator.rays import camera_rays
+from simulator.rgbd import CameraConfig, RGBDCamera
+from simulator.shading import Lighting, shade, shade_image, to_uint8
+from simulator.world import SimWorld
 from shared.camera import D435
 from shared.site import load_site, site_path
 

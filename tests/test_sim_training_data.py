@@ -1,7 +1,7 @@
 """Randomised detector-training renders: shapes, determinism and labels consistent with the id image."""
 import numpy as np
 
-from robot_agent.sim.training_data import MIN_PIXELS, random_training_sample, render_training_scene
+from simulator.training_data import MIN_PIXELS, random_training_sample, render_training_scene
 from shared.camera import D435
 from shared.vocabulary import OBJECT_CLASSES
 
@@ -43,7 +43,7 @@ def test_labels_match_visible_object_pixels():
 
 
 def test_shuffled_site_keeps_the_building_and_replaces_every_object():
-    from robot_agent.sim.site_layouts import _clear_of_walls, shuffled_site, wall_segments
+    from simulator.site_layouts import _clear_of_walls, shuffled_site, wall_segments
     from shared.site import load_site, site_path
 
     site = load_site(site_path("site2"))
@@ -64,7 +64,7 @@ def test_shuffled_site_keeps_the_building_and_replaces_every_object():
 
 
 def test_layout_views_box_the_shuffled_objects():
-    from robot_agent.sim.site_layouts import layout_views
+    from simulator.site_layouts import layout_views
     from shared.site import load_site, site_path
 
     views = layout_views(load_site(site_path("site1")), np.random.default_rng(2), 6, scale=0.25)
@@ -79,7 +79,7 @@ def test_layout_views_box_the_shuffled_objects():
 
 
 def test_dataset_renders_and_reloads_both_kinds_of_split(tmp_path):
-    from perception_worker.training.dataset import load_split, render_dataset
+    from training.dataset import load_split, render_dataset
 
     for split in ("val", "val_sites"):
         render_dataset(tmp_path, split, 3, seed=1, shard_size=2, workers=1, niceness=0, scale=0.25)
@@ -97,7 +97,7 @@ def test_dataset_renders_and_reloads_both_kinds_of_split(tmp_path):
 
 
 def test_shuffled_sinks_are_mostly_set_into_a_counter_front_to_the_room():
-    from robot_agent.sim.site_layouts import shuffled_site
+    from simulator.site_layouts import shuffled_site
     from shared.site import load_site, site_path
 
     site = load_site(site_path("site1"))

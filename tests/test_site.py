@@ -63,7 +63,7 @@ def test_paper_instructions_pick_one_object_and_scene_matters(sites):
 
 
 def test_route_visits_every_region_and_starts_in_one(sites):
-    from robot_agent.sim.driver import route_trajectory
+    from simulator.driver import route_trajectory
 
     for name, s in sites.items():
         poses = route_trajectory(s, 2.0)

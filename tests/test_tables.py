@@ -1,7 +1,7 @@
 """The tables' expected targets: in the site's true world, and among the objects a drive observed."""
 from __future__ import annotations
 
-from nlu_server.tables import true_targets
+from experiments.tables import true_targets
 
 
 def test_expected_targets_among_observed_objects_follow_what_was_seen():

@@ -13,7 +13,7 @@ from cryptography import x509  # noqa: E402
 from cryptography.hazmat.primitives.asymmetric import ec  # noqa: E402
 from cryptography.x509.oid import NameOID  # noqa: E402
 
-from deploy.launch import RouterProcess, free_port  # noqa: E402
+from experiments.launch import RouterProcess, free_port  # noqa: E402
 from deploy.tls.certs import common_name, generate  # noqa: E402
 from deploy.tls.settings import apply_tls, client_config_text  # noqa: E402
 from shared.zenoh_config import session_config  # noqa: E402

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from shared.detection import Detection, Detector
-from shared.detectors.boxes import iou_matrix
+from detectors.boxes import iou_matrix
 
 
 def cross_class_suppression(dets: list[Detection], iou: float) -> list[Detection]:

@@ -1,0 +1,98 @@
+"""The ``yolo`` backend: a user's YOLOv8-style ONNX export (COCO classes) for a real robot.
+
+Such an export takes a letterboxed RGB image scaled to 0..1 (NCHW) and outputs
+``[1, 4 + nc, N]``: per candidate the box centre and size in input pixels followed by one
+score per class. Detections are decoded, suppressed per class (NMS) and their COCO names
+mapped onto this project's classes; COCO classes without a counterpart are dropped.
+"""
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from shared.detection import Detection
+from detectors.boxes import letterbox, nms
+from detectors.runtime import onnx_session
+
+COCO_NAMES: tuple[str, ...] = (
+    "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat", "traffic light",
+    "fire hydrant", "stop sign", "parking meter", "bench", "bird", "cat", "dog", "horse", "sheep", "cow",
+    "elephant", "bear", "zebra", "giraffe", "backpack", "umbrella", "handbag", "tie", "suitcase", "frisbee",
+    "skis", "snowboard", "sports ball", "kite", "baseball bat", "baseball glove", "skateboard", "surfboard",
+    "tennis racket", "bottle", "wine glass", "cup", "fork", "knife", "spoon", "bowl", "banana", "apple",
+    "sandwich", "orange", "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair", "couch",
+    "potted plant", "bed", "dining table", "toilet", "tv", "laptop", "mouse", "remote", "keyboard",
+    "cell phone", "microwave", "oven", "toaster", "sink", "refrigerator", "book", "clock", "vase", "scissors",
+    "teddy bear", "hair drier", "toothbrush",
+)
+
+# COCO name -> project class (shared.vocabulary.OBJECT_CLASSES); unmapped names are dropped.
+COCO_TO_CNLU: dict[str, str] = {
+    "cup": "cup", "sports ball": "ball", "umbrella": "umbrella", "suitcase": "suitcase",
+    "keyboard": "keyboard", "chair": "chair", "microwave": "microwave", "refrigerator": "refrigerator",
+    "sink": "sink", "laptop": "laptop", "tv": "monitor", "tvmonitor": "monitor", "car": "car",
+    "bench": "bench", "potted plant": "potted_plant", "pottedplant": "potted_plant",
+}
+
+
+def names_from_metadata(meta: dict[str, str]) -> tuple[str, ...] | None:
+    """Class names stored in an export's metadata (``names``: ``"{0: 'person', ...}"``), if any."""
+    raw = meta.get("names")
+    if not raw:
+        return None
+    try:
+        names = ast.literal_eval(raw)
+    except (ValueError, SyntaxError):
+        return None
+    if isinstance(names, dict):
+        return tuple(str(names[k]) for k in sorted(names))
+    return tuple(str(n) for n in names)
+
+
+class YoloDetector:
+    """Detector (see :class:`shared.detection.Detector`) for a YOLOv8-style ONNX export."""
+
+    def __init__(self, path: str | Path, score_threshold: float = 0.25, iou_threshold: float = 0.45,
+                 names: Iterable[str] | None = None, threads: int = 1):
+        self.path = Path(path)
+        self.session = onnx_session(self.path, threads)
+        inp = self.session.get_inputs()[0]
+        self.input_name = inp.name
+        h, w = inp.shape[2], inp.shape[3]
+        self.height = h if isinstance(h, int) else 640
+        self.width = w if isinstance(w, int) else 640
+        meta = self.session.get_modelmeta().custom_metadata_map
+        self.names = tuple(names) if names is not None else (names_from_metadata(meta) or COCO_NAMES)
+        self.mapped = np.array([COCO_TO_CNLU.get(n, "") for n in self.names], dtype=object)
+        self.classes: tuple[str, ...] = tuple(dict.fromkeys(m for m in self.mapped if m))
+        self.score_threshold = score_threshold
+        self.iou_threshold = iou_threshold
+
+    def detect(self, image: np.ndarray, classes: Iterable[str] | None = None) -> list[Detection]:
+        net_in, lb = letterbox(image, self.width, self.height)
+        x = np.ascontiguousarray(net_in.transpose(2, 0, 1)[None], np.float32) / 255.0
+        out = self.session.run(None, {self.input_name: x})[0][0]  # (4 + nc, N)
+        nc = out.shape[0] - 4
+        if nc != len(self.names):
+            raise ValueError(f"{self.path.name}: output has {nc} class scores but {len(self.names)} class names are known")
+        wanted = set(self.classes if classes is None else classes)
+        usable = np.array([m in wanted for m in self.mapped])
+        scores_all = out[4:].T * usable[None, :]
+        labels = scores_all.argmax(axis=1)
+        scores = scores_all[np.arange(len(labels)), labels]
+        sel = scores > self.score_threshold
+        if not sel.any():
+            return []
+        cx, cy, w, h = out[:4, sel]
+        boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
+        scores, labels = scores[sel].astype(np.float64), labels[sel]
+        keep = nms(boxes, scores, labels, self.iou_threshold)
+        boxes = lb.to_image(boxes[keep])
+        ih, iw = image.shape[:2]
+        boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, iw)
+        boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, ih)
+        return [Detection(str(self.mapped[labels[k]]), float(scores[k]), tuple(float(v) for v in b))
+                for k, b in zip(keep, boxes)]

@@ -1,0 +1,396 @@
+"""The paper's Tables 1-2, measured through the running system.
+
+For each site: the route's RGB-D frames are rendered once by the simulator (cached under
+``data/bench/``, tagged with the true scene label and the map-frame pose; the same
+recording ``benchmarks/bench_perception.py`` uses), then one deployment is started — a
+router, an observation store serving those frames, one perception worker with the trained
+detector (no result cache, so every run recomputes) and the NLU service — and each of the
+six instructions is sent through the service under B, OF, AP and OF+AP, one after the
+other on the same stored observations (``dry_run``: no command to a robot; grounded
+relative to the start pose, as in the paper). Per row: perception runtime (the service's
+world-model request, median over ``repeats``), objects in the world model, grounding DCG
+runtime, the grounded command, whether it is the same object as B's, and whether it is the
+object the grounding model picks in the site's *true* world (ground truth).
+
+    nlu-server bench tables [--site site1 --site site2] [--json] [--out out/tables.json] [--figures out/figures]
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from nlu_server.instruction import MODES, TABLE_NAMES
+from shared.geometry import Pose2D
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "corpus" / "paper_instructions.json"
+HELDAPART = ROOT / "corpus" / "heldapart.jsonl"
+SAME_OBJECT_M = 0.3  # two targets are the same physical object when their centres are this close
+con = Console(stderr=True)
+
+
+def machine() -> dict:
+    cpu = ""
+    try:
+        cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                    if ln.startswith("model name")), "")
+    except OSError:
+        pass
+    return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
+            "cores": os.cpu_count(), "load_avg_1m": round(os.getloadavg()[0], 2),
+            "date": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+
+
+def record_site(site: str, camera_every: int) -> tuple[list[bytes], dict, set[str]]:
+    """The route's frames of ``site`` (payloads), oracle labels and the ids of the *observable*
+    true objects (seen, ≥ 30 pixels, in a frame taken within the depth stage's 3.5 m of them:
+    what any perception of these frames could find), rendered once and cached."""
+    from experiments.route import observable, record, true_objects_map
+
+    payloads, labels, positions, visible = record(site, camera_every)
+    seen = {t[0] for t in observable(true_objects_map(site), positions, visible)}
+    return payloads, labels, seen
+
+
+def true_targets(site_name: str, only: set[str] | None = None) -> tuple[dict, list]:
+    """Per paper instruction: the object the grounding model picks in the true world (map frame
+    = the start pose's frame), and the true objects in that frame. ``only``: a world of just
+    these objects (the observable ones)."""
+    from nlu_server.nlu import NLU
+    from shared.site import load_site, site_path
+    from shared.world import true_world
+
+    site = load_site(site_path(site_name))
+    world = true_world(site, Pose2D(0.0, 0.0, 0.0))
+    if only is not None:
+        world.objects = [o for o in world.objects if o.id in only]
+    inv = site.start.inverse()
+    for o in world.objects:
+        o.center = np.array([*inv.transform_points(np.asarray(o.center[:2])[None, :])[0], o.center[2]])
+    nlu = NLU.load()
+    out = {}
+    for ins in json.loads(PAPER.read_text())[site_name]:
+        g = nlu.understand(ins["text"], world)
+        out[ins["text"]] = g["command"]["target"]["id"] if g["command"] else None
+    return out, world.objects
+
+
+def identify(target: dict | None, truth: list) -> str | None:
+    """The true object a perceived target is (same class, nearest centre within 0.5 m)."""
+    if not target:
+        return None
+    best, dist = None, 0.5
+    for o in truth:
+        if o.cls == target["cls"]:
+            d = float(np.hypot(*(np.asarray(target["center"][:2]) - o.center[:2])))
+            if d < dist:
+                best, dist = o.id, d
+    return best
+
+
+def _same(a: dict | None, b: dict | None, true_a: str | None = None, true_b: str | None = None) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    if true_a is not None and true_b is not None:
+        return true_a == true_b
+    return a["cls"] == b["cls"] and float(np.hypot(*(np.subtract(a["center"][:2], b["center"][:2])))) < SAME_OBJECT_M
+
+
+class Deployment:
+    """Router + observation store of recorded frames + one perception worker + the NLU service."""
+
+    def __init__(self, payloads: list[bytes], detector: str, processes: int, robot: str = "husky1",
+                 oracle_labels: dict | None = None):
+        self.payloads, self.detector, self.processes, self.robot = payloads, detector, processes, robot
+        self.oracle_labels = oracle_labels
+
+    def __enter__(self) -> "Deployment":
+        from experiments.launch import PY, Launcher, free_port, nlu_cmd, router_cmd, worker_cmd
+        from robot_agent.store import ObservationStore
+        from shared.messages import RGBD, decode
+
+        self._tmp = tempfile.TemporaryDirectory(prefix="cnlu-tables-")
+        tmp = Path(self._tmp.name)
+        # the robot's own store (an MCAP log) served by the robot agent, as on the robot
+        with ObservationStore(tmp / "store.mcap", self.robot) as store:
+            for p in self.payloads:
+                store.append(decode(p, RGBD).model_copy(update={"robot": self.robot}))
+        spec = self.detector
+        if self.detector == "oracle":
+            from simulator.oracle import OracleDetector
+            OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in (self.oracle_labels or {}).items()}).save(tmp / "o.json")
+            spec = f"oracle:{tmp / 'o.json'}"
+        self.ep = f"tcp/127.0.0.1:{free_port()}"
+        self.launcher = Launcher(log=open(tmp / "deployment.log", "w")).__enter__()
+        try:
+            self.launcher.start("router", router_cmd(self.ep))
+            self.launcher.start("store", [PY, "-m", "robot_agent.cli", "serve-store", str(tmp / "store.mcap"),
+                                          "--robot", self.robot, "--connect", self.ep], ready_timeout=60)
+            self.launcher.start("worker", worker_cmd(self.ep, "w1", spec, self.processes), ready_timeout=120)
+            self.launcher.start("nlu", nlu_cmd(self.ep, "nlu1"), ready_timeout=120)
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.launcher.__exit__(*exc)
+        if self.launcher.log:
+            self.launcher.log.close()
+        self._tmp.cleanup()
+
+
+def run_site(site: str, detector: str, camera_every: int, repeats: int, processes: int,
+             figures_dir: Path | None = None) -> tuple[list[dict], dict]:
+    from nlu_server.client import send_instruction
+    from shared.zenoh_config import open_session
+
+    with con.status(f"{site}: recording the route's frames"):
+        payloads, labels, seen = record_site(site, camera_every)
+    expected, truth = true_targets(site)
+    reachable, _ = true_targets(site, only=seen)
+    rows, info = [], {"frames": len(payloads), "megabytes": round(sum(map(len, payloads)) / 1e6, 1)}
+    con.print(f"{site}: {len(payloads)} frames ({info['megabytes']} MB); starting the deployment")
+    import queue
+
+    from nlu_server.service import nlu_world_key
+    from shared.messages import WorldModelMsg, decode as decode_msg
+
+    with Deployment(payloads, detector, processes, oracle_labels=labels) as dep, open_session(dep.ep) as s:
+        published: queue.Queue = queue.Queue()  # the world model of each instruction (per-stage timings)
+        sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(smp.payload.to_bytes()))
+        send_instruction(s, "go to the nearest cup", "husky1", "of+ap", timeout=120, dry_run=True)  # warm-up
+        for ins in json.loads(PAPER.read_text())[site]:
+            row = {"site": site, "instruction": ins["text"], "runtime": {}, "objects": {}, "grounding_runtime": {},
+                   "command": {}, "end_to_end": {}, "frames": {}, "bytes_fetched": {}, "true_target": {}}
+            for mode in MODES:
+                key = TABLE_NAMES[mode]
+                runs, stages = [], []
+                for _ in range(repeats):
+                    while not published.empty():
+                        published.get_nowait()
+                    t0 = time.perf_counter()
+                    r = send_instruction(s, ins["text"], "husky1", mode, timeout=600, dry_run=True,
+                                         robot_pose=[0.0, 0.0, 0.0])
+                    runs.append((r, time.perf_counter() - t0))
+                    try:
+                        stages.append(decode_msg(published.get(timeout=2.0), WorldModelMsg).timings)
+                    except queue.Empty:
+                        pass
+                if stages:  # the worker's own per-stage seconds (summed over frames), median over repeats
+                    keys = sorted(set.intersection(*(set(t) for t in stages)))
+                    row.setdefault("stages", {})[key] = {k: round(statistics.median(t[k] for t in stages), 4)
+                                                         for k in keys}
+                r = runs[0][0]
+                row["runtime"][key] = round(statistics.median(x.timings["perception"] for x, _ in runs), 4)
+                row["objects"][key] = r.world_model_size
+                row["grounding_runtime"][key] = round(statistics.median(x.timings["grounding_dcg"] for x, _ in runs), 6)
+                row["end_to_end"][key] = round(statistics.median(w for _, w in runs), 4)
+                row["frames"][key], row["bytes_fetched"][key] = r.frames, r.bytes_fetched
+                cmd = r.command.target.model_dump() if r.command else None
+                row["command"][key] = cmd
+                row["true_target"][key] = identify(cmd, truth)
+                con.print(f"  {ins['text'][:44]:44s} {key:5s} {row['runtime'][key]:7.3f} s {r.world_model_size:3d} objects"
+                          f" → {cmd['id'] + ' ' + (cmd['color'] or '') + ' ' + cmd['cls'] if cmd else 'no match: ' + str(r.no_match)}")
+            row["ratio_to_b"] = {k: round(v / row["runtime"]["B"], 4) for k, v in row["runtime"].items()}
+            # the same command = the robot is sent to the same object: the same true object when both
+            # targets are identified, else the same class within SAME_OBJECT_M
+            row["same_command_as_b"] = all(_same(row["command"][k], row["command"]["B"], row["true_target"][k],
+                                                 row["true_target"]["B"]) for k in row["command"])
+            row["target_offset_from_b_m"] = {
+                k: (round(float(np.hypot(*np.subtract(v["center"][:2], row["command"]["B"]["center"][:2]))), 3)
+                    if v and row["command"]["B"] else None) for k, v in row["command"].items()}
+            row["expected_target"] = expected[ins["text"]]
+            row["correct"] = {k: v == expected[ins["text"]] for k, v in row["true_target"].items()}
+            # the same judged among the objects the stored frames show within 3.5 m: a target the
+            # route never brings into range cannot be grounded from these observations
+            row["expected_target_observable"] = reachable[ins["text"]]
+            row["correct_observable"] = {k: v == reachable[ins["text"]] for k, v in row["true_target"].items()}
+            rows.append(row)
+        sub.undeclare()
+        if figures_dir is not None:
+            from experiments.figures import world_figure
+            from perception_worker.coordinator import request_world_model
+            from shared.messages import RGBD, decode
+
+            b = request_world_model(s, "husky1", None, None, 600)
+            first = json.loads(PAPER.read_text())[site][0]
+            z, p = _ofap_request(s, first["text"])
+            compact = request_world_model(s, "husky1", z, p, 600)
+            route = []
+            for pl in payloads:
+                m = decode(pl, RGBD)
+                route.append((m.pose[0], m.pose[1], m.scene))
+            tgt = rows[0]["command"]["OF+AP"]
+            info["figure"] = str(world_figure(site, b, compact, first["text"], route, figures_dir,
+                                              target=tgt["center"] if tgt else None))
+    return rows, info
+
+
+def _ofap_request(session, text: str):
+    from nlu_server.client import send_instruction
+
+    r = send_instruction(session, text, "husky1", "of+ap", timeout=600, dry_run=True, robot_pose=[0.0, 0.0, 0.0])
+    from nlu_server.instruction import perception_request
+
+    return perception_request("of+ap", r.scenes, r.classifiers)
+
+
+def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20, repeats: int = 3,
+               processes: int = 1, quiet: bool = False, figures_dir: Path | None = None) -> dict:
+    rows, info = [], {}
+    for site in sites:
+        r, i = run_site(site, detector, camera_every, repeats, processes, figures_dir)
+        rows += r
+        info[site] = i
+    m = machine() | {"detector": detector, "repeats": repeats, "camera_every": camera_every,
+                     "worker_processes": processes, "sites": info}
+    report = {"rows": rows, "machine": m}
+    if figures_dir is not None:
+        from experiments.figures import table_bar_chart
+        m["bar_chart"] = str(table_bar_chart(report, figures_dir))
+    return report
+
+
+def summary(report: dict) -> dict:
+    rows = report["rows"]
+    ratios = [r["runtime"]["OF+AP"] / r["runtime"]["B"] for r in rows]
+    return {"rows": len(rows), "ofap_over_b_median": round(statistics.median(ratios), 4),
+            "ofap_over_b_min": round(min(ratios), 4), "ofap_over_b_max": round(max(ratios), 4),
+            "same_command_as_b": sum(r["same_command_as_b"] for r in rows),
+            "correct": {k: sum(r["correct"][k] for r in rows) for k in ("B", "OF", "AP", "OF+AP")},
+            "correct_observable": {k: sum(r.get("correct_observable", r["correct"])[k] for r in rows)
+                                   for k in ("B", "OF", "AP", "OF+AP")},
+            "end_to_end_ofap_median_s": round(statistics.median(r["end_to_end"]["OF+AP"] for r in rows), 4),
+            "end_to_end_ofap_max_s": round(max(r["end_to_end"]["OF+AP"] for r in rows), 4)}
+
+
+def print_tables(report: dict) -> None:
+    out = Console(width=None if sys.stdout.isatty() else 150)
+    for site in dict.fromkeys(r["site"] for r in report["rows"]):
+        t = Table(title=f"{site}: perception runtime s (objects) and ratio to B")
+        for c in ("instruction", "B", "OF", "AP", "OF+AP", "OF+AP/B", "grounding ms B→OF+AP", "same as B", "right object"):
+            t.add_column(c)
+        for r in (r for r in report["rows"] if r["site"] == site):
+            t.add_row(r["instruction"], *(f"{r['runtime'][k]:.2f} ({r['objects'][k]})" for k in ("B", "OF", "AP", "OF+AP")),
+                      f"{r['ratio_to_b']['OF+AP']:.3f}",
+                      f"{r['grounding_runtime']['B'] * 1e3:.2f}→{r['grounding_runtime']['OF+AP'] * 1e3:.2f}",
+                      "yes" if r["same_command_as_b"] else "NO",
+                      "/".join("y" if r["correct"][k] else "n" for k in ("B", "OF", "AP", "OF+AP")))
+        out.print(t)
+    s = summary(report)
+    out.print(f"OF+AP/B median {s['ofap_over_b_median']:.3f} (range {s['ofap_over_b_min']:.3f}–{s['ofap_over_b_max']:.3f}) "
+              f"over {s['rows']} rows; same command as B on {s['same_command_as_b']}/{s['rows']}; right object "
+              f"{s['correct']} (among the objects the frames show within 3.5 m: {s['correct_observable']}); end-to-end instruction→command OF+AP median {s['end_to_end_ofap_median_s']:.2f} s, "
+              f"max {s['end_to_end_ofap_max_s']:.2f} s")
+    out.print(f"machine: {report['machine']['cpu']} ×{report['machine']['cores']}, load {report['machine']['load_avg_1m']}, "
+              f"detector {report['machine']['detector']}")
+
+
+# --- held-apart generalisation ----------------------------------------------------------------
+def expected_object(site, meaning: dict, pose: Pose2D) -> str | None:
+    """The true object a meaning picks in ``site`` (class, colour, region; nearest/farthest from
+    ``pose``, site frame), computed from the site file alone, not with the NLU models."""
+    cands = [o for o in site.objects if o.cls == meaning["cls"]
+             and (meaning.get("color") is None or o.color == meaning["color"])
+             and (meaning.get("region") is None or site.object_scene(o) == meaning["region"])]
+    if not cands:
+        return None
+    d = [float(np.hypot(o.center[0] - pose.x, o.center[1] - pose.y)) for o in cands]
+    rel = meaning.get("relation")
+    if rel == "farthest":
+        return cands[int(np.argmax(d))].id
+    if rel == "nearest" or len(cands) == 1:
+        return cands[int(np.argmin(d))].id
+    return "ambiguous"
+
+
+def _true_perceive(site, world):
+    """Perception stand-in for the language check: the site's true objects under (z*, P*)."""
+    from shared.world import WorldModel
+
+    def perceive(z, p, _left):
+        classes = None if p is None else {c[len("detector("):-1] for c in p if c.startswith("detector(")}
+        objs = [o for o in world.objects if (z is None or o.scene in z) and (classes is None or o.cls in classes)]
+        return WorldModel(objects=objs, robot_pose=world.robot_pose, scenes=z, classifiers=p)
+    return perceive
+
+
+def run_generalisation(corpus: Path, connect: str | None = None, quiet: bool = False, robot: str = "husky1",
+                       sites: list[str] | None = None, mode: str = "of+ap") -> dict:
+    """Held-apart instructions (phrasings the corpus generator does not produce) checked against
+    each site's true objects.
+
+    Each line: ``{"site", "text", "meaning": {"cls", "color", "region", "relation"}}`` or
+    ``"expect": "no_match"``. The expected object comes from the meaning and the site file
+    (:func:`expected_object`, from the site's start pose). Without ``connect`` each instruction
+    runs through the service's own pipeline (:class:`InstructionPipeline`: parse, three DCGs,
+    OF+AP request) with the site's true objects as perception, so the check is about language.
+    With ``connect`` it goes to a running NLU service for ``robot`` (whose observations are of the
+    lines' site, in the site frame), grounded from the start pose: language and perception.
+    """
+    from nlu_server.instruction import InstructionFailed, InstructionPipeline
+    from nlu_server.nlu import NLU
+    from shared.messages import InstructRequest
+    from shared.site import load_site, site_path
+    from shared.world import true_world
+
+    lines = [json.loads(ln) for ln in Path(corpus).read_text().splitlines() if ln.strip()]
+    if sites:
+        lines = [d for d in lines if d["site"] in sites]
+    site_cache: dict = {}
+    pipe = None if connect else InstructionPipeline(NLU.load())
+    rows = []
+    session_cm = None
+    if connect:
+        from shared.zenoh_config import open_session
+        session_cm = open_session(connect)
+        session = session_cm.__enter__()
+    try:
+        for d in lines:
+            if d["site"] not in site_cache:
+                st = load_site(site_path(d["site"]))
+                site_cache[d["site"]] = (st, true_world(st, st.start))
+            site, world = site_cache[d["site"]]
+            want = None if d.get("expect") == "no_match" else expected_object(site, d["meaning"], site.start)
+            got, err = None, None
+            try:
+                if connect:
+                    from nlu_server.client import InstructError, send_instruction
+                    try:
+                        r = send_instruction(session, d["text"], robot, mode, timeout=60, dry_run=True,
+                                             robot_pose=list(site.start.as_tuple()))
+                    except InstructError as e:
+                        raise InstructionFailed(e.code, str(e)) from None
+                    t = r.command.target if r.command else None
+                    got = identify(t.model_dump() if t else None, world.objects)
+                else:
+                    r, _ = pipe.run(InstructRequest(text=d["text"], robot=robot, mode=mode, dry_run=True),
+                                    _true_perceive(site, world), robot_pose=site.start)
+                    got = r.command.target.id if r.command else None
+            except InstructionFailed as e:
+                err = f"{e.code}: {e}"
+            rows.append({"site": d["site"], "text": d["text"], "expected": want, "got": got, "error": err,
+                         "correct": got == want and err is None})
+            if not quiet:
+                con.print(f"  {'ok ' if rows[-1]['correct'] else 'BAD'} {d['site']} {d['text'][:60]:60s} → "
+                          f"{got or (err or 'no match')[:40]} (expected {want or 'no match'})", no_wrap=True, overflow="ellipsis")
+    finally:
+        if session_cm is not None:
+            session_cm.__exit__(None, None, None)
+    match_rows = [r for r in rows if r["expected"] is not None]
+    refuse_rows = [r for r in rows if r["expected"] is None]
+    return {"n": len(match_rows), "correct": sum(r["correct"] for r in match_rows),
+            "no_match_cases": len(refuse_rows), "no_match_correct": sum(r["correct"] for r in refuse_rows),
+            "perception": "service" if connect else "true objects", "mode": mode, "rows": rows}

@@ -1,0 +1,281 @@
+"""Seeded generator of the annotated instruction corpus (``corpus/instructions/``).
+
+For each example it draws a *meaning* (object class, optional colour, optional region,
+optional superlative), builds a random world in which that meaning picks exactly one object
+(with distractors of the same class in the same and in other regions, so the colour, the
+region and the superlative all matter), and realises the meaning as a Penn-style tree with
+varied surface forms: verbs, synonyms, fillers, optional articles and post-modifier word
+orders. Every phrase gets its grounding annotation; the scene and perception annotations are
+derived from it (:mod:`nlu_server.derivation`).
+
+    python -m nlu_server.generator --n 800 --seed 7        # writes corpus/instructions/{train,test}.jsonl
+"""
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nlu_server import symbols as sy
+from nlu_server.derivation import derive
+from nlu_server.examples import CORPUS_DIR, Example, save
+from nlu_server.tree import Phrase
+from nlu_server.worldview import Constraints, WorldArrays, referents
+from shared.geometry import Pose2D
+from shared.vocabulary import COLORS, NAVIGATION_CLASSES, OBJECT_CLASSES, SCENE_LABELS, SCENE_TYPICAL_CLASSES
+from shared.world import WorldModel, WorldObject
+
+# --- surface forms ---------------------------------------------------------------------------
+NOUNS: dict[str, list[list[str]]] = {
+    "cup": [["cup"], ["mug"], ["coffee", "mug"]],
+    "ball": [["ball"]],
+    "umbrella": [["umbrella"]],
+    "suitcase": [["suitcase"]],
+    "keyboard": [["keyboard"]],
+    "chair": [["chair"]],
+    "cone": [["cone"], ["traffic", "cone"]],
+    "microwave": [["microwave"], ["microwave", "oven"]],
+    "refrigerator": [["refrigerator"], ["fridge"]],
+    "sink": [["sink"]],
+    "laptop": [["laptop"], ["laptop", "computer"]],
+    "monitor": [["monitor"], ["screen"], ["computer", "monitor"]],
+    "car": [["car"], ["vehicle"]],
+    "bench": [["bench"]],
+    "potted_plant": [["potted", "plant"], ["plant"], ["houseplant"]],
+    "fire_extinguisher": [["fire", "extinguisher"], ["extinguisher"]],
+}
+PLACES: dict[str, list[list[str]]] = {
+    "hallway": [["hallway"], ["hall"], ["corridor"]],
+    "kitchen": [["kitchen"]],
+    "laboratory": [["laboratory"], ["lab"]],
+    "office": [["office"]],
+    "parking_lot": [["parking", "lot"], ["car", "park"], ["parking", "area"]],
+    "lobby": [["lobby"], ["foyer"]],
+    "conference_room": [["conference", "room"], ["meeting", "room"]],
+    "storage": [["storage", "room"], ["store", "room"], ["storage"]],
+}
+COLOR_WORDS = {c: [c] for c in COLORS} | {"gray": ["gray", "grey"]}
+SUPERLATIVES = {"nearest": [["nearest"], ["closest"]], "farthest": [["farthest"], ["furthest"], ["most", "distant"]]}
+VERBS_TO = ["go", "drive", "navigate", "move", "head", "travel", "proceed", "get"]
+VERBS_NP = ["approach", "find", "reach", "visit"]
+VERBS_TAKE = ["take", "bring", "lead", "guide"]
+MODALS = ["could", "can", "would"]
+
+
+@dataclass(frozen=True)
+class Meaning:
+    """What an instruction asks for: the target's class, and optionally colour, region, superlative."""
+
+    cls: str
+    color: str | None = None
+    region: str | None = None
+    relation: str | None = None
+
+    def constraints(self) -> Constraints:
+        return Constraints(types={self.cls}, colors={self.color} if self.color else set(),
+                           regions={self.region} if self.region else set(),
+                           relations={self.relation} if self.relation else set())
+
+
+# --- tree building helpers --------------------------------------------------------------------
+def P(label: str, *items, g: list[str] | None = None) -> Phrase:
+    return Phrase(label, list(items), {"grounding": list(g or [])})
+
+
+def nn(words: list[str]) -> list[tuple[str, str]]:
+    return [("NN", w) for w in words]
+
+
+def sup_words(rng: random.Random, relation: str) -> list[tuple[str, str]]:
+    form = rng.choice(SUPERLATIVES[relation])
+    return [("RBS", "most"), ("JJ", "distant")] if form == ["most", "distant"] else [("JJS", form[0])]
+
+
+def article(rng: random.Random, p: float = 0.88) -> list[tuple[str, str]]:
+    return [("DT", "the")] if rng.random() < p else []
+
+
+def region_pp(rng: random.Random, region: str) -> Phrase:
+    prep = rng.choices(["in", "inside", "at"], [0.85, 0.08, 0.07])[0]
+    np_ = P("NP", *article(rng), *nn(rng.choice(PLACES[region])), g=[sy.region(region)])
+    return P("PP", ("IN", prep), np_, g=[sy.region(region)])
+
+
+def post_superlative(rng: random.Random, relation: str) -> Phrase:
+    """'that is farthest away', 'which is closest to me', 'nearest to you', 'farthest from me'."""
+    g = [sy.relation(relation)]
+    sup = sup_words(rng, relation)
+    kind = rng.random()
+    if kind < 0.5:
+        tail: list[tuple[str, str]] = []
+        r = rng.random()
+        if relation == "farthest" and r < 0.5:
+            tail = [("RB", "away")]
+        elif relation == "nearest" and r < 0.5:
+            tail = [("TO", "to"), ("PRP", rng.choice(["me", "you"]))]
+        return P("SBAR", ("WDT", rng.choice(["that", "which"])), ("VBZ", "is"), *sup, *tail, g=g)
+    if relation == "nearest":
+        return P("ADJP", *sup, ("TO", "to"), ("PRP", rng.choice(["me", "you"])), g=g)
+    tail = [("RB", "away")] if rng.random() < 0.5 else [("IN", "from"), ("PRP", rng.choice(["me", "you"]))]
+    return P("ADJP", *sup, *tail, g=g)
+
+
+def target_np(rng: random.Random, m: Meaning, target: str) -> tuple[Phrase, bool]:
+    """The phrase naming the target; returns (phrase, whether it already grounds the object)."""
+    props = [sy.object_type(m.cls)] + ([sy.color(m.color)] if m.color else [])
+    noun = nn(rng.choice(NOUNS[m.cls]))
+    col = [("JJ", rng.choice(COLOR_WORDS[m.color]))] if m.color else []
+    post = m.relation is not None and rng.random() < 0.35
+    if m.relation and not post:
+        leaf = P("NP", *article(rng), *sup_words(rng, m.relation), *col, *noun, g=props + [sy.relation(m.relation)])
+    else:
+        leaf = P("NP", *article(rng), *col, *noun, g=props)
+    mods: list[Phrase] = []
+    if m.region:
+        mods.append(region_pp(rng, m.region))
+    if post:
+        s = post_superlative(rng, m.relation)
+        mods.insert(rng.randrange(len(mods) + 1), s)
+    if not mods:
+        return leaf, False
+    return P("NP", leaf, *mods, g=[sy.obj(target)]), True
+
+
+def instruction_tree(rng: random.Random, m: Meaning, target: str) -> Phrase:
+    np_, _ = target_np(rng, m, target)
+    nav = [sy.navigate(target)]
+    style = rng.random()
+    if style < 0.62:
+        words = [("VB", rng.choice(VERBS_TO))]
+        if words[0][1] in ("go", "head", "move", "drive") and rng.random() < 0.2:
+            words.append(("RB", "over"))
+        prep = ("TO", "to") if rng.random() < 0.85 else ("IN", rng.choice(["towards", "toward"]))
+        vp = P("VP", *words, P("PP", prep, np_, g=[sy.obj(target)]), g=nav)
+    elif style < 0.82:
+        vp = P("VP", ("VB", rng.choice(VERBS_NP)), np_, g=nav)
+    else:
+        vp = P("VP", ("VB", rng.choice(VERBS_TAKE)), P("NP", ("PRP", "me")),
+               P("PP", ("TO", "to"), np_, g=[sy.obj(target)]), g=nav)
+    pre: list = []
+    r = rng.random()
+    if r < 0.15:
+        pre = [P("INTJ", ("UH", "please"))]
+    elif r < 0.27:
+        pre = [P("NP", ("NN", "robot")), (",", ",")]
+        if rng.random() < 0.4:
+            pre.append(P("INTJ", ("UH", "please")))
+    elif r < 0.37:
+        pre = [("MD", rng.choice(MODALS)), ("PRP", "you")]
+        if rng.random() < 0.4:
+            pre.append(P("INTJ", ("UH", "please")))
+    elif r < 0.42:
+        pre = [("RB", "now")]
+    post: list = []
+    r = rng.random()
+    if r < 0.1:
+        post = [P("INTJ", ("UH", "please"))]
+    elif r < 0.15:
+        post = [("RB", "now")]
+    return P("S", *pre, vp, *post, g=nav)
+
+
+# --- worlds ------------------------------------------------------------------------------------
+CELL = 8.0
+
+
+def _place(rng: random.Random, cells: dict[str, tuple[float, float]], scene: str) -> np.ndarray:
+    x0, y0 = cells[scene]
+    return np.array([x0 + rng.uniform(0.5, CELL - 0.5), y0 + rng.uniform(0.5, CELL - 0.5), rng.uniform(0.1, 0.9)])
+
+
+def world_for(rng: random.Random, m: Meaning, n_objects: tuple[int, int] = (5, 16)) -> tuple[WorldModel, str]:
+    """A random world in which meaning ``m`` picks exactly one object; returns (world, target id)."""
+    labels = list(SCENE_LABELS)
+    rng.shuffle(labels)
+    regions = labels[: rng.randint(3, 5)]
+    if m.region and m.region not in regions:
+        regions[0] = m.region
+    slots = [(i % 3, i // 3) for i in range(9)]
+    rng.shuffle(slots)
+    cells = {r: (slots[k][0] * CELL, slots[k][1] * CELL) for k, r in enumerate(regions)}
+    home = m.region or rng.choice(regions)
+    spec: list[tuple[str, str, str]] = [(m.cls, m.color or rng.choice(COLORS), home)]
+    same_ok = m.relation is not None
+    # distractors that make every part of the meaning matter
+    for _ in range(rng.randint(1, 3) if same_ok else 0):
+        spec.append((m.cls, m.color or rng.choice(COLORS), home))
+    for _ in range(rng.randint(0, 2)):
+        other_scene = rng.choice([r for r in regions if r != home]) if m.region else rng.choice(regions)
+        if m.region:
+            spec.append((m.cls, m.color or rng.choice(COLORS), other_scene))
+        if m.color:
+            spec.append((m.cls, rng.choice([c for c in COLORS if c != m.color]), rng.choice(regions)))
+    n = rng.randint(*n_objects)
+    others = [c for c in OBJECT_CLASSES if c != m.cls]
+    while len(spec) < n:
+        spec.append((rng.choice(others), rng.choice(COLORS), rng.choice(regions)))
+    if not same_ok and not (m.color or m.region):
+        spec = [spec[0]] + [s for s in spec[1:] if s[0] != m.cls]
+    if not same_ok:  # without a superlative the meaning must be unique
+        c0 = spec[0]
+        spec = [c0] + [s for s in spec[1:] if not (s[0] == m.cls and (not m.color or s[1] == m.color)
+                                                   and (not m.region or s[2] == m.region))]
+    rng.shuffle(spec)
+    ids = rng.sample(range(1, 100), len(spec))
+    objs = [WorldObject(id=f"o{ids[k]}", cls=c, color=col, center=_place(rng, cells, sc), scene=sc)
+            for k, (c, col, sc) in enumerate(spec)]
+    rs = rng.choice(regions)
+    x0, y0 = cells[rs]
+    pose = Pose2D(x0 + rng.uniform(1, CELL - 1), y0 + rng.uniform(1, CELL - 1), rng.uniform(-np.pi, np.pi))
+    world = WorldModel(objects=objs, robot_pose=pose)
+    wa = WorldArrays(world)
+    ref = np.flatnonzero(referents(m.constraints(), wa))
+    if len(ref) != 1:
+        raise AssertionError(f"meaning {m} picks {len(ref)} objects")
+    return world, wa.ids[int(ref[0])]
+
+
+def random_meaning(rng: random.Random) -> Meaning:
+    cls = rng.choice(NAVIGATION_CLASSES) if rng.random() < 0.75 else rng.choice(SCENE_TYPICAL_CLASSES)
+    color = rng.choice(COLORS) if rng.random() < 0.35 else None
+    region = rng.choice(SCENE_LABELS) if rng.random() < 0.65 else None
+    relation = rng.choices([None, "nearest", "farthest"], [0.34, 0.33, 0.33])[0]
+    return Meaning(cls, color, region, relation)
+
+
+def generate(n: int = 800, seed: int = 7, meaning=random_meaning) -> list[Example]:
+    """``n`` annotated examples; ``meaning(rng)`` draws what each one asks for."""
+    rng = random.Random(seed)
+    out: list[Example] = []
+    seen: set[str] = set()
+    while len(out) < n:
+        m = meaning(rng)
+        world, target = world_for(rng, m)
+        tree = derive(instruction_tree(rng, m, target), world)
+        out.append(Example(id=f"g{len(out):04d}", text=tree.text(), tree=tree, world=world))
+        seen.add(out[-1].text)
+    return out
+
+
+def split(examples: list[Example], test_fraction: float = 0.2, seed: int = 7) -> tuple[list[Example], list[Example]]:
+    idx = list(range(len(examples)))
+    random.Random(seed).shuffle(idx)
+    k = int(round(len(idx) * test_fraction))
+    test = sorted(idx[:k])
+    train = sorted(idx[k:])
+    return [examples[i] for i in train], [examples[i] for i in test]
+
+
+def main(n: int = 800, seed: int = 7, out_dir: Path = CORPUS_DIR) -> None:
+    train, test = split(generate(n, seed), seed=seed)
+    save(train, Path(out_dir) / "train.jsonl")
+    save(test, Path(out_dir) / "test.jsonl")
+    print(f"wrote {len(train)} train and {len(test)} test examples to {out_dir}")
+
+
+if __name__ == "__main__":
+    import typer
+
+    typer.run(main)

@@ -1,4 +1,0 @@
-from perception_worker.training.cli import app
-
-if __name__ == "__main__":
-    app()
