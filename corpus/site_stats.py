@@ -23,8 +23,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from shared.camera import D435
 from shared.site import Site, SiteError, load_site, site_path
 from shared.vocabulary import COLORS
+from simulator.driver import route_trajectory
+from simulator.rgbd import CameraConfig, RGBDCamera
+from simulator.world import SimWorld
 
 app = typer.Typer(help="Simulated sites: statistics against the paper's tables, instruction checks, validation, plans.",
                   no_args_is_help=True)
@@ -52,10 +56,6 @@ def route_stats(site: Site, camera_hz: float = 5.0, scale: float = 0.5, max_rang
                 min_pixels: int = 30) -> SiteStats:
     """Frame shares and objects seen per label along the site's route (camera frames at
     ``camera_hz``, id images rendered at ``scale`` of the D435 resolution)."""
-    from simulator.driver import route_trajectory
-    from simulator.rgbd import CameraConfig, RGBDCamera
-    from simulator.world import SimWorld
-    from shared.camera import D435
 
     world = SimWorld.from_site(site)
     cam = RGBDCamera(D435.scaled(scale), config=CameraConfig.ideal())
@@ -94,7 +94,6 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
 def route_clearance(site: Site, rate_hz: float = 5.0) -> tuple[float, str]:
     """Smallest distance from the driven route to any obstacle footprint (objects,
     furniture, solid wall pieces), and what that obstacle is."""
-    from simulator.driver import route_trajectory
 
     p = np.array([[q.x, q.y] for q in route_trajectory(site, rate_hz)])
     best, what = np.inf, ""

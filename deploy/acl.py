@@ -26,7 +26,15 @@ from typing import Annotated, Any
 import typer
 from pydantic import BaseModel
 
-from shared.keyspace import check_chunk
+from shared.keyspace import (
+    ALL_KEYS,
+    build_selector,
+    check_chunk,
+    instruct_selector,
+    obs_tree,
+    robot_selector,
+    robot_tree,
+)
 
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
@@ -52,16 +60,16 @@ def _rule(rid: str, messages: list[str], keys: list[str], permission: str = "all
 
 def access_control(plan: AclPlan = AclPlan()) -> dict[str, Any]:
     rules = [
-        _rule("egress-to-known-nodes", ALL_MESSAGES, ["**"], flows=("egress",)),
-        _rule("router-link", ALL_MESSAGES, ["**"]),
-        _rule("nlu-commands", ["put"], ["robots/*/cmd"]),
-        _rule("nlu-reads", ["query", "declare_subscriber", *LIVELINESS], ["robots/**"]),
-        _rule("nlu-asks-workers", ["query"], ["perception/*/build"]),
-        _rule("nlu-serves-instruct", ["declare_queryable", "reply"], ["nlu/*/instruct"]),
-        _rule("worker-serves-build", ["declare_queryable", "reply"], ["perception/*/build"]),
-        _rule("worker-reads-obs", ["query"], ["robots/*/obs/**"]),
-        _rule("client-instructs", ["query"], ["nlu/*/instruct"]),
-        _rule("nobody-but-nlu-commands", ["put", "delete"], ["robots/*/cmd"], permission="deny"),
+        _rule("egress-to-known-nodes", ALL_MESSAGES, [ALL_KEYS], flows=("egress",)),
+        _rule("router-link", ALL_MESSAGES, [ALL_KEYS]),
+        _rule("nlu-commands", ["put"], [robot_selector("cmd")]),
+        _rule("nlu-reads", ["query", "declare_subscriber", *LIVELINESS], [robot_tree()]),
+        _rule("nlu-asks-workers", ["query"], [build_selector()]),
+        _rule("nlu-serves-instruct", ["declare_queryable", "reply"], [instruct_selector()]),
+        _rule("worker-serves-build", ["declare_queryable", "reply"], [build_selector()]),
+        _rule("worker-reads-obs", ["query"], [obs_tree()]),
+        _rule("client-instructs", ["query"], [instruct_selector()]),
+        _rule("nobody-but-nlu-commands", ["put", "delete"], [robot_selector("cmd")], permission="deny"),
     ]
     subjects = [
         {"id": "routers", "cert_common_names": plan.routers},
@@ -80,7 +88,7 @@ def access_control(plan: AclPlan = AclPlan()) -> dict[str, Any]:
     ]
     for robot in plan.robots:
         sid = f"robot-{robot}"
-        rules.append(_rule(f"{sid}-writes-own-keys", ALL_MESSAGES, [f"robots/{robot}/**"]))
+        rules.append(_rule(f"{sid}-writes-own-keys", ALL_MESSAGES, [robot_tree(robot)]))
         subjects.append({"id": sid, "cert_common_names": [plan.robot_cn(robot)]})
         policies.append({"id": sid, "rules": ["egress-to-known-nodes", f"{sid}-writes-own-keys",
                                               "nobody-but-nlu-commands"], "subjects": [sid]})

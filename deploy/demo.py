@@ -43,7 +43,20 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from experiments.figures import table_bar_chart, world_figure
 from experiments.launch import PY, ROOT, Launcher, agent_cmd, free_port, nlu_cmd, router_cmd, worker_cmd
+from experiments.route import record, write_store
+from nlu_server.client import InstructError, StatusWatch, send_instruction
+from nlu_server.nlu import NLU
+from shared.geometry import Pose2D
+from shared.keyspace import nlu_world_key, obs_key, obs_selector, robot_key
+from shared.messages import RGBD, DecodeError, PoseMsg, WorldModelMsg, decode
+from shared.modes import Mode
+from shared.site import load_site, site_path
+from shared.world import WorldModel, true_world
+from shared.zenoh_config import open_session
+from simulator.driver import route_trajectory
+from simulator.oracle import OracleDetector
 
 app = typer.Typer(add_completion=False, help=__doc__.split("\n\n")[0])
 con = Console(width=None if sys.stdout.isatty() else 120)
@@ -66,7 +79,6 @@ _ROUTE_M: dict[str, float] = {}
 
 def route_length(site) -> float:
     if site.name not in _ROUTE_M:
-        from simulator.driver import route_trajectory
 
         xy = np.array([[p.x, p.y] for p in route_trajectory(site)])
         _ROUTE_M[site.name] = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
@@ -86,7 +98,6 @@ class Robot:
 def start_agent(L: Launcher, ep: str, site, site_name: str, store: Path, rate: float,
                 duration: float | None = None) -> Robot:
     """The real agent, ``robot-agent sim``: ready once it serves; it then drives the route."""
-    from shared.geometry import Pose2D
 
     rob = Robot("agent", Pose2D(0.0, 0.0, 0.0), list(site.start.as_tuple()),
                 "robot: robot-agent sim (kiss-icp localisation, scene classifier, MCAP observation store)")
@@ -104,7 +115,6 @@ def start_agent(L: Launcher, ep: str, site, site_name: str, store: Path, rate: f
 def start_replay(L: Launcher, ep: str, log_path: Path, robot: str, site) -> Robot:
     """A recorded log played back as if live (``robot-agent replay``): the stand-in for a real robot.
     The log's map frame is taken to be the site's frame (as ``robot-agent sim --record`` writes it)."""
-    from shared.geometry import Pose2D
 
     rob = Robot("replay", Pose2D(0.0, 0.0, 0.0), list(site.start.as_tuple()), f"robot: robot-agent replay {log_path}")
     rob.child = L.start("agent", [PY, "-m", "robot_agent.cli", "replay", str(log_path), "--connect", ep, "--rate", "0",
@@ -114,8 +124,6 @@ def start_replay(L: Launcher, ep: str, log_path: Path, robot: str, site) -> Robo
 
 def wait_for_drive(ep: str, rob: Robot, site, site_name: str, progress: Progress, timeout: float) -> None:
     """Follow the drive on ``robots/<robot>/pose`` until the agent prints ``DRIVE-DONE {summary}``."""
-    from shared.messages import DecodeError, PoseMsg, decode
-    from shared.zenoh_config import open_session
 
     total = route_length(site) if rob.kind == "agent" else 1.0
     if rob.kind == "agent" and rob.duration is not None:
@@ -124,7 +132,7 @@ def wait_for_drive(ep: str, rob: Robot, site, site_name: str, progress: Progress
     poses: queue.Queue = queue.Queue()
     child = rob.child
     with open_session(ep) as s:
-        sub = s.declare_subscriber(f"robots/{ROBOT}/pose", lambda smp: poses.put(smp.payload.to_bytes()))
+        sub = s.declare_subscriber(robot_key(ROBOT, "pose"), lambda smp: poses.put(smp.payload.to_bytes()))
         try:
             travelled, last = 0.0, None
             deadline = time.monotonic() + timeout
@@ -158,15 +166,9 @@ def wait_for_drive(ep: str, rob: Robot, site, site_name: str, progress: Progress
 
 def start_recorded(L: Launcher, ep: str, site_name: str, tmp: Path, camera_every: int, progress: Progress) -> Robot:
     """Stand-in robot: the route's frames rendered by the simulator (true labels and poses), served as stored observations."""
-    from experiments.route import record, write_store
-    from shared.geometry import Pose2D
-    from shared.keyspace import obs_key
-    from shared.messages import RGBD, decode
-    from shared.site import load_site, site_path
 
     task = progress.add_task(f"robot (stand-in): rendering {site_name}'s route", total=None)
     rec = record(site_name, camera_every, ROBOT)
-    from simulator.oracle import OracleDetector
     OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in rec[1].items()}).save(tmp / "oracle.json")
     items = []
     for p in rec[0]:
@@ -185,10 +187,8 @@ def route_labels(session, robot: str) -> list[tuple[float, float, str]]:
     """(x, y, scene) of every stored RGB-D observation (map frame), as the store serves them."""
     import zenoh
 
-    from shared.messages import RGBD, DecodeError, decode
-
     out = []
-    for r in session.get(f"robots/{robot}/obs/*/rgbd/*", timeout=60, consolidation=zenoh.ConsolidationMode.NONE):
+    for r in session.get(obs_selector(robot, None, "rgbd"), timeout=60, consolidation=zenoh.ConsolidationMode.NONE):
         if r.ok is None:
             continue
         try:
@@ -215,8 +215,6 @@ def true_object(site, target, map_to_site) -> tuple[str | None, float]:
 
 def expected_targets(site, site_name: str) -> dict[str, str | None]:
     """What the grounding model picks for each paper instruction in the site's *true* world."""
-    from nlu_server.nlu import NLU
-    from shared.world import true_world
 
     nlu, world = NLU.load(), true_world(site, site.start)
     out = {}
@@ -251,11 +249,6 @@ def main(
     fresh: Annotated[bool, typer.Option(help="agent: drive again even if --out holds a previous drive's log")] = False,
 ) -> None:
     """Router, robot, perception worker and NLU service; the paper's six instructions; figures; clean shutdown."""
-    from nlu_server.client import InstructError, StatusWatch, send_instruction
-    from shared.messages import WorldModelMsg, decode
-    from shared.site import load_site, site_path
-    from shared.world import WorldModel
-    from shared.zenoh_config import open_session
 
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     t_start = time.monotonic()
@@ -327,7 +320,7 @@ def main(
             expected = expected_targets(site, site_name)
             worlds: queue.Queue = queue.Queue()
             with open_session(ep) as s:
-                sub = s.declare_subscriber("nlu/nlu1/world/" + ROBOT,
+                sub = s.declare_subscriber(nlu_world_key("nlu1", ROBOT),
                                            lambda smp: worlds.put((smp.attachment.to_bytes().decode() if smp.attachment else "",
                                                                    smp.payload.to_bytes())))
                 first_worlds: dict[str, WorldModel] = {}
@@ -336,7 +329,7 @@ def main(
                     t = prog.add_task("instructions through the NLU service (B, then OF+AP)", total=2 * len(instructions))
                     for ins in instructions:
                         row = {"instruction": ins["text"]}
-                        for mode in ("b", "of+ap"):
+                        for mode in (Mode.B, Mode.OF_AP):
                             t0 = time.perf_counter()
                             r = send_instruction(s, ins["text"], ROBOT, mode, timeout=300, dry_run=True,
                                                  robot_pose=rob.start_pose_map)
@@ -359,12 +352,12 @@ def main(
                                 pass
                             prog.advance(t)
                         row["expected"] = expected[ins["text"]]
-                        row["same_command_as_b"] = (row["b"]["true_object"] == row["of+ap"]["true_object"])
+                        row["same_command_as_b"] = (row[Mode.B]["true_object"] == row[Mode.OF_AP]["true_object"])
                         rows.append(row)
                 sub.undeclare()
                 print_results(rows, site_name)
 
-                first_ok = next((r["instruction"] for r in rows if r["of+ap"]["ok"]), None)
+                first_ok = next((r["instruction"] for r in rows if r[Mode.OF_AP]["ok"]), None)
                 if execute and first_ok:
                     execute_one(s, first_ok, rob, site, StatusWatch, send_instruction, InstructError)
 
@@ -392,7 +385,7 @@ def print_results(rows: list[dict], site_name: str) -> None:
                   ("OF+AP/B", {"justify": "right"}), ("=B", {})):
         t.add_column(c, overflow="fold", **kw)
     for r in rows:
-        b, c = r["b"], r["of+ap"]
+        b, c = r[Mode.B], r[Mode.OF_AP]
         tg = c["target"]
         if tg:
             ok = "✓" if c["true_object"] == r["expected"] else f"✗ true: {r['expected']}"
@@ -404,15 +397,15 @@ def print_results(rows: list[dict], site_name: str) -> None:
                   f"{c['perception_s'] / b['perception_s']:.3f}" if b["perception_s"] else "-",
                   "yes" if r["same_command_as_b"] else "NO")
     con.print(t)
-    ratios = [r["of+ap"]["perception_s"] / r["b"]["perception_s"] for r in rows if r["b"]["perception_s"]]
+    ratios = [r[Mode.OF_AP]["perception_s"] / r[Mode.B]["perception_s"] for r in rows if r[Mode.B]["perception_s"]]
     if ratios:
-        right = sum(r["of+ap"]["true_object"] == r["expected"] for r in rows)
+        right = sum(r[Mode.OF_AP]["true_object"] == r["expected"] for r in rows)
         con.print(f"OF+AP/B perception runtime: median {statistics.median(ratios):.3f} "
                   f"(range {min(ratios):.3f}–{max(ratios):.3f}); same object as B on "
                   f"{sum(r['same_command_as_b'] for r in rows)}/{len(rows)}; the true object on {right}/{len(rows)}; "
                   f"end-to-end instruction→command (OF+AP) median "
-                  f"{statistics.median(r['of+ap']['end_to_end_s'] for r in rows):.2f} s")
-    fetched = [(r["b"]["bytes_fetched"], r["of+ap"]["bytes_fetched"]) for r in rows if r["b"]["bytes_fetched"]]
+                  f"{statistics.median(r[Mode.OF_AP]['end_to_end_s'] for r in rows):.2f} s")
+    fetched = [(r[Mode.B]["bytes_fetched"], r[Mode.OF_AP]["bytes_fetched"]) for r in rows if r[Mode.B]["bytes_fetched"]]
     if fetched:
         con.print(f"fetched from the robot per instruction: B {statistics.median(b for b, _ in fetched) / 1e6:.1f} MB, "
                   f"OF+AP median {statistics.median(o for _, o in fetched) / 1e6:.1f} MB "
@@ -424,7 +417,7 @@ def execute_one(s, text: str, rob: Robot, site, StatusWatch, send_instruction, I
     """The first instruction for real: the command goes to the robot; follow its status (bounded)."""
     con.print(f"sending “{text}” for real (OF+AP) to {ROBOT}")
     with StatusWatch(s, ROBOT) as watch:
-        r = send_instruction(s, text, ROBOT, "of+ap", timeout=60, robot_pose=rob.start_pose_map)
+        r = send_instruction(s, text, ROBOT, Mode.OF_AP, timeout=60, robot_pose=rob.start_pose_map)
         tg = r.command.target
         con.print(f"  command {r.command.id}: navigate to {tg.id} ({tg.color + ' ' if tg.color else ''}{tg.cls}, {tg.scene}) at "
                   f"({tg.center[0]:.2f}, {tg.center[1]:.2f}) in {r.timings['total'] * 1e3:.0f} ms")
@@ -444,17 +437,18 @@ def execute_one(s, text: str, rob: Robot, site, StatusWatch, send_instruction, I
 
 
 def write_figures(s, site_name: str, rows: list[dict], worlds: dict, rob: Robot, out: Path) -> list[Path]:
-    from experiments.figures import table_bar_chart, world_figure
 
     figs = []
-    if "b" in worlds and "of+ap" in worlds:
+    if Mode.B in worlds and Mode.OF_AP in worlds:
         route = route_labels(s, ROBOT)
-        tg = rows[0]["of+ap"]["target"]
-        figs.append(world_figure(site_name, worlds["b"], worlds["of+ap"], rows[0]["instruction"], route, out,
+        tg = rows[0][Mode.OF_AP]["target"]
+        figs.append(world_figure(site_name, worlds[Mode.B], worlds[Mode.OF_AP], rows[0]["instruction"], route, out,
                                  map_to_site=rob.map_to_site, target=tg["center"] if tg else None))
     report = {"rows": [{"site": site_name, "instruction": r["instruction"],
-                        "runtime": {"B": r["b"]["perception_s"], "OF+AP": r["of+ap"]["perception_s"]}} for r in rows]}
-    figs.append(table_bar_chart(report, out, modes=("B", "OF+AP"), name=f"runtime_{site_name}.png"))
+                        "runtime": {Mode.B.table_name: r[Mode.B]["perception_s"],
+                                    Mode.OF_AP.table_name: r[Mode.OF_AP]["perception_s"]}} for r in rows]}
+    figs.append(table_bar_chart(report, out, modes=(Mode.B.table_name, Mode.OF_AP.table_name),
+                                name=f"runtime_{site_name}.png"))
     return figs
 
 

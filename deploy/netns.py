@@ -38,6 +38,10 @@ from typing import Annotated, Optional
 
 import typer
 
+from detectors.cnlu import DEFAULT_MODEL
+from shared.keyspace import obs_key, obs_tree, robot_key
+from shared.modes import Mode
+
 ROOT = Path(__file__).resolve().parent.parent
 HOSTS = ("robot", "base", "compute", "client")
 PORT = 7447
@@ -350,14 +354,20 @@ class Step:
         return shlex.split(text)
 
 
-#: the built-in demo: a robot-side queryable and subscriber, fetched and commanded from the
-#: client host through the robot router ⇄ base router chain
-PROBE_DEMO = (
-    "robot&:{py} -m deploy.probe queryable robots/husky1/obs/kitchen/rgbd/000001 --connect {router} --replies 3",
-    "robot&:{py} -m deploy.probe sub robots/husky1/cmd --connect {router} --count 3 --timeout 20",
-    "client:{py} -m deploy.probe get robots/husky1/obs/kitchen/** --connect {router} --expect 3 --retry-for 10",
-    "compute:{py} -m deploy.probe pub robots/husky1/cmd --connect {router} --count 3 --wait-matching 10",
-)
+def probe_demo(robot: str = "husky1", scene: str = "kitchen") -> tuple[str, ...]:
+    """The built-in demo's steps: a robot-side queryable (one observation key) and subscriber
+    (the robot's ``cmd``), fetched and commanded from the client and compute hosts through the
+    robot router ⇄ base router chain."""
+    obs, cmd, tree = obs_key(robot, scene, "rgbd", 1), robot_key(robot, "cmd"), obs_tree(robot, scene)
+    return (
+        f"robot&:{{py}} -m deploy.probe queryable {obs} --connect {{router}} --replies 3",
+        f"robot&:{{py}} -m deploy.probe sub {cmd} --connect {{router}} --count 3 --timeout 20",
+        f"client:{{py}} -m deploy.probe get {tree} --connect {{router}} --expect 3 --retry-for 10",
+        f"compute:{{py}} -m deploy.probe pub {cmd} --connect {{router}} --count 3 --wait-matching 10",
+    )
+
+
+PROBE_DEMO = probe_demo()
 
 
 def run_steps(topo: Topology, steps: list[Step], timeout: float, log=print) -> int:
@@ -478,7 +488,6 @@ def _same_object(a: dict | None, b: dict | None, tol: float = 0.3) -> bool:
 
 def detector_model_available() -> bool:
     """Whether the trained detector (``perception-worker --detector cnlu``) is installed."""
-    from detectors.cnlu import DEFAULT_MODEL
 
     return DEFAULT_MODEL.exists()
 
@@ -540,10 +549,10 @@ def demo_run(topo: Topology, site: str = "site1", robot: str = "husky1", agent: 
         rows = []
         for ins in _paper_instructions(site)[:instructions]:
             row = {"text": ins["text"], "expected": {"scenes": ins["scenes"], "classes": ins["classes"]}}
-            for mode in ("b", "of+ap") if compare_b else ("of+ap",):
+            for mode in (Mode.B, Mode.OF_AP) if compare_b else (Mode.OF_AP,):
                 argv = [py, "-m", "nlu_server.instruct_cli", ins["text"], "--robot", robot, "--mode", mode,
                         "--connect", topo.router_endpoint("client"), "--service", "nlu1", "--json", "--timeout", "60"]
-                if not (agent and drive and mode == "of+ap"):
+                if not (agent and drive and mode == Mode.OF_AP):
                     argv.append("--dry-run")
                 r = topo.run("client", argv, timeout=400)
                 try:
@@ -557,17 +566,17 @@ def demo_run(topo: Topology, site: str = "site1", robot: str = "husky1", agent: 
                              "total_s": timings.get("total"), "perception_s": timings.get("perception"),
                              "robot": (res.get("status") or {}).get("state"), "status_error": res.get("status_error")}
             if compare_b:
-                row["same_as_b"] = _same_object(row["of+ap"]["target"], row["b"]["target"])
-            r = row["of+ap"]
+                row["same_as_b"] = _same_object(row[Mode.OF_AP]["target"], row[Mode.B]["target"])
+            r = row[Mode.OF_AP]
             t = r["target"]
             where = f"{t['cls']} {t['id']} in the {t.get('scene')} at ({t['center'][0]:.2f}, {t['center'][1]:.2f})" if t else \
                 f"no target ({r['error'] or r['message'] or 'no match'})"
             if r["robot"] or r["status_error"]:
                 where += f"; robot: {r['robot'] or r['status_error']}"
             extra = ""
-            if compare_b and row["b"]["frames"] is not None and r["frames"] is not None:
+            if compare_b and row[Mode.B]["frames"] is not None and r["frames"] is not None:
                 extra = (f"; OF+AP {r['frames']} frames, {r['objects']} objects, {(r['perception_s'] or 0):.2f} s; "
-                         f"B {row['b']['frames']} frames, {row['b']['objects']} objects, {(row['b']['perception_s'] or 0):.2f} s; "
+                         f"B {row[Mode.B]['frames']} frames, {row[Mode.B]['objects']} objects, {(row[Mode.B]['perception_s'] or 0):.2f} s; "
                          f"same object as B: {row['same_as_b']}")
             log(f"[client] {ins['text']!r} -> {where}{extra}")
             rows.append(row)
@@ -590,21 +599,21 @@ def demo_passed(report: dict) -> tuple[list[str], list[str]]:
     A "no match" under both modes is a perception result, not a deployment fault: a note."""
     bad, notes = [], []
     for row in report["rows"]:
-        r = row["of+ap"]
+        r = row[Mode.OF_AP]
         t = r["target"]
         if r["error"] or r["exit"] == 2:
             bad.append(f"{row['text']!r}: {r['error']}: {r['message']}")
         elif t is None:
-            notes.append(f"{row['text']!r}: no match under OF+AP" + (" nor B" if row.get("b", {}).get("target") is None else ""))
+            notes.append(f"{row['text']!r}: no match under OF+AP" + (" nor B" if row.get(Mode.B, {}).get("target") is None else ""))
         elif t["cls"] not in row["expected"]["classes"] or (t.get("scene") and t["scene"] not in row["expected"]["scenes"]):
             bad.append(f"{row['text']!r}: grounded to a {t['cls']} in the {t.get('scene')}")
         elif r.get("status_error") or (r.get("robot") and r["robot"] != "arrived"):
             bad.append(f"{row['text']!r}: the robot did not arrive ({r.get('status_error') or r['robot']})")
-        if "b" in row and row["b"]["error"]:
-            bad.append(f"{row['text']!r} (B): {row['b']['error']}: {row['b']['message']}")
+        if Mode.B in row and row[Mode.B]["error"]:
+            bad.append(f"{row['text']!r} (B): {row[Mode.B]['error']}: {row[Mode.B]['message']}")
         if "same_as_b" in row and not row["same_as_b"]:
             bad.append(f"{row['text']!r}: OF+AP grounded to another object than B")
-    if not any(row["of+ap"]["target"] for row in report["rows"]):
+    if not any(row[Mode.OF_AP]["target"] for row in report["rows"]):
         bad.append("no instruction was grounded")
     return bad, notes
 

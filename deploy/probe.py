@@ -18,6 +18,11 @@ from typing import Annotated, Optional
 
 import typer
 
+from deploy.tls.settings import apply_tls
+from shared.keyspace import obs_key, obs_queryable, robot_key
+from shared.messages import RGBD, decode, encode
+from shared.zenoh_config import DEFAULT_ENDPOINT, session_config
+
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=True)
 
 ConnectOpt = Annotated[str, typer.Option("--connect", "-e", help="router endpoint, e.g. tcp/10.77.3.1:7447 or tls/...")]
@@ -33,12 +38,8 @@ def emit(event: str, **fields) -> None:
 def open_probe(connect: str, tls_dir: Optional[Path], tls_name: Optional[str]):
     import zenoh
 
-    from shared.zenoh_config import session_config
-
     conf = session_config(connect, mode="client")
     if tls_dir:
-        from deploy.tls.settings import apply_tls
-
         apply_tls(conf, tls_dir, tls_name or "client", mtls=True)
     return zenoh.open(conf)
 
@@ -51,7 +52,7 @@ def _stop_event() -> threading.Event:
 
 
 @app.command()
-def sub(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", count: Annotated[int, typer.Option(help="exit 0 after this many samples")] = 1,
+def sub(key: str, connect: ConnectOpt = DEFAULT_ENDPOINT, count: Annotated[int, typer.Option(help="exit 0 after this many samples")] = 1,
         timeout: TimeoutOpt = 10.0, tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
     """Subscribe to KEY; print each sample; exit 0 after --count samples, 1 on timeout."""
     got: list[str] = []
@@ -75,7 +76,7 @@ def sub(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", count: Annotated[i
 
 
 @app.command()
-def pub(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", count: Annotated[int, typer.Option(help="number of puts")] = 1,
+def pub(key: str, connect: ConnectOpt = DEFAULT_ENDPOINT, count: Annotated[int, typer.Option(help="number of puts")] = 1,
         size: Annotated[int, typer.Option(help="payload bytes")] = 16, interval: Annotated[float, typer.Option(help="seconds between puts")] = 0.1,
         wait_matching: Annotated[float, typer.Option(help="wait up to this many seconds for a matching subscriber first (0: don't)")] = 0.0,
         tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
@@ -101,7 +102,7 @@ def pub(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", count: Annotated[i
 
 
 @app.command()
-def queryable(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447",
+def queryable(key: str, connect: ConnectOpt = DEFAULT_ENDPOINT,
               replies: Annotated[int, typer.Option(help="replies per query, on KEY's own key (KEY must be a plain key)")] = 1,
               duration: Annotated[float, typer.Option(help="serve this many seconds")] = 30.0,
               tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
@@ -122,7 +123,7 @@ def queryable(key: str, connect: ConnectOpt = "tcp/127.0.0.1:7447",
 
 
 @app.command()
-def get(selector: str, connect: ConnectOpt = "tcp/127.0.0.1:7447", timeout: TimeoutOpt = 5.0,
+def get(selector: str, connect: ConnectOpt = DEFAULT_ENDPOINT, timeout: TimeoutOpt = 5.0,
         expect: Annotated[int, typer.Option(help="exit 0 only with at least this many ok replies")] = 1,
         retry_for: Annotated[float, typer.Option(help="repeat the get for up to this many seconds until --expect replies come")] = 0.0,
         digest: Annotated[bool, typer.Option(help="print each reply's size and payload digest instead of its payload")] = False,
@@ -163,9 +164,6 @@ def synthetic_frames(robot: str, scenes: list[str], per_scene: int, width: int =
     import cv2
     import numpy as np
 
-    from shared.keyspace import obs_key
-    from shared.messages import RGBD, encode
-
     rng = np.random.default_rng(0)
     img = rng.integers(0, 256, (height, width, 3), dtype=np.uint8) if noise else np.full((height, width, 3), 128, np.uint8)
     rgb = cv2.imencode(".jpg", img)[1].tobytes()
@@ -186,9 +184,9 @@ def recorded_route(robot: str, site: str, camera_every: int = 20) -> tuple[list[
     """The simulator's recording of ``site``'s route (the RGB-D frames ``nlu-server bench
     tables`` uses, rendered once and cached under ``data/bench/``) under the store's keys, and
     the oracle detector's labels for those frames."""
+    # the probe starts in every network namespace of a test: the simulator's recording is
+    # imported only by the command that serves it
     from experiments.tables import record_site
-    from shared.keyspace import obs_key
-    from shared.messages import RGBD, decode, encode
 
     payloads, labels, _ = record_site(site, camera_every)
     items = []
@@ -202,7 +200,7 @@ def recorded_route(robot: str, site: str, camera_every: int = 20) -> tuple[list[
 
 
 @app.command()
-def store(connect: ConnectOpt = "tcp/127.0.0.1:7447", robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
+def store(connect: ConnectOpt = DEFAULT_ENDPOINT, robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
           scene: Annotated[list[str], typer.Option("--scene", help="scene labels to hold frames for (repeatable)")] = ["kitchen", "hallway"],
           per_scene: Annotated[int, typer.Option(help="frames per scene")] = 8,
           delay: Annotated[float, typer.Option(help="seconds before each reply (a slow robot link)")] = 0.0,
@@ -218,12 +216,10 @@ def store(connect: ConnectOpt = "tcp/127.0.0.1:7447", robot: Annotated[str, type
     site's route."""
     import zenoh
 
-    from shared.keyspace import obs_queryable, robot_key
-
     if site:
         items, labels = recorded_route(robot, site)
         if oracle_out:
-            from simulator.oracle import OracleDetector
+            from simulator.oracle import OracleDetector  # (see recorded_route)
 
             OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in labels.items()}).save(oracle_out)
     else:

@@ -15,6 +15,9 @@ from typing import Annotated, Optional
 
 import typer
 
+from deploy.tls.settings import apply_tls
+from shared.zenoh_config import DEFAULT_ENDPOINT
+
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=False)
 log = logging.getLogger("cnlu.router")
 
@@ -38,7 +41,6 @@ def router_config(config: Optional[Path], listen: list[str], connect: list[str],
     if no_shm:
         ins("transport/shared_memory/enabled", False)
     if tls_dir:
-        from deploy.tls.settings import apply_tls
 
         if not tls_name:
             raise ValueError("--tls-dir needs --tls-name (the router's certificate name)")
@@ -52,7 +54,7 @@ def router_config(config: Optional[Path], listen: list[str], connect: list[str],
 @app.command()
 def main(
     config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Zenoh JSON5 config (deploy/router-*.json5)", exists=True, dir_okay=False)] = None,
-    listen: Annotated[list[str], typer.Option("--listen", "-l", help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")] = [],
+    listen: Annotated[list[str], typer.Option("--listen", "-l", help=f"endpoint to listen on, e.g. {DEFAULT_ENDPOINT} (repeatable)")] = [],
     connect: Annotated[list[str], typer.Option("--connect", "-e", help="router to link to (repeatable)")] = [],
     no_shm: Annotated[bool, typer.Option("--no-shm", help="disable shared memory (emulate separate hosts)")] = False,
     tls_dir: Annotated[Optional[Path], typer.Option("--tls-dir", help="directory with ca.pem and <tls-name>.pem/.key (python -m deploy.tls.certs); use tls/ endpoints", file_okay=False)] = None,
@@ -66,7 +68,7 @@ def main(
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not config and not listen:
-        listen = ["tcp/127.0.0.1:7447"]
+        listen = [DEFAULT_ENDPOINT]
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

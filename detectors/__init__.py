@@ -9,18 +9,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from detectors.cnlu import CnluDetector
+from detectors.yolo import YoloDetector
 from shared.detection import Detector
 
 
 def load_detector(kind: str = "cnlu", path: str | Path | None = None, **options) -> Detector:
     """The detector of ``kind`` (``"cnlu"`` or ``"yolo"``) from ``path`` (``cnlu``: default the shipped model)."""
     if kind == "cnlu":
-        from detectors.cnlu import CnluDetector
         return CnluDetector(path, **options)
     if kind == "yolo":
         if path is None:
             raise ValueError("the yolo backend needs the path of a YOLOv8-style ONNX export")
-        from detectors.yolo import YoloDetector
         return YoloDetector(path, **options)
     raise ValueError(f"unknown detector kind {kind!r} (known: 'cnlu', 'yolo')")
 

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.detection import Detection
 from detectors.boxes import letterbox, nms
 from detectors.runtime import onnx_session
+from shared.detection import Detection
 
 MODELS = Path(__file__).resolve().parent / "models"
 DEFAULT_MODEL = MODELS / "cnlu_detector.onnx"

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.detection import Detection
 from detectors.boxes import letterbox, nms
 from detectors.runtime import onnx_session
+from shared.detection import Detection
 
 COCO_NAMES: tuple[str, ...] = (
     "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat", "traffic light",

@@ -11,8 +11,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from experiments.tables import HELDAPART, print_tables, run_generalisation, run_tables
 from nlu_server.cli import app
+
+HELDAPART = Path(__file__).resolve().parent.parent / "corpus" / "heldapart.jsonl"
 
 bench_app = typer.Typer(add_completion=False, no_args_is_help=True,
                         help="The paper's results: Tables 1-2, Fig. 4-style figures, held-apart generalisation.")
@@ -32,6 +33,9 @@ def tables(
 ) -> None:
     """Tables 1-2: perception runtime and objects under B, OF, AP, OF+AP, measured side by side in one
     deployment (router, observation store, perception worker, NLU service) on the same stored frames."""
+    # the tables bring the simulator and the deployment: imported by the commands, so that
+    # ``nlu-server --help`` and the NLU's own commands do not pay for them
+    from experiments.tables import print_tables, run_tables
     report = run_tables(site, detector=detector, camera_every=camera_every, repeats=repeats, processes=processes,
                         quiet=as_json, figures_dir=figures)
     if out:
@@ -51,6 +55,7 @@ def generalisation(
 ) -> None:
     """Held-apart check: instructions phrased in ways the corpus generator does not produce, through the
     service; how many reach the right object."""
+    from experiments.tables import run_generalisation  # (see tables)
     report = run_generalisation(corpus, connect or None, quiet=as_json)
     print(json.dumps(report, indent=1) if as_json else
           f"{report['correct']}/{report['n']} held-apart instructions reached the right object "

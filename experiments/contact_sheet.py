@@ -24,13 +24,15 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from simulator.driver import route_trajectory
-from simulator.rgbd import RGBDCamera
-from simulator.world import SimWorld
+from detectors.cnlu import DEFAULT_MODEL as DETECTOR_MODEL
+from robot_agent.scene_classifier import DEFAULT_MODEL, SceneClassifier, load_scene_detector
 from shared.camera import D435
 from shared.geometry import Pose2D
 from shared.site import Site, load_site, site_path
 from shared.vocabulary import SCENE_LABELS
+from simulator.driver import route_trajectory
+from simulator.rgbd import RGBDCamera
+from simulator.world import SimWorld
 
 CAMERA_HZ = 5.0            # the robot's camera rate along the route
 CLASSIFIER_EVERY = 2       # the classifier sees every 2nd camera frame (2.5 Hz), as in its evaluation
@@ -69,13 +71,10 @@ class ContactSheet:
 def load_scene_classifier(site: Site):
     """The trained detector and scene classifier restricted to the site's labels, or ``None``
     (and why) when the model files are missing."""
-    from robot_agent.scene_classifier import DEFAULT_MODEL, SceneClassifier
-    from detectors.cnlu import DEFAULT_MODEL as DETECTOR_MODEL
 
     for p in (DETECTOR_MODEL, DETECTOR_MODEL.with_suffix(".json"), DEFAULT_MODEL):
         if not p.exists():
             return None, f"{p.relative_to(Path(__file__).resolve().parents[1])} not found"
-    from robot_agent.scene_classifier import load_scene_detector
 
     try:
         clf = SceneClassifier.load(labels=site.labels)

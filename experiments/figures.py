@@ -16,6 +16,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from shared.geometry import Pose2D  # noqa: E402
+from shared.modes import TABLE_NAMES, Mode  # noqa: E402
+from shared.site import load_site, site_path
 
 LABEL_COLORS = {"hallway": "#8dd3c7", "kitchen": "#ffffb3", "laboratory": "#bebada", "office": "#fb8072",
                 "parking_lot": "#80b1d3", "lobby": "#fdb462", "conference_room": "#b3de69", "storage": "#fccde5",
@@ -23,7 +25,8 @@ LABEL_COLORS = {"hallway": "#8dd3c7", "kitchen": "#ffffb3", "laboratory": "#beba
 OBJECT_COLORS = {"red": "#d62728", "blue": "#1f77b4", "green": "#2ca02c", "yellow": "#e6c000", "orange": "#ff7f0e",
                  "white": "#f0f0f0", "black": "#202020", "gray": "#8c8c8c", "brown": "#8c564b", "purple": "#9467bd",
                  "pink": "#e377c2", None: "#7f7f7f"}
-MODE_COLORS = {"B": "#4c4c4c", "OF": "#6baed6", "AP": "#fd8d3c", "OF+AP": "#31a354"}
+MODE_COLORS = {Mode.B.table_name: "#4c4c4c", Mode.OF.table_name: "#6baed6", Mode.AP.table_name: "#fd8d3c",
+               Mode.OF_AP.table_name: "#31a354"}
 
 
 def floor_plan(ax, site) -> None:
@@ -58,7 +61,6 @@ def _objects(ax, world, map_to_site: Pose2D, target=None) -> None:
 def world_figure(site_name: str, exhaustive, compact, instruction: str, route: list[tuple[float, float, str]],
                  out_dir: Path, map_to_site: Pose2D | None = None, target=None) -> Path:
     """Fig. 4-style three panels for one site; ``route`` is (x, y, label) per stored observation (map frame)."""
-    from shared.site import load_site, site_path
 
     site = load_site(site_path(site_name))
     m2s = map_to_site if map_to_site is not None else site.start
@@ -87,7 +89,7 @@ def world_figure(site_name: str, exhaustive, compact, instruction: str, route: l
     return path
 
 
-def table_bar_chart(report: dict, out_dir: Path, modes=("B", "OF", "AP", "OF+AP"), name: str = "table1_runtime.png") -> Path:
+def table_bar_chart(report: dict, out_dir: Path, modes=TABLE_NAMES, name: str = "table1_runtime.png") -> Path:
     """Perception runtime per instruction (rows of both sites) and mode, log scale."""
     rows = report["rows"]
     fig, ax = plt.subplots(figsize=(12, 4.5), dpi=110)
@@ -99,7 +101,7 @@ def table_bar_chart(report: dict, out_dir: Path, modes=("B", "OF", "AP", "OF+AP"
     ax.set_ylabel("perception runtime (s, log)")
     ax.set_xticks(x)
     ax.set_xticklabels([f"{r['site']}: {r['instruction']}" for r in rows], rotation=35, ha="right", fontsize=6)
-    ratios = [r["runtime"]["OF+AP"] / r["runtime"]["B"] for r in rows]
+    ratios = [r["runtime"][Mode.OF_AP.table_name] / r["runtime"][Mode.B.table_name] for r in rows]
     ax.set_title(f"perception runtime by mode (OF+AP/B median {np.median(ratios):.3f})", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()

@@ -23,12 +23,12 @@ from rich.console import Console
 
 from perception_worker.frame import Frame, encode_rgbd
 from shared.keyspace import obs_queryable, robot_key
-from shared.messages import encode
+from shared.messages import Scan, encode
 from shared.site import load_site, site_path
+from shared.zenoh_config import open_session
 from simulator.driver import DriveConfig, RouteDriver
 from simulator.oracle import OracleDetector, boxes_from_ids
 from simulator.world import SimWorld
-from shared.zenoh_config import open_session
 
 con = Console(stderr=True)
 
@@ -44,37 +44,59 @@ def cache_dir() -> Path:
     return Path.home() / ".cache" / "compact-nlu"
 
 
-def record(site_name: str, camera_every: int, robot: str = "husky1") -> tuple[list[bytes], dict, np.ndarray]:
-    """Payloads of the route's RGB-D frames, oracle labels by image digest, camera positions (map frame)."""
+SCAN_EVERY = 4  # drive steps between the recorded LIDAR scans (0.2 m at the route's speed)
+
+
+def _route_path(site_name: str, camera_every: int) -> Path:
     digest = hashlib.blake2b(site_path(site_name).read_bytes(), digest_size=4).hexdigest()
-    data = cache_dir() / "bench"
-    path = data / f"{site_name}-{digest}-every{camera_every}-v2.msgpack"  # a changed site file is re-rendered
+    return cache_dir() / "bench" / f"{site_name}-{digest}-every{camera_every}-v3.msgpack"  # a changed site is re-rendered
+
+
+def _load_route(site_name: str, camera_every: int, robot: str) -> dict:
+    path = _route_path(site_name, camera_every)
     if path.exists():
-        d = msgpack.unpackb(path.read_bytes(), raw=False)
-        return d["payloads"], d["oracle"], np.asarray(d["positions"]), d["visible"]
+        return msgpack.unpackb(path.read_bytes(), raw=False)
     site = load_site(site_path(site_name))
     world = SimWorld.from_site(site)
     drv = RouteDriver(world, config=DriveConfig(camera_every=camera_every))
-    payloads, oracle, positions, visible = [], OracleDetector(), [], []
+    payloads, oracle, positions, visible, scans = [], OracleDetector(), [], [], []
+    classes = [site.object(i).cls for i in world.object_ids]
     t0 = time.perf_counter()
     with con.status(f"rendering {site_name} ({len(drv) // camera_every} frames)"):
         for step in drv:
+            if step.seq % SCAN_EVERY == 0:
+                scans.append(encode(Scan(robot=robot, seq=len(scans), stamp=step.stamp, scene=step.label or "unknown",
+                                         pose=list(step.pose_map.as_tuple()), angle_min=step.scan.angle_min,
+                                         angle_increment=step.scan.angle_increment, range_max=step.scan.range_max,
+                                         ranges=np.asarray(step.scan.ranges, "<f4").tobytes())))
             if step.frame is None:
                 continue
             f = step.frame
             msg = encode_rgbd(robot, len(payloads), step.label or "unknown", step.pose_map, f.color,
                               f.depth.astype(np.float32) * f.depth_scale, f.intrinsics, f.extrinsics, stamp=step.stamp)
             payloads.append(encode(msg))
-            classes = [site.object(i).cls for i in world.object_ids]
             oracle.register(Frame.from_payload(payloads[-1]).rgb, boxes_from_ids(step.truth.ids, classes))
             positions.append(step.pose_map.as_tuple()[:2])
             visible.append(visible_objects(step.truth, world.object_ids))
     con.print(f"rendered {len(payloads)} frames of {site_name} in {time.perf_counter() - t0:.0f} s")
-    data.mkdir(parents=True, exist_ok=True)
-    labels = {k: [[c, list(b)] for c, b in v] for k, v in oracle.labels.items()}
-    path.write_bytes(msgpack.packb({"payloads": payloads, "oracle": labels, "positions": positions,
-                                    "visible": visible}, use_bin_type=True))
-    return payloads, labels, np.asarray(positions), visible
+    route = {"payloads": payloads, "oracle": {k: [[c, list(b)] for c, b in v] for k, v in oracle.labels.items()},
+             "positions": positions, "visible": visible, "scans": scans}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(msgpack.packb(route, use_bin_type=True))
+    return route
+
+
+def record(site_name: str, camera_every: int, robot: str = "husky1") -> tuple[list[bytes], dict, np.ndarray, list]:
+    """Payloads of the route's RGB-D frames, oracle labels by image digest, camera positions
+    (map frame) and the objects each frame shows (:func:`visible_objects`)."""
+    d = _load_route(site_name, camera_every, robot)
+    return d["payloads"], d["oracle"], np.asarray(d["positions"]), d["visible"]
+
+
+def recorded_scans(site_name: str, camera_every: int, robot: str = "husky1") -> list[bytes]:
+    """The drive's LIDAR scans (every ``SCAN_EVERY``-th step, encoded ``Scan`` messages with the
+    true scene label and pose): what the robot's store holds besides the frames."""
+    return _load_route(site_name, camera_every, robot)["scans"]
 
 
 def visible_objects(truth, object_ids, min_pixels: int = 30) -> list[list]:

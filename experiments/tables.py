@@ -30,13 +30,28 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from nlu_server.instruction import MODES, TABLE_NAMES
+from experiments.figures import table_bar_chart, world_figure
+from experiments.launch import PY, Launcher, free_port, nlu_cmd, router_cmd, worker_cmd
+from experiments.route import observable, record, true_objects_map
+from nlu_server.client import InstructError, send_instruction
+from nlu_server.instruction import InstructionFailed, InstructionPipeline, perception_request
+from nlu_server.nlu import NLU
+from perception_worker.coordinator import request_world_model
+from robot_agent.store import ObservationStore
 from shared.geometry import Pose2D
+from shared.keyspace import nlu_world_key
+from shared.messages import RGBD, InstructRequest, WorldModelMsg, decode
+from shared.messages import decode as decode_msg
+from shared.modes import TABLE_NAMES, Mode
+from shared.site import load_site, site_path
+from shared.world import WorldModel, true_world
+from shared.zenoh_config import open_session
+from simulator.oracle import OracleDetector
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "corpus" / "paper_instructions.json"
-HELDAPART = ROOT / "corpus" / "heldapart.jsonl"
 SAME_OBJECT_M = 0.3  # two targets are the same physical object when their centres are this close
+B, OF_AP = Mode.B.table_name, Mode.OF_AP.table_name  # the report's columns of the two modes compared
 con = Console(stderr=True)
 
 
@@ -56,7 +71,6 @@ def record_site(site: str, camera_every: int) -> tuple[list[bytes], dict, set[st
     """The route's frames of ``site`` (payloads), oracle labels and the ids of the *observable*
     true objects (seen, ≥ 30 pixels, in a frame taken within the depth stage's 3.5 m of them:
     what any perception of these frames could find), rendered once and cached."""
-    from experiments.route import observable, record, true_objects_map
 
     payloads, labels, positions, visible = record(site, camera_every)
     seen = {t[0] for t in observable(true_objects_map(site), positions, visible)}
@@ -67,9 +81,6 @@ def true_targets(site_name: str, only: set[str] | None = None) -> tuple[dict, li
     """Per paper instruction: the object the grounding model picks in the true world (map frame
     = the start pose's frame), and the true objects in that frame. ``only``: a world of just
     these objects (the observable ones)."""
-    from nlu_server.nlu import NLU
-    from shared.site import load_site, site_path
-    from shared.world import true_world
 
     site = load_site(site_path(site_name))
     world = true_world(site, Pose2D(0.0, 0.0, 0.0))
@@ -116,9 +127,6 @@ class Deployment:
         self.oracle_labels = oracle_labels
 
     def __enter__(self) -> "Deployment":
-        from experiments.launch import PY, Launcher, free_port, nlu_cmd, router_cmd, worker_cmd
-        from robot_agent.store import ObservationStore
-        from shared.messages import RGBD, decode
 
         self._tmp = tempfile.TemporaryDirectory(prefix="cnlu-tables-")
         tmp = Path(self._tmp.name)
@@ -128,7 +136,6 @@ class Deployment:
                 store.append(decode(p, RGBD).model_copy(update={"robot": self.robot}))
         spec = self.detector
         if self.detector == "oracle":
-            from simulator.oracle import OracleDetector
             OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in (self.oracle_labels or {}).items()}).save(tmp / "o.json")
             spec = f"oracle:{tmp / 'o.json'}"
         self.ep = f"tcp/127.0.0.1:{free_port()}"
@@ -153,8 +160,6 @@ class Deployment:
 
 def run_site(site: str, detector: str, camera_every: int, repeats: int, processes: int,
              figures_dir: Path | None = None) -> tuple[list[dict], dict]:
-    from nlu_server.client import send_instruction
-    from shared.zenoh_config import open_session
 
     with con.status(f"{site}: recording the route's frames"):
         payloads, labels, seen = record_site(site, camera_every)
@@ -164,18 +169,15 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
     con.print(f"{site}: {len(payloads)} frames ({info['megabytes']} MB); starting the deployment")
     import queue
 
-    from nlu_server.service import nlu_world_key
-    from shared.messages import WorldModelMsg, decode as decode_msg
-
     with Deployment(payloads, detector, processes, oracle_labels=labels) as dep, open_session(dep.ep) as s:
         published: queue.Queue = queue.Queue()  # the world model of each instruction (per-stage timings)
         sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(smp.payload.to_bytes()))
-        send_instruction(s, "go to the nearest cup", "husky1", "of+ap", timeout=120, dry_run=True)  # warm-up
+        send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
         for ins in json.loads(PAPER.read_text())[site]:
             row = {"site": site, "instruction": ins["text"], "runtime": {}, "objects": {}, "grounding_runtime": {},
                    "command": {}, "end_to_end": {}, "frames": {}, "bytes_fetched": {}, "true_target": {}}
-            for mode in MODES:
-                key = TABLE_NAMES[mode]
+            for mode in Mode:
+                key = mode.table_name
                 runs, stages = [], []
                 for _ in range(repeats):
                     while not published.empty():
@@ -203,14 +205,14 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
                 row["true_target"][key] = identify(cmd, truth)
                 con.print(f"  {ins['text'][:44]:44s} {key:5s} {row['runtime'][key]:7.3f} s {r.world_model_size:3d} objects"
                           f" → {cmd['id'] + ' ' + (cmd['color'] or '') + ' ' + cmd['cls'] if cmd else 'no match: ' + str(r.no_match)}")
-            row["ratio_to_b"] = {k: round(v / row["runtime"]["B"], 4) for k, v in row["runtime"].items()}
+            row["ratio_to_b"] = {k: round(v / row["runtime"][B], 4) for k, v in row["runtime"].items()}
             # the same command = the robot is sent to the same object: the same true object when both
             # targets are identified, else the same class within SAME_OBJECT_M
-            row["same_command_as_b"] = all(_same(row["command"][k], row["command"]["B"], row["true_target"][k],
-                                                 row["true_target"]["B"]) for k in row["command"])
+            row["same_command_as_b"] = all(_same(row["command"][k], row["command"][B], row["true_target"][k],
+                                                 row["true_target"][B]) for k in row["command"])
             row["target_offset_from_b_m"] = {
-                k: (round(float(np.hypot(*np.subtract(v["center"][:2], row["command"]["B"]["center"][:2]))), 3)
-                    if v and row["command"]["B"] else None) for k, v in row["command"].items()}
+                k: (round(float(np.hypot(*np.subtract(v["center"][:2], row["command"][B]["center"][:2]))), 3)
+                    if v and row["command"][B] else None) for k, v in row["command"].items()}
             row["expected_target"] = expected[ins["text"]]
             row["correct"] = {k: v == expected[ins["text"]] for k, v in row["true_target"].items()}
             # the same judged among the objects the stored frames show within 3.5 m: a target the
@@ -220,9 +222,6 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
             rows.append(row)
         sub.undeclare()
         if figures_dir is not None:
-            from experiments.figures import world_figure
-            from perception_worker.coordinator import request_world_model
-            from shared.messages import RGBD, decode
 
             b = request_world_model(s, "husky1", None, None, 600)
             first = json.loads(PAPER.read_text())[site][0]
@@ -232,19 +231,17 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
             for pl in payloads:
                 m = decode(pl, RGBD)
                 route.append((m.pose[0], m.pose[1], m.scene))
-            tgt = rows[0]["command"]["OF+AP"]
+            tgt = rows[0]["command"][OF_AP]
             info["figure"] = str(world_figure(site, b, compact, first["text"], route, figures_dir,
                                               target=tgt["center"] if tgt else None))
     return rows, info
 
 
 def _ofap_request(session, text: str):
-    from nlu_server.client import send_instruction
 
-    r = send_instruction(session, text, "husky1", "of+ap", timeout=600, dry_run=True, robot_pose=[0.0, 0.0, 0.0])
-    from nlu_server.instruction import perception_request
+    r = send_instruction(session, text, "husky1", Mode.OF_AP, timeout=600, dry_run=True, robot_pose=[0.0, 0.0, 0.0])
 
-    return perception_request("of+ap", r.scenes, r.classifiers)
+    return perception_request(Mode.OF_AP, r.scenes, r.classifiers)
 
 
 def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20, repeats: int = 3,
@@ -258,36 +255,35 @@ def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20,
                      "worker_processes": processes, "sites": info}
     report = {"rows": rows, "machine": m}
     if figures_dir is not None:
-        from experiments.figures import table_bar_chart
         m["bar_chart"] = str(table_bar_chart(report, figures_dir))
     return report
 
 
 def summary(report: dict) -> dict:
     rows = report["rows"]
-    ratios = [r["runtime"]["OF+AP"] / r["runtime"]["B"] for r in rows]
+    ratios = [r["runtime"][OF_AP] / r["runtime"][B] for r in rows]
     return {"rows": len(rows), "ofap_over_b_median": round(statistics.median(ratios), 4),
             "ofap_over_b_min": round(min(ratios), 4), "ofap_over_b_max": round(max(ratios), 4),
             "same_command_as_b": sum(r["same_command_as_b"] for r in rows),
-            "correct": {k: sum(r["correct"][k] for r in rows) for k in ("B", "OF", "AP", "OF+AP")},
+            "correct": {k: sum(r["correct"][k] for r in rows) for k in TABLE_NAMES},
             "correct_observable": {k: sum(r.get("correct_observable", r["correct"])[k] for r in rows)
-                                   for k in ("B", "OF", "AP", "OF+AP")},
-            "end_to_end_ofap_median_s": round(statistics.median(r["end_to_end"]["OF+AP"] for r in rows), 4),
-            "end_to_end_ofap_max_s": round(max(r["end_to_end"]["OF+AP"] for r in rows), 4)}
+                                   for k in TABLE_NAMES},
+            "end_to_end_ofap_median_s": round(statistics.median(r["end_to_end"][OF_AP] for r in rows), 4),
+            "end_to_end_ofap_max_s": round(max(r["end_to_end"][OF_AP] for r in rows), 4)}
 
 
 def print_tables(report: dict) -> None:
     out = Console(width=None if sys.stdout.isatty() else 150)
     for site in dict.fromkeys(r["site"] for r in report["rows"]):
         t = Table(title=f"{site}: perception runtime s (objects) and ratio to B")
-        for c in ("instruction", "B", "OF", "AP", "OF+AP", "OF+AP/B", "grounding ms B→OF+AP", "same as B", "right object"):
+        for c in ("instruction", *TABLE_NAMES, "OF+AP/B", "grounding ms B→OF+AP", "same as B", "right object"):
             t.add_column(c)
         for r in (r for r in report["rows"] if r["site"] == site):
-            t.add_row(r["instruction"], *(f"{r['runtime'][k]:.2f} ({r['objects'][k]})" for k in ("B", "OF", "AP", "OF+AP")),
-                      f"{r['ratio_to_b']['OF+AP']:.3f}",
-                      f"{r['grounding_runtime']['B'] * 1e3:.2f}→{r['grounding_runtime']['OF+AP'] * 1e3:.2f}",
+            t.add_row(r["instruction"], *(f"{r['runtime'][k]:.2f} ({r['objects'][k]})" for k in TABLE_NAMES),
+                      f"{r['ratio_to_b'][OF_AP]:.3f}",
+                      f"{r['grounding_runtime'][B] * 1e3:.2f}→{r['grounding_runtime'][OF_AP] * 1e3:.2f}",
                       "yes" if r["same_command_as_b"] else "NO",
-                      "/".join("y" if r["correct"][k] else "n" for k in ("B", "OF", "AP", "OF+AP")))
+                      "/".join("y" if r["correct"][k] else "n" for k in TABLE_NAMES))
         out.print(t)
     s = summary(report)
     out.print(f"OF+AP/B median {s['ofap_over_b_median']:.3f} (range {s['ofap_over_b_min']:.3f}–{s['ofap_over_b_max']:.3f}) "
@@ -318,7 +314,6 @@ def expected_object(site, meaning: dict, pose: Pose2D) -> str | None:
 
 def _true_perceive(site, world):
     """Perception stand-in for the language check: the site's true objects under (z*, P*)."""
-    from shared.world import WorldModel
 
     def perceive(z, p, _left):
         classes = None if p is None else {c[len("detector("):-1] for c in p if c.startswith("detector(")}
@@ -328,7 +323,7 @@ def _true_perceive(site, world):
 
 
 def run_generalisation(corpus: Path, connect: str | None = None, quiet: bool = False, robot: str = "husky1",
-                       sites: list[str] | None = None, mode: str = "of+ap") -> dict:
+                       sites: list[str] | None = None, mode: str | Mode = Mode.OF_AP) -> dict:
     """Held-apart instructions (phrasings the corpus generator does not produce) checked against
     each site's true objects.
 
@@ -340,11 +335,6 @@ def run_generalisation(corpus: Path, connect: str | None = None, quiet: bool = F
     With ``connect`` it goes to a running NLU service for ``robot`` (whose observations are of the
     lines' site, in the site frame), grounded from the start pose: language and perception.
     """
-    from nlu_server.instruction import InstructionFailed, InstructionPipeline
-    from nlu_server.nlu import NLU
-    from shared.messages import InstructRequest
-    from shared.site import load_site, site_path
-    from shared.world import true_world
 
     lines = [json.loads(ln) for ln in Path(corpus).read_text().splitlines() if ln.strip()]
     if sites:
@@ -354,7 +344,6 @@ def run_generalisation(corpus: Path, connect: str | None = None, quiet: bool = F
     rows = []
     session_cm = None
     if connect:
-        from shared.zenoh_config import open_session
         session_cm = open_session(connect)
         session = session_cm.__enter__()
     try:
@@ -367,7 +356,6 @@ def run_generalisation(corpus: Path, connect: str | None = None, quiet: bool = F
             got, err = None, None
             try:
                 if connect:
-                    from nlu_server.client import InstructError, send_instruction
                     try:
                         r = send_instruction(session, d["text"], robot, mode, timeout=60, dry_run=True,
                                              robot_pose=list(site.start.as_tuple()))

@@ -19,12 +19,21 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from nlu_server import training
+from nlu_server.examples import load, load_split
+from nlu_server.h2sl import H2SLError, read_dir
 from nlu_server.nlu import MODELS_DIR, NLU, ModelsMissing
 from nlu_server.parser import ParseError
+from nlu_server.service_cli import serve
+from shared.geometry import Pose2D
+from shared.site import SiteError, load_site
+from shared.world import true_world
 
 app = typer.Typer(help="NLU of robot instructions with compact world models (Patki et al. 2019): "
                        "PCFG parser + scene-semantics, perception and grounding DCGs.",
                   no_args_is_help=True, add_completion=False)
+# the instruction service (nlu_server/service_cli.py); ``nlu-server bench`` is added by experiments/cli.py
+app.command("serve")(serve)
 console = Console(stderr=True)
 
 
@@ -50,13 +59,11 @@ def train(model: Which = typer.Option(Which.all, "--model", "-m", help="which mo
           corpus: Optional[Path] = typer.Option(None, help="training JSONL (default corpus/instructions/train.jsonl)"),
           max_iter: int = typer.Option(150, help="L-BFGS iterations")) -> None:
     """Train the parser and/or the DCGs on the corpus's training split and save the model files."""
-    from nlu_server.examples import load, load_split
-    from nlu_server.training import train as run
 
     t0 = time.perf_counter()
     examples = load(corpus) if corpus else load_split("train")
     with console.status(f"training {model.value} on {len(examples)} examples"):
-        reports = run(models_dir, model.value, examples, max_iter=max_iter,
+        reports = training.train(models_dir, model.value, examples, max_iter=max_iter,
                       progress=lambda r: console.print(f"  {r['model']}: {r['iterations']} L-BFGS iterations, "
                                                        f"{r['seconds']:.1f} s"))
     console.print(f"[green]trained[/green] {', '.join(r['model'] for r in reports)} in "
@@ -71,22 +78,19 @@ def evaluate(models_dir: Path = typer.Option(MODELS_DIR, help="model files"),
     """Root and complete-tree accuracy per model on the test split, the hand-written set and the
     paper's instructions; with --h2sl, k-fold cross-validation on an H2SL corpus instead."""
     if h2sl is not None:
-        from nlu_server.h2sl import H2SLError, read_dir
-        from nlu_server.training import cross_validate
 
         try:
             examples = read_dir(h2sl)
         except H2SLError as e:
             console.print(f"[red]error:[/red] {e}")
             raise typer.Exit(2)
-        report = cross_validate(examples, k=folds)
+        report = training.cross_validate(examples, k=folds)
         _emit(report, as_json, f"H2SL {h2sl}: {report['k']}-fold CV on {report['examples']} examples: "
                                f"root {report['root']:.3f}, complete tree {report['complete_tree']:.3f}")
         return
-    from nlu_server.training import evaluate as run
 
     _load(models_dir)
-    report = run(models_dir)
+    report = training.evaluate(models_dir)
     if as_json:
         print(json.dumps(report, indent=2))
         return
@@ -143,9 +147,6 @@ def ground(instruction: str = typer.Argument(..., help="the instruction, quoted"
            as_json: bool = typer.Option(False, "--json", help="print JSON")) -> None:
     """Ground an instruction in a site's true objects (no perception): scene labels, classifiers,
     and the navigate command or a no_match reason, with timings per model."""
-    from shared.geometry import Pose2D
-    from shared.site import SiteError, load_site
-    from shared.world import true_world
 
     try:
         s = load_site(site)
@@ -175,12 +176,6 @@ def ground(instruction: str = typer.Argument(..., help="the instruction, quoted"
             print("timings (ms): " + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in r["timings"].items()))
     if r["command"] is None:
         raise typer.Exit(1)
-
-
-# the instruction service lives in nlu_server/service_cli.py; ``nlu-server bench`` is added by experiments/cli.py
-from nlu_server.service_cli import serve as _serve  # noqa: E402
-
-app.command("serve")(_serve)
 
 
 if __name__ == "__main__":  # pragma: no cover

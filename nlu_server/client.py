@@ -1,6 +1,6 @@
 """Client side of ``nlu/<name>/instruct`` (used by ``instruct``, the demo, the tables and tests).
 
-    with open_session("tcp/127.0.0.1:7447") as s:
+    with open_session(DEFAULT_ENDPOINT) as s:
         res = send_instruction(s, "go to the farthest cup in the kitchen", "husky1")   # InstructResult
         # to follow the robot: StatusWatch(s, "husky1") around the send, then watch.follow(res.command.id)
 
@@ -16,26 +16,26 @@ from collections.abc import Iterator
 
 import zenoh
 
-from shared.keyspace import instruct_key, robot_key
+from shared.errors import CodedError
+from shared.keyspace import NLU, alive_selector, instruct_key, robot_key
 from shared.messages import DecodeError, ErrorMsg, InstructRequest, InstructResult, Status, decode, encode
+from shared.modes import Mode
 from shared.zenoh_config import alive_names
 
 TERMINAL = ("arrived", "failed", "cancelled")
 
 
-class InstructError(RuntimeError):
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
+class InstructError(CodedError):
+    """An instruction did not come back with a result; ``code`` says why."""
 
 
 def alive_services(session: zenoh.Session, timeout: float = 1.0) -> list[str]:
-    return alive_names(session, "nlu", timeout)
+    return alive_names(session, NLU, timeout)
 
 
-def send_instruction(session: zenoh.Session, text: str, robot: str, mode: str = "of+ap", service: str | None = None,
-                     timeout: float = 30.0, dry_run: bool = False, robot_pose: list[float] | None = None
-                     ) -> InstructResult:
+def send_instruction(session: zenoh.Session, text: str, robot: str, mode: str | Mode = Mode.OF_AP,
+                     service: str | None = None, timeout: float = 30.0, dry_run: bool = False,
+                     robot_pose: list[float] | None = None) -> InstructResult:
     """Send one instruction to the NLU service ``service`` (default: the first one alive)."""
     try:
         req = InstructRequest(text=text, robot=robot, mode=mode, dry_run=dry_run, timeout_s=timeout,
@@ -45,7 +45,7 @@ def send_instruction(session: zenoh.Session, text: str, robot: str, mode: str = 
     if service is None:
         names = alive_services(session)
         if not names:
-            raise InstructError("no_service", "no NLU service is alive (no liveliness token nlu/*/alive); "
+            raise InstructError("no_service", f"no NLU service is alive (no liveliness token {alive_selector(NLU)}); "
                                 "start one with `nlu-server serve`")
         service = names[0]
     margin = 3.0  # the service's own robot check and reply on top of the perception bound

@@ -1,4 +1,5 @@
-"""Derive the scene-semantics and perception annotations from the grounding annotation (DESIGN §5).
+"""Derive the scene-semantics and perception annotations from the grounding annotation
+(docs/architecture.md, "The three DCGs").
 
 For every phrase the derived sets are the *minimal* scene labels and classifiers whose compact
 world model Υ*(labels, classifiers) still contains every ground-truth grounding symbol

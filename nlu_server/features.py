@@ -20,7 +20,7 @@ import numpy as np
 from nlu_server import symbols as sy
 from nlu_server.tree import Phrase
 from nlu_server.worldview import WorldArrays, extremes
-from shared.vocabulary import COLORS, OBJECT_CLASSES, PROPERTY_CLASSIFIERS, SCENE_LABELS
+from shared.vocabulary import COLORS, OBJECT_CLASSES, SCENE_LABELS
 from shared.world import WorldModel
 
 

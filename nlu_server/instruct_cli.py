@@ -12,23 +12,19 @@ from __future__ import annotations
 
 import json
 import sys
-from enum import Enum
 from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from nlu_server.client import InstructError, StatusWatch, send_instruction
+from shared.modes import Mode
+from shared.zenoh_config import DEFAULT_ENDPOINT, ZenohConfigError, open_session
+
 app = typer.Typer(add_completion=False, help=__doc__)
 out = Console()
 err = Console(stderr=True)
-
-
-class Mode(str, Enum):
-    b = "b"
-    of = "of"
-    ap = "ap"
-    ofap = "of+ap"
 
 
 STAGES = (("parse", "parse"), ("scene_dcg", "scene DCG"), ("perception_dcg", "perception DCG"),
@@ -63,7 +59,6 @@ def show(res) -> None:
 
 def one(session, text: str, robot: str, mode: str, service: Optional[str], timeout: float, as_json: bool,
         wait: bool, status_timeout: float, dry_run: bool) -> int:
-    from nlu_server.client import InstructError, StatusWatch, send_instruction
 
     try:
         with StatusWatch(session, robot) as watch:
@@ -115,8 +110,8 @@ def one(session, text: str, robot: str, mode: str, service: Optional[str], timeo
 def main(
     instruction: Annotated[Optional[str], typer.Argument(help="the instruction, quoted (none: an interactive prompt)")] = None,
     robot: Annotated[str, typer.Option("--robot", "-r", help="robot name")] = "husky1",
-    mode: Annotated[Mode, typer.Option("--mode", "-m", help="b | of | ap | of+ap: which world model to build")] = Mode.ofap,
-    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = "tcp/127.0.0.1:7447",
+    mode: Annotated[Mode, typer.Option("--mode", "-m", help="b | of | ap | of+ap: which world model to build")] = Mode.OF_AP,
+    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
     service: Annotated[Optional[str], typer.Option(help="NLU service name (default: the first one alive)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as one JSON line")] = False,
     no_wait: Annotated[bool, typer.Option("--no-wait", help="do not follow the robot's status")] = False,
@@ -125,7 +120,6 @@ def main(
     status_timeout: Annotated[float, typer.Option(help="seconds to wait for the robot to finish")] = 300.0,
 ) -> None:
     """Send an instruction; show what was understood, what the robot will do, and follow it."""
-    from shared.zenoh_config import ZenohConfigError, open_session
 
     try:
         session = open_session(connect)

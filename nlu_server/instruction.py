@@ -4,7 +4,7 @@
 
 ``perceive`` is whatever builds a world model for (scenes, classifiers, timeout): the
 service passes a call to the perception workers over Zenoh, the tables pass the same. The
-mode decides what is asked for:
+mode (:class:`shared.modes.Mode`) decides what is asked for:
 
 - ``b``: every label, every classifier (the exhaustive world model Υ);
 - ``of``: the instruction's labels (observation filtering), every classifier;
@@ -24,23 +24,18 @@ from dataclasses import dataclass, field
 
 from nlu_server.nlu import NLU, GroundingResult
 from nlu_server.parser import ParseError, ParseResult
+from shared.errors import CodedError
 from shared.geometry import Pose2D
 from shared.messages import Command, InstructRequest, InstructResult, Target
+from shared.modes import Mode
 from shared.world import WorldModel
-
-MODES = ("b", "of", "ap", "of+ap")
-TABLE_NAMES = {"b": "B", "of": "OF", "ap": "AP", "of+ap": "OF+AP"}
 
 Perceive = Callable[[list[str] | None, list[str] | None, float], WorldModel]
 
 
-class InstructionFailed(RuntimeError):
+class InstructionFailed(CodedError):
     """The instruction could not be carried through; ``code`` says why (``parse_error``,
     ``robot_absent``, ``no_worker``, ``timeout``, …) and the message says it for a person."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
 
 
 # Stages a classifier reads the output of: an object's map-frame position (``pose``) and its
@@ -60,14 +55,14 @@ def close_classifiers(classifiers: Sequence[str]) -> list[str]:
     return out
 
 
-def perception_request(mode: str, scenes: Sequence[str], classifiers: Sequence[str]
+def perception_request(mode: str | Mode, scenes: Sequence[str], classifiers: Sequence[str]
                        ) -> tuple[list[str] | None, list[str] | None]:
-    """(z*, P*) to ask the workers for under ``mode``; ``None`` means all labels / all classifiers.
-    P* is the perception DCG's answer closed under :data:`STAGE_NEEDS`."""
-    if mode not in MODES:
-        raise ValueError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}")
-    z = list(scenes) if mode in ("of", "of+ap") and scenes else None
-    p = close_classifiers(classifiers) if mode in ("ap", "of+ap") else None
+    """(z*, P*) to ask the workers for under ``mode`` (its wire name, ``of+ap``, or a
+    :class:`Mode`); ``None`` means all labels / all classifiers. P* is the perception DCG's
+    answer closed under :data:`STAGE_NEEDS`."""
+    mode = Mode.parse(mode)
+    z = list(scenes) if mode.filters_observations and scenes else None
+    p = close_classifiers(classifiers) if mode.adapts_perception else None
     return z, p
 
 

@@ -15,11 +15,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from nlu_server import symbols as sy
 from nlu_server.dcg import DCG
-from nlu_server.parser import ParseError, ParseResult, Parser
+from nlu_server.parser import ParseError, Parser, ParseResult
 from nlu_server.tree import Phrase
 from nlu_server.worldview import Constraints, WorldArrays, candidates
 from shared.vocabulary import OBJECT_CLASSES

@@ -2,13 +2,14 @@
 
 Declares the queryable ``nlu/<name>/instruct`` and the liveliness token ``nlu/<name>/alive``.
 A query carries a :class:`shared.messages.InstructRequest`; the zenoh callback only puts it
-on a queue, a dispatcher hands it to a thread pool, and each instruction runs on its own
-thread (:class:`nlu_server.instruction.InstructionPipeline`): parse → scene DCG → perception
-DCG → the robot must be alive (``robots/<robot>/alive``) → Υ* from the perception workers
-(:func:`perception_worker.coordinator.request_world_model`, z* and P* by mode) → grounding
-DCG → the :class:`shared.messages.Command` on ``robots/<robot>/cmd`` (unless ``dry_run``) →
-the :class:`shared.messages.InstructResult` as the reply. A slow perception request holds
-one pool thread, never another instruction's parse.
+on a queue, a dispatcher hands it to a thread pool (:class:`shared.service_loop.QueryLoop`,
+which refuses what is beyond ``threads + max_queued`` as ``overloaded``), and each
+instruction runs on its own thread (:class:`nlu_server.instruction.InstructionPipeline`):
+parse → scene DCG → perception DCG → the robot must be alive (``robots/<robot>/alive``) → Υ*
+from the perception workers (:func:`perception_worker.coordinator.request_world_model`, z*
+and P* by mode) → grounding DCG → the :class:`shared.messages.Command` on
+``robots/<robot>/cmd`` (unless ``dry_run``) → the :class:`shared.messages.InstructResult` as
+the reply. A slow perception request holds one pool thread, never another instruction's parse.
 
 Every failure is a ``reply_err`` with a :class:`shared.messages.ErrorMsg` whose ``code`` is
 one of ``bad_request``, ``parse_error``, ``robot_absent``, ``no_worker``, ``perception_timeout``,
@@ -19,10 +20,8 @@ understood but matches no object is a normal reply with ``ok=False`` and ``no_ma
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import zenoh
@@ -32,25 +31,32 @@ from nlu_server.instruction import InstructionFailed, InstructionPipeline
 from nlu_server.nlu import MODELS_DIR, NLU
 from perception_worker.coordinator import PerceptionError, request_world_model
 from shared.geometry import Pose2D
-from shared.keyspace import check_chunk, instruct_key, robot_key
-from shared.messages import (ENCODING, DecodeError, ErrorMsg, InstructRequest, InstructResult, PoseMsg, WorldModelMsg,
-                             decode, encode)
+from shared.keyspace import (
+    check_chunk,
+    instruct_key,
+    nlu_alive_key,
+    nlu_world_key,
+    parse_alive_key,
+    robot_key,
+    robot_selector,
+)
+from shared.messages import (
+    ENCODING,
+    DecodeError,
+    InstructRequest,
+    InstructResult,
+    PoseMsg,
+    WorldModelMsg,
+    decode,
+    encode,
+)
+from shared.service_loop import QueryLoop, reply_error, serve_until
 from shared.world import WorldModel
 
 log = logging.getLogger("cnlu.nlu")
 
 PERCEPTION_CODES = {"no_worker": "no_worker", "unknown_robot": "robot_absent", "timeout": "perception_timeout",
                     "gone": "perception_failed", "no_reply": "perception_failed"}
-
-
-def nlu_alive_key(name: str) -> str:
-    return f"nlu/{check_chunk(name, 'NLU service name')}/alive"
-
-
-def nlu_world_key(name: str, robot: str) -> str:
-    """Where the service publishes the world model each instruction was grounded in (for
-    viewers and the demo's figures); the attachment is the instruction's command id or text."""
-    return f"nlu/{check_chunk(name, 'NLU service name')}/world/{check_chunk(robot, 'robot name')}"
 
 
 class ServiceSettings(BaseModel):
@@ -68,9 +74,9 @@ class NLUService:
         self.session = session
         self.s = settings
         self.pipeline = InstructionPipeline(nlu or NLU.load(settings.models_dir))
-        self._queries: queue.Queue = queue.Queue()
-        self._pool = ThreadPoolExecutor(settings.threads, thread_name_prefix="instruct")
-        self._inflight = threading.Semaphore(settings.threads + settings.max_queued)
+        self._loop = QueryLoop(session, instruct_key(settings.name), self._serve, threads=settings.threads,
+                               name="instruct", max_pending=settings.threads + settings.max_queued,
+                               on_busy=self._refuse, alive_key=nlu_alive_key(settings.name))
         self._robots: set[str] = set()
         self._poses: dict[str, Pose2D] = {}
         self._lock = threading.Lock()
@@ -78,31 +84,24 @@ class NLUService:
 
     # -- lifetime ------------------------------------------------------------------------
     def __enter__(self) -> "NLUService":
-        self._dispatch = threading.Thread(target=self._dispatch_loop, name="nlu-dispatch", daemon=True)
-        self._dispatch.start()
-        lv = self.session.liveliness()
-        self._alive_sub = lv.declare_subscriber("robots/*/alive", self._on_alive, history=True)
-        self._pose_sub = self.session.declare_subscriber("robots/*/pose", self._on_pose)
-        self._queryable = self.session.declare_queryable(instruct_key(self.s.name), self._queries.put)
-        self._token = lv.declare_token(nlu_alive_key(self.s.name))
+        self._alive_sub = self.session.liveliness().declare_subscriber(robot_selector("alive"), self._on_alive,
+                                                                       history=True)
+        self._pose_sub = self.session.declare_subscriber(robot_selector("pose"), self._on_pose)
+        self._loop.start()
         log.info("NLU service %s serving %s", self.s.name, instruct_key(self.s.name))
         return self
 
     def __exit__(self, *exc) -> None:
-        self._token.undeclare()
-        self._queryable.undeclare()
+        self._loop.close()
         self._pose_sub.undeclare()
         self._alive_sub.undeclare()
-        self._queries.put(None)
-        self._dispatch.join(timeout=5)
-        self._pool.shutdown(wait=True, cancel_futures=True)
 
     # -- callbacks: only bookkeeping, never blocking ---------------------------------------
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        parts = str(sample.key_expr).split("/")
-        if len(parts) == 3:
+        robot = parse_alive_key(sample.key_expr)
+        if robot is not None:
             with self._lock:
-                (self._robots.add if sample.kind == zenoh.SampleKind.PUT else self._robots.discard)(parts[1])
+                (self._robots.add if sample.kind == zenoh.SampleKind.PUT else self._robots.discard)(robot)
 
     def _on_pose(self, sample: zenoh.Sample) -> None:
         try:
@@ -113,17 +112,10 @@ class NLUService:
         with self._lock:
             self._poses[m.robot] = Pose2D(*m.pose)
 
-    def _dispatch_loop(self) -> None:
-        while True:
-            q = self._queries.get()
-            if q is None:
-                return
-            if not self._inflight.acquire(blocking=False):
-                self._reply_err(q, "overloaded", f"NLU service {self.s.name} is overloaded; try again")
-                continue
-            self._pool.submit(self._serve, q)
-
     # -- one instruction -----------------------------------------------------------------
+    def _refuse(self, query: zenoh.Query) -> None:
+        reply_error(query, "overloaded", f"NLU service {self.s.name} is overloaded; try again")
+
     def _serve(self, query: zenoh.Query) -> None:
         try:
             req = self._request(query)
@@ -134,22 +126,11 @@ class NLUService:
         except InstructionFailed as e:
             self.failed += 1
             log.warning("instruction failed (%s): %s", e.code, e)
-            self._reply_err(query, e.code, str(e))
+            reply_error(query, e.code, str(e))
         except Exception as e:  # never let one instruction take the service down
             self.failed += 1
             log.exception("instruction failed")
-            self._reply_err(query, "internal", f"{type(e).__name__}: {e}")
-        finally:
-            self._inflight.release()
-            query.drop()
-
-    @staticmethod
-    def _reply_err(query: zenoh.Query, code: str, message: str) -> None:
-        try:
-            query.reply_err(encode(ErrorMsg(code=code, message=message)),
-                            encoding=zenoh.Encoding(f"{ENCODING};{ErrorMsg.SCHEMA}"))
-        except Exception:
-            log.exception("could not send an error reply")
+            reply_error(query, "internal", f"{type(e).__name__}: {e}")
 
     @staticmethod
     def _request(query: zenoh.Query) -> InstructRequest:
@@ -212,11 +193,5 @@ class NLUService:
 
 
 def serve(settings: ServiceSettings, connect: str | list[str], stop: threading.Event, ready=None) -> None:
-    from shared.zenoh_config import open_session
-
     nlu = NLU.load(settings.models_dir)  # load (and fail on missing models) before connecting
-    with open_session(connect) as session:
-        with NLUService(session, settings, nlu):
-            if ready:
-                ready()
-            stop.wait()
+    serve_until(stop, connect, lambda session: NLUService(session, settings, nlu), ready)

@@ -1,20 +1,23 @@
 """``nlu-server serve``: the instruction service. Registered in :mod:`nlu_server.cli`."""
 from __future__ import annotations
 
-import json
 import logging
 import signal
 import threading
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
-from nlu_server.nlu import MODELS_DIR
+from nlu_server.nlu import MODELS_DIR, ModelsMissing
+from nlu_server.service import ServiceSettings
+from nlu_server.service import serve as serve_instructions
+from shared.zenoh_config import DEFAULT_ENDPOINT, ZenohConfigError
+
 
 def serve(
     name: Annotated[str, typer.Option("--name", "-n", help="service name: serves nlu/<name>/instruct")] = "nlu1",
-    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = "tcp/127.0.0.1:7447",
+    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
     models_dir: Annotated[Path, typer.Option(help="model files")] = MODELS_DIR,
     threads: Annotated[int, typer.Option(help="instructions served at once")] = 8,
     worker: Annotated[list[str], typer.Option("--worker", "-w", help="perception worker to use (repeatable; default: all alive)")] = [],
@@ -22,9 +25,6 @@ def serve(
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Serve instructions on nlu/<name>/instruct until Ctrl-C / SIGTERM; prints READY when serving."""
-    from nlu_server.nlu import ModelsMissing
-    from nlu_server.service import ServiceSettings, serve as run
-    from shared.zenoh_config import ZenohConfigError
 
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -34,7 +34,7 @@ def serve(
     settings = ServiceSettings(name=name, models_dir=models_dir, threads=threads, robot_timeout_s=robot_timeout,
                                workers=worker or None)
     try:
-        run(settings, connect, stop, ready=lambda: print("READY", flush=True))
+        serve_instructions(settings, connect, stop, ready=lambda: print("READY", flush=True))
     except (ModelsMissing, ZenohConfigError) as e:
         typer.echo(f"nlu-server serve: {e}", err=True)
         raise typer.Exit(2)

@@ -1,4 +1,4 @@
-"""Symbols of the three symbol spaces (DESIGN §5), written as strings.
+"""Symbols of the three symbol spaces (docs/architecture.md, "The three DCGs"), written as strings.
 
 * scene semantics Γz: ``scene(<label>)``
 * perception Γp: ``detector(<class>)``, ``color``, ``pose``, ``bbox``, ``denoise``

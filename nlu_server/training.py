@@ -20,6 +20,7 @@ from nlu_server import symbols as sy
 from nlu_server.dcg import DCG
 from nlu_server.derivation import derive
 from nlu_server.examples import HANDWRITTEN, REPO, Example, load_split
+from nlu_server.generator import Meaning, instruction_tree, world_for
 from nlu_server.nlu import MODEL_NAMES, MODELS_DIR, NLU
 from nlu_server.parser import ParseError, Parser
 
@@ -67,7 +68,6 @@ def accuracy(model: DCG, examples: list[Example], trees=None) -> dict:
 
 def handwritten_examples(path: Path = HANDWRITTEN, seed: int = 11) -> list[tuple[dict, Example | None]]:
     """Each hand-written line with a world drawn for its meaning and the derived root answers."""
-    from nlu_server.generator import Meaning, instruction_tree, world_for
 
     rng = random.Random(seed)
     out = []
@@ -123,7 +123,6 @@ def evaluate_handwritten(nlu: NLU, path: Path = HANDWRITTEN) -> dict:
 
 
 def _nomatch_world():
-    from nlu_server.generator import Meaning, world_for
 
     return world_for(random.Random(3), Meaning("cup", None, "kitchen", "farthest"))[0]
 

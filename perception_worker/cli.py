@@ -10,6 +10,14 @@ from typing import Annotated, Optional
 
 import typer
 
+from perception_worker.config import PipelineConfig
+from perception_worker.coordinator import PerceptionError, request_world_model
+from perception_worker.modes import paper_instructions, request_for
+from perception_worker.service import WorkerSettings
+from perception_worker.service import serve as serve_builds
+from shared.modes import TABLE_NAMES, Mode
+from shared.zenoh_config import DEFAULT_ENDPOINT, open_session
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 
 CONNECT = typer.Option("--connect", "-e", help="Zenoh router endpoint")
@@ -18,7 +26,7 @@ CONNECT = typer.Option("--connect", "-e", help="Zenoh router endpoint")
 @app.command()
 def serve(
     name: Annotated[str, typer.Option("--name", "-n", help="worker name: serves perception/<name>/build")] = "w1",
-    connect: Annotated[str, CONNECT] = "tcp/127.0.0.1:7447",
+    connect: Annotated[str, CONNECT] = DEFAULT_ENDPOINT,
     detector: Annotated[str, typer.Option(help="cnlu | cnlu:<onnx> | yolo:<onnx> | oracle:<labels.json> (tests only)")] = "cnlu",
     processes: Annotated[int, typer.Option(help="frame-processing processes (0: in the serving process)")] = 2,
     cache: Annotated[Optional[Path], typer.Option(help="SQLite file of the incremental world model (default: none)")] = None,
@@ -30,8 +38,6 @@ def serve(
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Serve world-model builds until Ctrl-C / SIGTERM; prints READY when serving."""
-    from perception_worker.config import PipelineConfig
-    from perception_worker.service import WorkerSettings, serve as run
 
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -42,7 +48,7 @@ def serve(
     settings = WorkerSettings(name=name, detector=detector, cache_path=str(cache) if cache else None,
                               processes=processes, robot_timeout_s=robot_timeout, pipeline=cfg,
                               depth_on_demand=depth_on_demand)
-    run(settings, connect, stop, ready=lambda: print("READY", flush=True))
+    serve_builds(settings, connect, stop, ready=lambda: print("READY", flush=True))
 
 
 @app.command()
@@ -50,16 +56,13 @@ def build(
     robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
     scene: Annotated[list[str], typer.Option("--scene", "-s", help="scene label (repeatable; none = all)")] = [],
     classifier: Annotated[list[str], typer.Option("--classifier", "-c", help="e.g. 'detector(cup)', color, pose (repeatable; none = all)")] = [],
-    connect: Annotated[str, CONNECT] = "tcp/127.0.0.1:7447",
+    connect: Annotated[str, CONNECT] = DEFAULT_ENDPOINT,
     timeout: Annotated[float, typer.Option(help="seconds")] = 30.0,
     as_json: Annotated[bool, typer.Option("--json", help="print the world model as JSON")] = False,
 ) -> None:
     """Ask the live workers for one world model and print it."""
     from rich.console import Console
     from rich.table import Table
-
-    from perception_worker.coordinator import PerceptionError, request_world_model
-    from shared.zenoh_config import open_session
 
     with open_session(connect) as session:
         try:
@@ -85,7 +88,7 @@ def build(
 def bench(
     site: Annotated[str, typer.Option(help="site whose paper instructions to run (site1 | site2)")] = "site1",
     robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
-    connect: Annotated[str, CONNECT] = "tcp/127.0.0.1:7447",
+    connect: Annotated[str, CONNECT] = DEFAULT_ENDPOINT,
     repeats: Annotated[int, typer.Option(help="runs per mode and instruction (median reported)")] = 3,
     timeout: Annotated[float, typer.Option(help="seconds per request")] = 120.0,
 ) -> None:
@@ -95,21 +98,17 @@ def bench(
     from rich.console import Console
     from rich.table import Table
 
-    from perception_worker.coordinator import request_world_model
-    from perception_worker.modes import MODES, paper_instructions, request_for
-    from shared.zenoh_config import open_session
-
     rows = []
     with open_session(connect) as session:
         for ins in paper_instructions(site):
             row = [ins["text"]]
-            for mode in MODES:
+            for mode in Mode:
                 scenes, classifiers = request_for(ins, mode)
                 runs = [request_world_model(session, robot, scenes, classifiers, timeout) for _ in range(repeats)]
                 row.append(f"{statistics.median(r.timings['request_wall'] for r in runs):.2f}s/{len(runs[0])}")
             rows.append(row)
     t = Table(title=f"{site}: wall time / objects (median of {repeats})")
-    for c in ["instruction", *MODES]:
+    for c in ["instruction", *TABLE_NAMES]:
         t.add_column(c)
     for r in rows:
         t.add_row(*r)

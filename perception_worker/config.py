@@ -6,7 +6,6 @@ import json
 
 from pydantic import BaseModel, ConfigDict, Field
 
-
 # the largest dimension of each object class (m): a size prior for checking that the depth
 # cluster a box was placed on can be the object (typical objects of the class, not a site's)
 CLASS_EXTENT: dict[str, float] = {

@@ -19,8 +19,8 @@ import zenoh
 
 from perception_worker.config import FusionConfig
 from perception_worker.fusion import merge
-from shared.geometry import Pose2D
-from shared.keyspace import build_key
+from shared.errors import CodedError
+from shared.keyspace import PERCEPTION, alive_selector, build_key
 from shared.messages import BuildRequest, DecodeError, ErrorMsg, WorldModelMsg, decode, encode
 from shared.world import WorldModel
 from shared.zenoh_config import alive_names
@@ -28,16 +28,12 @@ from shared.zenoh_config import alive_names
 RETRYABLE = {"timeout", "internal", "no_reply", "gone"}
 
 
-class PerceptionError(RuntimeError):
+class PerceptionError(CodedError):
     """A world-model request failed; ``code`` says why (``unknown_classifier``, ``timeout``, …)."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
 
 
 def alive_workers(session: zenoh.Session, timeout: float = 1.0) -> list[str]:
-    return alive_names(session, "perception", timeout)
+    return alive_names(session, PERCEPTION, timeout)
 
 
 def ask_worker(session: zenoh.Session, worker: str, req: BuildRequest, timeout: float) -> WorldModelMsg:
@@ -94,7 +90,8 @@ def request_world_model(session: zenoh.Session, robot: str, scenes: Sequence[str
     deadline = time.monotonic() + timeout
     names = list(workers) if workers else alive_workers(session)
     if not names:
-        raise PerceptionError("no_worker", "no perception worker is alive (no liveliness token perception/*/alive)")
+        raise PerceptionError("no_worker", f"no perception worker is alive (no liveliness token "
+                              f"{alive_selector(PERCEPTION)})")
     n = len(names)
 
     def req(i: int) -> BuildRequest:

@@ -12,7 +12,6 @@ from shared.camera import Intrinsics
 from shared.geometry import Pose2D
 from shared.messages import RGBD, DecodeError, decode, observation_digest
 
-
 _REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
 

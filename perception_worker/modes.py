@@ -1,4 +1,5 @@
-"""The four perception modes of the paper's Tables 1–2 as (z*, P*) for an instruction.
+"""The four perception modes of the paper's Tables 1–2 (:class:`shared.modes.Mode`) as
+(z*, P*) for an instruction of the paper's tables.
 
 - B: every classifier on every observation (``ALL_CLASSIFIERS``, all labels);
 - OF: observation filtering only (the instruction's labels, every classifier);
@@ -16,9 +17,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from shared.modes import TABLE_NAMES, Mode
 from shared.vocabulary import ALL_CLASSIFIERS, detector_symbol
 
-MODES = ("B", "OF", "AP", "OF+AP")
+MODES = TABLE_NAMES  # the modes by their table names, in the tables' order (the benchmarks iterate them)
 PAPER_INSTRUCTIONS = Path(__file__).resolve().parent.parent / "corpus" / "paper_instructions.json"
 
 
@@ -31,10 +33,10 @@ def adaptive_classifiers(instruction: dict) -> list[str]:
     return out + (["color"] if instruction.get("color") else [])
 
 
-def request_for(instruction: dict, mode: str) -> tuple[list[str] | None, list[str]]:
-    """(scenes or None for all, classifiers) of ``instruction`` under ``mode``."""
-    if mode not in MODES:
-        raise ValueError(f"unknown mode {mode!r}; expected one of {', '.join(MODES)}")
-    scenes = list(instruction["scenes"]) if mode in ("OF", "OF+AP") else None
-    classifiers = adaptive_classifiers(instruction) if mode in ("AP", "OF+AP") else list(ALL_CLASSIFIERS)
+def request_for(instruction: dict, mode: str | Mode) -> tuple[list[str] | None, list[str]]:
+    """(scenes or None for all, classifiers) of ``instruction`` under ``mode`` (its table
+    name, ``OF+AP``, or a :class:`Mode`)."""
+    mode = Mode.from_table_name(mode)
+    scenes = list(instruction["scenes"]) if mode.filters_observations else None
+    classifiers = adaptive_classifiers(instruction) if mode.adapts_perception else list(ALL_CLASSIFIERS)
     return scenes, classifiers

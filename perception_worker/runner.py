@@ -7,6 +7,7 @@ import logging
 import multiprocessing as mp
 from concurrent.futures import Future, ProcessPoolExecutor
 
+from detectors import load_detector
 from perception_worker.cache import DiskCache, NullCache
 from perception_worker.config import PipelineConfig
 from perception_worker.frame import Frame, FrameError
@@ -21,9 +22,8 @@ def load_detector_spec(spec: str):
     """``cnlu`` (the shipped model), ``cnlu:<path>``, ``yolo:<path>``, or ``oracle:<labels.json>`` (tests only)."""
     kind, _, path = spec.partition(":")
     if kind == "oracle":
-        from simulator.oracle import OracleDetector
+        from simulator.oracle import OracleDetector  # the simulator: only the oracle detector (tests) needs it
         return OracleDetector.load(path)
-    from detectors import load_detector
     return load_detector(kind, path or None)
 
 

@@ -2,8 +2,8 @@
 
 Declares the queryable ``perception/<worker>/build`` and the liveliness token
 ``perception/<worker>/alive``. A request (:class:`shared.messages.BuildRequest`) is handled
-on its own thread: check P*, the scene labels and that the robot is alive
-(``robots/<robot>/alive``); then one get per asked-for label
+on a thread of its own (:class:`shared.service_loop.QueryLoop`): check P*, the scene labels
+and that the robot is alive (``robots/<robot>/alive``); then one get per asked-for label
 (``robots/<robot>/obs/<scene>/rgbd/**``, or ``robots/<robot>/obs/*/rgbd/**`` for all),
 consolidation NONE, replies handed to the frame pool the moment they arrive; then fuse and
 reply with a :class:`shared.messages.WorldModelMsg`. Every failure is a ``reply_err``
@@ -16,7 +16,6 @@ import logging
 import queue
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import msgpack
@@ -27,21 +26,27 @@ from perception_worker.config import PipelineConfig
 from perception_worker.observation import FrameResult
 from perception_worker.plan import UnknownClassifier, parse_classifiers
 from perception_worker.runner import FrameRunner
-from shared.keyspace import UNLABELLED, KeyError_, build_key, check_chunk, parse_obs_key, robot_key
-from shared.messages import ENCODING, BuildRequest, DecodeError, ErrorMsg, WorldModelMsg, decode, encode
+from shared.errors import CodedError
+from shared.keyspace import (
+    UNLABELLED,
+    KeyError_,
+    build_key,
+    check_chunk,
+    obs_fetch_selector,
+    parse_obs_key,
+    parts_selector,
+    robot_key,
+    worker_alive_key,
+)
+from shared.messages import ENCODING, BuildRequest, DecodeError, WorldModelMsg, decode, encode
+from shared.service_loop import QueryLoop, reply_error, serve_until
 from shared.vocabulary import OBJECT_CLASSES, SCENE_LABELS
 
 log = logging.getLogger("cnlu.perception")
 
 
-class BuildError(RuntimeError):
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-
-
-def worker_alive_key(worker: str) -> str:
-    return f"perception/{check_chunk(worker, 'worker name')}/alive"
+class BuildError(CodedError):
+    """A build request was refused or could not be finished; ``code`` says why."""
 
 
 def shard_suffixes(index: int, count: int) -> list[str] | None:
@@ -55,18 +60,11 @@ def shard_suffixes(index: int, count: int) -> list[str] | None:
 
 def selectors(robot: str, scenes: list[str] | None, shard: list[int] | None) -> tuple[list[str], bool]:
     """Key expressions that fetch exactly z* (and the shard); second value: whether seqs must still be filtered."""
-    labels = scenes if scenes else ["*"]
-    base = [f"robots/{robot}/obs/{s}/rgbd" for s in labels]
-    if shard is None:
-        return [f"{b}/**" for b in base], False
-    suf = shard_suffixes(*shard)
+    labels = scenes if scenes else [None]
+    suf = shard_suffixes(*shard) if shard is not None else None
     if suf is None:
-        return [f"{b}/**" for b in base], True
-    return [f"{b}/$*{s}" for b in base for s in suf], False
-
-
-def _error_payload(code: str, message: str) -> bytes:
-    return encode(ErrorMsg(code=code, message=message))
+        return [obs_fetch_selector(robot, s, "rgbd") for s in labels], shard is not None
+    return [obs_fetch_selector(robot, s, "rgbd", ending) for s in labels for ending in suf], False
 
 
 @dataclass
@@ -85,36 +83,19 @@ class PerceptionWorker:
         self.session = session
         self.s = settings
         self.runner = FrameRunner(settings.detector, settings.pipeline, settings.cache_path, settings.processes)
-        self._requests: queue.Queue = queue.Queue()
-        self._pool = ThreadPoolExecutor(4, thread_name_prefix="build")
-        self._stop = threading.Event()
+        self._loop = QueryLoop(session, build_key(settings.name), self._serve, threads=4, name="build",
+                               alive_key=worker_alive_key(settings.name))
         self.served = 0
 
     # -- lifetime ------------------------------------------------------------------------
     def __enter__(self):
-        self._dispatch = threading.Thread(target=self._dispatch_loop, name="dispatch", daemon=True)
-        self._dispatch.start()
-        # the callback only enqueues: never block inside a zenoh callback
-        self.queryable = self.session.declare_queryable(build_key(self.s.name), self._requests.put)
-        self.token = self.session.liveliness().declare_token(worker_alive_key(self.s.name))
+        self._loop.start()
         log.info("worker %s serving %s", self.s.name, build_key(self.s.name))
         return self
 
     def __exit__(self, *exc):
-        self.token.undeclare()
-        self.queryable.undeclare()
-        self._stop.set()
-        self._requests.put(None)
-        self._dispatch.join(timeout=5)
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._loop.close()
         self.runner.close()
-
-    def _dispatch_loop(self) -> None:
-        while not self._stop.is_set():
-            q = self._requests.get()
-            if q is None:
-                break
-            self._pool.submit(self._serve, q)
 
     # -- one request ---------------------------------------------------------------------
     def _serve(self, query: zenoh.Query) -> None:
@@ -126,12 +107,10 @@ class PerceptionWorker:
             self.served += 1
         except BuildError as e:
             log.warning("build request refused (%s): %s", e.code, e)
-            query.reply_err(_error_payload(e.code, str(e)), encoding=zenoh.Encoding(f"{ENCODING};{ErrorMsg.SCHEMA}"))
+            reply_error(query, e.code, str(e))
         except Exception as e:
             log.exception("build request failed")
-            query.reply_err(_error_payload("internal", f"{type(e).__name__}: {e}"))
-        finally:
-            query.drop()
+            reply_error(query, "internal", f"{type(e).__name__}: {e}")
 
     @staticmethod
     def _parse(query: zenoh.Query) -> BuildRequest:
@@ -180,7 +159,7 @@ class PerceptionWorker:
         inbox: queue.Queue = queue.Queue()
         deadline = time.monotonic() + req.timeout_s
         for sel in sels:
-            self.session.get(sel + ("?_parts=color" if colour_only else ""),
+            self.session.get(parts_selector(sel, "color") if colour_only else sel,
                              zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None)),
                              consolidation=zenoh.ConsolidationMode.NONE, timeout=req.timeout_s)
         pending, open_gets, store_errors = [], len(sels), []
@@ -299,7 +278,7 @@ class _DepthFetch:
         self.waiting[seq] = (key, seq, *context)
         self.requested += 1
         left = max(self.deadline - time.monotonic(), 0.05)
-        self.session.get(f"{key}?_parts=depth",
+        self.session.get(parts_selector(key, "depth"),
                          zenoh.handlers.Callback(lambda r, seq=seq: self.inbox.put((seq, r)),
                                                  lambda seq=seq: self.inbox.put((seq, None))),
                          consolidation=zenoh.ConsolidationMode.NONE, timeout=left)
@@ -329,10 +308,4 @@ class _DepthFetch:
 
 
 def serve(settings: WorkerSettings, connect: str | list[str], stop: threading.Event, ready=None) -> None:
-    from shared.zenoh_config import open_session
-
-    with open_session(connect) as session:
-        with PerceptionWorker(session, settings):
-            if ready:
-                ready()
-            stop.wait()
+    serve_until(stop, connect, lambda session: PerceptionWorker(session, settings), ready)

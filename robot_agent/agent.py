@@ -21,8 +21,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from robot_agent.localization import SIM_CONFIG, LocalizerConfig, PlanarLocalizer
+from robot_agent.scene_classifier import SceneClassifier, load_scene_detector
 from robot_agent.sources import RGBDImage, SensorFrame
-from robot_agent.store import KeyframePolicy, ObservationStore, ObsEntry
+from robot_agent.store import KeyframePolicy, ObsEntry, ObservationStore
 from shared.geometry import Pose2D
 from shared.keyspace import UNLABELLED
 from shared.messages import RGBD, Message, Odom, PoseMsg, Scan, SceneMsg, encode
@@ -79,7 +80,6 @@ class ClassifierLabeller:
     needs_images = True
 
     def __init__(self, labels: list[str] | None = None, model: str | None = None, detector: str = "cnlu"):
-        from robot_agent.scene_classifier import SceneClassifier, load_scene_detector
 
         self.clf = SceneClassifier.load(model, labels=labels or None)
         # the detector (file and passes) the scene model was learned with
@@ -142,6 +142,11 @@ class Agent:
         with self._lock:
             return self._pose
 
+    def set_pose(self, pose: Pose2D) -> None:
+        """Move the robot's current pose (the command executor drives it between steps)."""
+        with self._lock:
+            self._pose = pose
+
     @property
     def scene(self) -> str:
         return self._scene
@@ -164,8 +169,7 @@ class Agent:
         t = time.perf_counter()
         pose = self._localise(f)
         tm["localise"] += time.perf_counter() - t
-        with self._lock:
-            self._pose = pose
+        self.set_pose(pose)
         keyframe = f.has_camera and cfg.keyframes.keep(self._last_kf, pose)
         label_due = getattr(self.labeller, "needs_images", False) and self._since_label >= cfg.label_every
         live_rgbd = f.has_camera and pub.wants(self._scene, "rgbd")

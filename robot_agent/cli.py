@@ -26,16 +26,28 @@ from typing import Annotated, Optional
 
 import typer
 
+from detectors.cnlu import DEFAULT_MODEL as DETECTOR_MODEL
+from robot_agent.agent import ClassifierLabeller, TruthLabeller
+from robot_agent.carmen import CarmenError, read_scans
+from robot_agent.offline import localize_log, localize_scans, odometry_result, render_map, tum_lines
+from robot_agent.runtime import RobotRuntime, RuntimeSettings
+from robot_agent.scene_classifier import DEFAULT_MODEL
+from robot_agent.service import FetchError, RobotService, fetch
+from robot_agent.sources import RealSenseSource, ReplaySource, SourceError
+from robot_agent.store import ObservationStore, StoreError
+from shared.keyspace import KeyError_, check_chunk, parse_obs_key
+from shared.site import site_path
+from shared.zenoh_config import DEFAULT_ENDPOINT, ZenohConfigError, open_session
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__, rich_markup_mode=None)
 
-CONNECT = typer.Option("--connect", "-e", help="Zenoh router endpoint, e.g. tcp/127.0.0.1:7447 (default: standalone, no Zenoh)")
+CONNECT = typer.Option("--connect", "-e", help=f"Zenoh router endpoint, e.g. {DEFAULT_ENDPOINT} (default: standalone, no Zenoh)")
 ROBOT = typer.Option("--robot", "-r", help="robot name: the <robot> chunk of its keys")
 RATE = typer.Option("--rate", help="speed-up over real time (2 = twice as fast; 0 = as fast as possible)")
 VERBOSE = typer.Option("--verbose", "-v", help="debug logging")
 CACHE = typer.Option("--cache-mb", help="memory for encoded payloads of recently served observations (0 = off)", min=0)
 
 def _scene_model() -> Path:
-    from robot_agent.scene_classifier import DEFAULT_MODEL
 
     return Path(DEFAULT_MODEL)
 
@@ -58,7 +70,6 @@ def _stop_event() -> threading.Event:
 
 
 def _open_store(path: Path, robot: str | None, read_only: bool = False):
-    from robot_agent.store import ObservationStore, StoreError
 
     try:
         store = ObservationStore(path, robot, read_only=read_only)
@@ -79,8 +90,6 @@ def _open_store(path: Path, robot: str | None, read_only: bool = False):
 
 
 def _labeller(truth: bool, labels: list[str], source_has_truth: bool):
-    from robot_agent.agent import ClassifierLabeller, TruthLabeller
-    from detectors.cnlu import DEFAULT_MODEL as DETECTOR_MODEL
 
     if truth:
         if not source_has_truth:
@@ -108,109 +117,15 @@ class _NoLabels:
         return None
 
 
-def run_agent(source, robot: str, store, labeller, connect: Optional[str], rate: float, truth_bounds=None,
-              keyframe_distance: float = 0.5, keyframe_angle: float = 15.0, exit_when_done: bool = False,
-              speed: float = 0.5, yaw_rate: float = 0.8, label_mode: str = "", source_name: str = "",
-              cache_mb: float = 256.0) -> dict:
-    """Run the pipeline over ``source``; on Zenoh when ``connect`` is given. Returns a summary."""
-    from robot_agent.agent import Agent, AgentConfig
-    from robot_agent.store import KeyframePolicy
-    from shared.geometry import Pose2D
+def _run_robot(source, store, labeller, **settings) -> dict:
+    """Run the robot over ``source`` with :class:`robot_agent.runtime.RobotRuntime` (``settings``:
+    the fields of its RuntimeSettings); a router that cannot be reached is a usage error."""
 
-    cfg = AgentConfig(robot=robot, keyframes=KeyframePolicy(distance=keyframe_distance, angle_deg=keyframe_angle))
-    stop = _stop_event()
-    drive_stop = threading.Event()
-    summary: dict = {}
-
-    def drive(agent) -> None:
-        def both():
-            return stop.is_set() or drive_stop.is_set()
-
-        class _Either:  # an Event-like view of "stop or preempted"
-            def is_set(self):
-                return both()
-
-            def wait(self, t):
-                deadline = time.monotonic() + t
-                while not both():
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        return False
-                    stop.wait(min(left, 0.05))
-                return True
-
-        try:
-            agent.run(source, rate=rate, stop=_Either())
-        except Exception as e:  # report and keep serving what is stored
-            logging.getLogger("cnlu.agent").exception("the drive failed")
-            summary["error"] = f"{type(e).__name__}: {e}"
-        st = agent.stats
-        summary.update(steps=st.steps, stored=dict(st.stored), published=st.published, seconds=round(st.seconds, 3),
-                       total_stored=len(store), preempted=drive_stop.is_set())
-        if not math.isnan(agent.ate()):
-            summary["ate_m"] = round(agent.ate(), 4)
-        if st.steps and st.seconds > 0 and getattr(source, "rate_hz", None):
-            summary["x_real_time"] = round(st.steps / source.rate_hz / st.seconds, 2)
-
-    start_pose = getattr(source, "start_pose", None)
-    if connect is None:
-        agent = Agent(cfg, store, labeller, None, start_pose=start_pose or Pose2D(0.0, 0.0, 0.0))
-        try:
-            drive(agent)
-        finally:
-            store.close()
-        typer.echo("DONE " + json.dumps(summary), err=False)
-        return summary
-
-    from robot_agent.executor import Executor
-    from robot_agent.service import RobotService
-    from shared.zenoh_config import ZenohConfigError, open_session
-
+    cfg = RuntimeSettings(scenes=getattr(source, "labels", None) or None, **settings)
     try:
-        session = open_session(connect)
+        return RobotRuntime(cfg, source, store, labeller).stop_on_signals().run()
     except ZenohConfigError as e:
-        store.close()
         _fail(str(e))
-    with session:
-        holder: dict = {}
-
-        def make_executor(report):
-            def on_pose(pose, stamp):
-                from shared.messages import PoseMsg
-
-                pub = holder.get("pub")
-                if pub is not None:
-                    pub.pose(PoseMsg(robot=robot, stamp=stamp, pose=[pose.x, pose.y, pose.yaw]))
-
-            def set_pose(pose):
-                a = holder["agent"]
-                with a._lock:
-                    a._pose = pose
-
-            return Executor(robot, lambda: holder["agent"].pose, set_pose, report, speed=speed, yaw_rate=yaw_rate,
-                            rate=rate, on_start=drive_stop.set, on_pose=on_pose, bounds=truth_bounds)
-
-        with RobotService(session, robot, store, scenes=getattr(source, "labels", None) or None,
-                          executor_factory=make_executor, cache_bytes=int(cache_mb * 2**20)) as svc:
-            holder["pub"] = svc.publisher
-            agent = Agent(cfg, store, labeller, svc.publisher, start_pose=start_pose or Pose2D(0.0, 0.0, 0.0))
-            holder["agent"] = agent
-            print(f"READY robot={robot} source={source_name} labels={label_mode} stored={len(store)} "
-                  f"zid={session.zid()}", flush=True)
-            t = threading.Thread(target=drive, args=(agent,), name="drive", daemon=True)
-            t.start()
-            while t.is_alive() and not stop.is_set():
-                t.join(0.2)
-            t.join(10)
-            summary["sent_bytes"] = dict(svc.publisher.sent_bytes)
-            summary["served"] = svc.queryable.served
-            print("DRIVE-DONE " + json.dumps(summary), flush=True)
-            if not exit_when_done:
-                stop.wait()
-            summary["served"] = svc.queryable.served
-        store.close()
-    print("STOPPED " + json.dumps({k: summary[k] for k in ("served", "total_stored") if k in summary}), flush=True)
-    return summary
 
 
 def _record_path(record: Optional[Path], robot: str):
@@ -242,9 +157,6 @@ def sim(
     serves until Ctrl-C / SIGTERM (a navigate command on robots/<robot>/cmd preempts the drive)."""
     _logging(verbose)
     from robot_agent.sim_source import SimSource  # the simulator: only this command imports it
-    from robot_agent.sources import SourceError
-    from shared.keyspace import KeyError_, check_chunk
-    from shared.site import site_path
 
     try:
         check_chunk(robot, "robot name")
@@ -263,9 +175,10 @@ def sim(
     x0, y0, x1, y1 = source.site.bounds
     bounds = (x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0)
     try:
-        run_agent(source, robot, store, labeller, connect, rate, bounds, keyframe_distance, keyframe_angle,
-                  exit_when_done, source.site.route.speed, source.site.route.yaw_rate, mode, f"sim:{path.stem}",
-                  cache_mb)
+        _run_robot(source, store, labeller, robot=robot, endpoint=connect, rate=rate, truth_bounds=bounds,
+                   keyframes={"distance": keyframe_distance, "angle_deg": keyframe_angle},
+                   exit_when_done=exit_when_done, speed=source.site.route.speed, yaw_rate=source.site.route.yaw_rate,
+                   label_mode=mode, source_name=f"sim:{path.stem}", cache_mb=cache_mb)
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -283,7 +196,6 @@ def replay(
     """Play a recorded log back as if live: same keys, labels, poses and payloads; the log is
     served read-only on robots/<robot>/obs/** (nothing is written to it)."""
     _logging(verbose)
-    from robot_agent.sources import ReplaySource, SourceError
 
     try:
         source = ReplaySource(log)
@@ -295,8 +207,8 @@ def replay(
     if robot is not None and robot not in robots:
         _fail(f"unknown robot {robot!r}: {log} holds observations of {', '.join(robots)}")
     robot = robot or source.robot
-    run_agent(source, robot, source.store, _NoLabels(), connect, rate, exit_when_done=exit_when_done,
-              label_mode="recorded", source_name=f"replay:{log.name}")
+    _run_robot(source, source.store, _NoLabels(), robot=robot, endpoint=connect, rate=rate,
+               exit_when_done=exit_when_done, label_mode="recorded", source_name=f"replay:{log.name}")
 
 
 @app.command()
@@ -312,7 +224,6 @@ def realsense(
 ) -> None:
     """Run on an Intel RealSense D435 (optional extra: pip install 'compact-nlu[realsense]')."""
     _logging(verbose)
-    from robot_agent.sources import RealSenseSource, SourceError
 
     try:
         source = RealSenseSource(width, height, fps)
@@ -324,8 +235,8 @@ def realsense(
     store = _open_store(rec, robot)
     labeller, mode = _labeller(False, [], False)
     try:
-        run_agent(source, robot, store, labeller or _NoLabels(), connect, 1.0, keyframe_distance=keyframe_distance,
-                  label_mode=mode, source_name="realsense")
+        _run_robot(source, store, labeller or _NoLabels(), robot=robot, endpoint=connect, rate=1.0,
+                   keyframes={"distance": keyframe_distance}, label_mode=mode, source_name="realsense")
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -334,15 +245,13 @@ def realsense(
 @app.command("serve-store")
 def serve_store(
     log: Annotated[Path, typer.Argument(help="MCAP log to serve read-only", dir_okay=False)],
-    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = "tcp/127.0.0.1:7447",
+    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
     robot: Annotated[Optional[str], typer.Option("--robot", "-r", help="robot whose observations to serve (default: the one the log holds)")] = None,
     cache_mb: Annotated[float, CACHE] = 256.0,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Serve a recorded log's observations on robots/<robot>/obs/** (with the liveliness token) until Ctrl-C."""
     _logging(verbose)
-    from robot_agent.service import RobotService
-    from shared.zenoh_config import ZenohConfigError, open_session
 
     if not log.exists():
         _fail(f"log {log} does not exist")
@@ -369,15 +278,12 @@ def serve_store(
 @app.command()
 def get(
     selector: Annotated[str, typer.Argument(help="key expression [+ ?_time=[t0..t1]] [+ _parts=color|depth for RGB-D], e.g. 'robots/husky1/obs/kitchen/rgbd/**'")],
-    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = "tcp/127.0.0.1:7447",
+    connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
     timeout: Annotated[float, typer.Option(help="seconds")] = 30.0,
     out: Annotated[Optional[Path], typer.Option("--out", help="write each payload to DIR/<key with / as __>.msgpack", file_okay=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
 ) -> None:
     """Fetch stored observations by key expression; prints counts per scene/sensor, bytes and timing."""
-    from robot_agent.service import FetchError, fetch
-    from shared.keyspace import parse_obs_key
-    from shared.zenoh_config import ZenohConfigError, open_session
 
     try:
         session = open_session(connect)
@@ -426,8 +332,6 @@ def localize(
     map_png: Annotated[Optional[Path], typer.Option("--map", help="also draw the scans at the estimated poses to this PNG", dir_okay=False)] = None,
 ) -> None:
     """Localise a recorded laser log (kiss-icp with the odometry prior); timestamps are the scan lines' ipc_timestamp as written."""
-    from robot_agent.carmen import CarmenError
-    from robot_agent.offline import localize_log, render_map, tum_lines
 
     if not log.exists():
         _fail(f"log {log} does not exist")
@@ -451,8 +355,6 @@ def map_(
     resolution: Annotated[float, typer.Option(help="metres per pixel")] = 0.05,
 ) -> None:
     """Draw every scan of a laser log at its estimated pose (a sharp map is the visible check)."""
-    from robot_agent.carmen import CarmenError, read_scans
-    from robot_agent.offline import localize_scans, odometry_result, render_map
 
     if not log.exists():
         _fail(f"log {log} does not exist")

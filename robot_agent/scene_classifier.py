@@ -46,6 +46,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from detectors import load_detector
 from shared.detection import Detection, Detector
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "scene_model.json"
@@ -236,7 +237,6 @@ def scene_detector_path(model: "SceneModel", models_dir: Path | None = None) -> 
 def load_scene_detector(model: "SceneModel", kind: str = "cnlu", threads: int = 1):
     """The detector as the scene model was learned with it: its file and its passes (``cnlu``);
     another kind (``yolo``: a user's model) is loaded as is."""
-    from detectors import load_detector
 
     if kind != "cnlu":
         return load_detector(kind, None)

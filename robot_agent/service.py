@@ -33,9 +33,32 @@ import msgpack
 import zenoh
 
 from robot_agent.store import ObservationStore, parse_time_range
-from shared.keyspace import (SEQ_WIDTH, UNLABELLED, KeyError_, check_chunk, live_key, obs_queryable, robot_key)
-from shared.messages import (ENCODING, RGBD_PARTS, Command, DecodeError, ErrorMsg, Message, PoseMsg, SceneMsg, Status,
-                             decode, encode, observation_digest, rgbd_part)
+from shared.errors import CodedError
+from shared.keyspace import (
+    SEQ_WIDTH,
+    UNLABELLED,
+    KeyError_,
+    check_chunk,
+    live_key,
+    obs_queryable,
+    obs_selector,
+    robot_key,
+)
+from shared.messages import (
+    ENCODING,
+    RGBD_PARTS,
+    Command,
+    DecodeError,
+    ErrorMsg,
+    Message,
+    PoseMsg,
+    SceneMsg,
+    Status,
+    decode,
+    encode,
+    observation_digest,
+    rgbd_part,
+)
 from shared.vocabulary import SCENE_LABELS, SENSORS
 
 log = logging.getLogger("cnlu.agent.service")
@@ -259,7 +282,7 @@ class StoreQueryable:
         def group(robot: str, scene: str, sensor: str) -> int:  # whole (scene, sensor) groups first
             if robot != self.robot:  # a log may hold other robots' observations: not ours to serve
                 return 0
-            g = f"robots/{robot}/obs/{scene}/{sensor}/*"
+            g = obs_selector(robot, scene, sensor)
             return 2 if ke.includes(g) else 1 if ke.intersects(g) else 0
 
         part = params.get("_parts", "all")
@@ -341,13 +364,19 @@ class CommandService:
 
 
 class RobotService:
-    """All of the robot's declarations on one session; ``with`` closes them in order."""
+    """All of the robot's declarations on one session; ``with`` closes them in order.
+
+    ``publisher``: live publishers already declared on ``session`` (for an agent built before the
+    service); the service then closes them. Without it, ``live`` declares the service's own.
+    ``executor_factory(report)`` builds the command executor; the liveliness token comes last,
+    once commands can be received."""
 
     def __init__(self, session: zenoh.Session, robot: str, store: ObservationStore, scenes: list[str] | None = None,
-                 executor_factory=None, live: bool = True, query_workers: int = 2, cache_bytes: int = 256 * 2**20):
+                 executor_factory=None, live: bool = True, query_workers: int = 2, cache_bytes: int = 256 * 2**20,
+                 publisher: LivePublisher | None = None):
         self.session = session
         self.robot = check_chunk(robot, "robot name")
-        self.publisher = LivePublisher(session, robot, scenes) if live else None
+        self.publisher = publisher if publisher is not None else LivePublisher(session, robot, scenes) if live else None
         self.queryable = StoreQueryable(session, store, robot, workers=query_workers, cache_bytes=cache_bytes)
         self.commands = CommandService(session, robot, executor_factory) if executor_factory else None
         self._token = session.liveliness().declare_token(robot_key(robot, "alive"))
@@ -371,10 +400,8 @@ class RobotService:
 
 
 # ---- client side (tests, benchmarks, ``robot-agent get``) ------------------------------
-class FetchError(RuntimeError):
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
+class FetchError(CodedError):
+    """Observations could not be fetched; ``code`` says why (``bad_selector``, ``unknown_robot``, ``timeout``)."""
 
 
 def robot_alive(session: zenoh.Session, robot: str, timeout: float = 2.0) -> bool:

@@ -7,14 +7,16 @@
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from robot_agent.store import ObservationStore, StoreError
+from shared.camera import DEFAULT_EXTRINSICS
 from shared.geometry import Pose2D
+from shared.messages import Scan
 
 
 class SourceError(RuntimeError):
@@ -62,7 +64,6 @@ class ReplaySource:
     """A recorded log played back: each recorded scan step with its odometry and RGB-D frame."""
 
     def __init__(self, path: str | Path):
-        from robot_agent.store import ObservationStore, StoreError
 
         p = Path(path)
         if not p.exists():
@@ -85,7 +86,6 @@ class ReplaySource:
 
     def __iter__(self) -> Iterator[SensorFrame]:
         """Observations grouped by stamp, in time order."""
-        from shared.messages import RGBD, Odom, Scan
 
         group: dict = {}
         stamp = None
@@ -101,7 +101,6 @@ class ReplaySource:
 
     @staticmethod
     def _frame(stamp: float, group: dict) -> SensorFrame:
-        from shared.messages import RGBD, Odom, Scan
 
         any_msg = next(iter(group.values()))
         o = group.get("odom")
@@ -139,7 +138,6 @@ class RealSenseSource:
         self.labels: list[str] = []
 
     def __iter__(self) -> Iterator[SensorFrame]:
-        from shared.camera import DEFAULT_EXTRINSICS
 
         rs = self.rs
         depth_scale = self.profile.get_device().first_depth_sensor().get_depth_scale()

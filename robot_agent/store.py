@@ -287,6 +287,7 @@ class ObservationStore:
         self._channels: dict[tuple[str, str], int] = {}
         self._schemas: dict[str, int] = {}
         self._next_seq: dict[str, int] = {s: 0 for s in SENSORS}
+        self.listeners: list[Callable[[Message], None]] = []  # called with each appended observation
         self._reindex()
 
     # -- opening ------------------------------------------------------------------------
@@ -366,7 +367,9 @@ class ObservationStore:
                     entry.parts[stream] = (self._wseg, self._wfile.tell() - len(data), len(data))
             self._wfile.flush()
             self._add(entry)
-            return entry
+        for listener in self.listeners:
+            listener(msg)
+        return entry
 
     def close(self) -> None:
         with self._lock:

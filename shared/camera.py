@@ -1,7 +1,7 @@
 """Camera model: pinhole intrinsics and the camera-to-base extrinsics of a D435-style RGB-D sensor."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -1,10 +1,16 @@
-"""The Zenoh key space (DESIGN §3). Every key the system uses is built and parsed here.
+"""The Zenoh key space. Every key and key expression the system uses is built and parsed here.
 
     robots/<robot>/obs/<scene>/<sensor>/<seq>     stored observations (queryable)
     robots/<robot>/live/<scene>/<sensor>          live stream (declared publishers)
     robots/<robot>/pose | scene | cmd | status | alive
     nlu/<name>/instruct                           instruction queryable
+    nlu/<name>/alive                              the NLU service's liveliness token
+    nlu/<name>/world/<robot>                      world models the service grounded in
     perception/<worker>/build                     world-model queryable
+    perception/<worker>/alive                     the worker's liveliness token
+
+Functions named ``*_key`` give one concrete key (every chunk checked); ``*_selector`` and
+``*_tree`` give key expressions with wildcards (``*``: one chunk, ``**``: any number).
 """
 from __future__ import annotations
 
@@ -16,6 +22,14 @@ from shared.vocabulary import SCENE_LABELS, SENSORS
 CHUNK_RE = re.compile(r"^[a-z0-9][a-z0-9_\-]*$")
 SEQ_WIDTH = 6
 UNLABELLED = "unknown"  # scene chunk for observations the classifier could not label
+
+ROBOTS = "robots"          # root of every robot's keys
+NLU = "nlu"                # root of the NLU services' keys
+PERCEPTION = "perception"  # root of the perception workers' keys
+ANY = "*"                  # one chunk, any value
+ALL_KEYS = "**"            # every key
+ROBOT_LEAVES = ("pose", "scene", "cmd", "status", "alive")
+PARTS_PARAMETER = "_parts"  # selector parameter: which images of an RGB-D observation to send
 
 
 class KeyError_(ValueError):
@@ -42,39 +56,131 @@ def scene_chunk(scene: str | None) -> str:
     return scene
 
 
-def obs_key(robot: str, scene: str | None, sensor: str, seq: int) -> str:
+def _robot_chunk(robot: str | None) -> str:
+    """A robot's name chunk; ``None`` means any robot (``*``)."""
+    return ANY if robot is None else check_chunk(robot, "robot name")
+
+
+def _sensor_chunk(sensor: str) -> str:
     if sensor not in SENSORS:
         raise KeyError_(f"unknown sensor {sensor!r}; expected one of {', '.join(SENSORS)}")
-    return f"robots/{check_chunk(robot, 'robot name')}/obs/{scene_chunk(scene)}/{sensor}/{seq_chunk(seq)}"
+    return sensor
+
+
+def _leaf_chunk(leaf: str) -> str:
+    if leaf not in ROBOT_LEAVES:
+        raise KeyError_(f"unknown robot key {leaf!r}")
+    return leaf
+
+
+# ---- robots -----------------------------------------------------------------------------
+def obs_key(robot: str, scene: str | None, sensor: str, seq: int) -> str:
+    sensor = _sensor_chunk(sensor)
+    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/obs/{scene_chunk(scene)}/{sensor}/{seq_chunk(seq)}"
 
 
 def obs_selector(robot: str, scene: str | None = None, sensor: str | None = None) -> str:
     """Key expression for stored observations; ``None`` means any (``*``)."""
-    s = "*" if scene is None else scene_chunk(scene)
-    n = "*" if sensor is None else sensor
-    return f"robots/{check_chunk(robot, 'robot name')}/obs/{s}/{n}/*"
+    s = ANY if scene is None else scene_chunk(scene)
+    n = ANY if sensor is None else sensor
+    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/obs/{s}/{n}/{ANY}"
+
+
+def obs_fetch_selector(robot: str, scene: str | None, sensor: str, seq_ending: str | None = None) -> str:
+    """Key expression for one sensor's stored observations under one scene label (``None``:
+    any label): every seq (``.../<sensor>/**``), or with ``seq_ending`` only the seqs whose
+    last digits are these (``.../<sensor>/$*<digits>``)."""
+    s = ANY if scene is None else scene_chunk(scene)
+    base = f"{ROBOTS}/{check_chunk(robot, 'robot name')}/obs/{s}/{_sensor_chunk(sensor)}"
+    if seq_ending is None:
+        return f"{base}/{ALL_KEYS}"
+    if not seq_ending.isdigit():
+        raise KeyError_(f"a seq ending is digits, got {seq_ending!r}")
+    return f"{base}/$*{seq_ending}"
+
+
+def obs_tree(robot: str | None = None, scene: str | None = None) -> str:
+    """Every stored observation of ``robot`` (``None``: of any robot), or only those under the
+    scene label ``scene``: ``robots/<robot>/obs/**`` or ``robots/<robot>/obs/<scene>/**``."""
+    head = f"{ROBOTS}/{_robot_chunk(robot)}/obs"
+    return f"{head}/{ALL_KEYS}" if scene is None else f"{head}/{scene_chunk(scene)}/{ALL_KEYS}"
 
 
 def obs_queryable(robot: str) -> str:
-    return f"robots/{check_chunk(robot, 'robot name')}/obs/**"
+    """The key expression a robot's observation store answers on."""
+    return obs_tree(check_chunk(robot, "robot name"))
 
 
 def live_key(robot: str, scene: str | None, sensor: str) -> str:
-    return f"robots/{check_chunk(robot, 'robot name')}/live/{scene_chunk(scene)}/{sensor}"
+    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/live/{scene_chunk(scene)}/{sensor}"
 
 
 def robot_key(robot: str, leaf: str) -> str:
-    if leaf not in ("pose", "scene", "cmd", "status", "alive"):
-        raise KeyError_(f"unknown robot key {leaf!r}")
-    return f"robots/{check_chunk(robot, 'robot name')}/{leaf}"
+    leaf = _leaf_chunk(leaf)
+    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/{leaf}"
 
 
+def robot_selector(leaf: str) -> str:
+    """The key ``leaf`` (``pose``, ``alive``, …) of every robot: ``robots/*/<leaf>``."""
+    return f"{ROBOTS}/{ANY}/{_leaf_chunk(leaf)}"
+
+
+def robot_tree(robot: str | None = None) -> str:
+    """Every key of ``robot`` (``robots/<robot>/**``), or of every robot (``robots/**``)."""
+    return f"{ROBOTS}/{ALL_KEYS}" if robot is None else f"{ROBOTS}/{check_chunk(robot, 'robot name')}/{ALL_KEYS}"
+
+
+def parts_selector(key_expr: str, part: str) -> str:
+    """``key_expr`` asking for only one part of its RGB-D observations (``color`` or ``depth``)."""
+    return f"{key_expr}?{PARTS_PARAMETER}={part}"
+
+
+# ---- the NLU services and the perception workers ----------------------------------------
 def instruct_key(name: str) -> str:
-    return f"nlu/{check_chunk(name, 'NLU service name')}/instruct"
+    return f"{NLU}/{check_chunk(name, 'NLU service name')}/instruct"
+
+
+def instruct_selector() -> str:
+    """The instruction queryables of every NLU service: ``nlu/*/instruct``."""
+    return f"{NLU}/{ANY}/instruct"
+
+
+def nlu_alive_key(name: str) -> str:
+    return f"{NLU}/{check_chunk(name, 'NLU service name')}/alive"
+
+
+def nlu_world_key(name: str, robot: str) -> str:
+    """Where the NLU service publishes the world model each instruction was grounded in (for
+    viewers and the demo's figures; the attachment is ``<mode>|<command id>|<text>``)."""
+    return f"{NLU}/{check_chunk(name, 'NLU service name')}/world/{check_chunk(robot, 'robot name')}"
 
 
 def build_key(worker: str) -> str:
-    return f"perception/{check_chunk(worker, 'worker name')}/build"
+    return f"{PERCEPTION}/{check_chunk(worker, 'worker name')}/build"
+
+
+def build_selector() -> str:
+    """The world-model queryables of every perception worker: ``perception/*/build``."""
+    return f"{PERCEPTION}/{ANY}/build"
+
+
+def worker_alive_key(worker: str) -> str:
+    return f"{PERCEPTION}/{check_chunk(worker, 'worker name')}/alive"
+
+
+# ---- liveliness -------------------------------------------------------------------------
+def alive_selector(root: str) -> str:
+    """The liveliness tokens of every robot, NLU service or worker: ``<root>/*/alive`` with
+    ``root`` one of :data:`ROBOTS`, :data:`NLU`, :data:`PERCEPTION`."""
+    if root not in (ROBOTS, NLU, PERCEPTION):
+        raise KeyError_(f"unknown key root {root!r}; expected one of {ROBOTS}, {NLU}, {PERCEPTION}")
+    return f"{root}/{ANY}/alive"
+
+
+def parse_alive_key(key: str) -> str | None:
+    """The name in a liveliness token's key ``<root>/<name>/alive`` (None for another key)."""
+    parts = str(key).split("/")
+    return parts[1] if len(parts) == 3 else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,7 +196,7 @@ class ObsKey:
 
 def parse_obs_key(key: str) -> ObsKey:
     parts = str(key).split("/")
-    if len(parts) != 6 or parts[0] != "robots" or parts[2] != "obs":
+    if len(parts) != 6 or parts[0] != ROBOTS or parts[2] != "obs":
         raise KeyError_(f"not an observation key: {key!r}")
     _, robot, _, scene, sensor, seq = parts
     if not seq.isdigit():

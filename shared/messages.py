@@ -1,4 +1,4 @@
-"""Message codecs (DESIGN §4): msgpack maps with a ``schema`` field.
+"""Message codecs: msgpack maps with a ``schema`` field.
 
 Every message type is a pydantic model with a ``SCHEMA`` id. :func:`encode` turns one into
 bytes; :func:`decode` checks the bytes, the schema id and every field, and raises
@@ -12,6 +12,8 @@ from typing import Any, ClassVar, Literal, TypeVar
 
 import msgpack
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from shared.modes import Mode, ModeName
 
 ENCODING = "application/msgpack"
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
@@ -153,7 +155,7 @@ class InstructRequest(Message):
     SCHEMA: ClassVar[str] = "cnlu.InstructRequest/1"
     text: str
     robot: str
-    mode: Literal["b", "of", "ap", "of+ap"] = "of+ap"
+    mode: ModeName = Mode.OF_AP.value
     dry_run: bool = False
     timeout_s: float = Field(30.0, gt=0, le=600, description="bound on the whole instruction (perception included)")
     robot_pose: list[float] | None = Field(None, min_length=3, max_length=3,

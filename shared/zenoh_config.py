@@ -1,19 +1,22 @@
-"""Zenoh session configuration with the project's hygiene rules (DESIGN §9):
-multicast scouting off, client mode behind a router, a connect timeout so a client whose
-router is down fails with a clear error, optional shared memory off."""
+"""Zenoh session configuration with the project's hygiene rules: multicast scouting off,
+client mode behind a router, a connect timeout so a client whose router is down fails with a
+clear error, optional shared memory off. :data:`DEFAULT_ENDPOINT` is where every command line
+looks for (or starts) the router unless told otherwise."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+from shared.keyspace import alive_selector, parse_alive_key
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
 class ZenohConfigError(RuntimeError):
     pass
 
 
-def session_config(connect: str | list[str] | None = DEFAULT_ROUTER, mode: str = "client",
+def session_config(connect: str | list[str] | None = DEFAULT_ENDPOINT, mode: str = "client",
                    listen: str | list[str] | None = None, config_file: str | Path | None = None,
                    connect_timeout_ms: int = 5000, shm: bool = False):
     """Build a ``zenoh.Config``. ``connect=None`` with ``mode='peer'`` gives a standalone session."""
@@ -40,7 +43,7 @@ def session_config(connect: str | list[str] | None = DEFAULT_ROUTER, mode: str =
     return conf
 
 
-def open_session(connect: str | list[str] | None = DEFAULT_ROUTER, **kw):
+def open_session(connect: str | list[str] | None = DEFAULT_ENDPOINT, **kw):
     """Open a session; raise :class:`ZenohConfigError` with a clear message when the router is unreachable."""
     import zenoh
 
@@ -50,16 +53,17 @@ def open_session(connect: str | list[str] | None = DEFAULT_ROUTER, **kw):
     except Exception as e:
         where = connect if connect else "(standalone)"
         raise ZenohConfigError(f"cannot open a Zenoh session to {where}: {e}. Is the router running "
-                               f"(cnlu-router --listen {DEFAULT_ROUTER})?") from None
+                               f"(cnlu-router --listen {DEFAULT_ENDPOINT})?") from None
 
 
 def alive_names(session, service: str, timeout: float = 1.0) -> list[str]:
     """Names of the services whose liveliness token ``<service>/<name>/alive`` is up
-    (``service`` is ``nlu`` or ``perception``), sorted."""
+    (``service`` is ``nlu`` or ``perception``: :data:`shared.keyspace.NLU`,
+    :data:`shared.keyspace.PERCEPTION`), sorted."""
     names = set()
-    for r in session.liveliness().get(f"{service}/*/alive", timeout=timeout):
+    for r in session.liveliness().get(alive_selector(service), timeout=timeout):
         if r.ok is not None:
-            parts = str(r.ok.key_expr).split("/")
-            if len(parts) == 3:
-                names.add(parts[1])
+            name = parse_alive_key(r.ok.key_expr)
+            if name is not None:
+                names.add(name)
     return sorted(names)

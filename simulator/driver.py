@@ -21,12 +21,12 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, Field
 
+from shared.geometry import Pose2D, wrap_angle
+from shared.site import Site
 from simulator.lidar import LaserScan, Lidar
 from simulator.odometry import WheelOdometry
 from simulator.rgbd import GroundTruth, RGBDCamera, RGBDFrame
 from simulator.world import SimWorld
-from shared.geometry import Pose2D, wrap_angle
-from shared.site import Site
 
 
 class DriveConfig(BaseModel):

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, Field
 
+from shared.geometry import Pose2D
 from simulator.rays import lidar_rays
 from simulator.world import SimWorld
-from shared.geometry import Pose2D
 
 
 class LidarConfig(BaseModel):

@@ -20,6 +20,11 @@ from shared.camera import D435, DEFAULT_EXTRINSICS, Intrinsics
 from shared.detection import Detection
 from shared.geometry import Pose2D
 from shared.vocabulary import OBJECT_CLASSES
+from simulator.meshes import NATURAL_SIZE
+from simulator.palette import instance_rgb
+from simulator.rays import camera_rays
+from simulator.scene import PLASTER, TILES, SceneBuilder
+from simulator.shading import Lighting, shade, to_uint8
 
 
 def image_digest(rgb: np.ndarray) -> str:
@@ -71,7 +76,6 @@ class TestObject:
     size: tuple[float, float, float] | None = None
 
     def true_size(self) -> tuple[float, float, float]:
-        from simulator.meshes import NATURAL_SIZE
         return self.size or NATURAL_SIZE[self.cls]
 
     def center(self) -> np.ndarray:
@@ -89,10 +93,6 @@ class RenderedView:
 def render_views(objects: Sequence[TestObject], poses: Sequence[Pose2D], intrinsics: Intrinsics = D435,
                  extrinsics: np.ndarray = DEFAULT_EXTRINSICS, room: float = 8.0, seed: int = 0) -> list[RenderedView]:
     """Render ``objects`` on a floor inside a square room of side ``room`` from each robot pose."""
-    from simulator.palette import instance_rgb
-    from simulator.rays import camera_rays
-    from simulator.scene import PLASTER, TILES, SceneBuilder
-    from simulator.shading import Lighting, shade, to_uint8
 
     rng = np.random.default_rng(seed)
     b = SceneBuilder()

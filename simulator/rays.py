@@ -13,6 +13,7 @@ from functools import lru_cache
 import numpy as np
 
 from shared.camera import Intrinsics
+from simulator.kernels import transform_rays
 
 
 @lru_cache(maxsize=16)
@@ -27,7 +28,6 @@ def optical_directions(intr: Intrinsics) -> np.ndarray:
 
 def camera_rays(intr: Intrinsics, world_from_camera: np.ndarray) -> np.ndarray:
     """(H*W, 6) float32 rays [origin, direction] in the world frame."""
-    from simulator.kernels import transform_rays
 
     d = optical_directions(intr)
     rays = np.empty((len(d), 6), np.float32)

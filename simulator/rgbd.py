@@ -17,11 +17,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pydantic import BaseModel, Field
 
+from shared.camera import D435, DEFAULT_EXTRINSICS, Intrinsics
+from shared.geometry import Pose2D
+from shared.site import load_site, site_path
+from simulator.kernels import NORMALS, depth_pixels
 from simulator.rays import camera_rays
 from simulator.shading import Lighting, shade_image
 from simulator.world import OUTDOOR_LABELS, SimWorld
-from shared.camera import D435, DEFAULT_EXTRINSICS, Intrinsics
-from shared.geometry import Pose2D
 
 
 class CameraConfig(BaseModel):
@@ -104,7 +106,6 @@ class RGBDCamera:
 
     def _depth(self, z: np.ndarray, world: SimWorld, hits, rng: np.random.Generator) -> np.ndarray:
         """The depth model (module docstring) by the compiled kernel; noise seeded from ``rng``."""
-        from simulator.kernels import NORMALS, depth_pixels
 
         cfg = self.config
         out = np.empty(z.shape, np.uint16)
@@ -147,8 +148,6 @@ def warm_up() -> float:
     site 1 both ways; returns the seconds it took. ``scripts/setup.sh`` runs it, so that the first
     frame a process renders does not wait for the compiler."""
     import time
-
-    from shared.site import load_site, site_path
 
     t0 = time.perf_counter()
     site = load_site(site_path("site1"))

@@ -118,7 +118,7 @@ class RayScene:
         """:meth:`cast` for an image of rays (row-major, ``height`` x ``width``), coarse to fine:
         the even rows and columns are cast, the pixels between samples on one triangle are
         intersected with it directly, the rest are cast (see ``kernels.coarse_to_fine``)."""
-        from simulator.kernels import coarse_to_fine
+        from simulator.kernels import coarse_to_fine  # simulator.kernels imports this module
 
         rays = np.ascontiguousarray(rays.reshape(-1, 6), np.float32)
         grid = rays.reshape(height, width, 6)

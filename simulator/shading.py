@@ -10,6 +10,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from simulator import kernels
+from simulator.kernels import tone_curve
 from simulator.scene import ASPHALT, GRAIN, PLAIN, PLANKS, PLASTER, TILES, Hits, RayScene
 
 
@@ -152,7 +154,6 @@ def shade(scene: RayScene, hits: Hits, origins: np.ndarray, dirs: np.ndarray, li
 
 @lru_cache(maxsize=64)
 def _tone(gamma: float) -> np.ndarray:
-    from simulator.kernels import tone_curve
     return tone_curve(gamma)
 
 
@@ -160,8 +161,6 @@ def shade_image(scene: RayScene, hits: Hits, origins: np.ndarray, dirs: np.ndarr
                 rng: np.random.Generator | None, height: int, width: int) -> np.ndarray:
     """The colour image (height, width, 3) uint8 of :func:`shade`'s model, by the compiled kernel
     (:mod:`simulator.kernels`); its sensor noise is seeded from ``rng``."""
-    from simulator import kernels
-
     out = np.empty((len(dirs), 3), np.uint8)
     noise = float(light.noise) if rng is not None else 0.0
     seed = int(rng.integers(1 << 30)) if rng is not None else 0

@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from simulator.meshes import NATURAL_SIZE
-from simulator.shading import Lighting
 from shared.geometry import Pose2D
 from shared.site import Site, SiteObject
 from shared.vocabulary import COLORS, OBJECT_CLASSES
+from simulator.ground_truth import ground_truth_boxes, site_camera
+from simulator.meshes import NATURAL_SIZE
+from simulator.shading import Lighting
+from simulator.world import SimWorld
 
 ON_TOP = ("cup", "keyboard", "laptop", "monitor", "microwave", "ball", "potted_plant")
 OUTDOOR_ONLY = ("car",)
@@ -169,8 +171,6 @@ def _view_pose(site: Site, walls: np.ndarray, rng: np.random.Generator, target: 
 def layout_views(site: Site, rng: np.random.Generator, views: int, scale: float = 0.5,
                  aimed: float = 0.8) -> list[tuple[np.ndarray, list[tuple[str, Box]]]]:
     """Shuffle ``site`` once and render ``views`` colour images of it with their object boxes."""
-    from simulator.ground_truth import ground_truth_boxes, site_camera
-    from simulator.world import SimWorld
 
     layout = shuffled_site(site, rng)
     world = SimWorld.from_site(layout)

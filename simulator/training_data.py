@@ -16,13 +16,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from shared.camera import D435, Intrinsics, camera_extrinsics
+from shared.vocabulary import COLORS, OBJECT_CLASSES
 from simulator.meshes import NATURAL_SIZE
 from simulator.palette import instance_rgb
 from simulator.rays import camera_rays
 from simulator.scene import ASPHALT, GRAIN, PLAIN, PLANKS, PLASTER, TILES, SceneBuilder
 from simulator.shading import Lighting, shade, to_uint8
-from shared.camera import D435, Intrinsics, camera_extrinsics
-from shared.vocabulary import COLORS, OBJECT_CLASSES
 
 MIN_PIXELS = 30
 MIN_INSIDE_FRACTION = 0.5  # of the projected box that must lie inside the image

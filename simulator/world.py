@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared.site import Site
 from simulator.palette import instance_rgb
 from simulator.scene import ASPHALT, GRAIN, PLAIN, PLANKS, PLASTER, TILES, RayScene, SceneBuilder
-from shared.site import Site
 
 DOOR_HEIGHT = 2.1
 OUTDOOR_LABELS = ("parking_lot",)

@@ -30,7 +30,7 @@ from shared.zenoh_config import open_session
 
 pytestmark = pytest.mark.integration
 
-MODEL = ROOT / "shared" / "detectors" / "models" / "cnlu_detector.onnx"
+MODEL = ROOT / "detectors" / "models" / "cnlu_detector.onnx"
 DETECTOR = os.environ.get("CNLU_E2E_DETECTOR", "cnlu")  # e.g. cnlu:/path/to/another.onnx
 ROBOTS = {"site1": "husky1", "site2": "husky2"}
 DRIVE = {"site1": 72.0, "site2": 35.0}  # simulated seconds of each route (site1: hallway + laboratory; site2: lobby + office)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from nlu_server.generator import generate
-from nlu_server.cli import app
+from experiments.cli import app  # the installed ``nlu-server``: the NLU's CLI plus the experiments' bench group
 from nlu_server.examples import save
+from nlu_server.generator import generate
 from shared.site import load_site
 from shared.world import true_world
 
@@ -33,6 +33,8 @@ def test_commands_are_registered():
     assert r.exit_code == 0
     for c in ("train", "evaluate", "parse", "ground", "serve", "bench"):
         assert c in r.output
+    r = run("bench", "--help")
+    assert r.exit_code == 0 and "tables" in r.output and "generalisation" in r.output
 
 
 def test_parse_json_and_errors():

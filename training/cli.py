@@ -8,7 +8,23 @@ from pathlib import Path
 
 import typer
 
-from training.dataset import DEFAULT_ROOT
+from detectors import load_detector
+from robot_agent.scene_classifier import SceneModel, floor_lookahead, load_scene_detector
+from shared.site import load_site, site_path
+from shared.vocabulary import OBJECT_CLASSES
+from training.dataset import DEFAULT_ROOT, load_split, render_dataset
+from training.evaluate import evaluate_onnx, print_table
+from training.metrics import f1_threshold
+from training.passes import choose_passes
+from training.scene import (
+    add_room_term,
+    detect_frames,
+    learn_scene_model,
+    pick_hyperparameters,
+    simulate_scans,
+    tune_filter,
+)
+from training.site_frames import load_frames, render_site_task, scene_training_poses
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 app = typer.Typer(help="Render the detector's training data, train it, export it to ONNX and evaluate it.",
@@ -30,7 +46,6 @@ def render_data(root: Path = typer.Option(DEFAULT_ROOT, help="data set folder (g
                 workers: int = typer.Option(2, help="spawned render processes (nice'd)")) -> None:
     """Render randomised simulator scenes (simulator.training_data) and views of the sites'
     buildings with shuffled objects (simulator.site_layouts) to compressed shards."""
-    from training.dataset import render_dataset
     for split, n in (("val", val), ("val_sites", val_sites), ("train", train), ("train_sites", train_sites)):
         if n:
             render_dataset(root, split, n, seed=seed, workers=workers)
@@ -54,8 +69,7 @@ def train_detector(seed: int = typer.Option(0, help="training seed (weights init
                    no_render: bool = typer.Option(False, help="do not render missing data first; pick up shards "
                                                   "rendered meanwhile by render-data at every evaluation")) -> None:
     """Train the detector (resumes from RUN/last.pt), exporting every new best to RUN/best.onnx."""
-    from training.dataset import load_split, render_dataset
-    from training.train import TrainConfig, train
+    from training.train import TrainConfig, train  # needs torch (the train extra)
 
     splits = [("val", VAL_SAMPLES), ("train", TRAIN_SAMPLES)]
     if sites:
@@ -101,9 +115,10 @@ def export_run(run: Path = typer.Option(Path("data/detector/runs/shipped"), help
     """Export RUN/best.pt to RUN/best.onnx again, its card (RUN/best.json) updated with the
     checkpoint's evaluation (for a run whose last export was interrupted)."""
     import torch
-    from training.export import export_onnx
-    from training.model import CenterNetLite
-    from training.train import TrainConfig
+
+    from training.export import export_onnx  # needs torch (the train extra)
+    from training.model import CenterNetLite  # needs torch (the train extra)
+    from training.train import TrainConfig  # needs torch (the train extra)
 
     ck = torch.load(run / "best.pt", weights_only=False)
     cfg = TrainConfig(**ck["config"])
@@ -149,7 +164,6 @@ def choose_passes_cmd(run: Path = typer.Option(Path("data/detector/runs/shipped"
                       margin: float = typer.Option(0.02, help="AP gain a class needs to move to a larger pass")) -> None:
     """Choose per class the input size (pass) the detector reports it at; writes RUN/passes.json
     (``ship-model`` puts it in the card). Needs torch (exports RUN/best.pt at each size)."""
-    from training.passes import choose_passes
 
     result = choose_passes(run, views=views, seed=seed, margin=margin)
     for spec in result["passes"]:
@@ -172,10 +186,6 @@ def ship_model_cmd(run: Path = typer.Option(Path("data/detector/runs/shipped"), 
     """Ship a run's best model as detectors/models/cnlu_detector.onnx (+ .json card)."""
     extra: dict = {}
     if tune_threshold:
-        from training.dataset import load_split
-        from training.metrics import f1_threshold
-        from detectors import load_detector
-        from shared.vocabulary import OBJECT_CLASSES
         det = load_detector("cnlu", run / "best.onnx", passes="base")
         val = load_split(root, "val")
         choice = f1_threshold([det.detect(v.image, score_threshold=0.05) for v in val],
@@ -229,7 +239,6 @@ def render_sites(sites: list[str] = typer.Option(["site1", "site2"], "--site", h
     random poses inside each site's regions (scene-model training), at 320x240 by default. A
     site listed in corpus/scene_poses.json gets its random-pose frames at the listed poses."""
     import multiprocessing as mp
-    from training.site_frames import render_site_task, scene_training_poses
 
     root.mkdir(parents=True, exist_ok=True)
     tasks = [(s, "route", route_every, seed, str(site_cache(s, "route", root, scale)), niceness, scale) for s in sites]
@@ -274,9 +283,6 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
     """Learn the scene classifier's object/scene co-occurrence model (and appearance term) from
     random-pose site frames (labelled with their true region) as the trained detector sees them.
     The detection threshold and appearance weight are chosen by cross-validation on these frames."""
-    from training.scene import add_room_term, detect_frames, learn_scene_model, pick_hyperparameters
-    from robot_agent.scene_classifier import floor_lookahead
-    from detectors import load_detector
 
     frames, scans = _random_pose_frames(sites, root, scale, room)
     detector = load_detector("cnlu", model, passes=passes)  # as the robot runs it
@@ -315,8 +321,6 @@ def train_scene(sites: list[str] = typer.Option(["site1", "site2"], "--site", he
 def _random_pose_frames(sites: list[str], root: Path, scale: float, scans: bool) -> tuple[list, list]:
     """The sites' cached random-pose frames (``render-sites``) and, where asked, the simulated
     LIDAR scan at each frame's pose."""
-    from training.scene import simulate_scans
-    from training.site_frames import load_frames
 
     frames, ranges = [], []
     for s in sites:
@@ -345,9 +349,6 @@ ROOM_WEIGHTS = (0.25, 0.5, 1.0, 2.0)
 def _validation_drives(sites: list[str], root: Path, scale: float, detector, scans: bool) -> list | None:
     """The sites' backward drives (``render-sites --reverse``) as ``tune_filter`` takes them, with
     the simulated scans where asked; None where they are not rendered."""
-    from training.scene import detect_frames, simulate_scans
-    from training.site_frames import load_frames
-    from shared.site import load_site, site_path
 
     paths = [site_cache(s, "reverse", root, scale) for s in sites]
     if not all(p.exists() for p in paths):
@@ -363,8 +364,6 @@ def _validation_drives(sites: list[str], root: Path, scale: float, detector, sca
 def _validate_filter(scene_model, sites: list[str], val: list | None, lookahead: bool) -> None:
     """Choose the filter's switch probability and look-ahead (and the room-shape term's weight)
     on the validation drives; records the choice in the model's meta."""
-    from training.scene import tune_filter
-    from robot_agent.scene_classifier import floor_lookahead
 
     if val is None:
         typer.echo("no backward drives rendered (render-sites --reverse): filter settings left as they are")
@@ -398,9 +397,6 @@ def add_room_term_cmd(model: Path = typer.Option(SCENE_MODEL, help="scene model 
     backward drives. The model is written only if those drives are labelled better than without."""
     import copy
 
-    from training.scene import add_room_term, tune_filter
-    from robot_agent.scene_classifier import SceneModel, load_scene_detector
-
     base = SceneModel.from_json(json.loads(model.read_text()))
     scale = base.meta.get("frame_size", [320, 240])[0] / 640
     detector = load_scene_detector(base)
@@ -431,8 +427,6 @@ def eval_detector(model: Path = typer.Option(SHIPPED, help="ONNX model (with its
                   split: str = typer.Option("val", help="held-apart split of random scenes to evaluate on"),
                   limit: int = typer.Option(600, help="images at most")) -> None:
     """Print mAP@0.5 per class of an exported model on held-apart random-scene renders."""
-    from training.dataset import load_split
-    from training.evaluate import evaluate_onnx, print_table
 
     samples = load_split(root, split, limit)
     if not samples:

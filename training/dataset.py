@@ -18,7 +18,10 @@ from pathlib import Path
 import numpy as np
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from shared.camera import D435
+from shared.site import load_site, site_path
 from shared.vocabulary import OBJECT_CLASSES
+from simulator.training_data import random_training_sample
 
 SPLITS = {"train": 0, "val": 1, "test": 2, "train_sites": 3, "val_sites": 4, "pass_sites": 5}
 SITE_LAYOUT_SPLITS = ("train_sites", "val_sites", "pass_sites")
@@ -68,7 +71,6 @@ def _samples(split_id: int, n: int, rng: np.random.Generator, scale: float):
     """``n`` (image, boxes) pairs of a split: random scenes, or views of shuffled site layouts."""
     if split_id in (SPLITS[s] for s in SITE_LAYOUT_SPLITS):
         from simulator.site_layouts import layout_views  # the simulator, imported in the worker
-        from shared.site import load_site, site_path
         sites = [load_site(site_path(s)) for s in LAYOUT_SITES]
         made = 0
         while made < n:
@@ -76,8 +78,6 @@ def _samples(split_id: int, n: int, rng: np.random.Generator, scale: float):
                 made += 1
                 yield view
         return
-    from simulator.training_data import random_training_sample
-    from shared.camera import D435
     intr = D435.scaled(scale)
     for _ in range(n):
         yield random_training_sample(rng, intr)

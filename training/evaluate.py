@@ -9,9 +9,9 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from training.metrics import ap_per_class, mean_ap
 from detectors import load_detector
 from shared.vocabulary import NAVIGATION_CLASSES, OBJECT_CLASSES
+from training.metrics import ap_per_class, mean_ap
 
 Frame = tuple[np.ndarray, np.ndarray, np.ndarray]  # image, boxes (N, 4), class indices (N,)
 

@@ -7,8 +7,8 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from shared.detection import Detection
 from detectors.boxes import iou_matrix
+from shared.detection import Detection
 
 GroundTruth = Sequence[tuple[str, tuple[float, float, float, float]]]
 

@@ -17,7 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from detectors import load_detector
+from shared.site import load_site, site_path
 from shared.vocabulary import OBJECT_CLASSES
+from simulator.driver import route_trajectory
+from simulator.ground_truth import ground_truth_boxes, site_camera
+from simulator.site_layouts import shuffled_site
+from simulator.world import SimWorld
+from training.dataset import LAYOUT_SITES, SPLITS, VIEWS_PER_LAYOUT
+from training.metrics import ap_per_class, f1_threshold
 
 CANDIDATES: tuple[tuple[int, int], ...] = ((320, 240), (640, 480))
 MARGIN = 0.02
@@ -32,9 +40,9 @@ def export_pass(run: Path, size: tuple[int, int]) -> Path:
     """Export ``run/best.pt`` at input ``size`` (torch needed)."""
     import torch
 
-    from training.export import export_onnx
-    from training.model import CenterNetLite
-    from training.train import TrainConfig
+    from training.export import export_onnx  # needs torch (the train extra)
+    from training.model import CenterNetLite  # needs torch (the train extra)
+    from training.train import TrainConfig  # needs torch (the train extra)
 
     ck = torch.load(Path(run) / "best.pt", weights_only=False)
     cfg = TrainConfig(**ck["config"])
@@ -51,12 +59,6 @@ def selection_views(views: int, seed: int = 0) -> list[tuple[np.ndarray, list]]:
     with its objects shuffled (``shuffled_site``: none of the site's own objects, colours or
     places) seen from random camera poses of the site's drive route, so the objects appear at
     the distances and angles a driving robot sees them (many far, many at the image edge)."""
-    from training.dataset import LAYOUT_SITES, SPLITS, VIEWS_PER_LAYOUT
-    from simulator.ground_truth import ground_truth_boxes, site_camera
-    from simulator.driver import route_trajectory
-    from simulator.site_layouts import shuffled_site
-    from simulator.world import SimWorld
-    from shared.site import load_site, site_path
 
     rng = np.random.default_rng([seed, SPLITS[PASS_SPLIT], 0])
     sites = [load_site(site_path(s)) for s in LAYOUT_SITES]
@@ -91,9 +93,6 @@ def choose_passes(run: Path, views: int = 800, seed: int = 0, sizes: tuple[tuple
                   margin: float = MARGIN, progress: bool = True) -> dict:
     """Measure every class at every size on the selection views; write and return ``run/passes.json``."""
     from rich.progress import track
-
-    from training.metrics import ap_per_class, f1_threshold
-    from detectors import load_detector
 
     run = Path(run)
     card = json.loads((run / "best.json").read_text())

@@ -11,10 +11,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from training.site_frames import SiteFrame
-from robot_agent.scene_classifier import (SceneClassifier, SceneModel, appearance_features, detected_classes,
-                                          fit_gaussian_term, fit_scene_model, scan_features)
+from robot_agent.scene_classifier import (
+    SceneClassifier,
+    SceneModel,
+    appearance_features,
+    detected_classes,
+    fit_gaussian_term,
+    fit_scene_model,
+    scan_features,
+)
+from shared.site import load_site, site_path
 from shared.vocabulary import OBJECT_CLASSES
+from simulator.lidar import Lidar
+from simulator.world import SimWorld
+from training.site_frames import SiteFrame
 
 DETECTION_FLOOR = 0.2  # keep detections down to this score so the model's threshold can be tuned later
 
@@ -44,9 +54,6 @@ def learn_scene_model(frames: Sequence[SiteFrame], detections: Sequence[list], s
 def simulate_scans(site: str, frames: Sequence[SiteFrame], seed: int = 0) -> list[np.ndarray]:
     """The simulated LIDAR's ranges at each frame's pose (the scan the robot takes with that
     camera frame; range noise and dropouts seeded with ``seed``)."""
-    from simulator.lidar import Lidar
-    from simulator.world import SimWorld
-    from shared.site import load_site, site_path
 
     world, lidar, rng = SimWorld.from_site(load_site(site_path(site))), Lidar(), np.random.default_rng(seed)
     return [lidar.scan(world, f.pose, rng).ranges for f in frames]

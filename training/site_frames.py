@@ -16,8 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from shared.geometry import Pose2D
+from shared.site import load_site, site_path
+from shared.vocabulary import OBJECT_CLASSES
+from simulator.driver import route_trajectory
 from simulator.ground_truth import Box, ground_truth_boxes, site_camera
-
+from simulator.lidar import Lidar
+from simulator.world import SimWorld
 
 
 @dataclass
@@ -36,9 +40,6 @@ def route_frames(site_name: str, scale: float = 0.5, every: int = 1, seed: int =
     of a drive along the site's route, camera frames ``start`` to ``stop``. ``reverse``: the
     route driven backwards (last pose first, facing the other way), a different drive for
     validation."""
-    from simulator.driver import route_trajectory
-    from simulator.world import SimWorld
-    from shared.site import load_site, site_path
 
     site = load_site(site_path(site_name))
     world = SimWorld.from_site(site)
@@ -82,8 +83,6 @@ def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5
     from as many frames as a large one's. ``poses``: render these instead of drawing ``n``
     (:func:`scene_training_poses`). The poses are drawn from a random stream of their own, so
     a change in how frames are rendered does not move them."""
-    from simulator.world import SimWorld
-    from shared.site import load_site, site_path
 
     site = load_site(site_path(site_name))
     world = SimWorld.from_site(site)
@@ -96,7 +95,6 @@ def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5
 
 
 def _random_poses(site, world, n: int, seed: int, clearance: float, per_region: bool) -> Iterator[Pose2D]:
-    from simulator.lidar import Lidar
 
     lidar = Lidar()
     rng = np.random.default_rng([seed, 7])
@@ -124,7 +122,6 @@ def _random_poses(site, world, n: int, seed: int, clearance: float, per_region: 
 
 def save_frames(path, frames: list[SiteFrame]) -> None:
     """Cache rendered site frames in one compressed npz."""
-    from shared.vocabulary import OBJECT_CLASSES
     def flat(key):
         counts = [len(getattr(f, key)) for f in frames]
         cls = [OBJECT_CLASSES.index(c) for f in frames for c, _ in getattr(f, key)]
@@ -143,7 +140,6 @@ def save_frames(path, frames: list[SiteFrame]) -> None:
 
 
 def load_frames(path) -> list[SiteFrame]:
-    from shared.vocabulary import OBJECT_CLASSES
     with np.load(path) as z:
         d = {k: z[k] for k in z.files}
     def unflat(prefix):

@@ -13,6 +13,9 @@ import numpy as np
 import torch
 from pydantic import BaseModel, Field
 
+from detectors.cnlu import decode_centernet
+from shared.detection import Detection
+from shared.vocabulary import NAVIGATION_CLASSES, OBJECT_CLASSES
 from training.augment import AugmentConfig, augment
 from training.dataset import Sample
 from training.export import export_onnx
@@ -20,9 +23,6 @@ from training.loss import detection_loss
 from training.metrics import ap_per_class, mean_ap
 from training.model import CenterNetLite, count_params
 from training.targets import build_targets
-from shared.detection import Detection
-from detectors.cnlu import decode_centernet
-from shared.vocabulary import NAVIGATION_CLASSES, OBJECT_CLASSES
 
 
 class TrainConfig(BaseModel):

@@ -3,7 +3,7 @@
 Shading changes lightness, not hue, and in LUV the chromatic coordinates scale with L*, so
 the pair (u*/L*, v*/L*) is a lightness-free chromaticity. A pixel set is named after the
 reference chromaticity in the nearest direction; when its chroma over lightness C*/L* is small it is
-achromatic and named white, gray or black by L* (DESIGN §9: nearest reference in full LUV
+achromatic and named white, gray or black by L* (docs/results.md, "Stage refinements": nearest reference in full LUV
 turned shaded red into brown; this test got 21/21).
 """
 from __future__ import annotations

@@ -2,7 +2,7 @@
 the object's depth cluster → its points within range of the camera → statistical outlier removal.
 
 Everything works on the crop of one detection: full-frame outlier removal costs
-150–270 ms a frame (DESIGN §9); a crop of ≤ 1 500 pixels costs about a millisecond.
+150–270 ms a frame (docs/results.md, "Stage refinements"); a crop of ≤ 1 500 pixels costs about a millisecond.
 """
 from __future__ import annotations
 

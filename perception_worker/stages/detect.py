@@ -14,8 +14,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from shared.detection import Detection, Detector
 from detectors.boxes import iou_matrix
+from shared.detection import Detection, Detector
 
 
 def cross_class_suppression(dets: list[Detection], iou: float) -> list[Detection]:

@@ -1,0 +1,104 @@
+"""What a robot's stored observations show: its map of labelled places, and the places each
+stored RGB-D frame views.
+
+The index follows the store (:meth:`PlaceIndex.attach`): every stored scan taken a keyframe's
+distance or turn from the last one it used adds to the map (:class:`shared.places.PlaceMapBuilder`),
+and every stored RGB-D frame leaves its camera (pose, optical axis, field of view). Both come
+from what was stored, so a log re-opened later, or served read-only by ``robot-agent
+serve-store``, has the same index as the robot that wrote it.
+
+The map changes while the robot explores (a room first seen through a door is named by the
+poses inside it once the robot gets there), so the places a frame views are computed against
+the current map, when asked, and kept until the map is renewed (at most every ``refresh_s``).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+
+import numpy as np
+
+from robot_agent.store import ObservationStore
+from shared.geometry import wrap_angle
+from shared.messages import RGBD, Message, Scan
+from shared.places import PlaceMap, PlaceMapBuilder, camera_view
+
+log = logging.getLogger("cnlu.places")
+
+VIEW_RANGE_M = 4.0  # the depth stage keeps points within 3.5 m; a little more for the object's extent
+
+
+class PlaceIndex:
+    """The place map of one store and the places its frames view (thread-safe)."""
+
+    def __init__(self, spacing_m: float = 0.5, spacing_deg: float = 15.0, refresh_s: float = 1.0,
+                 view_range: float = VIEW_RANGE_M, builder: PlaceMapBuilder | None = None):
+        self.builder = builder or PlaceMapBuilder()
+        self.spacing_m, self.spacing_rad = spacing_m, math.radians(spacing_deg)
+        self.refresh_s, self.view_range = refresh_s, view_range
+        self._lock = threading.Lock()
+        self._last: tuple[float, float, float] | None = None
+        self._cameras: dict[int, tuple[tuple[float, float, float], float, float]] = {}  # seq → (pose, axis, fov)
+        self._map: PlaceMap | None = None
+        self._built_at = -math.inf
+        self._views: dict[int, frozenset[str]] = {}
+        self.observe_s = 0.0  # time spent adding scans to the map
+
+    # ---- following the store -----------------------------------------------------------------
+    def attach(self, store: ObservationStore) -> "PlaceIndex":
+        """Index what ``store`` holds, then every observation appended to it."""
+        for entry in sorted(store.query(lambda k: "/scan/" in k or "/rgbd/" in k), key=lambda e: e.stamp):
+            try:
+                self.add(store.message(entry))
+            except Exception as e:  # a damaged record: the index goes on without it
+                log.warning("place index: cannot read %s: %s", entry.key, e)
+        store.listeners.append(self.add)
+        return self
+
+    def add(self, msg: Message) -> None:
+        if isinstance(msg, Scan):
+            self._add_scan(msg)
+        elif isinstance(msg, RGBD):
+            axis, fov = camera_view(msg.intrinsics, msg.extrinsics)
+            with self._lock:
+                self._cameras[msg.seq] = (tuple(msg.pose), axis, fov)
+                self._views.pop(msg.seq, None)
+
+    def _add_scan(self, msg: Scan) -> None:
+        pose = tuple(float(v) for v in msg.pose)
+        with self._lock:
+            if self._last is not None and math.hypot(pose[0] - self._last[0], pose[1] - self._last[1]) < self.spacing_m \
+                    and abs(wrap_angle(pose[2] - self._last[2])) < self.spacing_rad:
+                return
+            t0 = time.perf_counter()
+            self.builder.observe(pose, msg.scene, np.frombuffer(msg.ranges, "<f4"), msg.angle_min,
+                                 msg.angle_increment, msg.range_max)
+            self.observe_s += time.perf_counter() - t0
+            self._last = pose
+
+    # ---- answers ----------------------------------------------------------------------------
+    def place_map(self) -> PlaceMap:
+        """The current map (renewed when scans were added and ``refresh_s`` has passed)."""
+        with self._lock:
+            stale = self._map is None or (self._map.version != self.builder.scans
+                                          and time.monotonic() - self._built_at >= self.refresh_s)
+            if stale:
+                self._map = self.builder.snapshot()
+                self._built_at = time.monotonic()
+                self._views.clear()
+            return self._map
+
+    def views(self, seq: int) -> frozenset[str]:
+        """The places RGB-D frame ``seq``'s camera covers within ``view_range`` on the current map."""
+        m = self.place_map()
+        with self._lock:
+            got = self._views.get(seq)
+            camera = self._cameras.get(seq)
+        if got is not None:
+            return got
+        got = frozenset(m.labels_in_view(camera[0], camera[1], camera[2], self.view_range)) if camera else frozenset()
+        with self._lock:
+            self._views[seq] = got
+        return got

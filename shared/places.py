@@ -1,0 +1,230 @@
+"""A map of labelled places: free space labelled by the scene labels of the poses that saw it.
+
+The robot knows two things that together say which room a point of the map belongs to: where
+it was when its scene classifier named the place (every stored scan carries the label and the
+localised pose), and what its LIDAR saw as free space from there. Each beam of a scan marks
+the cells it crosses as free and its end as occupied; every cell it crosses also receives the
+scan's label with a weight that falls with the distance from the robot,
+``1 / (d0 + d)²``. A cell's place is the label with the largest weight: space is named by the
+poses that saw it from close by, which are the poses inside the same room, since walls stop
+the beams and doorways only let a narrow fan of them through.
+
+:meth:`PlaceMap.label_at` gives an object the place at its position (the labelled cells
+around it, with a confidence; ``None`` where the map has no label), and
+:meth:`PlaceMap.labels_in_view` the places a camera frustum covers (rays cast through the
+grid until they meet an occupied cell): what an observation shows, besides where it was taken.
+
+The robot builds the map (:class:`PlaceMapBuilder`, from its scans); what travels is the
+compact :class:`PlaceMap` (one label and one confidence per cell, and the occupied cells).
+"""
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass
+
+import msgpack
+import numpy as np
+
+UNKNOWN = 255  # a cell no labelled beam crossed
+
+
+@dataclass
+class PlaceMap:
+    """Per cell of a grid in the map frame: the index of its place label (``UNKNOWN``), the
+    label's share of the weight (0-255) and whether a beam ended there (occupied)."""
+
+    resolution: float
+    origin: tuple[float, float]  # map coordinates of cell (0, 0)'s corner
+    labels: list[str]
+    label: np.ndarray  # (H, W) uint8
+    confidence: np.ndarray  # (H, W) uint8, share of the winning label × 255
+    occupied: np.ndarray  # (H, W) bool
+    version: int = 0  # scans the map was built from
+
+    # ---- lookups ---------------------------------------------------------------------------
+    def cell(self, xy) -> tuple[int, int]:
+        return (int(math.floor((xy[1] - self.origin[1]) / self.resolution)),
+                int(math.floor((xy[0] - self.origin[0]) / self.resolution)))
+
+    def _inside(self, r: int, c: int) -> bool:
+        return 0 <= r < self.label.shape[0] and 0 <= c < self.label.shape[1]
+
+    def label_at(self, xy, radius: float = 0.6) -> tuple[str | None, float]:
+        """The place at ``xy`` and its confidence: a vote of the labelled cells within
+        ``radius`` (an object stands on or in occupied space; the free space around it says
+        which room it is in), each cell weighted by its own confidence."""
+        if not all(math.isfinite(v) for v in xy[:2]):
+            return None, 0.0
+        r0, c0 = self.cell(xy)
+        k = int(math.ceil(radius / self.resolution))
+        rows = slice(max(r0 - k, 0), max(min(r0 + k + 1, self.label.shape[0]), 0))
+        cols = slice(max(c0 - k, 0), max(min(c0 + k + 1, self.label.shape[1]), 0))
+        if rows.start >= rows.stop or cols.start >= cols.stop:  # outside the map
+            return None, 0.0
+        lab, conf = self.label[rows, cols], self.confidence[rows, cols].astype(float) / 255.0
+        rr, cc = np.mgrid[rows, cols]
+        near = (np.hypot((rr + 0.5) * self.resolution + self.origin[1] - xy[1],
+                         (cc + 0.5) * self.resolution + self.origin[0] - xy[0]) <= radius) & (lab != UNKNOWN)
+        if not near.any():
+            return None, 0.0
+        votes = np.bincount(lab[near].astype(int), weights=conf[near], minlength=len(self.labels))
+        best = int(np.argmax(votes))
+        return self.labels[best], float(votes[best] / max(near.sum(), 1))
+
+    def labels_in_view(self, pose, yaw_offset: float, hfov: float, max_range: float = 3.5,
+                       min_share: float = 0.05) -> dict[str, float]:
+        """Places a camera at ``pose`` (x, y, yaw of the robot; the optical axis at
+        ``yaw_offset`` from the robot's heading, ``hfov`` radians wide) sees within
+        ``max_range``: for each place, its share of the visible labelled cells (those at least
+        ``min_share``)."""
+        x, y, yaw = pose
+        step = self.resolution / 2
+        angles = yaw + yaw_offset + np.linspace(-hfov / 2, hfov / 2, max(int(math.degrees(hfov)), 2))
+        d = np.arange(step, max_range, step)
+        px = x + np.cos(angles)[:, None] * d[None, :]
+        py = y + np.sin(angles)[:, None] * d[None, :]
+        rows = np.floor((py - self.origin[1]) / self.resolution).astype(int)
+        cols = np.floor((px - self.origin[0]) / self.resolution).astype(int)
+        inside = (rows >= 0) & (rows < self.label.shape[0]) & (cols >= 0) & (cols < self.label.shape[1])
+        rows, cols = np.where(inside, rows, 0), np.where(inside, cols, 0)
+        blocked = self.occupied[rows, cols] | ~inside
+        visible = np.cumsum(blocked, axis=1) == 0  # up to the first occupied cell on each ray
+        lab = self.label[rows[visible], cols[visible]]
+        lab = lab[lab != UNKNOWN]
+        if lab.size == 0:
+            return {}
+        share = np.bincount(lab.astype(int), minlength=len(self.labels)) / lab.size
+        return {self.labels[i]: float(s) for i, s in enumerate(share) if s >= min_share}
+
+    # ---- wire form -------------------------------------------------------------------------
+    def to_bytes(self) -> bytes:
+        return zlib.compress(msgpack.packb({
+            "resolution": self.resolution, "origin": list(self.origin), "labels": self.labels,
+            "shape": list(self.label.shape), "version": self.version, "label": self.label.tobytes(),
+            "confidence": self.confidence.tobytes(), "occupied": np.packbits(self.occupied).tobytes()},
+            use_bin_type=True), 6)
+
+    @staticmethod
+    def from_bytes(data: bytes) -> "PlaceMap":
+        """The map from :meth:`to_bytes`; ``ValueError`` on anything else."""
+        try:
+            d = msgpack.unpackb(zlib.decompress(data), raw=False)
+            h, w = (int(v) for v in d["shape"])
+            label = np.frombuffer(d["label"], np.uint8).reshape(h, w)
+            confidence = np.frombuffer(d["confidence"], np.uint8).reshape(h, w)
+            occupied = np.unpackbits(np.frombuffer(d["occupied"], np.uint8))[: h * w].reshape(h, w).astype(bool)
+            labels = [str(s) for s in d["labels"]]
+            resolution = float(d["resolution"])
+            origin = (float(d["origin"][0]), float(d["origin"][1]))
+        except Exception as e:  # zlib, msgpack, shape and key errors alike: not a place map
+            raise ValueError(f"not a place map: {type(e).__name__}: {e}") from None
+        if not (resolution > 0 and math.isfinite(resolution)) or (label[label != UNKNOWN] >= len(labels)).any():
+            raise ValueError("not a place map: bad resolution or label index")
+        return PlaceMap(resolution, origin, labels, label, confidence, occupied, int(d.get("version", 0)))
+
+
+class PlaceMapBuilder:
+    """Accumulates labelled scans into per-cell label weights; :meth:`snapshot` is the map.
+
+    The grid grows as the robot explores (``margin`` metres beyond each new scan's reach)."""
+
+    def __init__(self, resolution: float = 0.1, max_range: float = 8.0, beam_step: int = 2, near: float = 0.5,
+                 margin: float = 4.0):
+        self.resolution, self.max_range, self.beam_step, self.near, self.margin = (
+            resolution, max_range, beam_step, near, margin)
+        self.labels: list[str] = []
+        self.origin = np.zeros(2)
+        self.weights = np.zeros((0, 0, 0), np.float32)  # (labels, H, W)
+        self.free = np.zeros((0, 0), np.float32)
+        self.hits = np.zeros((0, 0), np.float32)
+        self.scans = 0
+
+    def _label_index(self, label: str) -> int:
+        if label not in self.labels:
+            self.labels.append(label)
+            self.weights = np.concatenate([self.weights, np.zeros((1, *self.free.shape), np.float32)])
+        return self.labels.index(label)
+
+    def _cover(self, x: float, y: float) -> None:
+        """Grow the grid so that it covers a disc of max_range + margin around (x, y)."""
+        reach = self.max_range + self.margin
+        h, w = self.free.shape
+        lo = np.array([x - reach, y - reach])
+        hi = np.array([x + reach, y + reach])
+        if h and w:
+            cur_lo, cur_hi = self.origin, self.origin + np.array([w, h]) * self.resolution
+            if (lo >= cur_lo).all() and (hi <= cur_hi).all():
+                return
+            lo, hi = np.minimum(lo, cur_lo), np.maximum(hi, cur_hi)
+        lo = np.floor(lo / self.resolution) * self.resolution
+        shape = tuple(int(v) for v in np.ceil((hi - lo) / self.resolution)[::-1])  # (H, W)
+        off = np.round((self.origin - lo) / self.resolution).astype(int) if h and w else np.zeros(2, int)
+
+        def grown(a: np.ndarray) -> np.ndarray:
+            out = np.zeros(a.shape[:-2] + shape, np.float32)
+            out[..., off[1]:off[1] + h, off[0]:off[0] + w] = a
+            return out
+
+        self.weights, self.free, self.hits = grown(self.weights), grown(self.free), grown(self.hits)
+        self.origin = lo
+
+    def observe(self, pose, label: str | None, ranges: np.ndarray, angle_min: float, angle_increment: float,
+                range_max: float) -> None:
+        """Add one scan taken at ``pose`` (map frame) while the robot's place was ``label``
+        (``None`` / ``"unknown"``: the scan marks free and occupied space but names nothing)."""
+        x, y, yaw = (float(v) for v in pose)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
+            return
+        self._cover(x, y)
+        r = np.asarray(ranges, np.float32)[:: self.beam_step]
+        a = yaw + angle_min + angle_increment * self.beam_step * np.arange(len(r))
+        valid = np.isfinite(r) & (r > 0.05)
+        reach = min(float(range_max), self.max_range)
+        length = np.where(valid, np.minimum(r, reach), reach)
+        hit = valid & (r < reach)
+        step = self.resolution / 2
+        d = np.arange(step, reach, step)
+        along = d[None, :] < (length[:, None] - self.resolution)
+        px = x + np.cos(a)[:, None] * d[None, :]
+        py = y + np.sin(a)[:, None] * d[None, :]
+        cols = np.floor((px - self.origin[0]) / self.resolution).astype(int)[along]
+        rows = np.floor((py - self.origin[1]) / self.resolution).astype(int)[along]
+        dist = np.broadcast_to(d[None, :], along.shape)[along]
+        flat = rows * self.free.shape[1] + cols
+        order = np.argsort(dist, kind="stable")
+        flat, dist = flat[order], dist[order]
+        flat, first = np.unique(flat, return_index=True)  # each cell once, at its nearest sample
+        dist = dist[first]
+        self.free.reshape(-1)[flat] += 1.0
+        ex = np.floor((x + np.cos(a[hit]) * r[hit] - self.origin[0]) / self.resolution).astype(int)
+        ey = np.floor((y + np.sin(a[hit]) * r[hit] - self.origin[1]) / self.resolution).astype(int)
+        ends = np.unique(ey * self.free.shape[1] + ex)
+        self.hits.reshape(-1)[ends] += 1.0
+        if label and label != "unknown":
+            li = self._label_index(label)
+            w = self.weights[li].reshape(-1)
+            w[flat] = np.maximum(w[flat], (1.0 / (self.near + dist) ** 2).astype(np.float32))
+        self.scans += 1
+
+    def snapshot(self) -> PlaceMap:
+        total = self.weights.sum(axis=0) if len(self.labels) else np.zeros_like(self.free)
+        if len(self.labels):
+            best = np.argmax(self.weights, axis=0)
+            share = np.take_along_axis(self.weights, best[None], axis=0)[0] / np.maximum(total, 1e-12)
+        else:
+            best = np.zeros(self.free.shape, int)
+            share = np.zeros(self.free.shape)
+        label = np.where(total > 0, best, UNKNOWN).astype(np.uint8)
+        occupied = (self.hits >= 2) & (self.hits > 0.3 * self.free)
+        return PlaceMap(self.resolution, (float(self.origin[0]), float(self.origin[1])), list(self.labels), label,
+                        np.round(share * 255).astype(np.uint8), occupied, self.scans)
+
+
+def camera_view(intrinsics, extrinsics) -> tuple[float, float]:
+    """(yaw of the optical axis from the robot's heading, horizontal field of view) of a camera
+    given as ``[width, height, fx, fy, cx, cy]`` and its camera-to-base 4x4 (row-major list or array)."""
+    m = np.asarray(extrinsics, float).reshape(4, 4)
+    axis = m[:3, 2]  # the optical axis (camera z) in the base frame
+    width, fx = float(intrinsics[0]), float(intrinsics[2])
+    return float(math.atan2(axis[1], axis[0])), 2.0 * math.atan(width / (2.0 * fx))
