@@ -437,7 +437,6 @@ def execute_one(s, text: str, rob: Robot, site, StatusWatch, send_instruction, I
 
 
 def write_figures(s, site_name: str, rows: list[dict], worlds: dict, rob: Robot, out: Path) -> list[Path]:
-
     figs = []
     if Mode.B in worlds and Mode.OF_AP in worlds:
         route = route_labels(s, ROBOT)

@@ -30,14 +30,20 @@ def tables(
     as_json: Annotated[bool, typer.Option("--json", help="print the rows as JSON")] = False,
     out: Annotated[Optional[Path], typer.Option(help="also write the JSON here")] = None,
     figures: Annotated[Optional[Path], typer.Option(help="write the Fig. 4-style PNGs and the Table 1 bar chart here")] = None,
+    poses: Annotated[int, typer.Option(min=0, help="also judge B and OF+AP from this many robot poses spread evenly "
+                                       "along each route (0: off; the worker keeps a result cache for this part)")] = 0,
+    poses_only: Annotated[bool, typer.Option("--poses-only", help="only the --poses part, not the start-pose tables")] = False,
 ) -> None:
     """Tables 1-2: perception runtime and objects under B, OF, AP, OF+AP, measured side by side in one
-    deployment (router, observation store, perception worker, NLU service) on the same stored frames."""
+    deployment (router, observation store, perception worker, NLU service) on the same stored frames.
+    With --poses N: the same instructions judged from N poses along the route."""
+    if poses_only and poses <= 0:
+        raise typer.BadParameter("--poses-only needs --poses N (N > 0)", param_hint="--poses-only")
     # the tables bring the simulator and the deployment: imported by the commands, so that
     # ``nlu-server --help`` and the NLU's own commands do not pay for them
     from experiments.tables import print_tables, run_tables
     report = run_tables(site, detector=detector, camera_every=camera_every, repeats=repeats, processes=processes,
-                        quiet=as_json, figures_dir=figures)
+                        quiet=as_json, figures_dir=figures, poses=poses, poses_only=poses_only)
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=1))

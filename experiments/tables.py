@@ -12,7 +12,15 @@ world-model request, median over ``repeats``), objects in the world model, groun
 runtime, the grounded command, whether it is the same object as B's, and whether it is the
 object the grounding model picks in the site's *true* world (ground truth).
 
+With ``--poses N`` the same instructions are also judged from ``N`` robot poses spread evenly
+along the route (:func:`route_poses`): B and OF+AP through the service with ``robot_pose`` set to
+each pose, against the object the grounding model picks in the true world with the robot there
+and against the one it picks among the objects the frames show (:func:`run_site_poses`). The
+perception does not depend on the pose, so that part's worker keeps a result cache (its runtimes
+are not the tables'). ``--poses-only`` skips the start-pose tables.
+
     nlu-server bench tables [--site site1 --site site2] [--json] [--out out/tables.json] [--figures out/figures]
+                            [--poses 10 [--poses-only]]
 """
 from __future__ import annotations
 
@@ -32,7 +40,7 @@ from rich.table import Table
 
 from experiments.figures import table_bar_chart, world_figure
 from experiments.launch import PY, Launcher, free_port, nlu_cmd, router_cmd, worker_cmd
-from experiments.route import observable, record, true_objects_map
+from experiments.route import observable, record, recorded_scans, true_objects_map
 from nlu_server.client import InstructError, send_instruction
 from nlu_server.instruction import InstructionFailed, InstructionPipeline, perception_request
 from nlu_server.nlu import NLU
@@ -40,12 +48,12 @@ from perception_worker.coordinator import request_world_model
 from robot_agent.store import ObservationStore
 from shared.geometry import Pose2D
 from shared.keyspace import nlu_world_key
-from shared.messages import RGBD, InstructRequest, WorldModelMsg, decode
-from shared.messages import decode as decode_msg
+from shared.messages import RGBD, InstructRequest, Scan, WorldModelMsg, decode
 from shared.modes import TABLE_NAMES, Mode
 from shared.site import load_site, site_path
 from shared.world import WorldModel, true_world
 from shared.zenoh_config import open_session
+from simulator.driver import route_trajectory
 from simulator.oracle import OracleDetector
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -77,24 +85,42 @@ def record_site(site: str, camera_every: int) -> tuple[list[bytes], dict, set[st
     return payloads, labels, seen
 
 
-def true_targets(site_name: str, only: set[str] | None = None) -> tuple[dict, list]:
+def true_targets(site_name: str, only: set[str] | None = None, pose: Pose2D | None = None,
+                 nlu: NLU | None = None) -> tuple[dict, list]:
     """Per paper instruction: the object the grounding model picks in the true world (map frame
-    = the start pose's frame), and the true objects in that frame. ``only``: a world of just
-    these objects (the observable ones)."""
+    = the start pose's frame) with the robot at ``pose`` (map frame; default: the start pose, the
+    origin), and the true objects in that frame. ``only``: a world of just these objects (the
+    observable ones). ``nlu``: the loaded models (default: loaded here)."""
 
     site = load_site(site_path(site_name))
-    world = true_world(site, Pose2D(0.0, 0.0, 0.0))
+    world = true_world(site, pose if pose is not None else Pose2D(0.0, 0.0, 0.0))
     if only is not None:
         world.objects = [o for o in world.objects if o.id in only]
     inv = site.start.inverse()
     for o in world.objects:
         o.center = np.array([*inv.transform_points(np.asarray(o.center[:2])[None, :])[0], o.center[2]])
-    nlu = NLU.load()
+    nlu = nlu or NLU.load()
     out = {}
     for ins in json.loads(PAPER.read_text())[site_name]:
         g = nlu.understand(ins["text"], world)
         out[ins["text"]] = g["command"]["target"]["id"] if g["command"] else None
     return out, world.objects
+
+
+def route_poses(site_name: str, n: int) -> list[Pose2D]:
+    """``n`` robot poses spread evenly along the site's route by distance driven, from the start
+    pose to the route's end, in the map frame (the start pose's frame, as :func:`true_targets`'
+    objects): the true poses of :func:`~simulator.driver.route_trajectory`, the first one where
+    the robot has driven each ``k / (n - 1)`` of the route."""
+    if n <= 0:
+        return []
+    site = load_site(site_path(site_name))
+    traj = route_trajectory(site)
+    xy = np.array([p.as_tuple()[:2] for p in traj])
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    at = np.linspace(0.0, along[-1], n) if n > 1 else np.zeros(1)
+    inv = site.start.inverse()
+    return [inv.compose(traj[min(int(np.searchsorted(along, d)), len(traj) - 1)]) for d in at]
 
 
 def identify(target: dict | None, truth: list) -> str | None:
@@ -119,21 +145,24 @@ def _same(a: dict | None, b: dict | None, true_a: str | None = None, true_b: str
 
 
 class Deployment:
-    """Router + observation store of recorded frames + one perception worker + the NLU service."""
+    """Router + observation store of recorded frames + one perception worker + the NLU service.
+    ``cache``: the worker keeps its per-frame results (a SQLite file of the deployment), so that
+    asking again for the same world model costs no detection (not for the runtime tables)."""
 
     def __init__(self, payloads: list[bytes], detector: str, processes: int, robot: str = "husky1",
-                 oracle_labels: dict | None = None):
+                 oracle_labels: dict | None = None, scans: list[bytes] = (), cache: bool = False):
         self.payloads, self.detector, self.processes, self.robot = payloads, detector, processes, robot
-        self.oracle_labels = oracle_labels
+        self.oracle_labels, self.scans, self.cache = oracle_labels, list(scans), cache
 
     def __enter__(self) -> "Deployment":
-
         self._tmp = tempfile.TemporaryDirectory(prefix="cnlu-tables-")
         tmp = Path(self._tmp.name)
         # the robot's own store (an MCAP log) served by the robot agent, as on the robot
         with ObservationStore(tmp / "store.mcap", self.robot) as store:
             for p in self.payloads:
                 store.append(decode(p, RGBD).model_copy(update={"robot": self.robot}))
+            for p in self.scans:  # the drive's LIDAR scans: the robot's map of labelled places is built from them
+                store.append(decode(p, Scan).model_copy(update={"robot": self.robot}))
         spec = self.detector
         if self.detector == "oracle":
             OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in (self.oracle_labels or {}).items()}).save(tmp / "o.json")
@@ -144,7 +173,8 @@ class Deployment:
             self.launcher.start("router", router_cmd(self.ep))
             self.launcher.start("store", [PY, "-m", "robot_agent.cli", "serve-store", str(tmp / "store.mcap"),
                                           "--robot", self.robot, "--connect", self.ep], ready_timeout=60)
-            self.launcher.start("worker", worker_cmd(self.ep, "w1", spec, self.processes), ready_timeout=120)
+            self.launcher.start("worker", worker_cmd(self.ep, "w1", spec, self.processes,
+                                                     tmp / "results.sqlite" if self.cache else None), ready_timeout=120)
             self.launcher.start("nlu", nlu_cmd(self.ep, "nlu1"), ready_timeout=120)
         except BaseException:
             self.__exit__(None, None, None)
@@ -169,7 +199,8 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
     con.print(f"{site}: {len(payloads)} frames ({info['megabytes']} MB); starting the deployment")
     import queue
 
-    with Deployment(payloads, detector, processes, oracle_labels=labels) as dep, open_session(dep.ep) as s:
+    with Deployment(payloads, detector, processes, oracle_labels=labels,
+                    scans=recorded_scans(site, camera_every)) as dep, open_session(dep.ep) as s:
         published: queue.Queue = queue.Queue()  # the world model of each instruction (per-stage timings)
         sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(smp.payload.to_bytes()))
         send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
@@ -187,7 +218,7 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
                                          robot_pose=[0.0, 0.0, 0.0])
                     runs.append((r, time.perf_counter() - t0))
                     try:
-                        stages.append(decode_msg(published.get(timeout=2.0), WorldModelMsg).timings)
+                        stages.append(decode(published.get(timeout=2.0), WorldModelMsg).timings)
                     except queue.Empty:
                         pass
                 if stages:  # the worker's own per-stage seconds (summed over frames), median over repeats
@@ -238,23 +269,112 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
 
 
 def _ofap_request(session, text: str):
-
     r = send_instruction(session, text, "husky1", Mode.OF_AP, timeout=600, dry_run=True, robot_pose=[0.0, 0.0, 0.0])
 
     return perception_request(Mode.OF_AP, r.scenes, r.classifiers)
 
 
+POSES_PERCEPTION = ("one perception worker with a result cache: the frames are the same for every pose, so "
+                    "only the first world model of each request is computed; runtimes are not measured here")
+
+
+def run_site_poses(site: str, detector: str, camera_every: int, n: int, processes: int) -> tuple[list[dict], dict]:
+    """The six instructions of ``site`` judged from ``n`` poses along the route (:func:`route_poses`).
+
+    Per pose and instruction: B and OF+AP through the service (``dry_run``, ``robot_pose`` = the
+    pose, map frame) on the same stored frames, each target identified as a true object, against
+    the true target from that pose (:func:`true_targets` with ``pose``) and the true target among
+    the objects the frames show (``only`` = :func:`record_site`'s observable ids)."""
+
+    with con.status(f"{site}: recording the route's frames"):
+        payloads, labels, seen = record_site(site, camera_every)
+    poses = route_poses(site, n)
+    site_start = load_site(site_path(site)).start
+    nlu = NLU.load()
+    texts = [ins["text"] for ins in json.loads(PAPER.read_text())[site]]
+    rows: list[dict] = []
+    con.print(f"{site}: {len(payloads)} frames; judging {len(texts)} instructions from {len(poses)} poses "
+              f"along the route ({POSES_PERCEPTION})")
+    with Deployment(payloads, detector, processes, oracle_labels=labels, scans=recorded_scans(site, camera_every),
+                    cache=True) as dep, open_session(dep.ep) as s:
+        send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
+        for i, pose in enumerate(poses):
+            expected, truth = true_targets(site, pose=pose, nlu=nlu)
+            reachable, _ = true_targets(site, only=seen, pose=pose, nlu=nlu)
+            at = [round(v, 3) for v in pose.as_tuple()]
+            for text in texts:
+                cmd, tgt, objects = {}, {}, {}
+                for mode in (Mode.B, Mode.OF_AP):
+                    r = send_instruction(s, text, "husky1", mode, timeout=600, dry_run=True, robot_pose=list(pose.as_tuple()))
+                    if r.robot_pose_source != "request" or not np.allclose(r.robot_pose, pose.as_tuple(), atol=1e-6):
+                        raise RuntimeError(f"the service grounded {text!r} from {r.robot_pose} ({r.robot_pose_source}), "
+                                           f"not from the requested pose {at}")
+                    key = mode.table_name
+                    cmd[key] = r.command.target.model_dump() if r.command else None
+                    tgt[key] = identify(cmd[key], truth)
+                    objects[key] = r.world_model_size
+                want, want_obs = expected[text], reachable[text]
+                row = {"site": site, "pose_index": i, "pose": at,
+                       "pose_site": [round(v, 3) for v in site_start.compose(pose).as_tuple()],
+                       "instruction": text, "command": cmd, "objects": objects, "target": tgt,
+                       "true_target": want, "true_target_observable": want_obs,
+                       "correct": {k: v == want for k, v in tgt.items()},
+                       "correct_observable": {k: v == want_obs for k, v in tgt.items()},
+                       "same_as_b": _same(cmd[OF_AP], cmd[B], tgt[OF_AP], tgt[B])}
+                rows.append(row)
+                con.print(f"  pose {i:2d} ({at[0]:6.2f},{at[1]:6.2f}) {text[:44]:44s} B {tgt[B] or '-':>10s} "
+                          f"OF+AP {tgt[OF_AP] or '-':>10s} true {want or '-':>10s} observable {want_obs or '-':>10s}"
+                          f"{'' if row['same_as_b'] else '  (OF+AP ≠ B)'}")
+    return rows, {"poses": len(poses), "frames": len(payloads), "perception": POSES_PERCEPTION}
+
+
+def _pose_totals(rows: list[dict]) -> dict:
+    n = len(rows)
+    counts = {"b_right_observable": sum(r["correct_observable"][B] for r in rows),
+              "ofap_right_observable": sum(r["correct_observable"][OF_AP] for r in rows),
+              "b_right": sum(r["correct"][B] for r in rows), "ofap_right": sum(r["correct"][OF_AP] for r in rows),
+              "ofap_same_as_b": sum(r["same_as_b"] for r in rows)}
+    return {"n": n, **counts, **{f"{k}_pct": round(100.0 * v / n, 1) if n else None for k, v in counts.items()},
+            "true_targets": sorted({r["true_target"] or "-" for r in rows}),
+            "true_targets_observable": sorted({r["true_target_observable"] or "-" for r in rows})}
+
+
+def pose_summary(rows: list[dict]) -> dict:
+    """Totals of the pose rows, over all, per site and per site and instruction: B right among the
+    observable objects, OF+AP right (there and in the true world), OF+AP the same object as B (%
+    and counts), and the distinct true targets the poses give."""
+    out = {"all": _pose_totals(rows), "sites": {}}
+    for site in dict.fromkeys(r["site"] for r in rows):
+        srows = [r for r in rows if r["site"] == site]
+        out["sites"][site] = {"all": _pose_totals(srows), "poses": len({r["pose_index"] for r in srows}),
+                              "instructions": {t: _pose_totals([r for r in srows if r["instruction"] == t])
+                                               for t in dict.fromkeys(r["instruction"] for r in srows)}}
+    return out
+
+
 def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20, repeats: int = 3,
-               processes: int = 1, quiet: bool = False, figures_dir: Path | None = None) -> dict:
-    rows, info = [], {}
+               processes: int = 1, quiet: bool = False, figures_dir: Path | None = None,
+               poses: int = 0, poses_only: bool = False) -> dict:
+    """The start-pose tables (unless ``poses_only``) and, with ``poses`` > 0, the instructions
+    judged from that many poses along each route (``report["poses"]``, ``report["poses_summary"]``)."""
+    rows, info, pose_rows = [], {}, []
     for site in sites:
-        r, i = run_site(site, detector, camera_every, repeats, processes, figures_dir)
-        rows += r
-        info[site] = i
+        if not poses_only:
+            r, i = run_site(site, detector, camera_every, repeats, processes, figures_dir)
+            rows += r
+            info[site] = i
+        if poses > 0:
+            r, i = run_site_poses(site, detector, camera_every, poses, processes)
+            pose_rows += r
+            info.setdefault(site, {})["poses"] = i
     m = machine() | {"detector": detector, "repeats": repeats, "camera_every": camera_every,
                      "worker_processes": processes, "sites": info}
     report = {"rows": rows, "machine": m}
-    if figures_dir is not None:
+    if poses > 0:
+        m["poses"] = poses
+        report["poses"] = pose_rows
+        report["poses_summary"] = pose_summary(pose_rows)
+    if figures_dir is not None and rows:
         m["bar_chart"] = str(table_bar_chart(report, figures_dir))
     return report
 
@@ -274,6 +394,15 @@ def summary(report: dict) -> dict:
 
 def print_tables(report: dict) -> None:
     out = Console(width=None if sys.stdout.isatty() else 150)
+    if report["rows"]:
+        _print_start_tables(out, report)
+    if report.get("poses"):
+        print_pose_tables(out, report)
+    out.print(f"machine: {report['machine']['cpu']} ×{report['machine']['cores']}, load {report['machine']['load_avg_1m']}, "
+              f"detector {report['machine']['detector']}")
+
+
+def _print_start_tables(out: Console, report: dict) -> None:
     for site in dict.fromkeys(r["site"] for r in report["rows"]):
         t = Table(title=f"{site}: perception runtime s (objects) and ratio to B")
         for c in ("instruction", *TABLE_NAMES, "OF+AP/B", "grounding ms B→OF+AP", "same as B", "right object"):
@@ -290,8 +419,31 @@ def print_tables(report: dict) -> None:
               f"over {s['rows']} rows; same command as B on {s['same_command_as_b']}/{s['rows']}; right object "
               f"{s['correct']} (among the objects the frames show within 3.5 m: {s['correct_observable']}); end-to-end instruction→command OF+AP median {s['end_to_end_ofap_median_s']:.2f} s, "
               f"max {s['end_to_end_ofap_max_s']:.2f} s")
-    out.print(f"machine: {report['machine']['cpu']} ×{report['machine']['cores']}, load {report['machine']['load_avg_1m']}, "
-              f"detector {report['machine']['detector']}")
+
+
+def print_pose_tables(out: Console, report: dict) -> None:
+    """Per site: the totals of the pose rows per instruction and over all of them."""
+    s = report["poses_summary"]
+
+    def cells(t: dict) -> list[str]:
+        return [str(t["n"]), f"{len(t['true_targets'])}/{len(t['true_targets_observable'])}",
+                *(f"{t[k + '_pct']:.0f}% ({t[k]})" for k in
+                  ("b_right_observable", "ofap_right_observable", "ofap_right", "ofap_same_as_b"))]
+
+    for site, st in s["sites"].items():
+        t = Table(title=f"{site}: judged from {st['poses']} poses along the route (B and OF+AP through the service)")
+        for c in ("instruction", "rows", "true targets (all/observable)", "B right (observable)",
+                  "OF+AP right (observable)", "OF+AP right (true world)", "OF+AP same as B"):
+            t.add_column(c)
+        for text, it in st["instructions"].items():
+            t.add_row(text, *cells(it))
+        t.add_row("all", *cells(st["all"]), style="bold")
+        out.print(t)
+    a = s["all"]
+    out.print(f"from every pose ({a['n']} pose × instruction rows): B right among the observable objects "
+              f"{a['b_right_observable_pct']:.1f}%, OF+AP {a['ofap_right_observable_pct']:.1f}% "
+              f"(true world: B {a['b_right_pct']:.1f}%, OF+AP {a['ofap_right_pct']:.1f}%); OF+AP the same object as B "
+              f"{a['ofap_same_as_b_pct']:.1f}%. Perception: {POSES_PERCEPTION}.")
 
 
 # --- held-apart generalisation ----------------------------------------------------------------

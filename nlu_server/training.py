@@ -123,7 +123,6 @@ def evaluate_handwritten(nlu: NLU, path: Path = HANDWRITTEN) -> dict:
 
 
 def _nomatch_world():
-
     return world_for(random.Random(3), Meaning("cup", None, "kitchen", "farthest"))[0]
 
 

@@ -20,8 +20,9 @@ import zenoh
 from perception_worker.config import FusionConfig
 from perception_worker.fusion import merge
 from shared.errors import CodedError
-from shared.keyspace import PERCEPTION, alive_selector, build_key
+from shared.keyspace import PERCEPTION, alive_selector, build_key, places_key
 from shared.messages import BuildRequest, DecodeError, ErrorMsg, WorldModelMsg, decode, encode
+from shared.places import PlaceMap
 from shared.world import WorldModel
 from shared.zenoh_config import alive_names
 
@@ -75,6 +76,38 @@ def merge_models(parts: Sequence[WorldModelMsg], fusion: FusionConfig | None = N
                       frames=sum(m.frames for m in models), bytes_fetched=sum(m.bytes_fetched for m in models),
                       timings=timings, detections_before_fusion=sum(m.detections_before_fusion for m in models),
                       detections_after_fusion=len(objects))
+
+
+MIN_PLACE_CONFIDENCE = 0.3  # below it an object's place is unknown, not a guess
+PLACE_MAP_TIMEOUT_S = 1.5
+
+
+def fetch_place_map(session: zenoh.Session, robot: str, timeout: float = PLACE_MAP_TIMEOUT_S) -> PlaceMap | None:
+    """The robot's map of labelled places, or None when its store serves none (an older robot,
+    or one that has stored no labelled scan yet)."""
+    for reply in session.get(places_key(robot), timeout=timeout):
+        if reply.ok is None:
+            continue
+        try:
+            return PlaceMap.from_bytes(reply.ok.payload.to_bytes())
+        except ValueError:
+            continue
+    return None
+
+
+def attribute_places(world: WorldModel, place_map: PlaceMap | None) -> WorldModel:
+    """Every object's scene becomes the place it stands in (with the map's confidence; ``None``,
+    i.e. unknown, where the map has no confident label). Without a map, objects keep the label of
+    the frames that saw them."""
+    if place_map is None:
+        world.timings["place_map"] = 0.0
+        return world
+    for o in world.objects:
+        label, confidence = place_map.label_at(o.center[:2])
+        o.scene = label if label is not None and confidence >= MIN_PLACE_CONFIDENCE else None
+        o.scene_confidence = round(confidence, 3)
+    world.timings["place_map"] = 1.0
+    return world
 
 
 def request_world_model(session: zenoh.Session, robot: str, scenes: Sequence[str] | None = None,
@@ -131,6 +164,9 @@ def request_world_model(session: zenoh.Session, robot: str, scenes: Sequence[str
             e = next(iter(failed.values()))
             raise PerceptionError(e.code, f"{e} (retry on {', '.join(survivors)} failed too)")
     wm = merge_models([parts[i] for i in sorted(parts)], fusion)
+    t_places = time.perf_counter()
+    attribute_places(wm, fetch_place_map(session, robot, max(0.2, min(PLACE_MAP_TIMEOUT_S, deadline - time.monotonic()))))
+    wm.timings["places"] = time.perf_counter() - t_places
     wm.timings["request_wall"] = time.perf_counter() - t0
     wm.timings["workers"] = float(n)
     return wm

@@ -162,7 +162,7 @@ class PerceptionWorker:
             self.session.get(parts_selector(sel, "color") if colour_only else sel,
                              zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None)),
                              consolidation=zenoh.ConsolidationMode.NONE, timeout=req.timeout_s)
-        pending, open_gets, store_errors = [], len(sels), []
+        pending, open_gets, store_errors, fetched = [], len(sels), [], set()
         t_fetch0 = time.perf_counter()
         while open_gets:
             try:
@@ -186,6 +186,9 @@ class PerceptionWorker:
                 continue
             if filter_seq and k.seq % req.shard[1] != req.shard[0]:
                 continue  # not ours (only when the shard cannot be written as key expressions)
+            if k.seq in fetched:
+                continue  # one frame, served under two asked places (its own label and a place it views)
+            fetched.add(k.seq)
             digest = _attachment_digest(sample)
             fut = self.runner.submit(payload, plan, digest=digest, colour_only=colour_only)
             # the colour-only payload is kept for its second pass with the depth image

@@ -80,7 +80,6 @@ class ClassifierLabeller:
     needs_images = True
 
     def __init__(self, labels: list[str] | None = None, model: str | None = None, detector: str = "cnlu"):
-
         self.clf = SceneClassifier.load(model, labels=labels or None)
         # the detector (file and passes) the scene model was learned with
         self.clf.detector = load_scene_detector(self.clf.model, detector)

@@ -48,7 +48,6 @@ VERBOSE = typer.Option("--verbose", "-v", help="debug logging")
 CACHE = typer.Option("--cache-mb", help="memory for encoded payloads of recently served observations (0 = off)", min=0)
 
 def _scene_model() -> Path:
-
     return Path(DEFAULT_MODEL)
 
 
@@ -70,7 +69,6 @@ def _stop_event() -> threading.Event:
 
 
 def _open_store(path: Path, robot: str | None, read_only: bool = False):
-
     try:
         store = ObservationStore(path, robot, read_only=read_only)
     except StoreError as e:
@@ -90,7 +88,6 @@ def _open_store(path: Path, robot: str | None, read_only: bool = False):
 
 
 def _labeller(truth: bool, labels: list[str], source_has_truth: bool):
-
     if truth:
         if not source_has_truth:
             _fail("--truth-labels needs the simulator (ground truth); this source has none")

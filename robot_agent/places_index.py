@@ -17,11 +17,13 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
-from robot_agent.store import ObservationStore
+from robot_agent.store import ObsEntry, ObservationStore
 from shared.geometry import wrap_angle
+from shared.keyspace import obs_key, obs_selector
 from shared.messages import RGBD, Message, Scan
 from shared.places import PlaceMap, PlaceMapBuilder, camera_view
 
@@ -102,3 +104,22 @@ class PlaceIndex:
         with self._lock:
             self._views[seq] = got
         return got
+
+    def viewed_entries(self, store: ObservationStore, robot: str, intersects: Callable[[str], bool],
+                       time_range: tuple[float, float] | None, served: set[str]) -> list[tuple[str, ObsEntry]]:
+        """The stored RGB-D observations of ``robot`` that a get (``intersects``: does its key
+        expression meet this key) asks for by a place their camera views rather than by the label
+        they were stored under: each under ``obs/<place>/rgbd/<seq>``, once, unless in ``served``."""
+        asked = [p for p in self.place_map().labels if intersects(obs_selector(robot, p, "rgbd"))]
+        if not asked:
+            return []
+        out = []
+        for e in store.query(lambda k: "/rgbd/" in k, time_range):
+            if e.robot != robot or e.key in served:
+                continue
+            viewed = self.views(e.seq)
+            key = next((k for k in (obs_key(robot, p, "rgbd", e.seq) for p in asked if p != e.scene and p in viewed)
+                        if intersects(k)), None)
+            if key is not None:
+                out.append((key, e))
+        return out

@@ -32,7 +32,8 @@ from collections import OrderedDict, defaultdict
 import msgpack
 import zenoh
 
-from robot_agent.store import ObservationStore, parse_time_range
+from robot_agent.places_index import PlaceIndex
+from robot_agent.store import ObsEntry, ObservationStore, parse_time_range
 from shared.errors import CodedError
 from shared.keyspace import (
     SEQ_WIDTH,
@@ -42,6 +43,7 @@ from shared.keyspace import (
     live_key,
     obs_queryable,
     obs_selector,
+    places_key,
     robot_key,
 )
 from shared.messages import (
@@ -65,6 +67,7 @@ log = logging.getLogger("cnlu.agent.service")
 
 SELECTOR_PARAMETERS = ("_time", "_parts")
 SCHEMA_OF = {"rgbd": "cnlu.RGBD/1", "scan": "cnlu.Scan/1", "odom": "cnlu.Odom/1"}
+PLACE_MAP_ENCODING = "application/zlib;cnlu.PlaceMap/1"  # shared.places.PlaceMap.to_bytes
 
 
 def encoding(schema: str) -> zenoh.Encoding:
@@ -225,9 +228,10 @@ class StoreQueryable:
     """``robots/<robot>/obs/**``: the stored observations whose keys intersect the get's key expression."""
 
     def __init__(self, session: zenoh.Session, store: ObservationStore, robot: str, workers: int = 2,
-                 cache_bytes: int = 256 * 2**20):
+                 cache_bytes: int = 256 * 2**20, places: PlaceIndex | None = None):
         self.store = store
         self.robot = robot
+        self.places = places
         self.cache = PayloadCache(cache_bytes)
         self._digests: "OrderedDict[str, str]" = OrderedDict()  # key → whole payload's digest (bounded)
         self._digest_lock = threading.Lock()
@@ -235,6 +239,8 @@ class StoreQueryable:
         self.served = 0
         self.errors = 0
         self._queryable = session.declare_queryable(obs_queryable(robot), zenoh.handlers.Callback(self._inbox.put))
+        self._places_queryable = (session.declare_queryable(places_key(robot), self._answer_places)
+                                  if places is not None else None)
         self._threads = [threading.Thread(target=self._work, name=f"obs-query-{i}", daemon=True) for i in range(workers)]
         for t in self._threads:
             t.start()
@@ -287,8 +293,9 @@ class StoreQueryable:
 
         part = params.get("_parts", "all")
         entries = self.store.select(group, lambda k: ke.intersects(k), time_range)
+        replies = [(e.key, e) for e in entries] + self._viewed(ke, time_range, {e.key for e in entries})
         n = 0
-        for e in entries:
+        for key, e in replies:
             try:
                 payload = self.cache.get(e.key)
                 if payload is None:
@@ -303,7 +310,7 @@ class StoreQueryable:
                             encoding=encoding(ErrorMsg.SCHEMA))
                 continue
             # the digest is the whole stored observation's, also in a partial reply
-            q.reply(e.key, payload, encoding=encoding(SCHEMA_OF[e.sensor]),
+            q.reply(key, payload, encoding=encoding(SCHEMA_OF[e.sensor]),
                     attachment=msgpack.packb({"stamp": e.stamp, "seq": e.seq, "digest": digest}),
                     congestion_control=zenoh.CongestionControl.BLOCK)
             n += 1
@@ -311,11 +318,27 @@ class StoreQueryable:
         log.debug("get %s: %d observations", q.selector, n)
         return n
 
-    def close(self) -> None:
+    def _viewed(self, ke: zenoh.KeyExpr, time_range, served: set[str]) -> list[tuple[str, ObsEntry]]:
+        if self.places is None:
+            return []
+        return self.places.viewed_entries(self.store, self.robot, ke.intersects, time_range, served)
+
+    def _answer_places(self, q: zenoh.Query) -> None:
         try:
-            self._queryable.undeclare()
-        except Exception:
-            pass
+            q.reply(places_key(self.robot), self.places.place_map().to_bytes(),
+                    encoding=zenoh.Encoding(PLACE_MAP_ENCODING))
+        except Exception as e:  # never die on one query
+            log.exception("place map query failed")
+            q.reply_err(encode(ErrorMsg(code="internal", message=f"{type(e).__name__}: {e}")),
+                        encoding=encoding(ErrorMsg.SCHEMA))
+
+    def close(self) -> None:
+        for queryable in (self._queryable, self._places_queryable):
+            try:
+                if queryable is not None:
+                    queryable.undeclare()
+            except Exception:
+                pass
         for _ in self._threads:
             self._inbox.put(None)
         for t in self._threads:
@@ -377,7 +400,9 @@ class RobotService:
         self.session = session
         self.robot = check_chunk(robot, "robot name")
         self.publisher = publisher if publisher is not None else LivePublisher(session, robot, scenes) if live else None
-        self.queryable = StoreQueryable(session, store, robot, workers=query_workers, cache_bytes=cache_bytes)
+        self.places = PlaceIndex().attach(store)
+        self.queryable = StoreQueryable(session, store, robot, workers=query_workers, cache_bytes=cache_bytes,
+                                        places=self.places)
         self.commands = CommandService(session, robot, executor_factory) if executor_factory else None
         self._token = session.liveliness().declare_token(robot_key(robot, "alive"))
 

@@ -64,7 +64,6 @@ class ReplaySource:
     """A recorded log played back: each recorded scan step with its odometry and RGB-D frame."""
 
     def __init__(self, path: str | Path):
-
         p = Path(path)
         if not p.exists():
             raise SourceError(f"recording {p} does not exist")
@@ -101,7 +100,6 @@ class ReplaySource:
 
     @staticmethod
     def _frame(stamp: float, group: dict) -> SensorFrame:
-
         any_msg = next(iter(group.values()))
         o = group.get("odom")
         f = SensorFrame(stamp=stamp, odom=Pose2D(*(o.odom if o else any_msg.pose)),
@@ -138,7 +136,6 @@ class RealSenseSource:
         self.labels: list[str] = []
 
     def __iter__(self) -> Iterator[SensorFrame]:
-
         rs = self.rs
         depth_scale = self.profile.get_device().first_depth_sensor().get_depth_scale()
         t0 = None

@@ -2,6 +2,7 @@
 
     robots/<robot>/obs/<scene>/<sensor>/<seq>     stored observations (queryable)
     robots/<robot>/live/<scene>/<sensor>          live stream (declared publishers)
+    robots/<robot>/map/places                     the robot's map of labelled places (queryable)
     robots/<robot>/pose | scene | cmd | status | alive
     nlu/<name>/instruct                           instruction queryable
     nlu/<name>/alive                              the NLU service's liveliness token
@@ -118,6 +119,13 @@ def live_key(robot: str, scene: str | None, sensor: str) -> str:
 def robot_key(robot: str, leaf: str) -> str:
     leaf = _leaf_chunk(leaf)
     return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/{leaf}"
+
+
+def places_key(robot: str) -> str:
+    """The robot's map of labelled places (:class:`shared.places.PlaceMap`), answered by its store.
+    A stored RGB-D observation is also served under ``obs/<place>/rgbd/<seq>`` for each place
+    its camera views (besides its own scene label): see ``robot_agent/places_index.py``."""
+    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/map/places"
 
 
 def robot_selector(leaf: str) -> str:

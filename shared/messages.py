@@ -124,6 +124,7 @@ class WorldObjectMsg(BaseModel):
     score: float = 1.0
     scene: str | None = None
     observations: list[int] = []
+    scene_confidence: float | None = None
 
 
 class BuildRequest(Message):

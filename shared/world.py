@@ -18,20 +18,22 @@ class WorldObject:
     size: np.ndarray | None = None
     yaw: float | None = None
     score: float = 1.0
-    scene: str | None = None
+    scene: str | None = None  # the place it stands in (or, without a place map, its frames' label)
     observations: list[int] = field(default_factory=list)
+    scene_confidence: float | None = None  # the place map's confidence in ``scene`` (None: no map)
 
     def to_msg(self) -> WorldObjectMsg:
         return WorldObjectMsg(id=self.id, cls=self.cls, color=self.color, center=[float(v) for v in self.center],
                               size=None if self.size is None else [float(v) for v in self.size],
                               yaw=None if self.yaw is None else float(self.yaw), score=float(self.score),
-                              scene=self.scene, observations=list(self.observations))
+                              scene=self.scene, observations=list(self.observations),
+                              scene_confidence=self.scene_confidence)
 
     @staticmethod
     def from_msg(m: WorldObjectMsg) -> "WorldObject":
         return WorldObject(id=m.id, cls=m.cls, center=np.asarray(m.center, float), color=m.color,
                            size=None if m.size is None else np.asarray(m.size, float), yaw=m.yaw, score=m.score,
-                           scene=m.scene, observations=list(m.observations))
+                           scene=m.scene, observations=list(m.observations), scene_confidence=m.scene_confidence)
 
 
 @dataclass(slots=True)

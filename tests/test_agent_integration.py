@@ -26,7 +26,7 @@ import zenoh
 
 from experiments.launch import PY, Launcher, free_port, router_cmd
 from robot_agent.service import FetchError, fetch
-from shared.keyspace import parse_obs_key, robot_key
+from shared.keyspace import obs_key, parse_obs_key, robot_key
 from shared.messages import ENCODING, Command, Odom, Status, Target, decode, encode
 from shared.site import load_site, site_path
 from shared.zenoh_config import open_session
@@ -137,7 +137,12 @@ def test_drive_store_query_live_cmd_restart_crash_replay(deployment):
         assert not got["errors"] and got["samples"]
         keys = {k for k, _ in got["samples"]}
         assert all(parse_obs_key(k).scene == scene and parse_obs_key(k).sensor == "rgbd" for k in keys)
-        assert keys == groups[(scene, "rgbd")]  # all of them, and only them
+        own = groups[(scene, "rgbd")]
+        assert own <= keys  # every frame stored under the label...
+        samples = dict(got["samples"])
+        for k in keys - own:  # ...and the frames taken elsewhere whose camera views the place (places index)
+            m = decode(samples[k])
+            assert m.scene != scene and obs_key(ROBOT, m.scene, "rgbd", m.seq) in groups[(m.scene, "rgbd")]
         assert got["first_reply_s"] < 2.0
     # each payload decodes to the message its key names
     for key, payload in everything["samples"][::7]:

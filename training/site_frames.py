@@ -95,7 +95,6 @@ def random_pose_frames(site_name: str, n: int, seed: int = 0, scale: float = 0.5
 
 
 def _random_poses(site, world, n: int, seed: int, clearance: float, per_region: bool) -> Iterator[Pose2D]:
-
     lidar = Lidar()
     rng = np.random.default_rng([seed, 7])
     x0, y0, x1, y1 = site.bounds
