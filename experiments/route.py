@@ -22,8 +22,9 @@ import numpy as np
 from rich.console import Console
 
 from perception_worker.frame import Frame, encode_rgbd
+from robot_agent.store import ObservationStore
 from shared.keyspace import obs_queryable, robot_key
-from shared.messages import Scan, encode
+from shared.messages import RGBD, Scan, decode, encode
 from shared.site import load_site, site_path
 from shared.zenoh_config import open_session
 from simulator.driver import DriveConfig, RouteDriver
@@ -152,6 +153,17 @@ def quality(world, truth, positions, visible, radius=3.5, tol=0.3):
     return {"objects": len(world), "observable": len(near), "matched": len(match), "precision": prec, "recall": rec,
             "color_acc": float(np.mean(cols)) if cols else float("nan"), "centre_err": float(np.mean(err)) if err else float("nan"),
             "missed": sorted(t[0] for t in near if t[0] not in found)}
+
+
+def write_route_log(path: Path, site_name: str, camera_every: int, robot: str = "husky1") -> Path:
+    """The recorded route of ``site_name`` (its RGB-D frames and LIDAR scans) as a robot's own
+    store, an MCAP log that ``robot-agent serve-store`` serves."""
+    with ObservationStore(path, robot) as store:
+        for p in record(site_name, camera_every, robot)[0]:
+            store.append(decode(p, RGBD).model_copy(update={"robot": robot}))
+        for p in recorded_scans(site_name, camera_every, robot):
+            store.append(decode(p, Scan).model_copy(update={"robot": robot}))
+    return path
 
 
 def write_store(directory: Path, items) -> None:

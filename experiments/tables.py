@@ -324,7 +324,7 @@ def run_site_poses(site: str, detector: str, camera_every: int, n: int, processe
                 rows.append(row)
                 con.print(f"  pose {i:2d} ({at[0]:6.2f},{at[1]:6.2f}) {text[:44]:44s} B {tgt[B] or '-':>10s} "
                           f"OF+AP {tgt[OF_AP] or '-':>10s} true {want or '-':>10s} observable {want_obs or '-':>10s}"
-                          f"{'' if row['same_as_b'] else '  (OF+AP ≠ B)'}")
+                          f"{'' if row['same_as_b'] else '  (OF+AP ≠ B)'}", soft_wrap=True)
     return rows, {"poses": len(poses), "frames": len(payloads), "perception": POSES_PERCEPTION}
 
 
@@ -432,7 +432,7 @@ def print_pose_tables(out: Console, report: dict) -> None:
 
     for site, st in s["sites"].items():
         t = Table(title=f"{site}: judged from {st['poses']} poses along the route (B and OF+AP through the service)")
-        for c in ("instruction", "rows", "true targets (all/observable)", "B right (observable)",
+        for c in ("instruction", "rows", "distinct true targets (all/observable)", "B right (observable)",
                   "OF+AP right (observable)", "OF+AP right (true world)", "OF+AP same as B"):
             t.add_column(c)
         for text, it in st["instructions"].items():

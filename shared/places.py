@@ -32,7 +32,9 @@ UNKNOWN = 255  # a cell no labelled beam crossed
 @dataclass
 class PlaceMap:
     """Per cell of a grid in the map frame: the index of its place label (``UNKNOWN``), the
-    label's share of the weight (0-255) and whether a beam ended there (occupied)."""
+    label's share of the weight (0-255), how close the nearest pose that named it was
+    (``strength``, 255 at the robot's own position, falling as ``1 / (d0 + d)²``) and whether a
+    beam ended there (occupied)."""
 
     resolution: float
     origin: tuple[float, float]  # map coordinates of cell (0, 0)'s corner
@@ -40,6 +42,7 @@ class PlaceMap:
     label: np.ndarray  # (H, W) uint8
     confidence: np.ndarray  # (H, W) uint8, share of the winning label × 255
     occupied: np.ndarray  # (H, W) bool
+    strength: np.ndarray | None = None  # (H, W) uint8; None: every labelled cell counts the same
     version: int = 0  # scans the map was built from
 
     # ---- lookups ---------------------------------------------------------------------------
@@ -53,7 +56,9 @@ class PlaceMap:
     def label_at(self, xy, radius: float = 0.6) -> tuple[str | None, float]:
         """The place at ``xy`` and its confidence: a vote of the labelled cells within
         ``radius`` (an object stands on or in occupied space; the free space around it says
-        which room it is in), each cell weighted by its own confidence."""
+        which room it is in), each cell weighted by its confidence and its strength (a cell seen
+        from close by outvotes one seen from across a room: an object at an open boundary
+        belongs to the side the robot saw it from inside)."""
         if not all(math.isfinite(v) for v in xy[:2]):
             return None, 0.0
         r0, c0 = self.cell(xy)
@@ -63,6 +68,8 @@ class PlaceMap:
         if rows.start >= rows.stop or cols.start >= cols.stop:  # outside the map
             return None, 0.0
         lab, conf = self.label[rows, cols], self.confidence[rows, cols].astype(float) / 255.0
+        if self.strength is not None:
+            conf = conf * self.strength[rows, cols].astype(float) / 255.0
         rr, cc = np.mgrid[rows, cols]
         near = (np.hypot((rr + 0.5) * self.resolution + self.origin[1] - xy[1],
                          (cc + 0.5) * self.resolution + self.origin[0] - xy[0]) <= radius) & (lab != UNKNOWN)
@@ -70,7 +77,7 @@ class PlaceMap:
             return None, 0.0
         votes = np.bincount(lab[near].astype(int), weights=conf[near], minlength=len(self.labels))
         best = int(np.argmax(votes))
-        return self.labels[best], float(votes[best] / max(near.sum(), 1))
+        return self.labels[best], float(votes[best] / max(votes.sum(), 1e-9))
 
     def labels_in_view(self, pose, yaw_offset: float, hfov: float, max_range: float = 3.5,
                        min_share: float = 0.05) -> dict[str, float]:
@@ -102,7 +109,8 @@ class PlaceMap:
         return zlib.compress(msgpack.packb({
             "resolution": self.resolution, "origin": list(self.origin), "labels": self.labels,
             "shape": list(self.label.shape), "version": self.version, "label": self.label.tobytes(),
-            "confidence": self.confidence.tobytes(), "occupied": np.packbits(self.occupied).tobytes()},
+            "confidence": self.confidence.tobytes(), "occupied": np.packbits(self.occupied).tobytes(),
+            "strength": None if self.strength is None else self.strength.tobytes()},
             use_bin_type=True), 6)
 
     @staticmethod
@@ -114,6 +122,7 @@ class PlaceMap:
             label = np.frombuffer(d["label"], np.uint8).reshape(h, w)
             confidence = np.frombuffer(d["confidence"], np.uint8).reshape(h, w)
             occupied = np.unpackbits(np.frombuffer(d["occupied"], np.uint8))[: h * w].reshape(h, w).astype(bool)
+            strength = None if d.get("strength") is None else np.frombuffer(d["strength"], np.uint8).reshape(h, w)
             labels = [str(s) for s in d["labels"]]
             resolution = float(d["resolution"])
             origin = (float(d["origin"][0]), float(d["origin"][1]))
@@ -121,7 +130,7 @@ class PlaceMap:
             raise ValueError(f"not a place map: {type(e).__name__}: {e}") from None
         if not (resolution > 0 and math.isfinite(resolution)) or (label[label != UNKNOWN] >= len(labels)).any():
             raise ValueError("not a place map: bad resolution or label index")
-        return PlaceMap(resolution, origin, labels, label, confidence, occupied, int(d.get("version", 0)))
+        return PlaceMap(resolution, origin, labels, label, confidence, occupied, strength, int(d.get("version", 0)))
 
 
 class PlaceMapBuilder:
@@ -211,14 +220,17 @@ class PlaceMapBuilder:
         total = self.weights.sum(axis=0) if len(self.labels) else np.zeros_like(self.free)
         if len(self.labels):
             best = np.argmax(self.weights, axis=0)
-            share = np.take_along_axis(self.weights, best[None], axis=0)[0] / np.maximum(total, 1e-12)
+            top = np.take_along_axis(self.weights, best[None], axis=0)[0]
+            share = top / np.maximum(total, 1e-12)
         else:
             best = np.zeros(self.free.shape, int)
-            share = np.zeros(self.free.shape)
+            top = share = np.zeros(self.free.shape)
+        strength = np.clip(top * self.near ** 2, 0.0, 1.0)  # 1 where the naming pose stood
         label = np.where(total > 0, best, UNKNOWN).astype(np.uint8)
         occupied = (self.hits >= 2) & (self.hits > 0.3 * self.free)
         return PlaceMap(self.resolution, (float(self.origin[0]), float(self.origin[1])), list(self.labels), label,
-                        np.round(share * 255).astype(np.uint8), occupied, self.scans)
+                        np.round(share * 255).astype(np.uint8), occupied,
+                        np.round(strength * 255).astype(np.uint8), self.scans)
 
 
 def camera_view(intrinsics, extrinsics) -> tuple[float, float]:

@@ -9,11 +9,11 @@ import pytest
 import zenoh
 
 from experiments.launch import PY, Launcher, free_port, router_cmd
-from experiments.route import record, recorded_scans, true_objects_map
+from experiments.route import true_objects_map, write_route_log
 from robot_agent.places_index import PlaceIndex
 from robot_agent.store import ObservationStore
 from shared.keyspace import obs_selector, parse_obs_key, places_key
-from shared.messages import RGBD, Scan, decode
+from shared.messages import RGBD, decode
 from shared.places import PlaceMap
 from shared.zenoh_config import open_session
 
@@ -22,14 +22,7 @@ SITE, EVERY = "site1", 40
 
 @pytest.fixture(scope="module")
 def log(tmp_path_factory):
-    payloads, _, _, _ = record(SITE, EVERY)
-    path = tmp_path_factory.mktemp("places") / "store.mcap"
-    with ObservationStore(path, "husky1") as store:
-        for p in payloads:
-            store.append(decode(p, RGBD))
-        for p in recorded_scans(SITE, EVERY):
-            store.append(decode(p, Scan))
-    return path
+    return write_route_log(tmp_path_factory.mktemp("places") / "store.mcap", SITE, EVERY)
 
 
 def test_objects_get_the_place_they_stand_in(log):
