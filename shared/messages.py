@@ -134,7 +134,7 @@ class BuildRequest(Message):
     classifiers: list[str] | None = None
     request_id: str = ""
     shard: list[int] | None = Field(None, description="[index, count]: process seq % count == index only")
-    timeout_s: float = 30.0
+    timeout_s: float = Field(30.0, gt=0, le=600, description="bound on the build (fetch and perception)")
 
 
 class WorldModelMsg(Message):

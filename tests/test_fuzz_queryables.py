@@ -276,9 +276,46 @@ def agent_store(tmp_path_factory):
         svc = Service([sys.executable, "-m", "robot_agent.cli", "serve-store", str(log), "--connect", ep], ready_timeout=90)
         try:
             with open_session(ep) as session:
-                yield {"session": session, "svc": svc, "keys": keys}
+                yield {"session": session, "svc": svc, "keys": keys, "views": _frame_views(session, log)}
         finally:
             svc.stop()
+
+
+def _frame_views(session, log: Path, robot: str = "fuzzbot") -> tuple[list[str], dict[int, tuple[str, set[str]]]]:
+    """The store's place labels, and per stored RGB-D frame (seq) its own scene and the places its
+    camera views on the map the store serves (computed here from the map and the frame's camera)."""
+    from robot_agent.places_index import VIEW_RANGE_M
+    from robot_agent.store import ObservationStore
+    from shared.keyspace import places_key
+    from shared.places import PlaceMap, camera_view
+
+    got = [r.ok for r in session.get(places_key(robot), timeout=10) if r.ok is not None]
+    assert len(got) == 1, "the store serves its map of labelled places"
+    place_map = PlaceMap.from_bytes(got[0].payload.to_bytes())
+    views = {}
+    with ObservationStore(log, read_only=True) as store:
+        for e in store.query(lambda k: "/rgbd/" in k):
+            f = store.message(e)
+            axis, fov = camera_view(f.intrinsics, f.extrinsics)
+            views[f.seq] = (f.scene, set(place_map.labels_in_view(f.pose, axis, fov, VIEW_RANGE_M)))
+    return place_map.labels, views
+
+
+def served_keys(ke: zenoh.KeyExpr, stored: list[str], views, robot: str = "fuzzbot") -> list[str]:
+    """What the store answers ``ke`` with: the stored keys it intersects, and each RGB-D frame not
+    among them once more, under the first place it views that ``ke`` asks for."""
+    from shared.keyspace import obs_key
+
+    own = [k for k in stored if ke.intersects(k)]
+    labels, frames = views
+    extra = []
+    for seq, (scene, viewed) in frames.items():
+        if obs_key(robot, scene, "rgbd", seq) in own:
+            continue
+        key = next((k for k in (obs_key(robot, p, "rgbd", seq) for p in labels if p != scene and p in viewed)
+                    if ke.intersects(k)), None)
+        extra += [key] if key else []
+    return own + extra
 
 
 OBS = "robots/fuzzbot/obs"
@@ -301,7 +338,8 @@ obs_keys = st.one_of(
     st.lists(chunk, min_size=0, max_size=4))
 
 
-def check_obs_replies(replies, selector: str, elapsed: float, what: str, stored: list[str] | None = None) -> None:
+def check_obs_replies(replies, selector: str, elapsed: float, what: str, stored: list[str] | None = None,
+                      views=None) -> None:
     """Stored observations whose keys intersect the selector's key expression (with ``stored``
     and no parameters: exactly those), or one clear error."""
     assert elapsed < QUERY_TIMEOUT - 1, f"{what}: {selector!r} took {elapsed:.1f} s (a hang ends only at the timeout)"
@@ -319,7 +357,7 @@ def check_obs_replies(replies, selector: str, elapsed: float, what: str, stored:
             assert ke.intersects(r.ok.key_expr)
             m.decode(r.ok.payload.to_bytes())  # a stored observation, whole
         if stored is not None and "?" not in selector:
-            assert sorted(keys) == sorted(k for k in stored if ke.intersects(k)), f"{what}: wrong observations for {selector!r}"
+            assert sorted(keys) == sorted(served_keys(ke, stored, views)), f"{what}: wrong observations for {selector!r}"
         ANSWERS["obs ok" if keys else "obs ok (none stored match)"] += 1
     COUNTS[what] += 1
 
@@ -340,7 +378,7 @@ def test_store_queryable_with_bad_key_expressions_and_time_ranges(agent_store, c
         COUNTS["obs: selector rejected by zenoh itself"] += 1
         return
     replies, dt = _obs_get(agent_store["session"], sel)
-    check_obs_replies(replies, sel, dt, "obs: bad key expressions and _time", agent_store["keys"])
+    check_obs_replies(replies, sel, dt, "obs: bad key expressions and _time", agent_store["keys"], agent_store["views"])
 
 
 @settings(parent=FUZZ, max_examples=30)
@@ -348,7 +386,8 @@ def test_store_queryable_with_bad_key_expressions_and_time_ranges(agent_store, c
 def test_store_queryable_ignores_garbage_payloads(agent_store, payload):
     replies, dt = _obs_get(agent_store["session"], f"{OBS}/kitchen/**", payload)
     check_obs_replies(replies, f"{OBS}/kitchen/**", dt, "obs: garbage payload")
-    assert sorted(str(r.ok.key_expr) for r in replies) == sorted(k for k in agent_store["keys"] if "/kitchen/" in k)
+    expected = served_keys(zenoh.KeyExpr(f"{OBS}/kitchen/**"), agent_store["keys"], agent_store["views"])
+    assert sorted(str(r.ok.key_expr) for r in replies) == sorted(expected)
 
 
 def test_store_still_serves_everything_after_the_fuzzing(agent_store):
