@@ -3,14 +3,16 @@ service, wired together and driven over one sensor source.
 
 :class:`RobotRuntime` owns all of them. Standalone (no endpoint) it drives the source, closes
 the store and prints ``DONE {summary}``. Connected, it opens a Zenoh session, declares the
-live publishers, builds the agent on them, then the service (queryable, command executor,
-liveliness token last) and prints ``READY ...``; the drive runs in its own thread until the
+live publishers, then the service (queryable, command executor, liveliness token last), builds
+the agent on the publishers and prints ``READY ...``; the drive runs in its own thread until the
 source ends, a stop is asked for, or the first command preempts it (``DRIVE-DONE {summary}``),
 and the robot goes on serving its store and executing commands until stopped (or not, with
 ``exit_when_done``). Everything is closed on the way out, then ``STOPPED {...}`` is printed.
 
-The wiring has no cycle: live publishers → agent → executor (reads and moves the agent's
-pose, publishes pose through the agent's publisher) → service (hands it commands).
+The wiring has no cycle: the executor reaches the agent only when a command runs (it reads and
+moves the agent's pose and publishes it through the agent's publisher), so the service, whose
+token tells clients the robot is there, is up before the agent, and a client that sees READY
+finds the robot alive.
 """
 from __future__ import annotations
 
