@@ -98,8 +98,8 @@ def fetch_place_map(session: zenoh.Session, robot: str, timeout: float = PLACE_M
 def attribute_places(world: WorldModel, place_map: PlaceMap | None) -> WorldModel:
     """Every object's scene becomes the place it stands in (with the map's confidence; ``None``,
     i.e. unknown, where the map has no confident label). Without a map, objects keep the label of
-    the frames that saw them."""
-    if place_map is None:
+    the frames that saw them, as with a map that names no place yet (a robot with no labelled scan)."""
+    if place_map is None or not place_map.labels:
         world.timings["place_map"] = 0.0
         return world
     for o in world.objects:

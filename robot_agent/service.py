@@ -239,7 +239,8 @@ class StoreQueryable:
         self.served = 0
         self.errors = 0
         self._queryable = session.declare_queryable(obs_queryable(robot), zenoh.handlers.Callback(self._inbox.put))
-        self._places_queryable = (session.declare_queryable(places_key(robot), self._answer_places)
+        # the place map is answered on the same threads as the observations, never in the callback
+        self._places_queryable = (session.declare_queryable(places_key(robot), zenoh.handlers.Callback(self._inbox.put))
                                   if places is not None else None)
         self._threads = [threading.Thread(target=self._work, name=f"obs-query-{i}", daemon=True) for i in range(workers)]
         for t in self._threads:
@@ -251,7 +252,10 @@ class StoreQueryable:
             if q is None:
                 return
             try:
-                self.answer(q)
+                if self._places_queryable is not None and str(q.key_expr) == places_key(self.robot):
+                    self._answer_places(q)
+                else:
+                    self.answer(q)
             except Exception as e:  # never die on one query
                 log.exception("query %s failed", q.selector)
                 try:
@@ -324,13 +328,7 @@ class StoreQueryable:
         return self.places.viewed_entries(self.store, self.robot, ke.intersects, time_range, served)
 
     def _answer_places(self, q: zenoh.Query) -> None:
-        try:
-            q.reply(places_key(self.robot), self.places.place_map().to_bytes(),
-                    encoding=zenoh.Encoding(PLACE_MAP_ENCODING))
-        except Exception as e:  # never die on one query
-            log.exception("place map query failed")
-            q.reply_err(encode(ErrorMsg(code="internal", message=f"{type(e).__name__}: {e}")),
-                        encoding=encoding(ErrorMsg.SCHEMA))
+        q.reply(places_key(self.robot), self.places.place_map().to_bytes(), encoding=zenoh.Encoding(PLACE_MAP_ENCODING))
 
     def close(self) -> None:
         for queryable in (self._queryable, self._places_queryable):

@@ -85,6 +85,8 @@ class PlaceMap:
         ``yaw_offset`` from the robot's heading, ``hfov`` radians wide) sees within
         ``max_range``: for each place, its share of the visible labelled cells (those at least
         ``min_share``)."""
+        if self.label.size == 0 or not all(math.isfinite(v) for v in pose):
+            return {}
         x, y, yaw = pose
         step = self.resolution / 2
         angles = yaw + yaw_offset + np.linspace(-hfov / 2, hfov / 2, max(int(math.degrees(hfov)), 2))

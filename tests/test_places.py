@@ -73,6 +73,31 @@ def test_the_map_travels_as_bytes_and_refuses_garbage():
             PlaceMap.from_bytes(bad)
 
 
+def test_a_map_of_nothing_answers_nothing():
+    m = PlaceMapBuilder().snapshot()  # a robot that has stored no scan yet
+    assert m.label_at((1.0, 2.0)) == (None, 0.0)
+    assert m.labels_in_view((0.0, 0.0, 0.0), 0.0, 1.0) == {}
+    assert PlaceMap.from_bytes(m.to_bytes()).labels == []
+
+
+def test_objects_take_the_place_they_stand_in_or_keep_their_frames_label_without_a_map():
+    from perception_worker.coordinator import attribute_places
+    from shared.geometry import Pose2D
+    from shared.world import WorldModel, WorldObject
+
+    def world():
+        return WorldModel(objects=[WorldObject("cup_1", "cup", np.array([3.0, 1.0, 0.1]), scene="hallway"),
+                                   WorldObject("cup_2", "cup", np.array([30.0, 30.0, 0.1]), scene="kitchen")],
+                          robot_pose=Pose2D(0.0, 0.0, 0.0))
+
+    placed = attribute_places(world(), _two_rooms().snapshot())
+    assert [o.scene for o in placed.objects] == ["kitchen", None]  # where it stands; unknown off the map
+    assert placed.objects[0].scene_confidence > 0.3
+    for no_map in (None, PlaceMapBuilder().snapshot()):
+        kept = attribute_places(world(), no_map)
+        assert [o.scene for o in kept.objects] == ["hallway", "kitchen"]
+
+
 def test_scans_without_a_label_or_a_pose_name_nothing():
     b = PlaceMapBuilder()
     b.observe((float("nan"), 0.0, 0.0), "kitchen", np.ones(360, np.float32), -math.pi, math.pi / 180, 10.0)
