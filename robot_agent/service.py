@@ -238,9 +238,11 @@ class StoreQueryable:
         self._inbox: queue.Queue = queue.Queue()
         self.served = 0
         self.errors = 0
-        self._queryable = session.declare_queryable(obs_queryable(robot), zenoh.handlers.Callback(self._inbox.put))
-        # the place map is answered on the same threads as the observations, never in the callback
-        self._places_queryable = (session.declare_queryable(places_key(robot), zenoh.handlers.Callback(self._inbox.put))
+        # each query is queued with the answer of the queryable that received it (a get such as
+        # robots/<r>/** reaches both); the place map is answered on the same threads, never in the callback
+        self._queryable = session.declare_queryable(obs_queryable(robot), lambda q: self._inbox.put((self.answer, q)))
+        self._places_queryable = (session.declare_queryable(places_key(robot),
+                                                            lambda q: self._inbox.put((self._answer_places, q)))
                                   if places is not None else None)
         self._threads = [threading.Thread(target=self._work, name=f"obs-query-{i}", daemon=True) for i in range(workers)]
         for t in self._threads:
@@ -248,14 +250,12 @@ class StoreQueryable:
 
     def _work(self) -> None:
         while True:
-            q = self._inbox.get()
-            if q is None:
+            item = self._inbox.get()
+            if item is None:
                 return
+            answer, q = item
             try:
-                if self._places_queryable is not None and str(q.key_expr) == places_key(self.robot):
-                    self._answer_places(q)
-                else:
-                    self.answer(q)
+                answer(q)
             except Exception as e:  # never die on one query
                 log.exception("query %s failed", q.selector)
                 try:

@@ -70,3 +70,9 @@ def test_the_store_serves_its_place_map_and_frames_by_place(log):
             assert "kitchen" in scenes and any(sc != "kitchen" for sc in scenes)  # taken elsewhere, viewing the kitchen
             assert len({parse_obs_key(str(g.key_expr)).seq for g in got}) == len(got)
             assert np.all([len(g.payload.to_bytes()) > 0 for g in got])
+            # a get of the robot's whole tree reaches both queryables: each observation once, and the map
+            tree = [str(r.ok.key_expr) for r in s.get("robots/husky1/**", timeout=60,
+                                                      consolidation=zenoh.ConsolidationMode.NONE) if r.ok is not None]
+            assert len(tree) == len(set(tree)) and places_key("husky1") in tree
+            with ObservationStore(log, "husky1", read_only=True) as store:
+                assert len(tree) == len(store) + 1
