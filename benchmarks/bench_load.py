@@ -157,7 +157,7 @@ class _LocalInstruct:
 
         payloads, labels, _ = record_site(site, camera_every)
         self.frames = len(payloads)
-        self.dep = Deployment(payloads, detector, processes, oracle_labels=labels).__enter__()
+        self.dep = Deployment(site, camera_every, detector, processes, oracle_labels=labels).__enter__()
         self.ep = self.dep.ep
 
     def warm_up(self, robot: str, mode: str) -> None:

@@ -94,12 +94,6 @@ def record(site_name: str, camera_every: int, robot: str = "husky1") -> tuple[li
     return d["payloads"], d["oracle"], np.asarray(d["positions"]), d["visible"]
 
 
-def recorded_scans(site_name: str, camera_every: int, robot: str = "husky1") -> list[bytes]:
-    """The drive's LIDAR scans (every ``SCAN_EVERY``-th step, encoded ``Scan`` messages with the
-    true scene label and pose): what the robot's store holds besides the frames."""
-    return _load_route(site_name, camera_every, robot)["scans"]
-
-
 def visible_objects(truth, object_ids, min_pixels: int = 30) -> list[list]:
     """Ground truth of one frame: ``[site id, visible pixels, median true depth (m)]`` per object seen."""
     out = []
@@ -158,10 +152,11 @@ def quality(world, truth, positions, visible, radius=3.5, tol=0.3):
 def write_route_log(path: Path, site_name: str, camera_every: int, robot: str = "husky1") -> Path:
     """The recorded route of ``site_name`` (its RGB-D frames and LIDAR scans) as a robot's own
     store, an MCAP log that ``robot-agent serve-store`` serves."""
+    route = _load_route(site_name, camera_every, robot)
     with ObservationStore(path, robot) as store:
-        for p in record(site_name, camera_every, robot)[0]:
+        for p in route["payloads"]:
             store.append(decode(p, RGBD).model_copy(update={"robot": robot}))
-        for p in recorded_scans(site_name, camera_every, robot):
+        for p in route["scans"]:  # the robot's map of labelled places is built from them
             store.append(decode(p, Scan).model_copy(update={"robot": robot}))
     return path
 

@@ -40,15 +40,14 @@ from rich.table import Table
 
 from experiments.figures import table_bar_chart, world_figure
 from experiments.launch import PY, Launcher, free_port, nlu_cmd, router_cmd, worker_cmd
-from experiments.route import observable, record, recorded_scans, true_objects_map
+from experiments.route import observable, record, true_objects_map, write_route_log
 from nlu_server.client import InstructError, send_instruction
 from nlu_server.instruction import InstructionFailed, InstructionPipeline, perception_request
 from nlu_server.nlu import NLU
 from perception_worker.coordinator import request_world_model
-from robot_agent.store import ObservationStore
 from shared.geometry import Pose2D
 from shared.keyspace import nlu_world_key
-from shared.messages import RGBD, InstructRequest, Scan, WorldModelMsg, decode
+from shared.messages import RGBD, InstructRequest, WorldModelMsg, decode
 from shared.modes import TABLE_NAMES, Mode
 from shared.site import load_site, site_path
 from shared.world import WorldModel, true_world
@@ -149,20 +148,17 @@ class Deployment:
     ``cache``: the worker keeps its per-frame results (a SQLite file of the deployment), so that
     asking again for the same world model costs no detection (not for the runtime tables)."""
 
-    def __init__(self, payloads: list[bytes], detector: str, processes: int, robot: str = "husky1",
-                 oracle_labels: dict | None = None, scans: list[bytes] = (), cache: bool = False):
-        self.payloads, self.detector, self.processes, self.robot = payloads, detector, processes, robot
-        self.oracle_labels, self.scans, self.cache = oracle_labels, list(scans), cache
+    def __init__(self, site: str, camera_every: int, detector: str, processes: int, robot: str = "husky1",
+                 oracle_labels: dict | None = None, cache: bool = False):
+        self.site, self.camera_every, self.detector, self.processes, self.robot = (
+            site, camera_every, detector, processes, robot)
+        self.oracle_labels, self.cache = oracle_labels, cache
 
     def __enter__(self) -> "Deployment":
         self._tmp = tempfile.TemporaryDirectory(prefix="cnlu-tables-")
         tmp = Path(self._tmp.name)
-        # the robot's own store (an MCAP log) served by the robot agent, as on the robot
-        with ObservationStore(tmp / "store.mcap", self.robot) as store:
-            for p in self.payloads:
-                store.append(decode(p, RGBD).model_copy(update={"robot": self.robot}))
-            for p in self.scans:  # the drive's LIDAR scans: the robot's map of labelled places is built from them
-                store.append(decode(p, Scan).model_copy(update={"robot": self.robot}))
+        # the robot's own store (an MCAP log of the route's frames and scans) served by the robot agent
+        write_route_log(tmp / "store.mcap", self.site, self.camera_every, self.robot)
         spec = self.detector
         if self.detector == "oracle":
             OracleDetector({k: [(c, tuple(b)) for c, b in v] for k, v in (self.oracle_labels or {}).items()}).save(tmp / "o.json")
@@ -199,8 +195,7 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
     con.print(f"{site}: {len(payloads)} frames ({info['megabytes']} MB); starting the deployment")
     import queue
 
-    with Deployment(payloads, detector, processes, oracle_labels=labels,
-                    scans=recorded_scans(site, camera_every)) as dep, open_session(dep.ep) as s:
+    with Deployment(site, camera_every, detector, processes, oracle_labels=labels) as dep, open_session(dep.ep) as s:
         published: queue.Queue = queue.Queue()  # the world model of each instruction (per-stage timings)
         sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(smp.payload.to_bytes()))
         send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
@@ -295,8 +290,7 @@ def run_site_poses(site: str, detector: str, camera_every: int, n: int, processe
     rows: list[dict] = []
     con.print(f"{site}: {len(payloads)} frames; judging {len(texts)} instructions from {len(poses)} poses "
               f"along the route ({POSES_PERCEPTION})")
-    with Deployment(payloads, detector, processes, oracle_labels=labels, scans=recorded_scans(site, camera_every),
-                    cache=True) as dep, open_session(dep.ep) as s:
+    with Deployment(site, camera_every, detector, processes, oracle_labels=labels, cache=True) as dep, open_session(dep.ep) as s:
         send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
         for i, pose in enumerate(poses):
             expected, truth = true_targets(site, pose=pose, nlu=nlu)
