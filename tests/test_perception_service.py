@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -20,18 +19,13 @@ from perception_worker.coordinator import PerceptionError, request_world_model
 from perception_worker.modes import request_for
 from shared.messages import RGBD, encode
 from shared.zenoh_config import open_session
+from experiments.launch import free_port
 from experiments.route import write_store
 from tests.test_perception_helpers import render_store
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _start(args: list[str], timeout: float = 60.0) -> subprocess.Popen:
@@ -75,7 +69,7 @@ def deployment(tmp_path_factory):
     for k, v in slow_oracle.labels.items():
         oracle.labels[k] = v
     oracle.save(tmp / "oracle.json")
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     procs = [_start([PY, "-m", "deploy.router", "--listen", ep])]
     try:
         procs.append(_start([PY, "-m", "experiments.route", "store", str(tmp / "store"), "husky1", ep]))
