@@ -45,7 +45,7 @@ class PlaceIndex:
         self._cameras: dict[int, tuple[tuple[float, float, float], float, float]] = {}  # seq → (pose, axis, fov)
         self._map: PlaceMap | None = None
         self._built_at = -math.inf
-        self._views: dict[int, frozenset[str]] = {}
+        self._views: dict[int, tuple[int, frozenset[str]]] = {}  # seq → (map version, places viewed)
         self.observe_s = 0.0  # time spent adding scans to the map
 
     # ---- following the store -----------------------------------------------------------------
@@ -89,20 +89,20 @@ class PlaceIndex:
             if stale:
                 self._map = self.builder.snapshot()
                 self._built_at = time.monotonic()
-                self._views.clear()
             return self._map
 
-    def views(self, seq: int) -> frozenset[str]:
-        """The places RGB-D frame ``seq``'s camera covers within ``view_range`` on the current map."""
-        m = self.place_map()
+    def views(self, seq: int, place_map: PlaceMap | None = None) -> frozenset[str]:
+        """The places RGB-D frame ``seq``'s camera covers within ``view_range`` on ``place_map``
+        (default: the current map); kept per frame for the map version it was computed on."""
+        m = place_map or self.place_map()
         with self._lock:
-            got = self._views.get(seq)
+            cached = self._views.get(seq)
             camera = self._cameras.get(seq)
-        if got is not None:
-            return got
+        if cached is not None and cached[0] == m.version:
+            return cached[1]
         got = frozenset(m.labels_in_view(camera[0], camera[1], camera[2], self.view_range)) if camera else frozenset()
         with self._lock:
-            self._views[seq] = got
+            self._views[seq] = (m.version, got)
         return got
 
     def viewed_entries(self, store: ObservationStore, robot: str, intersects: Callable[[str], bool],
@@ -110,14 +110,15 @@ class PlaceIndex:
         """The stored RGB-D observations of ``robot`` that a get (``intersects``: does its key
         expression meet this key) asks for by a place their camera views rather than by the label
         they were stored under: each under ``obs/<place>/rgbd/<seq>``, once, unless in ``served``."""
-        asked = [p for p in self.place_map().labels if intersects(obs_selector(robot, p, "rgbd"))]
+        place_map = self.place_map()  # one map for the whole get
+        asked = [p for p in place_map.labels if intersects(obs_selector(robot, p, "rgbd"))]
         if not asked:
             return []
         out = []
         for e in store.query(lambda k: "/rgbd/" in k, time_range):
             if e.robot != robot or e.key in served:
                 continue
-            viewed = self.views(e.seq)
+            viewed = self.views(e.seq, place_map)
             key = next((k for k in (obs_key(robot, p, "rgbd", e.seq) for p in asked if p != e.scene and p in viewed)
                         if intersects(k)), None)
             if key is not None:
