@@ -4,16 +4,22 @@ Who may do what, each node recognised by its TLS certificate's common name (mutu
 
 | subject (certificate CN)     | may send into the router (ingress)                                   |
 |------------------------------|----------------------------------------------------------------------|
-| routers (``*-router``)       | everything (each router enforces the rules for its own clients)      |
+| the base router (``base-router``) | everything (each router enforces the rules for its own clients) |
+| robot ``<r>``'s router (``robot-router-<r>``) | everything on ``robots/<r>/**`` except put/delete on ``robots/*/cmd``, nothing else |
 | the NLU service (``nlu``)    | put ``robots/*/cmd``; query robots and ``perception/*/build``;       |
-|                              | subscribe ``robots/**``; serve ``nlu/*/instruct``                    |
-| perception workers           | serve ``perception/*/build``; query ``robots/*/obs/**``              |
+|                              | subscribe ``robots/**`` (no robot liveliness token); serve           |
+|                              | ``nlu/*/instruct``, announce ``nlu/*/alive``; find workers            |
+| perception workers           | serve ``perception/*/build``, announce ``perception/*/alive``;       |
+|                              | query ``robots/*/obs/**``, ask for ``robots/*/alive``                |
 | robot ``<r>`` (``robot-<r>``) | everything on ``robots/<r>/**`` except put/delete on ``robots/*/cmd`` |
-| instruction clients          | query ``nlu/*/instruct``                                             |
+| instruction clients          | query ``nlu/*/instruct``, ask for ``nlu/*/alive``, follow             |
+|                              | ``robots/*/status``                                                  |
 
 Anything else is denied (``default_permission: deny``), so a node with an unknown name, or
 without a certificate, gets nothing through; what a router sends out (egress) to known nodes
-is allowed. Explicit deny beats explicit allow in Zenoh, which is how the robot's own
+is allowed. Each robot router has its own identity: a stolen robot key (router or agent)
+writes only that robot's keys and commands no robot.
+Explicit deny beats explicit allow in Zenoh, which is how the robot's own
 ``robots/<r>/**`` grant is kept off ``cmd``.
 
     python -m deploy.acl --robot husky1 > deploy/acl/access-control.json5
@@ -28,6 +34,10 @@ from pydantic import BaseModel
 
 from shared.keyspace import (
     ALL_KEYS,
+    NLU,
+    PERCEPTION,
+    ROBOTS,
+    alive_selector,
     build_selector,
     check_chunk,
     instruct_selector,
@@ -35,6 +45,7 @@ from shared.keyspace import (
     robot_selector,
     robot_tree,
 )
+from shared.zenoh_config import ROUTER_PING_SELECTOR
 
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
@@ -44,7 +55,7 @@ LIVELINESS = ["liveliness_token", "liveliness_query", "declare_liveliness_subscr
 class AclPlan(BaseModel):
     """The names (certificate common names) the rules are written for."""
     robots: list[str] = ["husky1"]
-    routers: list[str] = ["base-router", "robot-router"]
+    routers: list[str] = ["base-router"]
     nlu: list[str] = ["nlu"]
     workers: list[str] = ["perception-worker"]
     clients: list[str] = ["instruct-client"]
@@ -52,6 +63,10 @@ class AclPlan(BaseModel):
     @staticmethod
     def robot_cn(robot: str) -> str:
         return f"robot-{check_chunk(robot, 'robot name')}"
+
+    @staticmethod
+    def robot_router_cn(robot: str) -> str:
+        return f"robot-router-{check_chunk(robot, 'robot name')}"
 
 
 def _rule(rid: str, messages: list[str], keys: list[str], permission: str = "allow", flows=("ingress",)) -> dict:
@@ -62,13 +77,21 @@ def access_control(plan: AclPlan = AclPlan()) -> dict[str, Any]:
     rules = [
         _rule("egress-to-known-nodes", ALL_MESSAGES, [ALL_KEYS], flows=("egress",)),
         _rule("router-link", ALL_MESSAGES, [ALL_KEYS]),
+        _rule("known-nodes-ping-routers", ["query"], [ROUTER_PING_SELECTOR]),
         _rule("nlu-commands", ["put"], [robot_selector("cmd")]),
-        _rule("nlu-reads", ["query", "declare_subscriber", *LIVELINESS], [robot_tree()]),
+        _rule("nlu-reads", ["query", "declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"],
+              [robot_tree()]),
         _rule("nlu-asks-workers", ["query"], [build_selector()]),
         _rule("nlu-serves-instruct", ["declare_queryable", "reply"], [instruct_selector()]),
         _rule("worker-serves-build", ["declare_queryable", "reply"], [build_selector()]),
         _rule("worker-reads-obs", ["query"], [obs_tree()]),
+        _rule("nlu-announces", ["liveliness_token", "put"], [alive_selector(NLU), f"{NLU}/*/world/{ALL_KEYS}"]),
+        _rule("nlu-finds-workers", LIVELINESS, [alive_selector(PERCEPTION)]),
+        _rule("worker-announces", ["liveliness_token"], [alive_selector(PERCEPTION)]),
+        _rule("worker-finds-robots", ["liveliness_query"], [alive_selector(ROBOTS)]),
         _rule("client-instructs", ["query"], [instruct_selector()]),
+        _rule("client-finds-nlu", ["liveliness_query"], [alive_selector(NLU)]),
+        _rule("client-follows-status", ["declare_subscriber"], [robot_selector("status")]),
         _rule("nobody-but-nlu-commands", ["put", "delete"], [robot_selector("cmd")], permission="deny"),
     ]
     subjects = [
@@ -77,20 +100,22 @@ def access_control(plan: AclPlan = AclPlan()) -> dict[str, Any]:
         {"id": "workers", "cert_common_names": plan.workers},
         {"id": "clients", "cert_common_names": plan.clients},
     ]
+    known = ["egress-to-known-nodes", "known-nodes-ping-routers"]
     policies = [
         {"id": "routers", "rules": ["egress-to-known-nodes", "router-link"], "subjects": ["routers"]},
-        {"id": "nlu", "rules": ["egress-to-known-nodes", "nlu-commands", "nlu-reads", "nlu-asks-workers",
-                                "nlu-serves-instruct"], "subjects": ["nlu"]},
-        {"id": "workers", "rules": ["egress-to-known-nodes", "worker-serves-build", "worker-reads-obs",
-                                    "nobody-but-nlu-commands"], "subjects": ["workers"]},
-        {"id": "clients", "rules": ["egress-to-known-nodes", "client-instructs", "nobody-but-nlu-commands"],
+        {"id": "nlu", "rules": [*known, "nlu-commands", "nlu-reads", "nlu-asks-workers",
+                                "nlu-serves-instruct", "nlu-announces", "nlu-finds-workers"], "subjects": ["nlu"]},
+        {"id": "workers", "rules": [*known, "worker-serves-build", "worker-reads-obs",
+                                    "worker-announces", "worker-finds-robots", "nobody-but-nlu-commands"], "subjects": ["workers"]},
+        {"id": "clients", "rules": [*known, "client-instructs", "client-finds-nlu",
+                                    "client-follows-status", "nobody-but-nlu-commands"],
          "subjects": ["clients"]},
     ]
     for robot in plan.robots:
         sid = f"robot-{robot}"
         rules.append(_rule(f"{sid}-writes-own-keys", ALL_MESSAGES, [robot_tree(robot)]))
-        subjects.append({"id": sid, "cert_common_names": [plan.robot_cn(robot)]})
-        policies.append({"id": sid, "rules": ["egress-to-known-nodes", f"{sid}-writes-own-keys",
+        subjects.append({"id": sid, "cert_common_names": [plan.robot_cn(robot), plan.robot_router_cn(robot)]})
+        policies.append({"id": sid, "rules": [*known, f"{sid}-writes-own-keys",
                                               "nobody-but-nlu-commands"], "subjects": [sid]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 

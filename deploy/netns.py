@@ -216,6 +216,14 @@ class Topology:
         if host not in ("robot", "base"):
             raise NetnsError("routers run on the robot and the base hosts")
         cfg = ROOT / "deploy" / f"router-{host}.json5"
+        extra = list(extra)
+        if not any(a in ("--tls-dir", "--tls-cert") for a in extra):
+            # the plain topology (the shipped configs are TLS): addresses that exist only in these namespaces
+            if host == "base" and "--listen" not in extra:
+                extra += ["--listen", f"tcp/0.0.0.0:{PORT}"]
+            if host == "robot" and "--connect" not in extra:
+                extra += ["--connect", f"tcp/{BASE_ADDR_FROM_ROBOT}:{PORT}"]
+            extra.append("--allow-plain")
         return self.spawn(host, [sys.executable, "-m", "deploy.router", "--config", str(cfg), "--no-shm", *extra])
 
     def start_routers(self, extra_base: list[str] = (), extra_robot: list[str] = (), wait: float = 30.0) -> tuple["Proc", "Proc"]:

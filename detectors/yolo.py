@@ -14,28 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from detectors.boxes import letterbox, nms
-from detectors.runtime import onnx_session
+from detectors.coco import COCO_NAMES, COCO_TO_CNLU, CocoClasses
+from detectors.runtime import ModelLayoutError, open_model
 from shared.detection import Detection
 
-COCO_NAMES: tuple[str, ...] = (
-    "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat", "traffic light",
-    "fire hydrant", "stop sign", "parking meter", "bench", "bird", "cat", "dog", "horse", "sheep", "cow",
-    "elephant", "bear", "zebra", "giraffe", "backpack", "umbrella", "handbag", "tie", "suitcase", "frisbee",
-    "skis", "snowboard", "sports ball", "kite", "baseball bat", "baseball glove", "skateboard", "surfboard",
-    "tennis racket", "bottle", "wine glass", "cup", "fork", "knife", "spoon", "bowl", "banana", "apple",
-    "sandwich", "orange", "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair", "couch",
-    "potted plant", "bed", "dining table", "toilet", "tv", "laptop", "mouse", "remote", "keyboard",
-    "cell phone", "microwave", "oven", "toaster", "sink", "refrigerator", "book", "clock", "vase", "scissors",
-    "teddy bear", "hair drier", "toothbrush",
-)
-
-# COCO name -> project class (shared.vocabulary.OBJECT_CLASSES); unmapped names are dropped.
-COCO_TO_CNLU: dict[str, str] = {
-    "cup": "cup", "sports ball": "ball", "umbrella": "umbrella", "suitcase": "suitcase",
-    "keyboard": "keyboard", "chair": "chair", "microwave": "microwave", "refrigerator": "refrigerator",
-    "sink": "sink", "laptop": "laptop", "tv": "monitor", "tvmonitor": "monitor", "car": "car",
-    "bench": "bench", "potted plant": "potted_plant", "pottedplant": "potted_plant",
-}
+# the COCO names and map live in detectors.coco (re-exported here for existing callers)
 
 
 def names_from_metadata(meta: dict[str, str]) -> tuple[str, ...] | None:
@@ -52,20 +35,34 @@ def names_from_metadata(meta: dict[str, str]) -> tuple[str, ...] | None:
     return tuple(str(n) for n in names)
 
 
-class YoloDetector:
+LAYOUT = ("YOLOv8: input [1,3,H,W] (RGB / 255, letterboxed), output [1,4+nc,N] "
+          "(cx, cy, w, h in input pixels, then nc class scores)")
+
+
+class YoloDetector(CocoClasses):
     """Detector (see :class:`shared.detection.Detector`) for a YOLOv8-style ONNX export."""
+
+    backend = "yolo"
 
     def __init__(self, path: str | Path, score_threshold: float = 0.25, iou_threshold: float = 0.45,
                  names: Iterable[str] | None = None, threads: int = 1):
         self.path = Path(path)
-        self.session = onnx_session(self.path, threads)
+        self.session = open_model(self.path, threads, "yolo", LAYOUT)
         inp = self.session.get_inputs()[0]
+        outs = self.session.get_outputs()
+        if len(inp.shape) != 4 or inp.shape[1] != 3 or len(outs[0].shape) != 3:
+            raise ModelLayoutError(f"yolo model {self.path}: input {inp.shape} / output {outs[0].shape} "
+                                   f"do not fit; expected {LAYOUT}")
         self.input_name = inp.name
         h, w = inp.shape[2], inp.shape[3]
         self.height = h if isinstance(h, int) else 640
         self.width = w if isinstance(w, int) else 640
         meta = self.session.get_modelmeta().custom_metadata_map
         self.names = tuple(names) if names is not None else (names_from_metadata(meta) or COCO_NAMES)
+        rows = outs[0].shape[1]
+        if len(outs) != 1 or (isinstance(rows, int) and rows != 4 + len(self.names)):
+            raise ModelLayoutError(f"yolo model {self.path}: {len(outs)} output(s), the first {outs[0].shape}: not "
+                                   f"4 + {len(self.names)} class scores per candidate; expected {LAYOUT}")
         self.mapped = np.array([COCO_TO_CNLU.get(n, "") for n in self.names], dtype=object)
         self.classes: tuple[str, ...] = tuple(dict.fromkeys(m for m in self.mapped if m))
         self.score_threshold = score_threshold
@@ -78,6 +75,8 @@ class YoloDetector:
         nc = out.shape[0] - 4
         if nc != len(self.names):
             raise ValueError(f"{self.path.name}: output has {nc} class scores but {len(self.names)} class names are known")
+        if classes is not None:
+            self._warn_unsupported(classes)
         wanted = set(self.classes if classes is None else classes)
         usable = np.array([m in wanted for m in self.mapped])
         scores_all = out[4:].T * usable[None, :]

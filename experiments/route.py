@@ -149,13 +149,32 @@ def quality(world, truth, positions, visible, radius=3.5, tol=0.3):
             "missed": sorted(t[0] for t in near if t[0] not in found)}
 
 
-def write_route_log(path: Path, site_name: str, camera_every: int, robot: str = "husky1") -> Path:
+def route_shows(site_name: str, camera_every: int, robot: str = "husky1") -> list[dict[str, float]]:
+    """The class labels the robot gives each frame of the route (``robot_agent.class_labels``:
+    the shipped detector at the robot's low threshold, on the frame as stored), cached beside the route."""
+    from robot_agent.class_labels import SHOWS_THRESHOLD, ClassLabeller  # the detector loads only when needed
+
+    path = _route_path(site_name, camera_every).with_suffix(f".shows{SHOWS_THRESHOLD:g}.msgpack")
+    if path.exists():
+        return msgpack.unpackb(path.read_bytes(), raw=False)
+    labeller = ClassLabeller()
+    payloads = _load_route(site_name, camera_every, robot)["payloads"]
+    with con.status(f"labelling {len(payloads)} frames of {site_name} with the classes they show"):
+        shows = [labeller.label(Frame.from_payload(p).rgb) for p in payloads]
+    path.write_bytes(msgpack.packb(shows, use_bin_type=True))
+    return shows
+
+
+def write_route_log(path: Path, site_name: str, camera_every: int, robot: str = "husky1",
+                    class_labels: bool = True) -> Path:
     """The recorded route of ``site_name`` (its RGB-D frames and LIDAR scans) as a robot's own
-    store, an MCAP log that ``robot-agent serve-store`` serves."""
+    store, an MCAP log that ``robot-agent serve-store`` serves; with ``class_labels``, each frame
+    carries the classes the robot's detector found in it (:func:`route_shows`)."""
     route = _load_route(site_name, camera_every, robot)
+    shows = route_shows(site_name, camera_every, robot) if class_labels else [None] * len(route["payloads"])
     with ObservationStore(path, robot) as store:
-        for p in route["payloads"]:
-            store.append(decode(p, RGBD).model_copy(update={"robot": robot}))
+        for p, shown in zip(route["payloads"], shows):
+            store.append(decode(p, RGBD).model_copy(update={"robot": robot, "shows": shown}))
         for p in route["scans"]:  # the robot's map of labelled places is built from them
             store.append(decode(p, Scan).model_copy(update={"robot": robot}))
     return path

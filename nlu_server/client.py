@@ -5,11 +5,12 @@
         # to follow the robot: StatusWatch(s, "husky1") around the send, then watch.follow(res.command.id)
 
 :func:`send_instruction` raises :class:`InstructError` with the service's code and message
-(``robot_absent``, ``no_worker``, …) or ``no_service`` / ``timeout`` of its own, never
-waiting longer than the request's timeout plus a small margin.
+(``robot_absent``, ``no_worker``, …) or ``bad_request`` / ``connection_lost`` / ``no_service`` /
+``timeout`` of its own, never waiting longer than the request's timeout plus a small margin.
 """
 from __future__ import annotations
 
+import math
 import queue
 import time
 from collections.abc import Iterator
@@ -17,10 +18,10 @@ from collections.abc import Iterator
 import zenoh
 
 from shared.errors import CodedError
-from shared.keyspace import NLU, alive_selector, instruct_key, robot_key
+from shared.keyspace import NLU, alive_selector, check_chunk, instruct_key, robot_key
 from shared.messages import DecodeError, ErrorMsg, InstructRequest, InstructResult, Status, decode, encode
 from shared.modes import Mode
-from shared.zenoh_config import alive_names
+from shared.zenoh_config import alive_names, connected_routers
 
 TERMINAL = ("arrived", "failed", "cancelled")
 
@@ -33,24 +34,93 @@ def alive_services(session: zenoh.Session, timeout: float = 1.0) -> list[str]:
     return alive_names(session, NLU, timeout)
 
 
+MAX_COORD = 1e6  # metres: a pose beyond this is a bug, not a site
+
+
+def check_pose(pose: list[float] | None, what: str = "robot pose") -> list[float] | None:
+    """``pose`` as three finite floats of sane size (x, y in metres, yaw in radians), or ``bad_request``."""
+    if pose is None:
+        return None
+    try:
+        vals = [float(v) for v in pose]
+    except (TypeError, ValueError):
+        raise InstructError("bad_request", f"the {what} must be three numbers x,y,yaw, got {pose!r}") from None
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise InstructError("bad_request", f"the {what} must be three finite numbers x,y,yaw, got {pose!r}")
+    if max(abs(vals[0]), abs(vals[1])) > MAX_COORD or abs(vals[2]) > 100.0:
+        raise InstructError("bad_request", f"the {what} {pose!r} is out of range (|x|, |y| <= {MAX_COORD:g} m, "
+                            "|yaw| <= 100 rad)")
+    return vals
+
+
+def check_text(text: str) -> str:
+    """The instruction as valid, non-empty UTF-8 text (``bad_request`` otherwise)."""
+    if not isinstance(text, str):
+        raise InstructError("bad_request", f"the instruction must be text, got {type(text).__name__}")
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as e:
+        raise InstructError("bad_request", f"the instruction is not valid UTF-8 (byte {e.start}): "
+                            f"{text.encode('utf-8', 'backslashreplace')[:80]!r}") from None
+    if not text.strip():
+        raise InstructError("bad_request", "the instruction is empty")
+    return text
+
+
+def check_robot(robot: str) -> str:
+    """A robot name that is one key chunk (``bad_request`` naming the problem otherwise)."""
+    try:
+        return check_chunk(robot, "robot name")
+    except ValueError as e:
+        raise InstructError("bad_request", str(e).splitlines()[0]) from None
+
+
+def _lost(session: zenoh.Session, what: str) -> InstructError:
+    return InstructError("connection_lost", f"the connection to the router was lost {what} "
+                         "(the router stopped or the network is down); nothing more can arrive")
+
+
 def send_instruction(session: zenoh.Session, text: str, robot: str, mode: str | Mode = Mode.OF_AP,
                      service: str | None = None, timeout: float = 30.0, dry_run: bool = False,
                      robot_pose: list[float] | None = None) -> InstructResult:
-    """Send one instruction to the NLU service ``service`` (default: the first one alive)."""
+    """Send one instruction to the NLU service ``service`` (default: the first one alive).
+
+    Raises :class:`InstructError` with code ``bad_request`` (the inputs), ``connection_lost``
+    (no router any more, noticed within ~0.3 s), ``no_service`` (no NLU service's liveliness
+    token; under access control also what a client whose name is not granted sees),
+    ``timeout`` (connected, but no answer within the request's timeout plus a margin),
+    ``bad_reply`` / ``internal``, or the service's own code (``robot_absent``, ``no_worker``, …)."""
+    text, robot, robot_pose = check_text(text), check_robot(robot), check_pose(robot_pose)
     try:
         req = InstructRequest(text=text, robot=robot, mode=mode, dry_run=dry_run, timeout_s=timeout,
                               robot_pose=robot_pose)
     except ValueError as e:
         raise InstructError("bad_request", str(e).splitlines()[0]) from None
+    if connected_routers(session) == 0:
+        raise _lost(session, "before the instruction was sent")
     if service is None:
         names = alive_services(session)
         if not names:
+            if connected_routers(session) == 0:
+                raise _lost(session, "while looking for an NLU service")
             raise InstructError("no_service", f"no NLU service is alive (no liveliness token {alive_selector(NLU)}); "
-                                "start one with `nlu-server serve`")
+                                "start one with `nlu-server serve` (under access control: is this client's "
+                                "certificate name granted to ask for it?)")
         service = names[0]
     margin = 3.0  # the service's own robot check and reply on top of the perception bound
-    for reply in session.get(instruct_key(service), payload=encode(req), timeout=timeout + margin,
-                             consolidation=zenoh.ConsolidationMode.NONE):
+    inbox: queue.Queue = queue.Queue()
+    t0 = time.monotonic()
+    session.get(instruct_key(service), zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None)),
+                payload=encode(req), timeout=timeout + margin, consolidation=zenoh.ConsolidationMode.NONE)
+    while True:
+        try:
+            reply = inbox.get(timeout=0.3)
+        except queue.Empty:
+            if connected_routers(session) == 0:
+                raise _lost(session, f"{time.monotonic() - t0:.1f} s after the instruction was sent") from None
+            continue
+        if reply is None:
+            break
         if reply.ok is not None:
             try:
                 return decode(reply.ok.payload.to_bytes(), InstructResult)
@@ -61,8 +131,14 @@ def send_instruction(session: zenoh.Session, text: str, robot: str, mode: str | 
         except DecodeError:
             raise InstructError("internal", f"the NLU service failed: {reply.err.payload.to_bytes()[:200]!r}") from None
         raise InstructError(err.code, err.message)
+    elapsed = time.monotonic() - t0
+    if connected_routers(session) == 0:
+        raise _lost(session, f"{elapsed:.1f} s after the instruction was sent")
+    if elapsed < timeout + margin - 0.5:
+        raise InstructError("no_service", f"NLU service {service!r} went away {elapsed:.1f} s after the instruction "
+                            "was sent, without an answer")
     raise InstructError("timeout", f"NLU service {service!r} did not answer within {timeout + margin:.0f} s "
-                        f"(is it running? `nlu-server serve --name {service}`)")
+                        "(still connected to the router; the service is overloaded or stuck)")
 
 
 class StatusWatch:
@@ -77,7 +153,7 @@ class StatusWatch:
         self.session, self.robot = session, robot
         self._inbox: queue.Queue = queue.Queue()
 
-    def __enter__(self) -> "StatusWatch":
+    def __enter__(self) -> StatusWatch:
         self._sub = self.session.declare_subscriber(robot_key(self.robot, "status"), self._inbox.put)
         return self
 

@@ -74,10 +74,15 @@ def local_need(phrase: Phrase, wa: WorldArrays) -> Need:
             need.classifiers.update(SUPERLATIVE_CLASSIFIERS)
         elif kind == "region":
             need.scenes.add(arg)
-        elif kind in ("object", "navigate"):
+        elif kind == "ordinal":
+            need.classifiers.update(SUPERLATIVE_CLASSIFIERS)
+        elif kind in ("object", "navigate", "relative"):
+            if kind == "relative":  # the landmark, picked from the children's description like an object
+                need.classifiers.update(SUPERLATIVE_CLASSIFIERS)
+                arg = sy.split_relative(s)[1]
             needed = {wa.index[arg]}
             if cand[wa.index[arg]]:
-                if child.relations:
+                if child.relations or child.relatives or child.ordinals:
                     needed |= set(np.flatnonzero(cand).tolist())
                     need.classifiers.update(SUPERLATIVE_CLASSIFIERS)
                 if child.colors:
@@ -135,8 +140,10 @@ def supports(tree: Phrase, world: WorldModel, scenes: list[str], classifiers: li
                 return False
             if kind == "color" and "color" not in cset:
                 return False
-            if kind == "spatial_relation" and not set(SUPERLATIVE_CLASSIFIERS) <= cset:
+            if kind in ("spatial_relation", "ordinal", "relative") and not set(SUPERLATIVE_CLASSIFIERS) <= cset:
                 return False
+            if kind == "relative":
+                kind, arg = "object", sy.split_relative(s)[1]
             if kind == "region" and labels and arg not in labels:
                 return False
             if kind in ("object", "navigate"):
@@ -145,7 +152,7 @@ def supports(tree: Phrase, world: WorldModel, scenes: list[str], classifiers: li
         child = _child_constraints(p)
         if not child.describes_objects:
             continue
-        if child.relations and not set(SUPERLATIVE_CLASSIFIERS) <= cset:
+        if (child.relations or child.relatives) and not set(SUPERLATIVE_CLASSIFIERS) <= cset:
             return False
         full = candidates(child, wa_full)
         small_c = candidates(child, wa_small)

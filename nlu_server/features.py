@@ -19,7 +19,7 @@ import numpy as np
 
 from nlu_server import symbols as sy
 from nlu_server.tree import Phrase
-from nlu_server.worldview import WorldArrays, extremes
+from nlu_server.worldview import WorldArrays, extremes, landmark_pick
 from shared.vocabulary import COLORS, OBJECT_CLASSES, SCENE_LABELS
 from shared.world import WorldModel
 
@@ -127,36 +127,52 @@ class PerceptionSpace(FixedSpace):
 
 
 _BLOCK_REL = ["in_child_objects", "in_C", "in_C&nearest", "in_C&farthest", "in_C&child_sup",
-              "matches_type", "matches_color", "in_region", "child_same"]
-_PROP_KINDS = ["object_type", "color", "region", "spatial_relation"]
+              "matches_type", "matches_color", "in_region", "in_C&child_landmark", "in_C&landmark", "child_same"]
+_PROP_KINDS = ["object_type", "color", "region", "spatial_relation", "ordinal"]
+_REL_REL = ["landmark_ref", "child_same"]
+GROUNDING_PROPERTIES: tuple[str, ...] = sy.PROPERTY_SPACE + sy.ORDINAL_SPACE
 
 
 class GroundingSpace(Space):
-    """Γs for one world: ``object(o)`` and ``navigate(target=o)`` for every object, then the properties."""
+    """Γs for one world: ``object(o)`` and ``navigate(target=o)`` for every object,
+    ``relative(r,o)`` for every landmark relation r and object o, then the properties.
 
-    STATIC = (["bias", "kind=object", "kind=navigate"] + [f"kind={k}" for k in _PROP_KINDS]
+    Every block is linear in the number of objects n (R·n relative symbols); the relational
+    features of a phrase are computed against the landmarks its children grounded, never
+    between all pairs of objects (:func:`nlu_server.worldview.landmark_pick`)."""
+
+    STATIC = (["bias", "kind=object", "kind=navigate", "kind=relative"] + [f"kind={k}" for k in _PROP_KINDS]
               + [f"{b}.cls={c}" for b in ("object", "navigate") for c in OBJECT_CLASSES]
               + [f"{b}.color={c}" for b in ("object", "navigate") for c in COLORS]
               + [f"{b}.scene={s}" for b in ("object", "navigate") for s in SCENE_LABELS]
-              + [f"sym={s}" for s in sy.PROPERTY_SPACE])
+              + [f"relative.type={r}" for r in sy.LANDMARK_RELATIONS]
+              + [f"sym={s}" for s in GROUNDING_PROPERTIES])
     RELATIONAL = ([f"{b}.{r}" for b in ("object", "navigate") for r in _BLOCK_REL]
+                  + [f"relative.{r}" for r in _REL_REL]
                   + [f"{k}.child_same" for k in _PROP_KINDS])
 
     def __init__(self, world: WorldModel):
         self.wa = wa = WorldArrays(world)
         n = wa.n
         self.n = n
-        self.symbols = [sy.obj(i) for i in wa.ids] + [sy.navigate(i) for i in wa.ids] + list(sy.PROPERTY_SPACE)
-        self._props = list(sy.PROPERTY_SPACE)
+        self.n_rel = len(sy.LANDMARK_RELATIONS)
+        self.symbols = ([sy.obj(i) for i in wa.ids] + [sy.navigate(i) for i in wa.ids]
+                        + [sy.relative(r, i) for r in sy.LANDMARK_RELATIONS for i in wa.ids]
+                        + list(GROUNDING_PROPERTIES))
+        self._props = list(GROUNDING_PROPERTIES)
         self._build_static_fast(world)
-        # offsets of the property blocks inside the candidate list
-        o = 2 * n
+        # offsets of the blocks inside the candidate list
+        self.sl_relative = slice(2 * n, (2 + self.n_rel) * n)
+        o = self.sl_relative.stop
+        self.p0 = o
         self.sl_type = slice(o, o + len(OBJECT_CLASSES))
         self.sl_color = slice(self.sl_type.stop, self.sl_type.stop + len(COLORS))
         self.sl_region = slice(self.sl_color.stop, self.sl_color.stop + len(SCENE_LABELS))
         self.sl_rel = slice(self.sl_region.stop, self.sl_region.stop + len(sy.RELATIONS))
+        self.sl_ord = slice(self.sl_rel.stop, self.sl_rel.stop + len(sy.ORDINALS))
         self._prop_kind_col = np.concatenate([np.full(s.stop - s.start, k) for k, s in
-                                              enumerate([self.sl_type, self.sl_color, self.sl_region, self.sl_rel])])
+                                              enumerate([self.sl_type, self.sl_color, self.sl_region, self.sl_rel,
+                                                         self.sl_ord])])
 
     def _build_static_fast(self, world: WorldModel) -> None:
         """Vectorised static index matrix (linear in the number of objects)."""
@@ -171,15 +187,32 @@ class GroundingSpace(Space):
             blk[:, 3] = np.where(wa.color >= 0, col[f"{b}.color={COLORS[0]}"] + wa.color, -1)
             blk[:, 4] = np.where(wa.scene >= 0, col[f"{b}.scene={SCENE_LABELS[0]}"] + wa.scene, -1)
             blocks.append(blk)
+        for r in sy.LANDMARK_RELATIONS:
+            blk = np.full((n, 5), -1, dtype=np.int64)
+            blk[:, 0] = col["bias"]
+            blk[:, 1] = col["kind=relative"]
+            blk[:, 2] = col[f"relative.type={r}"]
+            blocks.append(blk)
         blocks.append(_property_static(col))
         self.static_idx = np.concatenate(blocks)
         self.index = {s: i for i, s in enumerate(self.symbols)}
 
+    def child_relatives(self, child: np.ndarray) -> list[tuple[str, str]]:
+        rel = child[self.sl_relative]
+        if not rel.any():
+            return []
+        n, ids = self.n, self.wa.ids
+        return [(sy.LANDMARK_RELATIONS[k // n], ids[k % n]) for k in np.flatnonzero(rel)]
+
     def _columns(self, child: np.ndarray):
-        """The relational feature columns of the object block (shared by object and navigate rows)."""
+        """The relational feature columns of the object block (shared by object and navigate rows),
+        and the landmark-reference column of the relative block."""
         n, wa = self.n, self.wa
         objs = child[:n]
         types, colors, regions, rels = child[self.sl_type], child[self.sl_color], child[self.sl_region], child[self.sl_rel]
+        ords = child[self.sl_ord]
+        k = sy.ORDINALS[int(np.flatnonzero(ords)[0])] if ords.any() else 1
+        relatives = self.child_relatives(child)
         any_obj, any_type = objs.any(), types.any()
         zero = np.zeros(n, bool)
         m_type = np.append(types, False)[wa.cls] if any_type else zero
@@ -195,37 +228,56 @@ class GroundingSpace(Space):
                 C &= m_region
         else:
             C = zero
-        near, far = extremes(C, wa.dist)
+        if rels.any() or k > 1:
+            near, far = extremes(C, wa.dist, k)
+        else:
+            near = far = zero
+        land = landmark_pick(C, wa, relatives, k) if relatives and C.any() else zero
         cols = [objs, C, C & near if rels[0] else zero, C & far if rels[1] else zero, C if rels.any() else zero,
-                m_type, m_color, m_region]
-        return cols
+                m_type, m_color, m_region, C if relatives else zero, land]
+        if relatives:
+            ref = land
+        elif rels.any():
+            ref = (C & near if rels[0] else zero) | (C & far if rels[1] else zero)
+        else:
+            ref = C
+        return cols, ref
 
     def relational(self, child: np.ndarray) -> np.ndarray:
         """Dense relational feature matrix (candidates × relational features), for training."""
         n = self.n
         R = np.zeros((len(self.symbols), len(self.RELATIONAL)))
-        cols = self._columns(child)
+        cols, ref = self._columns(child)
         nb = len(_BLOCK_REL)
         for off, c0 in ((0, 0), (n, nb)):
             for k, c in enumerate(cols):
                 R[off:off + n, c0 + k] = c
             R[off:off + n, c0 + nb - 1] = child[off:off + n]
-        R[np.arange(2 * n, len(self.symbols)), 2 * nb + self._prop_kind_col] = child[2 * n:]
+        r0 = 2 * nb
+        sl = self.sl_relative
+        R[sl, r0] = np.tile(ref, self.n_rel)
+        R[sl, r0 + 1] = child[sl]
+        p0 = self.p0
+        R[np.arange(p0, len(self.symbols)), r0 + len(_REL_REL) + self._prop_kind_col] = child[p0:]
         return R
 
     def relational_scores(self, child: np.ndarray, w: np.ndarray) -> np.ndarray:
         """``relational(child) @ w`` without building the matrix: a few vector operations, O(n)."""
         n = self.n
         out = np.empty(len(self.symbols))
-        cols = self._columns(child)
+        cols, ref = self._columns(child)
         nb = len(_BLOCK_REL)
         for off, c0 in ((0, 0), (n, nb)):
             z = child[off:off + n] * w[c0 + nb - 1]
             for k, c in enumerate(cols):
-                if w[c0 + k] != 0.0 and c is not None:
+                if w[c0 + k] != 0.0:
                     z = z + c * w[c0 + k]
             out[off:off + n] = z
-        out[2 * n:] = child[2 * n:] * w[2 * nb + self._prop_kind_col]
+        r0 = 2 * nb
+        sl = self.sl_relative
+        out[sl] = np.tile(ref * w[r0], self.n_rel) + child[sl] * w[r0 + 1]
+        p0 = self.p0
+        out[p0:] = child[p0:] * w[r0 + len(_REL_REL) + self._prop_kind_col]
         return out
 
 
@@ -235,8 +287,8 @@ _PROP_STATIC: np.ndarray | None = None
 def _property_static(col: dict[str, int]) -> np.ndarray:
     global _PROP_STATIC
     if _PROP_STATIC is None:
-        rows = np.full((len(sy.PROPERTY_SPACE), 5), -1, dtype=np.int64)
-        for k, s in enumerate(sy.PROPERTY_SPACE):
+        rows = np.full((len(GROUNDING_PROPERTIES), 5), -1, dtype=np.int64)
+        for k, s in enumerate(GROUNDING_PROPERTIES):
             rows[k, :3] = [col["bias"], col[f"kind={sy.split(s)[0]}"], col[f"sym={s}"]]
         _PROP_STATIC = rows
     return _PROP_STATIC

@@ -72,11 +72,15 @@ class Meaning:
     color: str | None = None
     region: str | None = None
     relation: str | None = None
+    ordinal: int | None = None  # 2 = "second nearest" (with ``relation`` or a near/far ``landmark``)
+    landmark: tuple[str, str, str | None] | None = None  # (relation to it, its class, its colour)
 
-    def constraints(self) -> Constraints:
+    def constraints(self, landmark_id: str | None = None) -> Constraints:
         return Constraints(types={self.cls}, colors={self.color} if self.color else set(),
                            regions={self.region} if self.region else set(),
-                           relations={self.relation} if self.relation else set())
+                           relations={self.relation} if self.relation else set(),
+                           relatives={(self.landmark[0], landmark_id)} if self.landmark and landmark_id else set(),
+                           ordinals={self.ordinal} if self.ordinal else set())
 
 
 # --- tree building helpers --------------------------------------------------------------------
@@ -122,29 +126,80 @@ def post_superlative(rng: random.Random, relation: str) -> Phrase:
     return P("ADJP", *sup, *tail, g=g)
 
 
-def target_np(rng: random.Random, m: Meaning, target: str) -> tuple[Phrase, bool]:
+ORDINAL_WORDS = {2: "second", 3: "third", 4: "fourth", 5: "fifth"}
+
+
+def landmark_phrase(rng: random.Random, m: Meaning, landmark: str) -> Phrase:
+    """The phrase relating the target to its landmark: "near the microwave", "closest to the
+    gray sink", "farthest from the fire extinguisher", "to the left of the bench", "behind the chair";
+    grounded to ``relative(rel, landmark)`` (and ``ordinal(k)``)."""
+    rel, lcls, lcol = m.landmark
+    lnp = P("NP", ("DT", "the"), *([("JJ", rng.choice(COLOR_WORDS[lcol]))] if lcol else []),
+            *nn(rng.choice(NOUNS[lcls])), g=[sy.object_type(lcls)] + ([sy.color(lcol)] if lcol else []))
+    g = [sy.relative(rel, landmark)] + ([sy.ordinal(m.ordinal)] if m.ordinal else [])
+    ordw = [("JJ", ORDINAL_WORDS[m.ordinal])] if m.ordinal else []
+    r = rng.random()
+    that = [("WDT", rng.choice(["that", "which"])), ("VBZ", "is")] if rng.random() < 0.3 else []
+    label = "SBAR" if that else None
+    if rel == "near":
+        if m.ordinal or r < 0.35:
+            to = [("TO", "to")] if rng.random() < 0.8 else []  # 'the chair nearest the door'
+            return P(label or "ADJP", *that, *ordw, ("JJS", rng.choice(["closest", "nearest"])), *to, lnp, g=g)
+        if r < 0.55:
+            inner = P("PP", ("JJ", "next"), ("TO", "to"), lnp, g=g)
+        else:
+            inner = P("PP", ("IN", rng.choice(["near", "beside", "by"])), lnp, g=g)
+    elif rel == "far":
+        away = [("RB", "away")] if rng.random() < 0.3 else []
+        return P(label or "ADJP", *that, *ordw, ("JJS", rng.choice(["farthest", "furthest"])), *away, ("IN", "from"),
+                 lnp, g=g)
+    elif rel in ("left_of", "right_of"):
+        side = rel.split("_")[0]
+        sidew = [("NN", "side")] if rng.random() < 0.25 else []
+        if r < 0.45:
+            inner = P("PP", ("TO", "to"), ("DT", "the"), ("NN", side), *sidew, ("IN", "of"), lnp, g=g)
+        elif r < 0.7:
+            inner = P("PP", ("IN", "on"), ("DT", "the"), ("NN", side), *sidew, ("IN", "of"), lnp, g=g)
+        else:
+            inner = P("PP", ("NN", side), ("IN", "of"), lnp, g=g)
+    elif rel == "in_front_of":
+        inner = P("PP", ("IN", "in"), ("NN", "front"), ("IN", "of"), lnp, g=g)
+    else:
+        inner = P("PP", ("IN", "behind"), lnp, g=g)
+    return P("SBAR", *that, inner, g=g) if that else inner
+
+
+def target_np(rng: random.Random, m: Meaning, target: str, landmark: str | None = None) -> tuple[Phrase, bool]:
     """The phrase naming the target; returns (phrase, whether it already grounds the object)."""
     props = [sy.object_type(m.cls)] + ([sy.color(m.color)] if m.color else [])
     noun = nn(rng.choice(NOUNS[m.cls]))
     col = [("JJ", rng.choice(COLOR_WORDS[m.color]))] if m.color else []
     post = m.relation is not None and rng.random() < 0.35
+    ordw = [("JJ", ORDINAL_WORDS[m.ordinal])] if m.ordinal and m.relation else []
+    ordg = [sy.ordinal(m.ordinal)] if m.ordinal and m.relation else []
     if m.relation and not post:
-        leaf = P("NP", *article(rng), *sup_words(rng, m.relation), *col, *noun, g=props + [sy.relation(m.relation)])
+        leaf = P("NP", *article(rng), *ordw, *sup_words(rng, m.relation), *col, *noun,
+                 g=props + [sy.relation(m.relation)] + ordg)
     else:
         leaf = P("NP", *article(rng), *col, *noun, g=props)
     mods: list[Phrase] = []
     if m.region:
         mods.append(region_pp(rng, m.region))
+    if m.landmark and landmark:
+        mods.insert(rng.randrange(len(mods) + 1), landmark_phrase(rng, m, landmark))
     if post:
         s = post_superlative(rng, m.relation)
+        if ordw:
+            s.items.insert(2 if s.label == "SBAR" else 0, ordw[0])
+            s.groundings["grounding"] += ordg
         mods.insert(rng.randrange(len(mods) + 1), s)
     if not mods:
         return leaf, False
     return P("NP", leaf, *mods, g=[sy.obj(target)]), True
 
 
-def instruction_tree(rng: random.Random, m: Meaning, target: str) -> Phrase:
-    np_, _ = target_np(rng, m, target)
+def instruction_tree(rng: random.Random, m: Meaning, target: str, landmark: str | None = None) -> Phrase:
+    np_, _ = target_np(rng, m, target, landmark)
     nav = [sy.navigate(target)]
     style = rng.random()
     if style < 0.62:
@@ -237,6 +292,88 @@ def world_for(rng: random.Random, m: Meaning, n_objects: tuple[int, int] = (5, 1
     return world, wa.ids[int(ref[0])]
 
 
+def world_for_construct(rng: random.Random, m: Meaning, n_objects: tuple[int, int] = (8, 18)
+                        ) -> tuple[WorldModel, str, str | None]:
+    """A random world for a meaning with a landmark or an ordinal: the landmark unique, several
+    candidates of the target's class around it (so the relation and the ordinal matter);
+    returns (world, target id, landmark id or None)."""
+    for _ in range(200):
+        labels = list(SCENE_LABELS)
+        rng.shuffle(labels)
+        regions = labels[: rng.randint(3, 5)]
+        if m.region and m.region not in regions:
+            regions[0] = m.region
+        slots = [(i % 3, i // 3) for i in range(9)]
+        rng.shuffle(slots)
+        cells = {r: (slots[k][0] * CELL, slots[k][1] * CELL) for k, r in enumerate(regions)}
+        home = m.region or rng.choice(regions)
+        spec: list[tuple[str, str, str, np.ndarray | None]] = []
+        lm_center = _place(rng, cells, home)
+        if m.landmark:
+            _, lcls, lcol = m.landmark
+            spec.append((lcls, lcol or rng.choice(COLORS), home, lm_center))
+        k = m.ordinal or 1
+        for _ in range(rng.randint(k + 1, k + 3)):
+            c = lm_center[:2] + np.array([rng.uniform(-3, 3), rng.uniform(-3, 3)])
+            x0, y0 = cells[home]
+            c = np.clip(c, [x0 + 0.3, y0 + 0.3], [x0 + CELL - 0.3, y0 + CELL - 0.3])
+            spec.append((m.cls, m.color or rng.choice(COLORS), home, np.array([c[0], c[1], rng.uniform(0.1, 0.9)])))
+        for _ in range(rng.randint(0, 2)):
+            if m.region:
+                spec.append((m.cls, m.color or rng.choice(COLORS), rng.choice([r for r in regions if r != home]), None))
+            if m.color:
+                spec.append((m.cls, rng.choice([c for c in COLORS if c != m.color]), home, None))
+        n = rng.randint(*n_objects)
+        others = [c for c in OBJECT_CLASSES if c != m.cls and (not m.landmark or c != m.landmark[1])]
+        while len(spec) < n:
+            spec.append((rng.choice(others), rng.choice(COLORS), rng.choice(regions), None))
+        if m.landmark and rng.random() < 0.5:  # a landmark of the same class in another colour
+            if m.landmark[2]:
+                spec.append((m.landmark[1], rng.choice([c for c in COLORS if c != m.landmark[2]]), rng.choice(regions), None))
+        ids = rng.sample(range(1, 100), len(spec))
+        objs = [WorldObject(id=f"o{ids[j]}", cls=c, color=col, center=ctr if ctr is not None else _place(rng, cells, sc),
+                            scene=sc) for j, (c, col, sc, ctr) in enumerate(spec)]
+        lm_id = objs[0].id if m.landmark else None
+        order = list(range(len(objs)))
+        rng.shuffle(order)
+        objs = [objs[j] for j in order]
+        rs = rng.choice(regions)
+        x0, y0 = cells[rs]
+        pose = Pose2D(x0 + rng.uniform(1, CELL - 1), y0 + rng.uniform(1, CELL - 1), rng.uniform(-np.pi, np.pi))
+        world = WorldModel(objects=objs, robot_pose=pose)
+        wa = WorldArrays(world)
+        ref = np.flatnonzero(referents(m.constraints(lm_id), wa))
+        if len(ref) == 1:
+            return world, wa.ids[int(ref[0])], lm_id
+    raise AssertionError(f"no world found for meaning {m}")
+
+
+def random_construct(rng: random.Random) -> Meaning:
+    """A meaning with an object-relative relation (75 %) or a robot-relative ordinal."""
+    cls = rng.choice(NAVIGATION_CLASSES) if rng.random() < 0.75 else rng.choice(SCENE_TYPICAL_CLASSES)
+    color = rng.choice(COLORS) if rng.random() < 0.3 else None
+    region = rng.choice(SCENE_LABELS) if rng.random() < 0.4 else None
+    if rng.random() < 0.25:
+        return Meaning(cls, color, region, rng.choice(["nearest", "farthest"]), rng.choice(sy.ORDINALS))
+    rel = rng.choice(sy.LANDMARK_RELATIONS)
+    lcls = rng.choice([c for c in OBJECT_CLASSES if c != cls])
+    lcol = rng.choice(COLORS) if rng.random() < 0.3 else None
+    ordinal = rng.choice(sy.ORDINALS) if rel in ("near", "far") and rng.random() < 0.25 else None
+    return Meaning(cls, color, region, None, ordinal, (rel, lcls, lcol))
+
+
+def generate_constructs(n: int = 600, seed: int = 15, meaning=random_construct) -> list[Example]:
+    """``n`` annotated examples of the language beyond the paper's family (issue 15)."""
+    rng = random.Random(seed)
+    out: list[Example] = []
+    while len(out) < n:
+        m = meaning(rng)
+        world, target, lm = world_for_construct(rng, m)
+        tree = derive(instruction_tree(rng, m, target, lm), world)
+        out.append(Example(id=f"c{len(out):04d}", text=tree.text(), tree=tree, world=world))
+    return out
+
+
 def random_meaning(rng: random.Random) -> Meaning:
     cls = rng.choice(NAVIGATION_CLASSES) if rng.random() < 0.75 else rng.choice(SCENE_TYPICAL_CLASSES)
     color = rng.choice(COLORS) if rng.random() < 0.35 else None
@@ -268,8 +405,11 @@ def split(examples: list[Example], test_fraction: float = 0.2, seed: int = 7) ->
     return [examples[i] for i in train], [examples[i] for i in test]
 
 
-def main(n: int = 800, seed: int = 7, out_dir: Path = CORPUS_DIR) -> None:
+def main(n: int = 800, seed: int = 7, constructs: int = 1200, out_dir: Path = CORPUS_DIR) -> None:
     train, test = split(generate(n, seed), seed=seed)
+    if constructs:
+        ctrain, ctest = split(generate_constructs(constructs, seed + 8), seed=seed)
+        train, test = train + ctrain, test + ctest
     save(train, Path(out_dir) / "train.jsonl")
     save(test, Path(out_dir) / "test.jsonl")
     print(f"wrote {len(train)} train and {len(test)} test examples to {out_dir}")

@@ -5,8 +5,19 @@ reaches a router.
     instruct --robot husky1            # interactive prompt
     instruct "..." --json --no-wait    # for scripts
 
-Exit status: 0 the command was sent (and, unless --no-wait, the robot arrived), 1 no object
-matched or the robot failed, 2 the instruction could not be carried through (message says why).
+Exit status (distinct for each kind of failure, so scripts can tell them apart; the message
+on stderr, or ``error`` in the --json line, says what happened):
+
+    0  the command was sent (and, unless --no-wait, the robot arrived; --dry-run: grounded)
+    1  no object matched, or the robot reported failed / cancelled
+    2  bad input: options, robot name, instruction text (not UTF-8, empty), TLS files
+    3  no router: the router cannot be reached or refused the connection (TLS: CA, certificate)
+    4  access denied: connected, but the router's access control grants this certificate nothing
+    5  no NLU service: none is alive (or the named one went away without answering)
+    6  timeout: still connected, but the service did not answer in time
+    7  connection lost: the router connection dropped while waiting
+    8  the service answered with an error (robot_absent, no_worker, busy, internal, bad_reply, ...)
+    9  the robot reported no final status within --status-timeout
 """
 from __future__ import annotations
 
@@ -18,13 +29,23 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from nlu_server.client import InstructError, StatusWatch, send_instruction
+from nlu_server.client import InstructError, StatusWatch, check_robot, check_text, send_instruction
 from shared.modes import Mode
-from shared.zenoh_config import DEFAULT_ENDPOINT, ZenohConfigError, open_session
+from shared.tls_cli import tls_options
+from shared.zenoh_config import DEFAULT_ENDPOINT, AccessDenied, ZenohConfigError, open_session
 
 app = typer.Typer(add_completion=False, help=__doc__)
 out = Console()
 err = Console(stderr=True)
+
+
+EXIT_CODES = {"ok": 0, "no_match": 1, "bad_request": 2, "no_router": 3, "access_denied": 4, "no_service": 5,
+              "timeout": 6, "connection_lost": 7, "service_error": 8, "status_timeout": 9}
+
+
+def exit_code(code: str) -> int:
+    """The exit status for an :class:`InstructError` code (the service's own codes: 8)."""
+    return EXIT_CODES.get(code, EXIT_CODES["service_error"])
 
 
 STAGES = (("parse", "parse"), ("scene_dcg", "scene DCG"), ("perception_dcg", "perception DCG"),
@@ -61,6 +82,8 @@ def one(session, text: str, robot: str, mode: str, service: Optional[str], timeo
         wait: bool, status_timeout: float, dry_run: bool) -> int:
 
     try:
+        check_robot(robot)
+        check_text(text)
         with StatusWatch(session, robot) as watch:
             if as_json:
                 res = send_instruction(session, text, robot, mode, service, timeout, dry_run)
@@ -89,7 +112,7 @@ def one(session, text: str, robot: str, mode: str, service: Optional[str], timeo
                         err.print(f"[yellow]{e}[/yellow]")
                     if as_json:
                         print(json.dumps(doc))
-                    return 2
+                    return exit_code(e.code)
             if final is not None:
                 doc["status"] = final.model_dump(mode="json")
             if as_json:
@@ -103,10 +126,11 @@ def one(session, text: str, robot: str, mode: str, service: Optional[str], timeo
                               "message": str(e)}))
         else:
             err.print(f"[red]{e.code}[/red]: {e}")
-        return 2
+        return exit_code(e.code)
 
 
 @app.command()
+@tls_options
 def main(
     instruction: Annotated[Optional[str], typer.Argument(help="the instruction, quoted (none: an interactive prompt)")] = None,
     robot: Annotated[str, typer.Option("--robot", "-r", help="robot name")] = "husky1",
@@ -122,10 +146,22 @@ def main(
     """Send an instruction; show what was understood, what the robot will do, and follow it."""
 
     try:
+        check_robot(robot)
+        if instruction is not None:
+            check_text(instruction)
+    except InstructError as e:
+        err.print(f"[red]{e.code}[/red]: {e}")
+        raise typer.Exit(exit_code(e.code)) from None
+    try:
         session = open_session(connect)
     except ZenohConfigError as e:
-        err.print(f"[red]error[/red]: {e}")
-        raise typer.Exit(2)
+        code = AccessDenied.code if isinstance(e, AccessDenied) else ZenohConfigError.code
+        if "no TLS files were given" in str(e):
+            code = "bad_request"
+        if as_json:
+            print(json.dumps({"text": instruction, "robot": robot, "ok": False, "error": code, "message": str(e)}))
+        err.print(f"[red]{code}[/red]: {e}")
+        raise typer.Exit(exit_code(code)) from None
     with session:
         if instruction is not None:
             raise typer.Exit(one(session, instruction, robot, mode.value, service, timeout, as_json, not no_wait,

@@ -19,12 +19,90 @@ from nlu_server import symbols as sy
 from nlu_server.dcg import DCG
 from nlu_server.parser import ParseError, Parser, ParseResult
 from nlu_server.tree import Phrase
-from nlu_server.worldview import Constraints, WorldArrays, candidates
+from nlu_server.worldview import Constraints, WorldArrays, candidates, referents
 from shared.vocabulary import OBJECT_CLASSES
 from shared.world import WorldModel
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 MODEL_NAMES = ("scene", "perception", "grounding")
+
+
+# --- words that change the meaning (issue 15, "no silent misreadings") ------------------------
+# A word listed here must be accounted for by a symbol of its kind in the grounding set of the
+# phrase it stands in (in the best derivation); otherwise the answer is a refusal that names it.
+ORDINAL_WORDS = {"first": 1, "second": 2, "third": 3, "fourth": 4, "fifth": 5, "sixth": 6, "seventh": 7,
+                 "eighth": 8, "ninth": 9, "tenth": 10, "last": -1, "penultimate": -2}
+_NEAR = ("relative", "near", "spatial_relation", "nearest")
+_FAR = ("relative", "far", "spatial_relation", "farthest")
+RELATION_WORDS: dict[str, tuple[str, ...]] = {
+    "near": _NEAR, "nearest": _NEAR, "closest": _NEAR, "next": _NEAR, "beside": _NEAR, "by": _NEAR,
+    "nearer": (), "closer": (), "farther": (), "further": (),
+    "farthest": _FAR, "furthest": _FAR, "distant": _FAR,
+    "left": ("relative", "left_of"), "right": ("relative", "right_of"), "front": ("relative", "in_front_of"),
+    "behind": ("relative", "behind"),
+    # relations the models have no symbol for: always refused
+    "above": (), "below": (), "under": (), "underneath": (), "beneath": (), "between": (), "among": (),
+    "opposite": (), "across": (), "beyond": (), "past": (), "around": (), "against": (), "along": (),
+    "outside": (), "north": (), "south": (), "east": (), "west": (),
+}
+COUNT_WORDS = {"two", "three", "four", "five", "six", "seven", "eight", "nine", "ten", "both", "all", "every",
+               "each", "several", "many", "few", "some", "any", "other", "another", "except", "only", "none",
+               "either", "couple", "dozen", "pair"}
+RELATION_WORDS["most"] = _FAR  # 'the most distant'
+MEANING_WORDS = frozenset(ORDINAL_WORDS) | frozenset(RELATION_WORDS) | frozenset(COUNT_WORDS)
+
+
+def _kind_of_word(w: str) -> str | None:
+    if w in ORDINAL_WORDS:
+        return "ordinal"
+    if w in RELATION_WORDS:
+        return "relation"
+    if w in COUNT_WORDS or w.isdigit() or w.replace(".", "", 1).isdigit():
+        return "count"
+    return None
+
+
+def _accounts(word: str, syms: list[str]) -> bool:
+    """Does a phrase's grounding set account for the meaning-changing ``word`` it holds?"""
+    kind = _kind_of_word(word)
+    if kind == "ordinal":
+        return sy.ordinal(ORDINAL_WORDS[word]) in syms
+    if kind == "relation":
+        pairs = RELATION_WORDS[word]
+        wanted = {(pairs[i], pairs[i + 1]) for i in range(0, len(pairs), 2)}
+        for s in syms:
+            k, a = sy.split(s)
+            if k == "relative" and ("relative", sy.split_relative(s)[0]) in wanted:
+                return True
+            if k == "spatial_relation" and ("spatial_relation", a) in wanted:
+                return True
+        return False
+    return kind is None
+
+
+def unsupported_words(parsed: ParseResult) -> list[str]:
+    """Meaning-changing words no grounding can account for: counts, numbers, relations and
+    ordinals without a symbol, and any such word the parser had to skip."""
+    out: list[str] = []
+    tree_words = {w for _, w in parsed.tree.leaves()}
+    for w in parsed.tree.leaves():
+        word = w[1]
+        k = _kind_of_word(word)
+        if k == "count" or (k == "relation" and not RELATION_WORDS[word]) \
+                or (k == "ordinal" and sy.ordinal(ORDINAL_WORDS[word]) not in sy.ORDINAL_SPACE):
+            out.append(word)
+    for word in parsed.skipped:
+        if _kind_of_word(word) and word not in tree_words:
+            out.append(word)
+    return list(dict.fromkeys(out))
+
+
+def _refusal(words: list[str]) -> str:
+    kinds = {"ordinal": "an ordinal", "relation": "a spatial relation", "count": "a count or quantity"}
+    parts = [f"{w!r} ({kinds.get(_kind_of_word(w), 'a meaning-changing word')})" for w in words]
+    return (f"cannot account for the word(s) {', '.join(parts)}: the robot will not guess a different target; "
+            f"known relations: near / next to / beside / by / closest to X, farthest from X, left of, right of, "
+            f"in front of, behind X (as the robot sees them); ordinals second to fifth")
 
 
 class ModelsMissing(FileNotFoundError):
@@ -68,12 +146,19 @@ class NLU:
         if missing:
             raise ModelsMissing(f"model files missing in {d}: {', '.join(m + '.json' for m in missing)}; "
                                 f"run `nlu-server train`")
-        return NLU(Parser.load(d / "parser.json"), {n: DCG.load(d / f"{n}.json") for n in MODEL_NAMES})
+        parser = Parser.load(d / "parser.json")
+        parser.protected = set(MEANING_WORDS)  # never 'correct' a meaning-changing word into another word
+        return NLU(parser, {n: DCG.load(d / f"{n}.json") for n in MODEL_NAMES})
 
     # --- the four steps -----------------------------------------------------------------
     def parse(self, text: str) -> ParseResult:
-        """Parse an instruction; raises :class:`ParseError` with a readable reason."""
-        return self.parser.parse(text)
+        """Parse an instruction; raises :class:`ParseError` with a readable reason, also for a
+        meaning-changing word no model can account for (a count, an unknown relation)."""
+        parsed = self.parser.parse(text)
+        bad = unsupported_words(parsed)
+        if bad:
+            raise ParseError(_refusal(bad))
+        return parsed
 
     def infer_scenes(self, tree: ParseResult | Phrase) -> list[str]:
         """Scene labels the instruction is about (``kitchen``); empty = no constraint (fetch all)."""
@@ -96,6 +181,9 @@ class NLU:
         targets = [sy.split(s)[1] for s in root if s.startswith("navigate(")]
         seconds = time.perf_counter() - t0
         self.last_timings["grounding"] = seconds
+        problem = self._unaccounted(phrase, inf, world)
+        if problem:
+            return GroundingResult(None, problem, root, seconds=seconds, world_size=len(world))
         if not targets:
             return GroundingResult(None, self._why_no_match(tree, phrase, inf, world), root, seconds=seconds,
                                    world_size=len(world))
@@ -134,6 +222,45 @@ class NLU:
                 **g.to_json(), "timings": {k: round(v, 6) for k, v in timings.items()}}
 
     # --- explanations -------------------------------------------------------------------
+    @staticmethod
+    def _unaccounted(phrase: Phrase, inf, world: WorldModel) -> str | None:
+        """A refusal naming the first meaning-changing word of the tree that its phrase's grounding
+        set does not account for (with why: no landmark, an ambiguous landmark), or an ambiguous
+        landmark; None when every such word is accounted for."""
+        sets = inf.phrase_sets(phrase)
+        wa = None
+        for p in phrase.postorder():
+            syms = sets[id(p)]
+            lms = {sy.split_relative(s)[1] for s in syms if s.startswith("relative(")}
+            if len(lms) > 1:
+                kinds = sorted({world.by_id(i).cls for i in lms})
+                return (f"the landmark of {p.text()!r} is ambiguous: {len(lms)} {' or '.join(kinds)} in the world "
+                        f"model fit it; say which one (a colour, a place, 'the nearest …')")
+            for _, w in p.words:
+                if _kind_of_word(w) is None or _accounts(w, syms):
+                    continue
+                if _kind_of_word(w) == "relation":
+                    for c in p.children:  # the landmark's description: absent or ambiguous?
+                        cc = Constraints.of(sets[id(c)])
+                        if not cc.describes_objects:
+                            continue
+                        wa = wa or WorldArrays(world)
+                        n = int(referents(cc, wa).sum())
+                        what = " ".join(filter(None, [" or ".join(sorted(cc.colors)), " or ".join(sorted(cc.types))]))
+                        if n == 0:
+                            return (f"no {what} in the world model ({len(world)} objects) to be {w!r} of: "
+                                    f"the landmark of {p.text()!r} is absent")
+                        if n > 1:
+                            return (f"the landmark of {p.text()!r} is ambiguous: {n} {what} in the world model; "
+                                    f"say which one (a colour, a place, 'the nearest …')")
+                return _refusal([w])
+            if p is not phrase and not syms and any(
+                    x.startswith(("object(", "object_type(", "relative(")) for c in p.children for x in sets[id(c)]):
+                # a description of objects whose phrase grounds nothing: 'from the sink' left over
+                return (f"cannot account for {p.text()!r}: it names objects but does not fit the command as the "
+                        f"robot reads it; the robot will not guess a different target")
+        return None
+
     @staticmethod
     def _unknown_modifiers(parsed, phrase: Phrase, inf) -> list[str]:
         """Unknown words that make up a modifier of the target's description on their own: a phrase

@@ -75,7 +75,8 @@ def _split_label(p: Phrase) -> str:
     """PPs are split by the kind of preposition (``PP=to`` directional vs ``PP=in`` locative):
     where a PP attaches depends on it."""
     if p.label == "PP" and p.items and not isinstance(p.items[0], Phrase):
-        return "PP=to" if p.items[0][1] in DIRECTIONAL else "PP=in"
+        # "to the left of X" is locative: directional only when the preposition is the PP's one word
+        return "PP=to" if p.items[0][1] in DIRECTIONAL and len(p.words) == 1 else "PP=in"
     return p.label
 
 
@@ -258,6 +259,7 @@ class Parser:
         for w in lexicon:
             self._vocab_by_len[len(w)].append(w)
         self._freq = {w: len(v) for w, v in lexicon.items()}
+        self.protected: set[str] = set()  # unknown words never read as another word ('closer' is not 'closest')
 
     # --- learning -----------------------------------------------------------------------
     @staticmethod
@@ -298,7 +300,7 @@ class Parser:
     # --- unknown words ------------------------------------------------------------------
     def correct(self, word: str) -> str | None:
         """The known word ``word`` is most likely a misspelling of, if any is close enough."""
-        if len(word) < 4 or not word.isalpha():
+        if len(word) < 4 or not word.isalpha() or word in self.protected:
             return None
         limit = 1 if len(word) <= 5 else 2
         best: tuple[int, int, str] | None = None

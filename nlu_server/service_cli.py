@@ -12,9 +12,11 @@ import typer
 from nlu_server.nlu import MODELS_DIR, ModelsMissing
 from nlu_server.service import ServiceSettings
 from nlu_server.service import serve as serve_instructions
+from shared.tls_cli import session_exit, tls_options
 from shared.zenoh_config import DEFAULT_ENDPOINT, ZenohConfigError
 
 
+@tls_options
 def serve(
     name: Annotated[str, typer.Option("--name", "-n", help="service name: serves nlu/<name>/instruct")] = "nlu1",
     connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
@@ -37,4 +39,4 @@ def serve(
         serve_instructions(settings, connect, stop, ready=lambda: print("READY", flush=True))
     except (ModelsMissing, ZenohConfigError) as e:
         typer.echo(f"nlu-server serve: {e}", err=True)
-        raise typer.Exit(2)
+        raise typer.Exit(session_exit(e) if isinstance(e, ZenohConfigError) else 2) from None

@@ -67,3 +67,33 @@ PROPERTY_SPACE: tuple[str, ...] = (
     + tuple(relation(r) for r in RELATIONS)
 )
 """The world-independent part of Γs (the object and navigate symbols depend on the world)."""
+
+# --- object-relative relations and ordinals (issue 15) ----------------------------------------
+LANDMARK_RELATIONS: tuple[str, ...] = ("near", "far", "left_of", "right_of", "in_front_of", "behind")
+"""Relations of a target to a landmark object. ``near``: the candidate nearest to the landmark
+("near / next to / beside / by / closest to X"); ``far``: the farthest from it ("farthest from
+X"); the four directions are in the robot's view from its pose: ``in_front_of`` X is between the
+robot and X, ``behind`` X beyond it, ``left_of`` / ``right_of`` to the side as the robot sees it
+(:func:`nlu_server.worldview.landmark_pick`)."""
+ORDINALS: tuple[int, ...] = (2, 3, 4, 5)
+
+
+def relative(rel: str, oid: str) -> str:
+    """``relative(near,o7)``: "in relation ``rel`` to the landmark object o7"."""
+    return f"relative({rel},{oid})"
+
+
+def ordinal(k: int) -> str:
+    return f"ordinal({k})"
+
+
+def split_relative(sym: str) -> tuple[str, str]:
+    """``"relative(near,o7)"`` → ``("near", "o7")``."""
+    kind, arg = split(sym)
+    if kind != "relative" or not arg or "," not in arg:
+        raise ValueError(f"not a relative symbol: {sym!r}")
+    r, oid = arg.split(",", 1)
+    return r, oid
+
+
+ORDINAL_SPACE: tuple[str, ...] = tuple(ordinal(k) for k in ORDINALS)

@@ -182,3 +182,52 @@ def cross_validate(examples: list[Example], k: int = 5, model: str = "grounding"
             "root": float(np.mean([r["root"] for r in results])),
             "complete_tree": float(np.mean([r["complete_tree"] for r in results])),
             "folds": results}
+
+
+# --- held-apart phrasings per construct (issue 15) ----------------------------------------------
+HELDAPART_CONSTRUCTS = REPO / "corpus" / "heldapart_constructs.jsonl"
+
+
+def _construct_meaning(m: dict) -> Meaning:
+    lm = m.get("landmark")
+    return Meaning(m["cls"], m.get("color"), m.get("region"), m.get("relation"), m.get("ordinal"),
+                   (lm[0], lm[1], lm[2]) if lm else None)
+
+
+def evaluate_constructs(nlu: NLU, path: Path = HELDAPART_CONSTRUCTS, seed: int = 21) -> dict:
+    """Held-apart phrasings per construct. A line with a ``meaning`` is grounded in a world drawn
+    for that meaning (:func:`~nlu_server.generator.world_for_construct`, the expected object from
+    :func:`~nlu_server.worldview.referents`, not from the models); it is right when the command's
+    target is that object. A line with ``"construct": "refusal"`` is grounded in its site's true
+    world and is right when there is no command and the reason names ``word``."""
+    from nlu_server.generator import world_for_construct
+    from shared.site import load_site
+    from shared.world import true_world
+
+    rng = random.Random(seed)
+    per: dict[str, dict] = {}
+    rows = []
+    for line in Path(path).read_text().splitlines():
+        if not line.strip():
+            continue
+        d = json.loads(line)
+        c = d["construct"]
+        if "meaning" in d:
+            world, want, _ = world_for_construct(rng, _construct_meaning(d["meaning"]))
+        else:
+            st = load_site(REPO / "corpus" / "sites" / f"{d['site']}.json")
+            world, want = true_world(st, st.start), None
+        r = nlu.understand(d["text"], world)
+        got = r["command"]["target"]["id"] if r.get("command") else None
+        if want is None:
+            ok = got is None and d["word"] in (r.get("no_match") or "")
+        else:
+            ok = got == want
+        rows.append({"construct": c, "text": d["text"], "expected": want or f"refusal naming {d['word']!r}",
+                     "got": got or r.get("no_match"), "correct": bool(ok)})
+        e = per.setdefault(c, {"n": 0, "correct": 0})
+        e["n"] += 1
+        e["correct"] += bool(ok)
+    for e in per.values():
+        e["accuracy"] = e["correct"] / max(e["n"], 1)
+    return {"constructs": per, "n": len(rows), "correct": sum(r["correct"] for r in rows), "rows": rows}

@@ -16,7 +16,8 @@ from perception_worker.modes import paper_instructions, request_for
 from perception_worker.service import WorkerSettings
 from perception_worker.service import serve as serve_builds
 from shared.modes import TABLE_NAMES, Mode
-from shared.zenoh_config import DEFAULT_ENDPOINT, open_session
+from shared.tls_cli import session_exit, tls_options
+from shared.zenoh_config import DEFAULT_ENDPOINT, ZenohConfigError, open_session
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 
@@ -24,6 +25,7 @@ CONNECT = typer.Option("--connect", "-e", help="Zenoh router endpoint")
 
 
 @app.command()
+@tls_options
 def serve(
     name: Annotated[str, typer.Option("--name", "-n", help="worker name: serves perception/<name>/build")] = "w1",
     connect: Annotated[str, CONNECT] = DEFAULT_ENDPOINT,
@@ -48,10 +50,15 @@ def serve(
     settings = WorkerSettings(name=name, detector=detector, cache_path=str(cache) if cache else None,
                               processes=processes, robot_timeout_s=robot_timeout, pipeline=cfg,
                               depth_on_demand=depth_on_demand)
-    serve_builds(settings, connect, stop, ready=lambda: print("READY", flush=True))
+    try:
+        serve_builds(settings, connect, stop, ready=lambda: print("READY", flush=True))
+    except ZenohConfigError as e:
+        typer.echo(f"perception-worker serve: {e}", err=True)
+        raise typer.Exit(session_exit(e)) from None
 
 
 @app.command()
+@tls_options
 def build(
     robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
     scene: Annotated[list[str], typer.Option("--scene", "-s", help="scene label (repeatable; none = all)")] = [],
@@ -85,6 +92,7 @@ def build(
 
 
 @app.command()
+@tls_options
 def bench(
     site: Annotated[str, typer.Option(help="site whose paper instructions to run (site1 | site2)")] = "site1",
     robot: Annotated[str, typer.Option(help="robot name")] = "husky1",

@@ -33,9 +33,10 @@ from shared.keyspace import (
     build_key,
     check_chunk,
     obs_fetch_selector,
-    parse_obs_key,
+    parse_frame_key,
     parts_selector,
     robot_key,
+    shows_fetch_selector,
     worker_alive_key,
 )
 from shared.messages import ENCODING, BuildRequest, DecodeError, WorldModelMsg, decode, encode
@@ -58,13 +59,20 @@ def shard_suffixes(index: int, count: int) -> list[str] | None:
     return [f"{s:02d}" for s in range(100) if s % count == index]
 
 
-def selectors(robot: str, scenes: list[str] | None, shard: list[int] | None) -> tuple[list[str], bool]:
-    """Key expressions that fetch exactly z* (and the shard); second value: whether seqs must still be filtered."""
+def selectors(robot: str, scenes: list[str] | None, shard: list[int] | None,
+              classes: list[str] | None = None) -> tuple[list[str], bool]:
+    """Key expressions that fetch exactly z* (and the shard); second value: whether seqs must still be filtered.
+
+    With ``classes``, only the frames of z*'s places that show one of them (the robot's class
+    labels, ``robots/<r>/shows/<place>/<class>/...``): observation filtering by class as well as by place."""
     labels = scenes if scenes else [None]
     suf = shard_suffixes(*shard) if shard is not None else None
-    if suf is None:
-        return [obs_fetch_selector(robot, s, "rgbd") for s in labels], shard is not None
-    return [obs_fetch_selector(robot, s, "rgbd", ending) for s in labels for ending in suf], False
+    endings = [None] if suf is None else suf
+    if classes:
+        sels = [shows_fetch_selector(robot, s, c, "rgbd", e) for s in labels for c in classes for e in endings]
+    else:
+        sels = [obs_fetch_selector(robot, s, "rgbd", e) for s in labels for e in endings]
+    return sels, shard is not None and suf is None
 
 
 @dataclass
@@ -76,6 +84,7 @@ class WorkerSettings:
     robot_timeout_s: float = 2.0
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
     depth_on_demand: bool = True  # AP: fetch a frame's depth image only when a detection needs it
+    class_filter: bool = True  # OF+AP: fetch only the frames whose robot-side class labels include P*'s classes
 
 
 class PerceptionWorker:
@@ -150,11 +159,18 @@ class PerceptionWorker:
         and a frame's depth image (five sixths of its bytes) is fetched only for those that do."""
         return self.s.depth_on_demand and len(plan.classes) < len(OBJECT_CLASSES)
 
+    def filter_classes(self, req: BuildRequest, plan) -> list[str] | None:
+        """The classes to filter the fetch by: P*'s, when the request filters by place too (OF+AP)
+        and P* asks for fewer than every class; None otherwise (B, OF and AP fetch as before)."""
+        if not (self.s.class_filter and req.scenes and req.classifiers) or len(plan.classes) >= len(OBJECT_CLASSES):
+            return None
+        return sorted(plan.classes)
+
     def build(self, req: BuildRequest) -> WorldModelMsg:
         t_start = time.perf_counter()
         plan = self._check(req)
         builder = WorldModelBuilder(plan, req.scenes, self.s.pipeline.fusion, partial=req.shard is not None)
-        sels, filter_seq = selectors(req.robot, req.scenes, req.shard)
+        sels, filter_seq = selectors(req.robot, req.scenes, req.shard, self.filter_classes(req, plan))
         colour_only = self.colour_first(plan)
         inbox: queue.Queue = queue.Queue()
         deadline = time.monotonic() + req.timeout_s
@@ -180,7 +196,7 @@ class PerceptionWorker:
             payload = sample.payload.to_bytes()
             key = str(sample.key_expr)
             try:
-                k = parse_obs_key(key)
+                k = parse_frame_key(key)
             except KeyError_ as e:
                 builder.skip(None, str(e), len(payload))
                 continue

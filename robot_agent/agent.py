@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from robot_agent.class_labels import ClassLabeller
 from robot_agent.localization import SIM_CONFIG, LocalizerConfig, PlanarLocalizer
 from robot_agent.scene_classifier import SceneClassifier, load_scene_detector
 from robot_agent.sources import RGBDImage, SensorFrame
@@ -116,15 +117,17 @@ class AgentStats:
     seconds: float = 0.0
     errors: list[tuple[float, float]] = field(default_factory=list)  # (est - truth) xy error per step
     stage_seconds: dict[str, float] = field(default_factory=lambda: {k: 0.0 for k in
-                                                                     ("localise", "render", "label", "encode", "store", "publish")})
+                                                                     ("localise", "render", "label", "shows", "encode",
+                                                                      "store", "publish")})
 
 
 class Agent:
     def __init__(self, config: AgentConfig, store: ObservationStore, labeller, publisher: Publisher | None = None,
-                 start_pose: Pose2D = Pose2D(0.0, 0.0, 0.0)):
+                 start_pose: Pose2D = Pose2D(0.0, 0.0, 0.0), classes: ClassLabeller | None = None):
         self.config = config
         self.store = store
         self.labeller = labeller
+        self.classes = classes  # labels each stored frame with the object classes it shows (RGBD.shows)
         self.publisher = publisher or NullPublisher()
         self.localizer = PlanarLocalizer(config.localizer, start_pose)
         self.start_pose = start_pose
@@ -208,7 +211,12 @@ class Agent:
             out.append(("odom", Odom(robot=robot, seq=self._seq("odom"), stamp=f.stamp, scene=scene,
                                      odom=[f.odom.x, f.odom.y, f.odom.yaw], pose=p), True))
             if image is not None and (keyframe or pub.wants(scene, "rgbd")):
-                out.append(("rgbd", self._rgbd(f.stamp, scene, p, image), keyframe))
+                rgbd = self._rgbd(f.stamp, scene, p, image)
+                if self.classes is not None:
+                    t_shows = time.perf_counter()
+                    rgbd.shows = self.classes.label(image.color)
+                    tm["shows"] += time.perf_counter() - t_shows
+                out.append(("rgbd", rgbd, keyframe))
         tm["encode"] += time.perf_counter() - t
         for sensor, msg, store in out:
             if store:

@@ -80,6 +80,11 @@ def _floats(tokens: list[str], what: str, lineno: int) -> list[float]:
         raise CarmenError(f"line {lineno}: {what} has a non-numeric field") from None
 
 
+def _finite(values: list[float], what: str, lineno: int) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise CarmenError(f"line {lineno}: {what} has a non-finite field (nan/inf)")
+
+
 def parse_line(line: str, lineno: int = 0) -> OdomRecord | LaserRecord | None:
     """Parse one log line; ``None`` for comments and message types this reader skips."""
     tok = line.split()
@@ -90,6 +95,7 @@ def parse_line(line: str, lineno: int = 0) -> OdomRecord | LaserRecord | None:
         if len(tok) < 10:
             raise CarmenError(f"line {lineno}: ODOM needs 9 fields, got {len(tok) - 1}")
         x, y, th, tv, rv, _acc = _floats(tok[1:7], "ODOM", lineno)
+        _finite([x, y, th], "ODOM pose", lineno)
         ts = tok[7]
         return OdomRecord(Pose2D(x, y, th), tv, rv, _floats([ts], "ODOM timestamp", lineno)[0], ts)
     if kind in ("FLASER", "RLASER"):
@@ -101,6 +107,7 @@ def parse_line(line: str, lineno: int = 0) -> OdomRecord | LaserRecord | None:
             raise CarmenError(f"line {lineno}: {kind} with {n} beams needs {n + 10} fields, got {len(tok)}")
         ranges = np.asarray(_floats(tok[2:2 + n], kind, lineno), dtype=np.float32)
         lx, ly, lth, ox, oy, oth = _floats(tok[2 + n:8 + n], kind, lineno)
+        _finite([lx, ly, lth, ox, oy, oth], f"{kind} pose", lineno)  # ranges may be NaN/inf: dropped as no-returns
         ts = tok[8 + n]
         a0, inc = beam_angles(n)
         return LaserRecord(kind, ranges, a0, inc, Pose2D(lx, ly, lth), Pose2D(ox, oy, oth),

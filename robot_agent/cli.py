@@ -1,7 +1,7 @@
 """``robot-agent``: the robot side of compact-nlu.
 
 Sources: ``sim`` (a site's route in the simulator), ``replay`` (a recorded MCAP log),
-``realsense`` (an Intel D435). With ``--connect ENDPOINT`` the agent joins a Zenoh router:
+``replay-rgbd`` (a real RGB-D sequence, 7-Scenes or TUM layout), ``realsense`` (an Intel D435). With ``--connect ENDPOINT`` the agent joins a Zenoh router:
 it serves its observation store on ``robots/<robot>/obs/**``, streams ``live/<scene>/<sensor>``
 to whoever subscribes, publishes pose and scene, holds the liveliness token and executes
 ``cmd``; it prints a line starting with ``READY`` once all of that is declared. Without
@@ -29,7 +29,7 @@ import typer
 from detectors.cnlu import DEFAULT_MODEL as DETECTOR_MODEL
 from robot_agent.agent import ClassifierLabeller, TruthLabeller
 from robot_agent.carmen import CarmenError, read_scans
-from robot_agent.offline import localize_log, localize_scans, odometry_result, render_map, tum_lines
+from robot_agent.offline import localize_scans, odometry_result, render_map, tum_lines
 from robot_agent.runtime import RobotRuntime, RuntimeSettings
 from robot_agent.scene_classifier import DEFAULT_MODEL
 from robot_agent.service import FetchError, RobotService, fetch
@@ -37,6 +37,7 @@ from robot_agent.sources import RealSenseSource, ReplaySource, SourceError
 from robot_agent.store import ObservationStore, StoreError
 from shared.keyspace import KeyError_, check_chunk, parse_obs_key
 from shared.site import site_path
+from shared.tls_cli import session_exit, tls_options
 from shared.zenoh_config import DEFAULT_ENDPOINT, ZenohConfigError, open_session
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__, rich_markup_mode=None)
@@ -122,7 +123,7 @@ def _run_robot(source, store, labeller, **settings) -> dict:
     try:
         return RobotRuntime(cfg, source, store, labeller).stop_on_signals().run()
     except ZenohConfigError as e:
-        _fail(str(e))
+        _fail(str(e), session_exit(e))
 
 
 def _record_path(record: Optional[Path], robot: str):
@@ -133,6 +134,7 @@ def _record_path(record: Optional[Path], robot: str):
 
 
 @app.command()
+@tls_options
 def sim(
     site: Annotated[str, typer.Option("--site", "-s", help="site file (corpus/sites/site1.json) or bundled site name (site1)")] = "site1",
     record: Annotated[Optional[Path], typer.Option("--record", help="MCAP log of the observation store; re-indexed if it exists, new observations go to a new segment (default: a temporary file, deleted on exit)", dir_okay=False)] = None,
@@ -182,6 +184,7 @@ def sim(
 
 
 @app.command()
+@tls_options
 def replay(
     log: Annotated[Path, typer.Argument(help="recorded MCAP log (robot-agent sim --record)", dir_okay=False)],
     connect: Annotated[Optional[str], CONNECT] = None,
@@ -191,7 +194,8 @@ def replay(
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Play a recorded log back as if live: same keys, labels, poses and payloads; the log is
-    served read-only on robots/<robot>/obs/** (nothing is written to it)."""
+    served read-only on robots/<robot>/obs/** (nothing is written to it). Damaged observations
+    are skipped and counted; exit code 3 when nothing could be played."""
     _logging(verbose)
 
     try:
@@ -206,9 +210,71 @@ def replay(
     robot = robot or source.robot
     _run_robot(source, source.store, _NoLabels(), robot=robot, endpoint=connect, rate=rate,
                exit_when_done=exit_when_done, label_mode="recorded", source_name=f"replay:{log.name}")
+    for s in source.skipped[:20]:
+        typer.echo(f"robot-agent: warning: skipped damaged {s}", err=True)
+    if source.skipped:
+        typer.echo(f"robot-agent: replay skipped {len(source.skipped)} damaged observation(s), "
+                   f"played {source.played}", err=True)
+    if source.played == 0:
+        _fail(f"nothing in {log} could be played ({len(source.skipped)} damaged observation(s))", code=3)
+
+
+@app.command("replay-rgbd")
+@tls_options
+def replay_rgbd(
+    seq_dir: Annotated[Path, typer.Argument(help="RGB-D sequence: 7-Scenes layout (frame-NNNNNN.color.jpg/.depth.png/.pose.txt, camera-intrinsics.txt) or TUM layout (rgb.txt, depth.txt, groundtruth.txt)", file_okay=False)],
+    poses: Annotated[str, typer.Option("--poses", help="camera poses: 'icp' (kiss-icp on the depth point clouds; ATE against the dataset's poses is reported) or 'dataset' (the sequence's own)")] = "icp",
+    scene: Annotated[Optional[str], typer.Option("--scene", help="scene label of the sequence ('kitchen') or labels by time range ('kitchen@0-20,hallway@20-'); default: the scene classifier, which answers 'unknown' on weak evidence")] = None,
+    record: Annotated[Optional[Path], typer.Option("--record", help="MCAP log of the observation store (default: temporary)", dir_okay=False)] = None,
+    connect: Annotated[Optional[str], CONNECT] = None,
+    robot: Annotated[str, ROBOT] = "husky1",
+    rate: Annotated[float, RATE] = 1.0,
+    fps: Annotated[Optional[float], typer.Option("--fps", help="the sequence's frame rate (default: 30 Hz / the frame-number step for 7-Scenes, from the stamps for TUM)", min=0.1)] = None,
+    max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="play only the first N frames", min=1)] = None,
+    voxel_size: Annotated[float, typer.Option(help="kiss-icp voxel (m)", min=0.005)] = 0.05,
+    keyframe_distance: Annotated[float, typer.Option(help="store an RGB-D keyframe every this many metres ... (0: every frame)", min=0)] = 0.0,
+    keyframe_angle: Annotated[float, typer.Option(help="... or degrees turned", min=0)] = 0.0,
+    exit_when_done: Annotated[bool, typer.Option("--exit-when-done", help="with --connect: exit after the sequence instead of serving until Ctrl-C / SIGTERM")] = False,
+    cache_mb: Annotated[float, CACHE] = 256.0,
+    verbose: Annotated[bool, VERBOSE] = False,
+) -> None:
+    """Play a real RGB-D sequence through the robot: poses (kiss-icp or the dataset's), scene labels,
+    the observation store, MCAP recording and live topics, as the simulated robot does.
+
+    A frame that cannot be read is skipped with a warning naming its file; the rest plays."""
+    _logging(verbose)
+    from robot_agent.rgbd_replay import RGBDReplaySource
+
+    try:
+        check_chunk(robot, "robot name")
+        source = RGBDReplaySource(seq_dir, poses=poses, scenes=scene, rate_hz=fps, voxel_size=voxel_size,
+                                  max_frames=max_frames, epoch=time.time())
+    except (SourceError, KeyError_) as e:
+        _fail(str(e))
+    for p in source.problems:
+        typer.echo(f"robot-agent: warning: {p}", err=True)
+    rec, tmp = _record_path(record, robot)
+    store = _open_store(rec, robot)
+    labeller, mode = (_NoLabels(), "given") if source.scenes else _labeller(False, [], False)
+    try:
+        summary = _run_robot(source, store, labeller or _NoLabels(), robot=robot, endpoint=connect, rate=rate,
+                             keyframes={"distance": keyframe_distance, "angle_deg": keyframe_angle},
+                             exit_when_done=exit_when_done, label_mode=mode, source_name=f"rgbd:{seq_dir.name}",
+                             cache_mb=cache_mb)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    ate = source.ate()
+    odo = source.odometry
+    typer.echo("RGBD " + json.dumps({
+        "frames": len(source.trajectory), "skipped": source.problems[len(source.seq.problems):], "poses": poses,
+        "depth_ate_m": None if math.isnan(ate) else round(ate, 4),
+        "icp_ms_per_frame": round(1000 * odo.seconds / max(odo.frames, 1), 1) if odo else None,
+        "stored": (summary or {}).get("stored")}), err=True)
 
 
 @app.command()
+@tls_options
 def realsense(
     record: Annotated[Optional[Path], typer.Option("--record", help="MCAP log of the observation store (default: temporary)", dir_okay=False)] = None,
     connect: Annotated[Optional[str], CONNECT] = None,
@@ -240,6 +306,7 @@ def realsense(
 
 
 @app.command("serve-store")
+@tls_options
 def serve_store(
     log: Annotated[Path, typer.Argument(help="MCAP log to serve read-only", dir_okay=False)],
     connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
@@ -263,7 +330,7 @@ def serve_store(
     try:
         session = open_session(connect)
     except ZenohConfigError as e:
-        _fail(str(e))
+        _fail(str(e), session_exit(e))
     with session, RobotService(session, robot, store, live=False, cache_bytes=int(cache_mb * 2**20)) as svc:
         print(f"READY robot={robot} source=store:{log.name} stored={len(store)}", flush=True)
         stop.wait()
@@ -273,6 +340,7 @@ def serve_store(
 
 
 @app.command()
+@tls_options
 def get(
     selector: Annotated[str, typer.Argument(help="key expression [+ ?_time=[t0..t1]] [+ _parts=color|depth for RGB-D], e.g. 'robots/husky1/obs/kitchen/rgbd/**'")],
     connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
@@ -285,7 +353,7 @@ def get(
     try:
         session = open_session(connect)
     except ZenohConfigError as e:
-        _fail(str(e))
+        _fail(str(e), session_exit(e))
     with session:
         try:
             res = fetch(session, selector, timeout)
@@ -323,25 +391,65 @@ def info(
 
 
 @app.command()
-def localize(
-    log: Annotated[Path, typer.Argument(help="CARMEN log (.clf or .clf.bz2) with ODOM and FLASER/RLASER lines", dir_okay=False)],
-    out: Annotated[Path, typer.Option("--out", "-o", help="TUM trajectory: one 'timestamp x y z qx qy qz qw' line per scan", dir_okay=False)] = Path("poses.txt"),
-    map_png: Annotated[Optional[Path], typer.Option("--map", help="also draw the scans at the estimated poses to this PNG", dir_okay=False)] = None,
+def convert(
+    log: Annotated[Path, typer.Argument(help="MCAP log to read (any layout: old JSON, killed, damaged)", dir_okay=False)],
+    out: Annotated[Path, typer.Argument(help="new log to write (must not exist)", dir_okay=False)],
 ) -> None:
-    """Localise a recorded laser log (kiss-icp with the odometry prior); timestamps are the scan lines' ipc_timestamp as written."""
+    """Copy every readable observation into a new chunked, indexed, zstd-compressed log (old JSON
+    logs to protobuf; a killed or damaged log to one with a summary, for indexed readers)."""
+    from robot_agent.store import convert as convert_log
 
     if not log.exists():
         _fail(f"log {log} does not exist")
     try:
-        res = localize_log(log)
-    except CarmenError as e:
+        n, skipped = convert_log(log, out)
+    except StoreError as e:
+        _fail(str(e))
+    for s in skipped:
+        typer.echo(f"robot-agent: warning: {s}", err=True)
+    typer.echo(json.dumps({"written": n, "skipped": len(skipped), "out": str(out)}))
+    if n == 0:
+        _fail(f"nothing in {log} could be read", code=3)
+
+
+@app.command()
+def localize(
+    log: Annotated[Path, typer.Argument(help="CARMEN log (.clf or .clf.bz2) with ODOM and FLASER/RLASER lines", dir_okay=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="TUM trajectory: one 'timestamp x y z qx qy qz qw' line per scan", dir_okay=False)] = Path("poses.txt"),
+    map_png: Annotated[Path | None, typer.Option("--map", help="also draw the scans at the estimated poses to this PNG (with the accepted loop closures)", dir_okay=False)] = None,
+    map_before: Annotated[Path | None, typer.Option("--map-before", help="... and at kiss-icp's poses before loop closure to this PNG", dir_okay=False)] = None,
+    loops: Annotated[bool, typer.Option("--loops/--no-loops", help="loop closure + pose graph behind kiss-icp (--no-loops: kiss-icp odometry only)")] = True,
+    relations: Annotated[Path | None, typer.Option("--relations", help="score the trajectory with the Kümmerle et al. relation metric: a file of 't1 t2 x y z roll pitch yaw' lines", dir_okay=False)] = None,
+    tolerance: Annotated[float, typer.Option("--stamp-tolerance", help="a relation's stamp matches a scan within this (s)", min=0)] = 0.01,
+    verbose: Annotated[bool, VERBOSE] = False,
+) -> None:
+    """Localise a recorded laser log (kiss-icp with the odometry prior, loop closure and a pose graph);
+    timestamps are the scan lines' ipc_timestamp as written. Prints a JSON summary last."""
+    from robot_agent.offline import CARMEN_CONFIG, CARMEN_LOOPS_CONFIG, before_loops, closure_segments, log_summary
+    from robot_agent.relations import RelationsError, read_relations, score_relations
+
+    _logging(verbose)
+    if not log.exists():
+        _fail(f"log {log} does not exist")
+    try:
+        rel = read_relations(relations) if relations is not None else None
+        scans = read_scans(log)
+        res = localize_scans(scans, CARMEN_LOOPS_CONFIG if loops else CARMEN_CONFIG)
+        score = score_relations([s.ipc_timestamp for s in scans], res.poses, rel, tolerance) if rel else None
+    except (CarmenError, RelationsError) as e:
         _fail(str(e))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(tum_lines(res)) + "\n")
     typer.echo(f"{len(res.scans)} scans → {out}; {res.large} corrections > 0.5 m / 10° vs odometry, "
                f"{res.large_vs_prior} vs the motion prior; {res.ms_per_scan:.2f} ms/scan")
+    summary = log_summary(res)
+    if score is not None:
+        summary["relations"] = score.as_dict()
     if map_png is not None:
-        typer.echo(f"map → {render_map(res, map_png, title=log.name)}")
+        typer.echo(f"map → {render_map(res, map_png, title=f'{log.name} (loops)' if loops else log.name, closures=closure_segments(res))}")
+    if map_before is not None:
+        typer.echo(f"map before loop closure → {render_map(before_loops(res), map_before, title=f'{log.name} (kiss-icp only)')}")
+    typer.echo(json.dumps(summary))
 
 
 @app.command("map")

@@ -21,6 +21,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from robot_agent.command_checks import check_command
 from shared.geometry import Pose2D, wrap_angle
 from shared.messages import Command, Status
 
@@ -119,6 +120,10 @@ class Executor:
     def _navigate(self, cmd: Command) -> None:
         if cmd.target is None:
             self._status(cmd.id, "failed", message="navigate command without a target")
+            return
+        refused = check_command(cmd, self.get_pose(), self.bounds)  # robot_agent/command_checks.py
+        if refused is not None:
+            self._status(cmd.id, "failed", message=f"refused: {refused}")
             return
         c = cmd.target.center
         if not all(math.isfinite(v) for v in c):

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from robot_agent.loop_closure import LoopCloser, LoopConfig
 from shared.geometry import Pose2D, wrap_angle
 
 
@@ -50,6 +51,8 @@ class LocalizerConfig(BaseModel):
     register_margin: float = Field(1.0, ge=0, description="register only points closer than max_range minus this (m), "
                                    "but map them all: the map then always reaches beyond what is registered, so new "
                                    "points at the range limit cannot pull the estimate back towards the map's edge")
+    loops: LoopConfig | None = Field(None, description="loop closure and a pose graph behind kiss-icp (None = off: "
+                                     "odometry only); see robot_agent.loop_closure")
 
 
 # The simulator's LIDAR (25 m, 1 cm noise) with wheel odometry: a tight kernel on the raw
@@ -106,6 +109,8 @@ class Step:
     correction: Pose2D  # ICP's change relative to the odometry prediction
     points: int
     prior_correction: Pose2D | None = None  # ... relative to the motion prior it started from (see odometry_weight)
+    odometry_pose: Pose2D | None = None  # kiss-icp's own estimate before loop-closure correction (= pose without loops)
+    keyframe: bool = False  # the scan became a loop-closure keyframe
 
 
 class PlanarLocalizer:
@@ -131,11 +136,18 @@ class PlanarLocalizer:
         self._last_odom: np.ndarray | None = None
         self.frames = 0
         self.rechecks = 0
+        self.loops: LoopCloser | None = LoopCloser(cfg.loops) if cfg.loops is not None else None
+
+    @property
+    def odometry_pose(self) -> Pose2D:
+        """Latest kiss-icp estimate in the map frame (no loop-closure correction)."""
+        return Pose2D.from_matrix(self._start @ self._icp.last_pose)
 
     @property
     def pose(self) -> Pose2D:
-        """Latest estimate in the map frame."""
-        return Pose2D.from_matrix(self._start @ self._icp.last_pose)
+        """Latest estimate in the map frame (corrected by the pose graph when loop closure is on)."""
+        p = self.odometry_pose
+        return self.loops.corrected(p) if self.loops is not None else p
 
     def update(self, ranges: np.ndarray, angle_min: float, angle_increment: float, odom: Pose2D,
                mount: Pose2D | None = None) -> Step:
@@ -161,7 +173,9 @@ class PlanarLocalizer:
         icp.last_pose = new_pose
         self.frames += 1
         corr = Pose2D.from_matrix(np.linalg.inv(by_odometry) @ new_pose)
-        return Step(self.pose, corr, len(pts), Pose2D.from_matrix(np.linalg.inv(predicted) @ new_pose))
+        raw = self.odometry_pose
+        kf = self.loops.add(self.frames - 1, raw, pts) if self.loops is not None and len(pts) >= 3 else False
+        return Step(self.pose, corr, len(pts), Pose2D.from_matrix(np.linalg.inv(predicted) @ new_pose), raw, kf)
 
     def _prior(self, odom_delta: np.ndarray) -> np.ndarray:
         """The motion prior: the odometry increment, blended (per x, y, yaw) with the last estimated motion."""

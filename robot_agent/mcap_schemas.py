@@ -1,21 +1,26 @@
-"""Observations as MCAP records with Foxglove well-known schemas (JSON-schema encoding).
+"""Observations as MCAP records with Foxglove well-known schemas in protobuf encoding.
 
-Each stored observation becomes Foxglove messages that Foxglove Studio can show:
+Each stored observation becomes Foxglove messages that Foxglove can show, followed by one
+small ``cnlu`` record that completes it:
 
-| sensor | topic | schema |
+| sensor | topic | schema (encoding) |
 |---|---|---|
-| rgbd | ``/<robot>/<scene>/rgbd/depth`` then ``/<robot>/<scene>/rgbd/color`` | ``foxglove.CompressedImage`` (16-bit PNG, JPEG) |
-| scan | ``/<robot>/<scene>/scan`` | ``foxglove.LaserScan`` |
-| odom | ``/<robot>/<scene>/odom`` (+ ``/tf``) | ``foxglove.PoseInFrame`` (+ ``foxglove.FrameTransform`` map→base_link) |
+| rgbd | ``/<robot>/<scene>/rgbd/depth``, ``.../rgbd/color`` | ``foxglove.CompressedImage`` (protobuf; 16-bit PNG, JPEG) |
+| scan | ``/<robot>/<scene>/scan`` | ``foxglove.LaserScan`` (protobuf) |
+| odom | ``/<robot>/<scene>/odom``, ``/tf`` | ``foxglove.PoseInFrame``, ``foxglove.FrameTransform`` (protobuf) |
+| every sensor | ``/<robot>/<scene>/<sensor>/meta`` | ``cnlu.Meta`` (JSON): the fields Foxglove's schemas lack |
 
-Binary data is base64 in the JSON (as Foxglove's JSON encoding expects). The scene label
-and seq are channel metadata (``robot``, ``scene``, ``sensor``), the MCAP message
-``sequence`` and a ``cnlu`` member of each message. ``cnlu`` also holds the fields that
-Foxglove's schemas lack (intrinsics, extrinsics, exact stamps, odometry, the raw float32
-ranges), so that :func:`to_message` rebuilds exactly the ``shared.messages`` object that was
-recorded, and :func:`shared.messages.encode` of it gives the same bytes that were served live.
-The record of an RGB-D frame with the full ``cnlu`` is written *last* (colour after depth): an
-observation exists in the log once that record is complete.
+The image bytes are the observation's own JPEG/PNG (no base64, no re-encoding); the scan's
+ranges are the float32 values as doubles (exact; the raw float32 bytes go to ``cnlu.Meta``
+only when a NaN payload would not survive the round trip). ``cnlu.Meta`` holds what the
+Foxglove schemas lack (exact float stamps, scene label, seq, pose, intrinsics, extrinsics,
+odometry), so that :func:`to_message` rebuilds exactly the ``shared.messages`` object that was
+recorded and :func:`shared.messages.encode` of it gives the bytes that were served live. The
+``meta`` record is written *last*: an observation exists in the log once it is complete.
+
+Logs written before this format (JSON records with base64 images, schema encoding
+``jsonschema``, channels without the ``format`` metadata) are still read: :func:`to_message`
+takes either kind of record set.
 """
 from __future__ import annotations
 
@@ -24,103 +29,117 @@ import json
 import math
 
 import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from google.protobuf import descriptor_pb2
 
 from shared.geometry import yaw_to_quaternion
 from shared.messages import RGBD, Message, Odom, Scan
 
-ENCODING = "json"
-SCHEMA_ENCODING = "jsonschema"
-
-_TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0},
-                                                         "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
-_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
-_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
-_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
-_CNLU = {"type": "object", "description": "compact-nlu metadata: scene label, seq, and what the Foxglove schema lacks"}
-
-SCHEMAS: dict[str, dict] = {
-    "foxglove.CompressedImage": {
-        "title": "foxglove.CompressedImage", "description": "A compressed image", "type": "object",
-        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
-                       "data": {"type": "string", "contentEncoding": "base64"}, "format": {"type": "string"},
-                       "cnlu": _CNLU}},
-    "foxglove.LaserScan": {
-        "title": "foxglove.LaserScan", "description": "A single scan from a planar laser range-finder", "type": "object",
-        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE,
-                       "start_angle": {"type": "number"}, "end_angle": {"type": "number"},
-                       "ranges": {"type": "array", "items": {"type": "number"}},
-                       "intensities": {"type": "array", "items": {"type": "number"}}, "cnlu": _CNLU}},
-    "foxglove.PoseInFrame": {
-        "title": "foxglove.PoseInFrame", "description": "A timestamped pose in a named coordinate frame", "type": "object",
-        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE, "cnlu": _CNLU}},
-    "foxglove.FrameTransform": {
-        "title": "foxglove.FrameTransform", "description": "A transform between two reference frames", "type": "object",
-        "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"},
-                       "translation": _VEC3, "rotation": _QUAT}},
-}
+FORMAT = "cnlu-pb/2"  # channel metadata "format" of this layout; absent in the old JSON logs
+META_SCHEMA = "cnlu.Meta"
+_META_JSONSCHEMA = {"title": META_SCHEMA, "type": "object",
+                    "description": "compact-nlu observation fields that the Foxglove schemas lack (exact stamp, scene, "
+                                   "seq, pose, intrinsics, extrinsics, odometry)"}
+PROTO_TYPES = {"foxglove.CompressedImage": CompressedImage, "foxglove.LaserScan": LaserScan,
+               "foxglove.PoseInFrame": PoseInFrame, "foxglove.FrameTransform": FrameTransform}
 
 
-def stamp_time(stamp: float) -> dict:
-    sec = math.floor(stamp) if stamp >= 0 else 0
-    nsec = min(999_999_999, max(0, int(round((stamp - sec) * 1e9)))) if stamp >= 0 else 0
-    return {"sec": int(sec), "nsec": nsec}
+def _file_descriptor_set(message_cls) -> bytes:
+    """The FileDescriptorSet of a message type and its dependencies, as MCAP protobuf schemas expect."""
+    fds = descriptor_pb2.FileDescriptorSet()
+    seen: set[str] = set()
+
+    def add(fd) -> None:
+        if fd.name in seen:
+            return
+        seen.add(fd.name)
+        for dep in fd.dependencies:
+            add(dep)
+        fd.CopyToProto(fds.file.add())
+
+    add(message_cls.DESCRIPTOR.file)
+    return fds.SerializeToString()
+
+
+def schema(name: str) -> tuple[str, bytes]:
+    """(schema encoding, schema data) of a schema this module writes."""
+    if name == META_SCHEMA:
+        return "jsonschema", json.dumps(_META_JSONSCHEMA).encode()
+    return "protobuf", _file_descriptor_set(PROTO_TYPES[name])
+
+
+def message_encoding(name: str) -> str:
+    return "json" if name == META_SCHEMA else "protobuf"
 
 
 def stamp_ns(stamp: float) -> int:
-    return max(0, int(round(stamp * 1e9)))
+    return max(0, round(stamp * 1e9)) if math.isfinite(stamp) else 0
 
 
-def _b64(b: bytes) -> str:
-    return base64.b64encode(b).decode("ascii")
+def _stamp(ts, stamp: float) -> None:
+    ns = stamp_ns(stamp)
+    ts.seconds, ts.nanos = ns // 1_000_000_000, ns % 1_000_000_000
 
 
-def _pose(x: float, y: float, yaw: float) -> dict:
+def _pose(p, x: float, y: float, yaw: float) -> None:
     qx, qy, qz, qw = yaw_to_quaternion(yaw)
-    return {"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+    p.position.x, p.position.y, p.position.z = x, y, 0.0
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = qx, qy, qz, qw
 
 
 def topic(robot: str, scene: str, stream: str) -> str:
     return f"/{robot}/{scene}/{stream}"
 
 
-def records(msg: Message) -> list[tuple[str, str, dict]]:
-    """(stream, schema name, JSON body) records of one observation, in write order; the last
-    one completes the observation. ``stream`` is ``rgbd/depth``, ``rgbd/color``, ``scan``, ``odom`` or ``tf``."""
-    t = stamp_time(msg.stamp)
+def _meta(msg: Message, exclude: set[str]) -> bytes:
+    d = msg.model_dump(mode="python", exclude=exclude)
+    d["schema"] = msg.SCHEMA
+    return json.dumps(d, separators=(",", ":"), allow_nan=True).encode()
+
+
+def records(msg: Message) -> list[tuple[str, str, bytes]]:
+    """(stream, schema name, encoded body) records of one observation, in write order; the last
+    one (``<sensor>/meta``) completes the observation."""
     if isinstance(msg, RGBD):
-        meta = msg.model_dump(mode="python", exclude={"color_jpeg", "depth_png"})
-        return [
-            ("rgbd/depth", "foxglove.CompressedImage",
-             {"timestamp": t, "frame_id": "camera_depth_optical", "data": _b64(msg.depth_png), "format": "png",
-              "cnlu": {"seq": msg.seq, "scene": msg.scene}}),
-            ("rgbd/color", "foxglove.CompressedImage",
-             {"timestamp": t, "frame_id": "camera_color_optical", "data": _b64(msg.color_jpeg), "format": "jpeg",
-              "cnlu": meta}),
-        ]
+        depth = CompressedImage(frame_id="camera_depth_optical", data=msg.depth_png, format="png")
+        _stamp(depth.timestamp, msg.stamp)
+        color = CompressedImage(frame_id="camera_color_optical", data=msg.color_jpeg, format="jpeg")
+        _stamp(color.timestamp, msg.stamp)
+        return [("rgbd/depth", "foxglove.CompressedImage", depth.SerializeToString()),
+                ("rgbd/color", "foxglove.CompressedImage", color.SerializeToString()),
+                ("rgbd/meta", META_SCHEMA, _meta(msg, {"color_jpeg", "depth_png"}))]
     if isinstance(msg, Scan):
         r = np.frombuffer(msg.ranges, dtype="<f4")
-        meta = msg.model_dump(mode="python", exclude={"ranges"})
-        meta["ranges_f32"] = _b64(msg.ranges)
-        shown = np.where(np.isfinite(r), r, 0.0).astype(float).tolist()
-        return [("scan", "foxglove.LaserScan",
-                 {"timestamp": t, "frame_id": "laser", "pose": _pose(0.0, 0.0, 0.0),
-                  "start_angle": msg.angle_min, "end_angle": msg.angle_min + msg.angle_increment * max(0, len(r) - 1),
-                  "ranges": shown, "intensities": [], "cnlu": meta})]
+        as_f8 = r.astype("<f8")
+        exact = as_f8.astype("<f4").tobytes() == msg.ranges
+        ls = LaserScan(frame_id="laser", start_angle=msg.angle_min,
+                       end_angle=msg.angle_min + msg.angle_increment * max(0, len(r) - 1))
+        _stamp(ls.timestamp, msg.stamp)
+        _pose(ls.pose, 0.0, 0.0, 0.0)
+        ls.ranges.extend(as_f8.tolist())
+        meta = json.loads(_meta(msg, {"ranges"}))
+        meta["n_ranges"] = len(r)
+        if not exact:
+            meta["ranges_f32"] = base64.b64encode(msg.ranges).decode("ascii")
+        return [("scan", "foxglove.LaserScan", ls.SerializeToString()),
+                ("scan/meta", META_SCHEMA, json.dumps(meta, separators=(",", ":")).encode())]
     if isinstance(msg, Odom):
         x, y, yaw = msg.pose
+        tf = FrameTransform(parent_frame_id="map", child_frame_id=f"{msg.robot}/base_link")
+        _stamp(tf.timestamp, msg.stamp)
         qx, qy, qz, qw = yaw_to_quaternion(yaw)
-        return [
-            ("tf", "foxglove.FrameTransform",
-             {"timestamp": t, "parent_frame_id": "map", "child_frame_id": f"{msg.robot}/base_link",
-              "translation": {"x": x, "y": y, "z": 0.0}, "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}}),
-            ("odom", "foxglove.PoseInFrame",
-             {"timestamp": t, "frame_id": "map", "pose": _pose(x, y, yaw), "cnlu": msg.model_dump(mode="python")}),
-        ]
+        tf.translation.x, tf.translation.y = x, y
+        tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = qx, qy, qz, qw
+        pif = PoseInFrame(frame_id="map")
+        _stamp(pif.timestamp, msg.stamp)
+        _pose(pif.pose, x, y, yaw)
+        return [("tf", "foxglove.FrameTransform", tf.SerializeToString()),
+                ("odom", "foxglove.PoseInFrame", pif.SerializeToString()),
+                ("odom/meta", META_SCHEMA, _meta(msg, set()))]
     raise TypeError(f"cannot record a {type(msg).__name__}")
-
-
-def dumps(body: dict) -> bytes:
-    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
 
 
 class RecordError(ValueError):
@@ -128,25 +147,62 @@ class RecordError(ValueError):
 
 
 def to_message(sensor: str, parts: dict[str, bytes]) -> Message:
-    """Rebuild the observation from its records' JSON bodies (keyed by stream)."""
+    """Rebuild the observation from its records' bodies (keyed by stream), either layout."""
     try:
-        if sensor == "rgbd":
-            color, depth = json.loads(parts["rgbd/color"]), json.loads(parts["rgbd/depth"])
-            return RGBD(**color["cnlu"], color_jpeg=base64.b64decode(color["data"]),
-                        depth_png=base64.b64decode(depth["data"]))
-        if sensor == "scan":
-            meta = dict(json.loads(parts["scan"])["cnlu"])
-            raw = base64.b64decode(meta.pop("ranges_f32"))
-            return Scan(**meta, ranges=raw)
-        if sensor == "odom":
-            return Odom(**json.loads(parts["odom"])["cnlu"])
+        if f"{sensor}/meta" in parts:
+            return _from_pb(sensor, parts)
+        return _from_legacy_json(sensor, parts)
     except RecordError:
         raise
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 - protobuf, json and pydantic errors alike mean a damaged record
         raise RecordError(f"stored {sensor} record is damaged: {type(e).__name__}: {e}") from None
+
+
+def _from_pb(sensor: str, parts: dict[str, bytes]) -> Message:
+    meta = json.loads(parts[f"{sensor}/meta"])
+    meta.pop("schema", None)
+    if sensor == "rgbd":
+        color, depth = CompressedImage(), CompressedImage()
+        color.ParseFromString(parts["rgbd/color"])
+        depth.ParseFromString(parts["rgbd/depth"])
+        return RGBD(**meta, color_jpeg=color.data, depth_png=depth.data)
+    if sensor == "scan":
+        n = meta.pop("n_ranges")
+        raw = meta.pop("ranges_f32", None)
+        if raw is not None:
+            ranges = base64.b64decode(raw)
+        else:
+            ls = LaserScan()
+            ls.ParseFromString(parts["scan"])
+            ranges = np.asarray(ls.ranges, dtype="<f8").astype("<f4").tobytes()
+        if len(ranges) != 4 * n:
+            raise RecordError(f"stored scan has {len(ranges) // 4} ranges, its metadata says {n}")
+        return Scan(**meta, ranges=ranges)
+    if sensor == "odom":
+        return Odom(**meta)
     raise RecordError(f"unknown sensor {sensor!r}")
 
 
-SENSOR_STREAMS = {"rgbd": ("rgbd/depth", "rgbd/color"), "scan": ("scan",), "odom": ("odom",)}
-LAST_STREAM = {s: streams[-1] for s, streams in SENSOR_STREAMS.items()}
-STREAM_SENSOR = {st: s for s, streams in SENSOR_STREAMS.items() for st in streams}
+def _from_legacy_json(sensor: str, parts: dict[str, bytes]) -> Message:
+    if sensor == "rgbd":
+        color, depth = json.loads(parts["rgbd/color"]), json.loads(parts["rgbd/depth"])
+        return RGBD(**color["cnlu"], color_jpeg=base64.b64decode(color["data"]),
+                    depth_png=base64.b64decode(depth["data"]))
+    if sensor == "scan":
+        meta = dict(json.loads(parts["scan"])["cnlu"])
+        raw = base64.b64decode(meta.pop("ranges_f32"))
+        return Scan(**meta, ranges=raw)
+    if sensor == "odom":
+        return Odom(**json.loads(parts["odom"])["cnlu"])
+    raise RecordError(f"unknown sensor {sensor!r}")
+
+
+# streams needed to rebuild an observation (display-only ones, e.g. /tf and the PoseInFrame, are not)
+SENSOR_STREAMS = {"rgbd": ("rgbd/depth", "rgbd/color", "rgbd/meta"), "scan": ("scan", "scan/meta"),
+                  "odom": ("odom/meta",)}
+LAST_STREAM = {s: f"{s}/meta" for s in SENSOR_STREAMS}
+STREAM_SENSOR = {"rgbd/depth": "rgbd", "rgbd/color": "rgbd", "rgbd/meta": "rgbd", "scan": "scan",
+                 "scan/meta": "scan", "odom": "odom", "odom/meta": "odom"}
+# the old JSON layout (no "format" channel metadata)
+LEGACY_SENSOR_STREAMS = {"rgbd": ("rgbd/depth", "rgbd/color"), "scan": ("scan",), "odom": ("odom",)}
+LEGACY_LAST_STREAM = {s: streams[-1] for s, streams in LEGACY_SENSOR_STREAMS.items()}

@@ -4,6 +4,7 @@ Used by ``robot-agent localize`` / ``robot-agent map`` and by the localisation b
 """
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -13,6 +14,7 @@ import numpy as np
 
 from robot_agent.carmen import LaserRecord, read_scans
 from robot_agent.localization import LocalizerConfig, PlanarLocalizer, is_large, scan_points
+from robot_agent.loop_closure import LoopCloser, LoopConfig
 from shared.geometry import Pose2D, yaw_to_quaternion
 
 # CARMEN logs (SICK LMS): no-return readings are written as ~81.9 m; real returns stay well below 50 m.
@@ -26,6 +28,16 @@ from shared.geometry import Pose2D, yaw_to_quaternion
 # 0.7 on MIT: 52 407, constant velocity alone on MIT: 58 164).
 CARMEN_CONFIG = LocalizerConfig(max_range=50.0, voxel_size=0.2, fixed_threshold=0.3, kernel=0.01, register_raw=True,
                                 odometry_weight=0.5)
+# ... with loop closure and the pose graph behind it (robot_agent.loop_closure)
+CARMEN_LOOPS_CONFIG = CARMEN_CONFIG.model_copy(update={"loops": LoopConfig()})
+
+log = logging.getLogger("cnlu.offline")
+
+
+def has_odometry(scans: list[LaserRecord]) -> bool:
+    """Whether the scans' odometry moves at all (a log without odometry repeats one pose, usually zeros)."""
+    o = np.array([s.odom.as_tuple() for s in scans])
+    return len(o) < 2 or bool(np.ptp(o, axis=0).max() > 1e-9)
 
 
 @dataclass
@@ -38,35 +50,55 @@ class LogResult:
     large: int = field(default=0)  # corrections > 0.5 m / 10° relative to the log's odometry
     prior_corrections: list[Pose2D] = field(default_factory=list)
     large_vs_prior: int = field(default=0)  # ... relative to the motion prior (odometry blended with the last motion)
+    odometry_poses: list[Pose2D] = field(default_factory=list)  # kiss-icp's poses before loop-closure correction
+    loops: LoopCloser | None = None  # the loop closer (keyframes, closures, graph) when loop closure was on
+    step_seconds: list[float] = field(default_factory=list)  # per scan: odometry + graph upkeep (+ search, solves)
 
     @property
     def ms_per_scan(self) -> float:
         return 1000.0 * self.seconds / max(1, len(self.scans))
+
+    @property
+    def median_ms_per_scan(self) -> float:
+        return 1000.0 * float(np.median(self.step_seconds)) if self.step_seconds else float("nan")
 
 
 def localize_scans(scans: list[LaserRecord], config: LocalizerConfig = CARMEN_CONFIG,
                    start_pose: Pose2D | None = None, progress=None) -> LogResult:
     """Run the localiser over the scans; the map frame starts at the first scan's odometry
     pose unless ``start_pose`` is given."""
+    if not scans:
+        raise ValueError("no scans to localise")
+    if config.odometry_weight > 0 and not has_odometry(scans):
+        log.warning("the log has no odometry (every scan's odometry pose is %s): localising from the scans alone, "
+                    "with a constant-velocity motion prior", scans[0].odom)
+        config = config.model_copy(update={"odometry_weight": 0.0})
     start = start_pose if start_pose is not None else scans[0].odom
     loc = PlanarLocalizer(config, start)
-    poses, corr, prior = [], [], []
+    poses, corr, prior, raw, times = [], [], [], [], []
     t0 = time.perf_counter()
     for i, s in enumerate(scans):
+        ts = time.perf_counter()
         step = loc.update(s.ranges, s.angle_min, s.angle_increment, s.odom, Pose2D(0.0, 0.0, s.mount_yaw))
+        times.append(time.perf_counter() - ts)
         poses.append(step.pose)
+        raw.append(step.odometry_pose)
         corr.append(step.correction)
         prior.append(step.prior_correction)
         if progress is not None:
             progress(i)
+    if loc.loops is not None:  # second search pass on the corrected trajectory, then every scan follows its keyframe
+        loc.loops.finish()
+        poses = loc.loops.trajectory(list(enumerate(raw)))
     dt = time.perf_counter() - t0
-    res = LogResult(scans, poses, corr, dt, config, prior_corrections=prior)
+    res = LogResult(scans, poses, corr, dt, config, prior_corrections=prior, odometry_poses=raw, loops=loc.loops,
+                    step_seconds=times)
     res.large = sum(is_large(c) for c in corr[1:])
     res.large_vs_prior = sum(is_large(c) for c in prior[1:])
     return res
 
 
-def localize_log(path: str | Path, config: LocalizerConfig = CARMEN_CONFIG, progress=None) -> LogResult:
+def localize_log(path: str | Path, config: LocalizerConfig = CARMEN_LOOPS_CONFIG, progress=None) -> LogResult:
     return localize_scans(read_scans(path), config, progress=progress)
 
 
@@ -95,11 +127,33 @@ def occupied_cells(points: np.ndarray, cell: float = 0.05) -> int:
     if len(points) == 0:
         return 0
     ij = np.floor(points / cell).astype(np.int64)
-    return int(len(np.unique(ij, axis=0)))
+    return len(np.unique(ij, axis=0))
 
 
-def render_map(result: LogResult, out: str | Path, resolution: float = 0.05, title: str = "") -> Path:
-    """Draw every scan at its estimated pose (log-density occupancy image) plus the trajectory, to PNG."""
+def log_summary(result: LogResult) -> dict:
+    """Scans, timings, map sharpness and (with loop closure) closures found / accepted / rejected."""
+    out = {"scans": len(result.scans), "seconds": round(result.seconds, 2), "ms_per_scan": round(result.ms_per_scan, 2),
+           "median_ms_per_scan": round(result.median_ms_per_scan, 2), "large_corrections": result.large,
+           "occupied_5cm_cells": occupied_cells(world_points(result))}
+    if result.loops is not None:
+        out["occupied_5cm_cells_before_loops"] = occupied_cells(world_points(before_loops(result)))
+        out["loops"] = result.loops.summary()
+    return out
+
+
+def closure_segments(result: LogResult, poses: list[Pose2D] | None = None) -> list[tuple[Pose2D, Pose2D]]:
+    """The accepted loop closures as (earlier, later) keyframe positions on ``poses`` (default: the result's)."""
+    if result.loops is None:
+        return []
+    poses = poses if poses is not None else result.poses
+    kf = result.loops.keyframes
+    return [(poses[kf[c.i].index], poses[kf[c.j].index]) for c in result.loops.closures if c.accepted]
+
+
+def render_map(result: LogResult, out: str | Path, resolution: float = 0.05, title: str = "",
+               closures: list[tuple[Pose2D, Pose2D]] | None = None) -> Path:
+    """Draw every scan at its estimated pose (log-density occupancy image) plus the trajectory, to PNG;
+    ``closures``: pairs of positions to join (blue), e.g. :func:`closure_segments`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,6 +173,9 @@ def render_map(result: LogResult, out: str | Path, resolution: float = 0.05, tit
     ax.imshow(img, origin="lower", cmap="gray_r", extent=(lo[0], hi[0], lo[1], hi[1]),
               vmax=np.percentile(img[img > 0], 99) if np.any(img > 0) else 1, interpolation="nearest")
     ax.plot(traj[:, 0], traj[:, 1], "-", color="tab:red", lw=0.4, alpha=0.6)
+    if closures:
+        for a, b in closures:
+            ax.plot([a.x, b.x], [a.y, b.y], "-", color="tab:blue", lw=0.5, alpha=0.7)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -137,6 +194,12 @@ def odometry_result(scans: list[LaserRecord], config: LocalizerConfig = CARMEN_C
     start = scans[0].odom
     poses = [start.compose(start.between(s.odom)) for s in scans]
     return LogResult(scans, poses, [Pose2D(0, 0, 0)] * len(scans), 0.0, config)
+
+
+def before_loops(result: LogResult) -> LogResult:
+    """The same run at kiss-icp's poses, before loop-closure correction (for before/after maps)."""
+    return LogResult(result.scans, list(result.odometry_poses or result.poses), result.corrections, result.seconds,
+                     result.config, result.large, result.prior_corrections, result.large_vs_prior)
 
 
 def segment_stats(result: LogResult) -> dict[str, float]:

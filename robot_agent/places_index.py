@@ -1,5 +1,5 @@
-"""What a robot's stored observations show: its map of labelled places, and the places each
-stored RGB-D frame views.
+"""What a robot's stored observations show: its map of labelled places, the places each stored
+RGB-D frame views, and the object classes the robot's detector found in each frame.
 
 The index follows the store (:meth:`PlaceIndex.attach`): every stored scan taken a keyframe's
 distance or turn from the last one it used adds to the map (:class:`shared.places.PlaceMapBuilder`),
@@ -10,6 +10,12 @@ serve-store``, has the same index as the robot that wrote it.
 The map changes while the robot explores (a room first seen through a door is named by the
 poses inside it once the robot gets there), so the places a frame views are computed against
 the current map, when asked, and kept until the map is renewed (at most every ``refresh_s``).
+
+A get by what frames show (``robots/<r>/shows/<place>/<class>/rgbd/<seq>``, :meth:`PlaceIndex.shown_entries`)
+brings the frames taken in or looking into the place in which the class was detected: observation
+filtering by class as well as by place. A frame the robot did not label with classes (``RGBD.shows``
+is None: a robot running without class labels, an old log) is served for every class, so that such a
+robot costs what it did before and loses nothing.
 """
 from __future__ import annotations
 
@@ -23,9 +29,10 @@ import numpy as np
 
 from robot_agent.store import ObsEntry, ObservationStore
 from shared.geometry import wrap_angle
-from shared.keyspace import obs_key, obs_selector
+from shared.keyspace import obs_key, obs_selector, shows_key, shows_selector
 from shared.messages import RGBD, Message, Scan
 from shared.places import PlaceMap, PlaceMapBuilder, camera_view
+from shared.vocabulary import OBJECT_CLASSES
 
 log = logging.getLogger("cnlu.places")
 
@@ -46,6 +53,7 @@ class PlaceIndex:
         self._map: PlaceMap | None = None
         self._built_at = -math.inf
         self._views: dict[int, tuple[int, frozenset[str]]] = {}  # seq → (map version, places viewed)
+        self._shows: dict[int, tuple[str, ...]] = {}  # seq → classes found in the frame (every class: not labelled)
         self.observe_s = 0.0  # time spent adding scans to the map
 
     # ---- following the store -----------------------------------------------------------------
@@ -67,6 +75,8 @@ class PlaceIndex:
             with self._lock:
                 self._cameras[msg.seq] = (tuple(msg.pose), axis, fov)
                 self._views.pop(msg.seq, None)
+                self._shows[msg.seq] = (OBJECT_CLASSES if msg.shows is None
+                                        else tuple(c for c in OBJECT_CLASSES if c in msg.shows))
 
     def _add_scan(self, msg: Scan) -> None:
         pose = tuple(float(v) for v in msg.pose)
@@ -120,6 +130,36 @@ class PlaceIndex:
                 continue
             viewed = self.views(e.seq, place_map)
             key = next((k for k in (obs_key(robot, p, "rgbd", e.seq) for p in asked if p != e.scene and p in viewed)
+                        if intersects(k)), None)
+            if key is not None:
+                out.append((key, e))
+        return out
+
+    def shows(self, seq: int) -> tuple[str, ...]:
+        """The object classes RGB-D frame ``seq`` shows (every class for a frame not labelled, or unknown)."""
+        with self._lock:
+            return self._shows.get(seq, OBJECT_CLASSES)
+
+    def shown_entries(self, store: ObservationStore, robot: str, intersects: Callable[[str], bool],
+                      time_range: tuple[float, float] | None) -> list[tuple[str, ObsEntry]]:
+        """The stored RGB-D observations of ``robot`` that a get by what frames show asks for:
+        each once, under ``shows/<place>/<class>/rgbd/<seq>`` for the first (place, class) the get
+        asks for among the places it was taken in or views and the classes it shows."""
+        place_map = self.place_map()
+        places = [p for p in dict.fromkeys([*place_map.labels, *(e.scene for e in store.query(
+            lambda k: "/rgbd/" in k))]) if intersects(shows_selector(robot, p))]
+        if not places:
+            return []
+        classes = [c for c in OBJECT_CLASSES if any(intersects(shows_selector(robot, p, c)) for p in places)]
+        out = []
+        for e in store.query(lambda k: "/rgbd/" in k, time_range):
+            if e.robot != robot:
+                continue
+            shown = [c for c in self.shows(e.seq) if c in classes]
+            if not shown:
+                continue
+            at = [p for p in places if p == e.scene or p in self.views(e.seq, place_map)]
+            key = next((k for k in (shows_key(robot, p, c, "rgbd", e.seq) for p in at for c in shown)
                         if intersects(k)), None)
             if key is not None:
                 out.append((key, e))

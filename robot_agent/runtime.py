@@ -28,6 +28,7 @@ from typing import Self
 from pydantic import BaseModel, ConfigDict
 
 from robot_agent.agent import Agent, AgentConfig
+from robot_agent.class_labels import ClassLabeller
 from robot_agent.executor import Executor
 from robot_agent.service import LivePublisher, RobotService
 from robot_agent.store import KeyframePolicy, ObservationStore
@@ -56,6 +57,7 @@ class RuntimeSettings(BaseModel):
     label_mode: str = ""  # shown in the READY line
     source_name: str = ""  # shown in the READY line
     exit_when_done: bool = False  # connected: exit after the drive instead of serving until stopped
+    class_labels: bool = True  # label each stored frame with the classes it shows (robot_agent/class_labels.py)
 
 
 class _AnyEvent:
@@ -157,7 +159,7 @@ class RobotRuntime:
         s = self.settings
         start = getattr(self.source, "start_pose", None) or Pose2D(0.0, 0.0, 0.0)
         return Agent(AgentConfig(robot=s.robot, keyframes=s.keyframes), self.store, self.labeller, publisher,
-                     start_pose=start)
+                     start_pose=start, classes=ClassLabeller() if s.class_labels else None)
 
     def _new_executor(self, report) -> Executor:
         """The service's executor factory: ``report`` publishes the statuses. It reaches the agent

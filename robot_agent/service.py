@@ -45,6 +45,7 @@ from shared.keyspace import (
     obs_selector,
     places_key,
     robot_key,
+    shows_queryable,
 )
 from shared.messages import (
     ENCODING,
@@ -86,10 +87,7 @@ def check_selector(key_expr: str, parameters: dict[str, str], now: float | None 
     (a known scene label or ``unknown``, a sensor, a numeric seq); unknown selector
     parameters are refused so that a typo (``_tim=``) is not silently ignored.
     """
-    unknown = [k for k in parameters if k not in SELECTOR_PARAMETERS]
-    if unknown:
-        raise SelectorError(f"unknown selector parameter(s) {', '.join(map(repr, unknown))}; "
-                            f"supported: {', '.join(SELECTOR_PARAMETERS)} (e.g. _time=[t0..t1])")
+    check_parameters(parameters)
     parts = key_expr.split("/")
     if "**" not in parts and len(parts) != 6:
         raise SelectorError(f"{key_expr!r} cannot match an observation key robots/<robot>/obs/<scene>/<sensor>/<seq>")
@@ -107,6 +105,16 @@ def check_selector(key_expr: str, parameters: dict[str, str], now: float | None 
     if seq is not None and not seq.isdigit():
         raise SelectorError(f"observation seq {seq!r} in {key_expr!r} is not a number "
                             f"(keys end in a {SEQ_WIDTH}-digit counter)")
+    return check_parameters(parameters, now)
+
+
+def check_parameters(parameters: dict[str, str], now: float | None = None) -> tuple[float, float] | None:
+    """Validate a get's selector parameters (``_parts``, ``_time``): the time range (or None), or
+    :class:`SelectorError`; an unknown parameter is refused so that a typo (``_tim=``) is not ignored."""
+    unknown = [k for k in parameters if k not in SELECTOR_PARAMETERS]
+    if unknown:
+        raise SelectorError(f"unknown selector parameter(s) {', '.join(map(repr, unknown))}; "
+                            f"supported: {', '.join(SELECTOR_PARAMETERS)} (e.g. _time=[t0..t1])")
     if parameters.get("_parts", "all") not in RGBD_PARTS:
         raise SelectorError(f"_parts={parameters['_parts']}: expected one of {', '.join(RGBD_PARTS)} "
                             "(RGB-D observations: colour image only, depth image only, or both)")
@@ -244,6 +252,9 @@ class StoreQueryable:
         self._places_queryable = (session.declare_queryable(places_key(robot),
                                                             lambda q: self._inbox.put((self._answer_places, q)))
                                   if places is not None else None)
+        self._shows_queryable = (session.declare_queryable(shows_queryable(robot),
+                                                           lambda q: self._inbox.put((self.answer_shows, q)))
+                                 if places is not None else None)
         self._threads = [threading.Thread(target=self._work, name=f"obs-query-{i}", daemon=True) for i in range(workers)]
         for t in self._threads:
             t.start()
@@ -295,9 +306,28 @@ class StoreQueryable:
             g = obs_selector(robot, scene, sensor)
             return 2 if ke.includes(g) else 1 if ke.intersects(g) else 0
 
-        part = params.get("_parts", "all")
         entries = self.store.select(group, lambda k: ke.intersects(k), time_range)
         replies = [(e.key, e) for e in entries] + self._viewed(ke, time_range, {e.key for e in entries})
+        return self._reply(q, replies, params.get("_parts", "all"))
+
+    def answer_shows(self, q: zenoh.Query) -> int:
+        """``robots/<robot>/shows/<place>/<class>/<sensor>/<seq>``: the stored RGB-D frames taken in
+        or viewing the place in which the robot's detector found the class (see ``PlaceIndex``)."""
+        if str(q.key_expr).split("/")[2:3] != ["shows"]:
+            return 0  # a get of the whole tree (robots/<r>/**) has every frame from the observation queryable
+        params = {k: v for k, v in dict(q.parameters).items()}
+        try:
+            time_range = check_parameters(params)
+        except SelectorError as e:
+            self.errors += 1
+            log.warning("refusing get %s: %s", q.selector, e)
+            q.reply_err(encode(ErrorMsg(code="bad_selector", message=str(e))), encoding=encoding(ErrorMsg.SCHEMA))
+            return 0
+        ke = q.key_expr
+        replies = self.places.shown_entries(self.store, self.robot, ke.intersects, time_range)
+        return self._reply(q, replies, params.get("_parts", "all"))
+
+    def _reply(self, q: zenoh.Query, replies: list[tuple[str, ObsEntry]], part: str) -> int:
         n = 0
         for key, e in replies:
             try:
@@ -331,7 +361,7 @@ class StoreQueryable:
         q.reply(places_key(self.robot), self.places.place_map().to_bytes(), encoding=zenoh.Encoding(PLACE_MAP_ENCODING))
 
     def close(self) -> None:
-        for queryable in (self._queryable, self._places_queryable):
+        for queryable in (self._queryable, self._places_queryable, self._shows_queryable):
             try:
                 if queryable is not None:
                     queryable.undeclare()

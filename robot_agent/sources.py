@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robot_agent.mcap_schemas import RecordError
 from robot_agent.store import ObservationStore, StoreError
 from shared.camera import DEFAULT_EXTRINSICS
 from shared.geometry import Pose2D
@@ -76,9 +77,17 @@ class ReplaySource:
         robots = {e.robot for e in self.store.entries}
         self.robot = sorted(robots)[0]
         odo = [e for e in self.store.entries if e.sensor == "odom"]
-        self.start_pose = Pose2D(*self.store.message(odo[0]).pose) if odo else Pose2D(0, 0, 0)
+        self.start_pose = Pose2D(0, 0, 0)
+        for e in odo:  # the first odometry that is not damaged
+            try:
+                self.start_pose = Pose2D(*self.store.message(e).pose)
+                break
+            except RecordError:
+                continue
         self.rate_hz = 10.0
         self.labels = sorted({e.scene for e in self.store.entries})
+        self.played = 0
+        self.skipped: list[str] = []  # damaged records passed over
 
     def __len__(self) -> int:
         return sum(1 for e in self.store.entries if e.sensor in ("scan", "odom"))
@@ -94,7 +103,12 @@ class ReplaySource:
                 yield self._frame(stamp, group)
                 group = {}
             stamp = e.stamp
-            group[e.sensor] = self.store.message(e)
+            try:
+                group[e.sensor] = self.store.message(e)
+            except RecordError as err:  # a damaged record (checksum, cut): skip it, play the rest
+                self.skipped.append(f"{e.key}: {err}")
+                continue
+            self.played += 1
         if group:
             yield self._frame(stamp, group)
 

@@ -1,26 +1,42 @@
-"""Observation store: an MCAP log on disk plus an in-memory index of what it holds.
+"""Observation store: a chunked, indexed MCAP log on disk plus an in-memory index of what it holds.
 
 Layout on disk: a log ``run.mcap`` is a series of *segments* ``run.mcap``, ``run-001.mcap``,
 ``run-002.mcap``, ... Every time a store opens for writing it re-indexes the existing
 segments and appends new observations to a **new segment** — an existing file is never
 written to again, so a crash, a truncated tail or a damaged file can never lose what it holds.
-Records are written unchunked and flushed after each observation: a ``kill -9`` loses at
-most the observation being written. Re-indexing reads the segments record by record and
-needs neither summary nor footer; it stops at a truncated or damaged tail and says so
-(:attr:`ObservationStore.problems`). A file that is not MCAP at all raises :class:`StoreError`
-and is left untouched.
 
-The index maps each observation's key ``robots/<robot>/obs/<scene>/<sensor>/<seq>`` to the
-file offsets of its records; queries select by a key-expression matcher (the service passes
+A segment is standard MCAP: Foxglove schemas in protobuf (:mod:`robot_agent.mcap_schemas`),
+records in zstd-compressed **chunks** with message indexes, and on a clean close a summary
+(schemas, channels, statistics, chunk indexes) and footer, so indexed readers (Foxglove, the
+TypeScript ``McapIndexedReader``, ``mcap``'s Python reader) seek without reading it all. A chunk
+is closed after ``chunk_seconds`` (default 1 s, wall clock, also when no new observation
+comes) or ``chunk_bytes``, always between observations: a ``kill -9`` loses at most the
+observations of the last second. Each chunk repeats the channel records its messages use, so
+every chunk can be read on its own.
+
+Re-indexing reads the segments record by record and needs neither summary nor footer. Each
+chunk's CRC is checked when it is indexed and again whenever it is read to serve an
+observation (a mismatch is a :class:`~robot_agent.mcap_schemas.RecordError`, never wrong
+bytes). After damage (bad bytes, a bad chunk, a damaged file header) the indexer scans
+forward for the next valid record and goes on: damage costs the chunks it touches, nothing
+after it. What was skipped is said in :attr:`ObservationStore.problems`. A file that is not
+MCAP at all (no header and no intact record) raises :class:`StoreError` and is left untouched.
+Old logs (unchunked JSON records) are still read, without checksums.
+
+The index maps each observation's key ``robots/<robot>/obs/<scene>/<sensor>/<seq>`` to where
+its records lie; queries select by a key-expression matcher (the service passes
 ``zenoh.KeyExpr`` intersection) and by a time range (``_time=[t0..t1]``, see :func:`parse_time_range`).
 """
 from __future__ import annotations
 
 import math
+import mmap
 import re
 import struct
 import threading
 import time
+import zlib
+from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -35,9 +51,14 @@ from shared.messages import Message, encode
 from shared.vocabulary import SENSORS
 
 MAGIC = b"\x89MCAP0\r\n"
-OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_FOOTER = 0x03, 0x04, 0x05, 0x02
+(OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX,
+ OP_ATTACHMENT, OP_ATTACHMENT_INDEX, OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET,
+ OP_DATA_END) = range(1, 16)
 MESSAGE_HEADER = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+CHUNK_HEADER = 8 + 8 + 8 + 4  # start, end, uncompressed size, uncompressed crc (then compression, data)
 MAX_RECORD = 256 * 1024 * 1024
+IN_MEMORY = -2  # chunk position of an observation whose chunk is still being filled
+RAW = -1  # chunk position of an unchunked (old JSON) record: the offset is the file's
 
 
 class StoreError(RuntimeError):
@@ -66,19 +87,23 @@ class ObsEntry:
     sensor: str
     seq: int
     stamp: float
-    parts: dict[str, tuple[int, int, int]] = field(default_factory=dict)  # stream -> (segment, offset, length)
+    # stream -> (segment, chunk record's file offset | RAW | IN_MEMORY, data offset in the chunk (or file), length)
+    parts: dict[str, tuple[int, int, int, int]] = field(default_factory=dict)
 
     @property
     def stored_bytes(self) -> int:
-        return sum(p[2] for p in self.parts.values())
+        return sum(p[3] for p in self.parts.values())
 
 
 @dataclass
 class SegmentIndex:
     path: Path
     entries: list[ObsEntry]
-    complete: bool  # footer reached
-    problem: str | None = None
+    complete: bool  # footer (or the end of the data section) reached
+    problem: str | None = None  # the first problem, for one-line messages
+    problems: list[str] = field(default_factory=list)
+    damaged_chunks: int = 0  # chunks that failed their CRC or decompression
+    skipped_bytes: int = 0  # bytes passed over while resynchronising
 
 
 def segment_paths(base: Path) -> list[Path]:
@@ -104,109 +129,464 @@ def next_segment_path(base: Path) -> Path:
     return base.with_name(f"{base.stem}-{n:03d}{base.suffix}")
 
 
-def _str(buf: bytes, pos: int) -> tuple[str, int]:
+# ---- records ----------------------------------------------------------------------------
+def _rec(op: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", op, len(body)) + body
+
+
+def _s(text: str) -> bytes:
+    b = text.encode()
+    return struct.pack("<I", len(b)) + b
+
+
+def _map(d: dict[str, str]) -> bytes:
+    body = b"".join(_s(k) + _s(v) for k, v in d.items())
+    return struct.pack("<I", len(body)) + body
+
+
+def _str(buf, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, pos)
-    return buf[pos + 4:pos + 4 + n].decode(), pos + 4 + n
+    if pos + 4 + n > len(buf):
+        raise ValueError("string runs past its record")
+    return bytes(buf[pos + 4:pos + 4 + n]).decode(), pos + 4 + n
 
 
-def index_segment(path: Path, seg_no: int) -> SegmentIndex:
-    """Read one segment record by record (no summary or footer needed)."""
-    path = Path(path)
-    entries: list[ObsEntry] = []
-    channels: dict[int, tuple[str, str]] = {}  # id -> (stream, scene)
-    robots: dict[int, str] = {}
-    pending: dict[tuple[str, int], dict[str, tuple[int, int, int]]] = {}
-    problem = None
-    complete = False
-    try:
-        f = open(path, "rb")
-    except OSError as e:
-        raise StoreError(f"cannot read MCAP log {path}: {e}") from None
-    with f:
-        head = f.read(len(MAGIC))
-        if head != MAGIC:
-            if len(head) < len(MAGIC) and MAGIC.startswith(head):
-                return SegmentIndex(path, [], False, f"{path.name}: empty or cut before the header (nothing stored)")
-            raise StoreError(f"{path} is not an MCAP file (bad magic {head[:8]!r}); it was left untouched — "
-                             f"move it away or record to another path")
-        pos = len(MAGIC)
-        while True:
-            hdr = f.read(9)
-            if len(hdr) == 0:
-                problem = f"{path.name}: ends after {pos} bytes without a footer (truncated, e.g. killed); kept every complete observation"
-                break
-            if len(hdr) < 9:
-                problem = f"{path.name}: truncated record header at byte {pos}"
-                break
-            op, length = hdr[0], struct.unpack_from("<Q", hdr, 1)[0]
-            if length > MAX_RECORD:
-                problem = f"{path.name}: damaged record at byte {pos} (length {length}); indexing stopped there"
-                break
-            body_at = pos + 9
-            if op == OP_MESSAGE:
-                mh = f.read(MESSAGE_HEADER)
-                if len(mh) < MESSAGE_HEADER or length < MESSAGE_HEADER:
-                    problem = f"{path.name}: truncated message at byte {pos}"
-                    break
-                cid, seq, log_time, _ = struct.unpack("<HIQQ", mh)
-                dlen = length - MESSAGE_HEADER
-                data_at = body_at + MESSAGE_HEADER
-                if data_at + dlen > path.stat().st_size:
-                    problem = f"{path.name}: the last observation was cut off at byte {pos} (truncated); it is dropped"
-                    break
-                ch = channels.get(cid)
-                if ch is not None and ch[0] in ms.STREAM_SENSOR:
-                    stream, scene = ch
-                    sensor = ms.STREAM_SENSOR[stream]
-                    parts = pending.setdefault((sensor, seq), {})
-                    parts[stream] = (seg_no, data_at, dlen)
-                    if stream == ms.LAST_STREAM[sensor]:
-                        del pending[(sensor, seq)]
-                        if all(s in parts for s in ms.SENSOR_STREAMS[sensor]):
-                            robot = robots[cid]
-                            entries.append(ObsEntry(obs_key(robot, scene, sensor, seq), robot, scene, sensor, seq,
-                                                    log_time / 1e9, parts))
-            else:
-                body = f.read(length)
-                if len(body) < length:
-                    problem = f"{path.name}: truncated record at byte {pos}"
-                    break
-                if op == OP_CHANNEL:
-                    try:
-                        cid, _sid = struct.unpack_from("<HH", body, 0)
-                        topic, p = _str(body, 4)
-                        meta = _metadata(body, _str(body, p)[1])
-                    except Exception:
-                        problem = f"{path.name}: damaged channel record at byte {pos}; indexing stopped there"
-                        break
-                    if "stream" in meta and "scene" in meta and "robot" in meta:
-                        try:  # a damaged name would make a key no query can match (or no key at all)
-                            scene_chunk(meta["scene"])
-                            check_chunk(meta["robot"], "robot name")
-                        except KeyError_:
-                            problem = (f"{path.name}: damaged channel record at byte {pos} (robot {meta['robot']!r}, "
-                                       f"scene {meta['scene']!r}); indexing stopped there")
-                            break
-                        channels[cid] = (meta["stream"], meta["scene"])
-                        robots[cid] = meta["robot"]
-                elif op == OP_FOOTER:
-                    complete = True
-                    break
-            pos = body_at + length
-            f.seek(pos)
-    return SegmentIndex(path, entries, complete, problem)
-
-
-def _metadata(body: bytes, pos: int) -> dict[str, str]:
+def _metadata(body, pos: int) -> tuple[dict[str, str], int]:
     (n,) = struct.unpack_from("<I", body, pos)
     pos += 4
     end = pos + n
+    if end > len(body):
+        raise ValueError("metadata runs past its record")
     out = {}
     while pos < end:
         k, pos = _str(body, pos)
         v, pos = _str(body, pos)
         out[k] = v
+    return out, pos
+
+
+def _parse_channel(body) -> tuple[int, dict[str, str], str]:
+    """(channel id, metadata, message encoding) of a Channel record body; raises on any inconsistency."""
+    cid, _sid = struct.unpack_from("<HH", body, 0)
+    _topic, p = _str(body, 4)
+    enc, p = _str(body, p)
+    meta, p = _metadata(body, p)
+    if p != len(body):
+        raise ValueError("channel record length does not match its fields")
+    return cid, meta, enc
+
+
+def _decompress(compression: str, data, size: int) -> bytes:
+    if size > MAX_RECORD:
+        raise ValueError(f"chunk claims {size} bytes uncompressed")
+    if compression == "zstd":
+        import zstandard
+        return zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+        return lz4.frame.decompress(bytes(data))
+    if compression == "":
+        return bytes(data)
+    raise ValueError(f"unknown chunk compression {compression!r}")
+
+
+def read_chunk(body) -> tuple[int, bytes]:
+    """(start time, uncompressed records) of a Chunk record body, its CRC checked; raises ValueError."""
+    start, _end, usize, crc = struct.unpack_from("<QQQI", body, 0)
+    comp, p = _str(body, CHUNK_HEADER)
+    (clen,) = struct.unpack_from("<Q", body, p)
+    if p + 8 + clen != len(body):
+        raise ValueError("chunk record length does not match its data")
+    data = _decompress(comp, memoryview(body)[p + 8:p + 8 + clen], usize)
+    if len(data) != usize:
+        raise ValueError(f"chunk decompressed to {len(data)} bytes, its header says {usize}")
+    if crc and zlib.crc32(data) != crc:
+        raise ValueError("chunk CRC mismatch (the stored bytes changed)")
+    return start, data
+
+
+@dataclass(slots=True)
+class _Chan:
+    stream: str
+    scene: str
+    robot: str
+    pb: bool  # this layout (True) or the old JSON one
+
+
+class _Indexer:
+    """Reads one segment's records; see :func:`index_segment`."""
+
+    def __init__(self, path: Path, seg_no: int, data):
+        self.path, self.seg_no, self.data, self.size = path, seg_no, data, len(data)
+        self.channels: dict[int, _Chan] = {}
+        self.entries: list[ObsEntry] = []
+        self.out = SegmentIndex(path, self.entries, False)
+        self.seen_chunk = False
+        self.legacy_pending: dict[tuple[str, str, int], dict[str, tuple[int, int, int, int]]] = {}
+
+    def problem(self, text: str) -> None:
+        self.out.problems.append(f"{self.path.name}: {text}")
+
+    def _channel(self, body) -> None:
+        cid, meta, _enc = _parse_channel(body)
+        if not ("stream" in meta and "scene" in meta and "robot" in meta):
+            return
+        if meta["stream"] not in ms.STREAM_SENSOR:
+            return
+        scene_chunk(meta["scene"])  # a damaged name would make a key no query can match (or no key at all)
+        check_chunk(meta["robot"], "robot name")
+        self.channels[cid] = _Chan(meta["stream"], meta["scene"], meta["robot"], meta.get("format") == ms.FORMAT)
+
+    def _complete(self, ch: _Chan, seq: int, log_time: int, parts: dict) -> None:
+        sensor = ms.STREAM_SENSOR[ch.stream]
+        self.entries.append(ObsEntry(obs_key(ch.robot, ch.scene, sensor, seq), ch.robot, ch.scene, sensor, seq,
+                                     log_time / 1e9, parts))
+
+    # -- a chunk of this layout --
+    def chunk(self, pos: int, body) -> None:
+        self.seen_chunk = True
+        try:
+            _, data = read_chunk(body)
+        except Exception as e:  # noqa: BLE001 - zstd/lz4 raise their own error types
+            self.out.damaged_chunks += 1
+            self.problem(f"damaged chunk at byte {pos} ({e}); its observations are lost, the rest is kept")
+            return
+        pending: dict[tuple[str, str, int], dict[str, tuple[int, int, int, int]]] = {}
+        found: list[ObsEntry] = []
+        p, n = 0, len(data)
+        try:
+            while p + 9 <= n:
+                op, length = struct.unpack_from("<BQ", data, p)
+                if p + 9 + length > n:
+                    raise ValueError("record runs past the chunk")
+                if op == OP_CHANNEL:
+                    self._channel(memoryview(data)[p + 9:p + 9 + length])
+                elif op == OP_MESSAGE and length >= MESSAGE_HEADER:
+                    cid, seq, log_time, _ = struct.unpack_from("<HIQQ", data, p + 9)
+                    ch = self.channels.get(cid)
+                    if ch is not None and ch.pb:
+                        sensor = ms.STREAM_SENSOR[ch.stream]
+                        parts = pending.setdefault((ch.robot, sensor, seq), {})
+                        if ch.stream in ms.SENSOR_STREAMS[sensor]:
+                            parts[ch.stream] = (self.seg_no, pos, p + 9 + MESSAGE_HEADER, length - MESSAGE_HEADER)
+                        if ch.stream == ms.LAST_STREAM[sensor]:
+                            del pending[(ch.robot, sensor, seq)]
+                            if all(s in parts for s in ms.SENSOR_STREAMS[sensor]):
+                                e = ObsEntry(obs_key(ch.robot, ch.scene, sensor, seq), ch.robot, ch.scene, sensor,
+                                             seq, log_time / 1e9, parts)
+                                found.append(e)
+                p += 9 + length
+        except (ValueError, KeyError_, struct.error, UnicodeDecodeError) as e:
+            # the CRC matched, so the writer wrote this: keep what was read before the bad record
+            self.problem(f"chunk at byte {pos} holds a bad record ({e}); kept its {len(found)} observations before it")
+        self.entries.extend(found)
+
+    # -- an unchunked record of the old JSON layout --
+    def legacy_message(self, pos: int, length: int) -> None:
+        cid, seq, log_time, _ = struct.unpack_from("<HIQQ", self.data, pos + 9)
+        ch = self.channels.get(cid)
+        if ch is None or ch.pb or ch.stream not in ms.LEGACY_SENSOR_STREAMS.get(ms.STREAM_SENSOR[ch.stream], ()):
+            return
+        sensor = ms.STREAM_SENSOR[ch.stream]
+        key = (ch.robot, sensor, seq)
+        parts = self.legacy_pending.setdefault(key, {})
+        parts[ch.stream] = (self.seg_no, RAW, pos + 9 + MESSAGE_HEADER, length - MESSAGE_HEADER)
+        if ch.stream == ms.LEGACY_LAST_STREAM[sensor]:
+            del self.legacy_pending[key]
+            if all(s in parts for s in ms.LEGACY_SENSOR_STREAMS[sensor]):
+                self._complete(ch, seq, log_time, parts)
+
+    # -- record framing and resynchronisation --
+    def header_at(self, pos: int) -> tuple[int, int] | None:
+        """(opcode, length) of a plausible record starting at ``pos`` that fits in the file."""
+        if pos + 9 > self.size:
+            return None
+        op, length = struct.unpack_from("<BQ", self.data, pos)
+        if not (OP_HEADER <= op <= OP_DATA_END) or length > MAX_RECORD or pos + 9 + length > self.size:
+            return None
+        return op, length
+
+    def plausible(self, pos: int) -> bool:
+        """A stricter check for resynchronisation: the record's own fields agree with its length."""
+        h = self.header_at(pos)
+        if h is None:
+            return False
+        op, length = h
+        body = memoryview(self.data)[pos + 9:pos + 9 + length]
+        try:
+            if op == OP_CHUNK:
+                comp, p = _str(body, CHUNK_HEADER)
+                (clen,) = struct.unpack_from("<Q", body, p)
+                return comp in ("", "zstd", "lz4") and p + 8 + clen == length
+            if op == OP_CHANNEL:
+                _parse_channel(body)
+                return True
+            if op == OP_MESSAGE:  # unchunked (old logs only): a known channel, and the next record must look right
+                return (not self.seen_chunk and length >= MESSAGE_HEADER
+                        and struct.unpack_from("<H", body, 0)[0] in self.channels
+                        and (pos + 9 + length == self.size or self.header_at(pos + 9 + length) is not None))
+            if op == OP_DATA_END:
+                return length == 4
+            if op == OP_FOOTER:
+                return length == 20
+            if op == OP_HEADER:
+                return _str(body, _str(body, 0)[1])[1] == length
+            if op == OP_SCHEMA:
+                p = _str(body, _str(body, 2)[1])[1]
+                return p + 4 + struct.unpack_from("<I", body, p)[0] == length
+            if op == OP_MESSAGE_INDEX:
+                (n,) = struct.unpack_from("<I", body, 2)
+                return n % 16 == 0 and 6 + n == length
+            if op == OP_STATISTICS:
+                (n,) = struct.unpack_from("<I", body, 42)
+                return n % 10 == 0 and 46 + n == length
+            if op == OP_SUMMARY_OFFSET:
+                return length == 17
+            return op in (OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX, OP_METADATA, OP_METADATA_INDEX)
+        except (ValueError, struct.error, UnicodeDecodeError):
+            return False
+
+    def resync(self, start: int) -> int | None:
+        """The next position at or after ``start`` where a plausible record begins."""
+        data = self.data
+        nxt = {op: data.find(bytes([op]), start) for op in (OP_CHUNK, OP_CHANNEL, OP_MESSAGE, OP_DATA_END, OP_FOOTER)}
+        while True:
+            live = [(c, op) for op, c in nxt.items() if c >= 0]
+            if not live:
+                return None
+            c, op = min(live)
+            if self.plausible(c):
+                return c
+            nxt[op] = data.find(bytes([op]), c + 1)
+
+    def run(self) -> SegmentIndex:
+        data, size = self.data, self.size
+        if data[:len(MAGIC)] == MAGIC:
+            pos = len(MAGIC)
+        else:
+            pos = self.resync(0)
+            if pos is None:
+                return self.out  # the caller decides: not MCAP at all, or an empty/cut segment
+            self.problem(f"damaged file header (bad magic {bytes(data[:8])!r}); read on from byte {pos}")
+            self.out.skipped_bytes += pos
+        while pos < size:
+            h = self.header_at(pos)
+            if h is None or not self.plausible(pos):  # a record's framing is not checksummed: check its fields
+                if pos + 9 > size or self._cut_tail(pos):
+                    self.problem(f"ends after {pos} bytes without a footer (truncated, e.g. killed); "
+                                 f"kept every complete observation before it")
+                    break
+                nxt = self.resync(pos + 1)
+                self.out.skipped_bytes += (nxt or size) - pos
+                if nxt is None:
+                    self.problem(f"damaged bytes from {pos} to the end ({size - pos} bytes) skipped")
+                    break
+                self.problem(f"damaged bytes {pos}..{nxt} ({nxt - pos} bytes) skipped; read on from byte {nxt}")
+                pos = nxt
+                continue
+            op, length = h
+            body = memoryview(data)[pos + 9:pos + 9 + length]
+            try:
+                if op == OP_CHUNK:
+                    self.chunk(pos, body)
+                elif op == OP_CHANNEL:
+                    self._channel(body)
+                elif op == OP_MESSAGE:
+                    if length < MESSAGE_HEADER:
+                        raise ValueError("message record too short")
+                    self.legacy_message(pos, length)
+                elif op in (OP_DATA_END, OP_FOOTER):
+                    self.out.complete = True
+                    break
+            except (ValueError, KeyError_, struct.error, UnicodeDecodeError) as e:
+                self.problem(f"damaged record at byte {pos} ({e}); skipped")
+            pos += 9 + length
+        else:
+            self.problem(f"ends after {size} bytes without a footer (truncated or not closed, e.g. killed); "
+                         f"kept every complete chunk")
+        return self.out
+
+    def _cut_tail(self, pos: int) -> bool:
+        """A record header that is intact but runs past the end of the file: a cut (killed) tail."""
+        if pos + 9 > self.size:
+            return True
+        op, length = struct.unpack_from("<BQ", self.data, pos)
+        return (OP_HEADER <= op <= OP_DATA_END and pos + 9 + length > self.size
+                and self.resync(pos + 1) is None)
+
+
+def index_segment(path: Path, seg_no: int) -> SegmentIndex:
+    """Read one segment record by record (no summary or footer needed), resynchronising after damage."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            size = f.seek(0, 2)
+            if size == 0:
+                return SegmentIndex(path, [], False, f"{path.name}: empty (nothing stored)",
+                                    [f"{path.name}: empty (nothing stored)"])
+            with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+                head = data[:len(MAGIC)]
+                if size < len(MAGIC) and MAGIC.startswith(head):
+                    msg = f"{path.name}: cut before the header (nothing stored)"
+                    return SegmentIndex(path, [], False, msg, [msg])
+                out = _Indexer(path, seg_no, data).run()
+                if head != MAGIC and not out.entries and not out.problems:
+                    raise StoreError(f"{path} is not an MCAP file (bad magic {head[:8]!r} and no intact record); "
+                                     f"it was left untouched — move it away or record to another path")
+    except OSError as e:
+        raise StoreError(f"cannot read MCAP log {path}: {e}") from None
+    out.problem = out.problems[0] if out.problems else None
     return out
+
+
+# ---- writing ----------------------------------------------------------------------------
+class SegmentWriter:
+    """Writes one MCAP segment: schemas up front, messages in compressed chunks (each repeating the
+    channel records it uses) followed by their message indexes, summary and footer on :meth:`finish`."""
+
+    def __init__(self, f, compression: str = "zstd", library: str = "compact-nlu robot_agent.store"):
+        if compression not in ("zstd", "lz4", ""):
+            raise ValueError(f"unknown compression {compression!r}: zstd, lz4 or ''")
+        self.f, self.compression = f, compression
+        self.schemas: dict[str, tuple[int, bytes]] = {}  # name -> (id, record)
+        self.channels: dict[tuple, tuple[int, bytes]] = {}  # key -> (id, record)
+        self.buf = bytearray()
+        self.in_chunk: set[int] = set()
+        self.index: dict[int, list[tuple[int, int]]] = {}
+        self.t0 = self.t1 = 0
+        self.opened_at: float | None = None  # monotonic time of the chunk's first message
+        self.chunk_indexes: list[bytes] = []
+        self.msg_count = 0
+        self.per_channel: dict[int, int] = {}
+        self.first_time: int | None = None
+        self.last_time = 0
+        if compression == "zstd":
+            import zstandard
+            self._zc = zstandard.ZstdCompressor(level=3)
+        f.write(MAGIC + _rec(OP_HEADER, _s("") + _s(library)))
+        f.flush()
+
+    def schema_id(self, name: str) -> int:
+        if name not in self.schemas:
+            sid = len(self.schemas) + 1
+            enc, data = ms.schema(name)
+            rec = _rec(OP_SCHEMA, struct.pack("<H", sid) + _s(name) + _s(enc) + struct.pack("<I", len(data)) + data)
+            self.schemas[name] = (sid, rec)
+            self.f.write(rec)  # outside the chunks, at once: every chunk written later can use it
+        return self.schemas[name][0]
+
+    def channel_id(self, topic: str, schema: str, metadata: dict[str, str]) -> int:
+        key = (topic, schema, tuple(sorted(metadata.items())))
+        if key not in self.channels:
+            sid = self.schema_id(schema)
+            cid = len(self.channels)
+            rec = _rec(OP_CHANNEL, struct.pack("<HH", cid, sid) + _s(topic) + _s(ms.message_encoding(schema))
+                       + _map(metadata))
+            self.channels[key] = (cid, rec)
+            self._channel_recs = {c: r for c, r in self.channels.values()}
+        return self.channels[key][0]
+
+    def add(self, cid: int, seq: int, t: int, data: bytes) -> int:
+        """Buffer one message; returns where its data lies in the (uncompressed) chunk."""
+        if cid not in self.in_chunk:
+            self.buf += self._channel_recs[cid]
+            self.in_chunk.add(cid)
+        if self.opened_at is None:
+            self.opened_at = time.monotonic()
+            self.t0 = self.t1 = t
+        at = len(self.buf)
+        self.buf += struct.pack("<BQHIQQ", OP_MESSAGE, MESSAGE_HEADER + len(data), cid, seq & 0xFFFFFFFF, t, t)
+        self.buf += data
+        self.index.setdefault(cid, []).append((t, at))
+        self.t0, self.t1 = min(self.t0, t), max(self.t1, t)
+        self.msg_count += 1
+        self.per_channel[cid] = self.per_channel.get(cid, 0) + 1
+        self.first_time = t if self.first_time is None else min(self.first_time, t)
+        self.last_time = max(self.last_time, t)
+        return at + 9 + MESSAGE_HEADER
+
+    def flush_chunk(self) -> tuple[int, bytes] | None:
+        """Write the chunk being filled (and its message indexes); returns (its file offset, its records)."""
+        if not self.index:
+            return None
+        raw = bytes(self.buf)
+        if self.compression == "zstd":
+            comp = self._zc.compress(raw)
+        elif self.compression == "lz4":
+            import lz4.frame
+            comp = lz4.frame.compress(raw)
+        else:
+            comp = raw
+        chunk = _rec(OP_CHUNK, struct.pack("<QQQI", self.t0, self.t1, len(raw), zlib.crc32(raw))
+                     + _s(self.compression) + struct.pack("<Q", len(comp)) + comp)
+        start = self.f.tell()
+        idx_at = start + len(chunk)
+        offsets, idx = {}, bytearray()
+        for cid, rows in self.index.items():
+            rows.sort()
+            offsets[cid] = idx_at + len(idx)
+            idx += _rec(OP_MESSAGE_INDEX, struct.pack("<HI", cid, 16 * len(rows))
+                        + b"".join(struct.pack("<QQ", t, o) for t, o in rows))
+        self.f.write(chunk + idx)
+        self.f.flush()
+        self.chunk_indexes.append(_rec(OP_CHUNK_INDEX, struct.pack("<QQQQI", self.t0, self.t1, start, len(chunk),
+                                                                   10 * len(offsets))
+                                       + b"".join(struct.pack("<HQ", c, o) for c, o in offsets.items())
+                                       + struct.pack("<Q", len(idx)) + _s(self.compression)
+                                       + struct.pack("<QQ", len(comp), len(raw))))
+        self.buf, self.in_chunk, self.index, self.opened_at = bytearray(), set(), {}, None
+        return start, raw
+
+    def age(self) -> float:
+        return 0.0 if self.opened_at is None else time.monotonic() - self.opened_at
+
+    def finish(self) -> None:
+        self.flush_chunk()
+        f = self.f
+        f.write(_rec(OP_DATA_END, struct.pack("<I", 0)))
+        summary_start = f.tell()
+        groups = [(OP_SCHEMA, [r for _, r in self.schemas.values()]),
+                  (OP_CHANNEL, [r for _, r in self.channels.values()]),
+                  (OP_STATISTICS, [_rec(OP_STATISTICS, struct.pack(
+                      "<QHIIIIQQI", self.msg_count, len(self.schemas), len(self.channels), 0, 0,
+                      len(self.chunk_indexes), self.first_time or 0, self.last_time, 10 * len(self.per_channel))
+                      + b"".join(struct.pack("<HQ", c, n) for c, n in self.per_channel.items()))]),
+                  (OP_CHUNK_INDEX, self.chunk_indexes)]
+        summary, offsets = bytearray(), bytearray()
+        for op, recs in groups:
+            if recs:
+                at = summary_start + len(summary)
+                summary += b"".join(recs)
+                offsets += _rec(OP_SUMMARY_OFFSET, struct.pack("<BQQ", op, at, summary_start + len(summary) - at))
+        offset_start = summary_start + len(summary)
+        summary += offsets
+        footer_fields = struct.pack("<QQ", summary_start, offset_start)
+        crc = zlib.crc32(bytes(summary) + struct.pack("<BQ", OP_FOOTER, 20) + footer_fields)
+        f.write(bytes(summary) + _rec(OP_FOOTER, footer_fields + struct.pack("<I", crc)) + MAGIC)
+        f.flush()
+
+
+class _ChunkCache:
+    """The last few decompressed (CRC-checked) chunks, by (segment, offset)."""
+
+    def __init__(self, max_bytes: int = 64 * 2**20):
+        self.items: OrderedDict[tuple[int, int], bytes] = OrderedDict()
+        self.bytes, self.max_bytes = 0, max_bytes
+
+    def get(self, key):
+        v = self.items.get(key)
+        if v is not None:
+            self.items.move_to_end(key)
+        return v
+
+    def put(self, key, data: bytes) -> None:
+        if key in self.items:
+            return
+        self.items[key] = data
+        self.bytes += len(data)
+        while self.bytes > self.max_bytes and len(self.items) > 1:
+            _, old = self.items.popitem(last=False)
+            self.bytes -= len(old)
 
 
 # ---- time ranges ----------------------------------------------------------------------
@@ -224,7 +604,7 @@ def _time_value(text: str, now: float) -> float:
     except ValueError:
         pass
     try:
-        return datetime.fromisoformat(t.replace("Z", "+00:00")).timestamp()
+        return datetime.fromisoformat(t).timestamp()
     except ValueError:
         raise ValueError(f"bad time {text!r}: use seconds (stamp), RFC 3339, or now(-5s)") from None
 
@@ -268,24 +648,37 @@ def glob_matcher(keyexpr: str) -> Callable[[str], bool]:
 
 # ---- the store --------------------------------------------------------------------------
 class ObservationStore:
-    """Append-only observation log with an in-memory index (thread-safe)."""
+    """Append-only observation log with an in-memory index (thread-safe).
 
-    def __init__(self, path: str | Path, robot: str | None = None, read_only: bool = False):
+    ``chunk_seconds`` bounds how long an observation waits in memory before its chunk is on
+    disk (what a ``kill -9`` can lose); ``chunk_bytes`` bounds a chunk's size."""
+
+    def __init__(self, path: str | Path, robot: str | None = None, read_only: bool = False,
+                 chunk_seconds: float = 1.0, chunk_bytes: int = 4 * 2**20, compression: str = "zstd"):
+        if not (chunk_seconds > 0 and math.isfinite(chunk_seconds)):
+            raise ValueError(f"chunk_seconds must be a positive number of seconds, not {chunk_seconds!r}")
+        if compression not in ("zstd", "lz4", ""):
+            raise ValueError(f"unknown compression {compression!r}: zstd, lz4 or ''")
         self.base = Path(path)
         self.robot = robot
         self.read_only = read_only
+        self.chunk_seconds, self.chunk_bytes, self.compression = chunk_seconds, chunk_bytes, compression
         self._lock = threading.RLock()
         self.segments: list[Path] = []
         self.entries: list[ObsEntry] = []
         self.by_key: dict[str, ObsEntry] = {}
         self.groups: dict[tuple[str, str, str], list[ObsEntry]] = {}  # (robot, scene, sensor) -> entries, write order
         self.problems: list[str] = []
+        self.damaged_chunks = 0
+        self.skipped_bytes = 0
         self._readers: dict[int, object] = {}
-        self._writer = None
+        self._chunks = _ChunkCache()
+        self._writer: SegmentWriter | None = None
         self._wfile = None
         self._wseg = -1
-        self._channels: dict[tuple[str, str], int] = {}
-        self._schemas: dict[str, int] = {}
+        self._open: list[ObsEntry] = []  # entries whose chunk is still in memory
+        self._flusher: threading.Thread | None = None
+        self._closing = threading.Event()
         self._next_seq: dict[str, int] = {s: 0 for s in SENSORS}
         self.listeners: list[Callable[[Message], None]] = []  # called with each appended observation
         self._reindex()
@@ -295,10 +688,16 @@ class ObservationStore:
         if self.base.exists() and self.base.is_dir():
             raise StoreError(f"{self.base} is a directory, expected an .mcap file path")
         for seg_no, p in enumerate(segment_paths(self.base)):
-            idx = index_segment(p, seg_no)
+            try:
+                idx = index_segment(p, seg_no)
+            except StoreError:
+                if p == self.base:
+                    raise  # the file the user named is not MCAP at all: refuse, touch nothing
+                idx = SegmentIndex(p, [], False, problems=[f"{p.name}: not an MCAP segment (no intact record); skipped, left untouched"])
             self.segments.append(p)
-            if idx.problem:
-                self.problems.append(idx.problem)
+            self.problems += idx.problems
+            self.damaged_chunks += idx.damaged_chunks
+            self.skipped_bytes += idx.skipped_bytes
             for e in idx.entries:
                 self._add(e)
 
@@ -318,62 +717,80 @@ class ObservationStore:
 
     # -- writing ------------------------------------------------------------------------
     def _open_writer(self) -> None:
-        from mcap.writer import CompressionType, IndexType, Writer
-
         if self.read_only:
             raise StoreError("store is read-only")
         path = next_segment_path(self.base)
         path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            self._wfile = open(path, "xb")  # never overwrite
+            self._wfile = open(path, "xb")  # noqa: SIM115 - never overwrite; held until close()
         except FileExistsError:
             raise StoreError(f"segment {path} appeared while opening; not overwriting it") from None
-        self._writer = Writer(self._wfile, use_chunking=False, compression=CompressionType.NONE,
-                              index_types=IndexType.NONE, use_summary_offsets=True)
-        self._writer.start(profile="", library="compact-nlu robot_agent.store")
-        self._wfile.flush()
+        self._writer = SegmentWriter(self._wfile, self.compression)
         self.segments.append(path)
         self._wseg = len(self.segments) - 1
+        self._flusher = threading.Thread(target=self._flush_loop, name="store-chunk-flusher", daemon=True)
+        self._flusher.start()
 
-    def _channel(self, robot: str, scene: str, stream: str, schema: str) -> int:
-        key = (scene, stream)
-        if key not in self._channels:
-            if schema not in self._schemas:
-                self._schemas[schema] = self._writer.register_schema(schema, ms.SCHEMA_ENCODING,
-                                                                     ms.dumps(ms.SCHEMAS[schema]))
-            meta = {"robot": robot, "stream": stream}
-            if stream != "tf":
-                meta.update(scene=scene, sensor=ms.STREAM_SENSOR[stream])
-            t = "/tf" if stream == "tf" else ms.topic(robot, scene, stream)
-            self._channels[key] = self._writer.register_channel(t, ms.ENCODING, self._schemas[schema], meta)
-        return self._channels[key]
+    def _flush_loop(self) -> None:
+        """Closes the chunk being filled once it is ``chunk_seconds`` old, also when no new observation comes."""
+        while not self._closing.wait(min(0.1, self.chunk_seconds / 4)):
+            with self._lock:
+                if self._writer is not None and self._writer.age() >= self.chunk_seconds:
+                    self._flush_chunk()
+
+    def _flush_chunk(self) -> None:
+        done = self._writer.flush_chunk()
+        if done is None:
+            return
+        start, raw = done
+        for e in self._open:
+            e.parts = {s: (seg, start, off, n) for s, (seg, _, off, n) in e.parts.items()}
+        self._open = []
+        self._chunks.put((self._wseg, start), raw)
+
+    def flush(self) -> None:
+        """Write the chunk being filled now (tests, and before handing the file to another reader)."""
+        with self._lock:
+            if self._writer is not None:
+                self._flush_chunk()
 
     def append(self, msg: Message) -> ObsEntry:
         """Write one observation (RGBD, Scan or Odom) and index it; returns its entry."""
         sensor = {"cnlu.RGBD/1": "rgbd", "cnlu.Scan/1": "scan", "cnlu.Odom/1": "odom"}.get(msg.SCHEMA)
         if sensor is None:
             raise TypeError(f"cannot store a {type(msg).__name__}")
+        recs = ms.records(msg)  # encode outside the lock
         with self._lock:
             if self._writer is None:
                 self._open_writer()
+            w = self._writer
             key = obs_key(msg.robot, msg.scene, sensor, msg.seq)
             entry = ObsEntry(key, msg.robot, msg.scene, sensor, msg.seq, msg.stamp)
             t = ms.stamp_ns(msg.stamp)
-            for stream, schema, body in ms.records(msg):
-                cid = self._channel(msg.robot, msg.scene, stream, schema)
-                data = ms.dumps(body)
-                self._writer.add_message(cid, log_time=t, data=data, publish_time=t, sequence=msg.seq & 0xFFFFFFFF)
-                if stream != "tf":  # a message record ends with its data
-                    entry.parts[stream] = (self._wseg, self._wfile.tell() - len(data), len(data))
-            self._wfile.flush()
+            for stream, schema, data in recs:
+                meta = {"robot": msg.robot, "stream": stream, "format": ms.FORMAT}
+                if stream != "tf":
+                    meta.update(scene=msg.scene, sensor=sensor)
+                topic = "/tf" if stream == "tf" else ms.topic(msg.robot, msg.scene, stream)
+                cid = w.channel_id(topic, schema, meta)
+                at = w.add(cid, msg.seq, t, data)
+                if stream in ms.SENSOR_STREAMS[sensor]:
+                    entry.parts[stream] = (self._wseg, IN_MEMORY, at, len(data))
+            self._open.append(entry)
             self._add(entry)
+            if len(w.buf) >= self.chunk_bytes or w.age() >= self.chunk_seconds:
+                self._flush_chunk()
         for listener in self.listeners:
             listener(msg)
         return entry
 
     def close(self) -> None:
+        self._closing.set()
+        if self._flusher is not None and self._flusher is not threading.current_thread():
+            self._flusher.join(timeout=5)
         with self._lock:
             if self._writer is not None:
+                self._flush_chunk()
                 self._writer.finish()
                 self._wfile.close()
                 self._writer = None
@@ -381,19 +798,47 @@ class ObservationStore:
                 r.close()
             self._readers.clear()
 
-    def __enter__(self) -> "ObservationStore":
+    def __enter__(self) -> ObservationStore:  # noqa: PYI034
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
     # -- reading ------------------------------------------------------------------------
-    def _read(self, seg: int, offset: int, length: int) -> bytes:
+    def _file(self, seg: int):
         f = self._readers.get(seg)
         if f is None:
-            f = self._readers[seg] = open(self.segments[seg], "rb")
-        f.seek(offset)
-        data = f.read(length)
+            f = self._readers[seg] = open(self.segments[seg], "rb")  # noqa: SIM115 - closed in close()
+        return f
+
+    def _chunk(self, seg: int, at: int) -> bytes:
+        data = self._chunks.get((seg, at))
+        if data is None:
+            f = self._file(seg)
+            f.seek(at)
+            hdr = f.read(9)
+            if len(hdr) < 9 or hdr[0] != OP_CHUNK:
+                raise ms.RecordError(f"{self.segments[seg].name}: no chunk at byte {at} any more (damaged)")
+            (length,) = struct.unpack_from("<Q", hdr, 1)
+            body = f.read(length) if length <= MAX_RECORD else b""
+            if len(body) != length:
+                raise ms.RecordError(f"{self.segments[seg].name}: chunk at byte {at} is cut short")
+            try:
+                _, data = read_chunk(body)
+            except Exception as e:  # noqa: BLE001 - zstd/lz4 raise their own error types
+                raise ms.RecordError(f"{self.segments[seg].name}: chunk at byte {at} is damaged: {e}") from None
+            self._chunks.put((seg, at), data)
+        return data
+
+    def _read(self, seg: int, chunk: int, offset: int, length: int) -> bytes:
+        if chunk == IN_MEMORY:
+            data = bytes(self._writer.buf[offset:offset + length])
+        elif chunk == RAW:
+            f = self._file(seg)
+            f.seek(offset)
+            data = f.read(length)
+        else:
+            data = self._chunk(seg, chunk)[offset:offset + length]
         if len(data) != length:
             raise ms.RecordError(f"{self.segments[seg].name}: record at byte {offset} is cut short")
         return data
@@ -442,6 +887,29 @@ class ObservationStore:
             out[(e.scene, e.sensor)] = out.get((e.scene, e.sensor), 0) + 1
         return out
 
-    def iter_messages(self) -> Iterator[Message]:
+    def iter_messages(self, skipped: list[str] | None = None) -> Iterator[Message]:
+        """Every observation in time order; with ``skipped``, damaged ones are noted there and passed over."""
         for e in sorted(self.query(), key=lambda e: (e.stamp, SENSORS.index(e.sensor))):
-            yield self.message(e)
+            if skipped is None:
+                yield self.message(e)
+                continue
+            try:
+                yield self.message(e)
+            except ms.RecordError as err:
+                skipped.append(f"{e.key}: {err}")
+
+
+def convert(src: str | Path, dst: str | Path, compression: str = "zstd") -> tuple[int, list[str]]:
+    """Copy every readable observation of a log (any layout, damaged or not) into a new chunked,
+    indexed log; returns (observations written, what was skipped)."""
+    dst = Path(dst)
+    if dst.exists() or segment_paths(dst):
+        raise StoreError(f"{dst} exists; convert writes a new log only")
+    skipped: list[str] = []
+    n = 0
+    with ObservationStore(src, read_only=True) as old, ObservationStore(dst, compression=compression) as new:
+        skipped += old.problems
+        for m in old.iter_messages(skipped):
+            new.append(m)
+            n += 1
+    return n, skipped

@@ -1,6 +1,8 @@
 """The Zenoh key space. Every key and key expression the system uses is built and parsed here.
 
     robots/<robot>/obs/<scene>/<sensor>/<seq>     stored observations (queryable)
+    robots/<robot>/shows/<place>/<class>/<sensor>/<seq>
+                                                  the same observations, by what they show (queryable)
     robots/<robot>/live/<scene>/<sensor>          live stream (declared publishers)
     robots/<robot>/map/places                     the robot's map of labelled places (queryable)
     robots/<robot>/pose | scene | cmd | status | alive
@@ -18,7 +20,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from shared.vocabulary import SCENE_LABELS, SENSORS
+from shared.vocabulary import OBJECT_CLASSES, SCENE_LABELS, SENSORS
 
 CHUNK_RE = re.compile(r"^[a-z0-9][a-z0-9_\-]*$")
 SEQ_WIDTH = 6
@@ -112,6 +114,43 @@ def obs_queryable(robot: str) -> str:
     return obs_tree(check_chunk(robot, "robot name"))
 
 
+def _class_chunk(cls: str) -> str:
+    if cls not in OBJECT_CLASSES:
+        raise KeyError_(f"unknown object class {cls!r}")
+    return cls
+
+
+def shows_key(robot: str, place: str | None, cls: str, sensor: str, seq: int) -> str:
+    """A stored observation under what it shows: a frame taken in or looking into ``place`` in
+    which the robot's detector found ``cls`` (see ``robot_agent/places_index.py``)."""
+    return (f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{scene_chunk(place)}/{_class_chunk(cls)}/"
+            f"{_sensor_chunk(sensor)}/{seq_chunk(seq)}")
+
+
+def shows_selector(robot: str, place: str | None = None, cls: str | None = None, sensor: str | None = None) -> str:
+    """Key expression for the observations showing ``cls`` in ``place``; ``None`` means any (``*``)."""
+    p = ANY if place is None else scene_chunk(place)
+    c = ANY if cls is None else _class_chunk(cls)
+    n = ANY if sensor is None else _sensor_chunk(sensor)
+    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{p}/{c}/{n}/{ANY}"
+
+
+def shows_fetch_selector(robot: str, place: str | None, cls: str, sensor: str, seq_ending: str | None = None) -> str:
+    """As :func:`obs_fetch_selector`, for the frames that show ``cls`` in ``place`` (``None``: any place)."""
+    p = ANY if place is None else scene_chunk(place)
+    base = f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{p}/{_class_chunk(cls)}/{_sensor_chunk(sensor)}"
+    if seq_ending is None:
+        return f"{base}/{ALL_KEYS}"
+    if not seq_ending.isdigit():
+        raise KeyError_(f"a seq ending is digits, got {seq_ending!r}")
+    return f"{base}/$*{seq_ending}"
+
+
+def shows_queryable(robot: str) -> str:
+    """The key expression a robot's store answers gets by what observations show on."""
+    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{ALL_KEYS}"
+
+
 def live_key(robot: str, scene: str | None, sensor: str) -> str:
     return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/live/{scene_chunk(scene)}/{sensor}"
 
@@ -200,6 +239,17 @@ class ObsKey:
 
     def __str__(self) -> str:
         return obs_key(self.robot, self.scene, self.sensor, self.seq)
+
+
+def parse_frame_key(key: str) -> ObsKey:
+    """An observation key or a :func:`shows_key` (its place as the scene) as an :class:`ObsKey`."""
+    parts = str(key).split("/")
+    if len(parts) == 7 and parts[0] == ROBOTS and parts[2] == "shows":
+        _, robot, _, place, _cls, sensor, seq = parts
+        if not seq.isdigit():
+            raise KeyError_(f"observation key {key!r} has a non-numeric seq")
+        return ObsKey(robot, place, sensor, int(seq))
+    return parse_obs_key(key)
 
 
 def parse_obs_key(key: str) -> ObsKey:

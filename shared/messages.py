@@ -43,6 +43,8 @@ class RGBD(Message):
     color_jpeg: bytes
     depth_png: bytes
     depth_scale: float = 0.001
+    shows: dict[str, float] | None = Field(None, description="the object classes the robot's detector found in the "
+                                           "frame, each with its best score (None: the robot did not label the frame)")
 
 
 class Scan(Message):

@@ -1,25 +1,163 @@
 """Zenoh session configuration with the project's hygiene rules: multicast scouting off,
 client mode behind a router, a connect timeout so a client whose router is down fails with a
 clear error, optional shared memory off. :data:`DEFAULT_ENDPOINT` is where every command line
-looks for (or starts) the router unless told otherwise."""
+looks for (or starts) the router unless told otherwise.
+
+TLS: every session built here (every service and client of the project) takes the same three
+files — its certificate, its private key and the CA that signs the routers' certificates —
+from :class:`TlsFiles`, passed explicitly or, for a whole process and the processes it
+starts, from the environment (:data:`TLS_ENV`: ``CNLU_TLS_CERT``, ``CNLU_TLS_KEY``,
+``CNLU_TLS_CA``; the ``--tls-cert/--tls-key/--tls-ca`` options of every command line set
+them, :mod:`shared.tls_cli`). With a certificate the session authenticates itself (mutual
+TLS), which is how the routers' access control knows who it is (the certificate's common
+name). A ``tls/`` endpoint without a CA is refused here with a message naming the options.
+"""
 from __future__ import annotations
 
+import ipaddress
 import json
+import logging
+import os
 from pathlib import Path
+
+from pydantic import BaseModel, model_validator
 
 from shared.keyspace import alive_selector, parse_alive_key
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+TLS_ENV = {"cert": "CNLU_TLS_CERT", "key": "CNLU_TLS_KEY", "ca": "CNLU_TLS_CA"}
+TLS_KEY = "transport/link/tls"
+PLAIN_PROTOCOLS = ("tcp", "udp", "ws", "unixsock-stream", "unixpipe", "vsock")
+log = logging.getLogger("cnlu.zenoh")
+
+
+ROUTER_PING = "cnlu/routers/{zid}/ping"   # every cnlu-router answers a query here (deploy/router.py)
+ROUTER_PING_SELECTOR = "cnlu/routers/*/ping"
 
 
 class ZenohConfigError(RuntimeError):
-    pass
+    """No session: the router cannot be reached or refused the connection (``code`` ``no_router``)."""
+    code = "no_router"
+
+
+class AccessDenied(ZenohConfigError):
+    """Connected, but the router's access control lets nothing of this session through."""
+    code = "access_denied"
+
+
+class TlsFiles(BaseModel):
+    """A node's TLS files: ``ca`` (trusted CA, PEM) and, for mutual TLS, ``cert`` + ``key``."""
+    cert: Path | None = None
+    key: Path | None = None
+    ca: Path | None = None
+
+    @model_validator(mode="after")
+    def _complete(self) -> TlsFiles:
+        if (self.cert is None) != (self.key is None):
+            raise ValueError("a TLS certificate needs its private key and a key its certificate "
+                             "(give both --tls-cert and --tls-key)")
+        if self.cert is not None and self.ca is None:
+            raise ValueError("a TLS certificate needs the CA that signs the router's certificate (--tls-ca)")
+        for what, f in (("certificate", self.cert), ("private key", self.key), ("CA certificate", self.ca)):
+            if f is not None and not Path(f).is_file():
+                raise ValueError(f"TLS {what} {f} is not a readable file")
+        return self
+
+    @property
+    def enabled(self) -> bool:
+        return self.ca is not None
+
+    @property
+    def mutual(self) -> bool:
+        return self.cert is not None
+
+    @classmethod
+    def from_dir(cls, cert_dir: Path | str, name: str) -> TlsFiles:
+        """``ca.pem`` and ``<name>.pem`` / ``<name>.key`` in ``cert_dir`` (python -m deploy.tls.certs)."""
+        d = Path(cert_dir)
+        return cls(cert=d / f"{name}.pem", key=d / f"{name}.key", ca=d / "ca.pem")
+
+    def env(self) -> dict[str, str]:
+        return {TLS_ENV[k]: str(Path(v).resolve()) for k, v in (("cert", self.cert), ("key", self.key), ("ca", self.ca))
+                if v is not None}
+
+    def settings(self, listen: bool = False) -> dict[str, object]:
+        """``transport/link/tls/...`` keys → values (for ``Config.insert_json5``)."""
+        out: dict[str, object] = {f"{TLS_KEY}/root_ca_certificate": str(Path(self.ca).resolve()),
+                                  f"{TLS_KEY}/verify_name_on_connect": True}
+        if self.mutual:
+            out[f"{TLS_KEY}/connect_certificate"] = str(Path(self.cert).resolve())
+            out[f"{TLS_KEY}/connect_private_key"] = str(Path(self.key).resolve())
+            out[f"{TLS_KEY}/enable_mtls"] = True  # present the certificate (and, listening, demand one)
+            if listen:
+                out[f"{TLS_KEY}/listen_certificate"] = str(Path(self.cert).resolve())
+                out[f"{TLS_KEY}/listen_private_key"] = str(Path(self.key).resolve())
+        return out
+
+
+def tls_from_env(environ: dict[str, str] | None = None) -> TlsFiles | None:
+    """The process's TLS files from ``CNLU_TLS_*`` (``None`` when none is set)."""
+    environ = os.environ if environ is None else environ
+    vals = {k: environ.get(v) or None for k, v in TLS_ENV.items()}
+    if not any(vals.values()):
+        return None
+    try:
+        return TlsFiles(**vals)
+    except ValueError as e:
+        raise ZenohConfigError(f"TLS settings from {', '.join(TLS_ENV.values())}: {_first_error(e)}") from None
+
+
+def use_tls(tls: TlsFiles | None) -> None:
+    """Make ``tls`` this process's (and its children's) TLS files; ``None`` clears them."""
+    for v in TLS_ENV.values():
+        os.environ.pop(v, None)
+    if tls is not None:
+        os.environ.update(tls.env())
+
+
+def _first_error(e: Exception) -> str:
+    errs = getattr(e, "errors", None)
+    if callable(errs):
+        return "; ".join(str(x.get("msg", x)).removeprefix("Value error, ") for x in errs())
+    return str(e).splitlines()[0]
+
+
+def endpoint_protocol(endpoint: str) -> str:
+    return endpoint.split("/", 1)[0].lower() if "/" in endpoint else ""
+
+
+def endpoint_host(endpoint: str) -> str:
+    """The address part of ``proto/host:port[#...]`` (``[v6]`` unbracketed)."""
+    addr = endpoint.split("/", 1)[-1].split("#", 1)[0].split("?", 1)[0]
+    host = addr.rsplit(":", 1)[0] if ":" in addr else addr
+    return host.strip("[]")
+
+
+def is_loopback(endpoint: str) -> bool:
+    host = endpoint_host(endpoint)
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def plain_remote(endpoints: list[str]) -> list[str]:
+    """The endpoints that are plain (unauthenticated, unencrypted) and not on loopback."""
+    return [e for e in endpoints if endpoint_protocol(e) in ("tcp", "udp", "ws") and not is_loopback(e)]
+
+
+def _endpoints(x: str | list[str] | None) -> list[str]:
+    return [] if not x else ([x] if isinstance(x, str) else list(x))
 
 
 def session_config(connect: str | list[str] | None = DEFAULT_ENDPOINT, mode: str = "client",
                    listen: str | list[str] | None = None, config_file: str | Path | None = None,
-                   connect_timeout_ms: int = 5000, shm: bool = False):
-    """Build a ``zenoh.Config``. ``connect=None`` with ``mode='peer'`` gives a standalone session."""
+                   connect_timeout_ms: int = 5000, shm: bool = False, tls: TlsFiles | None = None):
+    """Build a ``zenoh.Config``. ``connect=None`` with ``mode='peer'`` gives a standalone session.
+    ``tls`` (default: :func:`tls_from_env`) adds the TLS files; a ``tls/`` endpoint without
+    them raises :class:`ZenohConfigError`."""
     import zenoh
 
     conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
@@ -30,30 +168,71 @@ def session_config(connect: str | list[str] | None = DEFAULT_ENDPOINT, mode: str
     ins("mode", mode)
     ins("scouting/multicast/enabled", False)
     ins("scouting/gossip/enabled", mode != "client")
-    if connect:
-        eps = [connect] if isinstance(connect, str) else list(connect)
+    eps = _endpoints(connect)
+    if eps:
         ins("connect/endpoints", eps)
         ins("connect/timeout_ms", connect_timeout_ms)
         ins("connect/exit_on_failure", True)
     if listen:
-        ins("listen/endpoints", [listen] if isinstance(listen, str) else list(listen))
+        ins("listen/endpoints", _endpoints(listen))
     elif mode == "peer" and not connect:
         ins("listen/endpoints", [])
     ins("transport/shared_memory/enabled", shm)
+    tls = tls if tls is not None else tls_from_env()
+    if tls is not None and tls.enabled:
+        for k, v in tls.settings(listen=bool(listen)).items():
+            ins(k, v)
+    else:
+        secure = [e for e in [*eps, *_endpoints(listen)] if endpoint_protocol(e) in ("tls", "quic")]
+        if secure:
+            raise ZenohConfigError(f"{secure[0]} is a TLS endpoint but no TLS files were given: pass --tls-ca CA.pem "
+                                   "(and --tls-cert/--tls-key for mutual TLS), or set "
+                                   f"{', '.join(TLS_ENV.values())}")
     return conf
 
 
-def open_session(connect: str | list[str] | None = DEFAULT_ENDPOINT, **kw):
-    """Open a session; raise :class:`ZenohConfigError` with a clear message when the router is unreachable."""
+def open_session(connect: str | list[str] | None = DEFAULT_ENDPOINT, check_access: bool | None = None, **kw):
+    """Open a session; raise :class:`ZenohConfigError` with a clear message when the router is
+    unreachable or refuses the session (TLS). With TLS (or ``check_access=True``) a client
+    session then asks its router for :data:`ROUTER_PING`: a router whose access control does not
+    know this session's certificate name answers nothing, and :class:`AccessDenied` is raised
+    instead of a session that would see nothing."""
     import zenoh
 
     mode = kw.pop("mode", "client" if connect else "peer")
+    tls = kw.get("tls") or tls_from_env()
+    conf = session_config(connect, mode=mode, **kw)
+    where = ", ".join(_endpoints(connect)) or "(standalone)"
     try:
-        return zenoh.open(session_config(connect, mode=mode, **kw))
-    except Exception as e:
-        where = connect if connect else "(standalone)"
-        raise ZenohConfigError(f"cannot open a Zenoh session to {where}: {e}. Is the router running "
-                               f"(cnlu-router --listen {DEFAULT_ENDPOINT})?") from None
+        session = zenoh.open(conf)
+    except Exception as e:  # noqa: BLE001 - zenoh raises ZError and others; all mean "no session"
+        raise ZenohConfigError(f"cannot open a Zenoh session to {where}: {e}. " + _hint(_endpoints(connect))) from None
+    if check_access is None:
+        check_access = mode == "client" and tls is not None and tls.enabled
+    if check_access and not router_answers(session):
+        session.close()
+        who = f"certificate {tls.cert}" if tls is not None and tls.mutual else "no client certificate"
+        raise AccessDenied(f"access denied: connected to {where}, but its router answers nothing from this session "
+                           f"({who}): its access control does not know this node's certificate name "
+                           "(deploy/acl.py lists the names it grants)")
+    return session
+
+
+def router_answers(session, timeout: float = 2.0) -> bool:
+    """Whether a cnlu-router answers this session's :data:`ROUTER_PING` query (access control lets it through)."""
+    for _ in range(2):  # the first query may leave before the router's queryable is known to this session
+        if any(r.ok is not None for r in session.get(ROUTER_PING_SELECTOR, timeout=timeout / 2)):
+            return True
+    return False
+
+
+def _hint(eps: list[str]) -> str:
+    if any(endpoint_protocol(e) in ("tls", "quic") for e in eps):
+        tls = tls_from_env()
+        who = "no client certificate" if tls is None or not tls.mutual else f"certificate {tls.cert}"
+        return ("Is the router running with TLS there, does it trust this session's CA and accept its "
+                f"certificate ({who}; a mutual-TLS router refuses sessions without one)?")
+    return f"Is the router running (cnlu-router --listen {DEFAULT_ENDPOINT})?"
 
 
 def alive_names(session, service: str, timeout: float = 1.0) -> list[str]:
@@ -67,3 +246,11 @@ def alive_names(session, service: str, timeout: float = 1.0) -> list[str]:
             if name is not None:
                 names.add(name)
     return sorted(names)
+
+
+def connected_routers(session) -> int:
+    """How many routers this (client) session is linked to right now (0: the connection is lost)."""
+    try:
+        return len(list(session.info.routers_zid()))
+    except Exception:  # noqa: BLE001 - a closed session: no router either
+        return 0

@@ -156,7 +156,7 @@ def test_instruct_cli_json_and_human_output(dep):
     assert p.returncode == 1 and "no match" in p.stdout  # the umbrella is yellow
     p = subprocess.run(base + ["--robot", "nobody", "go to the cup", "--json"], cwd=ROOT, env=child_env(),
                        capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2 and json.loads(p.stdout)["error"] == "robot_absent"
+    assert p.returncode == 8 and json.loads(p.stdout)["error"] == "robot_absent"  # the service's error (instruct_cli exit codes)
 
 
 def test_the_world_model_of_each_instruction_is_published(dep):

@@ -215,8 +215,8 @@ def test_observation_key_parser(key):
 
 # ---- the observation log on disk (robot_agent.store) -------------------------------------------
 
-def _mcap_log(path) -> tuple[list[tuple[str, int, bytes]], bytes]:
-    """A small log; per observation (key, offset of its first record's data, payload), and the file."""
+def _mcap_log(path) -> tuple[list[tuple[str, int, int, bytes]], bytes]:
+    """A small log in several chunks; per observation (key, its chunk's first byte, the byte after it, payload)."""
     store_mod = pytest.importorskip("robot_agent.store")
     out = []
     with store_mod.ObservationStore(path, "fuzzbot") as st_:
@@ -224,44 +224,49 @@ def _mcap_log(path) -> tuple[list[tuple[str, int, bytes]], bytes]:
             if isinstance(s_, (m.RGBD, m.Scan, m.Odom)):
                 for seq in range(3):
                     e = st_.append(s_.model_copy(update={"robot": "fuzzbot", "seq": seq, "stamp": float(seq)}))
-                    out.append((e.key, min(o for _, o, _ in e.parts.values()), st_.payload(e)))
-    return out, path.read_bytes()
+                    st_.flush()  # a chunk per observation: damage costs only the chunks it touches
+                    out.append((e.key, e.parts[f"{e.sensor}/meta"][1], st_.payload(e)))
+    raw = path.read_bytes()
+    return [(k, c, c + 9 + int.from_bytes(raw[c + 1:c + 9], "little"), p) for k, c, p in out], raw
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(st.data())
 def test_damaged_observation_logs(tmp_path_factory, data):
+    """Damage anywhere costs at most the chunks it touches: every other observation is served byte
+    for byte (also those after the damage), and no observation is ever served with wrong bytes."""
     store_mod = pytest.importorskip("robot_agent.store")
     d = tmp_path_factory.mktemp("mcapfuzz")
     written, raw = _mcap_log(d / "log.mcap")
     how = data.draw(st.sampled_from(["flip", "garbage", "cut", "zero-run"]), label="damage")
     pos = data.draw(st.integers(0, len(raw) - 1), label="position")
     buf = bytearray(raw)
+    end = pos + 1
     if how == "flip":
         buf[pos] ^= data.draw(st.integers(1, 255), label="mask")
     elif how == "garbage":
         junk = data.draw(st.binary(min_size=1, max_size=64), label="junk")
         buf[pos:pos + len(junk)] = junk
+        end = pos + len(junk)
     elif how == "cut":
         del buf[pos:]
+        end = len(raw)
     else:
         buf[pos:pos + 64] = bytes(min(64, len(buf) - pos))
+        end = pos + 64
     damaged = d / "damaged.mcap"
     damaged.write_bytes(bytes(buf))
     COUNTS[f"mcap log: {how}"] += 1
-    try:
-        st_ = store_mod.ObservationStore(damaged, read_only=True)
-    except store_mod.StoreError as e:  # a log that cannot be read at all must say why
-        assert str(e)
-        return
-    with st_:
+    with store_mod.ObservationStore(damaged, read_only=True) as st_:  # a damaged log is never refused as a whole
         got = {}
         for e in st_.query():
             try:
                 got[e.key] = st_.payload(e)
             except Exception as err:  # a damaged record: the service answers reply_err("damaged")
                 assert str(err) or type(err).__name__
-        # observations whose records all lie before the damage survive byte for byte
-        for (key, _, payload), (_, next_start, _) in zip(written, written[1:]):
-            if next_start <= pos:
-                assert got.get(key) == payload, f"{how} at byte {pos}: lost {key}, written before the damage"
+        want = {key: payload for key, _, _, payload in written}
+        for key, payload in got.items():  # checksummed: never the wrong bytes
+            assert payload == want[key], f"{how} at byte {pos}: {key} served with wrong bytes"
+        for key, c0, c1, payload in written:  # a chunk the damage did not touch is served, before and after it
+            if c1 <= pos or c0 >= end:
+                assert got.get(key) == payload, f"{how} at byte {pos}..{end}: lost {key}, its chunk {c0}..{c1} is intact"

@@ -60,7 +60,9 @@ def test_mcap_opens_with_reader_and_lists_foxglove_schemas(tmp_path):
         summary = r.get_summary()
         names = {s.name for s in summary.schemas.values()}
         assert {"foxglove.CompressedImage", "foxglove.LaserScan", "foxglove.PoseInFrame", "foxglove.FrameTransform"} <= names
-        assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+        assert {s.encoding for s in summary.schemas.values() if s.name.startswith("foxglove.")} == {"protobuf"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"protobuf", "json"}
+        assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)
         chans = {c.topic: c for c in summary.channels.values()}
         assert chans["/husky1/office/rgbd/color"].metadata["scene"] == "office"
         seqs = [m.sequence for _, c, m in r.iter_messages() if c.topic.endswith("rgbd/color")]
@@ -94,24 +96,31 @@ def test_restart_continues_in_a_new_segment(tmp_path):
 
 
 @pytest.mark.parametrize("cut", [1, 100, 2000])
-def test_truncated_tail_loses_at_most_the_last_observation(tmp_path, cut):
+def test_truncated_tail_loses_at_most_the_last_chunk(tmp_path, cut):
     base = tmp_path / "run.mcap"
     st = ObservationStore(base, "husky1")
-    msgs = [st.append(m) and m for m in (rgbd(0), scan(0), rgbd(1), scan(1), rgbd(2))]
-    st._wfile.flush()
+    msgs = []
+    for m in (rgbd(0), scan(0), rgbd(1), scan(1), rgbd(2)):
+        st.append(m)
+        st.flush()  # one chunk per observation here (the recorder closes a chunk every second)
+        msgs.append(m)
     data = base.read_bytes()  # as a kill -9 leaves it: no summary, no footer
+    last_chunk = st.entries[-1].parts["rgbd/meta"][1]
+    chunk_end = last_chunk + 9 + int.from_bytes(data[last_chunk + 1:last_chunk + 9], "little")
     st._wfile.close()
     st._writer = None
+    st._closing.set()
     base.write_bytes(data[:-cut])
     again = ObservationStore(base, "husky1")
     assert again.problems and "truncated" in again.problems[0]
-    assert len(again) == 4  # the last RGB-D frame (being written) is lost, nothing else
+    # the last RGB-D frame's chunk (being written) is lost, nothing else; a cut in its message index only costs nothing
+    assert len(again) == (5 if len(data) - cut >= chunk_end else 4)
     for e, m in zip(again.entries, msgs):
         assert again.payload(e) == encode(m)
     again.append(scan(2))  # new data goes to a new segment; the damaged one is kept as is
     again.close()
     assert base.read_bytes() == data[:-cut]
-    assert len(ObservationStore(base, read_only=True)) == 5
+    assert len(ObservationStore(base, read_only=True)) == (6 if len(data) - cut >= chunk_end else 5)
 
 
 def test_corrupt_file_is_a_clear_error_and_left_untouched(tmp_path):
@@ -124,14 +133,21 @@ def test_corrupt_file_is_a_clear_error_and_left_untouched(tmp_path):
 
 def test_garbage_in_the_middle_keeps_what_precedes(tmp_path):
     base = tmp_path / "run.mcap"
-    fill(base, 4)
+    with ObservationStore(base, "husky1") as st:
+        for i in range(4):
+            for m in (rgbd(i), scan(i), odom(i)):
+                st.append(m)
+            st.flush()  # one chunk per step
     data = bytearray(base.read_bytes())
     st = ObservationStore(base, read_only=True)
-    cut = st.entries[6].parts["rgbd/depth"][1] - 31  # the header of the 3rd frame's first record
+    chunks = sorted({p[1] for e in st.entries for p in e.parts.values()})
+    assert len(chunks) == 4
+    cut = chunks[2]  # the header of the 3rd step's chunk
     data[cut:cut + 9] = b"\xff" * 9
     base.write_bytes(bytes(data))
     st2 = ObservationStore(base, read_only=True)
-    assert st2.problems and len(st2) == 6
+    assert st2.problems and len(st2) == 9  # the 3rd step is lost; the 4th is found again after it
+    assert sorted({e.seq for e in st2.entries}) == [0, 1, 3]
 
 
 def test_time_range_syntax():

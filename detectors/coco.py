@@ -1,0 +1,102 @@
+"""COCO's 80 classes and how they map onto this project's object classes.
+
+Real-image detectors (``yolo``, ``nanodet``) are trained on COCO; the project's vocabulary
+(:data:`shared.vocabulary.OBJECT_CLASSES`) is the paper's. The map below is the whole bridge:
+
+===================  ================  =========================================
+COCO                 project           note
+===================  ================  =========================================
+cup                  cup
+sports ball          ball
+umbrella             umbrella
+suitcase             suitcase
+keyboard             keyboard
+chair                chair
+microwave            microwave
+refrigerator         refrigerator
+sink                 sink
+laptop               laptop
+tv                   monitor           COCO's "tv" covers TV sets and monitors
+car                  car
+bench                bench
+potted plant         potted_plant
+===================  ================  =========================================
+
+Every other COCO class (person, dining table, bottle, ...) is dropped. Project classes that COCO
+lacks (:data:`NOT_IN_COCO`: ``cone``, ``fire_extinguisher``) are never reported by a COCO
+backend: :func:`unsupported` names them, so that a perception request asking for one gets a
+clear answer ("this detector cannot see cones") instead of a silent empty world model.
+"""
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+
+from shared.vocabulary import OBJECT_CLASSES
+
+COCO_NAMES: tuple[str, ...] = (
+    "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat", "traffic light",
+    "fire hydrant", "stop sign", "parking meter", "bench", "bird", "cat", "dog", "horse", "sheep", "cow",
+    "elephant", "bear", "zebra", "giraffe", "backpack", "umbrella", "handbag", "tie", "suitcase", "frisbee",
+    "skis", "snowboard", "sports ball", "kite", "baseball bat", "baseball glove", "skateboard", "surfboard",
+    "tennis racket", "bottle", "wine glass", "cup", "fork", "knife", "spoon", "bowl", "banana", "apple",
+    "sandwich", "orange", "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair", "couch",
+    "potted plant", "bed", "dining table", "toilet", "tv", "laptop", "mouse", "remote", "keyboard",
+    "cell phone", "microwave", "oven", "toaster", "sink", "refrigerator", "book", "clock", "vase", "scissors",
+    "teddy bear", "hair drier", "toothbrush",
+)
+
+# COCO name -> project class (shared.vocabulary.OBJECT_CLASSES); unmapped names are dropped.
+# The older VOC-style spellings some exports carry ("tvmonitor", "pottedplant") map too.
+COCO_TO_CNLU: dict[str, str] = {
+    "cup": "cup", "sports ball": "ball", "umbrella": "umbrella", "suitcase": "suitcase",
+    "keyboard": "keyboard", "chair": "chair", "microwave": "microwave", "refrigerator": "refrigerator",
+    "sink": "sink", "laptop": "laptop", "tv": "monitor", "tvmonitor": "monitor", "car": "car",
+    "bench": "bench", "potted plant": "potted_plant", "pottedplant": "potted_plant",
+}
+
+# project classes no COCO class maps to
+NOT_IN_COCO: tuple[str, ...] = tuple(c for c in OBJECT_CLASSES if c not in set(COCO_TO_CNLU.values()))
+
+
+def project_classes(names: Iterable[str]) -> tuple[str, ...]:
+    """The project classes a detector with these (COCO-style) class names can report, in order."""
+    return tuple(dict.fromkeys(COCO_TO_CNLU[n] for n in names if n in COCO_TO_CNLU))
+
+
+def unsupported(detector_classes: Iterable[str], asked: Iterable[str]) -> list[str]:
+    """The asked classes a detector reporting ``detector_classes`` cannot see (in the asked order)."""
+    have = set(detector_classes)
+    return [c for c in asked if c not in have]
+
+
+def unsupported_message(backend: str, missing: Iterable[str]) -> str:
+    """A one-line explanation for classes a COCO backend cannot report."""
+    missing = list(missing)
+    coco = [c for c in missing if c in NOT_IN_COCO]
+    other = [c for c in missing if c not in NOT_IN_COCO]
+    parts = []
+    if coco:
+        parts.append(f"COCO has no class for {', '.join(coco)}")
+    if other:
+        parts.append(f"{', '.join(other)} not among this model's classes")
+    return f"the {backend} detector cannot report {', '.join(missing)}: " + "; ".join(parts)
+
+
+class CocoClasses:
+    """Mixin of the COCO backends: which asked classes they cannot report, said once per class."""
+
+    backend = "coco"
+    classes: tuple[str, ...] = ()
+
+    def cannot_report(self, asked: Iterable[str]) -> str | None:
+        """A clear sentence when some of ``asked`` are classes this detector never reports, else None."""
+        missing = unsupported(self.classes, asked)
+        return unsupported_message(self.backend, missing) if missing else None
+
+    def _warn_unsupported(self, asked: Iterable[str]) -> None:
+        said = self.__dict__.setdefault("_said", set())
+        missing = [c for c in unsupported(self.classes, asked) if c not in said]
+        if missing:
+            said.update(missing)
+            logging.getLogger("cnlu.detectors").warning("%s", unsupported_message(self.backend, missing))

@@ -1,0 +1,419 @@
+"""Loop closure behind the odometry: keyframes, candidates, geometric verification, the pose graph.
+
+The pipeline for every new keyframe (:meth:`LoopCloser.add`):
+
+1. **keyframe** every ``keyframe_distance`` / ``keyframe_angle_deg`` of the odometry's (kiss-icp's)
+   motion, with the scan's points in the robot frame;
+2. **candidates** by proximity on the *current* (corrected) estimate: earlier keyframes within
+   ``search_radius`` that were left at least ``min_path_gap`` of travelled path ago, grouped into
+   visits (runs of keyframes), one candidate — the nearest keyframe — per visit, oldest visits
+   first: the nearest keyframes are always those of the latest revisit, so taking only the
+   nearest would never try the return to the start;
+3. **verification**: a correlative (brute-force) search of the scan against a local submap of
+   the earlier visit (its neighbouring keyframes drawn at their estimated poses), coarse to fine,
+   with a uniqueness test on the search's peaks; then point-to-line ICP (normals of the submap
+   from a ``normal_radius`` neighbourhood: walls are thick on multi-scan submaps), whose inlier
+   share must pass ``min_inliers``;
+4. the closure enters the :class:`~robot_agent.pose_graph.PoseGraph` weighted by the ICP's
+   information matrix (a corridor constrains little along itself: it is weighted, not rejected),
+   under a Cauchy kernel; the graph is re-solved every ``optimize_every`` keyframes with new closures.
+
+:meth:`LoopCloser.finish` runs a second search pass over every keyframe on the corrected trajectory
+and solves once more. Poses between keyframes follow their keyframe: ``corrected(k) ∘ odom(k)⁻¹``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from robot_agent.pose_graph import PoseGraph
+from shared.geometry import Pose2D, wrap_angle
+
+log = logging.getLogger("cnlu.loop_closure")
+
+
+class LoopConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    keyframe_distance: float = Field(0.5, gt=0, description="a keyframe every this many metres of odometry ...")
+    keyframe_angle_deg: float = Field(15.0, gt=0, description="... or degrees turned")
+    max_range: float = Field(15.0, gt=0, description="scan points beyond this are left out of matching (m)")
+    point_voxel: float = Field(0.05, gt=0, description="scan points are thinned to one per voxel this size (m)")
+    search_radius: float = Field(3.0, gt=0, description="candidates: earlier keyframes this close on the current estimate (m)")
+    min_path_gap: float = Field(10.0, gt=0, description="... left at least this much travelled path ago (m)")
+    max_candidates: int = Field(3, ge=1, description="visits tried per keyframe (oldest first)")
+    retry_keyframes: int = Field(4, ge=1, description="a visit that was tried is not tried again for this many keyframes")
+    submap_keyframes: int = Field(6, ge=0, description="submap: the candidate keyframe and this many on each side")
+    search_xy: float = Field(1.0, gt=0, description="correlative search window: ± this in x and y (m)")
+    search_yaw_deg: float = Field(20.0, gt=0, description="... and ± this in heading (deg)")
+    coarse_step: float = Field(0.1, gt=0, description="coarse search grid (m)")
+    coarse_yaw_step_deg: float = Field(2.0, gt=0)
+    field_sigma: float = Field(0.07, gt=0, description="likelihood field: Gaussian of the distance to the submap (m)")
+    min_score: float = Field(0.45, gt=0, le=1, description="mean likelihood of the scan at the best search pose")
+    max_peak_ratio: float = Field(0.92, gt=0, le=1, description="uniqueness: the best distinct peak's score over the best's")
+    peak_separation: float = Field(0.4, gt=0, description="peaks closer than this (m) and 8° count as one")
+    normal_radius: float = Field(0.25, gt=0, description="submap normals from neighbours within this (m)")
+    icp_max_distance: float = Field(0.2, gt=0, description="point-to-line ICP correspondence distance (m)")
+    min_inliers: float = Field(0.6, gt=0, le=1, description="share of scan points within 5 cm of a submap line after ICP")
+    max_icp_shift: float = Field(0.3, gt=0, description="ICP may move the search's pose by at most this (m)")
+    icp_sigma: float = Field(0.05, gt=0, description="point-to-line residual noise (m) for the closure's information")
+    effective_points: int = Field(60, ge=1, description="the information counts at most this many independent points")
+    optimize_every: int = Field(5, ge=1, description="solve the graph at most every this many keyframes (when closures are new)")
+    cauchy: float = Field(1.0, gt=0, description="Cauchy kernel scale (whitened units)")
+    second_pass: bool = Field(True, description="finish(): search again over every keyframe on the corrected trajectory")
+
+
+@dataclass(slots=True)
+class Keyframe:
+    index: int  # frame index of the scan
+    odom: Pose2D  # the odometry's (kiss-icp's) estimate
+    points: np.ndarray  # Nx2, robot frame
+    path: float  # travelled path at this keyframe (m)
+
+
+@dataclass(slots=True)
+class Closure:
+    i: int  # earlier keyframe
+    j: int  # current keyframe
+    z: Pose2D  # pose of j in the frame of i
+    score: float
+    inliers: float
+    accepted: bool
+    reason: str = ""
+
+
+@dataclass
+class LoopStats:
+    candidates: int = 0
+    accepted: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    search_seconds: list[float] = field(default_factory=list)
+    keyframes: int = 0
+
+    def reject(self, why: str) -> None:
+        self.rejected[why] = self.rejected.get(why, 0) + 1
+
+
+def thin(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One point (the first) per ``voxel``-sized cell."""
+    if len(points) == 0:
+        return points
+    ij = np.floor(points / voxel).astype(np.int64)
+    _, first = np.unique(ij, axis=0, return_index=True)
+    return points[np.sort(first)]
+
+
+def rot(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+class Submap:
+    """Points of a few keyframes in the frame of the centre keyframe, a likelihood field and normals."""
+
+    def __init__(self, points: np.ndarray, cfg: LoopConfig, margin: float):
+        from scipy.ndimage import distance_transform_edt
+        from scipy.spatial import cKDTree
+
+        self.points = points
+        self.res = res = cfg.coarse_step / 2
+        self.lo = points.min(0) - margin
+        shape = np.ceil((points.max(0) + margin - self.lo) / res).astype(int) + 1
+        occ = np.ones(shape, bool)
+        ij = np.floor((points - self.lo) / res).astype(int)
+        occ[ij[:, 0], ij[:, 1]] = False
+        dist = distance_transform_edt(occ) * res
+        self.field = np.exp(-0.5 * (dist / cfg.field_sigma) ** 2).astype(np.float32)
+        self.tree = cKDTree(points)
+        # normals: PCA of the neighbours within normal_radius (at most 16), vectorised
+        d, idx = self.tree.query(points, k=min(16, len(points)), distance_upper_bound=cfg.normal_radius)
+        ok_nb = np.isfinite(d)
+        nb = points[np.where(ok_nb, idx, 0)]
+        cnt = ok_nb.sum(1)
+        mean = (nb * ok_nb[..., None]).sum(1) / np.maximum(cnt, 1)[:, None]
+        q = (nb - mean[:, None, :]) * ok_nb[..., None]
+        cov = np.einsum("nki,nkj->nij", q, q)
+        w, v = np.linalg.eigh(cov)
+        self.normals = v[:, :, 0]
+        self.has_normal = (cnt >= 4) & (w[:, 0] < 0.3 * w[:, 1])  # line-like neighbourhoods only
+
+    def cells(self, pts: np.ndarray) -> np.ndarray:
+        """Integer grid cells of Nx2 points."""
+        return np.floor((pts - self.lo) / self.res).astype(np.int64)
+
+    def score_cells(self, base: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Mean likelihood of the point cells ``base`` (Nx2) shifted by each of M integer ``offsets`` (Mx2);
+        cells outside the field take its edge value (≈ 0: the field has a margin)."""
+        h, w = self.field.shape
+        i = np.clip(base[None, :, 0] + offsets[:, None, 0], 0, h - 1)
+        j = np.clip(base[None, :, 1] + offsets[:, None, 1], 0, w - 1)
+        return self.field.ravel()[i * w + j].mean(-1)
+
+    def score(self, pts: np.ndarray) -> float:
+        """Mean likelihood of Nx2 points in this submap's frame."""
+        return float(self.score_cells(self.cells(pts), np.zeros((1, 2), np.int64))[0])
+
+
+def correlative_search(sub: Submap, pts: np.ndarray, guess: Pose2D, cfg: LoopConfig
+                       ) -> tuple[Pose2D, float, float]:
+    """Brute-force search of ``pts`` (scan frame) around ``guess`` (scan in submap frame):
+    coarse grid over the whole window, then a fine one around the best. Returns the best pose,
+    its score and the ratio of the best *distinct* peak (further than ``peak_separation`` / 8°)."""
+    step, ystep = cfg.coarse_step, math.radians(cfg.coarse_yaw_step_deg)
+    cstep = max(1, round(step / sub.res))  # coarse step in field cells
+    nxy = round(cfg.search_xy / step)
+    ny = round(math.radians(cfg.search_yaw_deg) / ystep)
+    offs = np.arange(-nxy, nxy + 1) * cstep
+    oxy = np.stack(np.meshgrid(offs, offs, indexing="ij"), -1).reshape(-1, 2)
+    yaws = guess.yaw + np.arange(-ny, ny + 1) * ystep
+    sample = pts if len(pts) <= 120 else pts[np.linspace(0, len(pts) - 1, 120).astype(int)]
+    centre = np.array([guess.x, guess.y])
+    scores = np.empty((len(yaws), len(oxy)), np.float32)
+    for a, yaw in enumerate(yaws):
+        scores[a] = sub.score_cells(sub.cells(sample @ rot(yaw).T + centre), oxy)
+    a, t = np.unravel_index(int(np.argmax(scores)), scores.shape)
+    best = float(scores[a, t])
+    # uniqueness: the best score among poses far from the best one
+    txy = oxy * sub.res
+    far = (np.linalg.norm(txy - txy[t], axis=1)[None, :] > cfg.peak_separation) | \
+          (np.abs(yaws - yaws[a])[:, None] > math.radians(8.0))
+    second = float(scores[far].max()) if far.any() else 0.0
+    # fine search around the best: every field cell, half the yaw step, all points
+    fine = np.arange(-(cstep // 2), cstep // 2 + 1)
+    fxy = np.stack(np.meshgrid(fine, fine, indexing="ij"), -1).reshape(-1, 2) + oxy[t]
+    fb, fbest = (yaws[a], oxy[t]), -1.0
+    for yaw in yaws[a] + np.arange(-2, 3) * ystep / 2:
+        s = sub.score_cells(sub.cells(pts @ rot(yaw).T + centre), fxy)
+        k = int(np.argmax(s))
+        if s[k] > fbest:
+            fbest, fb = float(s[k]), (yaw, fxy[k])
+    dxy = fb[1] * sub.res
+    pose = Pose2D(guess.x + float(dxy[0]), guess.y + float(dxy[1]), float(wrap_angle(fb[0])))
+    return pose, max(best, fbest), second / max(best, 1e-9)
+
+
+def point_to_line_icp(sub: Submap, pts: np.ndarray, init: Pose2D, cfg: LoopConfig, iterations: int = 20
+                      ) -> tuple[Pose2D, np.ndarray, float]:
+    """Point-to-line ICP of ``pts`` (scan frame) into the submap from ``init``. The update is
+    a perturbation on the right, ``T ← T · Exp(δ)``, so the information ``JᵀJ / σ²`` is in the
+    scan's frame, as GTSAM's BetweenFactorPose2 expects. Returns (pose, information, inlier share)."""
+    t = np.array(init.as_tuple())
+    good = np.zeros(0, bool)
+    H = np.zeros((3, 3))
+    for it in range(iterations):
+        R = rot(t[2])
+        w = pts @ R.T + t[:2]
+        d, j = sub.tree.query(w, distance_upper_bound=cfg.icp_max_distance if it > 2 else 2 * cfg.icp_max_distance)
+        good = np.isfinite(d)
+        good[good] &= sub.has_normal[j[good]]
+        if good.sum() < 10:
+            return init, np.zeros((3, 3)), 0.0
+        n = sub.normals[j[good]]
+        q = sub.points[j[good]]
+        p = pts[good]
+        r = np.einsum("ij,ij->i", n, w[good] - q)
+        # d(R (p + δt + δθ·perp(p)) + t)/dδ, projected on n
+        nR = n @ R
+        perp = np.stack([-p[:, 1], p[:, 0]], 1)
+        J = np.column_stack([nR, np.einsum("ij,ij->i", nR, perp)])
+        wgt = 1.0 / (1.0 + (r / 0.05) ** 2)  # Cauchy-weighted Gauss-Newton
+        H = (J * wgt[:, None]).T @ J
+        g = (J * wgt[:, None]).T @ r
+        try:
+            dx = -np.linalg.solve(H + 1e-6 * np.eye(3), g)
+        except np.linalg.LinAlgError:
+            return init, np.zeros((3, 3)), 0.0
+        # T · Exp(δ) with the small-angle translation
+        t = np.array([t[0] + R[0] @ dx[:2], t[1] + R[1] @ dx[:2], t[2] + dx[2]])
+        if np.linalg.norm(dx[:2]) < 1e-5 and abs(dx[2]) < 1e-6:
+            break
+    pose = Pose2D(float(t[0]), float(t[1]), float(wrap_angle(t[2])))
+    d, _ = sub.tree.query(pose.transform_points(pts), distance_upper_bound=0.05)
+    inl = float(np.mean(np.isfinite(d)))
+    scale = min(1.0, cfg.effective_points / max(1, int(good.sum())))
+    return pose, H * scale / cfg.icp_sigma**2, inl
+
+
+class LoopCloser:
+    """Keyframes, loop-closure search and the pose graph behind an odometry (kiss-icp) estimate."""
+
+    def __init__(self, config: LoopConfig | None = None):
+        self.config = config or LoopConfig()
+        cfg = self.config
+        self.graph = PoseGraph(cauchy=cfg.cauchy)
+        self.keyframes: list[Keyframe] = []
+        self.closures: list[Closure] = []
+        self.stats = LoopStats()
+        self._tried: dict[tuple[int, int], int] = {}  # (visit start keyframe, ...) -> keyframe last tried
+        self._pending = 0
+        self._since_solve = 0
+        self._path = 0.0
+        self._checked: set[tuple[int, int]] = set()
+        self.update_seconds: list[float] = []
+
+    # --- per frame -------------------------------------------------------------------------
+    def wants_keyframe(self, odom: Pose2D) -> bool:
+        if not self.keyframes:
+            return True
+        d = self.keyframes[-1].odom.between(odom)
+        return (math.hypot(d.x, d.y) >= self.config.keyframe_distance
+                or abs(math.degrees(wrap_angle(d.yaw))) >= self.config.keyframe_angle_deg)
+
+    def add(self, index: int, odom: Pose2D, points: np.ndarray) -> bool:
+        """Offer frame ``index`` (odometry estimate ``odom``, Nx2+ scan points in the robot frame).
+        Returns True when it became a keyframe."""
+        if not self.wants_keyframe(odom):
+            return False
+        t0 = time.perf_counter()
+        cfg = self.config
+        pts = np.asarray(points, float)[:, :2]
+        pts = pts[np.einsum("ij,ij->i", pts, pts) < cfg.max_range**2]
+        pts = thin(pts, cfg.point_voxel)
+        if self.keyframes:
+            z = self.keyframes[-1].odom.between(odom)
+            self._path += math.hypot(z.x, z.y)
+        else:
+            z = None
+        self.keyframes.append(Keyframe(index, odom, pts, self._path))
+        self.graph.add_node(odom if z is None else self.graph.poses[-1].compose(z), z)
+        self.stats.keyframes += 1
+        k = len(self.keyframes) - 1
+        self._search(k)
+        self._since_solve += 1
+        if self._pending and self._since_solve >= cfg.optimize_every:
+            self.solve()
+        self.update_seconds.append(time.perf_counter() - t0)
+        return True
+
+    def correction(self) -> Pose2D:
+        """Map from the odometry's frame to the corrected one at the latest keyframe."""
+        if not self.keyframes:
+            return Pose2D(0.0, 0.0, 0.0)
+        return self.graph.poses[-1].compose(self.keyframes[-1].odom.inverse())
+
+    def corrected(self, odom: Pose2D) -> Pose2D:
+        """A pose of the odometry corrected by the latest keyframe's correction."""
+        return self.correction().compose(odom)
+
+    def solve(self) -> bool:
+        self._pending = 0
+        self._since_solve = 0
+        return self.graph.optimize()
+
+    def finish(self) -> None:
+        """Second pass on the corrected trajectory, then a last solve."""
+        if self._pending:
+            self.solve()
+        if self.config.second_pass and self.stats.accepted:
+            self._tried.clear()
+            for k in range(len(self.keyframes)):
+                self._search(k, second=True)
+            self.solve()
+
+    def trajectory(self, frames: list[tuple[int, Pose2D]]) -> list[Pose2D]:
+        """Corrected poses of ``(frame index, odometry pose)``: each follows the latest keyframe at or before it."""
+        idx = np.array([kf.index for kf in self.keyframes])
+        out = []
+        for i, odom in frames:
+            k = max(int(np.searchsorted(idx, i, side="right")) - 1, 0)
+            corr = self.graph.poses[k].compose(self.keyframes[k].odom.inverse())
+            out.append(corr.compose(odom))
+        return out
+
+    # --- search ------------------------------------------------------------------------------
+    def _visits(self, k: int) -> list[list[int]]:
+        """Runs of earlier keyframes near keyframe ``k`` (current estimate), left long enough ago."""
+        cfg = self.config
+        poses = self.graph.poses
+        here = poses[k]
+        path = self.keyframes[k].path
+        near = [i for i in range(k) if abs(path - self.keyframes[i].path) >= cfg.min_path_gap
+                and math.hypot(poses[i].x - here.x, poses[i].y - here.y) < cfg.search_radius]
+        if not near:
+            # keyframes after k (second pass) count too
+            pass
+        runs: list[list[int]] = []
+        for i in near:
+            if runs and i - runs[-1][-1] <= 3:
+                runs[-1].append(i)
+            else:
+                runs.append([i])
+        return runs
+
+    def _search(self, k: int, second: bool = False) -> None:
+        cfg = self.config
+        runs = self._visits(k)
+        tried = 0
+        for run in runs:  # oldest visit first
+            if tried >= cfg.max_candidates:
+                break
+            key = (run[0] // max(1, 2 * cfg.submap_keyframes), 0)
+            last = self._tried.get(key)
+            if last is not None and k - last < cfg.retry_keyframes:
+                continue
+            here = self.graph.poses[k]
+            i = min(run, key=lambda i: math.hypot(self.graph.poses[i].x - here.x, self.graph.poses[i].y - here.y))
+            if (i, k) in self._checked:
+                continue
+            self._tried[key] = k
+            self._checked.add((i, k))
+            tried += 1
+            self._verify(i, k)
+
+    def _submap(self, i: int) -> np.ndarray:
+        cfg = self.config
+        lo, hi = max(0, i - cfg.submap_keyframes), min(len(self.keyframes), i + cfg.submap_keyframes + 1)
+        base = self.graph.poses[i]
+        pts = [base.between(self.graph.poses[m]).transform_points(self.keyframes[m].points) for m in range(lo, hi)]
+        return thin(np.concatenate(pts), cfg.point_voxel)
+
+    def _verify(self, i: int, k: int) -> None:
+        cfg = self.config
+        t0 = time.perf_counter()
+        self.stats.candidates += 1
+        pts = self.keyframes[k].points
+        if len(pts) < 20:
+            return self._reject(i, k, "too few points", t0)
+        sub_pts = self._submap(i)
+        if len(sub_pts) < 30:
+            return self._reject(i, k, "too few points", t0)
+        sub = Submap(sub_pts, cfg, cfg.search_xy + 0.5)
+        guess = self.graph.poses[i].between(self.graph.poses[k])
+        pose, score, ratio = correlative_search(sub, pts, guess, cfg)
+        if score < cfg.min_score:
+            return self._reject(i, k, "weak match", t0, score)
+        if ratio > cfg.max_peak_ratio:
+            return self._reject(i, k, "ambiguous", t0, score)
+        fit, info, inl = point_to_line_icp(sub, pts, pose, cfg)
+        shift = pose.between(fit)
+        if inl < cfg.min_inliers:
+            return self._reject(i, k, "few inliers after ICP", t0, score, inl)
+        if math.hypot(shift.x, shift.y) > cfg.max_icp_shift or np.linalg.matrix_rank(info) < 2:
+            return self._reject(i, k, "ICP diverged", t0, score, inl)
+        self.graph.add_loop(i, k, fit, info)
+        self.closures.append(Closure(i, k, fit, score, inl, True))
+        self.stats.accepted += 1
+        self._pending += 1
+        self.stats.search_seconds.append(time.perf_counter() - t0)
+        log.debug("closure %d -> %d accepted (score %.2f, inliers %.2f)", i, k, score, inl)
+
+    def _reject(self, i: int, k: int, why: str, t0: float, score: float = 0.0, inl: float = 0.0) -> None:
+        self.closures.append(Closure(i, k, Pose2D(0, 0, 0), score, inl, False, why))
+        self.stats.reject(why)
+        self.stats.search_seconds.append(time.perf_counter() - t0)
+
+    def summary(self) -> dict:
+        w = self.graph.loop_weights()
+        st = self.stats
+        return {"keyframes": st.keyframes, "candidates": st.candidates, "accepted": st.accepted,
+                "rejected": dict(st.rejected), "rejected_total": sum(st.rejected.values()),
+                "down_weighted_by_kernel": int(sum(x < 0.5 for x in w)),
+                "solves": self.graph.solves, "solver_failures": self.graph.failures,
+                "median_search_ms": round(1000 * float(np.median(st.search_seconds)), 2) if st.search_seconds else None,
+                "median_solve_ms": round(1000 * float(np.median(self.graph.solve_seconds)), 2)
+                if self.graph.solve_seconds else None,
+                "max_solve_ms": round(1000 * float(np.max(self.graph.solve_seconds)), 2) if self.graph.solve_seconds else None}

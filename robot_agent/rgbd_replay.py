@@ -1,0 +1,529 @@
+"""Real RGB-D sequences as the robot's sensors: :class:`RGBDReplaySource`.
+
+Two layouts are read (:func:`open_sequence` tells them apart):
+
+- **7-Scenes**: ``frame-NNNNNN.color.(jpg|png)``, ``frame-NNNNNN.depth.png`` (16-bit mm, 0 or
+  65535 = no reading), ``frame-NNNNNN.pose.txt`` (camera-to-world 4x4) and
+  ``camera-intrinsics.txt`` (3x3, the depth camera's). The colour camera is not registered to
+  the depth camera: :class:`Registration` maps a colour pixel to its depth pixel (measured on
+  the redkitchen frames, ``shared/data/rgbd/README.md``) and the depth image handed on is
+  resampled onto the colour pixels, with the colour camera's intrinsics.
+- **TUM RGB-D**: ``rgb.txt`` and ``depth.txt`` (``stamp path`` lines), optional
+  ``groundtruth.txt`` (``stamp tx ty tz qx qy qz qw``), depth scale 5000 per metre; the
+  intrinsics from ``camera-intrinsics.txt`` if present, else the ROS default (525, 319.5, 239.5).
+
+A hand-held camera has six degrees of freedom, the agent's pose three: the world frame is
+*levelled* (its up axis from the dominant horizontal plane of the first frame, floor or table,
+found with open3d's RANSAC), the robot's :class:`Pose2D` is the camera's position and heading
+in that frame (origin: below the first camera position, on the floor), and the camera-to-base
+extrinsics of each frame carry its height, pitch and roll.
+Camera poses come from kiss-icp on the depth point clouds (:class:`DepthOdometry`, ``poses="icp"``,
+anchored at the dataset's first pose when there is one) or from the dataset (``poses="dataset"``).
+
+A frame that cannot be read (missing or corrupt file, wrong size, a pose that is not 4x4) is
+skipped with a problem naming the file (:attr:`RGBDReplaySource.problems`); the rest plays.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from robot_agent.sources import RGBDImage, SensorFrame, SourceError
+from shared.camera import Intrinsics
+from shared.geometry import Pose2D
+from shared.vocabulary import SCENE_LABELS
+
+log = logging.getLogger("cnlu.agent")
+
+TUM_DEFAULT = (525.0, 525.0, 319.5, 239.5)
+INVALID_DEPTH = (0, 65535)
+
+
+class SequenceError(SourceError):
+    """A sequence that cannot be played at all (no frames, no intrinsics, unknown layout)."""
+
+
+class FrameProblem(ValueError):
+    """One frame that cannot be read; the message names the file."""
+
+
+@dataclass(frozen=True, slots=True)
+class FrameRef:
+    index: int
+    stamp: float
+    color: Path
+    depth: Path
+    pose_file: Path | None = None  # 7-Scenes: read lazily (a bad one only drops its frame)
+    pose: np.ndarray | None = None  # TUM: from groundtruth.txt
+
+
+@dataclass(frozen=True, slots=True)
+class Registration:
+    """Colour pixel -> depth pixel: ``u_d = cx_d + scale (u_c - cx_d) + du(d)``, ``v_d = cy_d + scale (v_c - cy_d) + dv``.
+    The horizontal offset falls with distance (parallax): ``du = clip(du0 + du_per_m * d, du_min, du_max)``."""
+
+    scale: float = 1.0
+    du0: float = 0.0
+    du_per_m: float = 0.0
+    du_min: float = 0.0
+    du_max: float = 0.0
+    dv: float = 0.0
+
+    @property
+    def identity(self) -> bool:
+        return self.scale == 1.0 and self.du0 == self.du_per_m == self.du_min == self.du_max == self.dv == 0.0
+
+
+# measured on 7-Scenes redkitchen (README of shared/data/rgbd): 13 px at 0.9 m, 9 at 1.5, 5 at 2.1
+SEVEN_SCENES_REGISTRATION = Registration(scale=1.105, du0=19.0, du_per_m=-6.67, du_min=3.0, du_max=14.0, dv=1.0)
+
+
+def color_intrinsics(depth: Intrinsics, reg: Registration, du_nominal: float = 8.0) -> Intrinsics:
+    """The colour camera's intrinsics implied by ``reg`` (at the nominal horizontal offset)."""
+    if reg.identity:
+        return depth
+    return Intrinsics(depth.width, depth.height, depth.fx / reg.scale, depth.fy / reg.scale,
+                      depth.cx - du_nominal / reg.scale, depth.cy - reg.dv / reg.scale)
+
+
+def register_depth(depth: np.ndarray, intr: Intrinsics, reg: Registration) -> np.ndarray:
+    """The depth image resampled onto the colour pixels (nearest neighbour; 0 where none)."""
+    if reg.identity:
+        return depth
+    h, w = depth.shape
+    uc, vc = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    ub = intr.cx + reg.scale * (uc - intr.cx)
+    vd = np.rint(intr.cy + reg.scale * (vc - intr.cy) + reg.dv).astype(np.int32)
+    out = np.zeros_like(depth)
+    d0 = None
+    for _ in range(2):  # the offset depends on the depth it lands on: sample, then re-sample at that depth
+        du = (np.full_like(ub, (reg.du_min + reg.du_max) / 2) if d0 is None
+              else np.clip(reg.du0 + reg.du_per_m * d0, reg.du_min, reg.du_max))
+        ud = np.rint(ub + du).astype(np.int32)
+        ok = (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
+        out = np.zeros_like(depth)
+        out[ok] = depth[vd[ok], ud[ok]]
+        d0 = np.where(out > 0, out.astype(np.float32) / 1000.0, 1.5)
+    return out
+
+
+def _read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
+    try:
+        m = np.loadtxt(path, dtype=np.float64, ndmin=2)
+    except (OSError, ValueError) as e:
+        raise FrameProblem(f"{path}: cannot read a {shape[0]}x{shape[1]} matrix ({e})") from None
+    if m.shape != shape or not np.isfinite(m).all():
+        raise FrameProblem(f"{path}: expected a {shape[0]}x{shape[1]} matrix of numbers, got shape {m.shape}")
+    return m
+
+
+def _tum_list(path: Path) -> list[tuple[float, list[str]]]:
+    rows = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        try:
+            rows.append((float(parts[0]), parts[1:]))
+        except ValueError:
+            raise SequenceError(f"{path}:{n}: not a 'timestamp ...' line: {line[:60]!r}") from None
+    return rows
+
+
+def _quat_matrix(t: list[float]) -> np.ndarray:
+    tx, ty, tz, qx, qy, qz, qw = t
+    q = np.array([qw, qx, qy, qz]) / max(np.linalg.norm([qw, qx, qy, qz]), 1e-12)
+    w, x, y, z = q
+    m = np.eye(4)
+    m[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    m[:3, 3] = tx, ty, tz
+    return m
+
+
+@dataclass
+class RGBDSequence:
+    """The frames of a sequence on disk (nothing decoded until :meth:`read`)."""
+
+    root: Path
+    layout: str  # "7scenes" | "tum"
+    depth_intrinsics: Intrinsics
+    depth_scale: float  # metres per depth unit
+    frames: list[FrameRef]
+    registration: Registration = Registration()
+    rate_hz: float = 30.0
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        """The intrinsics of the colour image (and of the registered depth image handed on)."""
+        return color_intrinsics(self.depth_intrinsics, self.registration)
+
+    def pose(self, ref: FrameRef) -> np.ndarray | None:
+        if ref.pose is not None:
+            return ref.pose
+        if ref.pose_file is None:
+            return None
+        if not ref.pose_file.exists():
+            raise FrameProblem(f"{ref.pose_file}: pose file missing")
+        m = _read_matrix(ref.pose_file, (4, 4))
+        r = m[:3, :3]
+        if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or not np.allclose(m[3], [0, 0, 0, 1], atol=1e-6):
+            raise FrameProblem(f"{ref.pose_file}: not a rigid 4x4 transform (rotation not orthonormal or last row not 0 0 0 1)")
+        return m
+
+    def read(self, ref: FrameRef) -> tuple[np.ndarray, np.ndarray]:
+        """(colour RGB uint8, depth uint16 in the sequence's units with no-reading = 0) of one frame."""
+        for p in (ref.color, ref.depth):
+            if not p.exists():
+                raise FrameProblem(f"{p}: file missing")
+        bgr = cv2.imread(str(ref.color), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise FrameProblem(f"{ref.color}: not a readable colour image (corrupt or not an image)")
+        depth = cv2.imread(str(ref.depth), cv2.IMREAD_UNCHANGED)
+        if depth is None:
+            raise FrameProblem(f"{ref.depth}: not a readable depth image (corrupt or not an image)")
+        if depth.ndim != 2 or depth.dtype != np.uint16:
+            raise FrameProblem(f"{ref.depth}: expected a single-channel 16-bit depth PNG, got {depth.dtype} "
+                               f"with shape {depth.shape}")
+        want = (self.depth_intrinsics.height, self.depth_intrinsics.width)
+        if depth.shape != want or bgr.shape[:2] != want:
+            raise FrameProblem(f"{ref.color.name} / {ref.depth.name}: image sizes {bgr.shape[1]}x{bgr.shape[0]} / "
+                               f"{depth.shape[1]}x{depth.shape[0]} do not match the intrinsics' {want[1]}x{want[0]}")
+        depth = depth.copy()
+        depth[depth == 65535] = 0  # some 7-Scenes frames mark no reading with 65535
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth
+
+
+def _intrinsics_file(path: Path, width: int, height: int) -> Intrinsics:
+    try:
+        k = _read_matrix(path, (3, 3))
+    except FrameProblem as e:
+        raise SequenceError(f"intrinsics: {e}") from None
+    return Intrinsics(width, height, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]))
+
+
+def _first_size(path: Path) -> tuple[int, int]:
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise SequenceError(f"{path}: cannot read the first depth image to learn the frame size")
+    return img.shape[1], img.shape[0]
+
+
+def open_sequence(root: str | Path, rate_hz: float | None = None) -> RGBDSequence:
+    """The sequence in ``root`` (7-Scenes or TUM layout); :class:`SequenceError` when it has none."""
+    root = Path(root)
+    if not root.is_dir():
+        raise SequenceError(f"{root} is not a directory")
+    if (root / "rgb.txt").exists() or (root / "depth.txt").exists():
+        return _open_tum(root, rate_hz)
+    depths = sorted(root.glob("frame-*.depth.png"))
+    if depths:
+        return _open_7scenes(root, depths, rate_hz)
+    raise SequenceError(f"{root}: neither the 7-Scenes layout (frame-NNNNNN.color.jpg/.depth.png/.pose.txt, "
+                        f"camera-intrinsics.txt) nor the TUM layout (rgb.txt, depth.txt, groundtruth.txt)")
+
+
+def _open_7scenes(root: Path, depths: list[Path], rate_hz: float | None) -> RGBDSequence:
+    kfile = root / "camera-intrinsics.txt"
+    if not kfile.exists():
+        raise SequenceError(f"{root}: no intrinsics (camera-intrinsics.txt, a 3x3 matrix) in the 7-Scenes layout")
+    w, h = _first_size(depths[0])
+    intr = _intrinsics_file(kfile, w, h)
+    frames, problems = [], []
+    numbers = []
+    for d in depths:
+        m = re.fullmatch(r"frame-(\d+)\.depth\.png", d.name)
+        if m is None:
+            continue
+        n = int(m.group(1))
+        stem = d.name[: -len(".depth.png")]
+        color = next((root / f"{stem}.color.{e}" for e in ("jpg", "png") if (root / f"{stem}.color.{e}").exists()),
+                     root / f"{stem}.color.jpg")
+        numbers.append(n)
+        frames.append((n, color, d, root / f"{stem}.pose.txt"))
+    # 7-Scenes records at 30 Hz; a subsampled copy keeps the frame numbers (every k-th frame)
+    step = int(np.median(np.diff(numbers))) if len(numbers) > 1 else 1
+    rate = rate_hz or 30.0 / max(step, 1)
+    refs = [FrameRef(i, n / 30.0, c, d, pose_file=p) for i, (n, c, d, p) in enumerate(frames)]
+    return RGBDSequence(root, "7scenes", intr, 0.001, refs, SEVEN_SCENES_REGISTRATION, rate, problems)
+
+
+def _open_tum(root: Path, rate_hz: float | None) -> RGBDSequence:
+    for name in ("rgb.txt", "depth.txt"):
+        if not (root / name).exists():
+            raise SequenceError(f"{root}: TUM layout without {name}")
+    rgb, depth = _tum_list(root / "rgb.txt"), _tum_list(root / "depth.txt")
+    if not rgb or not depth:
+        raise SequenceError(f"{root}: rgb.txt or depth.txt lists no frames")
+    gt = _tum_list(root / "groundtruth.txt") if (root / "groundtruth.txt").exists() else []
+    problems = []
+    gt_t = np.array([t for t, _ in gt]) if gt else np.zeros(0)
+    rgb_t = np.array([t for t, _ in rgb])
+    refs = []
+    for t, parts in depth:  # associate each depth frame with the nearest colour frame (and pose) within 20 ms
+        i = int(np.argmin(np.abs(rgb_t - t)))
+        if abs(rgb_t[i] - t) > 0.02:
+            problems.append(f"depth.txt: {parts[0]} at {t:.3f} has no colour frame within 20 ms")
+            continue
+        pose = None
+        if len(gt_t):
+            j = int(np.argmin(np.abs(gt_t - t)))
+            vals = gt[j][1]
+            if abs(gt_t[j] - t) <= 0.02:
+                if len(vals) != 7:
+                    problems.append(f"groundtruth.txt: the line at {gt_t[j]:.3f} has {len(vals)} values, not 'tx ty tz qx qy qz qw'")
+                else:
+                    pose = _quat_matrix([float(v) for v in vals])
+        refs.append(FrameRef(len(refs), t, root / rgb[i][1][0], root / parts[0], pose=pose))
+    if not refs:
+        raise SequenceError(f"{root}: no depth frame has a colour frame within 20 ms")
+    w, h = _first_size(refs[0].depth)
+    kfile = root / "camera-intrinsics.txt"
+    intr = _intrinsics_file(kfile, w, h) if kfile.exists() else Intrinsics(w, h, *TUM_DEFAULT)
+    span = refs[-1].stamp - refs[0].stamp
+    rate = rate_hz or ((len(refs) - 1) / span if span > 0 else 30.0)
+    return RGBDSequence(root, "tum", intr, 1.0 / 5000.0, refs, Registration(), rate, problems)
+
+
+# -- geometry --------------------------------------------------------------------------------
+
+def depth_points(depth: np.ndarray, intr: Intrinsics, scale: float, step: int = 4, max_range: float = 4.0) -> np.ndarray:
+    """Nx3 points in the camera's optical frame of every ``step``-th pixel with 0 < d <= ``max_range``."""
+    d = depth[::step, ::step].astype(np.float64) * scale
+    v, u = np.mgrid[0:depth.shape[0]:step, 0:depth.shape[1]:step]
+    ok = (d > 0) & (d <= max_range)
+    z = d[ok]
+    return np.stack([(u[ok] - intr.cx) * z / intr.fx, (v[ok] - intr.cy) * z / intr.fy, z], axis=1)
+
+
+def horizontal_plane(points: np.ndarray, up_hint: np.ndarray, max_angle_deg: float = 35.0,
+                     tries: int = 4) -> np.ndarray | None:
+    """Unit normal (pointing like ``up_hint``) of the largest plane in ``points`` within ``max_angle_deg``
+    of ``up_hint`` (floor or table), by repeated RANSAC; None when there is none."""
+    import open3d as o3d
+
+    if len(points) < 200:
+        return None
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    for _ in range(tries):
+        if len(pc.points) < 200:
+            return None
+        (a, b, c, _d), inliers = pc.segment_plane(distance_threshold=0.02, ransac_n=3, num_iterations=300)
+        n = np.array([a, b, c]) / np.linalg.norm([a, b, c])
+        n = n if n @ up_hint >= 0 else -n
+        if math.degrees(math.acos(min(1.0, float(n @ up_hint)))) <= max_angle_deg and len(inliers) >= 200:
+            return n
+        pc = pc.select_by_index(inliers, invert=True)
+    return None
+
+
+def level_rotation(up: np.ndarray) -> np.ndarray:
+    """The 4x4 rotation that turns ``up`` into +z (smallest rotation)."""
+    up = up / np.linalg.norm(up)
+    z = np.array([0.0, 0.0, 1.0])
+    v, c = np.cross(up, z), float(up @ z)
+    m = np.eye(4)
+    if np.linalg.norm(v) < 1e-9:
+        m[:3, :3] = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+        return m
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    m[:3, :3] = np.eye(3) + vx + vx @ vx / (1 + c)
+    return m
+
+
+def base_and_extrinsics(cam_to_level: np.ndarray) -> tuple[Pose2D, np.ndarray]:
+    """The robot pose (camera position and heading on the level plane) and the camera-to-base 4x4."""
+    fwd = cam_to_level[:3, 2]  # optical axis
+    yaw = math.atan2(fwd[1], fwd[0]) if math.hypot(fwd[0], fwd[1]) > 1e-6 else 0.0
+    base = Pose2D(float(cam_to_level[0, 3]), float(cam_to_level[1, 3]), yaw)
+    return base, np.linalg.inv(base.matrix4()) @ cam_to_level
+
+
+def ate(estimated: np.ndarray, reference: np.ndarray, align: bool = True) -> float:
+    """RMS position error of ``estimated`` (Nx3) against ``reference`` (Nx3), after the best rigid
+    alignment (Horn/Umeyama, no scale) when ``align``."""
+    e, r = np.asarray(estimated, float), np.asarray(reference, float)
+    if len(e) == 0:
+        return float("nan")
+    if align and len(e) >= 3:
+        me, mr = e.mean(0), r.mean(0)
+        u, _s, vt = np.linalg.svd((r - mr).T @ (e - me))
+        d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+        rot = u @ d @ vt
+        e = (e - me) @ rot.T + mr
+    return float(np.sqrt(np.mean(np.sum((e - r) ** 2, axis=1))))
+
+
+class DepthOdometry:
+    """kiss-icp on the depth point clouds (3D): camera-to-first-frame poses."""
+
+    def __init__(self, voxel_size: float = 0.05, max_range: float = 4.0, step: int = 4, threads: int = 1):
+        from kiss_icp.config import KISSConfig
+        from kiss_icp.kiss_icp import KissICP
+
+        kc = KISSConfig()
+        kc.data.deskew = False
+        kc.data.max_range = max_range
+        kc.data.min_range = 0.0
+        kc.mapping.voxel_size = voxel_size
+        kc.registration.max_num_threads = threads
+        self._icp = KissICP(kc)
+        self.max_range, self.step = max_range, step
+        self.seconds = 0.0
+        self.frames = 0
+
+    def register(self, depth: np.ndarray, intr: Intrinsics, scale: float) -> np.ndarray:
+        t = time.perf_counter()
+        pts = depth_points(depth, intr, scale, self.step, self.max_range)
+        self._icp.register_frame(pts, np.zeros(len(pts)))
+        self.seconds += time.perf_counter() - t
+        self.frames += 1
+        return np.array(self._icp.last_pose, dtype=np.float64)
+
+
+# -- scene labels ----------------------------------------------------------------------------
+
+def parse_scenes(spec: str | None) -> list[tuple[float, float, str]]:
+    """``"kitchen"`` or ``"kitchen@0-20,hallway@20-35"`` (seconds from the start) -> [(t0, t1, label)]."""
+    if not spec:
+        return []
+    out = []
+    for part in spec.split(","):
+        label, _, span = part.strip().partition("@")
+        if label not in SCENE_LABELS:
+            raise SequenceError(f"--scene: unknown scene label {label!r} (known: {', '.join(SCENE_LABELS)})")
+        if not span:
+            out.append((-math.inf, math.inf, label))
+            continue
+        m = re.fullmatch(r"\s*([0-9.]+)\s*-\s*([0-9.]*)\s*", span)
+        if m is None:
+            raise SequenceError(f"--scene: {part!r} is not LABEL or LABEL@T0-T1 (seconds)")
+        out.append((float(m.group(1)), float(m.group(2)) if m.group(2) else math.inf, label))
+    return out
+
+
+def scene_at(scenes: list[tuple[float, float, str]], t: float) -> str | None:
+    for t0, t1, label in scenes:
+        if t0 <= t < t1:
+            return label
+    return None
+
+
+# -- the source ------------------------------------------------------------------------------
+
+class RGBDReplaySource:
+    """A real RGB-D sequence as sensor frames: one frame per image pair, camera always captured,
+    pose given (kiss-icp or the dataset's), scene given when labelled (else the labeller decides)."""
+
+    def __init__(self, root: str | Path, poses: str = "icp", scenes: str | None = None, rate_hz: float | None = None,
+                 voxel_size: float = 0.05, max_frames: int | None = None, epoch: float = 0.0, level: bool = True,
+                 camera_height: float = 1.5):
+        if poses not in ("icp", "dataset"):
+            raise SequenceError(f"--poses must be 'icp' or 'dataset', not {poses!r}")
+        self.seq = open_sequence(root, rate_hz)
+        self.poses = poses
+        self.scenes = parse_scenes(scenes)
+        self.rate_hz = self.seq.rate_hz
+        self.voxel_size = voxel_size
+        self.max_frames = max_frames
+        self.epoch = epoch
+        self.problems = list(self.seq.problems)
+        self.labels = sorted({s for _, _, s in self.scenes}) or None
+        self.level_up = level
+        self.camera_height = camera_height  # metres above the floor when the first frame shows no floor
+        self.floor_from = ""
+        self._level: np.ndarray | None = None
+        self.trajectory: list[tuple[int, np.ndarray, np.ndarray | None]] = []  # (index, estimate, dataset) cam-to-world
+        self.odometry: DepthOdometry | None = None
+        if poses == "dataset" and not any(r.pose is not None or r.pose_file is not None for r in self.seq.frames):
+            raise SequenceError(f"{self.seq.root}: --poses dataset, but the sequence has no poses "
+                                f"(no .pose.txt files / groundtruth.txt)")
+        self.start_pose = Pose2D(0.0, 0.0, 0.0)
+
+    def __len__(self) -> int:
+        n = len(self.seq.frames)
+        return n if self.max_frames is None else min(n, self.max_frames)
+
+    def _problem(self, msg: str) -> None:
+        self.problems.append(msg)
+        log.warning("rgbd replay: %s; frame skipped", msg)
+
+    def _levelling(self, cam_to_world: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """World -> level frame, from the first frame: up = the normal of its largest near-horizontal plane."""
+        up_cam = np.array([0.0, -1.0, 0.0])  # a camera held upright: image up
+        if self.level_up:
+            pts = depth_points(depth, self.seq.intrinsics, self.seq.depth_scale, 4, 4.0)
+            n = horizontal_plane(pts, up_cam)
+            if n is None:
+                log.warning("rgbd replay: no horizontal plane in the first frame; levelling by the camera's up axis")
+            else:
+                up_cam = n
+        lev = level_rotation(cam_to_world[:3, :3] @ up_cam)
+        # z = 0 on the floor (the perception stages drop points near z = 0 of the base frame): the lowest
+        # readings of the first frame when they lie a camera height below it, else an assumed height
+        pts = depth_points(depth, self.seq.intrinsics, self.seq.depth_scale, 4, 4.0)
+        z = (pts @ (lev[:3, :3] @ cam_to_world[:3, :3]).T)[:, 2] if len(pts) else np.zeros(0)
+        low = float(np.percentile(z, 1)) if len(z) else 0.0
+        below = -low if -low >= 0.9 else self.camera_height
+        lev[:3, 3] = -(lev[:3, :3] @ cam_to_world[:3, 3]) + [0.0, 0.0, below]
+        self.floor_from = "depth" if -low >= 0.9 else "assumed"
+        return lev
+
+    def frames(self) -> Iterator[tuple[FrameRef, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]]:
+        """(ref, colour, registered depth, camera-to-world estimate, dataset camera-to-world) per readable frame."""
+        seq = self.seq
+        first_dataset = None
+        for ref in seq.frames[: len(self)]:
+            try:
+                color, depth_raw = seq.read(ref)
+                dataset = seq.pose(ref) if (ref.pose is not None or ref.pose_file is not None) else None
+            except FrameProblem as e:
+                self._problem(str(e))
+                continue
+            if self.poses == "dataset" and dataset is None:
+                self._problem(f"frame {ref.index}: no dataset pose")
+                continue
+            depth = register_depth(depth_raw, seq.depth_intrinsics, seq.registration)
+            if self.poses == "icp":
+                if self.odometry is None:
+                    self.odometry = DepthOdometry(self.voxel_size)
+                    first_dataset = dataset if dataset is not None else np.eye(4)
+                rel = self.odometry.register(depth_raw, seq.depth_intrinsics, seq.depth_scale)
+                estimate = first_dataset @ rel
+            else:
+                estimate = dataset
+            yield ref, color, depth, estimate, dataset
+
+    def __iter__(self) -> Iterator[SensorFrame]:
+        intr = self.seq.intrinsics.as_list()
+        for ref, color, depth, estimate, dataset in self.frames():
+            if self._level is None:
+                self._level = self._levelling(estimate, depth)
+            cam = self._level @ estimate
+            base, extr = base_and_extrinsics(cam)
+            truth = base_and_extrinsics(self._level @ dataset)[0] if dataset is not None else None
+            self.trajectory.append((ref.index, cam, None if dataset is None else self._level @ dataset))
+            if not self.trajectory[:-1]:
+                self.start_pose = base
+            t = ref.stamp - self.seq.frames[0].stamp
+            img = RGBDImage(color, depth, intr, extr, self.seq.depth_scale)
+            yield SensorFrame(stamp=self.epoch + t, odom=base, pose=base, scene=scene_at(self.scenes, t),
+                              true_pose=truth if self.poses == "icp" else None, _image=img)
+
+    def ate(self) -> float:
+        """Depth-odometry ATE (m, 3D, rigidly aligned) against the dataset's poses over the frames played."""
+        pairs = [(e[:3, 3], d[:3, 3]) for _, e, d in self.trajectory if d is not None]
+        if not pairs or self.poses != "icp":
+            return float("nan")
+        return ate(np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]))

@@ -1,0 +1,107 @@
+"""Observations indexed by what they show: the classes the robot's detector found in each frame.
+
+On site 1's recorded route (the frames ``nlu-server bench tables`` serves): every class the
+perception worker's detector finds in a frame is among the frame's class labels, so a get by
+class never skips a frame the baseline would use; a get by place and class brings exactly the
+frames of (or viewing) the place that show the class, plus the frames the robot did not label."""
+import pytest
+import zenoh
+
+from experiments.launch import PY, Launcher, free_port, router_cmd
+from experiments.route import route_shows, write_route_log
+from perception_worker.frame import Frame
+from perception_worker.runner import load_detector_spec
+from perception_worker.service import selectors
+from robot_agent.places_index import PlaceIndex
+from robot_agent.store import ObservationStore
+from shared.keyspace import KeyError_, parse_frame_key, shows_fetch_selector, shows_key, shows_selector
+from shared.messages import RGBD, decode
+from shared.vocabulary import OBJECT_CLASSES
+from shared.zenoh_config import open_session
+
+SITE, EVERY, ROBOT = "site1", 40, "husky1"
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory):
+    return write_route_log(tmp_path_factory.mktemp("shows") / "store.mcap", SITE, EVERY, ROBOT)
+
+
+def test_keys_by_what_a_frame_shows():
+    key = shows_key(ROBOT, "kitchen", "cup", "rgbd", 12)
+    assert key == "robots/husky1/shows/kitchen/cup/rgbd/000012"
+    k = parse_frame_key(key)
+    assert (k.robot, k.scene, k.sensor, k.seq) == (ROBOT, "kitchen", "rgbd", 12)
+    assert zenoh.KeyExpr(shows_fetch_selector(ROBOT, "kitchen", "cup", "rgbd", "12")).intersects(key)
+    assert not zenoh.KeyExpr(shows_fetch_selector(ROBOT, "kitchen", "chair", "rgbd")).intersects(key)
+    with pytest.raises(KeyError_, match="unknown object class 'spoon'"):
+        shows_key(ROBOT, "kitchen", "spoon", "rgbd", 1)
+    # OF+AP's fetch: one selector per place and class; without classes, by place as before
+    assert selectors(ROBOT, ["kitchen"], None, ["chair", "cup"])[0] == [
+        shows_fetch_selector(ROBOT, "kitchen", "chair", "rgbd"), shows_fetch_selector(ROBOT, "kitchen", "cup", "rgbd")]
+    assert selectors(ROBOT, ["kitchen"], None)[0] == ["robots/husky1/obs/kitchen/rgbd/**"]
+
+
+def test_every_class_the_worker_detects_is_among_the_frames_labels(log):
+    detector = load_detector_spec("cnlu")
+    shows = route_shows(SITE, EVERY, ROBOT)
+    with ObservationStore(log, ROBOT, read_only=True) as store:
+        frames = [store.message(e) for e in sorted(store.query(lambda k: "/rgbd/" in k), key=lambda e: e.seq)]
+    assert [f.shows for f in frames] == shows  # the labels are stored with the frames and read back
+    found = missed = 0
+    for f in frames:
+        for d in detector.detect(_rgb(f)):
+            found += 1
+            missed += d.cls not in f.shows
+    assert found > 50 and missed == 0
+    # and the labels are selective: most frames do not show a given class
+    share = {c: sum(c in f.shows for f in frames) / len(frames) for c in ("cup", "chair", "ball", "suitcase")}
+    assert all(s < 0.7 for s in share.values()), share
+
+
+def _rgb(msg: RGBD):
+    from shared.messages import encode
+    return Frame.from_payload(encode(msg)).rgb
+
+
+def test_a_get_by_place_and_class_brings_the_frames_that_show_it(log, tmp_path):
+    copy = tmp_path / "store.mcap"
+    copy.write_bytes(log.read_bytes())
+    with ObservationStore(copy, ROBOT) as store:
+        index = PlaceIndex().attach(store)
+        ke = zenoh.KeyExpr(shows_fetch_selector(ROBOT, "kitchen", "cup", "rgbd"))
+        got = index.shown_entries(store, ROBOT, ke.intersects, None)
+        frames = {e.seq: store.message(e) for e in store.query(lambda k: "/rgbd/" in k)}
+        want = {s for s, f in frames.items() if "cup" in f.shows and (f.scene == "kitchen" or "kitchen" in index.views(s))}
+        assert want and {e.seq for _, e in got} == want and len(got) == len(want)
+        assert all(parse_frame_key(k).scene == "kitchen" and ke.intersects(k) for k, _ in got)
+        # a frame without class labels (a robot running without them) is served for every class
+        blank = frames[min(frames)].model_copy(update={"seq": max(frames) + 1, "shows": None})
+        store.append(blank)  # the index follows the store
+        for cls in ("cup", "chair", "fire_extinguisher"):
+            ke = zenoh.KeyExpr(shows_fetch_selector(ROBOT, blank.scene, cls, "rgbd"))
+            assert blank.seq in {e.seq for _, e in index.shown_entries(store, ROBOT, ke.intersects, None)}
+        assert index.shows(blank.seq) == OBJECT_CLASSES
+
+
+@pytest.mark.integration
+def test_the_store_serves_frames_by_place_and_class(log):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with Launcher() as L:
+        L.start("router", router_cmd(ep))
+        L.start("store", [PY, "-m", "robot_agent.cli", "serve-store", str(log), "--robot", ROBOT, "--connect", ep],
+                ready_timeout=90)
+        with open_session(ep) as s:
+            got = [r.ok for r in s.get(shows_fetch_selector(ROBOT, "kitchen", "chair", "rgbd") + "?_parts=color",
+                                       timeout=30, consolidation=zenoh.ConsolidationMode.NONE) if r.ok is not None]
+            assert got
+            for g in got:
+                k = parse_frame_key(str(g.key_expr))
+                msg = decode(g.payload.to_bytes(), RGBD)
+                assert k.scene == "kitchen" and msg.seq == k.seq and "chair" in msg.shows and not msg.depth_png
+            assert len({parse_frame_key(str(g.key_expr)).seq for g in got}) == len(got)
+            # the tree of every frame by what it shows, and a bad parameter refused with a reason
+            every = [r for r in s.get(shows_selector(ROBOT), timeout=30) if r.ok is not None]
+            assert len(every) >= len(got)
+            errs = [r.err for r in s.get(shows_selector(ROBOT) + "?_tim=[0..1]", timeout=10) if r.err is not None]
+            assert errs and b"unknown selector parameter" in errs[0].payload.to_bytes()
