@@ -63,9 +63,11 @@ class ScoredLabeller:
         return label
 
 
-def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: bool = True, one_core: bool = True) -> dict:
+def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: bool = True, one_core: bool = True,
+              class_labels: bool = True) -> dict:
     from experiments.launch import RouterProcess, free_port
     from robot_agent.agent import Agent, AgentConfig, ClassifierLabeller, TruthLabeller
+    from robot_agent.class_labels import ClassLabeller
     from robot_agent.scene_classifier import DEFAULT_MODEL as SCENE_MODEL
     from robot_agent.service import LivePublisher
     from robot_agent.sim_source import SimSource
@@ -93,7 +95,8 @@ def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: boo
                 pub = LivePublisher(robot_session, "husky1", src.labels)
                 time.sleep(0.5)
                 store = ObservationStore(log, "husky1")
-                agent = Agent(AgentConfig(), store, labeller, pub, start_pose=src.start_pose)
+                agent = Agent(AgentConfig(), store, labeller, pub, start_pose=src.start_pose,
+                              classes=ClassLabeller() if class_labels else None)
                 if one_core and hasattr(os, "sched_setaffinity"):
                     old = os.sched_getaffinity(0)
                     os.sched_setaffinity(0, {sorted(old)[0]})
@@ -116,6 +119,7 @@ def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: boo
             "stored": dict(stats.stored), "rendered": stats.frames_rendered,
             "stage_s": {k: round(v, 2) for k, v in stats.stage_seconds.items()},
             "sim_step_s": round(stats.seconds - sum(stats.stage_seconds.values()), 2),
+            "class_labels_ms_per_keyframe": round(1e3 * stats.stage_seconds["shows"] / max(stats.stored["rgbd"], 1), 1),
             "live_frames_received": received["n"], "live_frames_sent": sum(pub.sent_frames.values()),
             "labelled_frames": labeller.frames,
             "label_accuracy": round(labeller.right / labeller.frames, 4) if labeller.frames else None,
@@ -126,9 +130,10 @@ def run_drive(site: str, out: Path, duration: Optional[float], truth_labels: boo
 def drive(site: Annotated[str, typer.Option(help="site name or file")] = "site1",
           duration: Annotated[Optional[float], typer.Option(help="simulated seconds (default: the whole route)")] = None,
           classifier: Annotated[bool, typer.Option(help="label with the scene classifier when its model is installed")] = False,
+          class_labels: Annotated[bool, typer.Option(help="label each stored frame with the classes it shows")] = True,
           out: Annotated[Path, OUT] = Path("out/bench_agent")) -> None:
     """Pipeline speed and ATE over a site's route."""
-    _print(f"drive {site}", run_drive(site, out, duration, truth_labels=not classifier))
+    _print(f"drive {site}", run_drive(site, out, duration, truth_labels=not classifier, class_labels=class_labels))
 
 
 def run_localisation_only(site: str, duration: Optional[float]) -> dict:

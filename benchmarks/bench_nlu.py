@@ -127,7 +127,97 @@ def scaling_part(nlu: NLU, sizes=(10, 20, 50, 100, 200, 500, 1000), reps: int = 
             "linear_fit": {"ms_per_object": float(b), "intercept_ms": float(a), "r2": r2}}
 
 
-def main(part: str = typer.Option("all", help="all | accuracy | latency | scaling"),
+def relations_part(nlu: NLU, n: int = 200, objects: int = 40, sizes=(10, 20, 50, 100, 200, 500, 1000),
+                   reps: int = 20, figure: Path | None = None) -> dict:
+    """Issue 15: parse + three DCGs on 40-object worlds with an object-relative relation (or an
+    ordinal), and relation grounding vs world size (the landmark and its relation fixed, objects
+    added around them), with the scaling plot."""
+    from nlu_server.generator import instruction_tree, random_construct, world_for_construct
+    from nlu_server.training import evaluate_constructs
+
+    rng = random.Random(13)
+    wall, cpu, best, per = [], [], [], {k: [] for k in ("parse", "scene", "perception", "grounding")}
+    cases = []
+    while len(cases) < n:
+        m = random_construct(rng)
+        if m.landmark is None:
+            continue
+        world, target, lm = world_for_construct(rng, m, n_objects=(objects, objects))
+        cases.append((instruction_tree(rng, m, target, lm).text(), world))
+    nlu.understand(*cases[0])  # warm-up
+    right = 0
+    for text, world in cases:
+        r, w, c = _timed(nlu.understand, text, world)
+        wall.append(w)
+        cpu.append(c)
+        best.append(min([w] + [_timed(nlu.understand, text, world)[1] for _ in range(2)]))
+        right += r["command"] is not None
+        for key in per:
+            if key in r["timings"]:
+                per[key].append(r["timings"][key])
+    out: dict = {"objects": objects, "instructions": n, "grounded": right,
+                 "median_ms": float(np.median(wall) * 1e3), "median_cpu_ms": float(np.median(cpu) * 1e3),
+                 "median_best_of_3_ms": float(np.median(best) * 1e3),
+                 "median_ms_per_stage": {k: float(np.median(v) * 1e3) for k, v in per.items() if v}}
+    texts = ["go to the cup closest to the black microwave", "go to the chair farthest from the sink",
+             "go to the ball behind the bench", "go to the second closest chair to the left of the car"]
+    rows = []
+    from shared.vocabulary import COLORS, OBJECT_CLASSES, SCENE_LABELS
+
+    for size in sizes:
+        world = WorldModel(objects=[
+            WorldObject(id="lm_microwave", cls="microwave", color="black", center=np.array([12.0, 12.0, 0.5]), scene="kitchen"),
+            WorldObject(id="lm_sink", cls="sink", color="gray", center=np.array([4.0, 4.0, 0.5]), scene="kitchen"),
+            WorldObject(id="lm_bench", cls="bench", color="red", center=np.array([20.0, 4.0, 0.5]), scene="lobby"),
+            WorldObject(id="lm_car", cls="car", color="blue", center=np.array([20.0, 20.0, 0.5]), scene="parking_lot")],
+            robot_pose=world.robot_pose)
+        lm_cls = {"microwave", "sink", "bench", "car"}
+        while len(world.objects) < size:
+            world.objects.append(WorldObject(id=f"x{len(world.objects)}",
+                                             cls=rng.choice([c for c in OBJECT_CLASSES if c not in lm_cls]),
+                                             color=rng.choice(COLORS), scene=rng.choice(SCENE_LABELS),
+                                             center=np.array([rng.uniform(0, 24), rng.uniform(0, 24), 0.5])))
+        trees = [nlu.parse(t) for t in texts]
+        nlu.ground(trees[0], world)
+        ws, bs, ok = [], [], 0
+        for t in trees:
+            one = []
+            for _ in range(reps):
+                g, w, _c = _timed(nlu.ground, t, world)
+                one.append(w)
+            ok += g.command is not None
+            ws += one
+            bs.append(min(one))
+        rows.append({"objects": size, "median_ms": float(np.median(ws) * 1e3), "best_ms": float(np.median(bs) * 1e3),
+                     "grounded": ok, "instructions": len(trees)})
+    nn_ = np.array([r["objects"] for r in rows], float)
+    ms = np.array([r["best_ms"] for r in rows])
+    big = nn_ >= 100
+    out["scaling"] = {"rows": rows, "reps": reps, "texts": texts,
+                      "loglog_slope_100_1000": float(np.polyfit(np.log(nn_[big]), np.log(ms[big]), 1)[0])}
+    out["heldapart_constructs"] = {k: v for k, v in evaluate_constructs(nlu).items() if k != "rows"}
+    if figure is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.loglog(nn_, [r["median_ms"] for r in rows], "o-", label="median wall")
+        ax.loglog(nn_, ms, "s-", label="median best-of-reps")
+        ax.axhline(50, color="gray", ls="--", lw=0.8, label="50 ms target")
+        ax.set_xlabel("objects in the world model")
+        ax.set_ylabel("grounding with a relation (ms)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        Path(figure).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(figure, dpi=120)
+        out["figure"] = str(figure)
+    return out
+
+
+def main(part: str = typer.Option("all", help="all | accuracy | latency | scaling | relations"),
+         figure: Path = typer.Option(Path("out/bench_nlu_relations.png"), help="relations part: scaling plot"),
          models_dir: Path = typer.Option(MODELS_DIR), as_json: bool = typer.Option(False, "--json")) -> None:
     nlu = NLU.load(models_dir)
     out: dict = {}
@@ -137,6 +227,8 @@ def main(part: str = typer.Option("all", help="all | accuracy | latency | scalin
         out["latency"] = latency_part(nlu)
     if part in ("all", "scaling"):
         out["scaling"] = scaling_part(nlu)
+    if part in ("all", "relations"):
+        out["relations"] = relations_part(nlu, figure=figure)
     if as_json:
         print(json.dumps(out, indent=2))
         return
@@ -160,6 +252,17 @@ def main(part: str = typer.Option("all", help="all | accuracy | latency | scalin
                   f"{r['median_ms']:.2f} ms wall (p90 {r['p90_ms']:.2f}), {r['median_cpu_ms']:.2f} ms CPU "
                   f"(p90 {r['p90_cpu_ms']:.2f}), best of 3 {r['median_best_of_3_ms']:.2f} ms; per stage (wall) " +
                   ", ".join(f"{k} {v:.3f}" for k, v in r["median_ms_per_stage"].items()))
+    if "relations" in out:
+        rl = out["relations"]
+        print(f"relations: parse+3 DCGs, {rl['objects']} objects with a landmark, {rl['instructions']} instructions: "
+              f"median {rl['median_ms']:.2f} ms wall, {rl['median_cpu_ms']:.2f} ms CPU, best of 3 "
+              f"{rl['median_best_of_3_ms']:.2f} ms; per stage " +
+              ", ".join(f"{k} {v:.3f}" for k, v in rl["median_ms_per_stage"].items()) + f"; grounded {rl['grounded']}")
+        for r in rl["scaling"]["rows"]:
+            print(f"  relation grounding, {r['objects']:>5} objects: median {r['median_ms']:.3f} ms, best {r['best_ms']:.3f} ms"
+                  f" ({r['grounded']}/{r['instructions']} grounded)")
+        print(f"  log-log slope 100-1000: {rl['scaling']['loglog_slope_100_1000']:.2f}; held-apart per construct: " +
+              ", ".join(f"{k} {v['correct']}/{v['n']}" for k, v in rl["heldapart_constructs"]["constructs"].items()))
     if "scaling" in out:
         sc = out["scaling"]
         print("grounding time vs world size")

@@ -72,7 +72,11 @@ def measure(site_name: str, log: Path, log_is_route: bool) -> tuple[dict, PlaceI
             viewed = index.viewed_entries(store, robots[0], ke.intersects, None, {e.key for e in own})
             growth[label] = (len(own), len(viewed), time.perf_counter() - t1)
         observed = max(index.builder.scans, 1)
+        t2 = time.perf_counter()
+        index.builder.snapshot()  # what renewing the map costs (cuts and regions included)
+        snapshot_s = time.perf_counter() - t2
     return {"objects": len(truth), "right": right, "unknown": unknown, "wrong": wrong, "growth": growth,
+            "snapshot_ms": 1e3 * snapshot_s, "crossings": len(index.builder.crossings),
             "ms_per_scan": 1e3 * index.observe_s / observed, "scans_used": index.builder.scans,
             "map_kb": len(place_map.to_bytes()) / 1e3, "attach_s": attach_s}, index
 
@@ -124,7 +128,9 @@ def main(site: list[str] = typer.Option(["site1", "site2"], "--site"), log: Path
                 t.add_row(label, str(own), str(viewed), f"{(own + viewed) / max(own, 1):.2f}x", f"{1e3 * s:.1f}")
             con.print(t)
             con.print(f"index: {r['scans_used']} scans used, mean cost {r['ms_per_scan']:.1f} ms per scan added, "
-                      f"map {r['map_kb']:.0f} kB on the wire, built from the log in {r['attach_s']:.1f} s")
+                      f"map {r['map_kb']:.0f} kB on the wire, built from the log in {r['attach_s']:.1f} s; "
+                      f"{r['crossings']} crossings from one place into another; renewing the map "
+                      f"{r['snapshot_ms']:.0f} ms")
     if plot_to:
         plot(indexes, plot_to)
 

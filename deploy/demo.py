@@ -43,6 +43,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from detectors.coco import NOT_IN_COCO, unsupported_message
 from experiments.figures import table_bar_chart, world_figure
 from experiments.launch import PY, ROOT, Launcher, agent_cmd, free_port, nlu_cmd, router_cmd, worker_cmd
 from experiments.route import record, write_store
@@ -247,8 +248,14 @@ def main(
     duration: Annotated[Optional[float], typer.Option(help="agent: drive only this many simulated seconds of the route "
                                                       "(quick checks; default the whole route)")] = None,
     fresh: Annotated[bool, typer.Option(help="agent: drive again even if --out holds a previous drive's log")] = False,
+    real: Annotated[Path | None, typer.Option("--real", help="instead of a site: a real RGB-D sequence (7-Scenes or "
+                                                 "TUM layout) through robot-agent replay-rgbd; needs --detector "
+                                                 "nanodet:PATH or yolo:PATH")] = None,
+    poses: Annotated[str, typer.Option(help="--real: camera poses, icp (kiss-icp on depth) or dataset")] = "dataset",
 ) -> None:
     """Router, robot, perception worker and NLU service; the paper's six instructions; figures; clean shutdown."""
+    if real is not None:
+        return run_real(real, detector, out if out != Path("out/demo") else Path("out/demo_real"), poses, processes)
 
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     t_start = time.monotonic()
@@ -467,6 +474,168 @@ def contact_sheet(site_name: str, out: Path, L: Launcher) -> list[Path]:
         con.print(f"[yellow]contact sheet failed ({p.returncode}): {(p.stderr or p.stdout).strip()[-300:]}[/yellow]")
         return []
     return [path]
+
+
+# -- real frames (--real DIR) ----------------------------------------------------------------
+
+REAL_INSTRUCTIONS = ("go to the nearest cup in the kitchen", "go to the chair closest to the sink",
+                     "go to the farthest chair in the kitchen", "go to the nearest monitor in the kitchen",
+                     "go to the nearest cone in the kitchen")  # cone: a class COCO lacks
+REAL_OBJECTS = ROOT / "tests" / "data" / "redkitchen_objects.json"  # hand-made list of 7-Scenes redkitchen
+
+
+def listed_object(objects: list[dict], target: dict | None) -> tuple[str | None, float]:
+    """The listed object of the target's class nearest to it (horizontal distance), if any."""
+    if not target or not objects:
+        return None, float("nan")
+    same = [(float(np.hypot(o["center"][0] - target["center"][0], o["center"][1] - target["center"][1])), o["id"])
+            for o in objects if o["cls"] == target["cls"]]
+    if not same:
+        return None, float("nan")
+    d, oid = min(same)
+    return oid, d
+
+
+def real_figure(worlds: dict, objects: list[dict], instruction: str, out: Path) -> Path:
+    """Top-down panels (B and OF+AP world models over the object list) of the first real instruction."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"cup": "tab:red", "chair": "tab:brown", "monitor": "tab:blue", "keyboard": "tab:purple", "sink": "tab:cyan"}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5), dpi=110)
+    for ax, mode in zip(axes, (Mode.B, Mode.OF_AP)):
+        for o in objects:
+            ax.scatter([o["center"][0]], [o["center"][1]], s=140, facecolor="none", edgecolor="grey", lw=1.5)
+        wm = worlds.get(mode)
+        for o in (wm.objects if wm is not None else []):
+            ax.scatter([o.center[0]], [o.center[1]], s=45, color=colors.get(o.cls, "k"), edgecolor="k", zorder=3)
+            ax.annotate(o.cls, (o.center[0], o.center[1]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        n = len(wm.objects) if wm is not None else 0
+        ax.set_title(f"{mode.table_name if hasattr(mode, 'table_name') else mode}: {n} objects "
+                     f"(grey rings: the hand-made object list)", fontsize=8)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m, levelled)")
+    fig.suptitle(f"real kitchen: “{instruction}”", fontsize=9)
+    fig.tight_layout()
+    path = out / "real_topdown.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def run_real(real: Path, detector: str, out: Path, poses: str, processes: int) -> None:
+    """Router, ``robot-agent replay-rgbd`` on the real sequence, a worker with the real detector, the NLU
+    service; real-kitchen instructions under B and OF+AP; a top-down figure; clean shutdown."""
+    t_start = time.monotonic()
+    if not real.is_dir():
+        raise typer.BadParameter(f"no such directory: {real}", param_hint="--real")
+    kind = detector.split(":")[0]
+    if kind not in ("nanodet", "yolo") or ":" not in detector:
+        raise typer.BadParameter("with --real the detector is a real-image one: nanodet:PATH or yolo:PATH "
+                                 "(the cnlu detector is trained on simulator renders)", param_hint="--detector")
+    if not Path(detector.split(":", 1)[1]).exists():
+        raise typer.BadParameter(f"no such model file: {detector.split(':', 1)[1]}", param_hint="--detector")
+    out.mkdir(parents=True, exist_ok=True)
+    objects = json.loads(REAL_OBJECTS.read_text())["objects"] if "redkitchen" in real.name else []
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rows: list[dict] = []
+    figs: list[Path] = []
+    con.rule(f"compact-nlu demo on real frames: {real.name}, detector {kind}, router {ep}")
+    with open(out / "demo.log", "w") as log, Launcher(log=log).handle_signals() as L:
+        try:
+            L.start("router", router_cmd(ep))
+            plain(f"router listening on {ep}")
+            rec = (out / f"real_{real.name}.mcap").resolve()
+            rec.unlink(missing_ok=True)
+            agent = L.start("robot", [PY, "-m", "robot_agent.cli", "replay-rgbd", str(real.resolve()), "--poses", poses,
+                                      "--scene", "kitchen", "--rate", "0", "--record", str(rec), "--robot", ROBOT,
+                                      "--detector", detector, "--connect", ep], ready_timeout=120)
+            L.start("worker", worker_cmd(ep, "w1", detector, processes), ready_timeout=180)
+            L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=180)
+            plain(f"robot (replay-rgbd, poses {poses}), perception worker w1 ({kind}) and NLU service nlu1 serving")
+            with con.status("the sequence through the robot (poses, store, live topics)"):
+                deadline = time.monotonic() + 900
+                while time.monotonic() < deadline and agent.alive() and \
+                        not any(x.startswith("DRIVE-DONE") for x in list(agent.output)):
+                    time.sleep(0.2)
+            done = next((x for x in list(agent.output) if x.startswith("DRIVE-DONE")), None)
+            if done is None:
+                raise RuntimeError("the RGB-D replay did not finish: " + " | ".join(list(agent.output)[-5:]))
+            drive = json.loads(done.split(" ", 1)[1])
+            con.print(f"replay: {drive.get('steps')} frames, stored {drive.get('stored')}, {drive.get('seconds', 0):.0f} s"
+                      + (f", depth-odometry error vs the dataset {drive['ate_m']:.3f} m" if "ate_m" in drive else ""))
+            worlds_q: queue.Queue = queue.Queue()
+            worlds: dict = {}
+            with open_session(ep) as s:
+                sub = s.declare_subscriber(nlu_world_key("nlu1", ROBOT), lambda smp: worlds_q.put(
+                    (smp.attachment.to_bytes().decode() if smp.attachment else "", smp.payload.to_bytes())))
+                for text in REAL_INSTRUCTIONS:
+                    row: dict = {"instruction": text}
+                    for mode in (Mode.B, Mode.OF_AP):
+                        t0 = time.perf_counter()
+                        try:
+                            r = send_instruction(s, text, ROBOT, mode, timeout=300, dry_run=True)
+                        except InstructError as e:
+                            row[mode] = {"ok": False, "error": f"{e.code}: {e}"}
+                            continue
+                        tg = r.command.target.model_dump() if r.command and r.command.target else None
+                        oid, dist = listed_object(objects, tg)
+                        row[mode] = {"ok": r.ok, "scenes": r.scenes, "classifiers": r.classifiers, "target": tg,
+                                     "no_match": r.no_match, "listed_object": oid, "listed_distance_m": round(dist, 3),
+                                     "perception_s": r.timings.get("perception"), "end_to_end_s": time.perf_counter() - t0,
+                                     "objects": r.world_model_size, "frames": r.frames, "bytes_fetched": r.bytes_fetched}
+                        try:
+                            while True:
+                                att, payload = worlds_q.get(timeout=3.0)
+                                if att.split("|", 2)[-1] == text and att.startswith(mode + "|"):
+                                    break
+                            if text == REAL_INSTRUCTIONS[0]:
+                                worlds[mode] = WorldModel.from_msg(decode(payload, WorldModelMsg))
+                        except queue.Empty:
+                            pass
+                    rows.append(row)
+                sub.undeclare()
+            table = Table(title=f"{real.name}: real-kitchen instructions, B vs OF+AP ({kind} detector)")
+            for col in ("instruction", "P*", "grounded to (OF+AP)", "B s (obj)", "OF+AP s (obj)", "=B"):
+                table.add_column(col)
+            for row in rows:
+                b, c = row.get(Mode.B, {}), row.get(Mode.OF_AP, {})
+
+                def cell(m):
+                    return f"{m['end_to_end_s']:.2f} ({m['objects']})" if m.get("ok") is not None and "end_to_end_s" in m else m.get("error", "-")
+                tg, tb = c.get("target"), b.get("target")
+                lacking = [k[len("detector("):-1] for k in c.get("classifiers", [])
+                           if k.startswith("detector(") and k[len("detector("):-1] in NOT_IN_COCO]
+                where = (f"{tg['cls']} at ({tg['center'][0]:.2f}, {tg['center'][1]:.2f})"
+                         + (f" = {c['listed_object']} ({c['listed_distance_m']:.2f} m)" if c.get("listed_object") else "")
+                         if tg else ("no match" if c.get("no_match") else c.get("error", "-")))
+                if lacking:  # P* asks for a class a COCO detector never reports: say so
+                    where += f" ({unsupported_message(kind, lacking)})"
+                    row["note"] = unsupported_message(kind, lacking)
+                # the same object: ids are per world model, so compare where the two targets are
+                same = (tg is None and tb is None) or (tg is not None and tb is not None and tg["cls"] == tb["cls"]
+                                                       and float(np.hypot(tg["center"][0] - tb["center"][0],
+                                                                          tg["center"][1] - tb["center"][1])) < 0.3)
+                row["same_command_as_b"] = same
+                table.add_row(row["instruction"], short_classifiers(c.get("classifiers", [])), where, cell(b), cell(c),
+                              "yes" if same else "no")
+            con.print(table)
+            if worlds:
+                figs.append(real_figure(worlds, objects, REAL_INSTRUCTIONS[0], out))
+        except KeyboardInterrupt:
+            con.print("[yellow]interrupted: stopping every process[/yellow]")
+            raise typer.Exit(130)
+        finally:
+            with con.status("stopping every process"):
+                L.stop_all()
+    (out / "results.json").write_text(json.dumps({"real": str(real), "detector": detector, "poses": poses,
+                                                  "rows": rows}, indent=1, default=str))
+    for f in figs:
+        con.print(f"figure: {f}")
+    con.print(f"results: {out / 'results.json'}; processes' log: {out / 'demo.log'}")
+    con.print(f"demo done in {time.monotonic() - t_start:.0f} s; every process stopped")
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -108,8 +108,8 @@ def _run(*argv: str, check: bool = True) -> subprocess.CompletedProcess:
 class Topology:
     """The four hosts and three links; a context manager that always tears down what it made."""
     tag: str = "demo"
-    uplink_rate: Optional[str] = None  # tc rate, e.g. "2mbit"
-    procs: list["Proc"] = field(default_factory=list)
+    uplink_rate: str | None = None  # tc rate, e.g. "2mbit"
+    procs: list[Proc] = field(default_factory=list)
 
     def ns(self, host: str) -> str:
         if host not in HOSTS:
@@ -120,7 +120,7 @@ class Topology:
         return f"{proto}/{ROUTER_ADDR[host]}:{PORT}"
 
     # ---- bring up / tear down -------------------------------------------------------------
-    def up(self) -> "Topology":
+    def up(self) -> Topology:
         existing = set(_run("ip", "netns", "list").stdout.split())
         clash = [self.ns(h) for h in HOSTS if self.ns(h) in existing]
         if clash:
@@ -171,7 +171,7 @@ class Topology:
                     _kill_pid(int(pid))  # only processes inside our own namespaces
                 _run("ip", "netns", "del", self.ns(h), check=False)
 
-    def __enter__(self) -> "Topology":
+    def __enter__(self) -> Topology:
         self.up()
         atexit.register(self.down)
         return self
@@ -184,7 +184,7 @@ class Topology:
     def argv(self, host: str, argv: list[str]) -> list[str]:
         return ["ip", "netns", "exec", self.ns(host), *argv]
 
-    def spawn(self, host: str, argv: list[str], env: dict | None = None) -> "Proc":
+    def spawn(self, host: str, argv: list[str], env: dict | None = None) -> Proc:
         """Start ``argv`` on ``host`` in its own process group; stopped by :meth:`down`."""
         full_env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
                     "OMP_WAIT_POLICY": "PASSIVE", "PYTHONUNBUFFERED": "1", **(env or {})}
@@ -193,7 +193,7 @@ class Topology:
         self.procs.append(p)
         return p
 
-    def run(self, host: str, argv: list[str], timeout: float = 30.0) -> "Proc":
+    def run(self, host: str, argv: list[str], timeout: float = 30.0) -> Proc:
         """Run ``argv`` on ``host`` to completion (bounded by ``timeout``); returns the finished process."""
         p = self.spawn(host, argv)
         try:
@@ -206,13 +206,13 @@ class Topology:
                 self.procs.remove(p)
         return p
 
-    def start_router(self, host: str, extra: list[str] = (), wait: float = 15.0) -> "Proc":
+    def start_router(self, host: str, extra: list[str] = (), wait: float = 15.0) -> Proc:
         """The robot router (``robot``) or the base router (``base``), with shared memory off."""
         p = self._spawn_router(host, extra)
         p.wait_for("READY", wait, f"{host} router")
         return p
 
-    def _spawn_router(self, host: str, extra: list[str] = ()) -> "Proc":
+    def _spawn_router(self, host: str, extra: list[str] = ()) -> Proc:
         if host not in ("robot", "base"):
             raise NetnsError("routers run on the robot and the base hosts")
         cfg = ROOT / "deploy" / f"router-{host}.json5"
@@ -226,7 +226,7 @@ class Topology:
             extra.append("--allow-plain")
         return self.spawn(host, [sys.executable, "-m", "deploy.router", "--config", str(cfg), "--no-shm", *extra])
 
-    def start_routers(self, extra_base: list[str] = (), extra_robot: list[str] = (), wait: float = 30.0) -> tuple["Proc", "Proc"]:
+    def start_routers(self, extra_base: list[str] = (), extra_robot: list[str] = (), wait: float = 30.0) -> tuple[Proc, Proc]:
         """Both routers, started together (the robot router keeps dialling the base router until
         it answers, so the order does not matter); returns (base, robot) once both serve."""
         base, robot = self._spawn_router("base", extra_base), self._spawn_router("robot", extra_robot)
@@ -347,7 +347,7 @@ class Step:
     background: bool
 
     @classmethod
-    def parse(cls, spec: str) -> "Step":
+    def parse(cls, spec: str) -> Step:
         host, sep, command = spec.partition(":")
         if not sep or not command.strip():
             raise typer.BadParameter(f"{spec!r}: expected HOST[&]:COMMAND")
@@ -415,7 +415,7 @@ def run_steps(topo: Topology, steps: list[Step], timeout: float, log=print) -> i
 
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=True)
 TagOpt = Annotated[str, typer.Option("--tag", help="name part of every namespace: cnlu-<tag>-<host>")]
-RateOpt = Annotated[Optional[str], typer.Option("--uplink-rate", help="tc tbf rate on the robot uplink, e.g. 2mbit")]
+RateOpt = Annotated[str | None, typer.Option("--uplink-rate", help="tc tbf rate on the robot uplink, e.g. 2mbit")]
 
 
 def _need_netns() -> None:
@@ -501,7 +501,7 @@ def detector_model_available() -> bool:
 
 
 def start_robot_side(topo: Topology, site: str, robot: str, work: Path, agent: bool, rate: float,
-                     duration: Optional[float], log=print) -> tuple["Proc", Optional[Path]]:
+                     duration: float | None, log=print) -> tuple[Proc, Path | None]:
     """The robot host's observation source: the robot agent driving the site's route in the
     simulator and recording it (``robot-agent sim --record``; returns once the drive is done),
     or a stand-in store serving the simulator's recording of the route (``deploy.probe store
@@ -525,9 +525,9 @@ def start_robot_side(topo: Topology, site: str, robot: str, work: Path, agent: b
     return p, oracle
 
 
-def demo_run(topo: Topology, site: str = "site1", robot: str = "husky1", agent: Optional[bool] = None,
-             detector: Optional[str] = None, instructions: Optional[int] = None, compare_b: bool = True,
-             rate: float = 0.0, duration: Optional[float] = None, drive: bool = True, log=print) -> dict:
+def demo_run(topo: Topology, site: str = "site1", robot: str = "husky1", agent: bool | None = None,
+             detector: str | None = None, instructions: int | None = None, compare_b: bool = True,
+             rate: float = 0.0, duration: float | None = None, drive: bool = True, log=print) -> dict:
     """The whole system across the hosts of ``topo`` (routers already up): the robot side on
     ``robot``, a perception worker and the NLU service on ``compute``, and the instruction
     client (``instruct``) on ``client`` sending the site's paper instructions — under B first
@@ -630,12 +630,12 @@ def demo_passed(report: dict) -> tuple[list[str], list[str]]:
 def demo(
     site: Annotated[str, typer.Option(help="simulated site whose route the robot drives and whose paper instructions are sent")] = "site1",
     robot: Annotated[str, typer.Option(help="robot name")] = "husky1",
-    agent: Annotated[Optional[bool], typer.Option("--agent/--stand-in", help="robot side: the robot agent (default when it and the trained detector are installed) or a stand-in store of the recorded route")] = None,
-    detector: Annotated[Optional[str], typer.Option(help="perception worker detector (default: cnlu with the agent, the recording's oracle labels with the stand-in)")] = None,
-    instructions: Annotated[Optional[int], typer.Option(help="send only the first N instructions")] = None,
+    agent: Annotated[bool | None, typer.Option("--agent/--stand-in", help="robot side: the robot agent (default when it and the trained detector are installed) or a stand-in store of the recorded route")] = None,
+    detector: Annotated[str | None, typer.Option(help="perception worker detector (default: cnlu with the agent, the recording's oracle labels with the stand-in)")] = None,
+    instructions: Annotated[int | None, typer.Option(help="send only the first N instructions")] = None,
     compare_b: Annotated[bool, typer.Option("--compare-b/--no-compare-b", help="also ask each instruction under B (dry run) and compare")] = True,
     rate: Annotated[float, typer.Option(help="agent: simulation speed-up (0: as fast as possible)")] = 0.0,
-    duration: Annotated[Optional[float], typer.Option(help="agent: simulated seconds of the route to drive (default: all of it)")] = None,
+    duration: Annotated[float | None, typer.Option(help="agent: simulated seconds of the route to drive (default: all of it)")] = None,
     drive: Annotated[bool, typer.Option("--drive/--no-drive", help="agent: send the OF+AP command to the robot and follow it until it arrives")] = True,
     uplink_rate: RateOpt = None,
     tag: TagOpt = "demo",

@@ -14,20 +14,19 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
-from deploy.tls.settings import apply_tls
-from shared.keyspace import obs_key, obs_queryable, robot_key
+from shared.keyspace import obs_key, obs_queryable, robot_key, robot_tree
 from shared.messages import RGBD, decode, encode
-from shared.zenoh_config import DEFAULT_ENDPOINT, session_config
+from shared.zenoh_config import DEFAULT_ENDPOINT, TlsFiles, session_config
 
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=True)
 
 ConnectOpt = Annotated[str, typer.Option("--connect", "-e", help="router endpoint, e.g. tcp/10.77.3.1:7447 or tls/...")]
-TlsDirOpt = Annotated[Optional[Path], typer.Option("--tls-dir", help="directory with ca.pem and <tls-name>.pem/.key")]
-TlsNameOpt = Annotated[Optional[str], typer.Option("--tls-name", help="this client's certificate name (its ACL identity)")]
+TlsDirOpt = Annotated[Path | None, typer.Option("--tls-dir", help="directory with ca.pem and <tls-name>.pem/.key")]
+TlsNameOpt = Annotated[str | None, typer.Option("--tls-name", help="this client's certificate name (its ACL identity)")]
 TimeoutOpt = Annotated[float, typer.Option("--timeout", help="give up after this many seconds")]
 
 
@@ -35,13 +34,12 @@ def emit(event: str, **fields) -> None:
     print(json.dumps({"event": event, **fields}), flush=True)
 
 
-def open_probe(connect: str, tls_dir: Optional[Path], tls_name: Optional[str]):
+def open_probe(connect: str, tls_dir: Path | None, tls_name: str | None):
     import zenoh
 
-    conf = session_config(connect, mode="client")
-    if tls_dir:
-        apply_tls(conf, tls_dir, tls_name or "client", mtls=True)
-    return zenoh.open(conf)
+    # --tls-dir/--tls-name, else the process's CNLU_TLS_* files (CNLU_TLS_CA alone: a session without a certificate)
+    tls = TlsFiles.from_dir(tls_dir, tls_name or "client") if tls_dir else None
+    return zenoh.open(session_config(connect, mode="client", tls=tls))
 
 
 def _stop_event() -> threading.Event:
@@ -53,7 +51,8 @@ def _stop_event() -> threading.Event:
 
 @app.command()
 def sub(key: str, connect: ConnectOpt = DEFAULT_ENDPOINT, count: Annotated[int, typer.Option(help="exit 0 after this many samples")] = 1,
-        timeout: TimeoutOpt = 10.0, tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
+        timeout: TimeoutOpt = 10.0, tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None,
+        show: Annotated[bool, typer.Option("--show", help="print each sample's decoded message (cnlu.* schemas)")] = False) -> None:
     """Subscribe to KEY; print each sample; exit 0 after --count samples, 1 on timeout."""
     got: list[str] = []
     done = threading.Event()
@@ -61,7 +60,14 @@ def sub(key: str, connect: ConnectOpt = DEFAULT_ENDPOINT, count: Annotated[int, 
 
     def on_sample(s) -> None:
         got.append(str(s.key_expr))
-        emit("sample", key=str(s.key_expr), bytes=len(s.payload.to_bytes()))
+        data = s.payload.to_bytes()
+        msg = None
+        if show:
+            try:
+                msg = decode(data).model_dump(mode="json")
+            except Exception:  # noqa: BLE001 - not a cnlu message: shown as None
+                msg = None
+        emit("sample", key=str(s.key_expr), bytes=len(data), **({"message": msg} if show else {}))
         if len(got) >= count:
             done.set()
 
@@ -157,6 +163,71 @@ def get(selector: str, connect: ConnectOpt = DEFAULT_ENDPOINT, timeout: TimeoutO
     raise typer.Exit(0 if ok >= expect else 1)
 
 
+@app.command()
+def attack(connect: ConnectOpt = DEFAULT_ENDPOINT, robot: Annotated[str, typer.Option(help="robot to attack")] = "husky1",
+           label: Annotated[str, typer.Option(help="name of this case in the output")] = "rogue",
+           near: Annotated[str | None, typer.Option(help="x,y: the command's target (default: 1 m ahead of the robot's pose, read first)")] = None,
+           listen: Annotated[float, typer.Option(help="seconds to listen on the robot's keys (and hold the forged tokens)")] = 1.5,
+           forge: Annotated[bool, typer.Option("--forge/--no-forge", help="declare forged liveliness tokens")] = True,
+           tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
+    """One rogue (or, as a control, a granted) client trying what must be refused: open a session
+    (without the access check a real client does), put a valid navigate Command on
+    robots/<r>/cmd, forge liveliness tokens (robots/<r>-forged/alive, nlu/forged/alive), query the
+    robot's observations, listen to its keys. Prints "ready" once declared, then one "attack"
+    JSON line with what got through (``session`` = "refused" when no session could be opened;
+    ``alive_seen``: the liveliness tokens this session sees) and exits 0."""
+    import uuid
+
+    import zenoh
+
+    from shared.messages import Command, PoseMsg, Target
+
+    out: dict = {"case": label, "session": "opened", "cmd_id": None, "obs_replies": 0, "samples": 0, "pose": None}
+    try:
+        session = open_probe(connect, tls_dir, tls_name)
+    except Exception as e:  # noqa: BLE001 - refused by TLS: the outcome we record
+        out.update(session="refused", error=str(e).splitlines()[0][:200])
+        emit("attack", **out)
+        return
+    with session:
+        seen: list[str] = []
+        poses: list[list[float]] = []
+
+        def on(sample) -> None:
+            seen.append(str(sample.key_expr))
+            if str(sample.key_expr).endswith("/pose"):
+                try:
+                    poses.append(decode(sample.payload.to_bytes(), PoseMsg).pose)
+                except Exception:  # noqa: BLE001,S110 - a foreign payload is just not a pose
+                    pass
+
+        sub = session.declare_subscriber(robot_tree(robot), on)
+        tokens = [session.liveliness().declare_token(f"robots/{robot}-forged/alive"),
+                  session.liveliness().declare_token("nlu/forged/alive")] if forge else []
+        emit("ready")
+        time.sleep(listen)
+        out["alive_seen"] = sorted({str(r.ok.key_expr) for sel in ("robots/*/alive", "nlu/*/alive", "perception/*/alive")
+                                    for r in session.liveliness().get(sel, timeout=0.7) if r.ok is not None})
+        out["samples"] = len(seen)  # before its own put (a session delivers its own puts to itself)
+        out["sample_keys"] = sorted(set(seen))[:20]
+        if near:
+            x, y = (float(v) for v in near.split(","))
+        elif poses:
+            x, y = poses[-1][0] + 1.0, poses[-1][1]
+        else:
+            x, y = 1.0, 0.0
+        cmd = Command(id=f"{label}-{uuid.uuid4().hex[:8]}", robot=robot, stamp=time.time(),
+                      target=Target(id="o1", cls="cup", center=[x, y, 0.4]))
+        session.put(robot_key(robot, "cmd"), encode(cmd), congestion_control=zenoh.CongestionControl.BLOCK)
+        out["cmd_id"] = cmd.id
+        out["obs_replies"] = sum(r.ok is not None for r in session.get(f"robots/{robot}/obs/**", timeout=2.0))
+        out["pose"] = poses[-1] if poses else None
+        sub.undeclare()
+        for t in tokens:
+            t.undeclare()
+    emit("attack", **out)
+
+
 def synthetic_frames(robot: str, scenes: list[str], per_scene: int, width: int = 64, height: int = 48,
                      noise: bool = False) -> list[tuple[str, bytes]]:
     """Valid RGB-D observations with nothing to detect, under the store's keys. ``noise=True``
@@ -207,8 +278,8 @@ def store(connect: ConnectOpt = DEFAULT_ENDPOINT, robot: Annotated[str, typer.Op
           size: Annotated[str, typer.Option(help="image size WxH")] = "64x48",
           noise: Annotated[bool, typer.Option(help="incompressible images (realistic frame sizes)")] = False,
           duration: Annotated[float, typer.Option(help="serve this many seconds")] = 60.0,
-          site: Annotated[Optional[str], typer.Option(help="serve the simulator's recording of this site's route instead of synthetic frames")] = None,
-          oracle_out: Annotated[Optional[Path], typer.Option(help="--site: write the oracle detector's labels for the frames here (perception-worker --detector oracle:FILE)")] = None,
+          site: Annotated[str | None, typer.Option(help="serve the simulator's recording of this site's route instead of synthetic frames")] = None,
+          oracle_out: Annotated[Path | None, typer.Option(help="--site: write the oracle detector's labels for the frames here (perception-worker --detector oracle:FILE)")] = None,
           tls_dir: TlsDirOpt = None, tls_name: TlsNameOpt = None) -> None:
     """A stand-in observation store: liveliness token robots/<robot>/alive and a queryable on
     robots/<robot>/obs/** answering with the RGB-D frames whose keys intersect the query —

@@ -16,7 +16,7 @@ import logging
 import signal
 import threading
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -56,9 +56,9 @@ def check_plain(conf, allow_plain: bool) -> list[str]:
     return bad
 
 
-def router_config(config: Optional[Path], listen: list[str], connect: list[str], no_shm: bool,
-                  tls_dir: Optional[Path] = None, tls_name: Optional[str] = None, mtls: bool = True,
-                  acl: Optional[Path] = None, allow_plain: bool = False):
+def router_config(config: Path | None, listen: list[str], connect: list[str], no_shm: bool,
+                  tls_dir: Path | None = None, tls_name: str | None = None, mtls: bool = True,
+                  acl: Path | None = None, allow_plain: bool = False):
     import zenoh
 
     conf = zenoh.Config.from_file(str(config)) if config else zenoh.Config()
@@ -93,16 +93,16 @@ def router_config(config: Optional[Path], listen: list[str], connect: list[str],
 @app.command()
 @tls_options
 def main(
-    config: Annotated[Optional[Path], typer.Option("--config", "-c", help="Zenoh JSON5 config (deploy/router-*.json5)", exists=True, dir_okay=False)] = None,
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="Zenoh JSON5 config (deploy/router-*.json5)", exists=True, dir_okay=False)] = None,
     listen: Annotated[list[str], typer.Option("--listen", "-l", help=f"endpoint to listen on, e.g. {DEFAULT_ENDPOINT} (repeatable)")] = [],
     connect: Annotated[list[str], typer.Option("--connect", "-e", help="router to link to (repeatable)")] = [],
     no_shm: Annotated[bool, typer.Option("--no-shm", help="disable shared memory (emulate separate hosts)")] = False,
-    tls_dir: Annotated[Optional[Path], typer.Option("--tls-dir", help="directory with ca.pem and <tls-name>.pem/.key (python -m deploy.tls.certs); use tls/ endpoints", file_okay=False)] = None,
-    tls_name: Annotated[Optional[str], typer.Option("--tls-name", help="this router's certificate name, e.g. base-router")] = None,
+    tls_dir: Annotated[Path | None, typer.Option("--tls-dir", help="directory with ca.pem and <tls-name>.pem/.key (python -m deploy.tls.certs); use tls/ endpoints", file_okay=False)] = None,
+    tls_name: Annotated[str | None, typer.Option("--tls-name", help="this router's certificate name, e.g. base-router")] = None,
     mtls: Annotated[bool, typer.Option("--mtls/--no-mtls", help="demand client certificates (mutual TLS; needed for ACL by certificate name)")] = True,
-    acl: Annotated[Optional[Path], typer.Option("--acl", help="JSON5 file with an access_control section (deploy/acl/access-control.json5)", exists=True, dir_okay=False)] = None,
+    acl: Annotated[Path | None, typer.Option("--acl", help="JSON5 file with an access_control section (deploy/acl/access-control.json5)", exists=True, dir_okay=False)] = None,
     allow_plain: Annotated[bool, typer.Option("--allow-plain", help="allow plain tcp/ listeners off loopback (unauthenticated; logs a warning)")] = False,
-    duration: Annotated[Optional[float], typer.Option(help="stop after this many seconds (default: run until signalled)")] = None,
+    duration: Annotated[float | None, typer.Option(help="stop after this many seconds (default: run until signalled)")] = None,
 ) -> None:
     """Run a Zenoh router until Ctrl-C / SIGTERM."""
     import zenoh

@@ -14,6 +14,7 @@ import typer
 from nlu_server.cli import app
 
 HELDAPART = Path(__file__).resolve().parent.parent / "corpus" / "heldapart.jsonl"
+HELDAPART_CONSTRUCTS = Path(__file__).resolve().parent.parent / "corpus" / "heldapart_constructs.jsonl"
 
 bench_app = typer.Typer(add_completion=False, no_args_is_help=True,
                         help="The paper's results: Tables 1-2, Fig. 4-style figures, held-apart generalisation.")
@@ -58,14 +59,31 @@ def generalisation(
     connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint (default: start a local deployment)")] = "",
     corpus: Annotated[Path, typer.Option(help="held-apart instructions (JSONL with text and meaning)")] = HELDAPART,
     as_json: Annotated[bool, typer.Option("--json")] = False,
+    constructs: Annotated[Path | None, typer.Option(help="held-apart phrasings per construct (relations, "
+                                                            "ordinals, refusals, places, sequences, stop); "
+                                                            "'none' to skip")] = HELDAPART_CONSTRUCTS,
 ) -> None:
     """Held-apart check: instructions phrased in ways the corpus generator does not produce, through the
-    service; how many reach the right object."""
+    service; how many reach the right object; then the held-apart phrasings per construct."""
+    if constructs is not None and str(constructs) == "none":
+        constructs = None
     from experiments.tables import run_generalisation  # (see tables)
     report = run_generalisation(corpus, connect or None, quiet=as_json)
+    if constructs is not None:  # issue 15: held-apart phrasings per construct (language only, no service)
+        from nlu_server.nlu import NLU
+        from nlu_server.training import evaluate_constructs
+
+        report["constructs"] = evaluate_constructs(NLU.load(), constructs)
     print(json.dumps(report, indent=1) if as_json else
           f"{report['correct']}/{report['n']} held-apart instructions reached the right object "
           f"({report['no_match_correct']}/{report['no_match_cases']} correctly refused)")
+    if constructs is not None and not as_json:
+        per = report["constructs"]["constructs"]
+        print("held-apart phrasings per construct (right object, place, plan or a refusal naming the word): " +
+              ", ".join(f"{c} {e['correct']}/{e['n']}" for c, e in per.items()))
+        for r in report["constructs"]["rows"]:
+            if not r["correct"]:
+                print(f"  miss [{r['construct']}] {r['text']!r}: expected {r['expected']}, got {str(r['got'])[:100]}")
 
 
 if __name__ == "__main__":  # pragma: no cover

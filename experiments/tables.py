@@ -57,6 +57,16 @@ from simulator.oracle import OracleDetector
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "corpus" / "paper_instructions.json"
+RELATIONS = ROOT / "corpus" / "relation_instructions.json"  # issue 15: rows with object-relative relations
+
+
+def table_instructions(site: str) -> list[dict]:
+    """The paper's six instructions of ``site``, then the rows with a relation to a landmark
+    (``"relation": true``)."""
+    rows = list(json.loads(PAPER.read_text())[site])
+    if RELATIONS.exists():
+        rows += [dict(ins, relation=True) for ins in json.loads(RELATIONS.read_text()).get(site, [])]
+    return rows
 SAME_OBJECT_M = 0.3  # two targets are the same physical object when their centres are this close
 B, OF_AP = Mode.B.table_name, Mode.OF_AP.table_name  # the report's columns of the two modes compared
 con = Console(stderr=True)
@@ -85,7 +95,7 @@ def record_site(site: str, camera_every: int) -> tuple[list[bytes], dict, set[st
 
 
 def true_targets(site_name: str, only: set[str] | None = None, pose: Pose2D | None = None,
-                 nlu: NLU | None = None) -> tuple[dict, list]:
+                 nlu: NLU | None = None, relations: bool = False) -> tuple[dict, list]:
     """Per paper instruction: the object the grounding model picks in the true world (map frame
     = the start pose's frame) with the robot at ``pose`` (map frame; default: the start pose, the
     origin), and the true objects in that frame. ``only``: a world of just these objects (the
@@ -100,7 +110,7 @@ def true_targets(site_name: str, only: set[str] | None = None, pose: Pose2D | No
         o.center = np.array([*inv.transform_points(np.asarray(o.center[:2])[None, :])[0], o.center[2]])
     nlu = nlu or NLU.load()
     out = {}
-    for ins in json.loads(PAPER.read_text())[site_name]:
+    for ins in (table_instructions(site_name) if relations else json.loads(PAPER.read_text())[site_name]):
         g = nlu.understand(ins["text"], world)
         out[ins["text"]] = g["command"]["target"]["id"] if g["command"] else None
     return out, world.objects
@@ -189,8 +199,8 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
 
     with con.status(f"{site}: recording the route's frames"):
         payloads, labels, seen = record_site(site, camera_every)
-    expected, truth = true_targets(site)
-    reachable, _ = true_targets(site, only=seen)
+    expected, truth = true_targets(site, relations=True)
+    reachable, _ = true_targets(site, only=seen, relations=True)
     rows, info = [], {"frames": len(payloads), "megabytes": round(sum(map(len, payloads)) / 1e6, 1)}
     con.print(f"{site}: {len(payloads)} frames ({info['megabytes']} MB); starting the deployment")
     import queue
@@ -199,8 +209,8 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
         published: queue.Queue = queue.Queue()  # the world model of each instruction (per-stage timings)
         sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(smp.payload.to_bytes()))
         send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
-        for ins in json.loads(PAPER.read_text())[site]:
-            row = {"site": site, "instruction": ins["text"], "runtime": {}, "objects": {}, "grounding_runtime": {},
+        for ins in table_instructions(site):
+            row = {"site": site, "instruction": ins["text"], "relation": bool(ins.get("relation")), "runtime": {}, "objects": {}, "grounding_runtime": {},
                    "command": {}, "end_to_end": {}, "frames": {}, "bytes_fetched": {}, "true_target": {}}
             for mode in Mode:
                 key = mode.table_name

@@ -19,9 +19,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from nlu_server import training
+from nlu_server import h2sl_dcg, training
 from nlu_server.examples import load, load_split
 from nlu_server.h2sl import H2SLError, read_dir
+from nlu_server.h2sl_corpus import H2SLCorpusError, is_h2sl_corpus
 from nlu_server.nlu import MODELS_DIR, NLU, ModelsMissing
 from nlu_server.parser import ParseError
 from nlu_server.service_cli import serve
@@ -77,6 +78,20 @@ def evaluate(models_dir: Path = typer.Option(MODELS_DIR, help="model files"),
              folds: int = typer.Option(5, help="folds for --h2sl")) -> None:
     """Root and complete-tree accuracy per model on the test split, the hand-written set and the
     paper's instructions; with --h2sl, k-fold cross-validation on an H2SL corpus instead."""
+    if h2sl is not None and h2sl.is_dir() and is_h2sl_corpus(h2sl):  # H2SL's own files (either variant)
+        try:
+            rep = h2sl_dcg.evaluate_corpus(h2sl, k=folds)
+        except (H2SLCorpusError, ValueError) as e:
+            console.print(f"[red]error:[/red] {e}")
+            raise typer.Exit(2)
+        for s in rep["skipped"]:
+            console.print(f"skipped {s['file']}: {s['why']}")
+        sp = rep["seconds_per_example"]
+        _emit(rep, as_json, f"H2SL {h2sl} ({rep['variant']}): {rep['k']}-fold CV on {rep['examples']} examples: "
+                            f"root {rep['root']:.3f}, complete tree {rep['complete_tree']:.3f}; training "
+                            f"{rep['train_seconds']:.2f} s for {rep['k']} folds ({rep['train_cpu_seconds']:.2f} s CPU); "
+                            f"per example {sp['median']:.3f} s median ({sp['min']:.3f}-{sp['max']:.3f})")
+        return
     if h2sl is not None:
 
         try:
@@ -158,7 +173,9 @@ def ground(instruction: str = typer.Argument(..., help="the instruction, quoted"
         raise typer.Exit(2)
     nlu = _load(models_dir)
     world = true_world(s, pose)
-    r = nlu.understand(instruction, world)
+    from nlu_server.places import SitePlaces
+
+    r = nlu.understand(instruction, world, SitePlaces(s))
     r["site"] = s.name
     r["robot_pose"] = list(pose.as_tuple())
     if as_json:
@@ -169,8 +186,15 @@ def ground(instruction: str = typer.Argument(..., help="the instruction, quoted"
         else:
             print(f"scenes: {r['scenes'] or 'all'}; classifiers: {', '.join(r['classifiers'])}")
             if r["command"]:
-                t = r["command"]["target"]
-                print(f"navigate → {t['id']} ({t['color']} {t['cls']} in the {t['scene']}, at {t['center']})")
+                for i, step in enumerate(r["command"].get("steps") or [r["command"]]):
+                    pre = f"step {i + 1}: " if r["command"]["action"] == "plan" else ""
+                    if step["action"] == "stop":
+                        print("stop")
+                    elif step.get("place"):
+                        print(f"{pre}navigate → the {step['place']} at {step.get('goal')}")
+                    else:
+                        t = step["target"]
+                        print(f"{pre}navigate → {t['id']} ({t['color']} {t['cls']} in the {t['scene']}, at {t['center']})")
             else:
                 print(f"no match: {r['no_match']}")
             print("timings (ms): " + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in r["timings"].items()))

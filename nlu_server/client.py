@@ -126,15 +126,22 @@ def send_instruction(session: zenoh.Session, text: str, robot: str, mode: str | 
                 return decode(reply.ok.payload.to_bytes(), InstructResult)
             except DecodeError as e:
                 raise InstructError("bad_reply", f"the NLU service sent an invalid result: {e}") from None
+        raw = reply.err.payload.to_bytes()
+        if raw == b"Timeout":  # zenoh's own reply when the query's timeout passes: told apart below
+            continue
         try:
-            err = decode(reply.err.payload.to_bytes(), ErrorMsg)
+            err = decode(raw, ErrorMsg)
         except DecodeError:
-            raise InstructError("internal", f"the NLU service failed: {reply.err.payload.to_bytes()[:200]!r}") from None
+            raise InstructError("internal", f"the NLU service failed: {raw[:200]!r}") from None
         raise InstructError(err.code, err.message)
     elapsed = time.monotonic() - t0
+    early = elapsed < timeout + margin - 0.5
+    settle = time.monotonic() + (1.5 if early else 0.0)  # a router that went away ends the query before
+    while connected_routers(session) > 0 and time.monotonic() < settle:  # the session notices it has gone
+        time.sleep(0.05)
     if connected_routers(session) == 0:
         raise _lost(session, f"{elapsed:.1f} s after the instruction was sent")
-    if elapsed < timeout + margin - 0.5:
+    if early:
         raise InstructError("no_service", f"NLU service {service!r} went away {elapsed:.1f} s after the instruction "
                             "was sent, without an answer")
     raise InstructError("timeout", f"NLU service {service!r} did not answer within {timeout + margin:.0f} s "

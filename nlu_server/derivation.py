@@ -11,6 +11,8 @@ annotated in the phrase's subtree. The rules, applied to each symbol of the subt
   objects compare the centres of the cleaned 3D boxes). If C was narrowed by a colour,
   ``color`` is needed. If C is not narrowed to regions (no ``region`` among the children and
   no objects already chosen below), the objects may lie in any scene: no scene constraint.
+* ``relative(r, L)`` (a relation to a landmark L): L's detector and ``pose`` + ``bbox`` + ``denoise``;
+  no scene of its own: the landmark is looked for in the places the instruction names.
 * ``object_type(c)`` → ``detector(c)``; ``color(c)`` → ``color``;
   ``spatial_relation(r)`` → ``pose``, ``bbox``, ``denoise``; ``region(r)`` → label r.
 
@@ -41,7 +43,7 @@ class Need:
     all_scenes: bool = False
     classifiers: set[str] = field(default_factory=set)
 
-    def absorb(self, other: "Need") -> None:
+    def absorb(self, other: Need) -> None:
         self.scenes |= other.scenes
         self.all_scenes |= other.all_scenes
         self.classifiers |= other.classifiers
@@ -87,13 +89,18 @@ def local_need(phrase: Phrase, wa: WorldArrays) -> Need:
                     need.classifiers.update(SUPERLATIVE_CLASSIFIERS)
                 if child.colors:
                     need.classifiers.add("color")
-                if not child.regions and not child.objects:
+                # a landmark is looked for where it stands (and in the places the instruction names):
+                # only a target needs every scene when its description names none
+                if not child.regions and not child.objects and kind != "relative":
                     need.all_scenes = True
             objs = wa.world.objects
             for i in needed:
                 need.classifiers.add(detector_symbol(objs[i].cls))
                 need.classifiers.add("pose")
-                if objs[i].scene:
+                # a landmark is looked for in the places the instruction names (or everywhere when
+                # it names none): its own place is not added, so that a relation phrase tells
+                # nothing about scenes ("the chair in the kitchen closest to the sink": the kitchen)
+                if objs[i].scene and kind != "relative":
                     need.scenes.add(objs[i].scene)
     return need
 

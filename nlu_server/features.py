@@ -128,9 +128,9 @@ class PerceptionSpace(FixedSpace):
 
 _BLOCK_REL = ["in_child_objects", "in_C", "in_C&nearest", "in_C&farthest", "in_C&child_sup",
               "matches_type", "matches_color", "in_region", "in_C&child_landmark", "in_C&landmark", "child_same"]
-_PROP_KINDS = ["object_type", "color", "region", "spatial_relation", "ordinal"]
+_PROP_KINDS = ["object_type", "color", "region", "spatial_relation", "ordinal", "goto", "stop"]
 _REL_REL = ["landmark_ref", "child_same"]
-GROUNDING_PROPERTIES: tuple[str, ...] = sy.PROPERTY_SPACE + sy.ORDINAL_SPACE
+GROUNDING_PROPERTIES: tuple[str, ...] = sy.PROPERTY_SPACE + sy.ORDINAL_SPACE + sy.GOTO_SPACE + (sy.STOP,)
 
 
 class GroundingSpace(Space):
@@ -149,7 +149,7 @@ class GroundingSpace(Space):
               + [f"sym={s}" for s in GROUNDING_PROPERTIES])
     RELATIONAL = ([f"{b}.{r}" for b in ("object", "navigate") for r in _BLOCK_REL]
                   + [f"relative.{r}" for r in _REL_REL]
-                  + [f"{k}.child_same" for k in _PROP_KINDS])
+                  + [f"{k}.child_same" for k in _PROP_KINDS] + ["goto.child_region"])
 
     def __init__(self, world: WorldModel):
         self.wa = wa = WorldArrays(world)
@@ -170,9 +170,12 @@ class GroundingSpace(Space):
         self.sl_region = slice(self.sl_color.stop, self.sl_color.stop + len(SCENE_LABELS))
         self.sl_rel = slice(self.sl_region.stop, self.sl_region.stop + len(sy.RELATIONS))
         self.sl_ord = slice(self.sl_rel.stop, self.sl_rel.stop + len(sy.ORDINALS))
+        self.sl_goto = slice(self.sl_ord.stop, self.sl_ord.stop + len(sy.GOTO_SPACE))
+        self.sl_stop = slice(self.sl_goto.stop, self.sl_goto.stop + 1)
         self._prop_kind_col = np.concatenate([np.full(s.stop - s.start, k) for k, s in
                                               enumerate([self.sl_type, self.sl_color, self.sl_region, self.sl_rel,
-                                                         self.sl_ord])])
+                                                         self.sl_ord, self.sl_goto, self.sl_stop])])
+        self._goto_region_col = len(self.RELATIONAL) - 1
 
     def _build_static_fast(self, world: WorldModel) -> None:
         """Vectorised static index matrix (linear in the number of objects)."""
@@ -259,6 +262,7 @@ class GroundingSpace(Space):
         R[sl, r0 + 1] = child[sl]
         p0 = self.p0
         R[np.arange(p0, len(self.symbols)), r0 + len(_REL_REL) + self._prop_kind_col] = child[p0:]
+        R[self.sl_goto, self._goto_region_col] = child[self.sl_region]  # goto(l) when a child grounds region(l)
         return R
 
     def relational_scores(self, child: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -278,6 +282,7 @@ class GroundingSpace(Space):
         out[sl] = np.tile(ref * w[r0], self.n_rel) + child[sl] * w[r0 + 1]
         p0 = self.p0
         out[p0:] = child[p0:] * w[r0 + len(_REL_REL) + self._prop_kind_col]
+        out[self.sl_goto] += child[self.sl_region] * w[self._goto_region_col]
         return out
 
 

@@ -92,6 +92,8 @@ def nn(words: list[str]) -> list[tuple[str, str]]:
     return [("NN", w) for w in words]
 
 
+# "from" has its own preterminal, as Penn's TO has "to": with a plain IN a PCFG reads "that is farthest
+# from the sink" as "(that is farthest) (from the sink)", a locative PP like "in the kitchen"
 def sup_words(rng: random.Random, relation: str) -> list[tuple[str, str]]:
     form = rng.choice(SUPERLATIVES[relation])
     return [("RBS", "most"), ("JJ", "distant")] if form == ["most", "distant"] else [("JJS", form[0])]
@@ -122,7 +124,7 @@ def post_superlative(rng: random.Random, relation: str) -> Phrase:
         return P("SBAR", ("WDT", rng.choice(["that", "which"])), ("VBZ", "is"), *sup, *tail, g=g)
     if relation == "nearest":
         return P("ADJP", *sup, ("TO", "to"), ("PRP", rng.choice(["me", "you"])), g=g)
-    tail = [("RB", "away")] if rng.random() < 0.5 else [("IN", "from"), ("PRP", rng.choice(["me", "you"]))]
+    tail = [("RB", "away")] if rng.random() < 0.5 else [("FROM", "from"), ("PRP", rng.choice(["me", "you"]))]
     return P("ADJP", *sup, *tail, g=g)
 
 
@@ -151,7 +153,7 @@ def landmark_phrase(rng: random.Random, m: Meaning, landmark: str) -> Phrase:
             inner = P("PP", ("IN", rng.choice(["near", "beside", "by"])), lnp, g=g)
     elif rel == "far":
         away = [("RB", "away")] if rng.random() < 0.3 else []
-        return P(label or "ADJP", *that, *ordw, ("JJS", rng.choice(["farthest", "furthest"])), *away, ("IN", "from"),
+        return P(label or "ADJP", *that, *ordw, ("JJS", rng.choice(["farthest", "furthest"])), *away, ("FROM", "from"),
                  lnp, g=g)
     elif rel in ("left_of", "right_of"):
         side = rel.split("_")[0]
@@ -206,7 +208,7 @@ def instruction_tree(rng: random.Random, m: Meaning, target: str, landmark: str 
         words = [("VB", rng.choice(VERBS_TO))]
         if words[0][1] in ("go", "head", "move", "drive") and rng.random() < 0.2:
             words.append(("RB", "over"))
-        prep = ("TO", "to") if rng.random() < 0.85 else ("IN", rng.choice(["towards", "toward"]))
+        prep = ("TO", "to") if rng.random() < 0.85 else ("TO", rng.choice(["towards", "toward"]))
         vp = P("VP", *words, P("PP", prep, np_, g=[sy.obj(target)]), g=nav)
     elif style < 0.82:
         vp = P("VP", ("VB", rng.choice(VERBS_NP)), np_, g=nav)
@@ -348,6 +350,54 @@ def world_for_construct(rng: random.Random, m: Meaning, n_objects: tuple[int, in
     raise AssertionError(f"no world found for meaning {m}")
 
 
+def relative_to_me_np(rng: random.Random, m: Meaning, target: str) -> Phrase:
+    """"the chair that is farthest from me", "the cup which is the closest to you", "the ball that
+    is in the kitchen": the robot-relative superlative and the place said after the noun, so the
+    models tell "from me" from "from the sink" and a place after "that is" from a goal."""
+    props = [sy.object_type(m.cls)] + ([sy.color(m.color)] if m.color else [])
+    leaf = P("NP", *article(rng), *([("JJ", rng.choice(COLOR_WORDS[m.color]))] if m.color else []),
+             *nn(rng.choice(NOUNS[m.cls])), g=props)
+    mods: list[Phrase] = []
+    if m.relation:
+        sup = sup_words(rng, m.relation)
+        ordw = [("JJ", ORDINAL_WORDS[m.ordinal])] if m.ordinal else []
+        g = [sy.relation(m.relation)] + ([sy.ordinal(m.ordinal)] if m.ordinal else [])
+        if m.relation == "farthest":
+            tail = [("RB", "away")] * (rng.random() < 0.3) + [("FROM", "from"), ("PRP", rng.choice(["me", "you"]))]
+        else:
+            tail = [("TO", "to"), ("PRP", rng.choice(["me", "you"]))]
+        mods.append(P("SBAR", ("WDT", rng.choice(["that", "which"])), ("VBZ", "is"), *ordw, *sup, *tail, g=g))
+    if m.region:
+        pp = region_pp(rng, m.region)
+        mods.insert(rng.randrange(len(mods) + 1),
+                    P("SBAR", ("WDT", rng.choice(["that", "which"])), ("VBZ", "is"), pp, g=[sy.region(m.region)])
+                    if rng.random() < 0.5 else pp)
+    return P("NP", leaf, *mods, g=[sy.obj(target)])
+
+
+def generate_relative_to_me(n: int = 300, seed: int = 31) -> list[Example]:
+    """Robot-relative superlatives and places said after the noun (see :func:`relative_to_me_np`)."""
+    rng = random.Random(seed)
+    out: list[Example] = []
+    while len(out) < n:
+        m = random_meaning(rng)
+        if not (m.relation or m.region):
+            continue
+        if m.relation and rng.random() < 0.3:
+            m = Meaning(m.cls, m.color, m.region, m.relation, rng.choice(sy.ORDINALS[:2]))
+        world, target, _ = world_for_construct(rng, m) if m.ordinal else (*world_for(rng, m), None)
+        np_ = relative_to_me_np(rng, m, target)
+        nav = [sy.navigate(target)]
+        if rng.random() < 0.7:
+            vp = P("VP", ("VB", rng.choice(VERBS_TO)), P("PP", ("TO", "to"), np_, g=[sy.obj(target)]), g=nav)
+        else:
+            vp = P("VP", ("VB", rng.choice(VERBS_NP)), np_, g=nav)
+        post = [(",", ","), P("INTJ", ("UH", "thank"), ("PRP", "you"))] if rng.random() < 0.1 else []
+        tree = derive(P("S", vp, *post, g=nav), world)
+        out.append(Example(id=f"r{len(out):04d}", text=tree.text(), tree=tree, world=world))
+    return out
+
+
 def random_construct(rng: random.Random) -> Meaning:
     """A meaning with an object-relative relation (75 %) or a robot-relative ordinal."""
     cls = rng.choice(NAVIGATION_CLASSES) if rng.random() < 0.75 else rng.choice(SCENE_TYPICAL_CLASSES)
@@ -371,6 +421,105 @@ def generate_constructs(n: int = 600, seed: int = 15, meaning=random_construct) 
         world, target, lm = world_for_construct(rng, m)
         tree = derive(instruction_tree(rng, m, target, lm), world)
         out.append(Example(id=f"c{len(out):04d}", text=tree.text(), tree=tree, world=world))
+    return out
+
+
+# --- places, sequences, stop (issue 15) -------------------------------------------------------
+PLACE_VERBS = ["go", "drive", "navigate", "move", "head", "travel", "proceed", "get", "return"]
+
+
+def place_vp(rng: random.Random, label: str, verb: bool = True) -> Phrase:
+    """"go to the kitchen", "take me to the lab", "head into the office" → ``goto(label)``."""
+    g = [sy.goto(label)]
+    np_ = P("NP", *article(rng, 0.9), *nn(rng.choice(PLACES[label])), g=[sy.region(label)])
+    prep = ("TO", "to") if rng.random() < 0.8 else ("TO", rng.choice(["into", "towards"]))
+    pp = P("PP", prep, np_, g=[sy.region(label)])
+    if not verb:
+        return P("VP", pp, g=g)
+    if rng.random() < 0.2:
+        return P("VP", ("VB", rng.choice(VERBS_TAKE)), P("NP", ("PRP", "me")), pp, g=g)
+    words = [("VB", rng.choice(PLACE_VERBS))]
+    r = rng.random()
+    if r < 0.15:
+        words.append(("RB", "over"))
+    elif r < 0.25:
+        words.append(("RB", "back"))
+    return P("VP", *words, pp, g=g)
+
+
+def _step(rng: random.Random, world: WorldModel, verb: bool) -> tuple[Phrase, str] | None:
+    """One step of a sequence in ``world``: an object its class (and colour) picks uniquely, or a place."""
+    wa = WorldArrays(world)
+    if rng.random() < 0.3:
+        label = rng.choice(list(SCENE_LABELS))
+        return place_vp(rng, label, verb), sy.goto(label)
+    objs = list(world.objects)
+    rng.shuffle(objs)
+    for o in objs:
+        for m in (Meaning(o.cls), Meaning(o.cls, o.color)):
+            ref = np.flatnonzero(referents(m.constraints(), wa))
+            if len(ref) == 1 and wa.ids[int(ref[0])] == o.id:
+                s = instruction_tree(rng, m, o.id)
+                vp = s.children[-1] if s.children[-1].label == "VP" else next(c for c in s.children if c.label == "VP")
+                if not verb and vp.children and vp.children[0].label == "PP" and vp.words and vp.words[0][0] == "VB":
+                    vp = P("VP", vp.children[0], g=vp.groundings["grounding"])
+                return vp, sy.navigate(o.id)
+    return None
+
+
+def sequence_tree(rng: random.Random, world: WorldModel) -> Phrase | None:
+    """"go to the red ball and then to the blue cup": S(VP, CC, RB, VP), grounded to both steps."""
+    first = _step(rng, world, True)
+    second = _step(rng, world, rng.random() < 0.5)
+    if first is None or second is None or first[1] == second[1]:
+        return None
+    joint = rng.choice([[("CC", "and"), ("RB", "then")], [("CC", "and")], [("RB", "then")],
+                        [(",", ","), ("RB", "then")], [("CC", "and"), ("RB", "after"), ("DT", "that")]])
+    items = [first[0], *joint, second[0]]
+    r = rng.random()
+    if r < 0.15:
+        items.insert(0, P("INTJ", ("UH", "please")))
+    elif r < 0.3:
+        items.insert(0, ("RB", "first"))
+    return P("S", *items, g=[first[1], second[1]])
+
+
+def stop_tree(rng: random.Random) -> Phrase:
+    """"stop", "cancel that", "halt now", "please stop the robot" → ``stop``."""
+    g = [sy.STOP]
+    verb = rng.choice(["stop", "stop", "cancel", "halt", "abort"])
+    obj: list = []
+    r = rng.random()
+    if verb in ("cancel", "abort") and r < 0.5:
+        obj = [P("NP", ("DT", rng.choice(["that", "this", "the"])), *([("NN", "command")] if rng.random() < 0.5 else []))]
+    elif verb in ("stop", "halt") and r < 0.3:
+        obj = [P("NP", ("DT", "the"), ("NN", "robot"))]
+    vp = P("VP", ("VB", verb), *obj, g=g)
+    pre = [P("INTJ", ("UH", "please"))] if rng.random() < 0.2 else []
+    post = [("RB", "now")] if rng.random() < 0.2 else []
+    return P("S", *pre, vp, *post, g=g)
+
+
+def generate_commands(n: int = 400, seed: int = 23) -> list[Example]:
+    """Places as goals (40 %), sequences of two steps (40 %) and stop / cancel (20 %)."""
+    rng = random.Random(seed)
+    out: list[Example] = []
+    while len(out) < n:
+        world, _ = world_for(rng, random_meaning(rng))
+        r = rng.random()
+        if r < 0.4:
+            label = rng.choice(list(SCENE_LABELS))
+            s = P("S", place_vp(rng, label), g=[sy.goto(label)])
+            if rng.random() < 0.15:
+                s.items.insert(0, P("INTJ", ("UH", "please")))
+        elif r < 0.8:
+            s = sequence_tree(rng, world)
+            if s is None:
+                continue
+        else:
+            s = stop_tree(rng)
+        tree = derive(s, world)
+        out.append(Example(id=f"k{len(out):04d}", text=tree.text(), tree=tree, world=world))
     return out
 
 
@@ -405,11 +554,22 @@ def split(examples: list[Example], test_fraction: float = 0.2, seed: int = 7) ->
     return [examples[i] for i in train], [examples[i] for i in test]
 
 
-def main(n: int = 800, seed: int = 7, constructs: int = 1200, out_dir: Path = CORPUS_DIR) -> None:
+def corpus_splits(n: int = 800, seed: int = 7, constructs: int = 1200, commands: int = 500, relative_to_me: int = 300
+                  ) -> tuple[list[Example], list[Example]]:
+    """(train, test): the paper's family (``n``), then object-relative relations and ordinals,
+    places / sequences / stop, and robot-relative phrasings after the noun, each split 80/20."""
     train, test = split(generate(n, seed), seed=seed)
-    if constructs:
-        ctrain, ctest = split(generate_constructs(constructs, seed + 8), seed=seed)
-        train, test = train + ctrain, test + ctest
+    for k, make, off in ((constructs, generate_constructs, 8), (commands, generate_commands, 16),
+                         (relative_to_me, generate_relative_to_me, 24)):
+        if k:
+            a, b = split(make(k, seed + off), seed=seed)
+            train, test = train + a, test + b
+    return train, test
+
+
+def main(n: int = 800, seed: int = 7, constructs: int = 1200, commands: int = 500, relative_to_me: int = 300,
+         out_dir: Path = CORPUS_DIR) -> None:
+    train, test = corpus_splits(n, seed, constructs, commands, relative_to_me)
     save(train, Path(out_dir) / "train.jsonl")
     save(test, Path(out_dir) / "test.jsonl")
     print(f"wrote {len(train)} train and {len(test)} test examples to {out_dir}")

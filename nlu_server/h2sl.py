@@ -20,6 +20,11 @@ Grounding elements: ``<object id/>``, ``<object_type type/>``, ``<color color/>`
 attribute works for each) or ``<grounding symbol="object_type(cup)"/>``. Words are put in
 sentence order by ``order``. The scene and perception annotations are derived on reading,
 as for the native corpus. :class:`H2SLError` names the file and the problem.
+
+This is the project's own variant (it maps onto the project's object classes, to hand the
+native corpus to H2SL users and back). H2SL's *own* corpora, as its branches write them (any
+object, relation and constraint types), are read by :mod:`nlu_server.h2sl_corpus` and learned by
+:mod:`nlu_server.h2sl_dcg`; :func:`read_dir` points there when it is given such a directory.
 """
 from __future__ import annotations
 
@@ -31,6 +36,7 @@ import numpy as np
 from nlu_server import symbols as sy
 from nlu_server.derivation import derive
 from nlu_server.examples import Example
+from nlu_server.h2sl_corpus import is_h2sl_corpus
 from nlu_server.tree import Phrase
 from shared.geometry import Pose2D
 from shared.vocabulary import OBJECT_CLASSES
@@ -172,7 +178,24 @@ def read_dir(directory: str | Path) -> list[Example]:
     files = sorted(d.glob("*.xml"))
     if not files:
         raise H2SLError(f"no *.xml files in {d}")
+    if is_h2sl_corpus(d):
+        raise H2SLError(f"{d} holds H2SL's own corpus files (object types {_types(files)} …), not this reader's "
+                        "format: read them with nlu_server.h2sl_corpus (`nlu-server evaluate --h2sl DIR` does)")
     return [read_file(f) for f in files]
+
+
+def _types(files: list[Path]) -> str:
+    types: list[str] = []
+    for f in files[:5]:
+        try:
+            w = ET.parse(f).getroot().find("world")
+        except (ET.ParseError, OSError):
+            continue
+        for o in [] if w is None else w.iter("object"):
+            t = o.attrib.get("object_type", o.attrib.get("type"))
+            if t and t not in types:
+                types.append(t)
+    return ", ".join(types[:6]) or "unknown"
 
 
 # --- writer (to hand the native corpus to H2SL users, and to make fixtures) ------------------

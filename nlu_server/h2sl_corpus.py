@@ -199,7 +199,8 @@ def _phrase(e: ET.Element, ids: set[str]) -> Phrase:
         elif c.tag in PHRASE_TYPES:
             items.append(_phrase(c, ids))
         else:
-            raise H2SLCorpusError(f"unknown phrase type <{c.tag}> inside <{e.tag}> (not a phrase, a word or a grounding)")
+            raise H2SLCorpusError(f"unknown phrase type <{c.tag}> inside <{e.tag}> "
+                                  "(not a phrase, a word or a grounding)")
     if not items:
         raise _Skip(f"phrase <{e.tag}> has no words and no child phrases")
     return Phrase(e.tag, items, {SPACE: list(dict.fromkeys(syms))})

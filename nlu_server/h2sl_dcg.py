@@ -7,7 +7,9 @@ phrase's language features l and the candidate's grounding features g; W is fitt
 L2-regularised maximum likelihood over all (phrase, candidate) pairs with L-BFGS, children
 taken from the annotation. Inference goes bottom-up and keeps, per phrase, the best grounding
 sets (the argmax set plus the sets that flip its least certain decisions), as
-:class:`nlu_server.dcg.DCG` does.
+:class:`nlu_server.dcg.DCG` does, each weighed by a learned prior of the phrase type grounding to
+the empty set (so a noun phrase whose word was never seen still grounds to its likeliest symbol,
+where training never had an empty noun phrase).
 
 Nothing is fixed in advance: the candidate space of a world is enumerated from a *schema* read
 off the training annotations (each symbol kind with, per argument, either "a world object" or
@@ -62,7 +64,7 @@ class Schema:
     by_phrase: dict[str, set[str]] = field(default_factory=dict)  # phrase type -> kinds seen grounding it
 
     @staticmethod
-    def learn(examples: list[H2Example]) -> "Schema":
+    def learn(examples: list[H2Example]) -> Schema:
         seen: dict[tuple[str, int], list[tuple[tuple[str, ...], set[str]]]] = defaultdict(list)
         by_phrase: dict[str, set[str]] = defaultdict(set)
         for ex in examples:
@@ -143,7 +145,7 @@ class ChildContext:
     vals: dict[str, set[str]]  # plain value -> kinds of the child symbols that hold it
 
     @staticmethod
-    def of(child: frozenset[Symbol]) -> "ChildContext":
+    def of(child: frozenset[Symbol]) -> ChildContext:
         refs: dict[str, set[str]] = defaultdict(set)
         vals: dict[str, set[str]] = defaultdict(set)
         for c in child:
@@ -193,12 +195,21 @@ def _type_features(feats: list[str]) -> list[tuple[int, str]]:
     return [(i, s.rsplit("=", 1)[1]) for i, s in enumerate(feats) if ".type=" in s]
 
 
+@dataclass
+class FeatureCache:
+    """Grounding features by (example, phrase, child set, symbol), as ids of one vocabulary: the
+    same for every fold of a cross-validation (children come from the annotation in training)."""
+
+    vocab: dict[str, int] = field(default_factory=dict)
+    rows: dict[tuple, tuple] = field(default_factory=dict)
+
+
 # --- the model -------------------------------------------------------------------------------
 @dataclass
 class Entry:
     score: float
     syms: frozenset[Symbol]
-    kids: tuple["Entry", ...] = ()
+    kids: tuple[Entry, ...] = ()
 
 
 @dataclass
@@ -209,17 +220,18 @@ class Prediction:
 
 
 class H2SLDCG:
-    def __init__(self, beam: int = 4, flips: int = 3, prune: float = 4.6, l2: float = 0.1, max_iter: int = 200,
-                 cache: dict | None = None):
-        self.cache = cache  # grounding features by (example, phrase, child set, symbol): shared across CV folds
+    def __init__(self, beam: int = 4, flips: int = 3, prune: float = 4.6, l2: float = 0.03, max_iter: int = 200,
+                 cache: FeatureCache | None = None, ftol: float = 1e-4):
+        self.ftol = ftol
+        self.cache = cache or FeatureCache()  # shared across the folds of a cross-validation
         self.beam, self.flips, self.prune, self.l2, self.max_iter = beam, flips, prune, l2, max_iter
         self.schema = Schema()
         self.lang: dict[str, int] = {}
-        self.gfeat: dict[str, int] = {}
         self.rare_words: set[str] = set()
         self.known_words: set[str] = set()
         self.rare_types: set[str] = set()
         self.seen_types: set[str] = set()
+        self.empty_prior: dict[str, tuple[float, float]] = {}  # phrase type -> log p(empty set), log p(not empty)
         self.W = np.zeros((0, 0))
 
     # vocabularies that depend on the training set
@@ -246,19 +258,24 @@ class H2SLDCG:
                     out.append((s.rsplit(":", 1)[0] + ":" + RARE) if s.startswith("pw=") else "w=" + RARE)
         return out
 
-    def _g_names(self, sym, ctx, ranks, key=None) -> list[str]:
-        if key is not None and self.cache is not None:
-            f = self.cache.get(key)
-            if f is None:
-                f = self.cache[key] = grounding_features(sym, ctx, ranks)
-        else:
+    def _g_ids(self, sym, ctx, ranks, key) -> tuple[int, ...]:
+        """The grounding features of a candidate as ids of the shared vocabulary, with the ``RARE``
+        variants of its object types where this model's training set makes them rare."""
+        ent = self.cache.rows.get(key)
+        if ent is None:
             f = grounding_features(sym, ctx, ranks)
-        return f + [f[i].rsplit("=", 1)[0] + "=" + RARE for i, t in _type_features(f)
-                    if t in self.rare_types or t not in self.seen_types]
+            voc = self.cache.vocab
+            ent = self.cache.rows[key] = (
+                tuple(voc.setdefault(g, len(voc)) for g in f),
+                tuple((t, voc.setdefault(f[i].rsplit("=", 1)[0] + "=" + RARE, len(voc))) for i, t in _type_features(f)))
+        base, typed = ent
+        if not typed:
+            return base
+        return base + tuple(g for t, g in typed if t in self.rare_types or t not in self.seen_types)
 
     # --- training -------------------------------------------------------------------------
     def fit(self, examples: list[H2Example]) -> dict:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.schema = Schema.learn(examples)
         df = Counter(w for ex in examples for w in {w for _, w in ex.tree.leaves()})
         self.known_words = set(df)
@@ -266,9 +283,12 @@ class H2SLDCG:
         tdf = Counter(t for ex in examples for t in {ex.object(o).type for p in ex.tree.postorder()
                                                        for s in p.groundings[SPACE] for o in s.objects()})
         self.rare_types = {t for t, n in tdf.items() if n <= 1}
+        sizes = Counter((p.label, bool(p.groundings[SPACE])) for ex in examples for p in ex.tree.postorder())
+        self.empty_prior = {lab: (np.log((sizes[(lab, False)] + 0.5) / (sizes[(lab, False)] + sizes[(lab, True)] + 1)),
+                                  np.log((sizes[(lab, True)] + 0.5) / (sizes[(lab, False)] + sizes[(lab, True)] + 1)))
+                            for lab, _ in sizes}
         self.seen_types = set(tdf) | {o.type for ex in examples for o in ex.objects}
         lang: dict[str, int] = {}
-        gfeat: dict[str, int] = {}
         lang_sets: dict[tuple[int, ...], int] = {}
         groups: dict[tuple[int, tuple[int, ...]], list[int]] = {}  # (language set, features) -> [pos, neg]
         n_factors = n_ph = 0
@@ -283,47 +303,65 @@ class H2SLDCG:
                                          len(lang_sets))
                 pc = self.schema.for_phrase(cands, p.label)
                 for s in pc + sorted(gold - set(pc), key=str):
-                    key = (u, tuple(sorted({gfeat.setdefault(g, len(gfeat)) for g in self._g_names(s, ctx, ranks, (ex.id, id(p), child, s))})))
+                    key = (u, tuple(sorted(self._g_ids(s, ctx, ranks, (ex.id, id(p), child, s)))))
                     groups.setdefault(key, [0, 0])[0 if s in gold else 1] += 1
                     n_factors += 1
                 n_ph += 1
-        self.lang, self.gfeat = lang, gfeat
-        NL, NG, NU = len(lang), len(gfeat), len(lang_sets)
+        self.lang = lang
+        NL, NG, NU = len(lang), len(self.cache.vocab), len(lang_sets)
         keys = list(groups)
         pos = np.array([groups[k][0] for k in keys], float)
         tot = pos + np.array([groups[k][1] for k in keys], float)
         row = np.concatenate([np.full(len(k[1]), i) for i, k in enumerate(keys)])
         col = np.concatenate([np.array(k[1], int) for k in keys])
         u_of = np.array([k[0] for k in keys])
-        lr = [u for ls, u in lang_sets.items() for _ in ls]
-        lc = [li for ls in lang_sets for li in ls]
-        Lmat = sp.csr_matrix((np.ones(len(lr)), (lr, lc)), shape=(NU, NL))
-        key = u_of[row] * NG + col
-        n_rows, l2 = len(keys), self.l2
+        n_rows = len(keys)
+        # the factor's weights are W[l, g] over (language feature, grounding feature) pairs; as in
+        # CRF toolkits' "supported features", only the pairs that occur in some true factor are
+        # free, plus every grounding feature with the bias (which carries what speaks against a symbol)
+        l_ptr = np.zeros(NU + 1, int)
+        for ls, u in lang_sets.items():
+            l_ptr[u + 1] = len(ls)
+        l_ptr = np.cumsum(l_ptr)
+        l_flat = np.zeros(l_ptr[-1], int)
+        for ls, u in lang_sets.items():
+            l_flat[l_ptr[u]:l_ptr[u + 1]] = ls
+        e_u = u_of[row]
+        cnt = l_ptr[e_u + 1] - l_ptr[e_u]
+        rep_row, rep_g = np.repeat(row, cnt), np.repeat(col, cnt)
+        start = np.repeat(l_ptr[e_u] - np.cumsum(cnt) + cnt, cnt)
+        rep_l = l_flat[start + np.arange(len(rep_row))]
+        pair = rep_l * NG + rep_g
+        support = np.unique(np.concatenate([pair[pos[rep_row] > 0], lang["bias"] * NG + np.arange(NG)]))
+        j = np.searchsorted(support, pair)
+        ok = (j < len(support)) & (support[np.minimum(j, len(support) - 1)] == pair)
+        A = sp.csr_matrix((np.ones(int(ok.sum())), (rep_row[ok], j[ok])), shape=(n_rows, len(support)))
+        AT = A.T.tocsr()
+        l2 = self.l2
 
         def loss_grad(x):
-            W = x.reshape(NL, NG)
-            WL = np.asarray(Lmat @ W)
-            z = np.bincount(row, weights=WL.ravel()[key], minlength=n_rows)
+            z = A @ x
             nll = float(np.sum(tot * np.logaddexp(0.0, z) - pos * z))
-            r = tot / (1.0 + np.exp(-z)) - pos
-            dWL = np.bincount(key, weights=r[row], minlength=NU * NG).reshape(NU, NG)
-            g = np.asarray(Lmat.T @ dWL) + l2 * W
-            return nll + 0.5 * l2 * float(np.sum(W * W)), g.ravel()
+            g = AT @ (tot / (1.0 + np.exp(-z)) - pos) + l2 * x
+            return nll + 0.5 * l2 * float(x @ x), g
 
         with _one_blas_thread():
-            res = scipy.optimize.minimize(loss_grad, np.zeros(NL * NG), jac=True, method="L-BFGS-B",
-                                          options={"maxiter": self.max_iter})
-        self.W = res.x.reshape(NL, NG)
-        return {"examples": len(examples), "phrases": n_ph, "factors": n_factors, "distinct_factors": n_rows, "language_features": NL,
-                "grounding_features": NG, "iterations": int(res.nit), "seconds": time.perf_counter() - t0}
+            res = scipy.optimize.minimize(loss_grad, np.zeros(len(support)), jac=True, method="L-BFGS-B",
+                                          options={"maxiter": self.max_iter, "ftol": self.ftol})
+        W = np.zeros(NL * NG)
+        W[support] = res.x
+        self.W = W.reshape(NL, NG)
+        return {"examples": len(examples), "phrases": n_ph, "factors": n_factors, "distinct_factors": n_rows,
+                "weights": len(support), "language_features": NL, "grounding_features": len(np.unique(col)),
+                "iterations": int(res.nit), "seconds": time.perf_counter() - t0,
+                "cpu_seconds": time.process_time() - c0}
 
     # --- inference ------------------------------------------------------------------------
     def _logits(self, p: Phrase, cands, child, ex, ranks) -> np.ndarray:
         w = self.W[self._lang_idx(p)].sum(axis=0)
-        gf = self.gfeat
+        NG = len(w)  # features first met after this model was trained have no weight
         ctx = ChildContext.of(child)
-        return np.array([w[[gf[g] for g in self._g_names(s, ctx, ranks, (ex.id, id(p), child, s)) if g in gf]].sum()
+        return np.array([w[[g for g in self._g_ids(s, ctx, ranks, (ex.id, id(p), child, s)) if g < NG]].sum()
                          for s in cands])
 
     def predict(self, ex: H2Example) -> Prediction:
@@ -344,7 +382,10 @@ class H2SLDCG:
                     cache[(id(p), child)] = self._logits(p, pc, child, ex, ranks)
                 z = cache[(id(p), child)]
                 base = sum(e.score for e in combo) + float(-np.logaddexp(0.0, -np.abs(z)).sum())
-                entries += self._flips(z, base, pc, tuple(combo))
+                prior = self.empty_prior.get(p.label, (np.log(0.5), np.log(0.5)))
+                for e in self._flips(z, base, pc, tuple(combo)):
+                    e.score += prior[1] if e.syms else prior[0]
+                    entries.append(e)
             entries.sort(key=lambda e: -e.score)
             top = entries[0].score
             beams[id(p)] = [e for e in entries[: self.beam] if e.score >= top - self.prune]
@@ -362,9 +403,12 @@ class H2SLDCG:
     def _flips(self, z, base, cands, combo) -> list[Entry]:
         on = z > 0
         out = [Entry(base, frozenset(c for c, b in zip(cands, on) if b), combo)]
+        margin = np.abs(z)
+        if not on.any() and len(z):  # the best non-empty set, for the phrase-size prior to weigh
+            i = int(np.argmax(z))
+            out.append(Entry(base - float(margin[i]), frozenset([cands[i]]), combo))
         if self.beam <= 1:
             return out
-        margin = np.abs(z)
         weak = np.flatnonzero(margin < self.prune)
         weak = weak[np.argsort(margin[weak])[: self.flips]]
         for r in range(1, len(weak) + 1):
@@ -403,13 +447,14 @@ def cross_validate(examples: list[H2Example], k: int = 5, seed: int = 0, **model
     random.Random(seed).shuffle(idx)
     k = max(2, min(k, len(idx)))
     folds = [idx[i::k] for i in range(k)]
-    results, train_s = [], 0.0
-    cache: dict = {}
+    results, train_s, train_cpu = [], 0.0, 0.0
+    cache = FeatureCache()
     for f in folds:
         test = set(f)
         m = H2SLDCG(cache=cache, **model_kw)
         rep = m.fit([examples[i] for i in idx if i not in test])
         train_s += rep["seconds"]
+        train_cpu += rep["cpu_seconds"]
         r = score(m, [examples[i] for i in f])
         r["train_seconds"] = rep["seconds"]
         r["iterations"] = rep["iterations"]
@@ -419,7 +464,20 @@ def cross_validate(examples: list[H2Example], k: int = 5, seed: int = 0, **model
     return {"k": k, "examples": n,
             "root": sum(r["root"] * r["n"] for r in results) / n,
             "complete_tree": sum(r["complete_tree"] * r["n"] for r in results) / n,
-            "train_seconds": train_s,
+            "train_seconds": train_s, "train_cpu_seconds": train_cpu,
             "seconds_per_example": {"median": float(np.median(secs)), "min": float(min(secs)), "max": float(max(secs))},
             "wrong_root": sorted(w for r in results for w in r["wrong_root"]),
             "folds": [{k2: v for k2, v in r.items() if k2 != "seconds"} for r in results]}
+
+
+def evaluate_corpus(directory, k: int = 5, seed: int = 0, **model_kw) -> dict:
+    """Read an H2SL corpus directory (either variant) and cross-validate the grounding DCG on it:
+    the report of :func:`cross_validate` plus the corpus's variant and the files skipped."""
+    from nlu_server.h2sl_corpus import read_corpus
+
+    corpus = read_corpus(directory)
+    if k < 2:
+        raise ValueError(f"--folds must be at least 2, got {k}")
+    report = cross_validate(corpus.examples, k=k, seed=seed, **model_kw)
+    return {"corpus": str(directory), "variant": ",".join(corpus.variants),
+            "skipped": [{"file": f, "why": w} for f, w in corpus.skipped]} | report

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import sys
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -78,7 +78,7 @@ def show(res) -> None:
     out.print(tab)
 
 
-def one(session, text: str, robot: str, mode: str, service: Optional[str], timeout: float, as_json: bool,
+def one(session, text: str, robot: str, mode: str, service: str | None, timeout: float, as_json: bool,
         wait: bool, status_timeout: float, dry_run: bool) -> int:
 
     try:
@@ -132,11 +132,11 @@ def one(session, text: str, robot: str, mode: str, service: Optional[str], timeo
 @app.command()
 @tls_options
 def main(
-    instruction: Annotated[Optional[str], typer.Argument(help="the instruction, quoted (none: an interactive prompt)")] = None,
+    instruction: Annotated[str | None, typer.Argument(help="the instruction, quoted (none: an interactive prompt)")] = None,
     robot: Annotated[str, typer.Option("--robot", "-r", help="robot name")] = "husky1",
     mode: Annotated[Mode, typer.Option("--mode", "-m", help="b | of | ap | of+ap: which world model to build")] = Mode.OF_AP,
     connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
-    service: Annotated[Optional[str], typer.Option(help="NLU service name (default: the first one alive)")] = None,
+    service: Annotated[str | None, typer.Option(help="NLU service name (default: the first one alive)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as one JSON line")] = False,
     no_wait: Annotated[bool, typer.Option("--no-wait", help="do not follow the robot's status")] = False,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="ground only: send no command to the robot")] = False,

@@ -26,7 +26,7 @@ from nlu_server.nlu import NLU, GroundingResult
 from nlu_server.parser import ParseError, ParseResult
 from shared.errors import CodedError
 from shared.geometry import Pose2D
-from shared.messages import Command, InstructRequest, InstructResult, Target
+from shared.messages import Command, InstructRequest, InstructResult, PlanStep, Target
 from shared.modes import Mode
 from shared.world import WorldModel
 
@@ -76,9 +76,34 @@ class Understanding:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+def _target(tgt: dict) -> Target:
+    return Target(id=tgt["id"], cls=tgt["cls"], color=tgt["color"], center=[float(v) for v in tgt["center"]],
+                  scene=tgt["scene"])
+
+
+def _names_objects(cmd: dict) -> bool:
+    return any(s.get("target") for s in (cmd.get("steps") or [cmd]))
+
+
+def command_from(cmd: dict, robot: str) -> Command:
+    """The :class:`Command` message for a grounding result's command (navigate to an object or a
+    place, a plan of such steps, stop)."""
+    cid, now = uuid.uuid4().hex[:12], time.time()
+    if cmd["action"] == "stop":
+        return Command(id=cid, robot=robot, action="stop", stamp=now)
+    if cmd["action"] == "plan":
+        steps = [PlanStep(target=_target(s["target"])) if s.get("target") else
+                 PlanStep(place=s["place"], goal=s.get("goal")) for s in cmd["steps"]]
+        return Command(id=cid, robot=robot, action="plan", steps=steps, stamp=now)
+    if cmd.get("place"):
+        return Command(id=cid, robot=robot, action="navigate", place=cmd["place"], goal=cmd.get("goal"), stamp=now)
+    return Command(id=cid, robot=robot, action="navigate", target=_target(cmd["target"]), stamp=now)
+
+
 class InstructionPipeline:
-    def __init__(self, nlu: NLU):
+    def __init__(self, nlu: NLU, places=None):
         self.nlu = nlu
+        self.places = places  # the site's places (nlu_server.places.SitePlaces), if this service knows them
         self._lock = threading.Lock()  # the DCG objects are shared; each call is milliseconds
 
     def understand(self, text: str) -> Understanding:
@@ -98,7 +123,9 @@ class InstructionPipeline:
 
     def ground(self, u: Understanding, world: WorldModel) -> GroundingResult:
         with self._lock:
-            return self.nlu.ground(u.parsed, world)
+            return self.nlu.ground(u.parsed, world, self.places)
+
+
 
     def run(self, req: InstructRequest, perceive: Perceive, robot_pose: Pose2D | None = None,
             pose_source: str = "default", check_robot: Callable[[], None] | None = None) -> tuple[InstructResult, WorldModel]:
@@ -110,6 +137,17 @@ class InstructionPipeline:
             t = time.perf_counter()
             check_robot()
             timings["robot_check"] = time.perf_counter() - t
+        if not u.classifiers:  # "stop", "go to the kitchen": a command without objects needs no perception
+            world = WorldModel(objects=[], robot_pose=Pose2D(*(req.robot_pose or (0.0, 0.0, 0.0))))
+            g = self.ground(u, world)
+            if g.command is not None and not _names_objects(g.command):
+                command = command_from(g.command, req.robot)
+                timings["total"] = time.perf_counter() - t0
+                res = InstructResult(text=req.text, robot=req.robot, mode=req.mode, ok=True, scenes=u.scenes,
+                                     command=command, timings={k: float(v) for k, v in timings.items()},
+                                     parse=u.parsed.tree.bracket(), robot_pose=list(world.robot_pose.as_tuple()),
+                                     robot_pose_source="request" if req.robot_pose else "default")
+                return res, world
         z, p = perception_request(req.mode, u.scenes, u.classifiers)
         t = time.perf_counter()
         left = req.timeout_s - (t - t0)
@@ -127,13 +165,7 @@ class InstructionPipeline:
             world.robot_pose, pose_source = Pose2D(0.0, 0.0, 0.0), "default"
         g = self.ground(u, world)
         timings["grounding_dcg"] = g.seconds
-        command = None
-        if g.command is not None:
-            tgt = g.command["target"]
-            command = Command(id=uuid.uuid4().hex[:12], robot=req.robot, action="navigate",
-                              target=Target(id=tgt["id"], cls=tgt["cls"], color=tgt["color"],
-                                            center=[float(v) for v in tgt["center"]], scene=tgt["scene"]),
-                              stamp=time.time())
+        command = command_from(g.command, req.robot) if g.command is not None else None
         timings["total"] = time.perf_counter() - t0
         res = InstructResult(text=req.text, robot=req.robot, mode=req.mode, ok=command is not None,
                              scenes=u.scenes, classifiers=u.classifiers, command=command, no_match=g.no_match,

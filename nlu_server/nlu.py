@@ -49,6 +49,8 @@ COUNT_WORDS = {"two", "three", "four", "five", "six", "seven", "eight", "nine", 
                "each", "several", "many", "few", "some", "any", "other", "another", "except", "only", "none",
                "either", "couple", "dozen", "pair"}
 RELATION_WORDS["most"] = _FAR  # 'the most distant'
+STOP_WORDS = frozenset({"stop", "cancel", "halt", "abort"})
+IDIOMS = {("right", "now"), ("right", "away"), ("right", "here"), ("right", "there")}  # not a relation
 MEANING_WORDS = frozenset(ORDINAL_WORDS) | frozenset(RELATION_WORDS) | frozenset(COUNT_WORDS)
 
 
@@ -62,10 +64,17 @@ def _kind_of_word(w: str) -> str | None:
     return None
 
 
+def _idiomatic(words: list[str]) -> set[int]:
+    """Positions of words that are part of an idiom ('right now'), not a relation."""
+    return {i for i in range(len(words) - 1) if (words[i], words[i + 1]) in IDIOMS}
+
+
 def _accounts(word: str, syms: list[str]) -> bool:
     """Does a phrase's grounding set account for the meaning-changing ``word`` it holds?"""
     kind = _kind_of_word(word)
     if kind == "ordinal":
+        if word == "first" and sum(s.startswith(("navigate(", "goto(")) for s in syms) >= 2:
+            return True  # 'first go to X, then Y': the first step of a plan
         return sy.ordinal(ORDINAL_WORDS[word]) in syms
     if kind == "relation":
         pairs = RELATION_WORDS[word]
@@ -84,12 +93,15 @@ def unsupported_words(parsed: ParseResult) -> list[str]:
     """Meaning-changing words no grounding can account for: counts, numbers, relations and
     ordinals without a symbol, and any such word the parser had to skip."""
     out: list[str] = []
-    tree_words = {w for _, w in parsed.tree.leaves()}
-    for w in parsed.tree.leaves():
-        word = w[1]
+    leaves = [w for _, w in parsed.tree.leaves()]
+    tree_words = set(leaves)
+    idioms = _idiomatic(leaves)
+    for i, word in enumerate(leaves):
+        if i in idioms:
+            continue
         k = _kind_of_word(word)
         if k == "count" or (k == "relation" and not RELATION_WORDS[word]) \
-                or (k == "ordinal" and sy.ordinal(ORDINAL_WORDS[word]) not in sy.ORDINAL_SPACE):
+                or (k == "ordinal" and word != "first" and sy.ordinal(ORDINAL_WORDS[word]) not in sy.ORDINAL_SPACE):
             out.append(word)
     for word in parsed.skipped:
         if _kind_of_word(word) and word not in tree_words:
@@ -140,7 +152,7 @@ class NLU:
         self.last_timings: dict[str, float] = {}
 
     @staticmethod
-    def load(models_dir: str | Path = MODELS_DIR) -> "NLU":
+    def load(models_dir: str | Path = MODELS_DIR) -> NLU:
         d = Path(models_dir)
         missing = [n for n in ("parser", *MODEL_NAMES) if not (d / f"{n}.json").exists()]
         if missing:
@@ -172,8 +184,13 @@ class NLU:
         self.last_timings["perception"] = inf.seconds
         return inf.root_symbols()
 
-    def ground(self, tree: ParseResult | Phrase, world: WorldModel) -> GroundingResult:
-        """Ground the tree in a world model: a ``navigate`` command or a ``no_match`` reason."""
+    def ground(self, tree: ParseResult | Phrase, world: WorldModel, places=None) -> GroundingResult:
+        """Ground the tree in a world model: a ``navigate`` command (to an object, or to a place),
+        a ``plan`` of such steps in order, ``stop``, or a ``no_match`` reason.
+
+        ``places`` (e.g. :class:`nlu_server.places.SitePlaces`) knows the site's places and a
+        reachable free point in each; without it a place goal is sent without a point and the
+        robot finds one on its own map."""
         t0 = time.perf_counter()
         phrase = _tree(tree)
         inf = self.models["grounding"].infer(phrase, world)
@@ -184,6 +201,18 @@ class NLU:
         problem = self._unaccounted(phrase, inf, world)
         if problem:
             return GroundingResult(None, problem, root, seconds=seconds, world_size=len(world))
+        if sy.STOP in root:
+            said = {w for _, w in phrase.leaves()}
+            if not said & STOP_WORDS:  # 'please leave': never stop (or go) on a guess
+                return GroundingResult(None, f"no command the robot knows in {phrase.text()!r} (to stop it, say "
+                                             f"{' / '.join(sorted(STOP_WORDS))})", root, seconds=seconds,
+                                       world_size=len(world))
+            return GroundingResult({"action": "stop"}, None, root, seconds=seconds, world_size=len(world))
+        steps = [s for s in root if s.startswith(("navigate(", "goto("))]
+        if len(steps) >= 2 or any(s.startswith("goto(") for s in steps):
+            cmd, why = self._steps_command(phrase, inf, world, places, steps)
+            seconds = time.perf_counter() - t0
+            return GroundingResult(cmd, why, root, seconds=seconds, world_size=len(world))
         if not targets:
             return GroundingResult(None, self._why_no_match(tree, phrase, inf, world), root, seconds=seconds,
                                    world_size=len(world))
@@ -201,8 +230,63 @@ class NLU:
         alts = [describe(world.by_id(t)) | {"confidence": round(p[sy.navigate(t)], 4)} for t in targets[1:]]
         return GroundingResult(cmd, None, root, alts, seconds, len(world))
 
+    # --- places and plans ---------------------------------------------------------------
+    @staticmethod
+    def _ordered_steps(phrase: Phrase, inf) -> list[str] | str | None:
+        """The step symbols in the order the sentence gives them: the first phrase (from the root
+        down) whose children each ground one step, or None when the order cannot be told."""
+        sets = inf.phrase_sets(phrase)
+        p = phrase
+        while True:
+            kids = [c for c in p.children if any(x.startswith(("navigate(", "goto(")) for x in sets[id(c)])]
+            if len(kids) >= 2:
+                out = []
+                for i, c in enumerate(kids):
+                    own = [x for x in sets[id(c)] if x.startswith(("navigate(", "goto("))]
+                    if len(own) != 1:
+                        return (f"step {i + 1} of {len(kids)} ({c.text()!r}) does not single out one goal: "
+                                f"{len(own)} fit it")
+                    out.append(own[0])
+                return out
+            if len(kids) == 1:
+                p = kids[0]
+                continue
+            own = [x for x in sets[id(p)] if x.startswith(("navigate(", "goto("))]
+            return own if len(own) == 1 else None
+
+    @staticmethod
+    def _step(sym: str, world: WorldModel, places) -> dict | str:
+        kind, arg = sy.split(sym)
+        if kind == "navigate":
+            return {"action": "navigate", "target": describe(world.by_id(arg))}
+        if places is None:
+            return {"action": "navigate", "place": arg, "goal": None}
+        if arg not in places.labels:
+            return f"this site has no {arg.replace('_', ' ')} (its places: {', '.join(places.labels)})"
+        goal = places.goal(arg)
+        if goal is None:
+            return f"no reachable free point in the {arg.replace('_', ' ')}"
+        return {"action": "navigate", "place": arg, "goal": [round(goal[0], 3), round(goal[1], 3)]}
+
+    def _steps_command(self, phrase: Phrase, inf, world: WorldModel, places, steps: list[str]
+                       ) -> tuple[dict | None, str | None]:
+        order = self._ordered_steps(phrase, inf) if len(steps) >= 2 else steps
+        if isinstance(order, str):
+            return None, order
+        if order is None or sorted(order) != sorted(steps):
+            return None, "the instruction names several goals but their order cannot be told"
+        out = []
+        for i, s in enumerate(order):
+            st = self._step(s, world, places)
+            if isinstance(st, str):
+                return None, (st if len(order) == 1 else f"step {i + 1} of {len(order)} is impossible: {st}")
+            out.append(st)
+        if len(out) == 1:
+            return out[0], None
+        return {"action": "plan", "steps": out}, None
+
     # --- one call for everything (CLI, benchmarks) --------------------------------------
-    def understand(self, text: str, world: WorldModel) -> dict:
+    def understand(self, text: str, world: WorldModel, places=None) -> dict:
         t0 = time.perf_counter()
         try:
             parsed = self.parse(text)
@@ -213,7 +297,7 @@ class NLU:
         t_parse = time.perf_counter() - t0
         scenes = self.infer_scenes(parsed)
         classifiers = self.infer_classifiers(parsed)
-        g = self.ground(parsed, world)
+        g = self.ground(parsed, world, places)
         timings = {"parse": t_parse, "scene": self.last_timings["scene"],
                    "perception": self.last_timings["perception"], "grounding": g.seconds}
         timings["total"] = time.perf_counter() - t0
@@ -229,6 +313,8 @@ class NLU:
         landmark; None when every such word is accounted for."""
         sets = inf.phrase_sets(phrase)
         wa = None
+        leaves = phrase.leaves()
+        idiom_words = {id(leaves[i]) for i in _idiomatic([w for _, w in leaves])}
         for p in phrase.postorder():
             syms = sets[id(p)]
             lms = {sy.split_relative(s)[1] for s in syms if s.startswith("relative(")}
@@ -236,8 +322,9 @@ class NLU:
                 kinds = sorted({world.by_id(i).cls for i in lms})
                 return (f"the landmark of {p.text()!r} is ambiguous: {len(lms)} {' or '.join(kinds)} in the world "
                         f"model fit it; say which one (a colour, a place, 'the nearest …')")
-            for _, w in p.words:
-                if _kind_of_word(w) is None or _accounts(w, syms):
+            for item in p.words:
+                w = item[1]
+                if _kind_of_word(w) is None or id(item) in idiom_words or _accounts(w, syms):
                     continue
                 if _kind_of_word(w) == "relation":
                     for c in p.children:  # the landmark's description: absent or ambiguous?

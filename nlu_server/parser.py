@@ -154,7 +154,7 @@ class Grammar:
             self.by_left[b][c] = rules
 
     @staticmethod
-    def induce(trees: list[Phrase], vert_markov: int) -> tuple["Grammar", dict]:
+    def induce(trees: list[Phrase], vert_markov: int) -> tuple[Grammar, dict]:
         prods = []
         for p in trees:
             t = _to_nltk(p)
@@ -178,7 +178,7 @@ class Grammar:
         return {"binary": [[b, c, rules] for (b, c), rules in self.binary.items()], "unary": self.unary}
 
     @staticmethod
-    def from_json(d: dict) -> "Grammar":
+    def from_json(d: dict) -> Grammar:
         return Grammar({(b, c): [tuple(r) for r in rules] for b, c, rules in d["binary"]},
                        {k: [tuple(r) for r in v] for k, v in d["unary"].items()})
 
@@ -263,7 +263,7 @@ class Parser:
 
     # --- learning -----------------------------------------------------------------------
     @staticmethod
-    def train(trees: list[Phrase]) -> "Parser":
+    def train(trees: list[Phrase]) -> Parser:
         content = {w for t in trees for p in t.postorder() for tag, w in p.words
                    if tag in CONTENT_TAGS and any(g.split("(")[0] in PROPERTY_KINDS for g in p.groundings.get("grounding", []))}
         trees = [t.strip() for t in trees]
@@ -285,7 +285,7 @@ class Parser:
                 "lexicon": self.lexicon, "open_tags": self.open_tags, "content_words": sorted(self.content_words)}
 
     @staticmethod
-    def from_json(d: dict) -> "Parser":
+    def from_json(d: dict) -> Parser:
         lexicon = {k: [tuple(r) for r in v] for k, v in d["lexicon"].items()}
         return Parser(Grammar.from_json(d["fine"]), Grammar.from_json(d["coarse"]), lexicon,
                       dict(d["open_tags"]), d.get("start", "S"), set(d.get("content_words", ())))
@@ -294,7 +294,7 @@ class Parser:
         Path(path).write_text(json.dumps(self.to_json()))
 
     @staticmethod
-    def load(path: str | Path) -> "Parser":
+    def load(path: str | Path) -> Parser:
         return Parser.from_json(json.loads(Path(path).read_text()))
 
     # --- unknown words ------------------------------------------------------------------
@@ -309,6 +309,8 @@ class Parser:
                 if len(w) < 3:
                     continue
                 d = edit_distance(word, w, limit)
+                if w in self.protected and d > 1:  # a meaning-changing word only for a one-letter slip
+                    continue
                 if d <= limit and (best is None or (d, -self._freq[w]) < best[:2]):
                     best = (d, -self._freq[w], w)
         return best[2] if best else None

@@ -97,3 +97,14 @@ def split_relative(sym: str) -> tuple[str, str]:
 
 
 ORDINAL_SPACE: tuple[str, ...] = tuple(ordinal(k) for k in ORDINALS)
+
+# --- places as goals, sequences and control (issue 15) ----------------------------------------
+STOP = "stop"
+
+
+def goto(label: str) -> str:
+    """``goto(kitchen)``: drive to a reachable free point inside the place."""
+    return f"goto({label})"
+
+
+GOTO_SPACE: tuple[str, ...] = tuple(goto(l) for l in SCENE_LABELS)

@@ -204,21 +204,28 @@ def evaluate_constructs(nlu: NLU, path: Path = HELDAPART_CONSTRUCTS, seed: int =
     from shared.site import load_site
     from shared.world import true_world
 
+    from nlu_server.places import SitePlaces
+
     rng = random.Random(seed)
     per: dict[str, dict] = {}
     rows = []
+    sites: dict = {}
     for line in Path(path).read_text().splitlines():
         if not line.strip():
             continue
         d = json.loads(line)
         c = d["construct"]
+        places = None
         if "meaning" in d:
             world, want, _ = world_for_construct(rng, _construct_meaning(d["meaning"]))
         else:
-            st = load_site(REPO / "corpus" / "sites" / f"{d['site']}.json")
-            world, want = true_world(st, st.start), None
-        r = nlu.understand(d["text"], world)
-        got = r["command"]["target"]["id"] if r.get("command") else None
+            if d["site"] not in sites:
+                st = load_site(REPO / "corpus" / "sites" / f"{d['site']}.json")
+                sites[d["site"]] = (st, true_world(st, st.start), SitePlaces(st))
+            st, world, places = sites[d["site"]]
+            want = _expected_steps(st, d["expect"]) if "expect" in d else None
+        r = nlu.understand(d["text"], world, places)
+        got = _summary(r.get("command"))
         if want is None:
             ok = got is None and d["word"] in (r.get("no_match") or "")
         else:
@@ -231,3 +238,30 @@ def evaluate_constructs(nlu: NLU, path: Path = HELDAPART_CONSTRUCTS, seed: int =
     for e in per.values():
         e["accuracy"] = e["correct"] / max(e["n"], 1)
     return {"constructs": per, "n": len(rows), "correct": sum(r["correct"] for r in rows), "rows": rows}
+
+
+def _summary(cmd: dict | None):
+    """A command as the held-apart lines state it: an object id, a place, a list of steps, 'stop'."""
+    if cmd is None:
+        return None
+    if cmd["action"] == "stop":
+        return "stop"
+    if cmd["action"] == "plan":
+        return [_summary(s) for s in cmd["steps"]]
+    return cmd.get("place") or cmd["target"]["id"]
+
+
+def _expected_steps(site, expect):
+    """The expected answer of a site line, from the site file alone: 'stop', a place label, the one
+    object of a class (and colour, place), or a list of such steps."""
+    if expect == "stop":
+        return "stop"
+    if isinstance(expect, list):
+        return [_expected_steps(site, e) for e in expect]
+    if "place" in expect:
+        return expect["place"]
+    cands = [o.id for o in site.objects if o.cls == expect["cls"] and expect.get("color") in (None, o.color)
+             and expect.get("region") in (None, site.object_scene(o))]
+    if len(cands) != 1:
+        raise ValueError(f"held-apart line expects one {expect}, the site has {len(cands)}")
+    return cands[0]

@@ -37,7 +37,7 @@ class Constraints:
         return min(self.ordinals) if self.ordinals else 1
 
     @staticmethod
-    def of(symbols) -> "Constraints":
+    def of(symbols) -> Constraints:
         c = Constraints()
         for s in symbols:
             kind, arg = sy.split(s)

@@ -37,6 +37,7 @@ from shared.keyspace import (
     parts_selector,
     robot_key,
     shows_fetch_selector,
+    shows_root,
     worker_alive_key,
 )
 from shared.messages import ENCODING, BuildRequest, DecodeError, WorldModelMsg, decode, encode
@@ -95,6 +96,7 @@ class PerceptionWorker:
         self._loop = QueryLoop(session, build_key(settings.name), self._serve, threads=4, name="build",
                                alive_key=worker_alive_key(settings.name))
         self.served = 0
+        self._class_index: dict[str, tuple[float, bool]] = {}  # robot → (asked at, its store indexes classes)
 
     # -- lifetime ------------------------------------------------------------------------
     def __enter__(self):
@@ -160,11 +162,25 @@ class PerceptionWorker:
         return self.s.depth_on_demand and len(plan.classes) < len(OBJECT_CLASSES)
 
     def filter_classes(self, req: BuildRequest, plan) -> list[str] | None:
-        """The classes to filter the fetch by: P*'s, when the request filters by place too (OF+AP)
-        and P* asks for fewer than every class; None otherwise (B, OF and AP fetch as before)."""
+        """The classes to filter the fetch by: P*'s, when the request filters by place too (OF+AP),
+        P* asks for fewer than every class and the robot's store indexes frames by class; None
+        otherwise (B, OF and AP fetch as before; so does OF+AP from a store without the index)."""
         if not (self.s.class_filter and req.scenes and req.classifiers) or len(plan.classes) >= len(OBJECT_CLASSES):
             return None
-        return sorted(plan.classes)
+        return sorted(plan.classes) if self._indexes_classes(req.robot) else None
+
+    def _indexes_classes(self, robot: str) -> bool:
+        """Whether ``robot``'s store answers ``robots/<r>/shows`` (the answer kept a minute; a
+        store without the index is asked again after 5 s, as the robot may have restarted)."""
+        now = time.monotonic()
+        known = self._class_index.get(robot)
+        if known is not None and now - known[0] < (60.0 if known[1] else 5.0):
+            return known[1]
+        ok = any(r.ok is not None for r in self.session.get(shows_root(robot), timeout=2.0))
+        if not ok:
+            log.info("the store of %s does not index frames by class: OF+AP fetches by place only", robot)
+        self._class_index[robot] = (now, ok)
+        return ok
 
     def build(self, req: BuildRequest) -> WorldModelMsg:
         t_start = time.perf_counter()

@@ -46,6 +46,8 @@ CONNECT = typer.Option("--connect", "-e", help=f"Zenoh router endpoint, e.g. {DE
 ROBOT = typer.Option("--robot", "-r", help="robot name: the <robot> chunk of its keys")
 RATE = typer.Option("--rate", help="speed-up over real time (2 = twice as fast; 0 = as fast as possible)")
 VERBOSE = typer.Option("--verbose", "-v", help="debug logging")
+LIVE_VIEW = typer.Option("--live-view", help="also serve a live Foxglove view (WebSocket, loopback) on this port "
+                         "(0: a free one); needs --connect. Off by default", min=0, max=65535)
 CACHE = typer.Option("--cache-mb", help="memory for encoded payloads of recently served observations (0 = off)", min=0)
 
 def _scene_model() -> Path:
@@ -115,6 +117,33 @@ class _NoLabels:
         return None
 
 
+def _start_live_view(port: int | None, connect: str | None, robot: str):
+    """The live Foxglove view (``robot_agent.live_view``) on its own session, or None when off."""
+    if port is None:
+        return None
+    if connect is None:
+        _fail("--live-view needs --connect: the view shows what the robot publishes on Zenoh")
+    from robot_agent.live_view import LiveView
+
+    try:
+        session = open_session(connect)
+    except ZenohConfigError as e:
+        _fail(str(e), session_exit(e))
+    try:
+        view = LiveView(session, robot, port=port)
+    except RuntimeError as e:
+        session.close()
+        _fail(f"cannot serve the live view on port {port}: {e}")
+    typer.echo(f"robot-agent: live Foxglove view on ws://127.0.0.1:{view.port}", err=True)
+    return session, view
+
+
+def _stop_live_view(live) -> None:
+    if live is not None:
+        live[1].close()
+        live[0].close()
+
+
 def _run_robot(source, store, labeller, **settings) -> dict:
     """Run the robot over ``source`` with :class:`robot_agent.runtime.RobotRuntime` (``settings``:
     the fields of its RuntimeSettings); a router that cannot be reached is a usage error."""
@@ -148,6 +177,7 @@ def sim(
     seed: Annotated[int, typer.Option(help="simulator noise seed")] = 0,
     exit_when_done: Annotated[bool, typer.Option("--exit-when-done", help="with --connect: exit after the drive instead of serving until Ctrl-C / SIGTERM")] = False,
     cache_mb: Annotated[float, CACHE] = 256.0,
+    live_view: Annotated[Optional[int], LIVE_VIEW] = None,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Drive a site's route in the simulator: localise, label, store, publish.
@@ -173,12 +203,14 @@ def sim(
     labeller, mode = _labeller(truth_labels, source.labels, True)
     x0, y0, x1, y1 = source.site.bounds
     bounds = (x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0)
+    live = _start_live_view(live_view, connect, robot)
     try:
         _run_robot(source, store, labeller, robot=robot, endpoint=connect, rate=rate, truth_bounds=bounds,
                    keyframes={"distance": keyframe_distance, "angle_deg": keyframe_angle},
                    exit_when_done=exit_when_done, speed=source.site.route.speed, yaw_rate=source.site.route.yaw_rate,
                    label_mode=mode, source_name=f"sim:{path.stem}", cache_mb=cache_mb)
     finally:
+        _stop_live_view(live)
         if tmp is not None:
             tmp.cleanup()
 
@@ -191,11 +223,12 @@ def replay(
     rate: Annotated[float, RATE] = 1.0,
     robot: Annotated[Optional[str], typer.Option("--robot", "-r", help="robot of the log to replay (default: the one it holds)")] = None,
     exit_when_done: Annotated[bool, typer.Option("--exit-when-done", help="exit after the replay instead of serving until Ctrl-C")] = False,
+    live_view: Annotated[Optional[int], LIVE_VIEW] = None,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Play a recorded log back as if live: same keys, labels, poses and payloads; the log is
     served read-only on robots/<robot>/obs/** (nothing is written to it). Damaged observations
-    are skipped and counted; exit code 3 when nothing could be played."""
+    are skipped and counted; exit code 5 when nothing could be played."""
     _logging(verbose)
 
     try:
@@ -208,15 +241,19 @@ def replay(
     if robot is not None and robot not in robots:
         _fail(f"unknown robot {robot!r}: {log} holds observations of {', '.join(robots)}")
     robot = robot or source.robot
-    _run_robot(source, source.store, _NoLabels(), robot=robot, endpoint=connect, rate=rate,
-               exit_when_done=exit_when_done, label_mode="recorded", source_name=f"replay:{log.name}")
+    live = _start_live_view(live_view, connect, robot)
+    try:
+        _run_robot(source, source.store, _NoLabels(), robot=robot, endpoint=connect, rate=rate,
+                   exit_when_done=exit_when_done, label_mode="recorded", source_name=f"replay:{log.name}")
+    finally:
+        _stop_live_view(live)
     for s in source.skipped[:20]:
         typer.echo(f"robot-agent: warning: skipped damaged {s}", err=True)
     if source.skipped:
         typer.echo(f"robot-agent: replay skipped {len(source.skipped)} damaged observation(s), "
                    f"played {source.played}", err=True)
     if source.played == 0:
-        _fail(f"nothing in {log} could be played ({len(source.skipped)} damaged observation(s))", code=3)
+        _fail(f"nothing in {log} could be played ({len(source.skipped)} damaged observation(s))", code=5)
 
 
 @app.command("replay-rgbd")
@@ -235,6 +272,7 @@ def replay_rgbd(
     keyframe_distance: Annotated[float, typer.Option(help="store an RGB-D keyframe every this many metres ... (0: every frame)", min=0)] = 0.0,
     keyframe_angle: Annotated[float, typer.Option(help="... or degrees turned", min=0)] = 0.0,
     exit_when_done: Annotated[bool, typer.Option("--exit-when-done", help="with --connect: exit after the sequence instead of serving until Ctrl-C / SIGTERM")] = False,
+    detector: Annotated[Optional[str], typer.Option("--detector", help="real-image detector for the frames' class labels (what OF+AP filters by), e.g. nanodet:PATH (default: the detector trained on simulator renders, which finds little in real images)")] = None,
     cache_mb: Annotated[float, CACHE] = 256.0,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
@@ -243,7 +281,9 @@ def replay_rgbd(
 
     A frame that cannot be read is skipped with a warning naming its file; the rest plays."""
     _logging(verbose)
-    from robot_agent.rgbd_replay import RGBDReplaySource
+    from detectors import load_detector, parse_detector_spec
+    from robot_agent.class_labels import SHOWS_THRESHOLD
+    from robot_agent.rgbd_replay import RGBDReplaySource, real_runtime
 
     try:
         check_chunk(robot, "robot name")
@@ -253,14 +293,32 @@ def replay_rgbd(
         _fail(str(e))
     for p in source.problems:
         typer.echo(f"robot-agent: warning: {p}", err=True)
+    class_detector = None
+    if detector is not None:
+        kind, path = parse_detector_spec(detector)
+        try:
+            class_detector = load_detector(kind, path, score_threshold=SHOWS_THRESHOLD)
+        except (ValueError, OSError) as e:
+            _fail(f"--detector {detector}: {e}")
+    else:
+        typer.echo("robot-agent: warning: class labels from the detector trained on simulator renders; give "
+                   "--detector nanodet:PATH for real images", err=True)
     rec, tmp = _record_path(record, robot)
     store = _open_store(rec, robot)
     labeller, mode = (_NoLabels(), "given") if source.scenes else _labeller(False, [], False)
+    if isinstance(labeller, ClassifierLabeller):  # a real place the model never saw: 'unknown', not a confident guess
+        from robot_agent.scene_classifier import UnknownGate
+
+        labeller.clf.gate = UnknownGate()
+        mode = "classifier+unknown"
+    cfg = RuntimeSettings(scenes=source.labels, robot=robot, endpoint=connect, rate=rate,
+                          keyframes={"distance": keyframe_distance, "angle_deg": keyframe_angle},
+                          exit_when_done=exit_when_done, label_mode=mode, source_name=f"rgbd:{seq_dir.name}",
+                          cache_mb=cache_mb)
     try:
-        summary = _run_robot(source, store, labeller or _NoLabels(), robot=robot, endpoint=connect, rate=rate,
-                             keyframes={"distance": keyframe_distance, "angle_deg": keyframe_angle},
-                             exit_when_done=exit_when_done, label_mode=mode, source_name=f"rgbd:{seq_dir.name}",
-                             cache_mb=cache_mb)
+        summary = real_runtime(cfg, source, store, labeller or _NoLabels(), class_detector).stop_on_signals().run()
+    except ZenohConfigError as e:
+        _fail(str(e))
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -409,7 +467,7 @@ def convert(
         typer.echo(f"robot-agent: warning: {s}", err=True)
     typer.echo(json.dumps({"written": n, "skipped": len(skipped), "out": str(out)}))
     if n == 0:
-        _fail(f"nothing in {log} could be read", code=3)
+        _fail(f"nothing in {log} could be read", code=5)
 
 
 @app.command()

@@ -33,7 +33,8 @@ class Executor:
                  report: Callable[[Status], None], speed: float = 0.5, yaw_rate: float = 0.8, rate: float = 1.0,
                  standoff: float = 0.6, period: float = 0.1, report_every: float = 0.25,
                  on_start: Callable[[], None] | None = None, on_pose: Callable[[Pose2D, float], None] | None = None,
-                 bounds: tuple[float, float, float, float] | None = None, clock: Callable[[], float] = time.time):
+                 bounds: tuple[float, float, float, float] | None = None, clock: Callable[[], float] = time.time,
+                 resolve_place: Callable[[str], tuple[float, float] | None] | None = None):
         self.robot = robot
         self.get_pose, self.set_pose, self.report = get_pose, set_pose, report
         self.speed, self.yaw_rate = speed, yaw_rate
@@ -42,6 +43,7 @@ class Executor:
         self.on_start, self.on_pose = on_start, on_pose
         self.bounds = bounds  # (xmin, ymin, xmax, ymax) of the site, with margin; None = unbounded
         self.clock = clock
+        self.resolve_place = resolve_place  # place label -> a reachable free point (map frame), for place goals
         self._inbox: queue.Queue[Command | None] = queue.Queue()
         self._cancel = threading.Event()  # wakes the running command's pacing wait
         self._latest: str | None = None  # the last command submitted: every earlier one is superseded
@@ -92,6 +94,20 @@ class Executor:
             if cmd.action == "stop":
                 self._status(cmd.id, "arrived", 1.0, "stopped")
                 continue
+            if cmd.action == "plan":
+                if self._superseded(cmd):
+                    self._status(cmd.id, "cancelled", 0.0, "superseded by a later command")
+                    continue
+                self._cancel.clear()
+                self.current = cmd.id
+                try:
+                    self._plan(cmd)
+                except Exception as e:  # never let one command kill the executor
+                    log.exception("plan %s failed", cmd.id)
+                    self._status(cmd.id, "failed", message=f"{type(e).__name__}: {e}")
+                finally:
+                    self.current = None
+                continue
             if self._superseded(cmd):
                 self._status(cmd.id, "cancelled", 0.0, "superseded by a later command")
                 continue
@@ -117,31 +133,91 @@ class Executor:
         travel = max(0.0, dist - self.standoff)
         return Pose2D(start.x + travel * math.cos(heading), start.y + travel * math.sin(heading), heading)
 
-    def _navigate(self, cmd: Command) -> None:
-        if cmd.target is None:
-            self._status(cmd.id, "failed", message="navigate command without a target")
+    # -- plans and places (issue 15) ---------------------------------------------------
+    def _plan(self, cmd: Command) -> None:
+        """Run the steps in order; each reports ``moving`` with ``step i/n`` in its message; a step
+        that fails or is cancelled stops the plan with the reason; ``arrived`` after the last one."""
+        steps = cmd.steps or []
+        if not steps:
+            self._status(cmd.id, "failed", message="plan without steps")
             return
+        n = len(steps)
+        self._status(cmd.id, "accepted", 0.0, f"plan of {n} steps")
+        for i, step in enumerate(steps):
+            if step.target is not None:
+                sub = Command(id=cmd.id, robot=cmd.robot, action="navigate", target=step.target, stamp=cmd.stamp)
+            else:
+                sub = Command(id=cmd.id, robot=cmd.robot, action="navigate", place=step.place, goal=step.goal,
+                              stamp=cmd.stamp)
+            state, why = self._navigate(sub, step=(i, n))
+            if state != "arrived":
+                self._status(cmd.id, state, i / n, f"step {i + 1}/{n} {state}: {why}; plan stopped")
+                return
+        self._status(cmd.id, "arrived", 1.0, f"plan done: {n} steps")
+
+    def _place_goal(self, cmd: Command) -> tuple[float, float] | str:
+        """The point a place command drives to, or why there is none."""
+        goal = cmd.goal
+        if goal is None and self.resolve_place is not None:
+            goal = self.resolve_place(cmd.place)
+        if goal is None:
+            return f"no reachable free point known for the place {cmd.place!r}"
+        if not all(math.isfinite(v) for v in goal):
+            return f"place {cmd.place!r} has a non-finite goal {goal}"
+        if self.bounds is not None:
+            x0, y0, x1, y1 = self.bounds
+            if not (x0 <= goal[0] <= x1 and y0 <= goal[1] <= y1):
+                return f"the goal ({goal[0]:.2f}, {goal[1]:.2f}) in the {cmd.place} lies outside the site"
+        return float(goal[0]), float(goal[1])
+
+    def _navigate(self, cmd: Command, step: tuple[int, int] | None = None) -> tuple[str, str]:
+        """Drive to the command's target (or place); returns (final state, message). Within a plan
+        (``step`` = (i, n)) only ``moving`` is reported, the plan reports the rest."""
+        if cmd.place is not None and cmd.target is None:
+            goal = self._place_goal(cmd)
+            if isinstance(goal, str):
+                return self._end(cmd, step, "failed", 0.0, goal)
+            return self._drive(cmd, step, goal[0], goal[1], 0.0, f"the {cmd.place}", f"the {cmd.place}")
+        if cmd.target is None:
+            return self._end(cmd, step, "failed", 0.0, "navigate command without a target")
         refused = check_command(cmd, self.get_pose(), self.bounds)  # robot_agent/command_checks.py
         if refused is not None:
-            self._status(cmd.id, "failed", message=f"refused: {refused}")
-            return
+            return self._end(cmd, step, "failed", 0.0, f"refused: {refused}")
         c = cmd.target.center
         if not all(math.isfinite(v) for v in c):
-            self._status(cmd.id, "failed", message=f"target {cmd.target.id} has a non-finite centre {c}")
-            return
+            return self._end(cmd, step, "failed", 0.0, f"target {cmd.target.id} has a non-finite centre {c}")
         if self.bounds is not None:
             x0, y0, x1, y1 = self.bounds
             if not (x0 <= c[0] <= x1 and y0 <= c[1] <= y1):
-                self._status(cmd.id, "failed", message=f"target {cmd.target.id} at ({c[0]:.2f}, {c[1]:.2f}) lies "
-                                                      f"outside the site")
-                return
-        self._status(cmd.id, "accepted", 0.0, f"navigate to {cmd.target.id} ({cmd.target.cls})")
+                return self._end(cmd, step, "failed", 0.0, f"target {cmd.target.id} at ({c[0]:.2f}, {c[1]:.2f}) "
+                                                            f"lies outside the site")
+        return self._drive(cmd, step, float(c[0]), float(c[1]), self.standoff,
+                           f"{cmd.target.id} ({cmd.target.cls})", cmd.target.id)
+
+    def _end(self, cmd: Command, step, state: str, progress: float, message: str,
+             pose: Pose2D | None = None) -> tuple[str, str]:
+        if step is None:
+            self._status(cmd.id, state, progress, message, pose)
+        return state, message
+
+    def _drive(self, cmd: Command, step, tx: float, ty: float, standoff: float, what: str,
+               name: str) -> tuple[str, str]:
+        prefix = f"step {step[0] + 1}/{step[1]}: " if step else ""
+
+        def overall(frac: float) -> float:
+            return (step[0] + frac) / step[1] if step else frac
+
+        self._status(cmd.id, "moving" if step else "accepted", overall(0.0), f"{prefix}navigate to {what}")
         if not self._started:
             self._started = True
             if self.on_start is not None:
                 self.on_start()
         start = self.get_pose()
-        goal = self.goal_for(start, cmd)
+        dx, dy = tx - start.x, ty - start.y
+        d = math.hypot(dx, dy)
+        heading = math.atan2(dy, dx) if d > 1e-9 else start.yaw
+        travel = max(0.0, d - standoff)
+        goal = Pose2D(start.x + travel * math.cos(heading), start.y + travel * math.sin(heading), heading)
         turn = abs(float(wrap_angle(goal.yaw - start.yaw)))
         dist = math.hypot(goal.x - start.x, goal.y - start.y)
         t_turn, t_drive = turn / self.yaw_rate, dist / self.speed
@@ -150,8 +226,7 @@ class Executor:
         t0 = time.monotonic()
         while t_sim < total:
             if self._superseded(cmd) or self._closed.is_set():
-                self._status(cmd.id, "cancelled", t_sim / total if total else 0.0, "preempted")
-                return
+                return self._end(cmd, step, "cancelled", t_sim / total if total else 0.0, "preempted")
             t_sim = min(total, t_sim + self.period)
             pose = self._pose_at(start, goal, t_sim, t_turn, t_drive)
             self.set_pose(pose)
@@ -160,13 +235,17 @@ class Executor:
             if t_sim - last_report >= self.report_every * self.rate or t_sim >= total:
                 last_report = t_sim
                 if t_sim < total:
-                    self._status(cmd.id, "moving", t_sim / total, f"{dist * max(0.0, (t_sim - t_turn)) / max(t_drive, 1e-9):.2f} of {dist:.2f} m", pose)
-            # pace in (scaled) real time; wait on the cancel flag so a stop is immediate
+                    self._status(cmd.id, "moving", overall(t_sim / total),
+                                 f"{prefix}{dist * max(0.0, (t_sim - t_turn)) / max(t_drive, 1e-9):.2f} of {dist:.2f} m",
+                                 pose)
             wait = t0 + t_sim / self.rate - time.monotonic()
             if wait > 0 and self._cancel.wait(wait):
-                self._cancel.clear()  # woken: the loop head decides whether this command goes on
+                self._cancel.clear()
         self.set_pose(goal)
-        self._status(cmd.id, "arrived", 1.0, f"at {cmd.target.id}: {self.standoff:.2f} m from its centre", goal)
+        msg = f"at {name}: {standoff:.2f} m from its centre" if standoff else f"at {name} ({goal.x:.2f}, {goal.y:.2f})"
+        if step:
+            self._status(cmd.id, "moving", overall(1.0), f"{prefix}arrived {msg}", goal)
+        return self._end(cmd, step, "arrived", 1.0, msg, goal)
 
     @staticmethod
     def _pose_at(start: Pose2D, goal: Pose2D, t: float, t_turn: float, t_drive: float) -> Pose2D:

@@ -116,7 +116,7 @@ class Step:
 class PlanarLocalizer:
     """kiss-icp on planar scans with an odometry prior; poses in the map (= site) frame."""
 
-    def __init__(self, config: LocalizerConfig | None = None, start_pose: Pose2D = Pose2D(0.0, 0.0, 0.0)):
+    def __init__(self, config: LocalizerConfig | None = None, start_pose: Pose2D | None = None):
         from kiss_icp.config import KISSConfig
         from kiss_icp.kiss_icp import KissICP
 
@@ -131,7 +131,7 @@ class PlanarLocalizer:
         kc.registration.max_num_threads = cfg.threads
         kc.adaptive_threshold.fixed_threshold = cfg.fixed_threshold
         self._icp = KissICP(kc)
-        self.start_pose = start_pose
+        self.start_pose = start_pose = start_pose if start_pose is not None else Pose2D(0.0, 0.0, 0.0)
         self._start = start_pose.matrix4()
         self._last_odom: np.ndarray | None = None
         self.frames = 0

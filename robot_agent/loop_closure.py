@@ -253,7 +253,7 @@ class LoopCloser:
         self._since_solve = 0
         self._path = 0.0
         self._checked: set[tuple[int, int]] = set()
-        self.update_seconds: list[float] = []
+        self.update_seconds: list[float] = []  # CPU seconds (process time) per keyframe: search + solves
 
     # --- per frame -------------------------------------------------------------------------
     def wants_keyframe(self, odom: Pose2D) -> bool:
@@ -268,7 +268,7 @@ class LoopCloser:
         Returns True when it became a keyframe."""
         if not self.wants_keyframe(odom):
             return False
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         cfg = self.config
         pts = np.asarray(points, float)[:, :2]
         pts = pts[np.einsum("ij,ij->i", pts, pts) < cfg.max_range**2]
@@ -286,7 +286,7 @@ class LoopCloser:
         self._since_solve += 1
         if self._pending and self._since_solve >= cfg.optimize_every:
             self.solve()
-        self.update_seconds.append(time.perf_counter() - t0)
+        self.update_seconds.append(time.process_time() - t0)
         return True
 
     def correction(self) -> Pose2D:
@@ -373,7 +373,7 @@ class LoopCloser:
 
     def _verify(self, i: int, k: int) -> None:
         cfg = self.config
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         self.stats.candidates += 1
         pts = self.keyframes[k].points
         if len(pts) < 20:
@@ -398,13 +398,13 @@ class LoopCloser:
         self.closures.append(Closure(i, k, fit, score, inl, True))
         self.stats.accepted += 1
         self._pending += 1
-        self.stats.search_seconds.append(time.perf_counter() - t0)
+        self.stats.search_seconds.append(time.process_time() - t0)
         log.debug("closure %d -> %d accepted (score %.2f, inliers %.2f)", i, k, score, inl)
 
     def _reject(self, i: int, k: int, why: str, t0: float, score: float = 0.0, inl: float = 0.0) -> None:
         self.closures.append(Closure(i, k, Pose2D(0, 0, 0), score, inl, False, why))
         self.stats.reject(why)
-        self.stats.search_seconds.append(time.perf_counter() - t0)
+        self.stats.search_seconds.append(time.process_time() - t0)
 
     def summary(self) -> dict:
         w = self.graph.loop_weights()

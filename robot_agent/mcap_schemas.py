@@ -76,7 +76,10 @@ def message_encoding(name: str) -> str:
 
 
 def stamp_ns(stamp: float) -> int:
-    return max(0, round(stamp * 1e9)) if math.isfinite(stamp) else 0
+    """An MCAP time (uint64 ns) for a stamp; the exact stamp travels in ``cnlu.Meta``."""
+    if not math.isfinite(stamp) or stamp <= 0:
+        return 0
+    return min(2**63 - 1, round(min(stamp, 9.2e9) * 1e9))
 
 
 def _stamp(ts, stamp: float) -> None:

@@ -52,7 +52,7 @@ class LogResult:
     large_vs_prior: int = field(default=0)  # ... relative to the motion prior (odometry blended with the last motion)
     odometry_poses: list[Pose2D] = field(default_factory=list)  # kiss-icp's poses before loop-closure correction
     loops: LoopCloser | None = None  # the loop closer (keyframes, closures, graph) when loop closure was on
-    step_seconds: list[float] = field(default_factory=list)  # per scan: odometry + graph upkeep (+ search, solves)
+    step_seconds: list[float] = field(default_factory=list)  # per scan, CPU: odometry + graph upkeep (+ search, solves)
 
     @property
     def ms_per_scan(self) -> float:
@@ -78,9 +78,9 @@ def localize_scans(scans: list[LaserRecord], config: LocalizerConfig = CARMEN_CO
     poses, corr, prior, raw, times = [], [], [], [], []
     t0 = time.perf_counter()
     for i, s in enumerate(scans):
-        ts = time.perf_counter()
+        ts = time.thread_time()  # CPU time: wall-clock per scan is meaningless on a shared machine
         step = loc.update(s.ranges, s.angle_min, s.angle_increment, s.odom, Pose2D(0.0, 0.0, s.mount_yaw))
-        times.append(time.perf_counter() - ts)
+        times.append(time.thread_time() - ts)
         poses.append(step.pose)
         raw.append(step.odometry_pose)
         corr.append(step.correction)

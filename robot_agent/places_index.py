@@ -81,8 +81,10 @@ class PlaceIndex:
     def _add_scan(self, msg: Scan) -> None:
         pose = tuple(float(v) for v in msg.pose)
         with self._lock:
-            if self._last is not None and math.hypot(pose[0] - self._last[0], pose[1] - self._last[1]) < self.spacing_m \
-                    and abs(wrap_angle(pose[2] - self._last[2])) < self.spacing_rad:
+            last = self._last
+            if last is not None and math.hypot(pose[0] - last[0], pose[1] - last[1]) < self.spacing_m \
+                    and abs(wrap_angle(pose[2] - last[2])) < self.spacing_rad:
+                self.builder.visit(pose, msg.scene)  # where the robot crosses into another place, closely
                 return
             t0 = time.perf_counter()
             self.builder.observe(pose, msg.scene, np.frombuffer(msg.ranges, "<f4"), msg.angle_min,

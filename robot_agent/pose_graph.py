@@ -56,7 +56,7 @@ class PoseGraph:
         self.max_iterations = max_iterations
         self.solves = 0
         self.failures = 0
-        self.solve_seconds: list[float] = []
+        self.solve_seconds: list[float] = []  # CPU seconds (process time, gtsam may use threads) per solve
         self.last_error: tuple[float, float] | None = None  # (before, after) of the last solve
 
     def __len__(self) -> int:
@@ -110,7 +110,7 @@ class PoseGraph:
         if len(self.poses) < 2 or not any(e.loop for e in self.edges):
             return False
         gtsam = _gtsam()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         graph, values = self._graph()
         before = graph.error(values)
         try:
@@ -130,12 +130,12 @@ class PoseGraph:
         self.poses = new
         self.solves += 1
         self.last_error = (before, after)
-        self.solve_seconds.append(time.perf_counter() - t0)
+        self.solve_seconds.append(time.process_time() - t0)
         return True
 
     def _refuse(self, why: str, t0: float) -> bool:
         self.failures += 1
-        self.solve_seconds.append(time.perf_counter() - t0)
+        self.solve_seconds.append(time.process_time() - t0)
         log.warning("pose graph: %s; keeping the previous estimate (odometry where never solved)", why)
         return False
 

@@ -227,31 +227,34 @@ def open_sequence(root: str | Path, rate_hz: float | None = None) -> RGBDSequenc
         raise SequenceError(f"{root} is not a directory")
     if (root / "rgb.txt").exists() or (root / "depth.txt").exists():
         return _open_tum(root, rate_hz)
-    depths = sorted(root.glob("frame-*.depth.png"))
-    if depths:
-        return _open_7scenes(root, depths, rate_hz)
+    stems = sorted({p.name.split(".")[0] for p in root.glob("frame-*.depth.png")}
+                   | {p.name.split(".")[0] for p in root.glob("frame-*.color.*")})
+    if stems:
+        return _open_7scenes(root, stems, rate_hz)
     raise SequenceError(f"{root}: neither the 7-Scenes layout (frame-NNNNNN.color.jpg/.depth.png/.pose.txt, "
                         f"camera-intrinsics.txt) nor the TUM layout (rgb.txt, depth.txt, groundtruth.txt)")
 
 
-def _open_7scenes(root: Path, depths: list[Path], rate_hz: float | None) -> RGBDSequence:
+def _open_7scenes(root: Path, stems: list[str], rate_hz: float | None) -> RGBDSequence:
     kfile = root / "camera-intrinsics.txt"
     if not kfile.exists():
         raise SequenceError(f"{root}: no intrinsics (camera-intrinsics.txt, a 3x3 matrix) in the 7-Scenes layout")
+    depths = [root / f"{st}.depth.png" for st in stems if (root / f"{st}.depth.png").exists()]
+    if not depths:
+        raise SequenceError(f"{root}: no frame-NNNNNN.depth.png files")
     w, h = _first_size(depths[0])
     intr = _intrinsics_file(kfile, w, h)
     frames, problems = [], []
     numbers = []
-    for d in depths:
-        m = re.fullmatch(r"frame-(\d+)\.depth\.png", d.name)
+    for stem in stems:
+        m = re.fullmatch(r"frame-(\d+)", stem)
         if m is None:
             continue
         n = int(m.group(1))
-        stem = d.name[: -len(".depth.png")]
         color = next((root / f"{stem}.color.{e}" for e in ("jpg", "png") if (root / f"{stem}.color.{e}").exists()),
                      root / f"{stem}.color.jpg")
         numbers.append(n)
-        frames.append((n, color, d, root / f"{stem}.pose.txt"))
+        frames.append((n, color, root / f"{stem}.depth.png", root / f"{stem}.pose.txt"))
     # 7-Scenes records at 30 Hz; a subsampled copy keeps the frame numbers (every k-th frame)
     step = int(np.median(np.diff(numbers))) if len(numbers) > 1 else 1
     rate = rate_hz or 30.0 / max(step, 1)
@@ -290,6 +293,9 @@ def _open_tum(root: Path, rate_hz: float | None) -> RGBDSequence:
         raise SequenceError(f"{root}: no depth frame has a colour frame within 20 ms")
     w, h = _first_size(refs[0].depth)
     kfile = root / "camera-intrinsics.txt"
+    if not kfile.exists() and (w, h) != (640, 480):
+        raise SequenceError(f"{root}: no intrinsics (camera-intrinsics.txt, a 3x3 matrix), and the frames are "
+                            f"{w}x{h}, not the 640x480 of the TUM default (525, 525, 319.5, 239.5)")
     intr = _intrinsics_file(kfile, w, h) if kfile.exists() else Intrinsics(w, h, *TUM_DEFAULT)
     span = refs[-1].stamp - refs[0].stamp
     rate = rate_hz or ((len(refs) - 1) / span if span > 0 else 30.0)
@@ -308,23 +314,33 @@ def depth_points(depth: np.ndarray, intr: Intrinsics, scale: float, step: int = 
 
 
 def horizontal_plane(points: np.ndarray, up_hint: np.ndarray, max_angle_deg: float = 35.0,
-                     tries: int = 4) -> np.ndarray | None:
+                     tries: int = 4, iterations: int = 300, tolerance: float = 0.02) -> np.ndarray | None:
     """Unit normal (pointing like ``up_hint``) of the largest plane in ``points`` within ``max_angle_deg``
-    of ``up_hint`` (floor or table), by repeated RANSAC; None when there is none."""
-    import open3d as o3d
-
-    if len(points) < 200:
-        return None
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    of ``up_hint`` (floor or table): RANSAC (seeded, so the level frame is the same on every run), the
+    winner refined by least squares on its inliers; a plane too steep is removed and the search
+    repeated (``tries`` times). None when there is none."""
+    rng = np.random.default_rng(0)
+    pts = np.asarray(points, np.float64)
+    up = np.asarray(up_hint, float) / np.linalg.norm(up_hint)
     for _ in range(tries):
-        if len(pc.points) < 200:
+        if len(pts) < 200:
             return None
-        (a, b, c, _d), inliers = pc.segment_plane(distance_threshold=0.02, ransac_n=3, num_iterations=300)
-        n = np.array([a, b, c]) / np.linalg.norm([a, b, c])
-        n = n if n @ up_hint >= 0 else -n
-        if math.degrees(math.acos(min(1.0, float(n @ up_hint)))) <= max_angle_deg and len(inliers) >= 200:
-            return n
-        pc = pc.select_by_index(inliers, invert=True)
+        score_pts = pts[rng.choice(len(pts), min(len(pts), 3000), replace=False)]
+        tri = pts[rng.integers(0, len(pts), (iterations, 3))]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(n, axis=1)
+        ok = norm > 1e-9
+        n, p0 = n[ok] / norm[ok, None], tri[ok, 0]
+        counts = (np.abs((score_pts[None, :, :] - p0[:, None, :]) @ np.zeros(3) + np.einsum(
+            "kd,knd->kn", n, score_pts[None, :, :] - p0[:, None, :])) < tolerance).sum(axis=1)
+        k = int(np.argmax(counts))
+        inliers = np.abs((pts - p0[k]) @ n[k]) < tolerance
+        centre = pts[inliers].mean(axis=0)
+        normal = np.linalg.svd(pts[inliers] - centre, full_matrices=False)[2][2]
+        normal = normal if normal @ up >= 0 else -normal
+        if math.degrees(math.acos(min(1.0, float(normal @ up)))) <= max_angle_deg and inliers.sum() >= 200:
+            return normal
+        pts = pts[~inliers]
     return None
 
 
@@ -527,3 +543,22 @@ class RGBDReplaySource:
         if not pairs or self.poses != "icp":
             return float("nan")
         return ate(np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]))
+
+
+# -- the robot over a real sequence ----------------------------------------------------------
+
+def real_runtime(settings, source, store, labeller, class_detector=None):
+    """:class:`robot_agent.runtime.RobotRuntime` whose frames' class labels (``RGBD.shows``, what OF+AP
+    filters by) come from ``class_detector`` (a real-image detector, e.g. ``nanodet``) instead of the
+    detector trained on simulator renders, which finds nothing real."""
+    from robot_agent.class_labels import SHOWS_THRESHOLD, ClassLabeller
+    from robot_agent.runtime import RobotRuntime
+
+    class RealRobotRuntime(RobotRuntime):
+        def _new_agent(self, publisher):
+            agent = super()._new_agent(publisher)
+            if class_detector is not None and agent.classes is not None:
+                agent.classes = ClassLabeller(class_detector, SHOWS_THRESHOLD)
+            return agent
+
+    return RealRobotRuntime(settings, source, store, labeller)

@@ -93,6 +93,7 @@ class RobotRuntime:
         self.source = source
         self.store = store
         self.labeller = labeller
+        self.classes: ClassLabeller | None = None  # loaded in open(), before the service can take a command
         self.session = None
         self.agent: Agent | None = None
         self.service: RobotService | None = None
@@ -118,6 +119,8 @@ class RobotRuntime:
         Raises :class:`shared.zenoh_config.ZenohConfigError` when the router is unreachable."""
         if self._resources is not None:
             return self
+        if self.settings.class_labels and self.classes is None:
+            self.classes = ClassLabeller()  # its detector loads before the service is up, not after
         with ExitStack() as stack:
             stack.callback(self.store.close)
             if self.settings.endpoint is None:
@@ -159,7 +162,7 @@ class RobotRuntime:
         s = self.settings
         start = getattr(self.source, "start_pose", None) or Pose2D(0.0, 0.0, 0.0)
         return Agent(AgentConfig(robot=s.robot, keyframes=s.keyframes), self.store, self.labeller, publisher,
-                     start_pose=start, classes=ClassLabeller() if s.class_labels else None)
+                     start_pose=start, classes=self.classes if s.class_labels else None)
 
     def _new_executor(self, report) -> Executor:
         """The service's executor factory: ``report`` publishes the statuses. It reaches the agent

@@ -281,6 +281,32 @@ def fit_scene_model(frames: Sequence[tuple[set[str], str]], classes: Sequence[st
                       appearance=app, lookahead_m=lookahead_m)
 
 
+UNKNOWN = "unknown"  # the answer when the evidence is too weak to name a scene (shared.keyspace.UNLABELLED)
+
+
+@dataclass
+class UnknownGate:
+    """When the classifier answers :data:`UNKNOWN` instead of a scene (off unless set on a
+    :class:`SceneClassifier`, so simulated drives are labelled as before).
+
+    - ``max_appearance_d2``: a frame whose appearance statistics lie further than this (squared
+      Mahalanobis distance, standardised features) from *every* scene's appearance model looks like
+      none of the places the model was learned from. Measured: simulated route frames of both sites
+      0.5-94 (99th percentile 57), real 7-Scenes kitchen frames 347-2200; the default sits between.
+    - ``min_belief``: the filtered belief of the label must reach this.
+    """
+
+    max_appearance_d2: float | None = 150.0
+    min_belief: float = 0.9
+
+    def unfamiliar(self, model: SceneModel, features: np.ndarray | None) -> bool:
+        if self.max_appearance_d2 is None or model.appearance is None or features is None:
+            return False
+        ap = model.appearance
+        d = (np.asarray(features, float) - ap.center) / ap.scale - ap.means
+        return float(np.einsum("sd,sde,se->s", d, ap.precisions, d).min()) > self.max_appearance_d2
+
+
 class SceneClassifier:
     """Labels the frames of a continuous drive: detections in, smoothed scene label out."""
 
@@ -292,6 +318,8 @@ class SceneClassifier:
         n = len(model.labels)
         stay = 1.0 - model.switch
         self.log_transition = np.log(np.full((n, n), model.switch / max(n - 1, 1)) + np.eye(n) * (stay - model.switch / max(n - 1, 1)))
+        self.gate: UnknownGate | None = None  # set: answer UNKNOWN on weak or unfamiliar evidence
+        self.unknown_frames = 0
         self.reset()
 
     @classmethod
@@ -331,6 +359,10 @@ class SceneClassifier:
                                                    self.model.scan_evidence(scan))
         self.log_belief = post - np.logaddexp.reduce(post)
         now = int(np.argmax(self.log_belief))
+        if self.gate is not None and (self.gate.unfamiliar(self.model, features)
+                                      or float(np.exp(self.log_belief[now])) < self.gate.min_belief):
+            self.unknown_frames += 1
+            return UNKNOWN
         if odom is None or self.model.lookahead_m <= 0:
             return self.model.labels[now]
         xy = (float(odom.x), float(odom.y))

@@ -46,6 +46,7 @@ from shared.keyspace import (
     places_key,
     robot_key,
     shows_queryable,
+    shows_root,
 )
 from shared.messages import (
     ENCODING,
@@ -315,6 +316,9 @@ class StoreQueryable:
         or viewing the place in which the robot's detector found the class (see ``PlaceIndex``)."""
         if str(q.key_expr).split("/")[2:3] != ["shows"]:
             return 0  # a get of the whole tree (robots/<r>/**) has every frame from the observation queryable
+        if str(q.key_expr) == shows_root(self.robot):  # "do you index frames by class?"
+            q.reply(shows_root(self.robot), msgpack.packb({"frames": len(self.store.query(lambda k: "/rgbd/" in k))}))
+            return 0
         params = {k: v for k, v in dict(q.parameters).items()}
         try:
             time_range = check_parameters(params)

@@ -9,9 +9,9 @@ A segment is standard MCAP: Foxglove schemas in protobuf (:mod:`robot_agent.mcap
 records in zstd-compressed **chunks** with message indexes, and on a clean close a summary
 (schemas, channels, statistics, chunk indexes) and footer, so indexed readers (Foxglove, the
 TypeScript ``McapIndexedReader``, ``mcap``'s Python reader) seek without reading it all. A chunk
-is closed after ``chunk_seconds`` (default 1 s, wall clock, also when no new observation
-comes) or ``chunk_bytes``, always between observations: a ``kill -9`` loses at most the
-observations of the last second. Each chunk repeats the channel records its messages use, so
+is closed after ``chunk_seconds`` (default 1 s) of wall clock (also when no new observation
+comes) or of recorded time, or at ``chunk_bytes``, always between observations: a ``kill -9``
+loses at most the observations of the last second, and damage to a chunk at most ~1 s of data. Each chunk repeats the channel records its messages use, so
 every chunk can be read on its own.
 
 Re-indexing reads the segments record by record and needs neither summary nor footer. Each
@@ -651,7 +651,8 @@ class ObservationStore:
     """Append-only observation log with an in-memory index (thread-safe).
 
     ``chunk_seconds`` bounds how long an observation waits in memory before its chunk is on
-    disk (what a ``kill -9`` can lose); ``chunk_bytes`` bounds a chunk's size."""
+    disk (what a ``kill -9`` can lose) and the recorded time a chunk spans (what damage to one
+    chunk can cost); ``chunk_bytes`` bounds a chunk's size."""
 
     def __init__(self, path: str | Path, robot: str | None = None, read_only: bool = False,
                  chunk_seconds: float = 1.0, chunk_bytes: int = 4 * 2**20, compression: str = "zstd"):
@@ -733,9 +734,10 @@ class ObservationStore:
 
     def _flush_loop(self) -> None:
         """Closes the chunk being filled once it is ``chunk_seconds`` old, also when no new observation comes."""
-        while not self._closing.wait(min(0.1, self.chunk_seconds / 4)):
-            with self._lock:
-                if self._writer is not None and self._writer.age() >= self.chunk_seconds:
+        poll = min(0.1, self.chunk_seconds / 4)
+        while not self._closing.wait(poll):
+            with self._lock:  # one poll early, so that nothing waits longer than chunk_seconds
+                if self._writer is not None and self._writer.age() >= self.chunk_seconds - poll:
                     self._flush_chunk()
 
     def _flush_chunk(self) -> None:
@@ -778,7 +780,8 @@ class ObservationStore:
                     entry.parts[stream] = (self._wseg, IN_MEMORY, at, len(data))
             self._open.append(entry)
             self._add(entry)
-            if len(w.buf) >= self.chunk_bytes or w.age() >= self.chunk_seconds:
+            if (len(w.buf) >= self.chunk_bytes or w.age() >= self.chunk_seconds
+                    or w.t1 - w.t0 >= self.chunk_seconds * 1e9):  # also ≤ 1 s of recorded time (faster replays)
                 self._flush_chunk()
         for listener in self.listeners:
             listener(msg)

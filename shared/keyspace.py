@@ -146,9 +146,20 @@ def shows_fetch_selector(robot: str, place: str | None, cls: str, sensor: str, s
     return f"{base}/$*{seq_ending}"
 
 
+def shows_tree(robot: str | None = None) -> str:
+    """Every stored observation of ``robot`` (``None``: of any robot) by what it shows: ``robots/<robot>/shows/**``."""
+    return f"{ROBOTS}/{_robot_chunk(robot)}/shows/{ALL_KEYS}"
+
+
+def shows_root(robot: str) -> str:
+    """``robots/<robot>/shows``: a store that indexes frames by what they show answers a get on
+    this key (one reply, no frames), which tells a worker that it may fetch by class."""
+    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows"
+
+
 def shows_queryable(robot: str) -> str:
     """The key expression a robot's store answers gets by what observations show on."""
-    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{ALL_KEYS}"
+    return shows_tree(check_chunk(robot, "robot name"))
 
 
 def live_key(robot: str, scene: str | None, sensor: str) -> str:

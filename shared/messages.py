@@ -95,13 +95,28 @@ class Target(BaseModel):
     scene: str | None = None
 
 
+class PlanStep(BaseModel):
+    """One step of a ``plan`` command: drive to an object (``target``) or to a place (``place``,
+    with ``goal`` = a reachable free point inside it, map frame, when the sender knows one)."""
+
+    model_config = ConfigDict(extra="forbid")
+    action: Literal["navigate"] = "navigate"
+    target: Target | None = None
+    place: str | None = None
+    goal: list[float] | None = Field(None, min_length=2, max_length=2)
+
+
 class Command(Message):
     SCHEMA: ClassVar[str] = "cnlu.Command/1"
     id: str
     robot: str
-    action: Literal["navigate", "stop"] = "navigate"
+    action: Literal["navigate", "stop", "plan"] = "navigate"
     target: Target | None = None
     stamp: float = 0.0
+    place: str | None = Field(None, description="navigate to a place (scene label) instead of an object")
+    goal: list[float] | None = Field(None, min_length=2, max_length=2,
+                                     description="the place's reachable free point (x, y), map frame")
+    steps: list[PlanStep] | None = Field(None, description="action 'plan': the steps, executed in order")
 
 
 class Status(Message):

@@ -14,6 +14,17 @@ around it, with a confidence; ``None`` where the map has no label), and
 :meth:`PlaceMap.labels_in_view` the places a camera frustum covers (rays cast through the
 grid until they meet an occupied cell): what an observation shows, besides where it was taken.
 
+Where two rooms meet without a wall between them (a wide opening), the nearest pose can stand
+in the wrong room: the space just inside one room may be closer to the other room's route.
+The robot also knows where it *crossed* from one place into the next (consecutive scans with
+different labels), so the builder cuts the free space there: a line through the crossing,
+square to the robot's motion, drawn out to the walls on both sides. The cuts and the walls
+split free space into regions; a region takes the label of the labelled poses inside it
+(their majority), so an opening is divided where the robot passed from one room into the other,
+not where the nearest poses happen to be. A region no labelled pose stood in (a corner cut off by
+two cuts) keeps its cells' nearest-pose labels. A crossing within ``cut_skip`` of an earlier
+cut draws none (the robot going back and forth through one opening).
+
 The robot builds the map (:class:`PlaceMapBuilder`, from its scans); what travels is the
 compact :class:`PlaceMap` (one label and one confidence per cell, and the occupied cells).
 """
@@ -25,6 +36,7 @@ from dataclasses import dataclass
 
 import msgpack
 import numpy as np
+from scipy import ndimage
 
 UNKNOWN = 255  # a cell no labelled beam crossed
 
@@ -141,9 +153,13 @@ class PlaceMapBuilder:
     The grid grows as the robot explores (``margin`` metres beyond each new scan's reach)."""
 
     def __init__(self, resolution: float = 0.1, max_range: float = 8.0, beam_step: int = 2, near: float = 0.5,
-                 margin: float = 4.0):
+                 margin: float = 4.0, cut_reach: float = 15.0, cut_skip: float = 0.5, cuts: bool = True):
         self.resolution, self.max_range, self.beam_step, self.near, self.margin = (
             resolution, max_range, beam_step, near, margin)
+        self.cut_reach, self.cut_skip, self.cuts = cut_reach, cut_skip, cuts
+        self.crossings: list[tuple[float, float, float, float]] = []  # (x, y) before and after a label change
+        self.visits: list[tuple[float, float, str]] = []  # labelled poses, ≥ 0.2 m apart (or at a label change)
+        self._last_visit: tuple[float, float, str] | None = None
         self.labels: list[str] = []
         self.origin = np.zeros(2)
         self.weights = np.zeros((0, 0, 0), np.float32)  # (labels, H, W)
@@ -180,6 +196,20 @@ class PlaceMapBuilder:
         self.weights, self.free, self.hits = grown(self.weights), grown(self.free), grown(self.hits)
         self.origin = lo
 
+    def visit(self, pose, label: str | None) -> None:
+        """The robot stood at ``pose`` while its place was ``label``: where it crosses from one
+        place into another cuts the free space there (:meth:`snapshot`). Called by :meth:`observe`;
+        call it also for the scans not observed (between keyframes) to place the crossings closely."""
+        x, y = float(pose[0]), float(pose[1])
+        if not label or label == "unknown" or not (math.isfinite(x) and math.isfinite(y)):
+            return
+        last = self._last_visit
+        if last is not None and last[2] != label:
+            self.crossings.append((last[0], last[1], x, y))
+        if last is None or last[2] != label or math.hypot(x - last[0], y - last[1]) >= 0.2:
+            self.visits.append((x, y, label))
+            self._last_visit = (x, y, label)
+
     def observe(self, pose, label: str | None, ranges: np.ndarray, angle_min: float, angle_increment: float,
                 range_max: float) -> None:
         """Add one scan taken at ``pose`` (map frame) while the robot's place was ``label``
@@ -188,6 +218,7 @@ class PlaceMapBuilder:
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
             return
         self._cover(x, y)
+        self.visit(pose, label)
         r = np.asarray(ranges, np.float32)[:: self.beam_step]
         a = yaw + angle_min + angle_increment * self.beam_step * np.arange(len(r))
         valid = np.isfinite(r) & (r > 0.05)
@@ -230,9 +261,64 @@ class PlaceMapBuilder:
         strength = np.clip(top * self.near ** 2, 0.0, 1.0)  # 1 where the naming pose stood
         label = np.where(total > 0, best, UNKNOWN).astype(np.uint8)
         occupied = (self.hits >= 2) & (self.hits > 0.3 * self.free)
+        confidence = np.round(share * 255).astype(np.uint8)
+        if self.cuts and self.crossings and len(self.labels):
+            self._label_regions(label, confidence, occupied)
         return PlaceMap(self.resolution, (float(self.origin[0]), float(self.origin[1])), list(self.labels), label,
-                        np.round(share * 255).astype(np.uint8), occupied,
-                        np.round(strength * 255).astype(np.uint8), self.scans)
+                        confidence, occupied, np.round(strength * 255).astype(np.uint8), self.scans)
+
+    def _cell(self, x: float, y: float) -> tuple[int, int]:
+        return (int(math.floor((y - self.origin[1]) / self.resolution)),
+                int(math.floor((x - self.origin[0]) / self.resolution)))
+
+    def _cut_lines(self, occupied: np.ndarray) -> np.ndarray:
+        """The cells of the cuts at the robot's crossings (see the module's note)."""
+        h, w = occupied.shape
+        cuts = np.zeros_like(occupied)
+        skip = int(math.ceil(self.cut_skip / self.resolution))
+        t = np.arange(0.0, self.cut_reach, self.resolution / 2)
+        for x0, y0, x1, y1 in self.crossings:
+            d = np.array([x1 - x0, y1 - y0])
+            n = float(np.hypot(*d))
+            if n < 1e-6:
+                continue
+            cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+            r0, c0 = self._cell(cx, cy)
+            if cuts[max(r0 - skip, 0):r0 + skip + 1, max(c0 - skip, 0):c0 + skip + 1].any():
+                continue  # this opening is cut already
+            px, py = -d[1] / n, d[0] / n  # square to the motion
+            for sign in (1.0, -1.0):
+                rows = np.floor((cy + sign * t * py - self.origin[1]) / self.resolution).astype(int)
+                cols = np.floor((cx + sign * t * px - self.origin[0]) / self.resolution).astype(int)
+                inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+                stop = np.flatnonzero(~inside)
+                end = stop[0] if stop.size else len(t)
+                rows, cols = rows[:end], cols[:end]
+                wall = np.flatnonzero(occupied[rows, cols])
+                end = wall[0] if wall.size else len(rows)  # out to the first wall
+                cuts[rows[:end], cols[:end]] = True
+        return cuts
+
+    def _label_regions(self, label: np.ndarray, confidence: np.ndarray, occupied: np.ndarray) -> None:
+        """Relabel, in place, each region of free space between the walls and the cuts with the
+        majority label of the poses the robot stood at inside it."""
+        regions, n = ndimage.label((label != UNKNOWN) & ~occupied & ~self._cut_lines(occupied))
+        if n == 0 or not self.visits:
+            return
+        h, w = label.shape
+        votes = np.zeros((n + 1, len(self.labels)))
+        for x, y, name in self.visits:
+            r, c = self._cell(x, y)
+            if 0 <= r < h and 0 <= c < w and regions[r, c]:
+                votes[regions[r, c], self.labels.index(name)] += 1
+        counted = votes.sum(axis=1)
+        winner = np.argmax(votes, axis=1)
+        share = np.where(counted > 0, votes[np.arange(n + 1), winner] / np.maximum(counted, 1), 0.0)
+        decided = share >= 0.5
+        decided[0] = False  # walls, cuts and unseen cells keep their labels
+        cell = decided[regions]
+        label[cell] = winner[regions][cell].astype(np.uint8)
+        confidence[cell] = np.round(share[regions][cell] * 255).astype(np.uint8)
 
 
 def camera_view(intrinsics, extrinsics) -> tuple[float, float]:

@@ -11,15 +11,15 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
-from deploy.acl import AclPlan, config_text  # noqa: E402
-from experiments.launch import RouterProcess, free_port  # noqa: E402
-from deploy.tls.certs import generate  # noqa: E402
-from deploy.tls.settings import apply_tls  # noqa: E402
-from shared.zenoh_config import session_config  # noqa: E402
+from deploy.acl import AclPlan, config_text
+from deploy.tls.certs import generate
+from experiments.launch import RouterProcess, free_port
+from shared.zenoh_config import AccessDenied, TlsFiles, open_session, session_config
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = AclPlan(robots=["husky1", "husky2"])
-NAMES = ["base-router", "nlu", "robot-husky1", "robot-husky2", "instruct-client", "perception-worker", "intruder"]
+NAMES = ["base-router", "nlu", "robot-husky1", "robot-husky2", "instruct-client", "perception-worker", "intruder",
+         "robot-router-husky1"]
 SETTLE = 0.4  # seconds for declarations to reach the router
 
 
@@ -42,18 +42,18 @@ def acl_router(tmp_path_factory):
     acl.write_text(config_text(PLAN))
     ep = f"tls/127.0.0.1:{free_port()}"
     with RouterProcess(["--listen", ep, "--no-shm", "--tls-dir", str(certs), "--tls-name", "base-router", "--acl", str(acl)]):
-        sessions = {}
+        sessions = {"_ep": ep, "_certs": certs, "_acl": acl}
         try:
             # "robot-husky1/writer": a second session with the robot's certificate, so that its puts
             # go through the router (a session delivers its own puts to its own subscribers locally)
             for sid in [*NAMES[1:], "robot-husky1/writer"]:
-                conf = session_config(ep)
-                apply_tls(conf, certs, sid.split("/")[0])
+                conf = session_config(ep, tls=TlsFiles.from_dir(certs, sid.split("/")[0]))
                 sessions[sid] = zenoh.open(conf)
             yield sessions
         finally:
             for s in sessions.values():
-                s.close()
+                if hasattr(s, "close"):
+                    s.close()
 
 
 class Inbox:
@@ -133,3 +133,75 @@ def test_nobody_else_can_impersonate_a_service_queryable(acl_router):
     finally:
         fake.undeclare()
         fake_worker.undeclare()
+
+
+def test_a_stolen_robot_router_key_writes_only_that_robots_keys(acl_router):
+    """Each robot router has its own identity (robot-router-<r>): a session holding husky1's router
+    key may publish husky1's pose, but not husky2's, and commands no robot."""
+    s = acl_router
+    inbox = Inbox(s["nlu"], "robots/**")
+    cmd_inbox = Inbox(s["robot-husky1"], "robots/*/cmd")
+    time.sleep(SETTLE)
+    try:
+        stolen = s["robot-router-husky1"]
+        for key in ("robots/husky1/pose", "robots/husky2/pose", "robots/husky2/status", "robots/husky1/cmd",
+                    "robots/husky2/cmd"):
+            stolen.put(key, b"stolen")
+        time.sleep(0.8)
+        assert [k for k, _ in inbox.got] == ["robots/husky1/pose"]
+        assert cmd_inbox.got == []
+    finally:
+        inbox.close()
+        cmd_inbox.close()
+
+
+def test_a_robot_router_with_its_own_identity_links_and_carries_its_robot(acl_router):
+    """The real link: a robot router named robot-router-husky1 dials the ACL'd base router; the
+    NLU's command reaches the robot behind it, the robot's store answers the NLU's query, and
+    the robot's liveliness token is seen."""
+    s = acl_router
+    certs, robot_ep = s["_certs"], f"tls/127.0.0.1:{free_port()}"
+    with RouterProcess(["--listen", robot_ep, "--connect", s["_ep"], "--no-shm", "--tls-dir", str(certs),
+                        "--tls-name", "robot-router-husky1", "--acl", str(s["_acl"])]):
+        with open_session(robot_ep, tls=TlsFiles.from_dir(certs, "robot-husky1")) as robot:
+            got: list[bytes] = []
+            robot.declare_subscriber("robots/husky1/cmd", lambda x: got.append(x.payload.to_bytes()))
+            robot.declare_queryable("robots/husky1/obs/**", lambda q: q.reply("robots/husky1/obs/kitchen/rgbd/000001", b"f"))
+            token = robot.liveliness().declare_token("robots/husky1/alive")
+            deadline = time.monotonic() + 10
+            while not got and time.monotonic() < deadline:  # the router link comes up asynchronously
+                s["nlu"].put("robots/husky1/cmd", b"go")
+                time.sleep(0.3)
+            assert got and got[0] == b"go"
+            assert _answered_keys(s["nlu"], "robots/husky1/obs/**") == ["robots/husky1/obs/kitchen/rgbd/000001"]
+            alive = [str(r.ok.key_expr) for r in s["nlu"].liveliness().get("robots/*/alive", timeout=1.5) if r.ok]
+            assert alive == ["robots/husky1/alive"]
+            token.undeclare()
+
+
+def test_nobody_can_forge_a_liveliness_token(acl_router):
+    """An intruder, a client or a worker announcing a robot or an NLU service is not believed."""
+    s = acl_router
+    tokens = [s["intruder"].liveliness().declare_token("robots/husky1/alive"),
+              s["instruct-client"].liveliness().declare_token("nlu/evil/alive"),
+              s["perception-worker"].liveliness().declare_token("robots/husky2/alive"),
+              s["robot-husky2"].liveliness().declare_token("robots/husky1/alive")]
+    time.sleep(SETTLE)
+    try:
+        seen = [str(r.ok.key_expr) for r in s["nlu"].liveliness().get("**", timeout=1.5) if r.ok]
+        assert seen == []  # (a session sees its own tokens locally: asked from another session)
+    finally:
+        for t in tokens:
+            t.undeclare()
+
+
+def test_a_session_whose_name_is_not_granted_is_told_access_denied(acl_router):
+    """Connected, but the access control does not know the certificate's name: the session is
+    refused at once with AccessDenied (not a session that sees nothing); granted names pass."""
+    s = acl_router
+    t0 = time.monotonic()
+    with pytest.raises(AccessDenied, match="access denied") as e:
+        open_session(s["_ep"], tls=TlsFiles.from_dir(s["_certs"], "intruder"))
+    assert e.value.code == "access_denied" and time.monotonic() - t0 < 5
+    for name in ("nlu", "instruct-client", "perception-worker", "robot-husky1"):
+        open_session(s["_ep"], tls=TlsFiles.from_dir(s["_certs"], name)).close()

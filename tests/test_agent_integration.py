@@ -262,13 +262,15 @@ def test_standalone_errors(tmp_path):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"this is not an mcap file at all")
     good, cut = tmp_path / "h.mcap", tmp_path / "cut.mcap"
-    with ObservationStore(good, "husky1") as st:  # a log of husky1
+    with ObservationStore(good, "husky1") as st:  # a log of husky1, a chunk per observation
         for i in range(4):
             st.append(scan(i))
+            st.flush()
             st.append(odom(i))
+            st.flush()
     with ObservationStore(good, read_only=True) as st:
-        _, off, length = next(iter(st.entries[-1].parts.values()))
-    cut.write_bytes(good.read_bytes()[:off + length // 2])  # the last observation cut in half
+        last_chunk = max(p[1] for p in st.entries[-1].parts.values())
+    cut.write_bytes(good.read_bytes()[:last_chunk + 60])  # the last observation's chunk cut short
     cases = {
         "site": ["sim", "--site", str(tmp_path / "nope.json")],
         "corrupt": ["replay", str(bad)],

@@ -27,12 +27,14 @@ def test_router_configs_are_routers_without_multicast_or_shared_memory(name):
     assert _get(conf, "mode") == "router"
     assert _get(conf, "scouting/multicast/enabled") is False
     assert _get(conf, "transport/shared_memory/enabled") is False
-    assert _get(conf, "listen/endpoints") == [f"tcp/0.0.0.0:{netns.PORT}"]
+    # secure by default: the base router listens on TLS only; the robot router on loopback only
+    assert _get(conf, "listen/endpoints") == {"router-base": [f"tls/0.0.0.0:{netns.PORT}"],
+                                              "router-robot": [f"tcp/127.0.0.1:{netns.PORT}"]}[name]
 
 
 def test_robot_router_dials_the_base_router_over_the_uplink_and_keeps_retrying():
     conf = zenoh.Config.from_file(str(DEPLOY / "router-robot.json5"))
-    assert _get(conf, "connect/endpoints") == [f"tcp/{netns.BASE_ADDR_FROM_ROBOT}:{netns.PORT}"]
+    assert _get(conf, "connect/endpoints") == [f"tls/{netns.BASE_ADDR_FROM_ROBOT}:{netns.PORT}"]  # a TLS uplink
     assert _get(conf, "connect/timeout_ms") == -1 and _get(conf, "connect/exit_on_failure") is False
     base = zenoh.Config.from_file(str(DEPLOY / "router-base.json5"))
     assert _get(base, "connect/endpoints") == []  # one link, dialled by the robot
@@ -108,7 +110,11 @@ def test_systemd_units():
         assert cp["Service"]["Restart"] == "always"
         assert "EnvironmentFile" in cp["Service"] and cp["Install"]["WantedBy"] == "multi-user.target"
     agent = (DEPLOY / "systemd" / "cnlu-robot-agent.service").read_text()
-    assert "Requires=cnlu-router-robot.service" in agent and "--connect tcp/127.0.0.1:7447" in agent
+    router = (DEPLOY / "systemd" / "cnlu-router-robot.service").read_text()
+    # the agent dials the very listener the router opens (one ROBOT_ROUTER setting for both units)
+    assert "Requires=cnlu-router-robot.service" in agent and "--connect ${ROBOT_ROUTER}" in agent
+    assert "--listen ${ROBOT_ROUTER}" in router
+    assert "Environment=ROBOT_ROUTER=tcp/127.0.0.1:7447" in agent and "Environment=ROBOT_ROUTER=tcp/127.0.0.1:7447" in router
     env = (DEPLOY / "systemd" / "robot.env.example").read_text()
     assert "BASE_ENDPOINT=" in env and "ROBOT=" in env
     if shutil.which("systemd-analyze"):

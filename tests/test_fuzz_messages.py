@@ -262,8 +262,8 @@ def test_damaged_observation_logs(tmp_path_factory, data):
         for e in st_.query():
             try:
                 got[e.key] = st_.payload(e)
-            except Exception as err:  # a damaged record: the service answers reply_err("damaged")
-                assert str(err) or type(err).__name__
+            except store_mod.ms.RecordError as err:  # a damaged record: the service answers reply_err("damaged")
+                assert str(err)
         want = {key: payload for key, _, _, payload in written}
         for key, payload in got.items():  # checksummed: never the wrong bytes
             assert payload == want[key], f"{how} at byte {pos}: {key} served with wrong bytes"

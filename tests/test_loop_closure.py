@@ -1,6 +1,7 @@
 """Loop closure and the pose graph: a ring-shaped synthetic world driven twice, the graph's
 robust kernel and its refusal to accept a failed solve, and the scan matcher's information."""
 import math
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -18,8 +19,10 @@ RING = np.array([
 ], float)
 
 
-def cast(pose: Pose2D, segments=RING, n=360, fov=2 * math.pi, max_range=12.0, noise=0.01, rng=None):
-    ang = -fov / 2 + np.arange(n) * fov / n
+def cast(pose: Pose2D, segments=RING, n=240, fov=2 * math.pi, max_range=12.0, noise=0.01, rng=None, angles=None):
+    """Ranges of ``n`` beams over ``fov`` (or at ``angles`` = (first, increment)) from ``pose``."""
+    a0, inc = angles if angles is not None else (-fov / 2, fov / n)
+    ang = a0 + np.arange(n) * inc
     d = np.stack([np.cos(ang + pose.yaw), np.sin(ang + pose.yaw)], 1)
     p = np.array([pose.x, pose.y])
     a, b = segments[:, :2], segments[:, 2:]
@@ -34,13 +37,13 @@ def cast(pose: Pose2D, segments=RING, n=360, fov=2 * math.pi, max_range=12.0, no
     if rng is not None:
         r = r + rng.normal(0, noise, n)
     r[r > max_range] = np.inf
-    return r.astype(np.float32), -fov / 2, fov / n
+    return r.astype(np.float32), a0, inc
 
 
-def ring_route(laps=2, step=0.1):
+def ring_route(laps=2, step=0.2):
     wps = [(1.5, 1.5), (14.5, 1.5), (14.5, 9.5), (1.5, 9.5)] * laps + [(1.5, 1.5)]
     out = []
-    for (x0, y0), (x1, y1) in zip(wps, wps[1:]):
+    for (x0, y0), (x1, y1) in pairwise(wps):
         yaw = math.atan2(y1 - y0, x1 - x0)
         n = int(math.hypot(x1 - x0, y1 - y0) / step)
         out += [Pose2D(x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n, yaw) for k in range(n)]
@@ -49,7 +52,7 @@ def ring_route(laps=2, step=0.1):
 
 def drifting_odometry(truth, rng, trans_noise=0.02, rot_noise=0.01, bias=0.004):
     odo = [truth[0]]
-    for a, b in zip(truth, truth[1:]):
+    for a, b in pairwise(truth):
         d = a.between(b)
         step = math.hypot(d.x, d.y)
         odo.append(odo[-1].compose(Pose2D(d.x * (1 + rng.normal(0, trans_noise)), d.y + rng.normal(0, trans_noise * step),
@@ -115,13 +118,13 @@ def chain(n=40, bias_deg=1.0):
         turn = math.pi / 2 if k % (n // 4) == 0 else 0.0
         truth.append(truth[-1].compose(Pose2D(1.0, 0.0, turn)))
     odo = [truth[0]]
-    for a, b in zip(truth, truth[1:]):
+    for a, b in pairwise(truth):
         odo.append(odo[-1].compose(a.between(b).compose(Pose2D(0, 0, math.radians(bias_deg)))))
     return truth, odo
 
 
 def test_pose_graph_closes_a_drifted_square_and_its_kernel_rejects_a_false_closure():
-    truth, odo = chain()
+    truth, odo = chain(bias_deg=0.5)  # 20° of heading drift around the square
     g = PoseGraph()
     for p in odo:
         g.add_node(p)
@@ -132,7 +135,7 @@ def test_pose_graph_closes_a_drifted_square_and_its_kernel_rejects_a_false_closu
     assert g.optimize()
     after = np.array([p.as_tuple() for p in g.poses])
     gt = np.array([p.as_tuple() for p in truth])
-    assert absolute_trajectory_error(after, gt) < 0.25 * absolute_trajectory_error(before, gt)
+    assert absolute_trajectory_error(after, gt) < 0.15 * absolute_trajectory_error(before, gt)
     w = g.loop_weights()
     assert w[0] > 0.5 and w[1] < 0.05, w
 
@@ -165,7 +168,7 @@ def test_a_corridor_closure_is_weighted_by_its_information_not_trusted_along_it(
     sub = Submap(corridor_points(), cfg, cfg.search_xy + 0.5)
     truth = Pose2D(0.3, 0.05, math.radians(2.0))
     scan = truth.inverse().transform_points(corridor_points(8.0, step=0.05))
-    pose, score, ratio = correlative_search(sub, scan, Pose2D(0, 0, 0), cfg)
+    pose, score, _ = correlative_search(sub, scan, Pose2D(0, 0, 0), cfg)
     assert score > cfg.min_score
     assert abs(pose.y - truth.y) < 0.05 and abs(math.degrees(pose.yaw - truth.yaw)) < 1.5
     fit, info, inl = point_to_line_icp(sub, scan, pose, cfg)

@@ -45,7 +45,7 @@ def test_python_indexed_reader_sees_every_message(tmp_path):
                 assert len(scan.ranges) == 5 and scan.ranges[0] == 1.0
         assert seen == summary.statistics.message_count
         # seek: only the messages in a time window (the reader picks chunks by their index)
-        window = list(r.iter_messages(start_time=int(1.0e9), end_time=int(1.2e9)))
+        window = list(r.iter_messages(starting_at=int(1.0e9), ending_before=int(1.2e9)))
         assert window and all(1.0e9 <= m.log_time < 1.2e9 for _, _, m in window)
 
 
@@ -56,7 +56,7 @@ def _ts_read(path: Path) -> dict:
         pytest.skip(f"no @mcap/core in {NODE_MODULES}: cd {NODE_MODULES.parent} && "
                     f"npm install @mcap/core @mcap/nodejs @mcap/support (or set CNLU_MCAP_NODE_MODULES)")
     r = subprocess.run(["node", str(ROOT / "tests/fixtures/mcap_indexed_read.js"), str(path), "1000000000"],
-                       capture_output=True, text=True, timeout=60, env={**os.environ, "NODE_PATH": str(NODE_MODULES)})
+                       capture_output=True, text=True, timeout=60, env={**os.environ, "NODE_PATH": str(NODE_MODULES)}, check=False)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
 

@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from experiments.cli import app  # the installed ``nlu-server``: the NLU's CLI plus the experiments' bench group
-from nlu_server.examples import save
+from nlu_server.examples import load_split, save
 from nlu_server.generator import generate
 from shared.site import load_site
 from shared.world import true_world
@@ -116,7 +116,7 @@ def test_evaluate_json_of_the_shipped_models():
     r = run("evaluate", "--json")
     assert r.exit_code == 0, r.output
     d = out_json(r)
-    assert d["test_examples"] == 160
+    assert d["test_examples"] == len(load_split("test"))
     for name in ("scene", "perception", "grounding"):
         m = d["models"][name]
         assert m["annotated_trees"]["root"] >= 0.95 and m["parsed_text"]["root"] >= 0.95

@@ -110,7 +110,10 @@ def test_grounding_cost_is_linear_in_world_size(nlu):
         w = WorldModel([obj(f"o{i}", "cup", "red", i % 37, i % 11, "kitchen") for i in range(n)], Pose2D(0, 0, 0))
         s = GroundingSpace(w)
         sizes.append((len(s.symbols), int((s.static_idx >= 0).sum())))
-    assert sizes[1][0] - sizes[0][0] == 2 * 90 and sizes[2][0] - sizes[1][0] == 2 * 900
+    from nlu_server.symbols import LANDMARK_RELATIONS
+
+    per = 2 + len(LANDMARK_RELATIONS)  # object, navigate and one relative symbol per landmark relation
+    assert sizes[1][0] - sizes[0][0] == per * 90 and sizes[2][0] - sizes[1][0] == per * 900
     assert sizes[2][1] / sizes[1][1] < 10.5
     t = nlu.parse("go to the farthest cup in the kitchen")
     w = WorldModel([obj(f"o{i}", "cup", "red", 1 + i * 0.01, 0, "kitchen") for i in range(1000)], Pose2D(0, 0, 0))

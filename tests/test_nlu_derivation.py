@@ -104,13 +104,13 @@ def test_corpus_files_match_the_derivation():
 
 
 def test_corpus_files_are_the_generators_output():
-    """The committed corpus is exactly what ``python -m nlu_server.generator`` (n 800, seed 7) writes."""
+    """The committed corpus is exactly what ``python -m nlu_server.generator`` (its defaults) writes."""
     import json
 
-    from nlu_server.generator import split
     from nlu_server.examples import CORPUS_DIR, example_to_json
+    from nlu_server.generator import corpus_splits
 
-    train, test = split(generate(800, 7), seed=7)
+    train, test = corpus_splits()
     for name, exs in (("train", train), ("test", test)):
         lines = (CORPUS_DIR / f"{name}.jsonl").read_text().splitlines()
         assert len(lines) == len(exs)

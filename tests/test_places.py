@@ -112,9 +112,9 @@ def test_scans_without_a_label_or_a_pose_name_nothing():
 @pytest.mark.parametrize("name", ["site1", "site2"])
 def test_objects_of_a_simulated_drive_get_the_room_they_stand_in(name):
     """The route's scans (every 8th, as the robot's keyframes are spaced) with the true labels
-    of the robot's position: each site object's place against the region it stands in. The
-    misses are objects standing at an open boundary between two regions (site 1's storage
-    room opens onto the kitchen without a wall)."""
+    of the robot's position: each site object's place against the region it stands in, also
+    at an open boundary between two regions (site 1's storage room opens onto the kitchen
+    without a wall; site 2's lobby onto the office through a 12 m opening)."""
     site = load_site(site_path(name))
     drv = RouteDriver(SimWorld.from_site(site), config=DriveConfig(camera_every=10**9, render_color=False))
     b = PlaceMapBuilder()
@@ -122,6 +122,13 @@ def test_objects_of_a_simulated_drive_get_the_room_they_stand_in(name):
         if k % 8 == 0:
             s = step.scan
             b.observe(step.pose.as_tuple(), step.label, s.ranges, s.angle_min, s.angle_increment, s.range_max)
+        else:
+            b.visit(step.pose.as_tuple(), step.label)  # where it crosses into the next room
     m = b.snapshot()
-    right = sum(m.label_at(o.pose[:2])[0] == site.object_scene(o) for o in site.objects)
-    assert right >= len(site.objects) - 2, f"{right}/{len(site.objects)}"
+    got = {o.id: m.label_at(o.pose[:2])[0] for o in site.objects}
+    wrong = {i: g for i, g in got.items() if g != site.object_scene(site.object(i))}
+    assert not wrong, wrong
+    # without the cuts at the crossings, the nearest poses name an open boundary's objects wrongly
+    b.cuts = False
+    m = b.snapshot()
+    assert any(m.label_at(o.pose[:2])[0] != site.object_scene(o) for o in site.objects)

@@ -14,7 +14,7 @@ from perception_worker.runner import load_detector_spec
 from perception_worker.service import selectors
 from robot_agent.places_index import PlaceIndex
 from robot_agent.store import ObservationStore
-from shared.keyspace import KeyError_, parse_frame_key, shows_fetch_selector, shows_key, shows_selector
+from shared.keyspace import KeyError_, parse_frame_key, shows_fetch_selector, shows_key, shows_root, shows_selector
 from shared.messages import RGBD, decode
 from shared.vocabulary import OBJECT_CLASSES
 from shared.zenoh_config import open_session
@@ -100,6 +100,9 @@ def test_the_store_serves_frames_by_place_and_class(log):
                 msg = decode(g.payload.to_bytes(), RGBD)
                 assert k.scene == "kitchen" and msg.seq == k.seq and "chair" in msg.shows and not msg.depth_png
             assert len({parse_frame_key(str(g.key_expr)).seq for g in got}) == len(got)
+            # the store says it indexes frames by class (what a worker asks before fetching by class)
+            root = [r.ok for r in s.get(shows_root(ROBOT), timeout=10) if r.ok is not None]
+            assert len(root) == 1 and str(root[0].key_expr) == shows_root(ROBOT)
             # the tree of every frame by what it shows, and a bad parameter refused with a reason
             every = [r for r in s.get(shows_selector(ROBOT), timeout=30) if r.ok is not None]
             assert len(every) >= len(got)

@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from robot_agent.store import (KeyframePolicy, ObservationStore, StoreError, glob_matcher, parse_time_range,
-                               segment_paths)
+from robot_agent.store import (
+    KeyframePolicy,
+    ObservationStore,
+    StoreError,
+    glob_matcher,
+    parse_time_range,
+    segment_paths,
+)
 from shared.geometry import Pose2D
 from shared.messages import RGBD, Odom, Scan, decode, encode
 
@@ -133,7 +139,7 @@ def test_corrupt_file_is_a_clear_error_and_left_untouched(tmp_path):
 
 def test_garbage_in_the_middle_keeps_what_precedes(tmp_path):
     base = tmp_path / "run.mcap"
-    with ObservationStore(base, "husky1") as st:
+    with ObservationStore(base, "husky1", chunk_seconds=60) as st:  # chunks only where flushed
         for i in range(4):
             for m in (rgbd(i), scan(i), odom(i)):
                 st.append(m)

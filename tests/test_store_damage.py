@@ -25,7 +25,7 @@ def _log(base: Path, segments: int = 3, steps: int = 8) -> dict[str, bytes]:
     """A log of ``segments`` segments (one store session each), a chunk per step; key -> served payload."""
     want = {}
     for s in range(segments):
-        with ObservationStore(base, "husky1") as st:
+        with ObservationStore(base, "husky1", chunk_seconds=60) as st:  # chunks only where flushed
             for i in range(steps):
                 seq = s * steps + i
                 for m in (rgbd(seq, "kitchen" if i % 2 else "office"), scan(seq), odom(seq)):
@@ -71,7 +71,7 @@ def test_zeros_mid_segment_lose_only_the_chunks_they_touch(tmp_path):
     at = len(data) // 3
     data[at:at + 4096] = bytes(4096)
     base.write_bytes(bytes(data))
-    got, bad, st = _served(base)
+    got, _bad, st = _served(base)
     _check_exact(got, want)
     lost_steps = {int(k.rsplit("/", 1)[1]) for k in set(want) - set(got)}
     assert 1 <= len(lost_steps) <= 2  # a chunk per step here: the zeros cover at most two
@@ -88,7 +88,7 @@ def test_bit_flips_are_never_served_as_wrong_bytes(tmp_path):
     for pos in rng.integers(100, len(data) - 100, 3):
         data[pos] ^= 1 << int(rng.integers(0, 8))
     base.write_bytes(bytes(data))
-    got, bad, st = _served(base)
+    got, _bad, st = _served(base)
     _check_exact(got, want)  # the chunk CRC catches every flip in the stored bytes
     assert len(got) >= len(want) - 3 * 3  # three flips cost at most three steps' chunks
     # damage after opening (while served) is caught by the same check when the chunk is read
@@ -174,7 +174,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
     kept = {e.seq for e in ObservationStore(base, read_only=True).entries}
     lost = [(s, t) for s, t in rows if s not in kept]
     assert len(kept) > 50
-    assert all(killed_at - t <= 1.3 for _, t in lost), f"lost observations older than 1 s: {lost[:3]}"
+    assert all(killed_at - t <= 1.15 for _, t in lost), f"lost observations older than 1 s: {lost[:3]}"
     assert kept <= {s for s, _ in rows} | {max(s for s, _ in rows) + 1}
 
 

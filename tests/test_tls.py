@@ -16,15 +16,15 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
-from cryptography import x509  # noqa: E402
-from cryptography.hazmat.primitives.asymmetric import ec  # noqa: E402
-from cryptography.x509.oid import NameOID  # noqa: E402
+from cryptography import x509
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import NameOID
 
-from deploy.router import PlainListenerError, check_plain, router_config  # noqa: E402
-from deploy.tls.certs import common_name, generate  # noqa: E402
-from deploy.tls.settings import client_config_text  # noqa: E402
-from experiments.launch import RouterProcess, child_env, free_port  # noqa: E402
-from shared.zenoh_config import (  # noqa: E402
+from deploy.router import PlainListenerError, check_plain, router_config
+from deploy.tls.certs import common_name, generate
+from deploy.tls.settings import client_config_text
+from experiments.launch import RouterProcess, child_env, free_port
+from shared.zenoh_config import (
     TLS_ENV,
     TlsFiles,
     ZenohConfigError,
@@ -176,7 +176,7 @@ def test_every_service_and_client_command_line_takes_the_same_tls_options():
 
 def test_a_command_line_refuses_incomplete_tls_options_with_a_message(certs):
     r = subprocess.run([PY, "-m", "nlu_server.instruct_cli", "go to the cup", "--tls-cert", str(certs / "nlu.pem"),
-                        "--tls-ca", str(certs / "ca.pem")], cwd=ROOT, env=child_env(), capture_output=True, text=True,
+                        "--tls-ca", str(certs / "ca.pem")], cwd=ROOT, env=child_env(), capture_output=True, text=True, check=False,
                        timeout=60)
     assert r.returncode == 2 and "private key" in r.stderr and "Traceback" not in r.stderr
 
@@ -241,5 +241,5 @@ def test_the_shipped_base_router_config_does_not_start_without_tls():
     """deploy/router-base.json5 listens on TLS; without certificates the router says so and exits 2."""
     r = subprocess.run([PY, "-m", "deploy.router", "--config", str(ROOT / "deploy/router-base.json5"),
                         "--listen", "tcp/0.0.0.0:7447", "--duration", "0"], cwd=ROOT, env=child_env(),
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == 2 and "refusing to listen on tcp/0.0.0.0:7447" in r.stderr

@@ -134,7 +134,7 @@ def test_uplink_down_then_up_links_again_on_its_own(topo, tmp_path):
     t_cut = time.monotonic()
     time.sleep(6.0)  # past the 5 s link lease
     rc, cut = _instruct(topo)
-    assert rc == 2 and cut["error"] == "robot_absent", cut  # a clear error, at once: the base side no longer sees the robot
+    assert rc == 8 and cut["error"] == "robot_absent", cut  # 8: the service's own error (instruct_cli exit codes)  # a clear error, at once: the base side no longer sees the robot
     local = _served_keys(topo, "robot")
     assert before < local, "the robot stopped recording or serving locally while the uplink was down"
     outage = time.monotonic() - t_cut
@@ -145,8 +145,8 @@ def test_uplink_down_then_up_links_again_on_its_own(topo, tmp_path):
     assert again.events("ready")[0]["matching"] is True, "the robot router did not link again within 15 s"
     relinked = time.monotonic() - t0
     assert cmd_sub.wait(15) == 0 and len(cmd_sub.events("sample")) == 2  # commands reach the robot again
-    deadline, rc, res = time.monotonic() + 20, 2, {}
-    while rc == 2 and time.monotonic() < deadline:  # the repeated instruction resolves
+    deadline, rc, res = time.monotonic() + 20, 8, {}
+    while rc not in (0, 1) and time.monotonic() < deadline:  # the repeated instruction resolves
         rc, res = _instruct(topo)
     # answered (a command or "no match") on every RGB-D frame, those recorded during the outage too
     assert rc in (0, 1) and res["frames"] > rgbd_before, res
@@ -164,7 +164,7 @@ def test_uplink_down_then_up_links_again_on_its_own(topo, tmp_path):
 def certs(tmp_path):
     from deploy.tls.certs import generate
 
-    return generate(tmp_path / "certs", ["base-router:10.77.1.2,10.77.2.1,10.77.3.1", "robot-router",
+    return generate(tmp_path / "certs", ["base-router:10.77.1.2,10.77.2.1,10.77.3.1", "robot-router-husky1",
                                          "nlu", "robot-husky1", "instruct-client", "intruder"])
 
 
@@ -176,7 +176,7 @@ def test_tls_and_access_control_across_hosts(topo, certs):
     acl = str(topo_root() / "deploy/acl/access-control.json5")
     tls = ["--tls-dir", str(certs), "--acl", acl]
     _routers(topo, ["--listen", "tls/0.0.0.0:7447", *tls, "--tls-name", "base-router"],
-             ["--listen", "tls/127.0.0.1:7447", "--connect", "tls/10.77.1.2:7447", *tls, "--tls-name", "robot-router"])
+             ["--listen", "tls/127.0.0.1:7447", "--connect", "tls/10.77.1.2:7447", *tls, "--tls-name", "robot-router-husky1"])
     ep = {h: topo.router_endpoint(h, "tls") for h in ("robot", "compute", "client")}
 
     def as_(name):
@@ -187,7 +187,9 @@ def test_tls_and_access_control_across_hosts(topo, certs):
     for p in (cmd_sub, nlu_q):
         p.wait_for('"ready"', 15)
     for who, host in (("intruder", "client"), ("instruct-client", "client"), ("nlu", "compute")):
-        topo.run(host, probe("pub", "robots/husky1/cmd", "--connect", ep[host], "--count", "1", "--wait-matching", "8" if who == "nlu" else "2", *as_(who)), timeout=20)
+        pub = topo.run(host, probe("pub", "robots/husky1/cmd", "--connect", ep[host], "--count", "1", "--wait-matching", "8" if who == "nlu" else "2", *as_(who)), timeout=20)
+        # each publisher really ran and put (exit 0, its summary): a refused put is the router's doing, not a crash
+        assert pub.returncode == 0 and pub.events("summary") == [{"event": "summary", "puts": 1}], (who, pub.stderr[-600:])
     time.sleep(1.0)
     cmd_sub.stop()
     assert len(cmd_sub.events("sample")) == 1, cmd_sub.stdout  # the NLU service's only

@@ -5,6 +5,7 @@ import importlib.util
 import itertools
 import json
 import os
+import re
 import sys
 import time
 
@@ -74,13 +75,11 @@ def test_worker_killed_mid_request_the_survivor_completes_it(topo, tmp_path):
     rc = req.wait(30)
     elapsed = time.monotonic() - t0
     assert elapsed < 27, f"the request took {elapsed:.1f} s, past its 25 s timeout"
-    if rc == 0:
-        wm = json.loads(req.stdout)
-        assert wm["frames"] == 20, f"frames lost: {wm['frames']} of 20"
-        print(f"worker killed mid-request: survivor completed all 20 frames in {elapsed:.1f} s")
-    else:
-        assert "perception-worker build:" in req.stderr, req.stderr  # a clear, coded error
-        print(f"worker killed mid-request: clear error after {elapsed:.1f} s: {req.stderr.strip()[-200:]}")
+    # the property: the killed worker's share is finished by the survivor (an error is a failure here)
+    assert rc == 0, f"the request failed instead of finishing on the survivor (exit {rc}): {req.stderr[-400:]}"
+    wm = json.loads(req.stdout)
+    assert wm["frames"] == 20, f"frames lost: {wm['frames']} of 20"
+    print(f"worker killed mid-request: survivor completed all 20 frames in {elapsed:.1f} s")
     assert w2.returncode is None  # the survivor keeps serving
     again = topo.run("client", [PY, "-m", "perception_worker.cli", "build", "--robot", "husky1", "--scene", "kitchen",
                                 "--connect", topo.router_endpoint("client"), "--timeout", "20", "--json"], timeout=30)
@@ -111,8 +110,13 @@ def test_base_router_restart_mid_request_gives_an_answer_or_a_clear_error(topo, 
     elapsed = time.monotonic() - t0
     assert elapsed < 20, f"no answer within the 15 s timeout (+ slack): {elapsed:.1f} s"
     outcome = "result" if rc == 0 else "error"
-    if rc != 0:
-        assert req.stderr.strip(), "a failed request must say why"
+    if rc == 0:
+        assert json.loads(req.stdout)["frames"] <= 20
+    else:
+        # a clear error: the CLI's coded line (exit 1), one of the perception error codes, no traceback
+        assert rc == 1 and "Traceback" not in req.stderr, req.stderr[-600:]
+        m = re.search(r"^perception-worker build: (\w+): \S", req.stderr, re.MULTILINE)
+        assert m and m.group(1) in ("gone", "timeout", "no_worker", "bad_reply"), req.stderr[-600:]
     print(f"base router restarted mid-request: {outcome} after {elapsed:.1f} s: {(req.stderr or '').strip()[-160:]}")
     # the next request works once everyone has reconnected by themselves
     deadline, ok = time.monotonic() + 30, None

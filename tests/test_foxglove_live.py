@@ -1,0 +1,211 @@
+"""The live view, tested as a Foxglove client would: a real Zenoh router, the robot's and the NLU
+service's keys put by a real session, and a Foxglove WebSocket protocol client (advertise,
+subscribe, message data) that decodes what it receives with the schemas the server advertised."""
+import base64
+import json
+import struct
+import time
+
+import numpy as np
+import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from experiments.launch import Launcher, free_port, router_cmd
+from shared.messages import (
+    RGBD,
+    Command,
+    PoseMsg,
+    Scan,
+    SceneMsg,
+    Status,
+    Target,
+    WorldModelMsg,
+    WorldObjectMsg,
+    encode,
+)
+from shared.zenoh_config import open_session
+
+ws_client = pytest.importorskip("websockets.sync.client")
+pytest.importorskip("foxglove")
+
+
+def _decoder(name: str, schema_b64: str):
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
+    pool = descriptor_pool.DescriptorPool()
+    for fd in fds.file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+
+
+def _puts(s) -> None:
+    import cv2
+    s.put("robots/husky1/pose", encode(PoseMsg(robot="husky1", stamp=12.5, pose=[1.5, -2.0, 0.3])))
+    s.put("robots/husky1/scene", encode(SceneMsg(robot="husky1", stamp=12.5, scene="kitchen", confidence=0.9)))
+    s.put("robots/husky1/live/kitchen/scan", encode(Scan(
+        robot="husky1", seq=4, stamp=12.5, scene="kitchen", pose=[1.5, -2.0, 0.3], angle_min=-1.0,
+        angle_increment=0.5, range_max=20.0, ranges=np.array([1.0, 2.0, np.inf, 4.0, 5.0], "<f4").tobytes())))
+    img = np.zeros((8, 8, 3), np.uint8)
+    s.put("robots/husky1/live/kitchen/rgbd", encode(RGBD(
+        robot="husky1", seq=2, stamp=12.5, scene="kitchen", pose=[1.5, -2.0, 0.3], intrinsics=[8, 8, 5, 5, 4, 4],
+        extrinsics=list(np.eye(4).ravel()), color_jpeg=cv2.imencode(".jpg", img)[1].tobytes(),
+        depth_png=cv2.imencode(".png", np.arange(0, 6400, 100, dtype=np.uint16).reshape(8, 8))[1].tobytes())))
+    objs = [WorldObjectMsg(id="s1_cup_18", cls="cup", color="red", center=[3.0, 1.0, 0.8], size=[0.1, 0.1, 0.12],
+                           score=0.93, scene="kitchen"),
+            WorldObjectMsg(id="s1_chair_12", cls="chair", center=[4.0, 2.0, 0.45], score=0.8, scene="kitchen")]
+    s.put("nlu/nlu1/world/husky1", encode(WorldModelMsg(robot="husky1", objects=objs, robot_pose=[0, 0, 0],
+                                                        scenes=["kitchen"], classifiers=["detector(cup)", "pose"])),
+          attachment=b"of+ap|c42|go to the farthest cup in the kitchen")
+    s.put("robots/husky1/cmd", encode(Command(id="c42", robot="husky1", stamp=12.6, target=Target(
+        id="s1_cup_18", cls="cup", color="red", center=[3.0, 1.0, 0.8], scene="kitchen"))))
+    s.put("robots/husky1/status", encode(Status(robot="husky1", command_id="c42", state="moving", progress=0.4,
+                                                stamp=12.7)))
+
+
+@pytest.mark.integration
+def test_a_foxglove_client_sees_robot_world_and_instruction():
+    from robot_agent.live_view import LiveView
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with Launcher() as L:
+        L.start("router", router_cmd(ep))
+        with open_session(ep) as viewer_s, open_session(ep) as pub:
+            view = LiveView(viewer_s, "husky1", port=0)
+            try:
+                with ws_client.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                                       open_timeout=10) as ws:
+                    channels = {}
+                    deadline = time.monotonic() + 10
+                    while len(channels) < 10 and time.monotonic() < deadline:
+                        m = json.loads(ws.recv(timeout=10))
+                        if m["op"] == "advertise":
+                            channels.update({c["topic"]: c for c in m["channels"]})
+                    want = LIVE_TOPICS
+                    assert set(channels) == want
+                    assert channels["/husky1/world"]["schemaName"] == "foxglove.SceneUpdate"
+                    subs = {i + 1: t for i, t in enumerate(sorted(channels))}
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]}))
+                    got: dict[str, bytes] = {}
+                    deadline = time.monotonic() + 20
+                    next_put = 0.0
+                    while set(got) != want and time.monotonic() < deadline:
+                        if time.monotonic() > next_put:  # until the router has the viewer's subscriptions
+                            _puts(pub)
+                            next_put = time.monotonic() + 1.0
+                        try:
+                            frame = ws.recv(timeout=0.5)
+                        except TimeoutError:
+                            continue
+                        if isinstance(frame, bytes) and frame[0] == 0x01:  # message data
+                            sub_id, _t = struct.unpack_from("<IQ", frame, 1)
+                            got.setdefault(subs[sub_id], frame[13:])
+                    assert set(got) == want, f"no messages on {want - set(got)}"
+            finally:
+                view.close()
+
+    def pb(topic):
+        c = channels[topic]
+        assert c["encoding"] == "protobuf"
+        return _decoder(c["schemaName"], c["schema"]).FromString(got[topic])
+
+    pose = pb("/husky1/pose")
+    assert pose.frame_id == "map" and pose.pose.position.x == pytest.approx(1.5)
+    assert pb("/tf").child_frame_id == "husky1/base_link"
+    scan = pb("/husky1/scan")
+    assert list(scan.ranges) == [1.0, 2.0, 0.0, 4.0, 5.0]
+    assert pb("/husky1/camera/color").format == "jpeg"
+    depth = pb("/husky1/camera/depth")  # raw 16-bit millimetres, as Foxglove shows depth
+    assert (depth.encoding, depth.width, depth.height, depth.step) == ("16UC1", 8, 8, 16)
+    assert np.frombuffer(depth.data, "<u2").tolist() == list(range(0, 6400, 100))
+    world = pb("/husky1/world")
+    assert {e.id for e in world.entities} == {"s1_cup_18", "s1_chair_12"}
+    cup = next(e for e in world.entities if e.id == "s1_cup_18")
+    assert cup.cubes[0].pose.position.x == pytest.approx(3.0) and "red cup" in cup.texts[0].text
+    assert "s1_cup_18" in pb("/husky1/target").entities[0].texts[0].text
+    inst = json.loads(got["/husky1/instruction"])
+    assert inst["z_star"] == ["kitchen"] and inst["p_star"] == ["detector(cup)", "pose"]
+    assert inst["text"] == "go to the farthest cup in the kitchen" and inst["command_id"] == "c42"
+    assert json.loads(got["/husky1/status"])["progress"] == pytest.approx(0.4)
+    assert json.loads(got["/husky1/scene"])["scene"] == "kitchen"
+
+
+LIVE_TOPICS = {"/husky1/pose", "/tf", "/husky1/scan", "/husky1/camera/color", "/husky1/camera/depth", "/husky1/scene",
+               "/husky1/world", "/husky1/instruction", "/husky1/target", "/husky1/status"}
+
+
+def test_the_layout_shows_the_live_views_topics():
+    from pathlib import Path
+
+    layout = json.loads((Path(__file__).resolve().parents[1] / "deploy/foxglove/cnlu-live.json").read_text())
+    topics = set()
+
+    def walk(v):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                if k in ("imageTopic", "topicPath"):
+                    topics.add(x)
+                walk(x)
+            topics.update(k for k in v if k.startswith("/"))
+        elif isinstance(v, list):
+            for x in v:
+                walk(x)
+
+    walk(layout["configById"])
+    assert topics <= LIVE_TOPICS, topics - LIVE_TOPICS
+    assert LIVE_TOPICS - topics == {"/tf"}  # /tf places the robot; no panel of its own
+
+    panels = set()
+
+    def leaves(node):
+        if isinstance(node, str):
+            panels.add(node)
+        else:
+            leaves(node["first"])
+            leaves(node["second"])
+
+    leaves(layout["layout"])
+    assert panels == set(layout["configById"])  # every configured panel is in the view, and only those
+
+
+@pytest.mark.integration
+def test_one_flag_turns_the_live_view_on(tmp_path):
+    """``robot-agent replay --live-view PORT``: a Foxglove client sees the played-back robot's pose;
+    without --connect the flag is a clear usage error."""
+    import subprocess
+
+    from experiments.launch import PY
+    from robot_agent.store import ObservationStore
+    from tests.test_store import odom, scan
+
+    log = tmp_path / "r.mcap"
+    with ObservationStore(log, "husky1") as st:
+        for i in range(300):
+            st.append(scan(i, "kitchen"))
+            st.append(odom(i, "kitchen"))
+    bad = subprocess.Popen([PY, "-m", "robot_agent.cli", "replay", str(log), "--live-view", "0"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ep, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    with Launcher() as L:
+        L.start("router", router_cmd(ep))
+        L.start("robot", [PY, "-m", "robot_agent.cli", "replay", str(log), "--connect", ep, "--rate", "1",
+                          "--live-view", str(port)], ready_timeout=90)
+        with ws_client.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                               open_timeout=10) as ws:
+            channels = {}
+            while "/husky1/pose" not in channels:
+                m = json.loads(ws.recv(timeout=10))
+                if m["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in m["channels"]})
+            c = channels["/husky1/pose"]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": c["id"]}]}))
+            deadline = time.monotonic() + 20
+            pose = None
+            while pose is None and time.monotonic() < deadline:
+                frame = ws.recv(timeout=20)
+                if isinstance(frame, bytes) and frame[0] == 0x01 and struct.unpack_from("<I", frame, 1)[0] == 7:
+                    pose = _decoder(c["schemaName"], c["schema"]).FromString(frame[13:])
+            assert pose is not None and pose.frame_id == "map"
+            # the recorded pose (scan and odometry carry 0.1 and 0.5; the replayed frame takes one of them)
+            assert round(pose.pose.position.x, 6) in (0.1, 0.5)
+    _, err = bad.communicate(timeout=120)
+    assert bad.returncode == 2 and "--live-view needs --connect" in err

@@ -1,0 +1,260 @@
+"""Issue 15: object-relative relations, ordinals, places as goals, sequences and stop, and no
+silent misreadings. Expected answers are computed here from the geometry (numpy over the site
+file or a hand-made world), never by the NLU models."""
+from __future__ import annotations
+
+import queue
+
+import numpy as np
+import pytest
+
+from nlu_server import symbols as sy
+from nlu_server.derivation import derive, supports
+from nlu_server.features import GroundingSpace
+from nlu_server.generator import Meaning, instruction_tree, world_for_construct
+from nlu_server.instruction import command_from
+from nlu_server.nlu import NLU
+from nlu_server.places import SitePlaces, occupancy
+from nlu_server.training import evaluate_constructs
+from nlu_server.worldview import Constraints, WorldArrays, landmark_pick, ranked, referents
+from robot_agent.executor import Executor
+from shared.geometry import Pose2D
+from shared.messages import Command, PlanStep, Target, decode, encode
+from shared.site import load_site, site_path
+from shared.world import WorldModel, true_world
+from tests.nlu_worlds import obj
+
+
+@pytest.fixture(scope="module")
+def nlu():
+    return NLU.load()
+
+
+@pytest.fixture(scope="module")
+def site1():
+    s = load_site(site_path("site1"))
+    return s, true_world(s, s.start)
+
+
+def _frame_world() -> WorldModel:
+    """Robot at the origin facing +x; landmark sink at (5, 0); cups in each sector around it."""
+    return WorldModel(objects=[
+        obj("sink", "sink", "gray", 5, 0, "kitchen"),
+        obj("front", "cup", "red", 4, 0, "kitchen"), obj("behind", "cup", "red", 6.6, 0, "kitchen"),
+        obj("left", "cup", "red", 5, 1.2, "kitchen"), obj("right", "cup", "blue", 5, -1.5, "kitchen"),
+    ], robot_pose=Pose2D(0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("rel,want", [("in_front_of", "front"), ("behind", "behind"), ("left_of", "left"),
+                                      ("right_of", "right"), ("near", "front"), ("far", "behind")])
+def test_landmark_frame_is_the_robots_view(rel, want):
+    wa = WorldArrays(_frame_world())
+    cups = wa.cls == wa.cls[wa.index["front"]]
+    got = landmark_pick(cups, wa, {(rel, "sink")})
+    assert [wa.ids[i] for i in np.flatnonzero(got)] == [want]
+
+
+def test_frame_turns_with_the_robot():
+    """Seen from the other side (robot at (10, 0)), front and behind swap, and so do left and right."""
+    w = _frame_world()
+    w.robot_pose = Pose2D(10.0, 0.0, np.pi)
+    wa = WorldArrays(w)
+    cups = wa.cls == wa.cls[wa.index["front"]]
+    pick = {r: wa.ids[int(np.flatnonzero(landmark_pick(cups, wa, {(r, "sink")}))[0])]
+            for r in ("in_front_of", "behind", "left_of", "right_of")}
+    assert pick == {"in_front_of": "behind", "behind": "front", "left_of": "right", "right_of": "left"}
+
+
+def test_ordinal_ranks_and_too_few():
+    key = np.array([5.0, 1.0, 3.0, 2.0])
+    mask = np.array([True, True, True, False])
+    assert np.flatnonzero(ranked(mask, key, 2)).tolist() == [2]
+    assert not ranked(mask, key, 4).any()  # three candidates have no fourth
+    wa = WorldArrays(_frame_world())
+    c = Constraints(types={"cup"}, relatives={("near", "sink")}, ordinals={2})
+    assert [wa.ids[i] for i in np.flatnonzero(referents(c, wa))] == ["left"]  # 1.0 m, 1.2 m, 1.5 m, 1.6 m
+
+
+def test_relational_scores_equal_the_dense_features():
+    rng = np.random.default_rng(0)
+    space = GroundingSpace(_frame_world())
+    w = rng.normal(size=len(space.RELATIONAL))
+    for syms in ([sy.object_type("cup"), sy.relative("near", "sink"), sy.ordinal(2)],
+                 [sy.object_type("cup"), sy.relation("farthest"), sy.ordinal(3)],
+                 [sy.region("kitchen"), sy.goto("kitchen")], [sy.obj("sink"), sy.color("red")]):
+        child = space.mask(syms)
+        assert np.allclose(space.relational(child) @ w, space.relational_scores(child, w))
+
+
+def test_landmark_derivation_needs_the_landmark_detector():
+    rng = __import__("random").Random(4)
+    m = Meaning("cup", None, "kitchen", None, None, ("near", "microwave", None))
+    world, target, lm = world_for_construct(rng, m)
+    tree = derive(instruction_tree(rng, m, target, lm), world)
+    per = tree.groundings["perception"]
+    assert "detector(microwave)" in per and "detector(cup)" in per
+    scenes = tree.groundings["scene"]
+    assert supports(tree, world, scenes, per)
+    assert not supports(tree, world, scenes, [c for c in per if c != "detector(microwave)"])
+
+
+def _expected(site, world, cls, key, k=1):
+    cands = [o for o in world.objects if o.cls == cls]
+    return sorted(cands, key=key)[k - 1].id
+
+
+def test_issue_examples_reach_the_geometric_answer(nlu, site1):
+    site, world = site1
+    p = np.array([site.start.x, site.start.y])
+    xy = {o.id: np.asarray(o.center[:2]) for o in world.objects}
+    fe = next(o for o in world.objects if o.cls == "fire_extinguisher").id
+    plant = next(o for o in world.objects if o.cls == "potted_plant").id
+    cases = {
+        "the chair farthest from the fire extinguisher":
+            _expected(site, world, "chair", lambda o: -np.linalg.norm(xy[o.id] - xy[fe])),
+        "the suitcase that is nearest to the potted plant":
+            _expected(site, world, "suitcase", lambda o: np.linalg.norm(xy[o.id] - xy[plant])),
+        "go to the second closest chair": _expected(site, world, "chair", lambda o: np.linalg.norm(xy[o.id] - p), 2),
+        "go to the third farthest cup": _expected(site, world, "cup", lambda o: -np.linalg.norm(xy[o.id] - p), 3),
+    }
+    for text, want in cases.items():
+        r = nlu.understand(text, world)
+        assert r["command"] is not None, (text, r["no_match"])
+        assert r["command"]["target"]["id"] == want, text
+        assert "bbox" in r["classifiers"]
+
+
+@pytest.mark.parametrize("text,word", [
+    ("go to the ball near the chair", "ambiguous"),       # seven chairs
+    ("go to the cup near the car", "car"),                # no car on site 1
+    ("go to the cup above the microwave", "above"),
+    ("go to the two chairs", "two"),
+    ("go to the 3 cups", "3"),
+    ("go to the last chair", "last"),
+    ("go to the sixth closest chair", "sixth"),
+    ("go to the cup closer to the sink", "closer"),       # not spell-corrected into 'closest'
+])
+def test_meaning_changing_words_are_refused_by_name(nlu, site1, text, word):
+    r = nlu.understand(text, site1[1])
+    assert r["command"] is None
+    assert word in r["no_match"]
+
+
+def test_no_stop_or_relation_on_a_guess(nlu, site1):
+    world = site1[1]
+    assert nlu.understand("please leave", world)["command"] is None  # an unknown verb is not 'stop'
+    assert nlu.understand("stop right now", world)["command"] == {"action": "stop"}  # 'right now' is no relation
+    r = nlu.understand("alright, go to the keyboard in the office", world)  # 'alright' is not read as 'right'
+    assert r["command"] is not None and r["command"]["target"]["id"] == "s1_keyboard_36", r["no_match"]
+
+
+def test_spelling_correction_and_synonyms_still_work(nlu, site1):
+    r = nlu.understand("go to the seccond closset chair", site1[1])
+    assert r["corrections"] and r["command"] is not None
+    assert r["command"]["target"]["id"] == nlu.understand("go to the second nearest chair", site1[1])["command"]["target"]["id"]
+
+
+def test_place_goal_is_free_reachable_and_inside(nlu, site1):
+    site, world = site1
+    places = SitePlaces(site)
+    r = nlu.understand("drive to the kitchen", world, places)
+    cmd = r["command"]
+    assert cmd is not None and cmd["place"] == "kitchen", r
+    gx, gy = cmd["goal"]
+    assert site.label_at([gx, gy]) == "kitchen"
+    free, xs, ys = occupancy(site)
+    assert free[int(np.argmin(abs(ys - gy))), int(np.argmin(abs(xs - gx)))]
+    r = nlu.understand("go to the lobby", world, places)  # site 1 has no lobby
+    assert r["command"] is None and "lobby" in r["no_match"]
+
+
+def test_sequence_is_an_ordered_plan_and_stop(nlu, site1):
+    site, world = site1
+    r = nlu.understand("go to the red umbrella in the hallway and then to the kitchen", world, SitePlaces(site))
+    cmd = r["command"]
+    assert cmd is not None and cmd["action"] == "plan", r
+    assert [s.get("place") or s["target"]["id"] for s in cmd["steps"]] == ["s1_umbrella_29", "kitchen"]
+    r = nlu.understand("drive to the office, then go to the black monitor", world, SitePlaces(site))
+    assert [s.get("place") or s["target"]["id"] for s in r["command"]["steps"]] == ["office", "s1_monitor_33"]
+    r = nlu.understand("go to the red umbrella and then to the kitchen", world, SitePlaces(site))  # two red umbrellas
+    assert r["command"] is None and "step 1" in r["no_match"] and "2 fit" in r["no_match"]
+    r = nlu.understand("go to the kitchen and then to the lobby", world, SitePlaces(site))
+    assert r["command"] is None and "step 2" in r["no_match"] and "lobby" in r["no_match"]
+    for text in ("stop", "cancel that", "please stop the robot"):
+        assert nlu.understand(text, world)["command"] == {"action": "stop"}, text
+
+
+def test_plan_command_roundtrips():
+    c = command_from({"action": "plan", "steps": [
+        {"action": "navigate", "target": {"id": "o1", "cls": "cup", "color": "red", "center": [1, 2, 0.5],
+                                          "scene": "kitchen"}},
+        {"action": "navigate", "place": "office", "goal": [3.0, 4.0]}]}, "husky1")
+    back = decode(encode(c), Command)
+    assert back.action == "plan" and back.steps[1].place == "office" and back.steps[0].target.id == "o1"
+
+
+def _run(cmd, **kw):
+    pose = [Pose2D(0.0, 0.0, 0.0)]
+    out: queue.Queue = queue.Queue()
+    ex = Executor("husky1", lambda: pose[0], lambda p: pose.__setitem__(0, p), out.put, rate=200.0, **kw)
+    try:
+        ex.submit(cmd)
+        sts = []
+        while True:
+            st = out.get(timeout=20)
+            sts.append(st)
+            if st.state in ("arrived", "failed", "cancelled"):
+                return sts, pose[0]
+    finally:
+        ex.close()
+
+
+def test_executor_runs_a_plan_step_by_step():
+    t = Target(id="o1", cls="cup", color="red", center=[3.0, 0.0, 0.5], scene="kitchen")
+    cmd = Command(id="p1", robot="husky1", action="plan",
+                  steps=[PlanStep(target=t), PlanStep(place="office", goal=[3.0, 4.0])])
+    sts, pose = _run(cmd, bounds=(-10, -10, 10, 10))
+    assert sts[-1].state == "arrived" and "2 steps" in sts[-1].message
+    steps_seen = [s.message.split(":")[0] for s in sts if s.message.startswith("step")]
+    assert steps_seen.index("step 1/2") < steps_seen.index("step 2/2")
+    assert abs(pose.x - 3.0) < 1e-6 and abs(pose.y - 4.0) < 1e-6  # the place goal itself (no standoff)
+
+
+def test_executor_stops_a_plan_at_an_impossible_step():
+    t = Target(id="o1", cls="cup", color="red", center=[3.0, 0.0, 0.5], scene="kitchen")
+    cmd = Command(id="p2", robot="husky1", action="plan",
+                  steps=[PlanStep(target=t), PlanStep(place="lobby"), PlanStep(target=t)])
+    sts, _ = _run(cmd, bounds=(-10, -10, 10, 10))
+    assert sts[-1].state == "failed" and "step 2/3" in sts[-1].message and "lobby" in sts[-1].message
+    assert not any(s.message.startswith("step 3/3") for s in sts)
+
+
+def test_heldapart_phrasings_per_construct(nlu):
+    r = evaluate_constructs(nlu)
+    bad = [x for x in r["rows"] if not x["correct"]]
+    for c, e in r["constructs"].items():
+        assert e["accuracy"] >= 0.95 or e["n"] - e["correct"] <= 0, (c, bad)
+
+
+@pytest.mark.parametrize("site_name", ["site1", "site2"])
+def test_compact_world_keeps_the_landmark(nlu, site_name):
+    """The bench tables' relation rows: the inferred z* and P* name the landmark's detector, and
+    grounding in the compact world Υ*(z*, P*) gives the same command as in the whole world (B)."""
+    import json
+
+    from experiments.tables import RELATIONS
+    from nlu_server.derivation import compact_world
+
+    site = load_site(site_path(site_name))
+    world = true_world(site, site.start)
+    rows = json.loads(RELATIONS.read_text())[site_name]
+    assert len(rows) >= 2
+    for ins in rows:
+        parsed = nlu.parse(ins["text"])
+        scenes, cls = nlu.infer_scenes(parsed), nlu.infer_classifiers(parsed)
+        assert sorted(scenes) == sorted(ins["scenes"]), ins["text"]
+        assert sorted(c[len("detector("):-1] for c in cls if c.startswith("detector(")) == sorted(ins["classes"])
+        full = nlu.ground(parsed, world).command
+        small = nlu.ground(parsed, compact_world(world, [sy.scene(s) for s in scenes], cls)).command
+        assert full is not None and small is not None, ins["text"]
+        assert small["target"]["id"] == full["target"]["id"], ins["text"]
