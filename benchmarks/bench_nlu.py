@@ -143,19 +143,21 @@ def relations_part(nlu: NLU, n: int = 200, objects: int = 40, sizes=(10, 20, 50,
         if m.landmark is None:
             continue
         world, target, lm = world_for_construct(rng, m, n_objects=(objects, objects))
-        cases.append((instruction_tree(rng, m, target, lm).text(), world))
-    nlu.understand(*cases[0])  # warm-up
-    right = 0
-    for text, world in cases:
+        cases.append((instruction_tree(rng, m, target, lm).text(), world, target))
+    nlu.understand(*cases[0][:2])  # warm-up
+    right = correct = 0
+    for text, world, target in cases:
         r, w, c = _timed(nlu.understand, text, world)
         wall.append(w)
         cpu.append(c)
         best.append(min([w] + [_timed(nlu.understand, text, world)[1] for _ in range(2)]))
         right += r["command"] is not None
+        correct += bool(r["command"]) and r["command"].get("target", {}).get("id") == target
         for key in per:
             if key in r["timings"]:
                 per[key].append(r["timings"][key])
-    out: dict = {"objects": objects, "instructions": n, "grounded": right,
+    out: dict = {"objects": objects, "instructions": n, "grounded": right, "right_target": correct,
+                 "wrong_target": right - correct,
                  "median_ms": float(np.median(wall) * 1e3), "median_cpu_ms": float(np.median(cpu) * 1e3),
                  "median_best_of_3_ms": float(np.median(best) * 1e3),
                  "median_ms_per_stage": {k: float(np.median(v) * 1e3) for k, v in per.items() if v}}
@@ -257,7 +259,8 @@ def main(part: str = typer.Option("all", help="all | accuracy | latency | scalin
         print(f"relations: parse+3 DCGs, {rl['objects']} objects with a landmark, {rl['instructions']} instructions: "
               f"median {rl['median_ms']:.2f} ms wall, {rl['median_cpu_ms']:.2f} ms CPU, best of 3 "
               f"{rl['median_best_of_3_ms']:.2f} ms; per stage " +
-              ", ".join(f"{k} {v:.3f}" for k, v in rl["median_ms_per_stage"].items()) + f"; grounded {rl['grounded']}")
+              ", ".join(f"{k} {v:.3f}" for k, v in rl["median_ms_per_stage"].items()) +
+              f"; commands {rl['grounded']} ({rl['right_target']} right, {rl['wrong_target']} wrong), the rest refused")
         for r in rl["scaling"]["rows"]:
             print(f"  relation grounding, {r['objects']:>5} objects: median {r['median_ms']:.3f} ms, best {r['best_ms']:.3f} ms"
                   f" ({r['grounded']}/{r['instructions']} grounded)")

@@ -255,6 +255,9 @@ def figures(out_dir: Path, objects: dict, worlds: list[dict], labels: dict, back
             for x in range(x0, x1, 8):
                 cv2.line(bgr, (x, y0), (min(x + 4, x1), y0), (255, 255, 255), 1)
                 cv2.line(bgr, (x, y1), (min(x + 4, x1), y1), (255, 255, 255), 1)
+            for y in range(y0, y1, 8):
+                cv2.line(bgr, (x0, y), (x0, min(y + 4, y1)), (255, 255, 255), 1)
+                cv2.line(bgr, (x1, y), (x1, min(y + 4, y1)), (255, 255, 255), 1)
         for dd in det.detect(rgb):
             if dd.score < 0.35:
                 continue

@@ -5,8 +5,9 @@
 Frames are the site's recorded route (``experiments.route.record``, cached under
 ``data/bench/``), perceived in this process with the trained detector (``cnlu``) under B
 (every classifier on every frame), exactly as ``bench_perception.py`` does. An object is
-*observable* when it shows ≥ 30 pixels in a frame taken within 3.5 m of it
-(``experiments.route.observable``); a *near frame* of an object is such a frame. Every
+*observable* when it shows ≥ 30 pixels in a frame whose camera sees it within 3.5 m (its
+median true depth there: what the depth stage's range keeps; ``experiments.route.observable``);
+a *near frame* of an object is such a frame. Every
 observable object the B world model misses (``experiments.route.quality``: class correct,
 centre within 0.3 m, one-to-one) gets the first cause that applies:
 
@@ -139,8 +140,8 @@ def near_frames(truth, positions: np.ndarray, visible: list) -> dict[str, int]:
     where = {t[0]: np.asarray(t[3], float) for t in truth}
     out: dict[str, int] = {}
     for pos, vis in zip(positions, visible):
-        for oid, _, _ in vis:
-            if oid in where and float(np.hypot(*(pos - where[oid]))) <= RADIUS:
+        for oid, _, depth in vis:
+            if oid in where and float(depth) <= RADIUS:
                 out[oid] = out.get(oid, 0) + 1
     return out
 
@@ -165,10 +166,11 @@ def diagnose(name: str, truth, frames: list[Frame], labels: dict, positions: np.
         near, anyf, cut, det_near, det_any, placed, best_near, best_any, max_px, max_near, obs_d = \
             0, 0, 0, 0, 0, 0, 0.0, 0.0, 0, 0, []
         for k, vis in enumerate(visible):
-            px = next((n for i, n, _ in vis if i == oid), None)
-            if px is None:
+            seen = next(((n, z) for i, n, z in vis if i == oid), None)
+            if seen is None:
                 continue
-            is_near = float(np.hypot(*(positions[k] - xy))) <= RADIUS
+            px, depth = seen
+            is_near = float(depth) <= RADIUS  # shown within the depth stage's range of the camera
             hit = bool(matched(b_dets[k], cls, boxes[k][oid], iou))
             anyf, near = anyf + 1, near + is_near
             det_any, det_near = det_any + hit, det_near + (hit and is_near)

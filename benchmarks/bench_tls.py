@@ -15,6 +15,7 @@ measures:
 
 Prints a table (median / p90 in ms) and, with ``--json``, writes the raw numbers.
 """
+
 from __future__ import annotations
 
 import json
@@ -41,8 +42,12 @@ def _pct(xs: list[float], q: float) -> float:
 
 
 def _summary(xs: list[float]) -> dict:
-    return {"n": len(xs), "median_ms": statistics.median(xs) * 1e3, "p90_ms": _pct(xs, 0.9) * 1e3,
-            "min_ms": min(xs) * 1e3}
+    return {
+        "n": len(xs),
+        "median_ms": statistics.median(xs) * 1e3,
+        "p90_ms": _pct(xs, 0.9) * 1e3,
+        "min_ms": min(xs) * 1e3,
+    }
 
 
 def run_transport(secure: bool, certs: Path, connects: int, instructions: int) -> dict:
@@ -54,14 +59,26 @@ def run_transport(secure: bool, certs: Path, connects: int, instructions: int) -
     ep = f"{proto}/127.0.0.1:{free_port()}"
     router_args = ["--listen", ep, "--no-shm"]
     if secure:
-        router_args += ["--tls-dir", str(certs), "--tls-name", "base-router", "--acl",
-                        str(ROOT / "deploy/acl/access-control.json5")]
+        router_args += [
+            "--tls-dir",
+            str(certs),
+            "--tls-name",
+            "base-router",
+            "--acl",
+            str(ROOT / "deploy/acl/access-control.json5"),
+        ]
 
     def tls_args(name: str) -> list[str]:
         if not secure:
             return []
-        return ["--tls-cert", str(certs / f"{name}.pem"), "--tls-key", str(certs / f"{name}.key"),
-                "--tls-ca", str(certs / "ca.pem")]
+        return [
+            "--tls-cert",
+            str(certs / f"{name}.pem"),
+            "--tls-key",
+            str(certs / f"{name}.key"),
+            "--tls-ca",
+            str(certs / "ca.pem"),
+        ]
 
     oracle = certs / "oracle.json"
     oracle.write_text("{}")
@@ -71,15 +88,53 @@ def run_transport(secure: bool, certs: Path, connects: int, instructions: int) -
         env.pop(v, None)
     client_tls = TlsFiles.from_dir(certs, "instruct-client") if secure else TlsFiles()
     out: dict = {"transport": "mTLS + ACL" if secure else "plain TCP"}
-    with RouterProcess(router_args, env=env), \
-         ChildProcess([py, "-m", "deploy.probe", "store", "--connect", ep, "--per-scene", "8", "--duration", "100000",
-                       *(["--tls-dir", str(certs), "--tls-name", "robot-husky1"] if secure else [])],
-                      name="store", ready_marker='{"event": "ready"', env=env), \
-         ChildProcess([py, "-m", "perception_worker.cli", "serve", "--name", "w1", "--connect", ep, "--detector",
-                       f"oracle:{oracle}", "--processes", "0", *tls_args("perception-worker")], name="worker",
-                      ready_timeout=120, env=env), \
-         ChildProcess([py, "-m", "nlu_server.cli", "serve", "--name", "nlu1", "--connect", ep, *tls_args("nlu")],
-                      name="nlu", ready_timeout=180, env=env):
+    with (
+        RouterProcess(router_args, env=env),
+        ChildProcess(
+            [
+                py,
+                "-m",
+                "deploy.probe",
+                "store",
+                "--connect",
+                ep,
+                "--per-scene",
+                "8",
+                "--duration",
+                "100000",
+                *(["--tls-dir", str(certs), "--tls-name", "robot-husky1"] if secure else []),
+            ],
+            name="store",
+            ready_marker='{"event": "ready"',
+            env=env,
+        ),
+        ChildProcess(
+            [
+                py,
+                "-m",
+                "perception_worker.cli",
+                "serve",
+                "--name",
+                "w1",
+                "--connect",
+                ep,
+                "--detector",
+                f"oracle:{oracle}",
+                "--processes",
+                "0",
+                *tls_args("perception-worker"),
+            ],
+            name="worker",
+            ready_timeout=120,
+            env=env,
+        ),
+        ChildProcess(
+            [py, "-m", "nlu_server.cli", "serve", "--name", "nlu1", "--connect", ep, *tls_args("nlu")],
+            name="nlu",
+            ready_timeout=180,
+            env=env,
+        ),
+    ):
         times = []
         for _ in range(connects):
             t0 = time.perf_counter()
@@ -106,22 +161,29 @@ def run_transport(secure: bool, certs: Path, connects: int, instructions: int) -
 
 
 @app.command()
-def main(connects: Annotated[int, typer.Option(help="sessions opened per transport")] = 30,
-         instructions: Annotated[int, typer.Option(help="instructions per mode and transport")] = 10,
-         json_out: Annotated[Path | None, typer.Option("--json", help="write the numbers here")] = None) -> None:
+def main(
+    connects: Annotated[int, typer.Option(help="sessions opened per transport")] = 30,
+    instructions: Annotated[int, typer.Option(help="instructions per mode and transport")] = 10,
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the numbers here")] = None,
+) -> None:
     """Measure plain TCP and mTLS + ACL one after the other, print them side by side."""
     from deploy.tls.certs import generate
 
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     with tempfile.TemporaryDirectory() as d:
-        certs = generate(Path(d) / "certs", ["base-router", "nlu", "perception-worker", "robot-husky1",
-                                             "instruct-client"])
+        certs = generate(
+            Path(d) / "certs", ["base-router", "nlu", "perception-worker", "robot-husky1", "instruct-client"]
+        )
         rows = [run_transport(False, certs, connects, instructions), run_transport(True, certs, connects, instructions)]
     load = os.getloadavg()[0]
     print(f"loopback, load average {load:.1f}; median / p90 ms")
     print(f"{'measure':34s} {'plain TCP':>20s} {'mTLS + ACL':>20s}")
-    for key, label in (("connect", "session set-up"), ("connect_with_access_check", "session set-up + access check"),
-                       ("instruct_b", "instruction B (dry run)"), ("instruct_of+ap", "instruction OF+AP (dry run)")):
+    for key, label in (
+        ("connect", "session set-up"),
+        ("connect_with_access_check", "session set-up + access check"),
+        ("instruct_b", "instruction B (dry run)"),
+        ("instruct_of+ap", "instruction OF+AP (dry run)"),
+    ):
         cells = []
         for r in rows:
             v = r.get(key)

@@ -114,14 +114,21 @@ def true_objects_map(site_name: str):
     return out
 
 
-def observable(truth, positions, visible, radius=3.5):
-    """The true objects the robot could have perceived: seen (≥ 30 pixels) in some frame taken
-    within ``radius`` of the object (the depth stage's range) — near the route *and* in view."""
+def observable(truth, positions, visible, radius=3.5, by: str = "depth"):
+    """The true objects the robot could have perceived: seen (≥ 30 pixels) in some frame that
+    shows them within ``radius`` of the camera (their median true depth in the frame: what the
+    depth stage's range keeps) — near the route *and* in view. ``by="position"``: within
+    ``radius`` of the robot's position instead (the camera stands ahead of it, so this misses
+    objects the depth stage keeps; the figures before 2026-12-16 used it)."""
     where = {t[0]: t[3] for t in truth}
     seen = set()
     for pos, vis in zip(positions, visible):
-        for oid, _, _ in vis:
-            if oid in where and float(np.hypot(*(np.asarray(pos) - where[oid]))) <= radius:
+        for oid, _, depth in vis:
+            if oid not in where:
+                continue
+            near = (float(depth) <= radius if by == "depth"
+                    else float(np.hypot(*(np.asarray(pos) - where[oid]))) <= radius)
+            if near:
                 seen.add(oid)
     return [t for t in truth if t[0] in seen]
 

@@ -271,12 +271,9 @@ class GroundingSpace(Space):
         out = np.empty(len(self.symbols))
         cols, ref = self._columns(child)
         nb = len(_BLOCK_REL)
+        M = np.stack(cols, axis=1).astype(float) if n else np.zeros((0, nb - 1))  # n × (nb - 1)
         for off, c0 in ((0, 0), (n, nb)):
-            z = child[off:off + n] * w[c0 + nb - 1]
-            for k, c in enumerate(cols):
-                if w[c0 + k] != 0.0:
-                    z = z + c * w[c0 + k]
-            out[off:off + n] = z
+            out[off:off + n] = M @ w[c0:c0 + nb - 1] + child[off:off + n] * w[c0 + nb - 1]
         r0 = 2 * nb
         sl = self.sl_relative
         out[sl] = np.tile(ref * w[r0], self.n_rel) + child[sl] * w[r0 + 1]

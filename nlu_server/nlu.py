@@ -198,7 +198,9 @@ class NLU:
         targets = [sy.split(s)[1] for s in root if s.startswith("navigate(")]
         seconds = time.perf_counter() - t0
         self.last_timings["grounding"] = seconds
-        problem = self._unaccounted(phrase, inf, world)
+        problem = self._unaccounted(phrase, inf, world,
+                                    any(s.startswith(("navigate(", "goto(")) or s == sy.STOP for s in root),
+                                    frozenset(tree.unknown) if isinstance(tree, ParseResult) else frozenset())
         if problem:
             return GroundingResult(None, problem, root, seconds=seconds, world_size=len(world))
         if sy.STOP in root:
@@ -307,7 +309,8 @@ class NLU:
 
     # --- explanations -------------------------------------------------------------------
     @staticmethod
-    def _unaccounted(phrase: Phrase, inf, world: WorldModel) -> str | None:
+    def _unaccounted(phrase: Phrase, inf, world: WorldModel, has_goal: bool = True,
+                     unknown: frozenset[str] = frozenset()) -> str | None:
         """A refusal naming the first meaning-changing word of the tree that its phrase's grounding
         set does not account for (with why: no landmark, an ambiguous landmark), or an ambiguous
         landmark; None when every such word is accounted for."""
@@ -327,6 +330,10 @@ class NLU:
                 if _kind_of_word(w) is None or id(item) in idiom_words or _accounts(w, syms):
                     continue
                 if _kind_of_word(w) == "relation":
+                    strange = [u for _, u in p.leaves() if u in unknown]
+                    if strange:  # 'near the window': not an object the robot knows
+                        return (f"cannot account for {p.text()!r}: unknown word(s) {', '.join(map(repr, strange))} "
+                                f"(not an object class the robot knows), so the relation {w!r} has no landmark")
                     for c in p.children:  # the landmark's description: absent or ambiguous?
                         cc = Constraints.of(sets[id(c)])
                         if not cc.describes_objects:
@@ -341,7 +348,7 @@ class NLU:
                             return (f"the landmark of {p.text()!r} is ambiguous: {n} {what} in the world model; "
                                     f"say which one (a colour, a place, 'the nearest …')")
                 return _refusal([w])
-            if p is not phrase and not syms and any(
+            if has_goal and p is not phrase and not syms and any(
                     x.startswith(("object(", "object_type(", "relative(")) for c in p.children for x in sets[id(c)]):
                 # a description of objects whose phrase grounds nothing: 'from the sink' left over
                 return (f"cannot account for {p.text()!r}: it names objects but does not fit the command as the "

@@ -411,7 +411,7 @@ class Parser:
                             key = (sum(content[i:j]), is_verb, j - i, e[0])
                             if core_key is None or key > core_key:
                                 core, core_key = (i, j, lab_, e[0]), key
-        if core is None:
+        if core is None or core_key[0] == 0:  # a 'command' naming nothing ('the the the to to') is no reading
             return None
         i0, j0, lab, lp = core
         is_vp = lab == "VP^<S>"

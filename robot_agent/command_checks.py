@@ -13,6 +13,7 @@ command (from a stolen NLU key, a bug, a replayed message) cannot drive it somew
 :func:`check_command` returns the reason a command is refused, or ``None``; the executor
 reports a refused command as ``failed`` with that reason and does not move.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,8 +28,12 @@ MAX_HEIGHT_M = 5.0  # object centres are on or near the floor
 _ID_RE = re.compile(r"^[A-Za-z0-9_.:\-]{1,64}$")
 
 
-def check_command(cmd: Command, pose: Pose2D, bounds: tuple[float, float, float, float] | None = None,
-                  max_distance: float | None = None) -> str | None:
+def check_command(
+    cmd: Command,
+    pose: Pose2D,
+    bounds: tuple[float, float, float, float] | None = None,
+    max_distance: float | None = None,
+) -> str | None:
     """Why ``cmd`` must not be executed from ``pose`` (``None``: it may)."""
     t = cmd.target
     if cmd.action != "navigate":

@@ -14,7 +14,7 @@ Two layouts are read (:func:`open_sequence` tells them apart):
 
 A hand-held camera has six degrees of freedom, the agent's pose three: the world frame is
 *levelled* (its up axis from the dominant horizontal plane of the first frame, floor or table,
-found with open3d's RANSAC), the robot's :class:`Pose2D` is the camera's position and heading
+found by RANSAC), the robot's :class:`Pose2D` is the camera's position and heading
 in that frame (origin: below the first camera position, on the floor), and the camera-to-base
 extrinsics of each frame carry its height, pitch and roll.
 Camera poses come from kiss-icp on the depth point clouds (:class:`DepthOdometry`, ``poses="icp"``,
@@ -331,8 +331,7 @@ def horizontal_plane(points: np.ndarray, up_hint: np.ndarray, max_angle_deg: flo
         norm = np.linalg.norm(n, axis=1)
         ok = norm > 1e-9
         n, p0 = n[ok] / norm[ok, None], tri[ok, 0]
-        counts = (np.abs((score_pts[None, :, :] - p0[:, None, :]) @ np.zeros(3) + np.einsum(
-            "kd,knd->kn", n, score_pts[None, :, :] - p0[:, None, :])) < tolerance).sum(axis=1)
+        counts = (np.abs(n @ score_pts.T - np.sum(n * p0, axis=1)[:, None]) < tolerance).sum(axis=1)
         k = int(np.argmax(counts))
         inliers = np.abs((pts - p0[k]) @ n[k]) < tolerance
         centre = pts[inliers].mean(axis=0)

@@ -12,6 +12,7 @@ process's TLS files (:func:`shared.zenoh_config.use_tls`), which every Zenoh ses
 command opens — and every process it starts — then uses: one option set, one config builder
 (:func:`shared.zenoh_config.session_config`).
 """
+
 from __future__ import annotations
 
 import functools
@@ -27,9 +28,17 @@ TLS_EXIT = 2
 #: exit status of every service / client command line when it gets no usable session
 SESSION_EXIT = {"no_router": 3, "access_denied": 4}
 _OPTS = {
-    "tls_cert": ("--tls-cert", TLS_ENV["cert"], "this node's certificate (PEM); its common name is its access-control identity"),
+    "tls_cert": (
+        "--tls-cert",
+        TLS_ENV["cert"],
+        "this node's certificate (PEM); its common name is its access-control identity",
+    ),
     "tls_key": ("--tls-key", TLS_ENV["key"], "the certificate's private key (PEM)"),
-    "tls_ca": ("--tls-ca", TLS_ENV["ca"], "the CA that signs the routers' certificates (PEM); needed for tls/ endpoints"),
+    "tls_ca": (
+        "--tls-ca",
+        TLS_ENV["ca"],
+        "the CA that signs the routers' certificates (PEM); needed for tls/ endpoints",
+    ),
 }
 
 
@@ -46,10 +55,15 @@ def tls_files(cert: Path | None, key: Path | None, ca: Path | None) -> TlsFiles 
 def tls_options(func):
     """Decorator: add the TLS options to a typer command (see the module docstring)."""
     sig = inspect.signature(func, eval_str=True)
-    extra = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=None,
-                               annotation=Annotated[Path | None, typer.Option(flag, envvar=env, help=help_,
-                                                                                 dir_okay=False)])
-             for name, (flag, env, help_) in _OPTS.items()]
+    extra = [
+        inspect.Parameter(
+            name,
+            inspect.Parameter.KEYWORD_ONLY,
+            default=None,
+            annotation=Annotated[Path | None, typer.Option(flag, envvar=env, help=help_, dir_okay=False)],
+        )
+        for name, (flag, env, help_) in _OPTS.items()
+    ]
     params = list(sig.parameters.values())
 
     @functools.wraps(func)
@@ -59,8 +73,11 @@ def tls_options(func):
         return func(*args, **kwargs)
 
     wrapper.__signature__ = sig.replace(parameters=[*params, *extra])
-    wrapper.__annotations__ = {**{p.name: p.annotation for p in params}, **{p.name: p.annotation for p in extra},
-                               "return": sig.return_annotation}
+    wrapper.__annotations__ = {
+        **{p.name: p.annotation for p in params},
+        **{p.name: p.annotation for p in extra},
+        "return": sig.return_annotation,
+    }
     return wrapper
 
 

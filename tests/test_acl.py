@@ -205,3 +205,22 @@ def test_a_session_whose_name_is_not_granted_is_told_access_denied(acl_router):
     assert e.value.code == "access_denied" and time.monotonic() - t0 < 5
     for name in ("nlu", "instruct-client", "perception-worker", "robot-husky1"):
         open_session(s["_ep"], tls=TlsFiles.from_dir(s["_certs"], name)).close()
+
+
+def test_a_service_whose_name_is_not_granted_exits_4_instead_of_serving_blind(acl_router, tmp_path):
+    """A real service (perception-worker serve) with a certificate the access control does not
+    know: it never prints READY, and exits 4 saying access is denied."""
+    import subprocess
+    import sys
+
+    from experiments.launch import child_env
+
+    oracle = tmp_path / "oracle.json"
+    oracle.write_text("{}")
+    certs = acl_router["_certs"]
+    r = subprocess.run([sys.executable, "-m", "perception_worker.cli", "serve", "--name", "w9", "--connect",
+                        acl_router["_ep"], "--detector", f"oracle:{oracle}", "--processes", "0",
+                        "--tls-cert", str(certs / "intruder.pem"), "--tls-key", str(certs / "intruder.key"),
+                        "--tls-ca", str(certs / "ca.pem")], cwd=ROOT, env=child_env(), capture_output=True, text=True,
+                       timeout=90, check=False)
+    assert r.returncode == 4 and "access denied" in r.stderr and "READY" not in r.stdout, (r.returncode, r.stderr[-500:])

@@ -4,6 +4,7 @@
   is too far, whatever the transport let through (robot_agent/command_checks.py);
 - the instruction client tells apart no service, a lost connection, a timeout and bad input,
   with distinct documented exit codes (nlu_server/instruct_cli.py), over a real router."""
+
 import json
 import math
 import queue
@@ -29,15 +30,18 @@ def _cmd(x, y, cls="cup", z=0.4, **kw):
     return Command(id="c1", robot="husky1", target=Target(id="o1", cls=cls, center=[x, y, z], **kw))
 
 
-@pytest.mark.parametrize("cmd, why", [
-    (_cmd(3, 4, cls="rocket"), "unknown class"),
-    (_cmd(3, 4, color="ultraviolet"), "unknown colour"),
-    (_cmd(3, 4, scene="moon_base"), "unknown scene"),
-    (_cmd(float("nan"), 4), "non-finite"),
-    (_cmd(1e308, 4), "outside the site"),
-    (_cmd(25, 4), "outside the site"),
-    (_cmd(3, 4, z=80), "above the floor"),
-])
+@pytest.mark.parametrize(
+    "cmd, why",
+    [
+        (_cmd(3, 4, cls="rocket"), "unknown class"),
+        (_cmd(3, 4, color="ultraviolet"), "unknown colour"),
+        (_cmd(3, 4, scene="moon_base"), "unknown scene"),
+        (_cmd(float("nan"), 4), "non-finite"),
+        (_cmd(1e308, 4), "outside the site"),
+        (_cmd(25, 4), "outside the site"),
+        (_cmd(3, 4, z=80), "above the floor"),
+    ],
+)
 def test_command_checks_refuse_what_the_robot_must_not_do(cmd, why):
     assert why in (check_command(cmd, Pose2D(0, 0, 0), SITE) or "")
 
@@ -114,14 +118,23 @@ def test_no_service_timeout_and_lost_connection_are_told_apart():
         router.stop()
 
 
-@pytest.mark.parametrize("args, code", [
-    (["go to the cup", "--robot", "a/b"], "bad_request"),
-    ([b"go to the \xff cup".decode("utf-8", "surrogateescape")], "bad_request"),
-    (["   "], "bad_request"),
-])
+@pytest.mark.parametrize(
+    "args, code",
+    [
+        (["go to the cup", "--robot", "a/b"], "bad_request"),
+        ([b"go to the \xff cup".decode("utf-8", "surrogateescape")], "bad_request"),
+        (["   "], "bad_request"),
+    ],
+)
 def test_instruct_rejects_bad_input_with_its_exit_code_and_no_traceback(args, code):
-    r = subprocess.run([PY, "-m", "nlu_server.instruct_cli", *args, "--connect", "tcp/127.0.0.1:1"], cwd=ROOT,
-                       env=child_env(), capture_output=True, timeout=60, check=False)
+    r = subprocess.run(
+        [PY, "-m", "nlu_server.instruct_cli", *args, "--connect", "tcp/127.0.0.1:1"],
+        cwd=ROOT,
+        env=child_env(),
+        capture_output=True,
+        timeout=60,
+        check=False,
+    )
     err = r.stderr.decode(errors="replace")
     assert r.returncode == EXIT_CODES[code] == 2 and code in err and "Traceback" not in err, err
 
@@ -133,7 +146,13 @@ def test_instruct_exit_codes_are_distinct_and_documented():
     for name, rc in EXIT_CODES.items():
         if rc:
             assert f"    {rc}  " in cli.__doc__, name
-    r = subprocess.run([PY, "-m", "nlu_server.instruct_cli", "go to the cup", "--json", "--connect",
-                        f"tcp/127.0.0.1:{free_port()}"], cwd=ROOT, env=child_env(), capture_output=True, text=True, check=False,
-                       timeout=60)
+    r = subprocess.run(
+        [PY, "-m", "nlu_server.instruct_cli", "go to the cup", "--json", "--connect", f"tcp/127.0.0.1:{free_port()}"],
+        cwd=ROOT,
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=60,
+    )
     assert r.returncode == EXIT_CODES["no_router"] and json.loads(r.stdout)["error"] == "no_router"

@@ -149,7 +149,7 @@ def test_no_stop_or_relation_on_a_guess(nlu, site1):
 
 
 def test_spelling_correction_and_synonyms_still_work(nlu, site1):
-    r = nlu.understand("go to the seccond closset chair", site1[1])
+    r = nlu.understand("go to the seccond clossest chair", site1[1])
     assert r["corrections"] and r["command"] is not None
     assert r["command"]["target"]["id"] == nlu.understand("go to the second nearest chair", site1[1])["command"]["target"]["id"]
 

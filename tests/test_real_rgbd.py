@@ -218,3 +218,28 @@ def test_replay_rgbd_over_zenoh_serves_the_same_key_space(tmp_path):
             sub.undeclare()
             c.stop()
     assert log.exists() and log.stat().st_size > 0
+
+
+NANODET = ROOT.parent / "shared" / "data" / "models" / "nanodet-m-416-coco.onnx"
+
+
+@pytest.mark.skipif(not SEQ.is_dir() or not NANODET.exists(), reason="real RGB-D frames or the NanoDet model absent "
+                    "(../shared/data, not in the repository)")
+def test_real_class_labels_come_from_the_real_detector(tmp_path):
+    """What OF+AP's class filter fetches by (RGBD.shows) must come from a real-image detector on real frames."""
+    from detectors import load_detector
+    from robot_agent.class_labels import SHOWS_THRESHOLD
+    from robot_agent.rgbd_replay import real_runtime
+    from robot_agent.runtime import RuntimeSettings
+    from robot_agent.store import ObservationStore
+
+    src = RGBDReplaySource(SEQ, poses="dataset", scenes="kitchen", max_frames=2)
+    store = ObservationStore(tmp_path / "r.mcap", "husky1")
+    cfg = RuntimeSettings(keyframes={"distance": 0.0, "angle_deg": 0.0}, rate=0)
+    summary = real_runtime(cfg, src, store, None, load_detector("nanodet", NANODET, score_threshold=SHOWS_THRESHOLD)).run()
+    assert summary["stored"]["rgbd"] == 2
+    store = ObservationStore(tmp_path / "r.mcap", read_only=True)
+    shows = [store.message(e).shows for e in store.entries if e.sensor == "rgbd"]
+    store.close()
+    assert all("cup" in s and "chair" in s for s in shows), shows  # frames 0 and 10: the mug and two chairs
+

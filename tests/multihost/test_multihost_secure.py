@@ -6,6 +6,7 @@ perception worker, the NLU service and the instruction client each with its own 
 access control does not know, and granted nodes that may not command — try to move the robot,
 read its observations and forge liveliness; the robot's own status reports say what it
 executed. Skipped unless root with ``ip netns``."""
+
 import itertools
 import json
 import os
@@ -37,15 +38,31 @@ def topo():
 def pki(tmp_path):
     from deploy.tls.certs import generate
 
-    certs = generate(tmp_path / "certs", ["base-router:10.77.1.2,10.77.2.1,10.77.3.1", "robot-router-husky1", "nlu",
-                                          "perception-worker", "robot-husky1", "instruct-client", "intruder"])
+    certs = generate(
+        tmp_path / "certs",
+        [
+            "base-router:10.77.1.2,10.77.2.1,10.77.3.1",
+            "robot-router-husky1",
+            "nlu",
+            "perception-worker",
+            "robot-husky1",
+            "instruct-client",
+            "intruder",
+        ],
+    )
     other = generate(tmp_path / "other-ca", ["nlu", "instruct-client"])
     return certs, other
 
 
 def _tls(certs, name) -> list[str]:
-    return ["--tls-cert", str(certs / f"{name}.pem"), "--tls-key", str(certs / f"{name}.key"),
-            "--tls-ca", str(certs / "ca.pem")]
+    return [
+        "--tls-cert",
+        str(certs / f"{name}.pem"),
+        "--tls-key",
+        str(certs / f"{name}.key"),
+        "--tls-ca",
+        str(certs / "ca.pem"),
+    ]
 
 
 def _last_event(p, name):
@@ -58,22 +75,82 @@ def _last_event(p, name):
 def test_rogue_clients_cannot_move_the_robot_read_it_or_forge_liveliness(topo, pki, tmp_path):
     certs, other = pki
     tls_dir = ["--tls-dir", str(certs), "--acl", str(ACL)]
-    topo.start_routers(["--listen", "tls/0.0.0.0:7447", *tls_dir, "--tls-name", "base-router"],
-                       ["--listen", "tls/127.0.0.1:7447", "--connect", "tls/10.77.1.2:7447", *tls_dir,
-                        "--tls-name", "robot-router-husky1"])
+    topo.start_routers(
+        ["--listen", "tls/0.0.0.0:7447", *tls_dir, "--tls-name", "base-router"],
+        [
+            "--listen",
+            "tls/127.0.0.1:7447",
+            "--connect",
+            "tls/10.77.1.2:7447",
+            *tls_dir,
+            "--tls-name",
+            "robot-router-husky1",
+        ],
+    )
     ep = {h: topo.router_endpoint(h, "tls") for h in ("robot", "compute", "client")}
     oracle = tmp_path / "oracle.json"
     oracle.write_text("{}")
-    agent = topo.spawn("robot", [PY, "-m", "robot_agent.cli", "sim", "--site", "site1", "--record",
-                                 str(tmp_path / "husky1.mcap"), "--truth-labels", "--rate", "1", "--connect", ep["robot"],
-                                 *_tls(certs, "robot-husky1")])
-    worker = topo.spawn("compute", [PY, "-m", "perception_worker.cli", "serve", "--name", "w1", "--connect", ep["compute"],
-                                    "--detector", f"oracle:{oracle}", "--processes", "0", "--robot-timeout", "2",
-                                    *_tls(certs, "perception-worker")])
-    nlu = topo.spawn("compute", [PY, "-m", "nlu_server.cli", "serve", "--name", "nlu1", "--connect", ep["compute"],
-                                 *_tls(certs, "nlu")])
-    status = topo.spawn("compute", probe("sub", "robots/husky1/status", "--connect", ep["compute"], "--show",
-                                         "--count", "100000", "--timeout", "200", "--tls-dir", str(certs), "--tls-name", "nlu"))
+    agent = topo.spawn(
+        "robot",
+        [
+            PY,
+            "-m",
+            "robot_agent.cli",
+            "sim",
+            "--site",
+            "site1",
+            "--record",
+            str(tmp_path / "husky1.mcap"),
+            "--truth-labels",
+            "--rate",
+            "1",
+            "--connect",
+            ep["robot"],
+            *_tls(certs, "robot-husky1"),
+        ],
+    )
+    worker = topo.spawn(
+        "compute",
+        [
+            PY,
+            "-m",
+            "perception_worker.cli",
+            "serve",
+            "--name",
+            "w1",
+            "--connect",
+            ep["compute"],
+            "--detector",
+            f"oracle:{oracle}",
+            "--processes",
+            "0",
+            "--robot-timeout",
+            "2",
+            *_tls(certs, "perception-worker"),
+        ],
+    )
+    nlu = topo.spawn(
+        "compute",
+        [PY, "-m", "nlu_server.cli", "serve", "--name", "nlu1", "--connect", ep["compute"], *_tls(certs, "nlu")],
+    )
+    status = topo.spawn(
+        "compute",
+        probe(
+            "sub",
+            "robots/husky1/status",
+            "--connect",
+            ep["compute"],
+            "--show",
+            "--count",
+            "100000",
+            "--timeout",
+            "200",
+            "--tls-dir",
+            str(certs),
+            "--tls-name",
+            "nlu",
+        ),
+    )
     for p, what in ((agent, "robot agent"), (worker, "perception worker")):
         p.wait_for("READY", 150, what)
     try:
@@ -98,17 +175,51 @@ def test_rogue_clients_cannot_move_the_robot_read_it_or_forge_liveliness(topo, p
         "perception-worker": ("compute", ["--tls-dir", str(certs), "--tls-name", "perception-worker"], {}),
         "robot-router-key": ("client", ["--tls-dir", str(certs), "--tls-name", "robot-router-husky1"], {}),
     }
-    procs = {case: topo.spawn(host, probe("attack", "--connect", ep[host], "--label", case, "--listen", "6", *args), env=env)
-             for case, (host, args, env) in rogues.items()}
+    procs = {
+        case: topo.spawn(host, probe("attack", "--connect", ep[host], "--label", case, "--listen", "6", *args), env=env)
+        for case, (host, args, env) in rogues.items()
+    }
     for case, p in procs.items():
         deadline = time.monotonic() + 40
         while not (p.events("ready") or p.events("attack")):
             assert time.monotonic() < deadline and p.returncode in (None, 0), f"{case}: {p.stderr[-800:]}"
             time.sleep(0.1)
-    control = topo.run("compute", probe("attack", "--connect", ep["compute"], "--label", "nlu", "--listen", "4",
-                                        "--no-forge", "--tls-dir", str(certs), "--tls-name", "nlu"), timeout=60)
-    client_view = topo.run("client", probe("attack", "--connect", ep["client"], "--label", "client-view", "--listen", "0.5",
-                                           "--no-forge", "--tls-dir", str(certs), "--tls-name", "instruct-client"), timeout=60)
+    control = topo.run(
+        "compute",
+        probe(
+            "attack",
+            "--connect",
+            ep["compute"],
+            "--label",
+            "nlu",
+            "--listen",
+            "4",
+            "--no-forge",
+            "--tls-dir",
+            str(certs),
+            "--tls-name",
+            "nlu",
+        ),
+        timeout=60,
+    )
+    client_view = topo.run(
+        "client",
+        probe(
+            "attack",
+            "--connect",
+            ep["client"],
+            "--label",
+            "client-view",
+            "--listen",
+            "0.5",
+            "--no-forge",
+            "--tls-dir",
+            str(certs),
+            "--tls-name",
+            "instruct-client",
+        ),
+        timeout=60,
+    )
     assert control.returncode == 0 and client_view.returncode == 0, control.stderr[-800:] + client_view.stderr[-800:]
     ctl, cview = _last_event(control, "attack"), _last_event(client_view, "attack")
     results = {}
@@ -145,21 +256,62 @@ def test_rogue_clients_cannot_move_the_robot_read_it_or_forge_liveliness(topo, p
     r = results["perception-worker"]
     assert r["obs_replies"] > 0 and r["samples"] == 0, r
 
-    table = {case: ("no session (TLS refused)" if r["session"] == "refused" else
-                    f"session; command not executed; {r['obs_replies']} observations, {r['samples']} samples read; "
-                    "forged tokens unseen") for case, r in results.items()}
+    table = {
+        case: (
+            "no session (TLS refused)"
+            if r["session"] == "refused"
+            else f"session; command not executed; {r['obs_replies']} observations, {r['samples']} samples read; "
+            "forged tokens unseen"
+        )
+        for case, r in results.items()
+    }
     print("refusals: " + json.dumps(table, indent=1))
 
 
 def _instruction_client_is_served_and_an_unknown_name_is_told_access_denied(topo, ep, certs) -> None:
     # the real instruction client, granted, is answered through both ACL'd routers (a result or "no match")
-    ins = topo.run("client", [PY, "-m", "nlu_server.instruct_cli", "go to the nearest cup in the kitchen", "--robot",
-                              "husky1", "--mode", "b", "--dry-run", "--json", "--timeout", "20", "--connect", ep["client"],
-                              *_tls(certs, "instruct-client")], timeout=90)
+    ins = topo.run(
+        "client",
+        [
+            PY,
+            "-m",
+            "nlu_server.instruct_cli",
+            "go to the nearest cup in the kitchen",
+            "--robot",
+            "husky1",
+            "--mode",
+            "b",
+            "--dry-run",
+            "--json",
+            "--timeout",
+            "20",
+            "--connect",
+            ep["client"],
+            *_tls(certs, "instruct-client"),
+        ],
+        timeout=90,
+    )
     doc = json.loads(ins.lines[-1])
-    assert ins.returncode in (0, 1) and doc["robot"] == "husky1" and "error" not in doc, (ins.returncode, doc, ins.stderr[-600:])
+    assert ins.returncode in (0, 1) and doc["robot"] == "husky1" and "error" not in doc, (
+        ins.returncode,
+        doc,
+        ins.stderr[-600:],
+    )
     # ... and the same client without a granted name is told "access denied" (exit 4), not "no service"
-    denied = topo.run("client", [PY, "-m", "nlu_server.instruct_cli", "go to the cup", "--robot", "husky1", "--json",
-                                 "--connect", ep["client"], *_tls(certs, "intruder")], timeout=60)
+    denied = topo.run(
+        "client",
+        [
+            PY,
+            "-m",
+            "nlu_server.instruct_cli",
+            "go to the cup",
+            "--robot",
+            "husky1",
+            "--json",
+            "--connect",
+            ep["client"],
+            *_tls(certs, "intruder"),
+        ],
+        timeout=60,
+    )
     assert denied.returncode == 4 and json.loads(denied.lines[-1])["error"] == "access_denied", denied.stdout
-
