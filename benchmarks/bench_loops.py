@@ -72,9 +72,9 @@ def run_log(log: Path, figures: Path, relations: Path | None = None) -> dict:
     segs = closure_segments(res)
     s = out["loops"]
     render_map(before, figures / f"{name}_before_loops.png",
-               title=f"{log.name}: kiss-icp only, {out['occupied_5cm_cells_before_loops']} occupied 5 cm cells")
+               title=f"{log.name}: kiss-icp only\n{out['occupied_5cm_cells_before_loops']} occupied 5 cm cells")
     render_map(res, figures / f"{name}_loops.png", closures=segs,
-               title=f"{log.name}: + loop closure ({s['accepted']} of {s['candidates']} candidates accepted, blue), "
+               title=f"{log.name}: + loop closure\n{s['accepted']} of {s['candidates']} candidates accepted (blue), "
                      f"{out['occupied_5cm_cells']} occupied 5 cm cells")
     out["maps"] = [str(figures / f"{name}_before_loops.png"), str(figures / f"{name}_loops.png")]
     if relations is not None:
@@ -122,11 +122,10 @@ def two_lap_site(site_name: str, waypoints: int | None = None):
 
 
 def run_sim(site_name: str, noise: float, seed: int = 0, duration: float | None = None,
-            waypoints: int | None = None) -> dict:
+            waypoints: int | None = None, chain_xy: float | None = None) -> dict:
     import numpy as np
 
-    from robot_agent.localization import SIM_CONFIG, PlanarLocalizer
-    from robot_agent.loop_closure import LoopConfig
+    from robot_agent.localization import SIM_LOOPS_CONFIG, PlanarLocalizer
     from simulator.driver import DriveConfig, RouteDriver
     from simulator.odometry import OdometryConfig, WheelOdometry
     from simulator.world import SimWorld
@@ -140,7 +139,12 @@ def run_sim(site_name: str, noise: float, seed: int = 0, duration: float | None 
                         yaw_bias_std=oc.yaw_bias_std * noise)
     driver = RouteDriver(world, odometry=WheelOdometry(seed, oc), config=DriveConfig(seed=seed, camera_every=10**9))
     n = len(driver) if duration is None else min(len(driver), int(duration * driver.config.rate_hz) + 1)
-    loc = PlanarLocalizer(SIM_CONFIG.model_copy(update={"loops": LoopConfig()}), site.start)
+    cfg = SIM_LOOPS_CONFIG
+    if chain_xy is not None:
+        cfg = cfg.model_copy(update={"loops": cfg.loops.model_copy(update={
+            "odom_sigma_xy": chain_xy, "odom_sigma_xy_per_m": chain_xy, "odom_sigma_yaw_deg": 25 * chain_xy,
+            "odom_sigma_yaw_per_m_deg": 50 * chain_xy})})
+    loc = PlanarLocalizer(cfg, site.start)
     truth, raw, online, odo, times = [], [], [], [], []
     first = None
     c0 = time.process_time()
@@ -182,11 +186,13 @@ def sim(site: Annotated[str, typer.Option(help="site name or file")] = "site1",
         duration: Annotated[float | None, typer.Option(help="simulated seconds (default: both laps)")] = None,
         waypoints: Annotated[int | None, typer.Option(help="lap = the route's first N waypoints (site1: 7 is its "
                                                       "first loop, 30 m; default: the whole route, there and back)")] = None,
+        chain: Annotated[float | None, typer.Option(help="odometry-chain noise of the graph: σ (m) + σ per m, heading "
+                                                "25σ deg + 50σ deg/m (default: LoopConfig's 0.02)")] = None,
         out: Annotated[Path, OUT] = Path("out/bench_loops")) -> None:
     """Two laps (there and back) in the simulator: ATE with and without the graph."""
     res = []
     for k in noise or [1.0, 3.0]:
-        r = run_sim(site, k, duration=duration, waypoints=waypoints)
+        r = run_sim(site, k, duration=duration, waypoints=waypoints, chain_xy=chain)
         _print(f"{site} two laps, {k}x odometry noise", r)
         res.append(r)
     out.mkdir(parents=True, exist_ok=True)

@@ -212,14 +212,15 @@ def main(
     thresholds: str = typer.Option("0.30,0.25,0.20", help="lowered detector score thresholds to try"),
     confirm: int = typer.Option(2, help="frames an object resting on below-baseline scores must be seen in"),
     out: Path = typer.Option(None, help="also write every figure to this JSON file"),
+    detector: str = typer.Option("cnlu", help="cnlu | cnlu:<onnx> (a card with its passes beside it)"),
 ) -> None:
     """Per site: the B world model's misses by cause, then the lowered-threshold idea."""
     lows = sorted({float(t) for t in thresholds.split(",") if t.strip()}, reverse=True)
     plan = parse_classifiers(ALL_CLASSIFIERS)  # B: every classifier, every frame
     cfg = PipelineConfig()
-    det_b = load_detector_spec("cnlu")
+    det_b = load_detector_spec(detector)
     base_thr = max(cfg.min_score, detector_threshold(det_b))
-    det_low = load_detector("cnlu", score_threshold=min(lows))
+    det_low = load_detector("cnlu", detector.partition(":")[2] or None, score_threshold=min(lows))
     pipe_b = Pipeline(det_b, cfg, detector_id="cnlu")
     pipe_low = Pipeline(det_low, cfg.model_copy(update={"min_score": min(lows)}), detector_id="cnlu-low")
     report: dict = {"camera_every": camera_every, "baseline_threshold": base_thr, "small_px": small_px, "iou": iou,

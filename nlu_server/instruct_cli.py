@@ -61,7 +61,14 @@ def show(res) -> None:
     out.print(f"  classifiers   {', '.join(res.classifiers)}")
     out.print(f"  world model   {res.world_model_size} objects from {res.frames} frames "
               f"({res.bytes_fetched / 1e6:.1f} MB fetched, mode {res.mode.upper()})")
-    if res.command is not None:
+    if res.command is not None and res.command.target is None:  # stop, a place, a plan (issue 15)
+        c = res.command
+        what = {"stop": "stop", "plan": f"run a plan of {len(c.steps or [])} steps: " + ", then ".join(
+            s.target.id if s.target else f"the {s.place}" for s in (c.steps or []))}.get(
+            c.action, f"navigate to the {(c.place or '').replace('_', ' ')}" + (f" at ({c.goal[0]:.2f}, {c.goal[1]:.2f}) m"
+                                                                                 if c.goal else ""))
+        out.print(f"[bold green]the robot will[/bold green] {what} [dim](command {c.id})[/dim]")
+    elif res.command is not None:
         t = res.command.target
         what = " ".join(filter(None, [t.color, t.cls]))
         where = f" in the {t.scene.replace('_', ' ')}" if t.scene else ""

@@ -211,13 +211,35 @@ class NLU:
                                        world_size=len(world))
             return GroundingResult({"action": "stop"}, None, root, seconds=seconds, world_size=len(world))
         steps = [s for s in root if s.startswith(("navigate(", "goto("))]
-        if len(steps) >= 2 or any(s.startswith("goto(") for s in steps):
+        sequence = len(steps) >= 2 and self._ordered_steps(phrase, inf) is not None
+        if sequence or any(s.startswith("goto(") for s in steps):
             cmd, why = self._steps_command(phrase, inf, world, places, steps)
             seconds = time.perf_counter() - t0
             return GroundingResult(cmd, why, root, seconds=seconds, world_size=len(world))
         if not targets:
             return GroundingResult(None, self._why_no_match(tree, phrase, inf, world), root, seconds=seconds,
                                    world_size=len(world))
+        sets = inf.phrase_sets(phrase)
+        own: list[str] = []
+
+        def target_words(p: Phrase) -> None:  # the target's own description, not its landmark's
+            if any(x.startswith("relative(") for x in sets[id(p)]):
+                return
+            own.extend(sets[id(p)])
+            for c in p.children:
+                target_words(c)
+
+        target_words(phrase)
+        said = Constraints.of(own)
+        clash = [" and ".join(sorted(v)) for v in (said.colors, said.regions, said.relations) if len(v) > 1]
+        if clash:  # "the red blue cup", "the cup in the kitchen in the office": one target cannot be both
+            return GroundingResult(None, f"contradictory description of one target: {'; '.join(clash)}", root,
+                                   seconds=seconds, world_size=len(world))
+        if len(targets) > 1 and any(x.startswith(("relative(", "ordinal(", "spatial_relation(")) for v in sets.values()
+                                    for x in v):
+            # a superlative, relation or ordinal singles out one object: several answers mean a misreading
+            return GroundingResult(None, f"{len(targets)} objects fit {phrase.text()!r} and the relation or ordinal "
+                                         f"in it does not single one out", root, seconds=seconds, world_size=len(world))
         unknown = self._unknown_modifiers(tree, phrase, inf)
         if unknown:  # "the farthest cup in the zoo": do not drop what the robot cannot understand
             return GroundingResult(None, f"the description of the target has unknown word(s) "
@@ -253,8 +275,7 @@ class NLU:
             if len(kids) == 1:
                 p = kids[0]
                 continue
-            own = [x for x in sets[id(p)] if x.startswith(("navigate(", "goto("))]
-            return own if len(own) == 1 else None
+            return None  # no phrase joins two steps: one goal (possibly ambiguous), not a plan
 
     @staticmethod
     def _step(sym: str, world: WorldModel, places) -> dict | str:
@@ -272,7 +293,7 @@ class NLU:
 
     def _steps_command(self, phrase: Phrase, inf, world: WorldModel, places, steps: list[str]
                        ) -> tuple[dict | None, str | None]:
-        order = self._ordered_steps(phrase, inf) if len(steps) >= 2 else steps
+        order = (self._ordered_steps(phrase, inf) or None) if len(steps) >= 2 else steps
         if isinstance(order, str):
             return None, order
         if order is None or sorted(order) != sorted(steps):

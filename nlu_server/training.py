@@ -201,10 +201,9 @@ def evaluate_constructs(nlu: NLU, path: Path = HELDAPART_CONSTRUCTS, seed: int =
     target is that object. A line with ``"construct": "refusal"`` is grounded in its site's true
     world and is right when there is no command and the reason names ``word``."""
     from nlu_server.generator import world_for_construct
+    from nlu_server.places import SitePlaces
     from shared.site import load_site
     from shared.world import true_world
-
-    from nlu_server.places import SitePlaces
 
     rng = random.Random(seed)
     per: dict[str, dict] = {}

@@ -59,6 +59,10 @@ class LocalizerConfig(BaseModel):
 # points and a densified map (see the fields); ATE ≈ 5 mm on the site routes.
 SIM_CONFIG = LocalizerConfig(max_range=25.0, voxel_size=0.1, fixed_threshold=0.05, kernel=0.0009, register_raw=True,
                              densify_step=0.02)
+# ... with loop closure behind it, for the agent online (AgentConfig(localizer=SIM_LOOPS_CONFIG)); not the
+# default: in the simulator kiss-icp alone is at 7 mm ATE and the graph only pays off with noisier odometry
+# (docs/results.md, "Loop closure and the pose graph").
+SIM_LOOPS_CONFIG = SIM_CONFIG.model_copy(update={"loops": LoopConfig()})
 
 
 def scan_points(ranges: np.ndarray, angle_min: float, angle_increment: float, max_range: float,

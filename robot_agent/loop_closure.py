@@ -64,6 +64,10 @@ class LoopConfig(BaseModel):
     effective_points: int = Field(60, ge=1, description="the information counts at most this many independent points")
     optimize_every: int = Field(5, ge=1, description="solve the graph at most every this many keyframes (when closures are new)")
     cauchy: float = Field(1.0, gt=0, description="Cauchy kernel scale (whitened units)")
+    odom_sigma_xy: float = Field(0.02, gt=0, description="odometry chain between keyframes: position noise (m) ...")
+    odom_sigma_xy_per_m: float = Field(0.02, ge=0, description="... plus this per metre driven")
+    odom_sigma_yaw_deg: float = Field(0.5, gt=0, description="... heading noise (deg) ...")
+    odom_sigma_yaw_per_m_deg: float = Field(1.0, ge=0, description="... plus this per metre driven")
     second_pass: bool = Field(True, description="finish(): search again over every keyframe on the corrected trajectory")
 
 
@@ -244,7 +248,8 @@ class LoopCloser:
     def __init__(self, config: LoopConfig | None = None):
         self.config = config or LoopConfig()
         cfg = self.config
-        self.graph = PoseGraph(cauchy=cfg.cauchy)
+        self.graph = PoseGraph(cfg.odom_sigma_xy, cfg.odom_sigma_xy_per_m, cfg.odom_sigma_yaw_deg,
+                               cfg.odom_sigma_yaw_per_m_deg, cauchy=cfg.cauchy)
         self.keyframes: list[Keyframe] = []
         self.closures: list[Closure] = []
         self.stats = LoopStats()

@@ -133,6 +133,8 @@ def test_issue_examples_reach_the_geometric_answer(nlu, site1):
     ("go to the last chair", "last"),
     ("go to the sixth closest chair", "sixth"),
     ("go to the cup closer to the sink", "closer"),       # not spell-corrected into 'closest'
+    ("go to the red blue cup", "contradictory"),
+    ("go to the cup in the kitchen in the office", "contradictory"),
 ])
 def test_meaning_changing_words_are_refused_by_name(nlu, site1, text, word):
     r = nlu.understand(text, site1[1])
@@ -258,3 +260,25 @@ def test_compact_world_keeps_the_landmark(nlu, site_name):
         small = nlu.ground(parsed, compact_world(world, [sy.scene(s) for s in scenes], cls)).command
         assert full is not None and small is not None, ins["text"]
         assert small["target"]["id"] == full["target"]["id"], ins["text"]
+
+
+def test_pipeline_stop_and_place_need_no_perception(nlu):
+    """'stop' and 'go to the kitchen' go out without asking perception; an object step does ask."""
+    from nlu_server.instruction import InstructionPipeline
+    from shared.messages import InstructRequest
+
+    asked = []
+
+    def perceive(z, p, left):
+        asked.append((z, p))
+        return WorldModel(objects=[obj("c1", "cup", "red", 2, 0, "kitchen")], robot_pose=Pose2D(0.0, 0.0, 0.0))
+
+    pipe = InstructionPipeline(nlu)
+    res, _ = pipe.run(InstructRequest(text="stop", robot="husky1", dry_run=True), perceive)
+    assert res.ok and res.command.action == "stop" and not asked
+    res, _ = pipe.run(InstructRequest(text="drive to the kitchen", robot="husky1", dry_run=True), perceive)
+    assert res.ok and res.command.place == "kitchen" and res.command.goal is None and not asked
+    res, _ = pipe.run(InstructRequest(text="go to the red cup and then to the kitchen", robot="husky1",
+                                      dry_run=True), perceive)
+    assert asked and res.ok and res.command.action == "plan", res.no_match
+    assert [s.target.id if s.target else s.place for s in res.command.steps] == ["c1", "kitchen"]
