@@ -120,7 +120,7 @@ def test_failure_paths_are_clear_bounded_and_the_service_keeps_serving(dep):
     assert not r.ok and r.command is None and "no keyboard" in r.no_match
     with pytest.raises(InstructError) as e:
         send_instruction(s, "go to the cup", "husky1", service="ghost", timeout=1.0)
-    assert e.value.code == "timeout" and "ghost" in str(e.value)
+    assert e.value.code == "no_service" and "ghost" in str(e.value)  # nobody serves it: not a timeout
     assert alive_services(s) == ["nlu1"]
 
 
