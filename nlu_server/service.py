@@ -47,6 +47,7 @@ from shared.messages import (
     InstructResult,
     PoseMsg,
     WorldModelMsg,
+    check_pose,
     decode,
     encode,
 )
@@ -108,6 +109,11 @@ class NLUService:
             m = decode(sample.payload.to_bytes(), PoseMsg)
         except DecodeError as e:
             log.debug("ignoring a bad pose on %s: %s", sample.key_expr, e)
+            return
+        try:
+            check_pose(m.pose)
+        except ValueError as e:  # never ground from a pose that cannot be true
+            log.warning("ignoring the pose of %s: %s", m.robot, e)
             return
         with self._lock:
             self._poses[m.robot] = Pose2D(*m.pose)

@@ -170,7 +170,13 @@ class RobotRuntime:
         s = self.settings
         return Executor(s.robot, lambda: self.agent.pose, lambda pose: self.agent.set_pose(pose), report, speed=s.speed,
                         yaw_rate=s.yaw_rate, rate=s.rate, on_start=self._preempted.set, on_pose=self._publish_pose,
-                        bounds=s.truth_bounds)
+                        bounds=s.truth_bounds, resolve_place=self._place_goal)
+
+    def _place_goal(self, place: str) -> tuple[float, float] | None:
+        """Where to drive for "go to the <place>": the most open free point the robot's own map of
+        labelled places names so (None: the robot has not mapped that place)."""
+        places = getattr(self.service, "places", None)
+        return places.place_map().free_point(place) if places is not None else None
 
     def _publish_pose(self, pose: Pose2D, stamp: float) -> None:
         self.agent.publisher.pose(PoseMsg(robot=self.settings.robot, stamp=stamp, pose=[pose.x, pose.y, pose.yaw]))

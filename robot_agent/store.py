@@ -620,6 +620,9 @@ def parse_time_range(text: str, now: float | None = None) -> tuple[float, float]
     eps = 1e-9
     lo = _time_value(lo_txt, now) if lo_txt.strip() else -math.inf
     hi = _time_value(hi_txt, now) if hi_txt.strip() else math.inf
+    for name, v, given in (("start", lo, lo_txt), ("end", hi, hi_txt)):
+        if given.strip() and not math.isfinite(v):  # nan, 1e400: would silently select nothing
+            raise ValueError(f"bad _time range {text!r}: the {name} {given.strip()!r} is not a finite time")
     if s[0] == "]":
         lo += eps
     if s[-1] == "[":

@@ -8,10 +8,11 @@ compressed: colour as JPEG, depth as 16-bit PNG in millimetres.
 from __future__ import annotations
 
 import hashlib
+import math
 from typing import Any, ClassVar, Literal, TypeVar
 
 import msgpack
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from shared.modes import Mode, ModeName
 
@@ -169,6 +170,19 @@ class WorldModelMsg(Message):
     worker: str = ""
 
 
+MAX_POSE_M = 1e5  # a map-frame coordinate beyond 100 km is not a robot's pose
+
+
+def check_pose(v) -> list[float]:
+    """``v`` as an (x, y, yaw) pose, or ``ValueError``: finite, within ``MAX_POSE_M`` of the
+    map origin (a NaN or a 1e308 would be grounded as if valid)."""
+    if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+        raise ValueError(f"the pose {list(v)} is not finite")
+    if abs(v[0]) > MAX_POSE_M or abs(v[1]) > MAX_POSE_M:
+        raise ValueError(f"the pose {list(v)} is more than {MAX_POSE_M:g} m from the map origin")
+    return [float(x) for x in v]
+
+
 class InstructRequest(Message):
     SCHEMA: ClassVar[str] = "cnlu.InstructRequest/1"
     text: str
@@ -178,6 +192,11 @@ class InstructRequest(Message):
     timeout_s: float = Field(30.0, gt=0, le=600, description="bound on the whole instruction (perception included)")
     robot_pose: list[float] | None = Field(None, min_length=3, max_length=3,
                                            description="ground relative to this map-frame pose instead of the robot's current one")
+
+    @field_validator("robot_pose")
+    @classmethod
+    def _sane_pose(cls, v: list[float] | None) -> list[float] | None:
+        return None if v is None else check_pose(v)
 
 
 class InstructResult(Message):

@@ -91,6 +91,20 @@ class PlaceMap:
         best = int(np.argmax(votes))
         return self.labels[best], float(votes[best] / max(votes.sum(), 1e-9))
 
+    def free_point(self, label: str, min_confidence: float = 0.5) -> tuple[float, float] | None:
+        """A point inside the place ``label`` to drive to: of the free cells the map names
+        ``label`` (confidently), the one farthest from anything else (walls, furniture the
+        LIDAR saw, other places, unseen space); None when the map names no such cell."""
+        if label not in self.labels:
+            return None
+        inside = ((self.label == self.labels.index(label)) & ~self.occupied
+                  & (self.confidence >= int(round(min_confidence * 255))))
+        if not inside.any():
+            return None
+        clearance = ndimage.distance_transform_edt(inside)
+        r, c = np.unravel_index(int(np.argmax(clearance)), clearance.shape)
+        return (float(self.origin[0] + (c + 0.5) * self.resolution), float(self.origin[1] + (r + 0.5) * self.resolution))
+
     def labels_in_view(self, pose, yaw_offset: float, hfov: float, max_range: float = 3.5,
                        min_share: float = 0.05) -> dict[str, float]:
         """Places a camera at ``pose`` (x, y, yaw of the robot; the optical axis at

@@ -132,3 +132,13 @@ def test_objects_of_a_simulated_drive_get_the_room_they_stand_in(name):
     b.cuts = False
     m = b.snapshot()
     assert any(m.label_at(o.pose[:2])[0] != site.object_scene(o) for o in site.objects)
+
+
+def test_a_place_goal_is_the_most_open_free_point_of_that_place():
+    m = _two_rooms().snapshot()
+    x, y = m.free_point("kitchen")
+    assert m.label_at((x, y))[0] == "kitchen" and not m.occupied[m.cell((x, y))]
+    assert 1.0 < x < 3.0 and abs(y) < 1.0  # the middle of room B (x in 0..4, y in -2..2), clear of its walls
+    x, y = m.free_point("hallway")
+    assert -3.0 < x < -1.0 and abs(y) < 1.0
+    assert m.free_point("office") is None  # a place the robot has not mapped: no goal, never a guess

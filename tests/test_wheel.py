@@ -88,7 +88,8 @@ def test_the_installed_tables_run_from_outside_the_checkout(installed):
     assert r.returncode == 0, r.stderr[-3000:]
     report = json.loads(r.stdout.strip().splitlines()[-1])
     rows = report["rows"]
-    assert len(rows) == 6 and {row["site"] for row in rows} == {"site1"}
+    paper = [row for row in rows if not row.get("relation")]
+    assert len(paper) == 6 and {row["site"] for row in rows} == {"site1"}
     assert all(row["same_command_as_b"] for row in rows)
     # the instructions that name an object the route shows are grounded (the blue cup is not seen)
-    assert sum(row["command"]["OF+AP"] is not None for row in rows) >= 5
+    assert sum(row["command"]["OF+AP"] is not None for row in paper) >= 5
