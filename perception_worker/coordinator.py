@@ -147,7 +147,9 @@ def request_world_model(session: zenoh.Session, robot: str, scenes: Sequence[str
             with lock:
                 failed[i] = e
 
-    with ThreadPoolExecutor(max(n, 1)) as ex:
+    with ThreadPoolExecutor(max(n, 1) + 1) as ex:
+        # the robot's map of places is fetched while the workers perceive (it names the objects' places after)
+        place_map = ex.submit(fetch_place_map, session, robot, max(0.2, min(PLACE_MAP_TIMEOUT_S, timeout)))
         list(ex.map(lambda iw: run(*iw), enumerate(names)))
     for e in failed.values():
         if e.code not in RETRYABLE:
@@ -165,7 +167,7 @@ def request_world_model(session: zenoh.Session, robot: str, scenes: Sequence[str
             raise PerceptionError(e.code, f"{e} (retry on {', '.join(survivors)} failed too)")
     wm = merge_models([parts[i] for i in sorted(parts)], fusion)
     t_places = time.perf_counter()
-    attribute_places(wm, fetch_place_map(session, robot, max(0.2, min(PLACE_MAP_TIMEOUT_S, deadline - time.monotonic()))))
+    attribute_places(wm, place_map.result())
     wm.timings["places"] = time.perf_counter() - t_places
     wm.timings["request_wall"] = time.perf_counter() - t0
     wm.timings["workers"] = float(n)

@@ -244,6 +244,7 @@ class StoreQueryable:
         self.cache = PayloadCache(cache_bytes)
         self._digests: "OrderedDict[str, str]" = OrderedDict()  # key → whole payload's digest (bounded)
         self._digest_lock = threading.Lock()
+        self._place_bytes: tuple[object, bytes] | None = None  # (the map, its wire form)
         self._inbox: queue.Queue = queue.Queue()
         self.served = 0
         self.errors = 0
@@ -362,7 +363,14 @@ class StoreQueryable:
         return self.places.viewed_entries(self.store, self.robot, ke.intersects, time_range, served)
 
     def _answer_places(self, q: zenoh.Query) -> None:
-        q.reply(places_key(self.robot), self.places.place_map().to_bytes(), encoding=zenoh.Encoding(PLACE_MAP_ENCODING))
+        place_map = self.places.place_map()
+        with self._digest_lock:  # the map's bytes, kept while the map is the same (compressing costs tens of ms)
+            cached = self._place_bytes
+        if cached is None or cached[0] is not place_map:
+            cached = (place_map, place_map.to_bytes())
+            with self._digest_lock:
+                self._place_bytes = cached
+        q.reply(places_key(self.robot), cached[1], encoding=zenoh.Encoding(PLACE_MAP_ENCODING))
 
     def close(self) -> None:
         for queryable in (self._queryable, self._places_queryable, self._shows_queryable):
