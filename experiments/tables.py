@@ -177,8 +177,9 @@ class Deployment:
         self.launcher = Launcher(log=open(tmp / "deployment.log", "w")).__enter__()
         try:
             self.launcher.start("router", router_cmd(self.ep))
+            # the route's labels are the true ones, exact where the robot crosses into the next place
             self.launcher.start("store", [PY, "-m", "robot_agent.cli", "serve-store", str(tmp / "store.mcap"),
-                                          "--robot", self.robot, "--connect", self.ep], ready_timeout=60)
+                                          "--robot", self.robot, "--connect", self.ep, "--place-cuts"], ready_timeout=60)
             self.launcher.start("worker", worker_cmd(self.ep, "w1", spec, self.processes,
                                                      tmp / "results.sqlite" if self.cache else None), ready_timeout=120)
             self.launcher.start("nlu", nlu_cmd(self.ep, "nlu1"), ready_timeout=120)

@@ -370,6 +370,8 @@ def serve_store(
     connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
     robot: Annotated[Optional[str], typer.Option("--robot", "-r", help="robot whose observations to serve (default: the one the log holds)")] = None,
     cache_mb: Annotated[float, CACHE] = 256.0,
+    place_cuts: Annotated[bool, typer.Option(help="cut the map of places where the stored labels change "
+                                             "(for exact labels, e.g. recorded routes; shared/places.py)")] = False,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Serve a recorded log's observations on robots/<robot>/obs/** (with the liveliness token) until Ctrl-C."""
@@ -389,7 +391,8 @@ def serve_store(
         session = open_session(connect)
     except ZenohConfigError as e:
         _fail(str(e), session_exit(e))
-    with session, RobotService(session, robot, store, live=False, cache_bytes=int(cache_mb * 2**20)) as svc:
+    with session, RobotService(session, robot, store, live=False, cache_bytes=int(cache_mb * 2**20),
+                               place_cuts=place_cuts) as svc:
         print(f"READY robot={robot} source=store:{log.name} stored={len(store)}", flush=True)
         stop.wait()
         served = svc.queryable.served

@@ -63,6 +63,7 @@ from shared.messages import (
     observation_digest,
     rgbd_part,
 )
+from shared.places import PlaceMapBuilder
 from shared.vocabulary import SCENE_LABELS, SENSORS
 
 log = logging.getLogger("cnlu.agent.service")
@@ -436,11 +437,12 @@ class RobotService:
 
     def __init__(self, session: zenoh.Session, robot: str, store: ObservationStore, scenes: list[str] | None = None,
                  executor_factory=None, live: bool = True, query_workers: int = 2, cache_bytes: int = 256 * 2**20,
-                 publisher: LivePublisher | None = None):
+                 publisher: LivePublisher | None = None, place_cuts: bool = False):
         self.session = session
         self.robot = check_chunk(robot, "robot name")
         self.publisher = publisher if publisher is not None else LivePublisher(session, robot, scenes) if live else None
-        self.places = PlaceIndex().attach(store)
+        # place_cuts: cut free space where the stored labels change (only for exact labels, shared/places.py)
+        self.places = PlaceIndex(builder=PlaceMapBuilder(cuts=place_cuts)).attach(store)
         self.queryable = StoreQueryable(session, store, robot, workers=query_workers, cache_bytes=cache_bytes,
                                         places=self.places)
         self.commands = CommandService(session, robot, executor_factory) if executor_factory else None

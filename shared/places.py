@@ -23,7 +23,11 @@ split free space into regions; a region takes the label of the labelled poses in
 (their majority), so an opening is divided where the robot passed from one room into the other,
 not where the nearest poses happen to be. A region no labelled pose stood in (a corner cut off by
 two cuts) keeps its cells' nearest-pose labels. A crossing within ``cut_skip`` of an earlier
-cut draws none (the robot going back and forth through one opening).
+cut draws none (the robot going back and forth through one opening). The cuts trust where the
+label changed: they are on (``cuts=True``) where the labels are exact at the crossings (true or
+given labels, e.g. the recorded routes); with a scene classifier that changes its label only
+after the door they hand a stretch of the next room to the previous one, so they are off by
+default (docs/results.md).
 
 The robot builds the map (:class:`PlaceMapBuilder`, from its scans); what travels is the
 compact :class:`PlaceMap` (one label and one confidence per cell, and the occupied cells).
@@ -167,7 +171,7 @@ class PlaceMapBuilder:
     The grid grows as the robot explores (``margin`` metres beyond each new scan's reach)."""
 
     def __init__(self, resolution: float = 0.1, max_range: float = 8.0, beam_step: int = 2, near: float = 0.5,
-                 margin: float = 4.0, cut_reach: float = 15.0, cut_skip: float = 0.5, cuts: bool = True):
+                 margin: float = 4.0, cut_reach: float = 15.0, cut_skip: float = 0.5, cuts: bool = False):
         self.resolution, self.max_range, self.beam_step, self.near, self.margin = (
             resolution, max_range, beam_step, near, margin)
         self.cut_reach, self.cut_skip, self.cuts = cut_reach, cut_skip, cuts

@@ -117,7 +117,7 @@ def test_objects_of_a_simulated_drive_get_the_room_they_stand_in(name):
     without a wall; site 2's lobby onto the office through a 12 m opening)."""
     site = load_site(site_path(name))
     drv = RouteDriver(SimWorld.from_site(site), config=DriveConfig(camera_every=10**9, render_color=False))
-    b = PlaceMapBuilder()
+    b = PlaceMapBuilder(cuts=True)  # the true labels change exactly where the robot crosses
     for k, step in enumerate(drv):
         if k % 8 == 0:
             s = step.scan
