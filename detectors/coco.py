@@ -32,6 +32,8 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterable
 
+from detectors.boxes import nms
+from shared.detection import Detection
 from shared.vocabulary import OBJECT_CLASSES
 
 COCO_NAMES: tuple[str, ...] = (
@@ -93,6 +95,17 @@ class CocoClasses:
         """A clear sentence when some of ``asked`` are classes this detector never reports, else None."""
         missing = unsupported(self.classes, asked)
         return unsupported_message(self.backend, missing) if missing else None
+
+    def _detections(self, boxes, scores, labels, lb, image) -> list[Detection]:
+        """Boxes (letterboxed input pixels) with their scores and COCO label indices → the
+        project's detections: suppressed per class, mapped back onto ``image`` and clipped to it."""
+        keep = nms(boxes, scores, labels, self.iou_threshold)
+        boxes = lb.to_image(boxes[keep])
+        ih, iw = image.shape[:2]
+        boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, iw)
+        boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, ih)
+        return [Detection(str(self.mapped[labels[k]]), float(scores[k]), tuple(float(v) for v in b))
+                for k, b in zip(keep, boxes)]
 
     def _warn_unsupported(self, asked: Iterable[str]) -> None:
         said = self.__dict__.setdefault("_said", set())

@@ -1,14 +1,14 @@
 """The ``nanodet`` backend: a NanoDet-Plus ONNX export (COCO classes), e.g. OpenCV Model Zoo's
 ``object_detection_nanodet_2022nov.onnx`` (Apache-2.0).
 
-Layout (:data:`LAYOUT`): one input ``[1, 3, S, S]``, a letterboxed **BGR** image normalised with
-ImageNet's per-channel mean and std (in 0..255 units); per stride 8, 16 and 32 two outputs, a class
-score tensor ``[1, N, 80]`` (already sigmoid) and a box-distribution tensor ``[1, N, 4 * B]``
-(B = 8 bins per side: softmax over the bins, the expected bin times the stride is the distance
-from the point to the left, top, right and bottom side), ``N = (S / stride)²`` points at the
-centres of the stride grid's cells, row-major. The output order differs between exporters, so the tensors
-are picked by shape. Detections are suppressed per class and their COCO names mapped onto the
-project's classes (:mod:`detectors.coco`).
+Layout (:data:`LAYOUT`): a single ``[1, 3, S, S]`` input holding the letterboxed image in **BGR**
+order, standardised per channel (ImageNet statistics, 0..255 scale). Three feature levels (strides
+8, 16, 32) each give a ``[1, N, 80]`` tensor of class probabilities and a ``[1, N, 4 * B]`` tensor
+that describes, for each of the four box sides, a distribution over B = 8 distance bins; the
+decoded distance of a side is the bins' mean under that distribution, in units of the stride.
+The N anchor points of a level are its grid cells' centres in row-major order. Exporters order
+the outputs differently, so they are matched by shape. Boxes are suppressed per class and the COCO
+names translated to the project's classes (:mod:`detectors.coco`).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from detectors.boxes import letterbox, nms
+from detectors.boxes import letterbox
 from detectors.coco import COCO_NAMES, COCO_TO_CNLU, CocoClasses, project_classes
 from detectors.runtime import ModelLayoutError, open_model
 from shared.detection import Detection
@@ -107,10 +107,4 @@ class NanoDetDetector(CocoClasses):
         boxes = np.concatenate(all_boxes)
         scores = np.concatenate(all_scores).astype(np.float64)
         labels = np.concatenate(all_labels)
-        keep = nms(boxes, scores, labels, self.iou_threshold)
-        boxes = lb.to_image(boxes[keep])
-        ih, iw = image.shape[:2]
-        boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, iw)
-        boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, ih)
-        return [Detection(str(self.mapped[labels[k]]), float(scores[k]), tuple(float(v) for v in b))
-                for k, b in zip(keep, boxes)]
+        return self._detections(boxes, scores, labels, lb, image)

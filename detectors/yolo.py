@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detectors.boxes import letterbox, nms
+from detectors.boxes import letterbox
 from detectors.coco import COCO_NAMES, COCO_TO_CNLU, CocoClasses
 from detectors.runtime import ModelLayoutError, open_model
 from shared.detection import Detection
@@ -88,10 +88,4 @@ class YoloDetector(CocoClasses):
         cx, cy, w, h = out[:4, sel]
         boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
         scores, labels = scores[sel].astype(np.float64), labels[sel]
-        keep = nms(boxes, scores, labels, self.iou_threshold)
-        boxes = lb.to_image(boxes[keep])
-        ih, iw = image.shape[:2]
-        boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, iw)
-        boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, ih)
-        return [Detection(str(self.mapped[labels[k]]), float(scores[k]), tuple(float(v) for v in b))
-                for k, b in zip(keep, boxes)]
+        return self._detections(boxes, scores, labels, lb, image)

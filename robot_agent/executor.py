@@ -94,29 +94,16 @@ class Executor:
             if cmd.action == "stop":
                 self._status(cmd.id, "arrived", 1.0, "stopped")
                 continue
-            if cmd.action == "plan":
-                if self._superseded(cmd):
-                    self._status(cmd.id, "cancelled", 0.0, "superseded by a later command")
-                    continue
-                self._cancel.clear()
-                self.current = cmd.id
-                try:
-                    self._plan(cmd)
-                except Exception as e:  # never let one command kill the executor
-                    log.exception("plan %s failed", cmd.id)
-                    self._status(cmd.id, "failed", message=f"{type(e).__name__}: {e}")
-                finally:
-                    self.current = None
-                continue
             if self._superseded(cmd):
                 self._status(cmd.id, "cancelled", 0.0, "superseded by a later command")
                 continue
+            run, what = (self._plan, "plan") if cmd.action == "plan" else (self._navigate, "command")
             self._cancel.clear()
             self.current = cmd.id
             try:
-                self._navigate(cmd)
+                run(cmd)
             except Exception as e:  # never let one command kill the executor
-                log.exception("command %s failed", cmd.id)
+                log.exception("%s %s failed", what, cmd.id)
                 self._status(cmd.id, "failed", message=f"{type(e).__name__}: {e}")
             finally:
                 self.current = None

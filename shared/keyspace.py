@@ -94,7 +94,11 @@ def obs_fetch_selector(robot: str, scene: str | None, sensor: str, seq_ending: s
     any label): every seq (``.../<sensor>/**``), or with ``seq_ending`` only the seqs whose
     last digits are these (``.../<sensor>/$*<digits>``)."""
     s = ANY if scene is None else scene_chunk(scene)
-    base = f"{ROBOTS}/{check_chunk(robot, 'robot name')}/obs/{s}/{_sensor_chunk(sensor)}"
+    return _seqs(f"{ROBOTS}/{check_chunk(robot, 'robot name')}/obs/{s}/{_sensor_chunk(sensor)}", seq_ending)
+
+
+def _seqs(base: str, seq_ending: str | None) -> str:
+    """``base`` followed by every seq (``/**``) or by the seqs ending in ``seq_ending`` (``/$*<digits>``)."""
     if seq_ending is None:
         return f"{base}/{ALL_KEYS}"
     if not seq_ending.isdigit():
@@ -138,12 +142,8 @@ def shows_selector(robot: str, place: str | None = None, cls: str | None = None,
 def shows_fetch_selector(robot: str, place: str | None, cls: str, sensor: str, seq_ending: str | None = None) -> str:
     """As :func:`obs_fetch_selector`, for the frames that show ``cls`` in ``place`` (``None``: any place)."""
     p = ANY if place is None else scene_chunk(place)
-    base = f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{p}/{_class_chunk(cls)}/{_sensor_chunk(sensor)}"
-    if seq_ending is None:
-        return f"{base}/{ALL_KEYS}"
-    if not seq_ending.isdigit():
-        raise KeyError_(f"a seq ending is digits, got {seq_ending!r}")
-    return f"{base}/$*{seq_ending}"
+    return _seqs(f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{p}/{_class_chunk(cls)}/{_sensor_chunk(sensor)}",
+                 seq_ending)
 
 
 def shows_tree(robot: str | None = None) -> str:
