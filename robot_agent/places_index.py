@@ -148,15 +148,14 @@ class PlaceIndex:
         each once, under ``shows/<place>/<class>/rgbd/<seq>`` for the first (place, class) the get
         asks for among the places it was taken in or views and the classes it shows."""
         place_map = self.place_map()
-        places = [p for p in dict.fromkeys([*place_map.labels, *(e.scene for e in store.query(
-            lambda k: "/rgbd/" in k))]) if intersects(shows_selector(robot, p))]
+        entries = [e for e in store.query(lambda k: "/rgbd/" in k, time_range) if e.robot == robot]
+        places = [p for p in dict.fromkeys([*place_map.labels, *(e.scene for e in entries)])
+                  if intersects(shows_selector(robot, p))]
         if not places:
             return []
         classes = [c for c in OBJECT_CLASSES if any(intersects(shows_selector(robot, p, c)) for p in places)]
         out = []
-        for e in store.query(lambda k: "/rgbd/" in k, time_range):
-            if e.robot != robot:
-                continue
+        for e in entries:
             shown = [c for c in self.shows(e.seq) if c in classes]
             if not shown:
                 continue
