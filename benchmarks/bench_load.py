@@ -17,8 +17,13 @@ Prints throughput and p50/p95/max latency, overall and per outcome.
 ``instruct``: a router, an observation store serving the simulator's recording of ``--site``'s
 route (the frames ``nlu-server bench tables`` uses, rendered once and cached under
 ``data/bench/``), one perception worker (``--detector cnlu``, the trained detector, or
-``oracle``, true boxes) and the NLU service; the instructions are the site's six paper
-instructions. For ``build``: a router, a stand-in store (``deploy.probe store``) and
+``oracle``, true boxes; ``--workers`` of them, default 1, ``--worker-processes`` frame processes
+each) and the NLU service; the instructions are the site's six paper instructions. The workers
+keep no per-frame results unless ``--result-cache`` (one SQLite file, shared: a repeated
+instruction is then answered from it; the hits are counted from the world models the NLU service
+publishes). The CPU seconds of every process of the deployment (router, store, workers and their
+frame processes, NLU service; read from ``/proc``) over the run give the CPU seconds per answer and
+the bound on throughput they set on this machine (cores ÷ CPU seconds per answer). For ``build``: a router, a stand-in store (``deploy.probe store``) and
 ``--workers`` perception workers with the oracle detector (a transport and scheduling load,
 not a perception benchmark).
 """
@@ -52,8 +57,6 @@ def _instructions(sites: list[str]) -> list[dict]:
 
 def _client(idx: int, cfg: dict, start_at: float, out: "mp.Queue") -> None:
     """One client process: ask, record, ask again until the end time."""
-    import zenoh
-
     from shared.messages import DecodeError, ErrorMsg, InstructRequest, InstructResult, decode, encode
     from shared.zenoh_config import open_session
 
@@ -100,6 +103,62 @@ def _client(idx: int, cfg: dict, start_at: float, out: "mp.Queue") -> None:
 
 
 ANSWERS = ("ok", "no_match")  # every other outcome is a failed request
+
+
+def cpu_seconds(roots: list[int]) -> float:
+    """User + system CPU seconds of the processes ``roots`` and all their descendants (``/proc``;
+    0.0 where it cannot be read). Processes that have exited are not counted."""
+    tick = os.sysconf("SC_CLK_TCK")
+    stats: dict[int, tuple[int, float]] = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            f = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        stats[int(d.name)] = (int(f[1]), (int(f[11]) + int(f[12])) / tick)  # ppid, utime + stime
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _) in stats.items():
+        children.setdefault(ppid, []).append(pid)
+    total, todo, seen = 0.0, list(roots), set()
+    while todo:
+        pid = todo.pop()
+        if pid in seen or pid not in stats:
+            continue
+        seen.add(pid)
+        total += stats[pid][1]
+        todo += children.get(pid, [])
+    return total
+
+
+class _WorldModels:
+    """Counts the per-frame cache hits and misses of the world models the NLU service publishes
+    (``nlu/<name>/world/<robot>``, one per instruction)."""
+
+    def __init__(self, connect: str, name: str, robot: str):
+        from shared.keyspace import nlu_world_key
+        from shared.zenoh_config import open_session
+
+        self.hits = self.misses = self.models = 0
+        self._cm = open_session(connect)
+        session = self._cm.__enter__()
+        self._sub = session.declare_subscriber(nlu_world_key(name, robot), self._on)
+
+    def _on(self, sample) -> None:
+        from shared.messages import WorldModelMsg, decode
+
+        try:
+            t = decode(sample.payload.to_bytes(), WorldModelMsg).timings
+        except Exception:
+            return
+        self.models += 1
+        self.hits += int(t.get("cache_hits", 0))
+        self.misses += int(t.get("cache_misses", 0))
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._cm.__exit__(None, None, None)
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -152,13 +211,18 @@ class _LocalInstruct:
 
     name = "nlu1"
 
-    def __init__(self, site: str, detector: str, processes: int, camera_every: int = 20):
+    def __init__(self, site: str, detector: str, processes: int, camera_every: int = 20, workers: int = 1,
+                 cache: bool = False):
         from experiments.tables import Deployment, record_site
 
         payloads, labels, _ = record_site(site, camera_every)
         self.frames = len(payloads)
-        self.dep = Deployment(site, camera_every, detector, processes, oracle_labels=labels).__enter__()
+        self.dep = Deployment(site, camera_every, detector, processes, oracle_labels=labels, cache=cache,
+                              workers=workers).__enter__()
         self.ep = self.dep.ep
+
+    def pids(self) -> list[int]:
+        return [c.proc.pid for c in self.dep.launcher.children if c.proc is not None]
 
     def warm_up(self, robot: str, mode: str) -> None:
         from nlu_server.client import send_instruction
@@ -232,14 +296,18 @@ def main(
     scene: Annotated[list[str], typer.Option("--scene", help="build: scene labels (none: all)")] = [],
     classifier: Annotated[list[str], typer.Option("--classifier", help="build: classifiers (none: all)")] = [],
     self_contained: Annotated[bool, typer.Option("--self-contained", help="build: start router, stand-in store and workers here")] = False,
-    workers: Annotated[int, typer.Option(help="--self-contained: number of workers")] = 2,
+    workers: Annotated[Optional[int], typer.Option(help="--self-contained: number of perception workers (default: "
+                                                   "build 2, instruct 1)")] = None,
     worker_processes: Annotated[int, typer.Option(help="--self-contained: frame processes per worker (0: in the worker)")] = 1,
+    result_cache: Annotated[bool, typer.Option("--result-cache/--no-result-cache",
+                                               help="--self-contained instruct: the workers keep per-frame results")] = False,
     as_json: Annotated[Optional[Path], typer.Option("--json", help="also write the summary to this file")] = None,
 ) -> None:
     """Run the load and print throughput and latency percentiles."""
     if target not in ("instruct", "build"):
         raise typer.BadParameter("--target is instruct or build")
-    local = None
+    local = watch = None
+    cpu0 = 0.0
     if mode not in ("b", "of", "ap", "of+ap"):
         raise typer.BadParameter("--mode is b, of, ap or of+ap")
     cfg = dict(connect=connect, target=target, name=name, robot=robot, clients=clients, duration=duration,
@@ -248,14 +316,30 @@ def main(
     try:
         if self_contained:
             if target == "build":
-                local = _Local(workers, worker_processes)
+                local = _Local(2 if workers is None else workers, worker_processes)
             else:
-                print(f"starting a deployment for {site[0]} (detector {detector})", file=sys.stderr)
-                local = _LocalInstruct(site[0], detector, worker_processes)
+                n = 1 if workers is None else workers
+                print(f"starting a deployment for {site[0]} (detector {detector}, {n} worker(s) × {worker_processes} "
+                      f"frame process(es), result cache {'on' if result_cache else 'off'})", file=sys.stderr)
+                local = _LocalInstruct(site[0], detector, worker_processes, workers=n, cache=result_cache)
                 local.warm_up(robot, mode)
+                watch = _WorldModels(local.ep, local.name, robot)
+                cpu0 = cpu_seconds(local.pids())
             cfg["connect"] = local.ep
         s = run_load(cfg)
+        if watch is not None:
+            cpu = cpu_seconds(local.pids()) - cpu0
+            answers = sum(v for k, v in s["outcomes"].items() if k in ANSWERS)
+            per = cpu / answers if answers else float("nan")
+            s["deployment"] = {"workers": n, "worker_processes": worker_processes, "result_cache": result_cache,
+                               "cores": os.cpu_count(), "cpu_s": round(cpu, 2),
+                               "cpu_s_per_answer": round(per, 4),
+                               # the most answers per second these cores could give at that cost
+                               "cpu_bound_answers_per_s": round(os.cpu_count() / per, 2) if answers else None,
+                               "world_models": watch.models, "cache_hits": watch.hits, "cache_misses": watch.misses}
     finally:
+        if watch is not None:
+            watch.close()
         if local:
             local.close()
     lat = s["latency_ok_s"]
@@ -266,6 +350,12 @@ def main(
           f"{s['throughput_ok_per_s']:.2f} ok/s, latency p50 {lat['p50'] * 1e3:.0f} ms, p95 {lat['p95'] * 1e3:.0f} ms, "
           f"max {lat['max'] * 1e3:.0f} ms; all answers {s['throughput_answered_per_s']:.2f}/s, p50 {ans['p50'] * 1e3:.0f} ms, "
           f"p95 {ans['p95'] * 1e3:.0f} ms; failed {sum(failed.values())} {failed or ''} (load avg {s['load_avg_1m_after']})")
+    if "deployment" in s:
+        d = s["deployment"]
+        print(f"deployment: {d['workers']} worker(s) × {d['worker_processes']} process(es), result cache "
+              f"{'on' if d['result_cache'] else 'off'}: {d['cpu_s_per_answer']:.3f} CPU s per answer → CPU bound "
+              f"{d['cpu_bound_answers_per_s']} answers/s on {d['cores']} cores; per-frame results {d['cache_hits']} "
+              f"from the cache, {d['cache_misses']} computed ({d['world_models']} world models)")
     print(json.dumps(s))
     if as_json:
         as_json.write_text(json.dumps(s, indent=1))

@@ -25,8 +25,8 @@ import typer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from nlu_server.generator import Meaning, random_meaning, world_for  # noqa: E402
 from nlu_server.examples import HANDWRITTEN, load_split  # noqa: E402
+from nlu_server.generator import Meaning, random_meaning, world_for  # noqa: E402
 from nlu_server.nlu import MODELS_DIR, NLU  # noqa: E402
 from nlu_server.training import evaluate  # noqa: E402
 from shared.world import WorldModel, WorldObject  # noqa: E402

@@ -48,10 +48,11 @@ def truth_in_log_frame(site_name: str, log_is_route: bool):
     return [(o.id, o.cls, np.asarray(o.pose[:2]), site.object_scene(o)) for o in site.objects]
 
 
-def measure(site_name: str, log: Path, log_is_route: bool, cuts: bool = True) -> tuple[dict, PlaceIndex]:
+def measure(site_name: str, log: Path, log_is_route: bool, cuts: bool = True,
+            doors: bool = False) -> tuple[dict, PlaceIndex]:
     with ObservationStore(log, read_only=True) as store:
         t0 = time.perf_counter()
-        index = PlaceIndex(builder=PlaceMapBuilder(cuts=cuts)).attach(store)
+        index = PlaceIndex(builder=PlaceMapBuilder(cuts=cuts, doors=doors)).attach(store)
         attach_s = time.perf_counter() - t0
         place_map = index.place_map()
         truth = truth_in_log_frame(site_name, log_is_route)
@@ -113,12 +114,13 @@ def plot(indexes: dict[str, tuple[PlaceIndex, list]], out: Path) -> None:
 @app.command()
 def main(site: list[str] = typer.Option(["site1", "site2"], "--site"), log: Path = typer.Option(None, help="a robot's MCAP log (one --site)"),
          camera_every: int = 20, plot_to: Path = typer.Option(None, "--plot"),
-         cuts: bool = typer.Option(True, help="cut free space where the labels change (shared/places.py)")) -> None:
+         cuts: bool = typer.Option(True, help="cut free space where the labels change (shared/places.py)"),
+         doors: bool = typer.Option(False, help="move each cut to the doorway passed on the way to the crossing")) -> None:
     indexes = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in site:
             path = log if log is not None else write_route_log(Path(tmp) / f"{name}.mcap", name, camera_every)
-            r, index = measure(name, path, log_is_route=log is None, cuts=cuts)
+            r, index = measure(name, path, log_is_route=log is None, cuts=cuts, doors=doors)
             indexes[name] = (index, truth_in_log_frame(name, log is None))
             con.print(f"[bold]{name}[/] ({'log ' + str(log) if log else 'recorded route, true labels'}): "
                       f"objects in their region {r['right']}/{r['objects']} ({100 * r['right'] / r['objects']:.1f} %), "

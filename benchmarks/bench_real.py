@@ -42,8 +42,8 @@ SEQ = DATA / "rgbd" / "7scenes-redkitchen"
 MODELS = {"nanodet": DATA / "models" / "nanodet-m-416-coco.onnx", "yolo": DATA / "models" / "yolov8n-int8-coco.onnx"}
 LABELS = ROOT / "tests" / "data" / "redkitchen_labels.json"
 OBJECTS = ROOT / "tests" / "data" / "redkitchen_objects.json"
-MERGE_RADIUS = {"cup": 0.25, "chair": 0.6, "monitor": 0.8, "keyboard": 0.4}
-MATCH_RADIUS = {"cup": 0.3, "chair": 0.6, "monitor": 0.6, "keyboard": 0.5}
+MERGE_RADIUS = {"cup": 0.25, "chair": 0.6, "monitor": 0.8, "keyboard": 0.4, "sink": 0.6}
+MATCH_RADIUS = {"cup": 0.3, "chair": 0.6, "monitor": 0.6, "keyboard": 0.5, "sink": 0.6}
 
 
 def labelled_frames(labels: dict) -> list[tuple[str, list]]:
@@ -83,7 +83,7 @@ def box_centre_3d(depth: np.ndarray, box, intr, cam_to_level: np.ndarray, whole_
     cu, cv, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4
     crop = depth[int(max(cv - hh, 0)):int(cv + hh) + 1, int(max(cu - hw, 0)):int(cu + hw) + 1].astype(float)
     z = crop[crop > 0]
-    if len(z) < 10 and whole_box:  # a screen reads poorly: the readings of the whole box (its frame)
+    if len(z) < 10 and whole_box:  # a screen or a steel basin reads poorly: the readings of the whole box (its frame)
         whole = depth[int(y0):int(y1) + 1, int(x0):int(x1) + 1].astype(float)
         z = whole[whole > 0]
     if len(z) < 10:
@@ -105,7 +105,7 @@ def make_objects(labels: dict) -> dict:
         img = f.capture()
         cam = f.pose.matrix4() @ img.extrinsics
         for cls, box in frames[name]:
-            c = box_centre_3d(img.depth, box, img.intrinsics, cam, whole_box=cls == "monitor")
+            c = box_centre_3d(img.depth, box, img.intrinsics, cam, whole_box=cls in ("monitor", "sink"))
             if c is not None:
                 placed.append((cls, c, name))
     objects: list[dict] = []
@@ -136,37 +136,44 @@ def make_objects(labels: dict) -> dict:
             "objects": out}
 
 
-def world_model(backend: str, path: Path, objects: dict, poses: str = "dataset", min_score: float = 0.35) -> dict:
-    """The sequence through the agent and the perception pipeline; P/R against the object list."""
+def world_model(backend: str, path: Path, objects: dict, poses: str = "dataset", min_score: float = 0.35,
+                sensor: bool = True, stages: str = "all") -> dict:
+    """The sequence through the agent and the perception pipeline; P/R against the object list.
+    ``sensor``: the frames name their depth camera (Kinect v1: range, flying pixels; see
+    ``perception_worker.stages.denoise``); False: their depth is taken as exact, as a simulator's.
+    ``stages``: ``all`` (B's: denoise, bbox, color and pose on every detection) or ``pose`` (the
+    detectors and pose only: a centre from the box's raw depth readings)."""
     from perception_worker.config import PipelineConfig
     from perception_worker.frame import Frame
     from perception_worker.fusion import fuse
     from perception_worker.pipeline import Pipeline
     from perception_worker.plan import parse_classifiers
     from robot_agent.agent import Agent, AgentConfig
+    from robot_agent.rgbd_replay import KINECT_V1
     from robot_agent.store import ObservationStore
     from shared.messages import encode
 
     classes = sorted({o["cls"] for o in objects["objects"]})
     with tempfile.TemporaryDirectory() as tmp:
         store = ObservationStore(Path(tmp) / "real.mcap", "husky1")
-        src = RGBDReplaySource(SEQ, poses=poses, scenes="kitchen")
+        src = RGBDReplaySource(SEQ, poses=poses, scenes="kitchen", depth_sensor=KINECT_V1 if sensor else None)
         agent = Agent(AgentConfig(keyframes={"distance": 0.0, "angle_deg": 0.0}), store, None)
         t = time.perf_counter()
         agent.run(src, rate=0)
         drive_s = time.perf_counter() - t
         det = load_detector(backend, path)
         pipe = Pipeline(det, PipelineConfig())
-        plan = parse_classifiers([f"detector({c})" for c in classes] + ["pose"])
+        extra = ["denoise", "bbox", "color", "pose"] if stages == "all" else ["pose"]
+        plan = parse_classifiers([f"detector({c})" for c in classes] + extra)
         obs, t = [], time.perf_counter()
         rgbd = [e for e in store.entries if e.sensor == "rgbd"]
         for e in rgbd:
             res = pipe.process(Frame.from_payload(encode(store.message(e))), plan)
-            obs += [o for o in res.objects if o.score >= min_score]
+            obs += [o for o in res.objects if o.score >= pipe._class_min.get(o.cls, min_score)]
         per_frame_ms = 1000 * (time.perf_counter() - t) / max(len(rgbd), 1)
         store.close()
     full = fuse(obs)
-    out = {"backend": backend, "poses": poses, "frames": len(rgbd), "perception_ms_per_frame": round(per_frame_ms, 1),
+    out = {"backend": backend, "poses": poses, "stages": stages, "depth_sensor": KINECT_V1.name if sensor else None, "frames": len(rgbd), "perception_ms_per_frame": round(per_frame_ms, 1),
            "drive_s": round(drive_s, 1), "_objects": full}
     for views, tag in ((1, ""), (2, "_2views")):
         model = [m for m in full if len(m.observations) >= views]
@@ -176,12 +183,18 @@ def world_model(backend: str, path: Path, objects: dict, poses: str = "dataset",
 
 def score_model(model, truth: list[dict], classes: list[str]) -> dict:
     """Precision / recall of a world model against the object list (same class, horizontal distance
-    within MATCH_RADIUS, one-to-one, most confident first) and the matches' 3D centre error."""
-    used, errors, tp = set(), [], 0
+    within MATCH_RADIUS, one-to-one, most confident first), the matches' 3D centre error, and the
+    duplicates: unmatched objects within MATCH_RADIUS (3D) of a listed object another one matched
+    (views of one object that fusion did not merge)."""
+    used, errors, tp, dups = set(), [], 0, 0
     for m in sorted(model, key=lambda o: -o.score):
         cands = [(np.linalg.norm(np.asarray(m.center[:2]) - np.asarray(g["center"][:2])), i) for i, g in enumerate(truth)
                  if g["cls"] == m.cls and i not in used]
+        near_used = any(np.linalg.norm(np.asarray(m.center) - np.asarray(truth[i]["center"])) <= MATCH_RADIUS[m.cls]
+                        for i in used if truth[i]["cls"] == m.cls)
         cands = [c for c in cands if c[0] <= MATCH_RADIUS[m.cls]]
+        if not cands and near_used:
+            dups += 1
         if cands:
             _, i = min(cands)
             used.add(i)
@@ -190,12 +203,12 @@ def score_model(model, truth: list[dict], classes: list[str]) -> dict:
     return {"objects": len(model), "per_class": {c: sum(1 for m in model if m.cls == c) for c in classes},
             "truth": {c: sum(1 for g in truth if g["cls"] == c) for c in classes},
             "precision": round(tp / max(len(model), 1), 3), "recall": round(tp / max(len(truth), 1), 3),
-            "centre_error_m_median": round(float(np.median(errors)), 3) if errors else None,
+            "centre_error_m_median": round(float(np.median(errors)), 3) if errors else None, "duplicates": dups,
             "model": [{"cls": m.cls, "center": [round(float(v), 2) for v in m.center], "score": round(m.score, 2),
                        "views": len(m.observations)} for m in model]}
 
 
-COLORS = {"cup": "tab:red", "chair": "tab:brown", "monitor": "tab:blue", "keyboard": "tab:purple"}
+COLORS = {"cup": "tab:red", "chair": "tab:brown", "monitor": "tab:blue", "keyboard": "tab:purple", "sink": "tab:cyan"}
 
 
 def figures(out_dir: Path, objects: dict, worlds: list[dict], labels: dict, backend: str = "nanodet") -> list[Path]:
@@ -293,6 +306,11 @@ def main() -> None:
     ap.add_argument("--skip-icp", action="store_true", help="leave out the depth odometry (about a minute)")
     ap.add_argument("--skip-world", action="store_true", help="leave out the world-model run")
     ap.add_argument("--voxel", type=float, default=0.05)
+    ap.add_argument("--depth-sensor", choices=("kinect", "none", "both"), default="kinect",
+                    help="world model: frames name their Kinect (range, flying pixels), or not (depth taken as exact, "
+                         "as before issue 17's depth handling), or both, side by side")
+    ap.add_argument("--stages", choices=("all", "pose"), default="all",
+                    help="world model: B's stages (denoise, bbox, color, pose) or the detectors and pose only")
     ap.add_argument("--make-objects", action="store_true", help="rebuild the object list from the labels and stop")
     ap.add_argument("--figures", type=Path, default=ROOT / "out" / "real", help="top-down map and contact sheet here")
     args = ap.parse_args()
@@ -321,15 +339,20 @@ def main() -> None:
         print(f"depth odometry (kiss-icp, voxel {r['voxel_m']}): ATE {r['ate_m']} m over {r['frames']} frames, "
               f"kiss-icp {r['icp_ms_per_frame']} ms/frame wall; the whole replay {r['replay_cpu_ms_per_frame']} ms CPU/frame")
     if not args.skip_world:
-        for backend, path in MODELS.items():
+        sensors = {"kinect": [True], "none": [False], "both": [False, True]}[args.depth_sensor]
+        for backend, path in ((b, p) for b, p in MODELS.items() for _ in sensors):
             if path.exists():
-                r = world_model(backend, path, objects)
+                sensor = sensors[sum(1 for w in out["world"] if w["backend"] == backend)]
+                r = world_model(backend, path, objects, sensor=sensor, stages=args.stages)
                 out["world"].append(r)
-                print(f"world model ({backend}, dataset poses): {r['objects']} objects {r['per_class']} vs truth "
+                print(f"world model ({backend}, dataset poses, stages {args.stages}, depth sensor "
+                      f"{r['depth_sensor'] or 'none (exact depth)'}): {r['objects']} objects {r['per_class']} vs truth "
                       f"{r['truth']}: precision {r['precision']}, recall {r['recall']}, centre error median "
-                      f"{r['centre_error_m_median']} m; seen in >= 2 frames: {r['objects_2views']} objects, precision "
+                      f"{r['centre_error_m_median']} m, {r['duplicates']} duplicates; seen in >= 2 frames: "
+                      f"{r['objects_2views']} objects, precision "
                       f"{r['precision_2views']}, recall {r['recall_2views']}; {r['perception_ms_per_frame']} ms/frame")
-    for p in figures(args.figures, objects, out["world"], labels):
+    shown = [w for w in out["world"] if w["depth_sensor"]] or out["world"]  # the map: the Kinect-aware runs
+    for p in figures(args.figures, objects, shown, labels):
         print(f"figure: {p}")
     for w in out["world"]:
         w.pop("_objects", None)

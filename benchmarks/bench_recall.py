@@ -213,20 +213,24 @@ def main(
     confirm: int = typer.Option(2, help="frames an object resting on below-baseline scores must be seen in"),
     out: Path = typer.Option(None, help="also write every figure to this JSON file"),
     detector: str = typer.Option("cnlu", help="cnlu | cnlu:<onnx> (a card with its passes beside it)"),
+    far_range: float = typer.Option(None, help="PipelineConfig.far_range (default: the pipeline's; 0: no weak "
+                                    "placement beyond the depth range)"),
 ) -> None:
     """Per site: the B world model's misses by cause, then the lowered-threshold idea."""
     lows = sorted({float(t) for t in thresholds.split(",") if t.strip()}, reverse=True)
     plan = parse_classifiers(ALL_CLASSIFIERS)  # B: every classifier, every frame
-    cfg = PipelineConfig()
+    cfg = PipelineConfig() if far_range is None else PipelineConfig(far_range=far_range)
     det_b = load_detector_spec(detector)
     base_thr = max(cfg.min_score, detector_threshold(det_b))
     det_low = load_detector("cnlu", detector.partition(":")[2] or None, score_threshold=min(lows))
     pipe_b = Pipeline(det_b, cfg, detector_id="cnlu")
     pipe_low = Pipeline(det_low, cfg.model_copy(update={"min_score": min(lows)}), detector_id="cnlu-low")
     report: dict = {"camera_every": camera_every, "baseline_threshold": base_thr, "small_px": small_px, "iou": iou,
-                    "confirm": confirm, "sites": {}}
+                    "confirm": confirm, "far_range": cfg.far_range, "sites": {}}
     con.print(f"detector cnlu: B threshold {base_thr:.3f} (pipeline min_score {cfg.min_score}, detector's own "
-              f"{detector_threshold(det_b):.3f}); tried thresholds {lows}")
+              f"{detector_threshold(det_b):.3f}); tried thresholds {lows}; depth range {cfg.denoise.max_range} m, "
+              f"weak placement to {cfg.far_range} m (confirmed: ≥ {cfg.fusion.weak_min_observations} frames, "
+              f"noisy-or ≥ {cfg.fusion.weak_min_confidence})")
     for name in site:
         t0 = time.perf_counter()
         payloads, labels, positions, visible = record(name, camera_every)

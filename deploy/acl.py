@@ -10,7 +10,8 @@ Who may do what, each node recognised by its TLS certificate's common name (mutu
 |                              | subscribe ``robots/**`` (no robot liveliness token); serve           |
 |                              | ``nlu/*/instruct``, announce ``nlu/*/alive``; find workers            |
 | perception workers           | serve ``perception/*/build``, announce ``perception/*/alive``;       |
-|                              | query ``robots/*/obs/**`` and ``robots/*/shows/**``, ask for ``robots/*/alive`` |
+|                              | query ``robots/*/obs/**``, ``robots/*/shows/**`` and ``robots/*/map/poses/**``, |
+|                              | ask for ``robots/*/alive``                                           |
 | robot ``<r>`` (``robot-<r>``) | everything on ``robots/<r>/**`` except put/delete on ``robots/*/cmd`` |
 | instruction clients          | query ``nlu/*/instruct``, ask for ``nlu/*/alive``, follow             |
 |                              | ``robots/*/status``                                                  |
@@ -42,6 +43,7 @@ from shared.keyspace import (
     check_chunk,
     instruct_selector,
     obs_tree,
+    poses_tree,
     robot_selector,
     robot_tree,
     shows_tree,
@@ -85,7 +87,7 @@ def access_control(plan: AclPlan = AclPlan()) -> dict[str, Any]:
         _rule("nlu-asks-workers", ["query"], [build_selector()]),
         _rule("nlu-serves-instruct", ["declare_queryable", "reply"], [instruct_selector()]),
         _rule("worker-serves-build", ["declare_queryable", "reply"], [build_selector()]),
-        _rule("worker-reads-obs", ["query"], [obs_tree(), shows_tree()]),
+        _rule("worker-reads-obs", ["query"], [obs_tree(), shows_tree(), poses_tree()]),
         _rule("nlu-announces", ["liveliness_token", "put"], [alive_selector(NLU), f"{NLU}/*/world/{ALL_KEYS}"]),
         _rule("nlu-finds-workers", LIVELINESS, [alive_selector(PERCEPTION)]),
         _rule("worker-announces", ["liveliness_token"], [alive_selector(PERCEPTION)]),

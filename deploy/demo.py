@@ -43,12 +43,12 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from detectors.coco import NOT_IN_COCO, unsupported_message
 from experiments.figures import table_bar_chart, world_figure
 from experiments.launch import PY, ROOT, Launcher, agent_cmd, free_port, nlu_cmd, router_cmd, worker_cmd
 from experiments.route import record, write_store
 from nlu_server.client import InstructError, StatusWatch, send_instruction
 from nlu_server.nlu import NLU
+from perception_worker.config import FusionConfig, PipelineConfig
 from shared.geometry import Pose2D
 from shared.keyspace import nlu_world_key, obs_key, obs_selector, robot_key
 from shared.messages import RGBD, DecodeError, PoseMsg, WorldModelMsg, decode
@@ -252,10 +252,14 @@ def main(
                                                  "TUM layout) through robot-agent replay-rgbd; needs --detector "
                                                  "nanodet:PATH or yolo:PATH")] = None,
     poses: Annotated[str, typer.Option(help="--real: camera poses, icp (kiss-icp on depth) or dataset")] = "dataset",
+    min_views: Annotated[int, typer.Option(help="--real: a world object must be seen in this many frames (a real "
+                                           "detector's objects seen once are mostly false: benchmarks/bench_real.py); "
+                                           "1: every detection counts", min=1)] = 2,
 ) -> None:
     """Router, robot, perception worker and NLU service; the paper's six instructions; figures; clean shutdown."""
     if real is not None:
-        return run_real(real, detector, out if out != Path("out/demo") else Path("out/demo_real"), poses, processes)
+        return run_real(real, detector, out if out != Path("out/demo") else Path("out/demo_real"), poses, processes,
+                        min_views)
 
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     t_start = time.monotonic()
@@ -525,9 +529,10 @@ def real_figure(worlds: dict, objects: list[dict], instruction: str, out: Path) 
     return path
 
 
-def run_real(real: Path, detector: str, out: Path, poses: str, processes: int) -> None:
-    """Router, ``robot-agent replay-rgbd`` on the real sequence, a worker with the real detector, the NLU
-    service; real-kitchen instructions under B and OF+AP; a top-down figure; clean shutdown."""
+def run_real(real: Path, detector: str, out: Path, poses: str, processes: int, min_views: int = 2) -> None:
+    """Router, ``robot-agent replay-rgbd`` on the real sequence, a worker with the real detector (its
+    world objects seen in ``min_views`` frames or more), the NLU service; real-kitchen instructions
+    under B and OF+AP; a top-down figure; clean shutdown."""
     t_start = time.monotonic()
     if not real.is_dir():
         raise typer.BadParameter(f"no such directory: {real}", param_hint="--real")
@@ -552,9 +557,12 @@ def run_real(real: Path, detector: str, out: Path, poses: str, processes: int) -
             agent = L.start("robot", [PY, "-m", "robot_agent.cli", "replay-rgbd", str(real.resolve()), "--poses", poses,
                                       "--scene", "kitchen", "--rate", "0", "--record", str(rec), "--robot", ROBOT,
                                       "--detector", detector, "--connect", ep], ready_timeout=120)
-            L.start("worker", worker_cmd(ep, "w1", detector, processes), ready_timeout=180)
+            wcfg = out / "worker_config.json"
+            wcfg.write_text(PipelineConfig(fusion=FusionConfig(min_observations=min_views)).model_dump_json(indent=1))
+            L.start("worker", worker_cmd(ep, "w1", detector, processes, None, "--config", str(wcfg)), ready_timeout=180)
             L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=180)
-            plain(f"robot (replay-rgbd, poses {poses}), perception worker w1 ({kind}) and NLU service nlu1 serving")
+            plain(f"robot (replay-rgbd, poses {poses}), perception worker w1 ({kind}, objects seen in ≥ {min_views} "
+                  f"frames) and NLU service nlu1 serving")
             with con.status("the sequence through the robot (poses, store, live topics)"):
                 deadline = time.monotonic() + 900
                 while time.monotonic() < deadline and agent.alive() and \
@@ -585,7 +593,8 @@ def run_real(real: Path, detector: str, out: Path, poses: str, processes: int) -
                         row[mode] = {"ok": r.ok, "scenes": r.scenes, "classifiers": r.classifiers, "target": tg,
                                      "no_match": r.no_match, "listed_object": oid, "listed_distance_m": round(dist, 3),
                                      "perception_s": r.timings.get("perception"), "end_to_end_s": time.perf_counter() - t0,
-                                     "objects": r.world_model_size, "frames": r.frames, "bytes_fetched": r.bytes_fetched}
+                                     "objects": r.world_model_size, "frames": r.frames, "bytes_fetched": r.bytes_fetched,
+                                     "missing_classes": r.missing_classes, "warnings": r.warnings}
                         try:
                             while True:
                                 att, payload = worlds_q.get(timeout=3.0)
@@ -606,14 +615,12 @@ def run_real(real: Path, detector: str, out: Path, poses: str, processes: int) -
                 def cell(m):
                     return f"{m['end_to_end_s']:.2f} ({m['objects']})" if m.get("ok") is not None and "end_to_end_s" in m else m.get("error", "-")
                 tg, tb = c.get("target"), b.get("target")
-                lacking = [k[len("detector("):-1] for k in c.get("classifiers", [])
-                           if k.startswith("detector(") and k[len("detector("):-1] in NOT_IN_COCO]
                 where = (f"{tg['cls']} at ({tg['center'][0]:.2f}, {tg['center'][1]:.2f})"
                          + (f" = {c['listed_object']} ({c['listed_distance_m']:.2f} m)" if c.get("listed_object") else "")
                          if tg else ("no match" if c.get("no_match") else c.get("error", "-")))
-                if lacking:  # P* asks for a class a COCO detector never reports: say so
-                    where += f" ({unsupported_message(kind, lacking)})"
-                    row["note"] = unsupported_message(kind, lacking)
+                if c.get("warnings"):  # the worker's reply: P* asks for a class its detector never reports
+                    where += f" ({'; '.join(c['warnings'])})"
+                    row["note"] = "; ".join(c["warnings"])
                 # the same object: ids are per world model, so compare where the two targets are
                 same = (tg is None and tb is None) or (tg is not None and tb is not None and tg["cls"] == tb["cls"]
                                                        and float(np.hypot(tg["center"][0] - tb["center"][0],
@@ -631,7 +638,7 @@ def run_real(real: Path, detector: str, out: Path, poses: str, processes: int) -
             with con.status("stopping every process"):
                 L.stop_all()
     (out / "results.json").write_text(json.dumps({"real": str(real), "detector": detector, "poses": poses,
-                                                  "rows": rows}, indent=1, default=str))
+                                                  "min_views": min_views, "rows": rows}, indent=1, default=str))
     for f in figs:
         con.print(f"figure: {f}")
     con.print(f"results: {out / 'results.json'}; processes' log: {out / 'demo.log'}")

@@ -26,11 +26,16 @@ Every other COCO class (person, dining table, bottle, ...) is dropped. Project c
 lacks (:data:`NOT_IN_COCO`: ``cone``, ``fire_extinguisher``) are never reported by a COCO
 backend: :func:`unsupported` names them, so that a perception request asking for one gets a
 clear answer ("this detector cannot see cones") instead of a silent empty world model.
+Classes the networks score low on real images (:data:`LOW_SCORE_CLASSES`: the sink, 0.2) are
+reported from a lower score than the backend's threshold, and the perception pipeline keeps them
+from that score too (``class_min_score``).
 """
 from __future__ import annotations
 
 import logging
 from collections.abc import Iterable
+
+import numpy as np
 
 from detectors.boxes import nms
 from shared.detection import Detection
@@ -57,6 +62,12 @@ COCO_TO_CNLU: dict[str, str] = {
     "bench": "bench", "potted plant": "potted_plant", "pottedplant": "potted_plant",
 }
 
+# classes COCO-trained networks score low on real images, with the score a detection of them needs
+# instead of the backend's threshold: the real kitchen's steel sink gets 0.2-0.42 from NanoDet and
+# YOLOv8n where it is in view (a cup or chair 0.6-0.95), so at the usual 0.35 it is found in 2 of 100
+# frames and "the chair closest to the sink" has no sink to ground on
+LOW_SCORE_CLASSES: dict[str, float] = {"sink": 0.2}
+
 # project classes no COCO class maps to
 NOT_IN_COCO: tuple[str, ...] = tuple(c for c in OBJECT_CLASSES if c not in set(COCO_TO_CNLU.values()))
 
@@ -70,6 +81,18 @@ def unsupported(detector_classes: Iterable[str], asked: Iterable[str]) -> list[s
     """The asked classes a detector reporting ``detector_classes`` cannot see (in the asked order)."""
     have = set(detector_classes)
     return [c for c in asked if c not in have]
+
+
+COCO_BACKENDS = ("nanodet", "yolo")
+
+
+def missing_for(kind: str, asked: Iterable[str]) -> list[str]:
+    """The asked classes a detector of ``kind`` (a ``--detector`` spec's kind) never reports, decided
+    without loading it: a COCO backend reports the classes of :data:`COCO_TO_CNLU` only; the
+    project's own detector (``cnlu``) and the test oracle are taken to report every class."""
+    if kind not in COCO_BACKENDS:
+        return []
+    return unsupported(set(COCO_TO_CNLU.values()), asked)
 
 
 def unsupported_message(backend: str, missing: Iterable[str]) -> str:
@@ -90,6 +113,14 @@ class CocoClasses:
 
     backend = "coco"
     classes: tuple[str, ...] = ()
+    class_min_score: dict[str, float] = LOW_SCORE_CLASSES  # the perception pipeline honours these too
+
+    @property
+    def _thresholds(self) -> np.ndarray:
+        """Per COCO label (``self.mapped``), the score a detection needs: the backend's threshold,
+        lower for :data:`LOW_SCORE_CLASSES` (never higher than the threshold asked for)."""
+        t = float(self.score_threshold)
+        return np.array([min(t, self.class_min_score.get(m, t)) if m else t for m in self.mapped], np.float32)
 
     def cannot_report(self, asked: Iterable[str]) -> str | None:
         """A clear sentence when some of ``asked`` are classes this detector never reports, else None."""

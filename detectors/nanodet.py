@@ -91,7 +91,7 @@ class NanoDetDetector(CocoClasses):
             scores_all = outs[si][0] * usable[None, :]
             labels = scores_all.argmax(axis=1)
             scores = scores_all[np.arange(len(labels)), labels]
-            sel = scores > self.score_threshold
+            sel = scores > self._thresholds[labels]
             if not sel.any():
                 continue
             dist = outs[bi][0][sel].reshape(-1, 4, bins)

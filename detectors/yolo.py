@@ -82,7 +82,7 @@ class YoloDetector(CocoClasses):
         scores_all = out[4:].T * usable[None, :]
         labels = scores_all.argmax(axis=1)
         scores = scores_all[np.arange(len(labels)), labels]
-        sel = scores > self.score_threshold
+        sel = scores > self._thresholds[labels]
         if not sel.any():
             return []
         cx, cy, w, h = out[:4, sel]

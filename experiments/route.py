@@ -114,14 +114,16 @@ def true_objects_map(site_name: str):
     return out
 
 
-def observable(truth, positions, visible, radius=3.5, by: str = "depth"):
+def observable(truth, positions, visible, radius=3.5, by: str = "depth", far: float = 0.0, far_frames: int = 2):
     """The true objects the robot could have perceived: seen (≥ 30 pixels) in some frame that
     shows them within ``radius`` of the camera (their median true depth in the frame: what the
     depth stage's range keeps) — near the route *and* in view. ``by="position"``: within
     ``radius`` of the robot's position instead (the camera stands ahead of it, so this misses
-    objects the depth stage keeps; the figures before 2026-12-16 used it)."""
+    objects the depth stage keeps; the figures before 2026-12-16 used it). ``far`` > ``radius``:
+    also those shown within ``far`` in at least ``far_frames`` frames (what weak evidence,
+    ``PipelineConfig.far_range``, confirmed by other frames can find; depth rule only)."""
     where = {t[0]: t[3] for t in truth}
-    seen = set()
+    seen, far_seen = set(), {}
     for pos, vis in zip(positions, visible):
         for oid, _, depth in vis:
             if oid not in where:
@@ -130,6 +132,9 @@ def observable(truth, positions, visible, radius=3.5, by: str = "depth"):
                     else float(np.hypot(*(np.asarray(pos) - where[oid]))) <= radius)
             if near:
                 seen.add(oid)
+            elif by == "depth" and float(depth) <= far:
+                far_seen[oid] = far_seen.get(oid, 0) + 1
+    seen |= {oid for oid, n in far_seen.items() if n >= far_frames}
     return [t for t in truth if t[0] in seen]
 
 
@@ -159,9 +164,9 @@ def quality(world, truth, positions, visible, radius=3.5, tol=0.3):
 def route_shows(site_name: str, camera_every: int, robot: str = "husky1") -> list[dict[str, float]]:
     """The class labels the robot gives each frame of the route (``robot_agent.class_labels``:
     the shipped detector at the robot's low threshold, on the frame as stored), cached beside the route."""
-    from robot_agent.class_labels import SHOWS_THRESHOLD, ClassLabeller  # the detector loads only when needed
+    from robot_agent.class_labels import CNLU_SHOWS_THRESHOLD, ClassLabeller  # the detector loads only when needed
 
-    path = _route_path(site_name, camera_every).with_suffix(f".shows{SHOWS_THRESHOLD:g}.msgpack")
+    path = _route_path(site_name, camera_every).with_suffix(f".shows{CNLU_SHOWS_THRESHOLD:g}.msgpack")
     if path.exists():
         return msgpack.unpackb(path.read_bytes(), raw=False)
     labeller = ClassLabeller()

@@ -44,6 +44,7 @@ from experiments.route import observable, record, true_objects_map, write_route_
 from nlu_server.client import InstructError, send_instruction
 from nlu_server.instruction import InstructionFailed, InstructionPipeline, perception_request
 from nlu_server.nlu import NLU
+from perception_worker.config import PipelineConfig
 from perception_worker.coordinator import request_world_model
 from shared.geometry import Pose2D
 from shared.keyspace import nlu_world_key
@@ -86,11 +87,14 @@ def machine() -> dict:
 
 def record_site(site: str, camera_every: int) -> tuple[list[bytes], dict, set[str]]:
     """The route's frames of ``site`` (payloads), oracle labels and the ids of the *observable*
-    true objects (seen, ≥ 30 pixels, in a frame taken within the depth stage's 3.5 m of them:
-    what any perception of these frames could find), rendered once and cached."""
+    true objects (seen, ≥ 30 pixels, in a frame taken within the depth stage's 3.5 m of them, or
+    in two within the weak evidence's 6 m: what any perception of these frames could find),
+    rendered once and cached."""
 
     payloads, labels, positions, visible = record(site, camera_every)
-    seen = {t[0] for t in observable(true_objects_map(site), positions, visible)}
+    reach = PipelineConfig()
+    seen = {t[0] for t in observable(true_objects_map(site), positions, visible, far=reach.far_range,
+                                     far_frames=reach.fusion.weak_min_observations)}
     return payloads, labels, seen
 
 
@@ -154,15 +158,16 @@ def _same(a: dict | None, b: dict | None, true_a: str | None = None, true_b: str
 
 
 class Deployment:
-    """Router + observation store of recorded frames + one perception worker + the NLU service.
-    ``cache``: the worker keeps its per-frame results (a SQLite file of the deployment), so that
-    asking again for the same world model costs no detection (not for the runtime tables)."""
+    """Router + observation store of recorded frames + perception worker(s) + the NLU service.
+    ``cache``: the workers keep their per-frame results (one SQLite file of the deployment), so that
+    asking again for the same world model costs no detection (not for the runtime tables).
+    ``workers``: how many perception workers (``w1``, ``w2``, …; the NLU service shards over them)."""
 
     def __init__(self, site: str, camera_every: int, detector: str, processes: int, robot: str = "husky1",
-                 oracle_labels: dict | None = None, cache: bool = False):
+                 oracle_labels: dict | None = None, cache: bool = False, workers: int = 1):
         self.site, self.camera_every, self.detector, self.processes, self.robot = (
             site, camera_every, detector, processes, robot)
-        self.oracle_labels, self.cache = oracle_labels, cache
+        self.oracle_labels, self.cache, self.workers = oracle_labels, cache, workers
 
     def __enter__(self) -> "Deployment":
         self._tmp = tempfile.TemporaryDirectory(prefix="cnlu-tables-")
@@ -180,8 +185,10 @@ class Deployment:
             # the route's labels are the true ones, exact where the robot crosses into the next place
             self.launcher.start("store", [PY, "-m", "robot_agent.cli", "serve-store", str(tmp / "store.mcap"),
                                           "--robot", self.robot, "--connect", self.ep, "--place-cuts"], ready_timeout=60)
-            self.launcher.start("worker", worker_cmd(self.ep, "w1", spec, self.processes,
-                                                     tmp / "results.sqlite" if self.cache else None), ready_timeout=120)
+            for i in range(1, self.workers + 1):
+                self.launcher.start("worker" if i == 1 else f"worker{i}",
+                                    worker_cmd(self.ep, f"w{i}", spec, self.processes,
+                                               tmp / "results.sqlite" if self.cache else None), ready_timeout=120)
             self.launcher.start("nlu", nlu_cmd(self.ep, "nlu1"), ready_timeout=120)
         except BaseException:
             self.__exit__(None, None, None)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import itertools
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -53,12 +53,17 @@ class Inference:
     beams: dict[int, list[Entry]]
     probs: np.ndarray  # p(φ=true) of the root's candidates under the best children
     seconds: float
+    _sets: dict = field(default_factory=dict, repr=False)  # id(tree) -> (tree, phrase_sets(tree))
 
     def root_symbols(self) -> list[str]:
         return [self.space.symbols[i] for i in np.flatnonzero(self.best.mask)]
 
     def phrase_sets(self, tree: Phrase) -> dict[int, list[str]]:
-        """The grounding set of every phrase in the best derivation, keyed by id(phrase)."""
+        """The grounding set of every phrase in the best derivation, keyed by id(phrase) (worked
+        out once per tree; callers read it, never change it)."""
+        memo = self._sets
+        if id(tree) in memo and memo[id(tree)][0] is tree:
+            return memo[id(tree)][1]
         out: dict[int, list[str]] = {}
 
         def walk(p: Phrase, e: Entry) -> None:
@@ -67,6 +72,7 @@ class Inference:
                 walk(c, ce)
 
         walk(tree, self.best)
+        memo[id(tree)] = (tree, out)
         return out
 
 
@@ -77,6 +83,8 @@ def _one_blas_thread():
 
 
 class DCG:
+    FACTOR_CACHE = 4096  # phrases whose weights are kept (cleared when full)
+
     def __init__(self, space: str, lang: dict[str, int] | None = None, W: np.ndarray | None = None,
                  beam: int = 4, flips: int = 3, prune: float = 4.6):
         self.space_name = space
@@ -89,6 +97,8 @@ class DCG:
         self.beam = beam
         self.flips = flips
         self._fixed: Space | None = None
+        self._factors: dict[tuple[str, ...], tuple] = {}  # language features -> weights (see _phrase_factor)
+        self._leaves: dict[tuple, list[Entry]] = {}  # (beam settings, a fixed space's leaf phrase) -> its beam
         self.prune = prune  # drop beam entries more than this many nats below the phrase's best
 
     # --- factor -------------------------------------------------------------------------
@@ -98,6 +108,7 @@ class DCG:
         NL = self.W.shape[0]
         self._Ws = np.hstack([self.W[:, : self.n_static], np.zeros((NL, 1))])
         self._Wr = np.ascontiguousarray(self.W[:, self.n_static:])
+        self._factors, self._leaves = {}, {}
 
     def lang_index(self, p: Phrase) -> list[int]:
         return [self.lang[f] for f in language_features(p) if f in self.lang]
@@ -105,6 +116,21 @@ class DCG:
     def phrase_weights(self, p: Phrase) -> tuple[np.ndarray, np.ndarray]:
         idx = self.lang_index(p)
         return self._Ws[idx].sum(axis=0), self._Wr[idx].sum(axis=0)
+
+    def _phrase_factor(self, p: Phrase, space: Space) -> tuple[np.ndarray, np.ndarray]:
+        """(static scores of every candidate, relational weights) of a phrase. A phrase's weights
+        depend only on its language features, so they are kept per feature tuple (phrases such as
+        "the cup" recur across instructions); a world-independent space keeps its static scores too."""
+        key = tuple(language_features(p))
+        hit = self._factors.get(key)
+        if hit is None:
+            if len(self._factors) >= self.FACTOR_CACHE:
+                self._factors.clear()
+            w_s, w_r = self.phrase_weights(p)
+            fixed = space.static_scores(w_s) if space is self._fixed else None
+            hit = self._factors[key] = (w_s, w_r, fixed)
+        w_s, w_r, fixed = hit
+        return (fixed if fixed is not None and space is self._fixed else space.static_scores(w_s)), w_r
 
     def logits(self, space: Space, w_rel: np.ndarray, static_scores: np.ndarray, child: np.ndarray) -> np.ndarray:
         if not child.any():  # no child groundings: every relational feature is off
@@ -124,24 +150,39 @@ class DCG:
         space = space or self.space_for(world)
         beams: dict[int, list[Entry]] = {}
         probs = np.zeros(len(space.symbols))
+        fixed = space is self._fixed
         for p in tree.postorder():
-            w_s, w_r = self.phrase_weights(p)
-            static_scores = w_s[space.static_idx].sum(axis=1)
             kid_beams = [beams[id(c)] for c in p.children]
+            leaf_key = ((self.beam, self.flips, self.prune, *language_features(p))
+                        if fixed and not kid_beams and p is not tree else None)
+            if leaf_key is not None and leaf_key in self._leaves:  # a world-independent leaf: seen before
+                beams[id(p)] = self._leaves[leaf_key]
+                continue
+            static_scores, w_r = self._phrase_factor(p, space)
             entries: list[Entry] = []
             for combo in self._combos(kid_beams):
-                child = np.zeros(len(space.symbols), bool)
-                for e in combo:
-                    child |= e.mask
+                if len(combo) == 1:
+                    child = combo[0].mask  # read only
+                elif combo:
+                    child = np.logical_or.reduce([e.mask for e in combo])
+                else:
+                    child = np.zeros(len(space.symbols), bool)
                 z = self.logits(space, w_r, static_scores, child)
-                base = sum(e.score for e in combo) + float(-np.logaddexp(0.0, -np.abs(z)).sum())
-                best = z > 0
+                margin = np.abs(z)
+                # log-likelihood of the set's decisions: Σ log σ(|z|) = -Σ log(1 + e^-|z|)
+                base = sum(e.score for e in combo) - float(np.log1p(np.exp(-margin)).sum())
                 if p is tree and not entries:
                     probs = 1.0 / (1.0 + np.exp(-z))
-                entries.extend(self._flips(best, np.abs(z), base, combo))
+                entries.extend(self._flips(z > 0, margin, base, combo))
             entries.sort(key=lambda e: -e.score)
             top = entries[0].score
             beams[id(p)] = [e for e in entries[: self.beam] if e.score >= top - self.prune]
+            if leaf_key is not None:
+                if len(self._leaves) >= self.FACTOR_CACHE:
+                    self._leaves.clear()
+                for e in beams[id(p)]:
+                    e.mask.flags.writeable = False  # shared by the inferences that read this leaf
+                self._leaves[leaf_key] = beams[id(p)]
         best = beams[id(tree)][0]
         return Inference(space, best, beams, probs, time.perf_counter() - t0)
 

@@ -15,11 +15,13 @@ Each symbol space (scene, perception, grounding) is a :class:`Space`.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import numpy as np
 
 from nlu_server import symbols as sy
 from nlu_server.tree import Phrase
-from nlu_server.worldview import WorldArrays, extremes, landmark_pick
+from nlu_server.worldview import WorldArrays, landmark_pick, ranked
 from shared.vocabulary import COLORS, OBJECT_CLASSES, SCENE_LABELS
 from shared.world import WorldModel
 
@@ -61,8 +63,21 @@ class Space:
                 m[i] = True
         return m
 
-    def static_scores(self, w_static: np.ndarray) -> np.ndarray:
-        return np.append(w_static, 0.0)[self.static_idx].sum(axis=1)
+    def static_scores(self, w_padded: np.ndarray) -> np.ndarray:
+        """Static scores of every candidate for the static weights ``w_padded`` (with a trailing
+        zero that the padding index -1 hits): the k columns gathered and added in turn."""
+        idx = self._static_cols()
+        out = w_padded[idx[0]]
+        for col in idx[1:]:
+            out = out + w_padded[col]
+        return out
+
+    def _static_cols(self) -> np.ndarray:
+        """``static_idx`` transposed (k × candidates, contiguous rows), built once per space."""
+        t = getattr(self, "_static_t", None)
+        if t is None or t.shape[1] != len(self.static_idx):
+            t = self._static_t = np.ascontiguousarray(self.static_idx.T)
+        return t
 
     def static_coo(self) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) of every active static feature (for training)."""
@@ -100,6 +115,9 @@ class FixedSpace(Space):
         r[:, 0] = child
         return r
 
+    def relational_scores(self, child: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return child * w[0]
+
 
 class SceneSpace(FixedSpace):
     STATIC = ["bias"] + [f"sym={s}" for s in sy.SCENE_SPACE] + ["kind=scene"]
@@ -124,6 +142,10 @@ class PerceptionSpace(FixedSpace):
         if child[: self._n_det].any():
             r[np.arange(n), 1 + np.arange(n)] = 1.0
         return r
+
+    def relational_scores(self, child: np.ndarray, w: np.ndarray) -> np.ndarray:
+        out = child * w[0]
+        return out + w[1:] if child[: self._n_det].any() else out
 
 
 _BLOCK_REL = ["in_child_objects", "in_C", "in_C&nearest", "in_C&farthest", "in_C&child_sup",
@@ -156,9 +178,7 @@ class GroundingSpace(Space):
         n = wa.n
         self.n = n
         self.n_rel = len(sy.LANDMARK_RELATIONS)
-        self.symbols = ([sy.obj(i) for i in wa.ids] + [sy.navigate(i) for i in wa.ids]
-                        + [sy.relative(r, i) for r in sy.LANDMARK_RELATIONS for i in wa.ids]
-                        + list(GROUNDING_PROPERTIES))
+        self.symbols = _GroundingSymbols(wa.ids, wa.index)
         self._props = list(GROUNDING_PROPERTIES)
         self._build_static_fast(world)
         # offsets of the blocks inside the candidate list
@@ -176,10 +196,15 @@ class GroundingSpace(Space):
                                               enumerate([self.sl_type, self.sl_color, self.sl_region, self.sl_rel,
                                                          self.sl_ord, self.sl_goto, self.sl_stop])])
         self._goto_region_col = len(self.RELATIONAL) - 1
+        # block ends for reading a child set off its sorted symbol positions (see _columns)
+        self._bounds = np.array([n, 2 * n, self.p0, self.sl_type.stop, self.sl_color.stop, self.sl_region.stop,
+                                 self.sl_rel.stop, self.sl_ord.stop])
+        nb = len(_BLOCK_REL)
+        self._obj_nav_cols = np.array([[k, nb + k] for k in range(nb - 1)])  # a column's weight: object, navigate
 
     def _build_static_fast(self, world: WorldModel) -> None:
         """Vectorised static index matrix (linear in the number of objects)."""
-        col = {nm: i for i, nm in enumerate(self.STATIC)}
+        col = _STATIC_COL
         wa, n = self.wa, self.n
         blocks = []
         for b in ("object", "navigate"):
@@ -198,67 +223,68 @@ class GroundingSpace(Space):
             blocks.append(blk)
         blocks.append(_property_static(col))
         self.static_idx = np.concatenate(blocks)
-        self.index = {s: i for i, s in enumerate(self.symbols)}
-
-    def child_relatives(self, child: np.ndarray) -> list[tuple[str, str]]:
-        rel = child[self.sl_relative]
-        if not rel.any():
-            return []
-        n, ids = self.n, self.wa.ids
-        return [(sy.LANDMARK_RELATIONS[k // n], ids[k % n]) for k in np.flatnonzero(rel)]
+        self.index = self.symbols.index_map()
 
     def _columns(self, child: np.ndarray):
         """The relational feature columns of the object block (shared by object and navigate rows),
-        and the landmark-reference column of the relative block."""
+        the landmark-reference column of the relative block (``None`` for a column that is all
+        false), and the positions of the child's symbols.
+
+        The child set is sparse (a few symbols), so the blocks it touches are read off the sorted
+        positions of its symbols (one ``searchsorted``) instead of testing every block."""
         n, wa = self.n, self.wa
-        objs = child[:n]
-        types, colors, regions, rels = child[self.sl_type], child[self.sl_color], child[self.sl_region], child[self.sl_rel]
-        ords = child[self.sl_ord]
-        k = sy.ORDINALS[int(np.flatnonzero(ords)[0])] if ords.any() else 1
-        relatives = self.child_relatives(child)
-        any_obj, any_type = objs.any(), types.any()
-        zero = np.zeros(n, bool)
-        m_type = np.append(types, False)[wa.cls] if any_type else zero
-        m_color = np.append(colors, False)[wa.color] if colors.any() else zero
-        m_region = np.append(regions, False)[wa.scene] if regions.any() else zero
+        nz = np.flatnonzero(child)
+        b = np.searchsorted(nz, self._bounds).tolist()  # ends of: objects, navigate, relative, type, ...
+        any_obj, relatives_on = b[0] > 0, b[2] > b[1]
+        any_type, any_color, any_region = b[3] > b[2], b[4] > b[3], b[5] > b[4]
+        rel_idx = (nz[b[5]:b[6]] - self.sl_rel.start).tolist()
+        near_on, far_on = 0 in rel_idx, 1 in rel_idx
+        ords = nz[b[6]:b[7]]
+        k = sy.ORDINALS[int(ords[0]) - self.sl_ord.start] if len(ords) else 1
+        objs = child[:n] if any_obj else None
+        m_type = np.append(child[self.sl_type], False)[wa.cls] if any_type else None
+        m_color = np.append(child[self.sl_color], False)[wa.color] if any_color else None
+        m_region = np.append(child[self.sl_region], False)[wa.scene] if any_region else None
+        C = None
         if any_obj or any_type:
             C = objs.copy() if any_obj else np.ones(n, bool)
-            if any_type:
-                C &= m_type
-            if colors.any():
-                C &= m_color
-            if regions.any():
-                C &= m_region
-        else:
-            C = zero
-        if rels.any() or k > 1:
-            near, far = extremes(C, wa.dist, k)
-        else:
-            near = far = zero
-        land = landmark_pick(C, wa, relatives, k) if relatives and C.any() else zero
-        cols = [objs, C, C & near if rels[0] else zero, C & far if rels[1] else zero, C if rels.any() else zero,
-                m_type, m_color, m_region, C if relatives else zero, land]
-        if relatives:
+            for m in (m_type, m_color, m_region):
+                if m is not None:
+                    C &= m
+        near = ranked(C, wa.dist, k) if C is not None and near_on else None
+        far = ranked(C, -wa.dist, k) if C is not None and far_on else None
+        land = None
+        if relatives_on:
+            relatives = [(sy.LANDMARK_RELATIONS[(i - 2 * n) // n], wa.ids[(i - 2 * n) % n])
+                         for i in nz[b[1]:b[2]].tolist()]
+            if C is not None and C.any():
+                land = landmark_pick(C, wa, relatives, k)
+        rels_any = bool(rel_idx)
+        cols = [objs, C, near, far, C if rels_any else None, m_type, m_color, m_region,
+                C if relatives_on else None, land]
+        if relatives_on:
             ref = land
-        elif rels.any():
-            ref = (C & near if rels[0] else zero) | (C & far if rels[1] else zero)
+        elif rels_any:
+            ref = near if far is None else far if near is None else near | far
         else:
             ref = C
-        return cols, ref
+        return cols, ref, nz, b
 
     def relational(self, child: np.ndarray) -> np.ndarray:
         """Dense relational feature matrix (candidates × relational features), for training."""
         n = self.n
         R = np.zeros((len(self.symbols), len(self.RELATIONAL)))
-        cols, ref = self._columns(child)
+        cols, ref, _, _ = self._columns(child)
         nb = len(_BLOCK_REL)
         for off, c0 in ((0, 0), (n, nb)):
             for k, c in enumerate(cols):
-                R[off:off + n, c0 + k] = c
+                if c is not None:
+                    R[off:off + n, c0 + k] = c
             R[off:off + n, c0 + nb - 1] = child[off:off + n]
         r0 = 2 * nb
         sl = self.sl_relative
-        R[sl, r0] = np.tile(ref, self.n_rel)
+        if ref is not None:
+            R[sl, r0] = np.tile(ref, self.n_rel)
         R[sl, r0 + 1] = child[sl]
         p0 = self.p0
         R[np.arange(p0, len(self.symbols)), r0 + len(_REL_REL) + self._prop_kind_col] = child[p0:]
@@ -266,21 +292,116 @@ class GroundingSpace(Space):
         return R
 
     def relational_scores(self, child: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """``relational(child) @ w`` without building the matrix: a few vector operations, O(n)."""
+        """``relational(child) @ w`` without building the matrix: one small product over the
+        columns that are on, and the child's own symbols added where they stand; O(n)."""
         n = self.n
-        out = np.empty(len(self.symbols))
-        cols, ref = self._columns(child)
+        out = np.zeros(len(self.symbols))
+        cols, ref, nz, b = self._columns(child)
         nb = len(_BLOCK_REL)
-        M = np.stack(cols, axis=1).astype(float) if n else np.zeros((0, nb - 1))  # n × (nb - 1)
-        for off, c0 in ((0, 0), (n, nb)):
-            out[off:off + n] = M @ w[c0:c0 + nb - 1] + child[off:off + n] * w[c0 + nb - 1]
+        on = [k for k, c in enumerate(cols) if c is not None]
+        if on and n:
+            M = np.array([cols[k] for k in on], dtype=float)  # columns on × n
+            out[:2 * n] = (w[self._obj_nav_cols[on]].T @ M).ravel()  # object rows, then navigate rows
         r0 = 2 * nb
-        sl = self.sl_relative
-        out[sl] = np.tile(ref * w[r0], self.n_rel) + child[sl] * w[r0 + 1]
-        p0 = self.p0
-        out[p0:] = child[p0:] * w[r0 + len(_REL_REL) + self._prop_kind_col]
-        out[self.sl_goto] += child[self.sl_region] * w[self._goto_region_col]
+        if ref is not None and n:
+            out[self.sl_relative].reshape(self.n_rel, n)[:] = ref * w[r0]  # the same column in every relation
+        # the child's own symbols ('child_same' and the properties' kinds)
+        if b[0]:
+            out[nz[:b[0]]] += w[nb - 1]
+        if b[1] > b[0]:
+            out[nz[b[0]:b[1]]] += w[2 * nb - 1]
+        if b[2] > b[1]:
+            out[nz[b[1]:b[2]]] += w[r0 + 1]
+        if len(nz) > b[2]:
+            props = nz[b[2]:]
+            out[props] = w[r0 + len(_REL_REL) + self._prop_kind_col[props - self.p0]]
+        if b[5] > b[4]:
+            out[nz[b[4]:b[5]] - self.sl_region.start + self.sl_goto.start] += w[self._goto_region_col]
         return out
+
+
+_STATIC_COL = {nm: i for i, nm in enumerate(GroundingSpace.STATIC)}
+_PROP_INDEX = {s: k for k, s in enumerate(GROUNDING_PROPERTIES)}
+_REL_INDEX = {r: k for k, r in enumerate(sy.LANDMARK_RELATIONS)}
+
+
+class _GroundingSymbols(Sequence):
+    """The candidate symbols of a :class:`GroundingSpace` in their order (objects, navigate,
+    relative per relation, properties), each named only when asked for: a world of n objects has
+    (2 + R)·n of them and an inference reads the names of a few."""
+
+    def __init__(self, ids: list[str], index: dict[str, int]):
+        self._ids, self._obj_index, self._n = ids, index, len(ids)
+        self._len = (2 + len(sy.LANDMARK_RELATIONS)) * self._n + len(GROUNDING_PROPERTIES)
+
+    def __len__(self) -> int:
+        return self._len
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(self._len))]
+        i = int(i)
+        if i < 0:
+            i += self._len
+        if not 0 <= i < self._len:
+            raise IndexError(i)
+        n = self._n
+        block, k = divmod(i, n) if n else (2 + len(sy.LANDMARK_RELATIONS), 0)
+        if block == 0:
+            return sy.obj(self._ids[k])
+        if block == 1:
+            return sy.navigate(self._ids[k])
+        if block < 2 + len(sy.LANDMARK_RELATIONS):
+            return sy.relative(sy.LANDMARK_RELATIONS[block - 2], self._ids[k])
+        return GROUNDING_PROPERTIES[i - (2 + len(sy.LANDMARK_RELATIONS)) * n]
+
+    def position(self, s: str) -> int | None:
+        """The position of symbol ``s`` (None when it is not a candidate of this space)."""
+        k = _PROP_INDEX.get(s)
+        if k is not None:
+            return (2 + len(sy.LANDMARK_RELATIONS)) * self._n + k
+        if not s.endswith(")"):
+            return None
+        i = None
+        if s.startswith("object("):
+            i = self._obj_index.get(s[len("object("):-1])
+        elif s.startswith("navigate(target="):
+            i = self._obj_index.get(s[len("navigate(target="):-1])
+            i = None if i is None else self._n + i
+        elif s.startswith("relative("):
+            r, _, oid = s[len("relative("):-1].partition(",")
+            j, o = _REL_INDEX.get(r), self._obj_index.get(oid)
+            i = None if j is None or o is None else (2 + j) * self._n + o
+        return i if i is not None and self[i] == s else None  # exact spelling, as a dict of names would
+
+    def index_map(self) -> "_SymbolIndex":
+        return _SymbolIndex(self)
+
+
+class _SymbolIndex(Mapping):
+    """symbol → position, read off the symbol (a dict of every candidate's name, without building it)."""
+
+    def __init__(self, symbols: _GroundingSymbols):
+        self._symbols = symbols
+
+    def __getitem__(self, s: str) -> int:
+        i = self._symbols.position(s) if isinstance(s, str) else None
+        if i is None:
+            raise KeyError(s)
+        return i
+
+    def get(self, s, default=None):
+        i = self._symbols.position(s) if isinstance(s, str) else None
+        return default if i is None else i
+
+    def __contains__(self, s) -> bool:
+        return isinstance(s, str) and self._symbols.position(s) is not None
+
+    def __iter__(self):
+        return iter(self._symbols)
+
+    def __len__(self) -> int:
+        return len(self._symbols)
 
 
 _PROP_STATIC: np.ndarray | None = None

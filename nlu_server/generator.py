@@ -83,6 +83,17 @@ class Meaning:
                            ordinals={self.ordinal} if self.ordinal else set())
 
 
+# "head for the door": the verb's own goal preposition, in place of 'toward' (drawn without another
+# random number, so the rest of the corpus stays as it was)
+PHRASAL_GOAL = {"head": "for", "make": "for"}
+
+
+def _phrasal(words: list[tuple[str, str]], prep: tuple[str, str]) -> tuple[str, str]:
+    """'head toward X' → 'head for X' (not after 'over': 'head over to')."""
+    verb = words[0][1]
+    return ("TO", PHRASAL_GOAL[verb]) if prep[1] == "toward" and len(words) == 1 and verb in PHRASAL_GOAL else prep
+
+
 # --- tree building helpers --------------------------------------------------------------------
 def P(label: str, *items, g: list[str] | None = None) -> Phrase:
     return Phrase(label, list(items), {"grounding": list(g or [])})
@@ -209,6 +220,7 @@ def instruction_tree(rng: random.Random, m: Meaning, target: str, landmark: str 
         if words[0][1] in ("go", "head", "move", "drive") and rng.random() < 0.2:
             words.append(("RB", "over"))
         prep = ("TO", "to") if rng.random() < 0.85 else ("TO", rng.choice(["towards", "toward"]))
+        prep = _phrasal(words, prep)
         vp = P("VP", *words, P("PP", prep, np_, g=[sy.obj(target)]), g=nav)
     elif style < 0.82:
         vp = P("VP", ("VB", rng.choice(VERBS_NP)), np_, g=nav)
@@ -444,6 +456,8 @@ def place_vp(rng: random.Random, label: str, verb: bool = True) -> Phrase:
         words.append(("RB", "over"))
     elif r < 0.25:
         words.append(("RB", "back"))
+    if prep[1] == "towards" and _phrasal(words, ("TO", "toward"))[1] != "toward":  # 'head for the kitchen'
+        pp.items[0] = _phrasal(words, ("TO", "toward"))
     return P("VP", *words, pp, g=g)
 
 

@@ -76,6 +76,8 @@ def show(res) -> None:
                   f"({t.center[0]:.2f}, {t.center[1]:.2f}) m [dim](command {res.command.id})[/dim]")
     else:
         out.print(f"[bold yellow]no match[/bold yellow]: {res.no_match}")
+    for w in res.warnings:  # e.g. the detector cannot report a class the instruction needs
+        out.print(f"[bold yellow]warning[/bold yellow]: {w}")
     tab = Table(show_header=True, header_style="dim", box=None, padding=(0, 2))
     tab.add_column("stage")
     tab.add_column("ms", justify="right")

@@ -28,9 +28,13 @@ from shared.errors import CodedError
 from shared.geometry import Pose2D
 from shared.messages import Command, InstructRequest, InstructResult, PlanStep, Target
 from shared.modes import Mode
+from shared.vocabulary import detector_symbol
 from shared.world import WorldModel
 
 Perceive = Callable[[list[str] | None, list[str] | None, float], WorldModel]
+PlacesOf = Callable[[float], object]
+"""``places_of(seconds left)`` → the robot's places (e.g. :class:`nlu_server.places.MapPlaces`
+over the map its store serves) or None: asked only when a command has a place goal."""
 
 
 class InstructionFailed(CodedError):
@@ -85,6 +89,10 @@ def _names_objects(cmd: dict) -> bool:
     return any(s.get("target") for s in (cmd.get("steps") or [cmd]))
 
 
+def _place_without_point(cmd: dict | None) -> bool:
+    return cmd is not None and any(s.get("place") and s.get("goal") is None for s in (cmd.get("steps") or [cmd]))
+
+
 def command_from(cmd: dict, robot: str) -> Command:
     """The :class:`Command` message for a grounding result's command (navigate to an object or a
     place, a plan of such steps, stop)."""
@@ -98,6 +106,13 @@ def command_from(cmd: dict, robot: str) -> Command:
     if cmd.get("place"):
         return Command(id=cid, robot=robot, action="navigate", place=cmd["place"], goal=cmd.get("goal"), stamp=now)
     return Command(id=cid, robot=robot, action="navigate", target=_target(cmd["target"]), stamp=now)
+
+
+def _missing(world: WorldModel, classifiers: Sequence[str]) -> dict:
+    """The world model's missing classes that this instruction needs (B asks the workers for every
+    class, so its world model names all a detector lacks), with the workers' warnings when any."""
+    missing = [c for c in world.missing_classes if detector_symbol(c) in set(classifiers)]
+    return {"missing_classes": missing, "warnings": list(world.warnings) if missing else []}
 
 
 class InstructionPipeline:
@@ -121,15 +136,28 @@ class InstructionPipeline:
         return Understanding(text, parsed, scenes, classifiers,
                              {"parse": t1 - t0, "scene_dcg": t2 - t1, "perception_dcg": t3 - t2})
 
-    def ground(self, u: Understanding, world: WorldModel) -> GroundingResult:
+    def ground(self, u: Understanding, world: WorldModel, places_of: PlacesOf | None = None,
+               seconds_left: float = 1.5) -> GroundingResult:
+        """Ground ``u`` in ``world``. A place goal without a point (this pipeline knows no site)
+        is grounded again on the robot's places from ``places_of``, fetched outside the lock, so
+        that the command carries the point; without them the robot picks one on its own map."""
         with self._lock:
-            return self.nlu.ground(u.parsed, world, self.places)
+            g = self.nlu.ground(u.parsed, world, self.places)
+        if places_of is None or self.places is not None or not _place_without_point(g.command):
+            return g
+        places = places_of(seconds_left)
+        if places is None:
+            return g
+        with self._lock:
+            return self.nlu.ground(u.parsed, world, places)
 
 
 
     def run(self, req: InstructRequest, perceive: Perceive, robot_pose: Pose2D | None = None,
-            pose_source: str = "default", check_robot: Callable[[], None] | None = None) -> tuple[InstructResult, WorldModel]:
-        """Carry ``req`` through; raises :class:`InstructionFailed` (or the perceive call's error)."""
+            pose_source: str = "default", check_robot: Callable[[], None] | None = None,
+            places_of: PlacesOf | None = None) -> tuple[InstructResult, WorldModel]:
+        """Carry ``req`` through; raises :class:`InstructionFailed` (or the perceive call's error).
+        ``places_of`` gives the robot's places for a place goal's point (see :meth:`ground`)."""
         t0 = time.perf_counter()
         u = self.understand(req.text)
         timings = dict(u.timings)
@@ -139,7 +167,7 @@ class InstructionPipeline:
             timings["robot_check"] = time.perf_counter() - t
         if not u.classifiers:  # "stop", "go to the kitchen": a command without objects needs no perception
             world = WorldModel(objects=[], robot_pose=Pose2D(*(req.robot_pose or (0.0, 0.0, 0.0))))
-            g = self.ground(u, world)
+            g = self.ground(u, world, places_of, req.timeout_s - (time.perf_counter() - t0))
             if g.command is not None and not _names_objects(g.command):
                 command = command_from(g.command, req.robot)
                 timings["total"] = time.perf_counter() - t0
@@ -163,7 +191,7 @@ class InstructionPipeline:
             # the frames' latest pose depends on which frames were asked for: ground against one
             # pose whatever the mode (the map origin, i.e. where the robot started)
             world.robot_pose, pose_source = Pose2D(0.0, 0.0, 0.0), "default"
-        g = self.ground(u, world)
+        g = self.ground(u, world, places_of, req.timeout_s - (time.perf_counter() - t0))
         timings["grounding_dcg"] = g.seconds
         command = command_from(g.command, req.robot) if g.command is not None else None
         timings["total"] = time.perf_counter() - t0
@@ -171,5 +199,6 @@ class InstructionPipeline:
                              scenes=u.scenes, classifiers=u.classifiers, command=command, no_match=g.no_match,
                              world_model_size=len(world), frames=world.frames, bytes_fetched=world.bytes_fetched,
                              timings={k: float(v) for k, v in timings.items()}, parse=u.parsed.tree.bracket(),
-                             robot_pose=list(world.robot_pose.as_tuple()), robot_pose_source=pose_source)
+                             robot_pose=list(world.robot_pose.as_tuple()), robot_pose_source=pose_source,
+                             **_missing(world, u.classifiers))
         return res, world

@@ -282,13 +282,14 @@ class NLU:
         kind, arg = sy.split(sym)
         if kind == "navigate":
             return {"action": "navigate", "target": describe(world.by_id(arg))}
-        if places is None:
+        if places is None:  # the robot finds a point on its own map of places
             return {"action": "navigate", "place": arg, "goal": None}
+        where = getattr(places, "where", "this site")
         if arg not in places.labels:
-            return f"this site has no {arg.replace('_', ' ')} (its places: {', '.join(places.labels)})"
+            return f"{where} has no {arg.replace('_', ' ')} (its places: {', '.join(places.labels)})"
         goal = places.goal(arg)
         if goal is None:
-            return f"no reachable free point in the {arg.replace('_', ' ')}"
+            return f"no reachable free point in the {arg.replace('_', ' ')} on {where}"
         return {"action": "navigate", "place": arg, "goal": [round(goal[0], 3), round(goal[1], 3)]}
 
     def _steps_command(self, phrase: Phrase, inf, world: WorldModel, places, steps: list[str]

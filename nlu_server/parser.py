@@ -193,13 +193,13 @@ class Grammar:
                     cell[a] = (s, ("u", b))
                     agenda.append(a)
 
-    def cky(self, tags: list[list[tuple[str, float]]], words: list[str], start: str) -> tuple[float, Tree] | None:
-        """Viterbi CKY over the per-word tag scores; returns (log p, tree) or None."""
+    def cky(self, tags: list[list[tuple[str, float]]], words: list[str], start: str) -> tuple[float, Phrase] | None:
+        """Viterbi CKY over the per-word tag scores; returns (log p, Penn-style tree) or None."""
         chart = self.chart(tags, words)
         top = chart[0][len(words)].get(start)
         if top is None:
             return None
-        return top[0], self._build(chart, 0, len(words), start)
+        return top[0], self.phrase(chart, 0, len(words), start)
 
     def chart(self, tags: list[list[tuple[str, float]]], words: list[str]) -> list[list[dict]]:
         """The Viterbi chart: ``chart[i][j][label] = (log p, back-pointer)`` for every span."""
@@ -234,6 +234,34 @@ class Grammar:
                 if cell:
                     self._closure(cell)
         return chart
+
+    def phrase(self, chart, i: int, j: int, label: str) -> Phrase:
+        """The chart's best tree for ``label`` over words i..j, read straight back into the Penn-style
+        tree (what ``un_chomsky_normal_form`` of :meth:`_build` gives, without building that tree):
+        the binarisation's artificial nodes (``X|<…>``) are spliced into their parent, the parent
+        annotation (``^<…>``) and the PP split (``PP=to``) are dropped from the labels."""
+        _, bp = chart[i][j][label]
+        if bp[0] == "w":  # a preterminal at the top: not a phrase
+            raise ValueError(f"{label} over {i}..{j} is a word, not a phrase")
+        return Phrase(label.split("^", 1)[0].split("=", 1)[0], self._items(chart, i, j, label))
+
+    def _items(self, chart, i: int, j: int, label: str) -> list:
+        _, bp = chart[i][j][label]
+        if bp[0] == "u":
+            spans = ((i, j, bp[1]),)
+        else:
+            _, k, b, c = bp
+            spans = ((i, k, b), (k, j, c))
+        out: list = []
+        for a0, a1, lab in spans:
+            sub = chart[a0][a1][lab][1]
+            if sub[0] == "w":
+                out.append((lab, sub[1]))  # (POS, word)
+            elif "|" in lab:  # artificial node of the binarisation
+                out.extend(self._items(chart, a0, a1, lab))
+            else:
+                out.append(Phrase(lab.split("^", 1)[0].split("=", 1)[0], self._items(chart, a0, a1, lab)))
+        return out
 
     def _build(self, chart, i: int, j: int, label: str) -> Tree:
         _, bp = chart[i][j][label]
@@ -362,8 +390,7 @@ class Parser:
             if best is not None:
                 notes.append(f"skipped word(s) outside the command: {dropped}")
                 lp, t = best
-                t.un_chomsky_normal_form()
-                return ParseResult(_from_nltk(t), tokens, corrections, unknown, lp + UNKNOWN_PENALTY, [dropped], notes)
+                return ParseResult(t, tokens, corrections, unknown, lp + UNKNOWN_PENALTY, [dropped], notes)
         if best is None:
             robust = self._robust(words, notes)
             if robust is None:
@@ -372,8 +399,7 @@ class Parser:
             lp, tree, skipped = robust
             return ParseResult(tree, tokens, corrections, unknown, lp, skipped, notes)
         lp, t = best
-        t.un_chomsky_normal_form()
-        return ParseResult(_from_nltk(t), tokens, corrections, unknown, lp, [], notes)
+        return ParseResult(t, tokens, corrections, unknown, lp, [], notes)
 
     # --- robust reading of sentences outside the grammar ----------------------------------
     def _tags(self, words: list[str]):
@@ -468,9 +494,7 @@ class Parser:
         return best, dropped
 
     def _phrase(self, chart, i: int, j: int, label: str) -> Phrase:
-        t = self.fine._build(chart, i, j, label)
-        t.un_chomsky_normal_form()
-        return _from_nltk(t)
+        return self.fine.phrase(chart, i, j, label)
 
     def _best_tag(self, word: str) -> str:
         tags = self.lexicon.get(word)

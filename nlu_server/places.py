@@ -86,6 +86,7 @@ class SitePlaces:
 
     def __init__(self, site: Site):
         self.site = site
+        self.where = "this site"
         self._cache: dict[str, tuple[float, float] | None] = {}
 
     @property
@@ -96,3 +97,25 @@ class SitePlaces:
         if label not in self._cache:
             self._cache[label] = place_goal(self.site, label, robot or self.site.start)
         return self._cache[label]
+
+
+class MapPlaces:
+    """Place goals on the robot's own map of labelled places (:class:`shared.places.PlaceMap`,
+    map frame), as the NLU service gets it from the robot's store: the same free point the robot
+    would pick itself (:meth:`shared.places.PlaceMap.free_point`), sent with the command."""
+
+    def __init__(self, place_map, robot: str = "the robot"):
+        self.place_map = place_map
+        self.where = f"the map of places of {robot}"
+
+    @staticmethod
+    def of(place_map, robot: str = "the robot") -> "MapPlaces | None":
+        """None when there is no map or it names no place yet (the robot resolves the place then)."""
+        return MapPlaces(place_map, robot) if place_map is not None and place_map.labels else None
+
+    @property
+    def labels(self) -> list[str]:
+        return list(self.place_map.labels)
+
+    def goal(self, label: str, robot: Pose2D | None = None) -> tuple[float, float] | None:
+        return self.place_map.free_point(label)

@@ -29,7 +29,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from nlu_server.instruction import InstructionFailed, InstructionPipeline
 from nlu_server.nlu import MODELS_DIR, NLU
-from perception_worker.coordinator import PerceptionError, request_world_model
+from nlu_server.places import MapPlaces
+from perception_worker.coordinator import PLACE_MAP_TIMEOUT_S, PerceptionError, fetch_place_map, request_world_model
 from shared.geometry import Pose2D
 from shared.keyspace import (
     check_chunk,
@@ -175,13 +176,24 @@ class NLUService:
                 raise InstructionFailed(code, f"perception did not finish within {timeout:.1f} s ({e})") from None
             raise InstructionFailed(code, f"perception: {e}") from None
 
+    def places_of(self, robot: str, seconds_left: float) -> MapPlaces | None:
+        """The robot's map of labelled places from its store, for a place goal's point (None: the
+        store serves none, or not in time; the robot then picks the point on its own map)."""
+        try:
+            m = fetch_place_map(self.session, robot, min(PLACE_MAP_TIMEOUT_S, max(0.2, seconds_left)))
+        except Exception as e:  # the command still goes out, without the point
+            log.warning("could not fetch the place map of %s: %s", robot, e)
+            return None
+        return MapPlaces.of(m, robot)
+
     def handle(self, req: InstructRequest) -> InstructResult:
         """Carry one instruction through and publish its command; raises :class:`InstructionFailed`."""
         with self._lock:
             pose = self._poses.get(req.robot)
         res, world = self.pipeline.run(req, lambda z, p, left: self.perceive(req.robot, z, p, left),
                                    robot_pose=pose, pose_source="robot" if pose else "default",
-                                   check_robot=lambda: self._check_robot(req.robot))
+                                   check_robot=lambda: self._check_robot(req.robot),
+                                   places_of=lambda left: self.places_of(req.robot, left))
         if res.command is not None and not req.dry_run:
             self.session.put(robot_key(req.robot, "cmd"), encode(res.command),
                              encoding=zenoh.Encoding(f"{ENCODING};{res.command.SCHEMA}"),
@@ -193,9 +205,18 @@ class NLUService:
         except Exception:
             log.exception("could not publish the world model")
         log.info("%r (%s) → %s in %.3f s, %d objects", req.text[:80], req.mode,
-                 res.command.target.id if res.command else f"no match: {res.no_match}", res.timings["total"],
+                 _said(res.command) if res.command else f"no match: {res.no_match}", res.timings["total"],
                  res.world_model_size)
         return res
+
+
+def _said(cmd) -> str:
+    """A command in a few words for the log (an object, a place, a plan, stop)."""
+    if cmd.action == "plan":
+        return "plan: " + " → ".join(s.target.id if s.target else str(s.place) for s in cmd.steps)
+    if cmd.action == "stop":
+        return "stop"
+    return cmd.target.id if cmd.target is not None else f"the {cmd.place} at {cmd.goal}"
 
 
 def serve(settings: ServiceSettings, connect: str | list[str], stop: threading.Event, ready=None) -> None:

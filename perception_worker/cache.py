@@ -7,6 +7,12 @@ new log under the same seq numbers) its entries simply stop matching: invalidati
 no coordination with the store. The detector's identity and the pipeline configuration
 are part of the key, so a new model or new thresholds never reuse stale results.
 
+Nothing cached depends on the robot's pose: detections, geometry in the robot's base frame,
+colours and masks. The map position of an object is computed from the frame's pose on every
+build, so a pose revision of the frame (``shared/pose_revisions.py``: the robot's loop closure
+moved it; the stored observation and so its digest are unchanged) reuses every entry and never
+serves a stale position.
+
 Storage is SQLite in WAL mode (several worker processes share one file); values are
 msgpack. The cache survives a worker restart.
 """

@@ -39,6 +39,11 @@ class DenoiseConfig(BaseModel):
     outlier_k: int = Field(8, ge=2, description="neighbours for statistical outlier removal")
     outlier_std: float = Field(2.0, gt=0, description="drop points whose mean neighbour distance exceeds mean + std·σ")
     min_points: int = Field(15, ge=3, description="a detection with fewer clean points is dropped")
+    # frames from a real depth camera (``RGBD.depth_sensor`` set; simulated frames carry none and skip these)
+    edge_radius: int = Field(1, ge=0, description="real sensors: a reading is at a depth edge when the readings within "
+                             "this many pixels span more than edge_margin + edge_rel x its depth (0: no edge test)")
+    edge_margin: float = Field(0.04, ge=0, description="real sensors: the edge test's fixed part (m)")
+    edge_rel: float = Field(0.02, ge=0, description="real sensors: the edge test's part proportional to depth")
 
 
 class ColorConfig(BaseModel):
@@ -59,17 +64,26 @@ class FusionConfig(BaseModel):
                                            "dimension per class (m): the radius is at least factor × this")
     min_observations: int = Field(1, ge=1, description="drop fused objects seen in fewer frames")
     min_confidence: float = Field(0.0, ge=0, le=1, description="drop fused objects with a lower noisy-or confidence")
+    weak_min_observations: int = Field(2, ge=1, description="a fused object resting only on weak evidence (placed "
+                                       "beyond the depth range, PipelineConfig.far_range) stands when seen in at least "
+                                       "this many frames ...")
+    weak_min_confidence: float = Field(0.85, ge=0, le=1, description="... with at least this noisy-or confidence")
 
 
 class PipelineConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     min_score: float = Field(0.35, ge=0, le=1, description="detections below this score are ignored")
+    class_min_score: dict[str, float] = Field(default_factory=dict, description="per class, instead of min_score "
+                                              "(a real-image detector scores some classes low: COCO sinks 0.2-0.4)")
     cross_class_iou: float = Field(0.6, gt=0, le=1, description="boxes of different classes overlapping more than "
                                    "this: only the best-scoring one stands (1: classes do not compete)")
     border_margin: int = Field(2, ge=0, description="a box this close to the left/right image edge is truncated")
     truncated_max_width: float = Field(0.35, gt=0, le=1, description="boxes at the image edge narrower than this "
                                        "share of the image width are truncated (their centre is less certain)")
     truncated_weight: float = Field(0.2, ge=0, le=1, description="fusion weight of a truncated box (0: not placed)")
+    far_range: float = Field(6.0, ge=0, description="a detection the depth stage cannot place within denoise.max_range "
+                             "is placed again with this range, as weak evidence that fusion keeps only when other "
+                             "frames confirm it (FusionConfig.weak_*; 0 or at most max_range: not)")
     denoise: DenoiseConfig = DenoiseConfig()
     color: ColorConfig = ColorConfig()
     fusion: FusionConfig = FusionConfig()

@@ -75,7 +75,9 @@ def merge_models(parts: Sequence[WorldModelMsg], fusion: FusionConfig | None = N
     return WorldModel(objects=objects, robot_pose=latest, scenes=models[0].scenes, classifiers=models[0].classifiers,
                       frames=sum(m.frames for m in models), bytes_fetched=sum(m.bytes_fetched for m in models),
                       timings=timings, detections_before_fusion=sum(m.detections_before_fusion for m in models),
-                      detections_after_fusion=len(objects))
+                      detections_after_fusion=len(objects),
+                      missing_classes=list(dict.fromkeys(c for m in models for c in m.missing_classes)),
+                      warnings=list(dict.fromkeys(w for m in models for w in m.warnings)))
 
 
 MIN_PLACE_CONFIDENCE = 0.3  # below it an object's place is unknown, not a guess

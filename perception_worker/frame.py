@@ -54,6 +54,13 @@ class Frame:
         self.msg.depth_png = other.depth_png
         self.__dict__.pop("depth", None)
 
+    def revise_pose(self, pose) -> None:
+        """Place this frame's objects with ``pose`` (x, y, yaw; the robot's newest pose revision,
+        ``shared/pose_revisions.py``) instead of the pose it was stored with; its digest, and so its
+        cached pose-free results (detections, base-frame geometry, colours), stay the same."""
+        self.msg.pose = [float(v) for v in pose]
+        self.__dict__.pop("pose", None)
+
     @property
     def seq(self) -> int:
         return self.msg.seq

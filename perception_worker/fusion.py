@@ -8,6 +8,13 @@ weighs less: its centre is less certain), its colour the weighted majority, its
 confidence the noisy-or of its scores. Ids are assigned after fusion from a sort of the
 result, so the same input always yields the same ids. Detections that were not placed in
 the map frame (``pose`` off) are not fused: each becomes its own object.
+
+Weak evidence (a detection the depth stage placed only with the far range,
+``PipelineConfig.far_range``) fuses like any other, but a cluster made of weak evidence alone
+stands only when other frames confirm it: seen in ``weak_min_observations`` frames with a
+noisy-or confidence of ``weak_min_confidence`` (docs/results.md, "Recall from the frames there
+are"). One strong detection makes the whole cluster strong. Partial world models keep their
+weak objects (``WorldObject.weak``) for the merger to confirm.
 """
 from __future__ import annotations
 
@@ -34,13 +41,15 @@ class Evidence:
     scenes: Counter = field(default_factory=Counter)
     observations: set[int] = field(default_factory=set)
     fusable: bool = True
+    strong: bool = True  # some detection of it was placed within the depth range
 
     @staticmethod
     def of_observation(o: ObjectObservation) -> "Evidence":
         w = float(o.weight)
         return Evidence(o.cls, np.asarray(o.center, float), w, 1.0 - float(o.score),
                         None if o.size is None else np.asarray(o.size, float), o.yaw,
-                        Counter({o.color: w}) if o.color else Counter(), Counter({o.scene: w}), {o.seq}, o.in_map)
+                        Counter({o.color: w}) if o.color else Counter(), Counter({o.scene: w}), {o.seq}, o.in_map,
+                        not o.weak)
 
     @staticmethod
     def of_object(o: WorldObject) -> "Evidence":
@@ -48,7 +57,7 @@ class Evidence:
         return Evidence(o.cls, np.asarray(o.center, float), n, 1.0 - float(o.score),
                         None if o.size is None else np.asarray(o.size, float), o.yaw,
                         Counter({o.color: n}) if o.color else Counter(),
-                        Counter({o.scene: n}) if o.scene else Counter(), set(o.observations))
+                        Counter({o.scene: n}) if o.scene else Counter(), set(o.observations), strong=not o.weak)
 
     def sort_key(self):
         return (min(self.observations, default=-1), self.cls, round(float(self.center[0]), 4), round(float(self.center[1]), 4))
@@ -65,6 +74,15 @@ class Evidence:
         self.colors.update(e.colors)
         self.scenes.update(e.scenes)
         self.observations |= e.observations
+        self.strong = self.strong or e.strong
+
+    def stands(self, cfg: FusionConfig) -> bool:
+        """Whether the fused object is kept: seen often and surely enough, and, resting on weak
+        evidence alone, confirmed by other frames."""
+        n, confidence = len(self.observations), 1.0 - self.miss
+        if n < cfg.min_observations or confidence < cfg.min_confidence:
+            return False
+        return self.strong or (n >= cfg.weak_min_observations and confidence >= cfg.weak_min_confidence)
 
 
 def radius(cfg: FusionConfig, *sizes: np.ndarray | None, cls: str | None = None) -> float:
@@ -95,7 +113,7 @@ def fuse_evidence(evidence: Iterable[Evidence], cfg: FusionConfig) -> list[World
             clusters.append(e)
         else:
             best.absorb(e)
-    kept = [c for c in clusters if len(c.observations) >= cfg.min_observations and 1.0 - c.miss >= cfg.min_confidence]
+    kept = [c for c in clusters if c.stands(cfg)]
     kept.sort(key=lambda c: (c.cls, min(c.observations, default=-1), round(float(c.center[0]), 3), round(float(c.center[1]), 3)))
     out, count = [], Counter()
     for c in kept:
@@ -103,7 +121,7 @@ def fuse_evidence(evidence: Iterable[Evidence], cfg: FusionConfig) -> list[World
         out.append(WorldObject(id=f"{c.cls}_{count[c.cls]}", cls=c.cls, center=c.center, size=c.size, yaw=c.yaw,
                                color=c.colors.most_common(1)[0][0] if c.colors else None,
                                score=1.0 - c.miss, scene=c.scenes.most_common(1)[0][0] if c.scenes else None,
-                               observations=sorted(c.observations)))
+                               observations=sorted(c.observations), weak=not c.strong))
     return out
 
 

@@ -26,20 +26,22 @@ class ObjectObservation:
     color: str | None = None
     in_map: bool = False
     weight: float = 1.0  # fusion weight (a box cut by the image edge counts less)
+    weak: bool = False  # placed only with the far range (PipelineConfig.far_range): needs confirming by other frames
 
     def to_dict(self) -> dict:
         return {"cls": self.cls, "score": self.score, "box": list(self.box), "seq": self.seq, "scene": self.scene,
                 "center": None if self.center is None else [float(v) for v in self.center],
                 "size": None if self.size is None else [float(v) for v in self.size],
                 "yaw": self.yaw, "color": self.color, "in_map": self.in_map,
-                "weight": self.weight}
+                "weight": self.weight, "weak": self.weak}
 
     @staticmethod
     def from_dict(d: dict) -> "ObjectObservation":
         return ObjectObservation(d["cls"], float(d["score"]), tuple(d["box"]), int(d["seq"]), d["scene"],
                                  None if d["center"] is None else np.asarray(d["center"], float),
                                  None if d["size"] is None else np.asarray(d["size"], float),
-                                 d["yaw"], d["color"], bool(d["in_map"]), float(d.get("weight", 1.0)))
+                                 d["yaw"], d["color"], bool(d["in_map"]), float(d.get("weight", 1.0)),
+                                 bool(d.get("weak", False)))
 
 
 @dataclass(slots=True)

@@ -5,7 +5,8 @@ estimate (``denoise`` → clean points, else the raw depth crop; ``bbox`` → am
 size and heading, else the points' median), the colour (``color``) and the map pose
 (``pose``). The cost follows |P*|: an unasked stage never runs, the depth image is decoded
 only when a detection needs points, and a frame with every result in the cache is not
-decoded at all.
+decoded at all. A detection ``denoise`` cannot place within its range is placed again with
+``far_range`` and marked weak (fusion keeps it only when other frames confirm it).
 """
 from __future__ import annotations
 
@@ -60,6 +61,12 @@ class Pipeline:
         model = getattr(detector, "fingerprint", None)   # new weights or passes: new cache entries
         self.namespace = f"{detector_id}{'@' + model if isinstance(model, str) else ''}:{self.cfg.fingerprint()}"
         self._factors: dict[tuple[int, int], int] = {}
+        # per-class scores: the detector's own for classes it scores low (a COCO sink), the config's over them
+        own = getattr(detector, "class_min_score", None)
+        self._class_min = {**(own if isinstance(own, dict) else {}), **self.cfg.class_min_score}
+        dn = self.cfg.denoise  # the depth stage's settings, then those of the weak retry (far_range)
+        self._ranges = [(dn, False)] + ([(dn.model_copy(update={"max_range": self.cfg.far_range}), True)]
+                                        if self.cfg.far_range > dn.max_range else [])
 
     # -- cache helpers -------------------------------------------------------------------
     def _key(self, frame: Frame) -> str:
@@ -116,19 +123,21 @@ class Pipeline:
             for part, asked in detector_passes(self.detector, missing):
                 rgb, f = self._image(frame, res, part)
                 with _timed(res.timings, "detect"):
-                    got = detect(part, rgb, asked, self.cfg.min_score, self.cfg.cross_class_iou)
+                    got = detect(part, rgb, asked, self.cfg.min_score, self.cfg.cross_class_iou, self._class_min)
                 found += [Detection(d.cls, d.score, tuple(v * f for v in d.box)) for d in got] if f != 1 else got
             for c in missing:
                 out[c] = [d for d in found if d.cls == c]
                 self._put(frame, detector_symbol(c), [[d.score, list(d.box)] for d in out[c]])
         return {c: out[c] for c in plan.classes}
 
-    def _crop(self, frame: Frame, det: Detection, plan: Plan, res: FrameResult):
+    def _crop(self, frame: Frame, det: Detection, plan: Plan, res: FrameResult, dn=None):
         depth = self._decoded(frame, res, "depth")
         if plan.denoise:
             with _timed(res.timings, "denoise"):
-                return denoise_stage.denoise(depth, det.box, frame.intrinsics, frame.extrinsics, self.cfg.denoise, det.cls)
-        crop = denoise_stage.raw_points(depth, det.box, frame.intrinsics, frame.extrinsics, self.cfg.denoise.max_points)
+                return denoise_stage.denoise(depth, det.box, frame.intrinsics, frame.extrinsics, dn or self.cfg.denoise, det.cls,
+                                             frame.msg.depth_sensor)
+        crop = denoise_stage.raw_points(depth, det.box, frame.intrinsics, frame.extrinsics, self.cfg.denoise.max_points,
+                                        frame.msg.depth_sensor, self.cfg.denoise)
         return crop if len(crop.points) else None
 
     def _truncated(self, frame: Frame, d: Detection) -> bool:
@@ -138,31 +147,34 @@ class Pipeline:
         return cut and (x1 - x0) < self.cfg.truncated_max_width * w
 
     def _geometry(self, frame: Frame, dets: list[Detection], plan: Plan, res: FrameResult, crops: dict):
-        """Per detection ``(centre_base, size, yaw_base)`` or None (no usable points)."""
+        """Per detection ``(centre_base, size, yaw_base, weak)`` or None (no usable points); weak:
+        placed only with ``far_range``."""
         item = f"geometry({dets[0].cls},{plan.geometry_key()})"
         v = self._get(frame, item, res)
         if v is not None:
-            return [None if g is None else (np.asarray(g[0]), None if g[1] is None else np.asarray(g[1]), g[2]) for g in v]
+            return [None if g is None else (np.asarray(g[0]), None if g[1] is None else np.asarray(g[1]), g[2],
+                                            len(g) > 3 and bool(g[3])) for g in v]
         out = []
         cam_xy = frame.extrinsics[:2, 3]
-        dn = self.cfg.denoise
         for i, d in enumerate(dets):
+            out.append(None)
             if self._truncated(frame, d) and self.cfg.truncated_weight <= 0:
-                out.append(None)
                 continue
-            if plan.denoise and not denoise_stage.within_reach(d.box, frame.intrinsics, dn.class_extent.get(d.cls),
-                                                               dn.max_range, dn.gate_ratio):
-                out.append(None)  # beyond the depth range: decided without decoding the depth image
-                continue
-            crop = crops[i] = self._crop(frame, d, plan, res)
-            if crop is None:
-                out.append(None)
-            elif plan.bbox:
-                with _timed(res.timings, "bbox"):
-                    out.append(bbox_stage.box3d(crop.points, cam_xy))
-            else:
-                out.append((bbox_stage.center_of(crop.points), None, None))
-        self._put(frame, item, [None if g is None else [g[0].tolist(), None if g[1] is None else g[1].tolist(), g[2]]
+            for dn, weak in self._ranges[:None if plan.denoise else 1]:
+                if plan.denoise and not denoise_stage.within_reach(d.box, frame.intrinsics, dn.class_extent.get(d.cls),
+                                                                   denoise_stage.max_range_for(dn, frame.msg.depth_sensor),
+                                                                   dn.gate_ratio):
+                    continue  # beyond the depth range: decided without decoding the depth image
+                crop = crops[i] = self._crop(frame, d, plan, res, dn)
+                if crop is None:
+                    continue
+                if plan.bbox:
+                    with _timed(res.timings, "bbox"):
+                        out[i] = (*bbox_stage.box3d(crop.points, cam_xy), weak)
+                else:
+                    out[i] = (bbox_stage.center_of(crop.points), None, None, weak)
+                break
+        self._put(frame, item, [None if g is None else [g[0].tolist(), None if g[1] is None else g[1].tolist(), g[2], g[3]]
                                 for g in out])
         if plan.denoise and not isinstance(self.cache, NullCache):
             # the object's pixels, so that a later request adding ``color`` needs no depth decode
@@ -190,7 +202,7 @@ class Pipeline:
                     if i < len(masks) and masks[i] is not None:
                         pixels = np.frombuffer(masks[i], np.uint16).reshape(-1, 2).astype(np.intp)
                     else:
-                        crop = self._crop(frame, d, plan, res)
+                        crop = self._crop(frame, d, plan, res, self._ranges[-1][0] if geo[i][3] else None)
                         pixels = None if crop is None else crop.pixels
                 if pixels is None:
                     out.append(None)
@@ -239,9 +251,10 @@ class Pipeline:
             for d, g, col in zip(dets, geo, colors):
                 if g is None:
                     continue  # no depth backs this box: it cannot be placed
-                centre, size, yaw = g
+                centre, size, yaw, weak = g
                 obs = ObjectObservation(cls, d.score, d.box, frame.seq, frame.scene, centre, size, yaw, col,
-                                        weight=self.cfg.truncated_weight if self._truncated(frame, d) else 1.0)
+                                        weight=self.cfg.truncated_weight if self._truncated(frame, d) else 1.0,
+                                        weak=weak or d.score < self.cfg.min_score)  # a low-score class: confirm it
                 if plan.pose:
                     with _timed(res.timings, "pose"):
                         obs.center, obs.yaw = to_map(frame.pose, centre, yaw)

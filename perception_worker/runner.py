@@ -45,17 +45,19 @@ def process_payload(payload: bytes, plan: Plan, **kw) -> dict:
 
 
 def run_one(pipeline: Pipeline, payload: bytes, plan: Plan, digest: str | None = None, colour_only: bool = False,
-            depth: bytes | None = None, detections: dict | None = None) -> dict:
+            depth: bytes | None = None, detections: dict | None = None, pose: tuple | None = None) -> dict:
     """``digest``: the stored observation's (a partial reply's attachment). A ``colour_only``
     payload (``_parts=color``) is processed until a detection needs depth (``needs_depth`` in the
     result); ``depth`` (a ``_parts=depth`` reply) and that result's ``pending`` detections
-    complete it."""
+    complete it. ``pose``: the robot's revised pose of the frame (its objects are placed with it)."""
     seq = None
     try:
         frame = Frame.from_payload(payload, digest)
         seq = frame.seq
         if depth is not None:
             frame.add_depth(depth)
+        if pose is not None:
+            frame.revise_pose(pose)
         return {"ok": pipeline.process(frame, plan, detections, defer_depth=colour_only and depth is None).to_dict()}
     except FrameError as e:
         return {"error": str(e), "seq": seq}

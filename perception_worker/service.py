@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import msgpack
 import zenoh
 
+from detectors import parse_detector_spec
+from detectors.coco import missing_for, unsupported_message
 from perception_worker.builder import WorldModelBuilder
 from perception_worker.config import PipelineConfig
 from perception_worker.observation import FrameResult
@@ -35,12 +37,14 @@ from shared.keyspace import (
     obs_fetch_selector,
     parse_frame_key,
     parts_selector,
+    poses_key,
     robot_key,
     shows_fetch_selector,
     shows_root,
     worker_alive_key,
 )
 from shared.messages import ENCODING, BuildRequest, DecodeError, WorldModelMsg, decode, encode
+from shared.pose_revisions import PoseRevision, RevisionError
 from shared.service_loop import QueryLoop, reply_error, serve_until
 from shared.vocabulary import OBJECT_CLASSES, SCENE_LABELS
 
@@ -185,9 +189,13 @@ class PerceptionWorker:
     def build(self, req: BuildRequest) -> WorldModelMsg:
         t_start = time.perf_counter()
         plan = self._check(req)
+        revised, revision = self.pose_revision(req.robot)
         builder = WorldModelBuilder(plan, req.scenes, self.s.pipeline.fusion, partial=req.shard is not None)
-        sels, filter_seq = selectors(req.robot, req.scenes, req.shard, self.filter_classes(req, plan))
-        colour_only = self.colour_first(plan)
+        by_class = self.filter_classes(req, plan)
+        sels, filter_seq = selectors(req.robot, req.scenes, req.shard, by_class)
+        # frames fetched because they show P*'s classes mostly need their depth (70-90 % on the
+        # recorded routes): they come whole, without a second get and a second pass per frame
+        colour_only = self.colour_first(plan) and not by_class
         inbox: queue.Queue = queue.Queue()
         deadline = time.monotonic() + req.timeout_s
         for sel in sels:
@@ -222,7 +230,7 @@ class PerceptionWorker:
                 continue  # one frame, served under two asked places (its own label and a place it views)
             fetched.add(k.seq)
             digest = _attachment_digest(sample)
-            fut = self.runner.submit(payload, plan, digest=digest, colour_only=colour_only)
+            fut = self.runner.submit(payload, plan, digest=digest, colour_only=colour_only, pose=revised.get(k.seq))
             # the colour-only payload is kept for its second pass with the depth image
             pending.append((key, k.seq, payload if colour_only else None, digest, len(payload), fut))
         fetch_wall = time.perf_counter() - t_fetch0
@@ -235,7 +243,8 @@ class PerceptionWorker:
                     log.warning("skipping observation %s of %s: its depth image did not arrive", seq, req.robot)
                     builder.skip(seq, "depth image not received", nbytes)
                     continue
-                fut = self.runner.submit(payload, plan, digest=digest, depth=depth, detections=first.pending)
+                fut = self.runner.submit(payload, plan, digest=digest, depth=depth, detections=first.pending,
+                                         pose=revised.get(seq))
                 later.append((seq, nbytes + len(depth), first, fut))
 
         for key, seq, payload, digest, nbytes, fut in pending:
@@ -265,13 +274,41 @@ class PerceptionWorker:
         for e in store_errors:
             log.warning("the store answered with an error: %r", e)
         wm = builder.finish()
+        self._say_missing(wm, plan)
         wm.timings["fetch_wall"] = fetch_wall
         wm.timings["depth_fetched"] = float(depth_fetch.requested if depth_fetch else wm.frames)
         wm.timings["wall"] = time.perf_counter() - t_start
         wm.timings["store_errors"] = float(len(store_errors))
+        wm.timings["pose_revision"] = float(revision)
         log.info("built %d objects from %d frames (%d bytes, %d skipped) for %s in %.3f s", len(wm), wm.frames,
                  wm.bytes_fetched, len(builder.skipped), req.robot, wm.timings["wall"])
         return wm.to_msg(req.robot, worker=self.s.name)
+
+    def pose_revision(self, robot: str) -> tuple[dict[int, tuple[float, float, float]], int]:
+        """The newest revision of the robot's RGB-D frame poses (``robots/<r>/map/poses/rgbd``):
+        ``(seq → pose, revision number)``; ``({}, 0)`` when the robot has none (no loop closure, or
+        not yet) or its answer is malformed (logged): the frames' stored poses are used."""
+        best: PoseRevision | None = None
+        for r in self.session.get(poses_key(robot, "rgbd"), timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE):
+            if r.ok is None:
+                continue
+            try:
+                rev = PoseRevision.from_bytes(r.ok.payload.to_bytes())
+            except RevisionError as e:
+                log.warning("ignoring a pose revision of %s: %s", robot, e)
+                continue
+            if rev.robot == robot and (best is None or rev.revision > best.revision):
+                best = rev
+        return ({}, 0) if best is None else (best.pose_of(), best.revision)
+
+    def _say_missing(self, wm, plan) -> None:
+        """Name the asked classes this worker's detector never reports (a COCO detector has no cone),
+        so that an empty answer reads as "cannot see", not "not there"."""
+        kind = parse_detector_spec(self.s.detector)[0]
+        missing = missing_for(kind, plan.classes)
+        if missing:
+            wm.missing_classes = missing
+            wm.warnings.append(unsupported_message(kind, missing))
 
     @staticmethod
     def _result(fut, deadline: float, req: BuildRequest) -> dict:

@@ -138,6 +138,8 @@ class Agent:
         self._pose = start_pose
         self._lock = threading.Lock()
         self.stats = AgentStats()
+        self._frame: tuple[int, Pose2D] | None = None  # localiser frame and kiss-icp pose of this step (loops on)
+        self._solves = 0  # the loop closer's graph solves already published as a pose revision
 
     @property
     def pose(self) -> Pose2D:
@@ -160,7 +162,10 @@ class Agent:
         if f.pose is not None:
             return f.pose
         if f.ranges is not None:
-            return self.localizer.update(f.ranges, f.angle_min, f.angle_increment, f.odom).pose
+            st = self.localizer.update(f.ranges, f.angle_min, f.angle_increment, f.odom)
+            if self.localizer.loops is not None:
+                self._frame = (self.localizer.frames - 1, st.odometry_pose)
+            return st.pose
         if self._first_odom is None:
             self._first_odom = f.odom
         return self.start_pose.compose(self._first_odom.between(f.odom))
@@ -169,6 +174,7 @@ class Agent:
         cfg, pub = self.config, self.publisher
         tm = self.stats.stage_seconds
         t = time.perf_counter()
+        self._frame = None
         pose = self._localise(f)
         tm["localise"] += time.perf_counter() - t
         self.set_pose(pose)
@@ -222,6 +228,8 @@ class Agent:
             if store:
                 t = time.perf_counter()
                 res.stored.append(self.store.append(msg))
+                if self._frame is not None:  # loop closure on: its pose may be revised later
+                    self.store.revisions.note(sensor, msg.seq, *self._frame)
                 self.stats.stored[sensor] += 1
                 tm["store"] += time.perf_counter() - t
             if pub.wants(msg.scene, sensor):
@@ -231,12 +239,33 @@ class Agent:
                 tm["publish"] += time.perf_counter() - t
         if keyframe:
             self._last_kf = pose
+        if self._frame is not None and self.localizer.loops.graph.solves != self._solves:
+            t = time.perf_counter()
+            self.revise_poses()
+            tm["localise"] += time.perf_counter() - t
         pub.pose(PoseMsg(robot=robot, stamp=f.stamp, pose=p))
         if changed or self.stats.steps % 10 == 0:
             pub.scene(SceneMsg(robot=robot, stamp=f.stamp, scene=scene))
         self.stats.steps += 1
         self.stats.published += res.published
         return res
+
+    def revise_poses(self) -> int:
+        """A pose revision of every stored observation from the loop closer's graph (0: loops off or nothing stored)."""
+        loops = self.localizer.loops
+        if loops is None:
+            return 0
+        self._solves = loops.graph.solves
+        return self.store.revisions.revise(loops)
+
+    def finish_loops(self) -> int:
+        """End of a drive: the loop closer's second search pass and last solve, then a pose revision."""
+        loops = self.localizer.loops
+        if loops is None or not loops.keyframes:
+            return 0
+        solves = loops.graph.solves
+        loops.finish()
+        return self.revise_poses() if loops.graph.solves != solves else 0
 
     def _rgbd(self, stamp: float, scene: str, pose: list[float], img: RGBDImage) -> RGBD:
         cfg = self.config
@@ -248,7 +277,8 @@ class Agent:
         return RGBD(robot=cfg.robot, seq=self._seq("rgbd"), stamp=stamp, scene=scene, pose=pose,
                     intrinsics=[float(v) for v in img.intrinsics],
                     extrinsics=[float(v) for v in np.asarray(img.extrinsics, float).ravel()],
-                    color_jpeg=jpg.tobytes(), depth_png=png.tobytes(), depth_scale=img.depth_scale)
+                    color_jpeg=jpg.tobytes(), depth_png=png.tobytes(), depth_scale=img.depth_scale,
+                    depth_sensor=img.sensor)
 
     def run(self, source, rate: float = 1.0, stop: threading.Event | None = None, progress=None) -> AgentStats:
         """Drive the source; ``rate`` = speed-up over real time (0 = as fast as possible)."""
@@ -266,6 +296,7 @@ class Agent:
             self.step(f)
             if progress is not None:
                 progress(f)
+        self.finish_loops()
         self.stats.seconds = time.perf_counter() - t0
         return self.stats
 

@@ -1,10 +1,17 @@
-"""CARMEN log reader (``*.clf`` or ``*.clf.bz2``): ODOM, FLASER and RLASER lines.
+"""CARMEN log reader (``*.clf`` or ``*.clf.bz2``): ODOM, FLASER, RLASER and ROBOTLASER1 lines.
 
 Line formats (from the log headers)::
 
     ODOM   x y theta tv rv accel                                    ipc_timestamp ipc_hostname logger_timestamp
     FLASER n r1 .. rn  x y theta  odom_x odom_y odom_theta          ipc_timestamp ipc_hostname logger_timestamp
     RLASER (same as FLASER, rear laser)
+    ROBOTLASER1 laser_type start_angle field_of_view angular_resolution maximum_range accuracy remission_mode
+           n r1 .. rn  [num_remissions m1 .. mk]  laser_x laser_y laser_theta  robot_x robot_y robot_theta
+           tv rv forward_safety_dist side_safety_dist turn_axis   ipc_timestamp ipc_hostname logger_timestamp
+
+ROBOTLASER1 (the SLAM benchmark's logs) gives its beam angles itself; its robot pose is the
+odometry and the laser's heading relative to it is the mount; older writers leave the
+remissions out, which the field count tells apart.
 
 Other message types (PARAM, SYNC, TRUEPOS, ...) and ``#`` comments are skipped. The laser
 covers 180° starting at -90° (front laser) with ``n`` evenly spaced beams: 1° for 180/181
@@ -39,7 +46,7 @@ class OdomRecord:
 
 @dataclass(frozen=True, slots=True)
 class LaserRecord:
-    kind: str  # "FLASER" | "RLASER"
+    kind: str  # "FLASER" | "RLASER" | "ROBOTLASER1"
     ranges: np.ndarray  # float32, metres
     angle_min: float
     angle_increment: float
@@ -50,6 +57,8 @@ class LaserRecord:
 
     @property
     def mount_yaw(self) -> float:
+        if self.kind == "ROBOTLASER1":
+            return math.remainder(self.laser_pose.yaw - self.odom.yaw, 2 * math.pi)
         return math.pi if self.kind == "RLASER" else 0.0
 
 
@@ -112,7 +121,33 @@ def parse_line(line: str, lineno: int = 0) -> OdomRecord | LaserRecord | None:
         a0, inc = beam_angles(n)
         return LaserRecord(kind, ranges, a0, inc, Pose2D(lx, ly, lth), Pose2D(ox, oy, oth),
                            _floats([ts], f"{kind} timestamp", lineno)[0], ts)
+    if kind == "ROBOTLASER1":
+        return _robotlaser(tok, lineno)
     return None
+
+
+def _robotlaser(tok: list[str], lineno: int) -> LaserRecord:
+    try:
+        n = int(tok[8])
+    except (IndexError, ValueError):
+        raise CarmenError(f"line {lineno}: ROBOTLASER1 has no beam count") from None
+    if n < 0 or len(tok) < 9 + n + 14:
+        raise CarmenError(f"line {lineno}: ROBOTLASER1 with {n} beams needs at least {n + 22} fields, got {len(tok) - 1}")
+    a0, fov, inc, _max_range = _floats(tok[2:6], "ROBOTLASER1", lineno)
+    _finite([a0, fov, inc], "ROBOTLASER1 beam angles", lineno)
+    ranges = np.asarray(_floats(tok[9:9 + n], "ROBOTLASER1", lineno), dtype=np.float32)
+    at = 9 + n  # remissions (count, values) when the field count says so
+    m = int(tok[at]) if tok[at].isdigit() else -1
+    if m >= 0 and len(tok) >= at + 1 + m + 14:
+        at += 1 + m
+    elif len(tok) > 9 + n + 14:
+        raise CarmenError(f"line {lineno}: ROBOTLASER1 with {n} beams has {len(tok) - 1} fields: "
+                          "neither with nor without remissions")
+    lx, ly, lth, ox, oy, oth = _floats(tok[at:at + 6], "ROBOTLASER1 pose", lineno)
+    _finite([lx, ly, lth, ox, oy, oth], "ROBOTLASER1 pose", lineno)
+    ts = tok[at + 11]
+    return LaserRecord("ROBOTLASER1", ranges, a0, inc, Pose2D(lx, ly, lth), Pose2D(ox, oy, oth),
+                       _floats([ts], "ROBOTLASER1 timestamp", lineno)[0], ts)
 
 
 def read_log(path: str | Path) -> Iterator[OdomRecord | LaserRecord]:
@@ -125,8 +160,10 @@ def read_log(path: str | Path) -> Iterator[OdomRecord | LaserRecord]:
 
 
 def read_scans(path: str | Path) -> list[LaserRecord]:
-    """The log's laser scans (FLASER and RLASER), in file order."""
+    """The log's laser scans (FLASER, RLASER and ROBOTLASER1), in file order."""
     scans = [r for r in read_log(path) if isinstance(r, LaserRecord)]
     if not scans:
-        raise CarmenError(f"{path}: no FLASER/RLASER lines found")
+        raise CarmenError(f"{path}: no FLASER/RLASER/ROBOTLASER1 lines found")
+    if {"FLASER", "ROBOTLASER1"} <= {r.kind for r in scans}:  # the front laser written in both formats: once
+        scans = [r for r in scans if r.kind != "FLASER"]
     return scans

@@ -178,6 +178,8 @@ def sim(
     exit_when_done: Annotated[bool, typer.Option("--exit-when-done", help="with --connect: exit after the drive instead of serving until Ctrl-C / SIGTERM")] = False,
     cache_mb: Annotated[float, CACHE] = 256.0,
     live_view: Annotated[Optional[int], LIVE_VIEW] = None,
+    loops: Annotated[bool, typer.Option("--loops", help="loop closure + pose graph behind kiss-icp; every re-solve "
+                                        "publishes the stored observations' optimised poses on robots/<robot>/map/poses/<sensor>")] = False,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Drive a site's route in the simulator: localise, label, store, publish.
@@ -208,7 +210,7 @@ def sim(
         _run_robot(source, store, labeller, robot=robot, endpoint=connect, rate=rate, truth_bounds=bounds,
                    keyframes={"distance": keyframe_distance, "angle_deg": keyframe_angle},
                    exit_when_done=exit_when_done, speed=source.site.route.speed, yaw_rate=source.site.route.yaw_rate,
-                   label_mode=mode, source_name=f"sim:{path.stem}", cache_mb=cache_mb)
+                   label_mode=mode, source_name=f"sim:{path.stem}", cache_mb=cache_mb, loops=loops)
     finally:
         _stop_live_view(live)
         if tmp is not None:
@@ -370,8 +372,9 @@ def serve_store(
     connect: Annotated[str, typer.Option("--connect", "-e", help="Zenoh router endpoint")] = DEFAULT_ENDPOINT,
     robot: Annotated[Optional[str], typer.Option("--robot", "-r", help="robot whose observations to serve (default: the one the log holds)")] = None,
     cache_mb: Annotated[float, CACHE] = 256.0,
-    place_cuts: Annotated[bool, typer.Option(help="cut the map of places where the stored labels change "
-                                             "(for exact labels, e.g. recorded routes; shared/places.py)")] = False,
+    place_cuts: Annotated[bool, typer.Option(help="cut the map of places exactly where the stored labels change "
+                                             "(for exact labels, e.g. recorded routes; default: at the doorway "
+                                             "passed before each change; shared/places.py)")] = False,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Serve a recorded log's observations on robots/<robot>/obs/** (with the liveliness token) until Ctrl-C."""

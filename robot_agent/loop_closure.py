@@ -27,6 +27,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -69,6 +70,12 @@ class LoopConfig(BaseModel):
     odom_sigma_yaw_deg: float = Field(0.5, gt=0, description="... heading noise (deg) ...")
     odom_sigma_yaw_per_m_deg: float = Field(1.0, ge=0, description="... plus this per metre driven")
     second_pass: bool = Field(True, description="finish(): search again over every keyframe on the corrected trajectory")
+    solver: Literal["isam2", "batch"] = Field("isam2", description="isam2: incremental (GTSAM's iSAM2, bounded cost per "
+                                              "solve: online); batch: Levenberg-Marquardt over the whole graph each solve")
+    final_solver: Literal["isam2", "batch"] = Field("batch", description="finish(): the last solve, after the second "
+                                                    "pass (batch: Levenberg-Marquardt to convergence over the whole graph)")
+    isam_iterations: int = Field(10, ge=0, description="isam2: at most this many more relinearisation steps after an "
+                                 "update, while the error still falls")
 
 
 @dataclass(slots=True)
@@ -249,7 +256,8 @@ class LoopCloser:
         self.config = config or LoopConfig()
         cfg = self.config
         self.graph = PoseGraph(cfg.odom_sigma_xy, cfg.odom_sigma_xy_per_m, cfg.odom_sigma_yaw_deg,
-                               cfg.odom_sigma_yaw_per_m_deg, cauchy=cfg.cauchy)
+                               cfg.odom_sigma_yaw_per_m_deg, cauchy=cfg.cauchy, solver=cfg.solver,
+                               isam_iterations=cfg.isam_iterations)
         self.keyframes: list[Keyframe] = []
         self.closures: list[Closure] = []
         self.stats = LoopStats()
@@ -304,10 +312,10 @@ class LoopCloser:
         """A pose of the odometry corrected by the latest keyframe's correction."""
         return self.correction().compose(odom)
 
-    def solve(self) -> bool:
+    def solve(self, solver: str | None = None) -> bool:
         self._pending = 0
         self._since_solve = 0
-        return self.graph.optimize()
+        return self.graph.optimize(solver)
 
     def finish(self) -> None:
         """Second pass on the corrected trajectory, then a last solve."""
@@ -317,7 +325,7 @@ class LoopCloser:
             self._tried.clear()
             for k in range(len(self.keyframes)):
                 self._search(k, second=True)
-            self.solve()
+            self.solve(self.config.final_solver)
 
     def trajectory(self, frames: list[tuple[int, Pose2D]]) -> list[Pose2D]:
         """Corrected poses of ``(frame index, odometry pose)``: each follows the latest keyframe at or before it."""

@@ -28,8 +28,10 @@ from shared.geometry import Pose2D, yaw_to_quaternion
 # 0.7 on MIT: 52 407, constant velocity alone on MIT: 58 164).
 CARMEN_CONFIG = LocalizerConfig(max_range=50.0, voxel_size=0.2, fixed_threshold=0.3, kernel=0.01, register_raw=True,
                                 odometry_weight=0.5)
-# ... with loop closure and the pose graph behind it (robot_agent.loop_closure)
-CARMEN_LOOPS_CONFIG = CARMEN_CONFIG.model_copy(update={"loops": LoopConfig()})
+# ... with loop closure and the pose graph behind it (robot_agent.loop_closure), iSAM2 to the end: on the
+# Intel and MIT logs it gave sharper maps than batch Levenberg-Marquardt (occupied 5 cm cells 54 075 vs
+# 54 702 and 51 038 vs 51 120) at a fifth of the solve time (docs/results.md)
+CARMEN_LOOPS_CONFIG = CARMEN_CONFIG.model_copy(update={"loops": LoopConfig(final_solver="isam2")})
 
 log = logging.getLogger("cnlu.offline")
 

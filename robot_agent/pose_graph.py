@@ -5,9 +5,18 @@ motion with a fixed, distance-scaled noise; loop closures carry the information 
 scan match that verified them, in GTSAM's convention (the error of ``BetweenFactorPose2`` is
 ``Logmap(z⁻¹ · xᵢ⁻¹ · xⱼ)``, a perturbation on the right, in the frame of ``j``), under a
 Cauchy kernel so that a false closure that got through verification is down-weighted instead
-of bending the map. The graph is solved with Levenberg-Marquardt from the current estimate;
-a solve that fails, produces non-finite poses or does not lower the error is refused and the
-previous estimate (at first: the odometry) is kept, with a logged warning.
+of bending the map. Two solvers (``solver``):
+
+- ``batch``: Levenberg-Marquardt over the whole graph from the current estimate, every solve
+  (its cost grows with the graph: 2.3 s per solve at the end of the Intel lab log);
+- ``isam2``: GTSAM's incremental smoother (iSAM2). Each solve hands it only the nodes and
+  factors added since the last one; it relinearises and re-eliminates only the part of the
+  Bayes tree they touch (a closure to the start touches the loop it closes), so the cost of a
+  solve stays bounded by what changed, not by the length of the drive.
+
+A solve that fails, produces non-finite poses or does not lower the error is refused and the
+previous estimate (at first: the odometry) is kept, with a logged warning; after a refused
+incremental solve the smoother is rebuilt from the whole graph at the next one.
 """
 from __future__ import annotations
 
@@ -47,7 +56,9 @@ class PoseGraph:
 
     def __init__(self, odom_sigma_xy: float = 0.02, odom_sigma_xy_per_m: float = 0.02,
                  odom_sigma_yaw_deg: float = 0.5, odom_sigma_yaw_per_m_deg: float = 1.0, cauchy: float = 1.0,
-                 max_iterations: int = 100):
+                 max_iterations: int = 100, solver: str = "batch", isam_iterations: int = 10):
+        if solver not in ("batch", "isam2"):
+            raise ValueError(f"unknown pose-graph solver {solver!r}: batch or isam2")
         self.poses: list[Pose2D] = []
         self.edges: list[Edge] = []
         self.sig = (odom_sigma_xy, odom_sigma_xy_per_m, math.radians(odom_sigma_yaw_deg),
@@ -58,6 +69,12 @@ class PoseGraph:
         self.failures = 0
         self.solve_seconds: list[float] = []  # CPU seconds (process time, gtsam may use threads) per solve
         self.last_error: tuple[float, float] | None = None  # (before, after) of the last solve
+        self.solver = solver
+        self.isam_iterations = isam_iterations  # at most this many more iSAM2 updates, while the error still falls
+        self._isam = None  # the incremental smoother; None: (re)built from the whole graph at the next solve
+        self._full = None  # every factor so far (iSAM2: to check the error of a solve)
+        self._in_isam = 0  # nodes and ...
+        self._edges_in_isam = 0  # ... edges already handed to the smoother
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -89,26 +106,39 @@ class PoseGraph:
             raise ValueError("loop closure information must be a finite 3x3 matrix")
         self.edges.append(Edge(i, j, z, 0.5 * (info + info.T), True))
 
-    def _graph(self):
+    def _factors(self, edges, prior: bool):
         gtsam = _gtsam()
         graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(*self.poses[0].as_tuple()),
-                                         gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))))
+        if prior:
+            graph.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(*self.poses[0].as_tuple()),
+                                             gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))))
         robust = gtsam.noiseModel.mEstimator.Cauchy.Create(self.cauchy)
-        for e in self.edges:
+        for e in edges:
             noise = gtsam.noiseModel.Gaussian.Information(e.information)
             if e.loop:
                 noise = gtsam.noiseModel.Robust.Create(robust, noise)
             graph.add(gtsam.BetweenFactorPose2(e.i, e.j, gtsam.Pose2(*e.z.as_tuple()), noise))
-        values = gtsam.Values()
-        for k, p in enumerate(self.poses):
-            values.insert(k, gtsam.Pose2(*p.as_tuple()))
-        return graph, values
+        return graph
 
-    def optimize(self) -> bool:
-        """Solve; True when the estimate was updated. On failure the poses stay as they were."""
+    def _values(self, start: int = 0):
+        gtsam = _gtsam()
+        values = gtsam.Values()
+        for k in range(start, len(self.poses)):
+            values.insert(k, gtsam.Pose2(*self.poses[k].as_tuple()))
+        return values
+
+    def _graph(self):
+        return self._factors(self.edges, prior=True), self._values()
+
+    def optimize(self, solver: str | None = None) -> bool:
+        """Solve (with ``solver``, default the graph's); True when the estimate was updated. On
+        failure the poses stay as they were. A batch solve of an incremental graph leaves the
+        smoother to be rebuilt from its result at the next incremental solve."""
         if len(self.poses) < 2 or not any(e.loop for e in self.edges):
             return False
+        if (solver or self.solver) == "isam2":
+            return self._optimize_isam2()
+        self._isam = None
         gtsam = _gtsam()
         t0 = time.process_time()
         graph, values = self._graph()
@@ -128,6 +158,50 @@ class PoseGraph:
         if after > before * (1 + 1e-9):
             return self._refuse(f"optimiser did not converge (error {before:.3g} -> {after:.3g})", t0)
         self.poses = new
+        self.solves += 1
+        self.last_error = (before, after)
+        self.solve_seconds.append(time.process_time() - t0)
+        return True
+
+    def _optimize_isam2(self) -> bool:
+        """One incremental solve: the nodes and factors added since the last one into iSAM2."""
+        gtsam = _gtsam()
+        t0 = time.process_time()
+        try:
+            if self._isam is None:  # first solve, or after a refused one: from the whole graph
+                params = gtsam.ISAM2Params()
+                params.setRelinearizeThreshold(0.01)
+                params.relinearizeSkip = 1
+                self._isam = gtsam.ISAM2(params)
+                self._full = gtsam.NonlinearFactorGraph()
+                self._in_isam = self._edges_in_isam = 0
+            new = self._factors(self.edges[self._edges_in_isam:], prior=self._in_isam == 0)
+            values = self._values(self._in_isam)
+            self._full.push_back(new)
+            before_values = self._isam.calculateEstimate() if self._in_isam else gtsam.Values()
+            before_values.insert(values)
+            before = self._full.error(before_values)
+            self._isam.update(new, values)
+            self._in_isam, self._edges_in_isam = len(self.poses), len(self.edges)
+            result = self._isam.calculateEstimate()
+            after = self._full.error(result)
+            for _ in range(self.isam_iterations):  # one Gauss-Newton step per update: a big closure needs a few
+                self._isam.update()
+                result, last = self._isam.calculateEstimate(), after
+                after = self._full.error(result)
+                if after > last * (1 - 1e-4):
+                    break
+            xyt = gtsam.utilities.extractPose2(result)  # rows in key order (keys are 0..n-1)
+        except RuntimeError as e:
+            self._isam = None
+            return self._refuse(f"incremental optimiser failed: {e}", t0)
+        if xyt.shape != (len(self.poses), 3) or not math.isfinite(after) or not np.all(np.isfinite(xyt)):
+            self._isam = None
+            return self._refuse("incremental optimiser produced non-finite poses", t0)
+        if after > before * (1 + 1e-6) + 1e-9:
+            self._isam = None
+            return self._refuse(f"incremental optimiser did not lower the error ({before:.3g} -> {after:.3g})", t0)
+        self.poses = [Pose2D(float(x), float(y), float(t)) for x, y, t in xyt]
         self.solves += 1
         self.last_error = (before, after)
         self.solve_seconds.append(time.process_time() - t0)

@@ -39,12 +39,17 @@ import numpy as np
 from robot_agent.sources import RGBDImage, SensorFrame, SourceError
 from shared.camera import Intrinsics
 from shared.geometry import Pose2D
+from shared.messages import DepthSensor
 from shared.vocabulary import SCENE_LABELS
 
 log = logging.getLogger("cnlu.agent")
 
 TUM_DEFAULT = (525.0, 525.0, 319.5, 239.5)
 INVALID_DEPTH = (0, 65535)
+# both layouts come from Kinect-class structured-light cameras (7-Scenes: Kinect v1; TUM: Kinect v1
+# and Xtion): readings trusted from 0.5 to 4 m, and mixed readings at depth edges (flying pixels),
+# which the perception stages remove for frames that carry this (``RGBD.depth_sensor``)
+KINECT_V1 = DepthSensor(name="kinect-v1", min_range=0.5, max_range=4.0, flying_pixels=True)
 
 
 class SequenceError(SourceError):
@@ -443,7 +448,7 @@ class RGBDReplaySource:
 
     def __init__(self, root: str | Path, poses: str = "icp", scenes: str | None = None, rate_hz: float | None = None,
                  voxel_size: float = 0.05, max_frames: int | None = None, epoch: float = 0.0, level: bool = True,
-                 camera_height: float = 1.5):
+                 camera_height: float = 1.5, depth_sensor: DepthSensor | None = KINECT_V1):
         if poses not in ("icp", "dataset"):
             raise SequenceError(f"--poses must be 'icp' or 'dataset', not {poses!r}")
         self.seq = open_sequence(root, rate_hz)
@@ -457,6 +462,7 @@ class RGBDReplaySource:
         self.labels = sorted({s for _, _, s in self.scenes}) or None
         self.level_up = level
         self.camera_height = camera_height  # metres above the floor when the first frame shows no floor
+        self.depth_sensor = depth_sensor  # sent with every frame (None: the stages treat the depth as exact)
         self.floor_from = ""
         self._level: np.ndarray | None = None
         self.trajectory: list[tuple[int, np.ndarray, np.ndarray | None]] = []  # (index, estimate, dataset) cam-to-world
@@ -532,7 +538,7 @@ class RGBDReplaySource:
             if not self.trajectory[:-1]:
                 self.start_pose = base
             t = ref.stamp - self.seq.frames[0].stamp
-            img = RGBDImage(color, depth, intr, extr, self.seq.depth_scale)
+            img = RGBDImage(color, depth, intr, extr, self.seq.depth_scale, sensor=self.depth_sensor)
             yield SensorFrame(stamp=self.epoch + t, odom=base, pose=base, scene=scene_at(self.scenes, t),
                               true_pose=truth if self.poses == "icp" else None, _image=img)
 

@@ -30,6 +30,7 @@ from pydantic import BaseModel, ConfigDict
 from robot_agent.agent import Agent, AgentConfig
 from robot_agent.class_labels import ClassLabeller
 from robot_agent.executor import Executor
+from robot_agent.localization import SIM_LOOPS_CONFIG
 from robot_agent.service import LivePublisher, RobotService
 from robot_agent.store import KeyframePolicy, ObservationStore
 from shared.geometry import Pose2D
@@ -58,6 +59,7 @@ class RuntimeSettings(BaseModel):
     source_name: str = ""  # shown in the READY line
     exit_when_done: bool = False  # connected: exit after the drive instead of serving until stopped
     class_labels: bool = True  # label each stored frame with the classes it shows (robot_agent/class_labels.py)
+    loops: bool = False  # loop closure + pose graph behind kiss-icp; pose revisions on robots/<r>/map/poses/<sensor>
 
 
 class _AnyEvent:
@@ -161,7 +163,8 @@ class RobotRuntime:
         """The agent, starting where the source says the robot starts (else at the origin)."""
         s = self.settings
         start = getattr(self.source, "start_pose", None) or Pose2D(0.0, 0.0, 0.0)
-        return Agent(AgentConfig(robot=s.robot, keyframes=s.keyframes), self.store, self.labeller, publisher,
+        loc = {"localizer": SIM_LOOPS_CONFIG} if s.loops else {}
+        return Agent(AgentConfig(robot=s.robot, keyframes=s.keyframes, **loc), self.store, self.labeller, publisher,
                      start_pose=start, classes=self.classes if s.class_labels else None)
 
     def _new_executor(self, report) -> Executor:

@@ -16,6 +16,8 @@ queryable and the command subscriber. Everything zenoh-specific of the robot liv
 - :class:`CommandService` subscribes to ``robots/<robot>/cmd``, decodes each
   :class:`shared.messages.Command` and hands it to the :class:`robot_agent.executor.Executor`;
   its progress goes out on ``robots/<robot>/status``.
+- The store's queryable also answers ``robots/<robot>/map/poses/<sensor>`` with the newest pose
+  revision (:mod:`robot_agent.pose_revisions`), and :class:`RobotService` puts every new revision there.
 - :class:`RobotService` ties them together with the liveliness token ``robots/<robot>/alive``.
 
 Observations and statuses are sent with BLOCK congestion control (never dropped).
@@ -44,6 +46,8 @@ from shared.keyspace import (
     obs_queryable,
     obs_selector,
     places_key,
+    poses_key,
+    poses_tree,
     robot_key,
     shows_queryable,
     shows_root,
@@ -64,6 +68,7 @@ from shared.messages import (
     rgbd_part,
 )
 from shared.places import PlaceMapBuilder
+from shared.pose_revisions import POSE_REVISION_ENCODING, PoseRevision
 from shared.vocabulary import SCENE_LABELS, SENSORS
 
 log = logging.getLogger("cnlu.agent.service")
@@ -258,6 +263,8 @@ class StoreQueryable:
         self._shows_queryable = (session.declare_queryable(shows_queryable(robot),
                                                            lambda q: self._inbox.put((self.answer_shows, q)))
                                  if places is not None else None)
+        self._poses_queryable = session.declare_queryable(poses_tree(robot),
+                                                          lambda q: self._inbox.put((self._answer_poses, q)))
         self._threads = [threading.Thread(target=self._work, name=f"obs-query-{i}", daemon=True) for i in range(workers)]
         for t in self._threads:
             t.start()
@@ -373,8 +380,18 @@ class StoreQueryable:
                 self._place_bytes = cached
         q.reply(places_key(self.robot), cached[1], encoding=zenoh.Encoding(PLACE_MAP_ENCODING))
 
+    def _answer_poses(self, q: zenoh.Query) -> None:
+        """``robots/<robot>/map/poses/<sensor>``: the newest pose revision of each asked-for sensor
+        (none before the robot's pose graph was first solved)."""
+        if str(q.key_expr).split("/")[2:4] != ["map", "poses"]:
+            return  # a get of the whole tree (robots/<r>/**) is answered with the observations themselves
+        for sensor in SENSORS:
+            rev = self.store.revisions.latest(sensor)
+            if rev is not None and q.key_expr.intersects(poses_key(self.robot, sensor)):
+                q.reply(poses_key(self.robot, sensor), rev.to_bytes(), encoding=zenoh.Encoding(POSE_REVISION_ENCODING))
+
     def close(self) -> None:
-        for queryable in (self._queryable, self._places_queryable, self._shows_queryable):
+        for queryable in (self._queryable, self._places_queryable, self._shows_queryable, self._poses_queryable):
             try:
                 if queryable is not None:
                     queryable.undeclare()
@@ -441,18 +458,38 @@ class RobotService:
         self.session = session
         self.robot = check_chunk(robot, "robot name")
         self.publisher = publisher if publisher is not None else LivePublisher(session, robot, scenes) if live else None
-        # place_cuts: cut free space where the stored labels change (only for exact labels, shared/places.py)
-        self.places = PlaceIndex(builder=PlaceMapBuilder(cuts=place_cuts)).attach(store)
+        # free space is cut at the doorway the robot passed before each label change (else at the change);
+        # place_cuts: exactly where the stored labels change (exact labels, shared/places.py)
+        self.places = PlaceIndex(builder=PlaceMapBuilder(cuts=True, doors=not place_cuts)).attach(store)
         self.queryable = StoreQueryable(session, store, robot, workers=query_workers, cache_bytes=cache_bytes,
                                         places=self.places)
         self.commands = CommandService(session, robot, executor_factory) if executor_factory else None
+        self._revision_pubs = {s: session.declare_publisher(poses_key(robot, s), encoding=zenoh.Encoding(POSE_REVISION_ENCODING),
+                                                            congestion_control=zenoh.CongestionControl.BLOCK)
+                               for s in SENSORS}
+        store.revisions.robot = self.robot
+        store.revisions.listeners.append(self._put_revision)
+        self._store = store
         self._token = session.liveliness().declare_token(robot_key(robot, "alive"))
+
+    def _put_revision(self, rev: PoseRevision) -> None:
+        """Every new pose revision is also put on ``robots/<robot>/map/poses/<sensor>`` (subscribers hear of it)."""
+        self._revision_pubs[rev.sensor].put(rev.to_bytes())
 
     def close(self) -> None:
         try:
             self._token.undeclare()
         except Exception:
             pass
+        try:
+            self._store.revisions.listeners.remove(self._put_revision)
+        except ValueError:
+            pass
+        for p in self._revision_pubs.values():
+            try:
+                p.undeclare()
+            except Exception:
+                pass
         if self.commands:
             self.commands.close()
         self.queryable.close()

@@ -17,7 +17,7 @@ from robot_agent.mcap_schemas import RecordError
 from robot_agent.store import ObservationStore, StoreError
 from shared.camera import DEFAULT_EXTRINSICS
 from shared.geometry import Pose2D
-from shared.messages import Scan
+from shared.messages import DepthSensor, Scan
 
 
 class SourceError(RuntimeError):
@@ -32,6 +32,7 @@ class RGBDImage:
     extrinsics: np.ndarray  # 4x4 camera-to-base
     depth_scale: float = 0.001
     truth_label: str | None = None
+    sensor: DepthSensor | None = None  # a real depth camera's range and artefacts (None: simulated, exact)
 
 
 @dataclass

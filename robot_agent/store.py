@@ -45,6 +45,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field
 
 from robot_agent import mcap_schemas as ms
+from robot_agent.pose_revisions import PoseRevisions
 from shared.geometry import Pose2D, wrap_angle
 from shared.keyspace import KeyError_, check_chunk, obs_key, scene_chunk
 from shared.messages import Message, encode
@@ -685,6 +686,8 @@ class ObservationStore:
         self._closing = threading.Event()
         self._next_seq: dict[str, int] = {s: 0 for s in SENSORS}
         self.listeners: list[Callable[[Message], None]] = []  # called with each appended observation
+        # the optimised poses of the stored observations (loop closure), served on robots/<r>/map/poses/<sensor>
+        self.revisions = PoseRevisions(robot or "")
         self._reindex()
 
     # -- opening ------------------------------------------------------------------------

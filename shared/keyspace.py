@@ -5,6 +5,7 @@
                                                   the same observations, by what they show (queryable)
     robots/<robot>/live/<scene>/<sensor>          live stream (declared publishers)
     robots/<robot>/map/places                     the robot's map of labelled places (queryable)
+    robots/<robot>/map/poses/<sensor>             optimised poses of the stored observations (queryable, put on revision)
     robots/<robot>/pose | scene | cmd | status | alive
     nlu/<name>/instruct                           instruction queryable
     nlu/<name>/alive                              the NLU service's liveliness token
@@ -176,6 +177,18 @@ def places_key(robot: str) -> str:
     A stored RGB-D observation is also served under ``obs/<place>/rgbd/<seq>`` for each place
     its camera views (besides its own scene label): see ``robot_agent/places_index.py``."""
     return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/map/places"
+
+
+def poses_key(robot: str, sensor: str) -> str:
+    """The newest revision of the optimised poses of ``robot``'s stored ``sensor`` observations
+    (:class:`shared.pose_revisions.PoseRevision`): answered by its store and put on every revision
+    (the loop closure's pose graph re-solved). The stored observations keep the pose they were taken with."""
+    return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/map/poses/{_sensor_chunk(sensor)}"
+
+
+def poses_tree(robot: str | None = None) -> str:
+    """The pose revisions of ``robot`` (``None``: of any robot), every sensor: ``robots/<robot>/map/poses/**``."""
+    return f"{ROBOTS}/{_robot_chunk(robot)}/map/poses/{ALL_KEYS}"
 
 
 def robot_selector(leaf: str) -> str:

@@ -32,6 +32,17 @@ class Message(BaseModel):
 Vec3 = list[float]
 
 
+class DepthSensor(BaseModel):
+    """What a real depth camera can measure, carried with its frames so that the perception
+    stages treat its depth as such (a simulated camera sends none: its depth is exact)."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str = ""
+    min_range: float = Field(0.0, ge=0, description="readings nearer than this are not trusted (m)")
+    max_range: float = Field(gt=0, description="readings farther than this are not trusted (m)")
+    flying_pixels: bool = Field(True, description="depth edges carry readings between the near and far surface")
+
+
 class RGBD(Message):
     SCHEMA: ClassVar[str] = "cnlu.RGBD/1"
     robot: str
@@ -46,6 +57,9 @@ class RGBD(Message):
     depth_scale: float = 0.001
     shows: dict[str, float] | None = Field(None, description="the object classes the robot's detector found in the "
                                            "frame, each with its best score (None: the robot did not label the frame)")
+    depth_sensor: DepthSensor | None = Field(None, description="the real depth camera's range and artefacts "
+                                             "(None: a simulated camera, exact depth)",
+                                             json_schema_extra={"omit_none": True})
 
 
 class Scan(Message):
@@ -143,6 +157,7 @@ class WorldObjectMsg(BaseModel):
     scene: str | None = None
     observations: list[int] = []
     scene_confidence: float | None = None
+    weak: bool = False  # rests only on detections placed beyond the depth range (confirmed by several frames)
 
 
 class BuildRequest(Message):
@@ -168,6 +183,9 @@ class WorldModelMsg(Message):
     detections_before_fusion: int = 0
     detections_after_fusion: int = 0
     worker: str = ""
+    missing_classes: list[str] = Field(default_factory=list, description="asked-for classes the worker's detector "
+                                       "cannot report (a COCO detector has no cone): absent, not unseen")
+    warnings: list[str] = Field(default_factory=list, description="sentences for the user, e.g. why classes are missing")
 
 
 MAX_POSE_M = 1e5  # a map-frame coordinate beyond 100 km is not a robot's pose
@@ -216,6 +234,9 @@ class InstructResult(Message):
     parse: str = ""
     robot_pose: list[float] | None = Field(None, description="map-frame pose the grounding was relative to")
     robot_pose_source: str = Field("", description="request | robot | default (map origin = the start pose)")
+    missing_classes: list[str] = Field(default_factory=list, description="classes the instruction needs that the "
+                                       "perception workers' detector cannot report (from the world model)")
+    warnings: list[str] = Field(default_factory=list, description="the world model's warnings, passed on")
 
 
 class ErrorMsg(Message):
@@ -261,6 +282,9 @@ def rgbd_part(payload: bytes, part: str) -> bytes:
 
 def encode(msg: Message) -> bytes:
     body = msg.model_dump(mode="python")
+    for name, f in type(msg).model_fields.items():  # optional fields added later stay off the wire when unset,
+        if body.get(name, 0) is None and (f.json_schema_extra or {}).get("omit_none"):  # so older payloads keep their bytes
+            del body[name]
     body["schema"] = msg.SCHEMA
     return msgpack.packb(body, use_bin_type=True)
 

@@ -29,6 +29,14 @@ given labels, e.g. the recorded routes); with a scene classifier that changes it
 after the door they hand a stretch of the next room to the previous one, so they are off by
 default (docs/results.md).
 
+``doors=True`` moves each cut to the doorway the robot passed on its way to the crossing, when
+there is one: along the path up to ``door_search`` metres before the crossing (and a quarter of
+that after it), the nearest pose where the free space across the robot's motion, wall to wall,
+is narrower than ``door_ratio`` of the widest passage within ``door_side`` metres on *each* side
+of it along the path (a door in a wall, not a corridor, which is narrow throughout). The poses
+between the doorway and the crossing then count for the room beyond the doorway. Without such a
+narrowing (an open boundary) the cut stays at the crossing.
+
 The robot builds the map (:class:`PlaceMapBuilder`, from its scans); what travels is the
 compact :class:`PlaceMap` (one label and one confidence per cell, and the occupied cells).
 """
@@ -171,11 +179,16 @@ class PlaceMapBuilder:
     The grid grows as the robot explores (``margin`` metres beyond each new scan's reach)."""
 
     def __init__(self, resolution: float = 0.1, max_range: float = 8.0, beam_step: int = 2, near: float = 0.5,
-                 margin: float = 4.0, cut_reach: float = 15.0, cut_skip: float = 0.5, cuts: bool = False):
+                 margin: float = 4.0, cut_reach: float = 15.0, cut_skip: float = 0.5, cuts: bool = False,
+                 doors: bool = False, door_search: float = 4.0, door_side: float = 1.0, door_ratio: float = 0.6,
+                 door_width: float = 1.8, door_close: int = 1):
         self.resolution, self.max_range, self.beam_step, self.near, self.margin = (
             resolution, max_range, beam_step, near, margin)
         self.cut_reach, self.cut_skip, self.cuts = cut_reach, cut_skip, cuts
+        self.doors, self.door_search, self.door_side, self.door_ratio = doors, door_search, door_side, door_ratio
+        self.door_width, self.door_close = door_width, door_close
         self.crossings: list[tuple[float, float, float, float]] = []  # (x, y) before and after a label change
+        self._crossing_visits: list[int] = []  # per crossing: the index in ``visits`` of its first pose after it
         self.visits: list[tuple[float, float, str]] = []  # labelled poses, ≥ 0.2 m apart (or at a label change)
         self._last_visit: tuple[float, float, str] | None = None
         self.labels: list[str] = []
@@ -224,6 +237,7 @@ class PlaceMapBuilder:
         last = self._last_visit
         if last is not None and last[2] != label:
             self.crossings.append((last[0], last[1], x, y))
+            self._crossing_visits.append(len(self.visits))
         if last is None or last[2] != label or math.hypot(x - last[0], y - last[1]) >= 0.2:
             self.visits.append((x, y, label))
             self._last_visit = (x, y, label)
@@ -289,43 +303,96 @@ class PlaceMapBuilder:
         return (int(math.floor((y - self.origin[1]) / self.resolution)),
                 int(math.floor((x - self.origin[0]) / self.resolution)))
 
-    def _cut_lines(self, occupied: np.ndarray) -> np.ndarray:
-        """The cells of the cuts at the robot's crossings (see the module's note)."""
+    def _across(self, cx: float, cy: float, dx: float, dy: float, occupied: np.ndarray):
+        """The free cells square to the motion ``(dx, dy)`` through ``(cx, cy)``, out to the first
+        wall on each side (or ``cut_reach``), and the passage's width there (m)."""
         h, w = occupied.shape
+        t = np.arange(0.0, self.cut_reach, self.resolution / 2)
+        n = float(np.hypot(dx, dy))
+        px, py = -dy / n, dx / n
+        cells, width = [], 0.0
+        for sign in (1.0, -1.0):
+            rows = np.floor((cy + sign * t * py - self.origin[1]) / self.resolution).astype(int)
+            cols = np.floor((cx + sign * t * px - self.origin[0]) / self.resolution).astype(int)
+            inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+            stop = np.flatnonzero(~inside)
+            end = stop[0] if stop.size else len(t)
+            rows, cols = rows[:end], cols[:end]
+            wall = np.flatnonzero(occupied[rows, cols])
+            end = wall[0] if wall.size else len(rows)  # out to the first wall
+            cells.append((rows[:end], cols[:end]))
+            width += float(t[end]) if wall.size else self.cut_reach
+        return cells, width
+
+    def _doorway(self, k: int, walls: np.ndarray) -> int | None:
+        """The index in ``visits`` of the doorway the robot passed on its way to crossing ``k``
+        (see the module's note), or None. ``walls``: the occupied cells grown by ``door_close``
+        (no passage leaks through a gap in a wall)."""
+        j = self._crossing_visits[k]
+        v = self.visits
+        if not 0 < j < len(v):
+            return None
+        along = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff([p[0] for p in v]), np.diff([p[1] for p in v])))])
+        lo = int(np.searchsorted(along, along[j] - self.door_search - self.door_side))
+        hi = int(np.searchsorted(along, along[j] + self.door_search / 4 + self.door_side, side="right"))
+        width = {}
+        for i in range(max(lo, 1), min(hi, len(v) - 1)):
+            dx, dy = v[i + 1][0] - v[i - 1][0], v[i + 1][1] - v[i - 1][1]
+            if math.hypot(dx, dy) > 1e-6:
+                width[i] = self._across(v[i][0], v[i][1], dx, dy, walls)[1] + 2 * self.door_close * self.resolution
+        best = None
+        for i, wi in width.items():
+            if not -self.door_search <= along[i] - along[j] <= self.door_search / 4:
+                continue
+            sides = [[width[m] for m in width if 0 < s * (along[m] - along[i]) <= self.door_side] for s in (-1, 1)]
+            if all(sides) and wi <= self.door_width and wi < self.door_ratio * min(max(sd) for sd in sides):
+                if best is None or abs(along[i] - along[j]) < abs(along[best] - along[j]):
+                    best = i
+        return best
+
+    def _moved(self, occupied: np.ndarray) -> tuple[list[tuple[float, float, float, float]], list]:
+        """The cuts' motions ``(x0, y0, x1, y1)`` (at the crossings, or at their doorways with
+        ``doors``) and the labelled poses with those between a doorway and its crossing relabelled."""
+        visits, cuts = list(self.visits), []
+        walls = ndimage.binary_dilation(occupied, iterations=self.door_close) if self.doors else occupied
+        for k, crossing in enumerate(self.crossings):
+            i = self._doorway(k, walls) if self.doors else None
+            if i is None:
+                cuts.append(crossing)
+                continue
+            j = self._crossing_visits[k]
+            cuts.append((visits[i - 1][0], visits[i - 1][1], visits[i + 1][0], visits[i + 1][1]))
+            before, after = visits[j - 1][2], visits[j][2]
+            for m in range(min(i, j), max(i, j)):  # the doorway's side of the crossing: the room beyond it
+                x, y, _ = visits[m]
+                visits[m] = (x, y, after if m >= i else before)
+        return cuts, visits
+
+    def _cut_lines(self, occupied: np.ndarray, moves=None) -> np.ndarray:
+        """The cells of the cuts at the robot's crossings (see the module's note)."""
         cuts = np.zeros_like(occupied)
         skip = int(math.ceil(self.cut_skip / self.resolution))
-        t = np.arange(0.0, self.cut_reach, self.resolution / 2)
-        for x0, y0, x1, y1 in self.crossings:
-            d = np.array([x1 - x0, y1 - y0])
-            n = float(np.hypot(*d))
-            if n < 1e-6:
+        for x0, y0, x1, y1 in (self.crossings if moves is None else moves):
+            if float(np.hypot(x1 - x0, y1 - y0)) < 1e-6:
                 continue
             cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
             r0, c0 = self._cell(cx, cy)
             if cuts[max(r0 - skip, 0):r0 + skip + 1, max(c0 - skip, 0):c0 + skip + 1].any():
                 continue  # this opening is cut already
-            px, py = -d[1] / n, d[0] / n  # square to the motion
-            for sign in (1.0, -1.0):
-                rows = np.floor((cy + sign * t * py - self.origin[1]) / self.resolution).astype(int)
-                cols = np.floor((cx + sign * t * px - self.origin[0]) / self.resolution).astype(int)
-                inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
-                stop = np.flatnonzero(~inside)
-                end = stop[0] if stop.size else len(t)
-                rows, cols = rows[:end], cols[:end]
-                wall = np.flatnonzero(occupied[rows, cols])
-                end = wall[0] if wall.size else len(rows)  # out to the first wall
-                cuts[rows[:end], cols[:end]] = True
+            for rows, cols in self._across(cx, cy, x1 - x0, y1 - y0, occupied)[0]:
+                cuts[rows, cols] = True
         return cuts
 
     def _label_regions(self, label: np.ndarray, confidence: np.ndarray, occupied: np.ndarray) -> None:
         """Relabel, in place, each region of free space between the walls and the cuts with the
         majority label of the poses the robot stood at inside it."""
-        regions, n = ndimage.label((label != UNKNOWN) & ~occupied & ~self._cut_lines(occupied))
-        if n == 0 or not self.visits:
+        moves, visits = self._moved(occupied)
+        regions, n = ndimage.label((label != UNKNOWN) & ~occupied & ~self._cut_lines(occupied, moves))
+        if n == 0 or not visits:
             return
         h, w = label.shape
         votes = np.zeros((n + 1, len(self.labels)))
-        for x, y, name in self.visits:
+        for x, y, name in visits:
             r, c = self._cell(x, y)
             if 0 <= r < h and 0 <= c < w and regions[r, c]:
                 votes[regions[r, c], self.labels.index(name)] += 1

@@ -21,19 +21,21 @@ class WorldObject:
     scene: str | None = None  # the place it stands in (or, without a place map, its frames' label)
     observations: list[int] = field(default_factory=list)
     scene_confidence: float | None = None  # the place map's confidence in ``scene`` (None: no map)
+    weak: bool = False  # rests only on detections placed beyond the depth range, confirmed by several frames
 
     def to_msg(self) -> WorldObjectMsg:
         return WorldObjectMsg(id=self.id, cls=self.cls, color=self.color, center=[float(v) for v in self.center],
                               size=None if self.size is None else [float(v) for v in self.size],
                               yaw=None if self.yaw is None else float(self.yaw), score=float(self.score),
                               scene=self.scene, observations=list(self.observations),
-                              scene_confidence=self.scene_confidence)
+                              scene_confidence=self.scene_confidence, weak=self.weak)
 
     @staticmethod
     def from_msg(m: WorldObjectMsg) -> "WorldObject":
         return WorldObject(id=m.id, cls=m.cls, center=np.asarray(m.center, float), color=m.color,
                            size=None if m.size is None else np.asarray(m.size, float), yaw=m.yaw, score=m.score,
-                           scene=m.scene, observations=list(m.observations), scene_confidence=m.scene_confidence)
+                           scene=m.scene, observations=list(m.observations), scene_confidence=m.scene_confidence,
+                           weak=m.weak)
 
 
 @dataclass(slots=True)
@@ -47,6 +49,8 @@ class WorldModel:
     timings: dict[str, float] = field(default_factory=dict)
     detections_before_fusion: int = 0
     detections_after_fusion: int = 0
+    missing_classes: list[str] = field(default_factory=list)  # asked for, but the detector cannot report them
+    warnings: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.objects)
@@ -62,14 +66,16 @@ class WorldModel:
                              robot_pose=list(self.robot_pose.as_tuple()), scenes=self.scenes,
                              classifiers=self.classifiers, frames=self.frames, bytes_fetched=self.bytes_fetched,
                              timings=dict(self.timings), detections_before_fusion=self.detections_before_fusion,
-                             detections_after_fusion=self.detections_after_fusion, worker=worker)
+                             detections_after_fusion=self.detections_after_fusion, worker=worker,
+                             missing_classes=list(self.missing_classes), warnings=list(self.warnings))
 
     @staticmethod
     def from_msg(m: WorldModelMsg) -> "WorldModel":
         return WorldModel(objects=[WorldObject.from_msg(o) for o in m.objects], robot_pose=Pose2D(*m.robot_pose),
                           scenes=m.scenes, classifiers=m.classifiers, frames=m.frames, bytes_fetched=m.bytes_fetched,
                           timings=dict(m.timings), detections_before_fusion=m.detections_before_fusion,
-                          detections_after_fusion=m.detections_after_fusion)
+                          detections_after_fusion=m.detections_after_fusion, missing_classes=list(m.missing_classes),
+                          warnings=list(m.warnings))
 
 
 def true_world(site, robot_pose: Pose2D | None = None) -> WorldModel:

@@ -190,3 +190,28 @@ def test_no_worker_alive_is_a_clear_error(dep):
         send_instruction(s, "xyzzy plugh frobnicate", "husky1")
     assert e.value.code == "parse_error"  # the service itself still answers
 
+
+
+def test_a_place_goal_carries_the_point_of_the_robots_place_map(dep):
+    """'go to the kitchen' through the real service: the point of the map of places the robot's
+    store serves on robots/<r>/map/places; with no map served the command goes without one."""
+    from shared.keyspace import places_key
+    from shared.places import PlaceMap
+
+    s = dep["session"]
+    r = send_instruction(s, "go to the kitchen", "husky1", dry_run=True)
+    assert r.ok and r.command.place == "kitchen" and r.command.goal is None  # no map served
+    label = np.zeros((20, 40), np.uint8)
+    label[:, 20:] = 1
+    occupied = np.zeros((20, 40), bool)
+    occupied[[0, -1], :] = occupied[:, [0, -1]] = True
+    m = PlaceMap(0.1, (0.0, 0.0), ["kitchen", "office"], label, np.full((20, 40), 255, np.uint8), occupied)
+    q = s.declare_queryable(places_key("husky1"), lambda query: query.reply(places_key("husky1"), m.to_bytes()))
+    try:
+        time.sleep(0.3)
+        r = send_instruction(s, "head for the office", "husky1", dry_run=True)
+        assert r.ok and r.command.place == "office" and r.command.goal == pytest.approx(m.free_point("office"), abs=1e-3)
+        r = send_instruction(s, "go to the lobby", "husky1", dry_run=True)
+        assert not r.ok and "has no lobby" in r.no_match
+    finally:
+        q.undeclare()

@@ -282,3 +282,107 @@ def test_pipeline_stop_and_place_need_no_perception(nlu):
                                       dry_run=True), perceive)
     assert asked and res.ok and res.command.action == "plan", res.no_match
     assert [s.target.id if s.target else s.place for s in res.command.steps] == ["c1", "kitchen"]
+
+
+def _two_room_map():
+    """A 4 m × 2 m map (0.1 m cells): kitchen on the left half, office on the right, walls around."""
+    from shared.places import PlaceMap
+
+    label = np.zeros((20, 40), np.uint8)
+    label[:, 20:] = 1
+    occupied = np.zeros((20, 40), bool)
+    occupied[[0, -1], :] = occupied[:, [0, -1]] = True
+    return PlaceMap(0.1, (0.0, 0.0), ["kitchen", "office"], label, np.full((20, 40), 255, np.uint8), occupied)
+
+
+def test_the_service_pipeline_sends_the_place_point_of_the_robots_map(nlu):
+    """A place goal carries the free point of the robot's own place map when the service can get
+    it; without the map the command goes without a point (the robot resolves it); a place the map
+    lacks is a no_match naming it; instructions without a place never fetch the map."""
+    from nlu_server.instruction import InstructionPipeline
+    from nlu_server.places import MapPlaces
+    from shared.messages import InstructRequest
+
+    m = _two_room_map()
+    fetched = []
+
+    def places_of(left):
+        fetched.append(left)
+        return MapPlaces.of(m, "husky1")
+
+    def perceive(z, p, left):
+        return WorldModel(objects=[obj("c1", "cup", "red", 3.5, 1.0, "office")], robot_pose=Pose2D(0.5, 1.0, 0.0))
+
+    pipe = InstructionPipeline(nlu)
+    res, _ = pipe.run(InstructRequest(text="go to the kitchen", robot="husky1", dry_run=True), perceive,
+                      places_of=places_of)
+    x, y = res.command.goal
+    assert res.ok and res.command.place == "kitchen" and (x, y) == pytest.approx(m.free_point("kitchen"), abs=1e-3)
+    assert 0.1 < x < 2.0 and 0.1 < y < 1.9 and len(fetched) == 1 and 0 < fetched[0] <= 30
+    res, _ = pipe.run(InstructRequest(text="go to the red cup and then to the office", robot="husky1",
+                                      dry_run=True), perceive, places_of=places_of)
+    assert res.ok and [s.place for s in res.command.steps] == [None, "office"]
+    assert res.command.steps[1].goal == pytest.approx(m.free_point("office"), abs=1e-3)
+    assert res.command.steps[1].goal[0] > 2.0
+    res, _ = pipe.run(InstructRequest(text="drive to the lobby", robot="husky1", dry_run=True), perceive,
+                      places_of=places_of)
+    assert not res.ok and "map of places of husky1 has no lobby" in res.no_match and "kitchen" in res.no_match
+    n = len(fetched)
+    for text in ("stop", "go to the red cup"):
+        res, _ = pipe.run(InstructRequest(text=text, robot="husky1", dry_run=True), perceive, places_of=places_of)
+        assert res.ok
+    assert len(fetched) == n  # no place goal: no fetch
+    res, _ = pipe.run(InstructRequest(text="go to the kitchen", robot="husky1", dry_run=True), perceive,
+                      places_of=lambda left: None)
+    assert res.ok and res.command.place == "kitchen" and res.command.goal is None  # fall-back: the robot's map
+    empty = _two_room_map()
+    empty.labels = []
+    assert MapPlaces.of(None) is None and MapPlaces.of(empty) is None
+
+
+class _Reply:
+    def __init__(self, data: bytes):
+        self.ok = type("Ok", (), {"payload": type("P", (), {"to_bytes": lambda _s: data})()})()
+
+
+class _FakeSession:
+    """Just enough of a zenoh session for NLUService.handle: a store answering the place map."""
+
+    def __init__(self, place_map_bytes: bytes | None):
+        self.data, self.puts, self.gets = place_map_bytes, [], []
+
+    def get(self, key, timeout=None):
+        self.gets.append(str(key))
+        return [] if self.data is None else [_Reply(self.data)]
+
+    def put(self, key, payload, **kw):
+        self.puts.append((str(key), payload))
+
+
+@pytest.mark.parametrize("served", [True, False])
+def test_the_nlu_service_fetches_the_robots_place_map_for_a_place_goal(nlu, served):
+    from nlu_server.service import NLUService, ServiceSettings
+    from shared.keyspace import places_key
+    from shared.messages import InstructRequest
+
+    m = _two_room_map()
+    session = _FakeSession(m.to_bytes() if served else None)
+    svc = NLUService(session, ServiceSettings(), nlu)
+    svc.robot_alive = lambda robot: True
+    res = svc.handle(InstructRequest(text="head for the office", robot="husky1"))
+    assert session.gets == [places_key("husky1")]
+    sent = decode(next(p for k, p in session.puts if k.endswith("/cmd")), Command)
+    assert sent == res.command and sent.place == "office"
+    assert (sent.goal == pytest.approx(m.free_point("office"), abs=1e-3)) if served else sent.goal is None
+
+
+def test_head_for_is_a_goal_like_head_to(nlu):
+    """'head for X' (learned from the corpus, as 'head to X'): the farthest ball, not a refusal."""
+    world = WorldModel(objects=[obj("b1", "ball", "red", 2, 0, "kitchen"), obj("b2", "ball", "blue", 6, 1, "office"),
+                                obj("b3", "ball", "red", 4, 0, "office")], robot_pose=Pose2D(0.0, 0.0, 0.0))
+    far = max(world.objects, key=lambda o: float(np.hypot(*o.center[:2]))).id
+    for text in ("head for the farthest ball", "head to the farthest ball"):
+        r = nlu.understand(text, world)
+        assert r["command"] is not None and r["command"]["target"]["id"] == far == "b2", (text, r["no_match"])
+    r = nlu.understand("head for the nearest ball in the office", world)
+    assert r["command"]["target"]["id"] == "b3"

@@ -2,9 +2,8 @@
 import numpy as np
 import pytest
 
-from nlu_server.generator import generate
-from nlu_server import symbols as sy
 from nlu_server.dcg import DCG
+from nlu_server.generator import generate
 from nlu_server.nlu import NLU
 from nlu_server.training import accuracy
 from tests.nlu_worlds import kitchen_office_world
@@ -101,9 +100,9 @@ def test_paper_instructions_infer_listed_scenes_and_classes(nlu):
 def test_grounding_cost_is_linear_in_world_size(nlu):
     """Work, not time: the candidate space and the features grow linearly with the objects."""
     from nlu_server.features import GroundingSpace
-    from tests.nlu_worlds import obj
     from shared.geometry import Pose2D
     from shared.world import WorldModel
+    from tests.nlu_worlds import obj
 
     sizes = []
     for n in (10, 100, 1000):

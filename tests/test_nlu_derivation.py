@@ -3,9 +3,9 @@ import itertools
 
 import pytest
 
-from nlu_server.generator import Meaning, generate, instruction_tree, world_for
 from nlu_server import symbols as sy
 from nlu_server.derivation import derive, supports
+from nlu_server.generator import Meaning, generate, instruction_tree, world_for
 from nlu_server.tree import Phrase
 from tests.nlu_worlds import kitchen_office_world
 

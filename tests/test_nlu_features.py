@@ -1,5 +1,6 @@
 """Feature computation: language features, static and relational grounding features."""
 import numpy as np
+import pytest
 
 from nlu_server import symbols as sy
 from nlu_server.features import GroundingSpace, PerceptionSpace, SceneSpace, language_features
@@ -76,3 +77,29 @@ def test_fixed_spaces():
     R = pe.relational(pe.mask(["detector(cup)"]))
     assert R[pe.index["pose"], pe.RELATIONAL.index("pose&child_detector")] == 1
     assert R[pe.index["detector(cup)"], 0] == 1 and R[pe.index["pose"], 0] == 0
+
+
+def test_fast_scores_of_the_fixed_spaces_equal_the_dense_features():
+    rng = np.random.default_rng(3)
+    for s in (SceneSpace(), PerceptionSpace()):
+        for _ in range(20):
+            child = rng.random(len(s.symbols)) < 0.2
+            w = rng.normal(size=len(s.RELATIONAL))
+            assert np.allclose(s.relational(child) @ w, s.relational_scores(child, w))
+
+
+def test_grounding_symbols_are_named_on_demand_like_a_list_and_a_dict():
+    world = kitchen_office_world()
+    s = GroundingSpace(world)
+    names = ([sy.obj(o.id) for o in world.objects] + [sy.navigate(o.id) for o in world.objects]
+             + [sy.relative(r, o.id) for r in sy.LANDMARK_RELATIONS for o in world.objects])
+    assert list(s.symbols[: len(names)]) == names and len(s.symbols) == len(list(s.symbols))
+    assert s.symbols[-1] == sy.STOP and list(s.symbols)[-1] == sy.STOP
+    assert all(s.index[x] == i for i, x in enumerate(s.symbols)) and len(s.index) == len(s.symbols)
+    for bad in ("object(zz)", "navigate(c1)", "relative(near,zz)", "relative(over,c1)", "object(c1", "cup", 7):
+        assert s.index.get(bad) is None and bad not in s.index
+    assert s.mask(["object(c1)", "object(zz)", "stop"]).sum() == 2
+    with pytest.raises(KeyError):
+        s.index["object(zz)"]
+    with pytest.raises(IndexError):
+        s.symbols[len(s.symbols)]

@@ -3,8 +3,8 @@ import json
 
 import pytest
 
-from nlu_server.generator import generate
 from nlu_server.examples import HANDWRITTEN
+from nlu_server.generator import generate
 from nlu_server.nlu import NLU
 from nlu_server.parser import ParseError, Parser, edit_distance, tokenize
 

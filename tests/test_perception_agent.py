@@ -87,19 +87,14 @@ def test_one_label_fetches_only_that_labels_frames(system):
         b = _ask(system, [scene], None)
         assert b.frames == len(d["samples"]) and b.timings["frames_skipped"] == 0
         assert b.bytes_fetched == sum(len(p) for _, p in d["samples"])
-        # one class: the colour images of the label's frames in which the robot saw that class
-        # (its class labels, RGBD.shows), and a depth image only where the worker detects it
+        # one class: the label's frames in which the robot saw that class (its class labels,
+        # RGBD.shows), whole: chosen for the class, most of them need their depth image
         shows = {k: decode(p, RGBD).shows for k, p in d["samples"]}
         showing = {k for k, c in shows.items() if "chair" in (OBJECT_CLASSES if c is None else c)}
-        colour = fetch(system["s"], f"robots/{ROBOT}/obs/{scene}/rgbd/**?_parts=color")
-        depth = {k: len(p) for k, p in fetch(system["s"], f"robots/{ROBOT}/obs/{scene}/rgbd/**?_parts=depth")["samples"]}
         wm = _ask(system, [scene], ["detector(chair)", "pose"])
         assert wm.frames == len(showing) and wm.timings["frames_skipped"] == 0
-        n_depth = int(wm.timings["depth_fetched"])
-        seen = {s for o in wm.objects for s in o.observations}
-        assert len(seen) <= n_depth <= wm.frames
-        base = sum(len(p) for k, p in colour["samples"] if k in showing)
-        assert base + n_depth * min(depth.values()) <= wm.bytes_fetched <= base + n_depth * max(depth.values())
+        assert int(wm.timings["depth_fetched"]) == wm.frames
+        assert wm.bytes_fetched == sum(len(p) for k, p in d["samples"] if k in showing)
         assert wm.bytes_fetched < b.bytes_fetched
         assert {o.scene for o in wm.objects} <= {scene}
 

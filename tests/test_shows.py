@@ -12,6 +12,7 @@ from experiments.route import route_shows, write_route_log
 from perception_worker.frame import Frame
 from perception_worker.runner import load_detector_spec
 from perception_worker.service import selectors
+from robot_agent.class_labels import CNLU_SHOWS_THRESHOLD
 from robot_agent.places_index import PlaceIndex
 from robot_agent.store import ObservationStore
 from shared.keyspace import KeyError_, parse_frame_key, shows_fetch_selector, shows_key, shows_root, shows_selector
@@ -48,9 +49,12 @@ def test_every_class_the_worker_detects_is_among_the_frames_labels(log):
     with ObservationStore(log, ROBOT, read_only=True) as store:
         frames = [store.message(e) for e in sorted(store.query(lambda k: "/rgbd/" in k), key=lambda e: e.seq)]
     assert [f.shows for f in frames] == shows  # the labels are stored with the frames and read back
+    # the robot labels at its own threshold, below the worker's by a margin
+    assert all(s >= CNLU_SHOWS_THRESHOLD for f in frames for s in f.shows.values())
+    assert CNLU_SHOWS_THRESHOLD < detector.score_threshold - 0.05
     found = missed = 0
     for f in frames:
-        for d in detector.detect(_rgb(f)):
+        for d in detector.detect(_worker_rgb(f, detector)):  # the image as the worker decodes it for its network
             found += 1
             missed += d.cls not in f.shows
     assert found > 50 and missed == 0
@@ -59,9 +63,12 @@ def test_every_class_the_worker_detects_is_among_the_frames_labels(log):
     assert all(s < 0.7 for s in share.values()), share
 
 
-def _rgb(msg: RGBD):
+def _worker_rgb(msg: RGBD, detector):
+    from perception_worker.pipeline import reduction_for
     from shared.messages import encode
-    return Frame.from_payload(encode(msg)).rgb
+    frame = Frame.from_payload(encode(msg))
+    k = frame.intrinsics
+    return frame.rgb_at(reduction_for(detector, k.width, k.height))
 
 
 def test_a_get_by_place_and_class_brings_the_frames_that_show_it(log, tmp_path):

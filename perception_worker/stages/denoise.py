@@ -3,16 +3,28 @@ the object's depth cluster → its points within range of the camera → statist
 
 Everything works on the crop of one detection: full-frame outlier removal costs
 150–270 ms a frame (docs/results.md, "Stage refinements"); a crop of ≤ 1 500 pixels costs about a millisecond.
+
+A frame from a real depth camera names it (``RGBD.depth_sensor``), and its depth is not taken as
+exact: readings nearer than the sensor's ``min_range`` are dropped, the range limit is no
+farther than its ``max_range``, and, where it has flying pixels (a structured-light Kinect mixes the near and
+the far surface along a depth edge, so a chain of readings bridges the gap that separates an
+object from its background), every reading at a depth edge is dropped before the clusters are
+found: one whose neighbours within ``edge_radius`` pixels span more than ``edge_margin +
+edge_rel`` x its depth (:func:`trusted_depth`). Holes (no reading) are never points; the crop is
+sampled so that about ``max_points`` readings remain however many holes it has. Simulated frames
+carry no sensor and take none of these steps.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
 from perception_worker.config import DenoiseConfig
 from shared.camera import Intrinsics
+from shared.messages import DepthSensor
 
 
 @dataclass(slots=True)
@@ -47,10 +59,59 @@ def back_project(depth: np.ndarray, vv: np.ndarray, uu: np.ndarray, k: Intrinsic
     return Crop(pb, np.stack([vv, uu], axis=1), np.linalg.norm(pc, axis=1))
 
 
-def raw_points(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, max_points: int) -> Crop:
-    """Every valid depth pixel of the box (what the later stages see when ``denoise`` is off)."""
+def raw_points(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, max_points: int,
+               sensor: DepthSensor | None = None, cfg: DenoiseConfig | None = None) -> Crop:
+    """Every valid depth pixel of the box (what the later stages see when ``denoise`` is off);
+    with a real ``sensor``, its trusted readings only (:func:`sensor_points`)."""
+    if sensor is not None:
+        return sensor_points(depth, box, k, cam_to_base, max_points, sensor, cfg or DenoiseConfig())
     vv, uu = box_pixels(box, depth.shape, max_points)
     return back_project(depth, vv, uu, k, cam_to_base)
+
+
+def max_range_for(cfg: DenoiseConfig, sensor: DepthSensor | None) -> float:
+    """The range limit of a frame's points: the configured one, and no farther than the frame's sensor measures."""
+    return cfg.max_range if sensor is None else min(cfg.max_range, float(sensor.max_range))
+
+
+def trusted_depth(window: np.ndarray, sensor: DepthSensor, cfg: DenoiseConfig) -> np.ndarray:
+    """``window`` (depth in metres, 0 = no reading) with the readings ``sensor`` does not measure
+    reliably set to 0: nearer than its ``min_range`` and, when it has flying pixels, at a depth edge
+    (the readings within ``cfg.edge_radius`` pixels span more than ``edge_margin + edge_rel`` x the
+    depth). Holes take no part in the edge test."""
+    w = np.where(window >= max(sensor.min_range, 1e-6), window, 0).astype(np.float32)
+    r = cfg.edge_radius
+    if sensor.flying_pixels and r > 0 and w.size:
+        kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+        valid = w > 0
+        hi = cv2.dilate(w, kernel)  # holes (0) never raise the maximum
+        lo = cv2.erode(np.where(valid, w, np.float32(np.inf)), kernel)
+        w[valid & (hi - lo > cfg.edge_margin + cfg.edge_rel * w)] = 0
+    return w
+
+
+def sensor_points(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, max_points: int,
+                  sensor: DepthSensor, cfg: DenoiseConfig) -> Crop:
+    """The box's trusted readings (:func:`trusted_depth` on the box and a border of ``edge_radius``
+    pixels), sampled on a grid fine enough to keep about ``max_points`` of them."""
+    x0, y0, x1, y1 = box
+    h, w = depth.shape
+    u0, v0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
+    u1, v1 = min(int(np.ceil(x1)), w), min(int(np.ceil(y1)), h)
+    r = cfg.edge_radius
+    pu0, pv0 = max(u0 - r, 0), max(v0 - r, 0)
+    win = trusted_depth(depth[pv0:min(v1 + r, h), pu0:min(u1 + r, w)], sensor, cfg)
+    inner = win[v0 - pv0:v1 - pv0, u0 - pu0:u1 - pu0]
+    n = max(int(np.count_nonzero(inner)), 1)
+    step = max(1, int(np.ceil(np.sqrt(n / max_points))))
+    vv, uu = np.mgrid[v0:v1:step, u0:u1:step]
+    vv, uu = vv.ravel(), uu.ravel()
+    z = win[vv - pv0, uu - pu0].astype(float)
+    ok = z > 0
+    vv, uu, z = vv[ok], uu[ok], z[ok]
+    pc = np.stack([(uu - k.cx) * z / k.fx, (vv - k.cy) * z / k.fy, z], axis=1)
+    pb = pc @ cam_to_base[:3, :3].T + cam_to_base[:3, 3]
+    return Crop(pb, np.stack([vv, uu], axis=1), np.linalg.norm(pc, axis=1))
 
 
 def _select(crop: Crop, keep: np.ndarray) -> Crop:
@@ -138,10 +199,11 @@ def within_reach(box, k: Intrinsics, extent: float | None, max_range: float, rat
 
 
 def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg: DenoiseConfig,
-            cls: str | None = None) -> Crop | None:
+            cls: str | None = None, sensor: DepthSensor | None = None) -> Crop | None:
     """The detection's cleaned points, or None when too few survive, the object lies beyond
-    range, or the points cannot be an object of class ``cls`` (see :func:`plausible_size`)."""
-    crop = raw_points(depth, box, k, cam_to_base, cfg.max_points)
+    range, or the points cannot be an object of class ``cls`` (see :func:`plausible_size`).
+    ``sensor``: the real depth camera the frame came from (see the module's note)."""
+    crop = raw_points(depth, box, k, cam_to_base, cfg.max_points, sensor, cfg)
     crop = _select(crop, crop.points[:, 2] >= cfg.floor_z)
     if len(crop.cam_range) < cfg.min_points:
         return None
@@ -160,7 +222,7 @@ def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg:
         crop = _select(crop, crop.cam_range <= near + cfg.depth_trim * extent)
     if not plausible_size(crop, box, k, extent, cfg.size_ratio):
         return None
-    inside = crop.cam_range <= cfg.max_range
+    inside = crop.cam_range <= max_range_for(cfg, sensor)
     if inside.mean() < cfg.min_in_range:
         return None  # mostly beyond the range: the sliver left in range would misplace it
     crop = _select(crop, inside)

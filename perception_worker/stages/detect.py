@@ -10,7 +10,7 @@ passes do not, so a pass that is not needed for the asked classes is not run.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -33,8 +33,9 @@ def cross_class_suppression(dets: list[Detection], iou: float) -> list[Detection
 
 
 def detect(detector: Detector, rgb: np.ndarray, classes: Sequence[str], min_score: float,
-           cross_iou: float = 1.0) -> list[Detection]:
-    """Detections of ``classes`` with score ≥ ``min_score``, boxes clipped to the image, in a stable order.
+           cross_iou: float = 1.0, class_min_score: Mapping[str, float] | None = None) -> list[Detection]:
+    """Detections of ``classes`` with score ≥ ``min_score`` (``class_min_score``: per class, where a
+    detector's scores for it run low), boxes clipped to the image, in a stable order.
     ``cross_iou`` < 1: the classes compete first (see the module's note)."""
     if not classes:
         return []
@@ -43,7 +44,7 @@ def detect(detector: Detector, rgb: np.ndarray, classes: Sequence[str], min_scor
     found = []
     compete = cross_iou < 1.0
     for d in detector.detect(rgb, classes=None if compete else tuple(classes)):
-        if d.score < min_score or not (compete or d.cls in wanted):
+        if d.score < (class_min_score or {}).get(d.cls, min_score) or not (compete or d.cls in wanted):
             continue
         x0, y0, x1, y1 = (float(v) for v in d.box)
         x0, x1 = max(0.0, min(x0, x1)), min(float(w), max(x0, x1))
