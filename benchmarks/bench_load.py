@@ -221,8 +221,9 @@ class _LocalInstruct:
                               workers=workers).__enter__()
         self.ep = self.dep.ep
 
-    def pids(self) -> list[int]:
-        return [c.proc.pid for c in self.dep.launcher.children if c.proc is not None]
+    def pids(self) -> dict[str, int]:
+        """The deployment's processes by name (router, store, worker…, nlu)."""
+        return {c.name: c.proc.pid for c in self.dep.launcher.children if c.proc is not None}
 
     def warm_up(self, robot: str, mode: str) -> None:
         from nlu_server.client import send_instruction
@@ -307,7 +308,7 @@ def main(
     if target not in ("instruct", "build"):
         raise typer.BadParameter("--target is instruct or build")
     local = watch = None
-    cpu0 = 0.0
+    cpu0: dict[str, float] = {}
     if mode not in ("b", "of", "ap", "of+ap"):
         raise typer.BadParameter("--mode is b, of, ap or of+ap")
     cfg = dict(connect=connect, target=target, name=name, robot=robot, clients=clients, duration=duration,
@@ -324,16 +325,17 @@ def main(
                 local = _LocalInstruct(site[0], detector, worker_processes, workers=n, cache=result_cache)
                 local.warm_up(robot, mode)
                 watch = _WorldModels(local.ep, local.name, robot)
-                cpu0 = cpu_seconds(local.pids())
+                cpu0 = {k: cpu_seconds([pid]) for k, pid in local.pids().items()}
             cfg["connect"] = local.ep
         s = run_load(cfg)
         if watch is not None:
-            cpu = cpu_seconds(local.pids()) - cpu0
+            by_process = {k: round(cpu_seconds([pid]) - cpu0.get(k, 0.0), 2) for k, pid in local.pids().items()}
+            cpu = sum(by_process.values())
             answers = sum(v for k, v in s["outcomes"].items() if k in ANSWERS)
             per = cpu / answers if answers else float("nan")
             s["deployment"] = {"workers": n, "worker_processes": worker_processes, "result_cache": result_cache,
                                "cores": os.cpu_count(), "cpu_s": round(cpu, 2),
-                               "cpu_s_per_answer": round(per, 4),
+                               "cpu_s_per_answer": round(per, 4), "cpu_s_by_process": by_process,
                                # the most answers per second these cores could give at that cost
                                "cpu_bound_answers_per_s": round(os.cpu_count() / per, 2) if answers else None,
                                "world_models": watch.models, "cache_hits": watch.hits, "cache_misses": watch.misses}
@@ -355,7 +357,8 @@ def main(
         print(f"deployment: {d['workers']} worker(s) × {d['worker_processes']} process(es), result cache "
               f"{'on' if d['result_cache'] else 'off'}: {d['cpu_s_per_answer']:.3f} CPU s per answer → CPU bound "
               f"{d['cpu_bound_answers_per_s']} answers/s on {d['cores']} cores; per-frame results {d['cache_hits']} "
-              f"from the cache, {d['cache_misses']} computed ({d['world_models']} world models)")
+              f"from the cache, {d['cache_misses']} computed ({d['world_models']} world models); CPU s by process "
+              f"{d['cpu_s_by_process']}")
     print(json.dumps(s))
     if as_json:
         as_json.write_text(json.dumps(s, indent=1))

@@ -132,6 +132,22 @@ class DCG:
         w_s, w_r, fixed = hit
         return (fixed if fixed is not None and space is self._fixed else space.static_scores(w_s)), w_r
 
+    def _static_all(self, phrases: list[Phrase], space: Space) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """(static scores, relational weights) of every phrase of a tree in a world-dependent
+        space: the phrases' static weights gathered in one step (phrases × k × candidates) and
+        added over the k features in turn, as :meth:`Space.static_scores` does for one."""
+        hits = []
+        for p in phrases:
+            key = tuple(language_features(p))
+            hit = self._factors.get(key)
+            if hit is None:
+                if len(self._factors) >= self.FACTOR_CACHE:
+                    self._factors.clear()
+                hit = self._factors[key] = (*self.phrase_weights(p), None)
+            hits.append(hit)
+        S = np.stack([h[0] for h in hits])[:, space._static_cols()].sum(axis=1)
+        return {id(p): (S[k], h[1]) for k, (p, h) in enumerate(zip(phrases, hits))}
+
     def logits(self, space: Space, w_rel: np.ndarray, static_scores: np.ndarray, child: np.ndarray) -> np.ndarray:
         if not child.any():  # no child groundings: every relational feature is off
             return static_scores
@@ -151,14 +167,16 @@ class DCG:
         beams: dict[int, list[Entry]] = {}
         probs = np.zeros(len(space.symbols))
         fixed = space is self._fixed
-        for p in tree.postorder():
+        order = list(tree.postorder())
+        factors = None if fixed else self._static_all(order, space)
+        for p in order:
             kid_beams = [beams[id(c)] for c in p.children]
             leaf_key = ((self.beam, self.flips, self.prune, *language_features(p))
                         if fixed and not kid_beams and p is not tree else None)
             if leaf_key is not None and leaf_key in self._leaves:  # a world-independent leaf: seen before
                 beams[id(p)] = self._leaves[leaf_key]
                 continue
-            static_scores, w_r = self._phrase_factor(p, space)
+            static_scores, w_r = self._phrase_factor(p, space) if factors is None else factors[id(p)]
             entries: list[Entry] = []
             for combo in self._combos(kid_beams):
                 if len(combo) == 1:

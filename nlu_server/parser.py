@@ -6,7 +6,8 @@ annotation (vertical Markov order 1) and PPs split by their preposition — a pl
 tell "approach (the ball in the lobby)" from "take (me) (to the ball)" otherwise — and ``nltk.induce_pcfg`` estimates the rule probabilities; POS tags are the
 preterminals, so the lexicon P(word | tag) is learned from the corpus too. Parsing is a CKY
 chart over the binary, unary and lexical rules (our own loop: NLTK's ViterbiParser is far too
-slow for a 5 ms budget), then ``un_chomsky_normal_form`` restores the Penn-style tree.
+slow for a 5 ms budget); the best tree is read back from the chart straight into the Penn-style
+tree (:meth:`Grammar.phrase`, what ``un_chomsky_normal_form`` would restore).
 
 Unknown words: a word within a small edit distance of a known word is read as that word
 (``nearst`` → ``nearest``); any other unknown word may take any open-class tag, chosen by the
@@ -82,16 +83,6 @@ def _split_label(p: Phrase) -> str:
 
 def _to_nltk(p: Phrase) -> Tree:
     return Tree(_split_label(p), [_to_nltk(i) if isinstance(i, Phrase) else Tree(i[0], [i[1]]) for i in p.items])
-
-
-def _from_nltk(t: Tree) -> Phrase:
-    items: list = []
-    for c in t:
-        if isinstance(c, Tree) and len(c) == 1 and isinstance(c[0], str):
-            items.append((c.label(), c[0]))
-        else:
-            items.append(_from_nltk(c))
-    return Phrase(t.label().split("=")[0], items)
 
 
 SUPERLATIVE_WORDS = {"nearest", "closest", "farthest", "furthest", "distant", "most"}
@@ -237,8 +228,8 @@ class Grammar:
 
     def phrase(self, chart, i: int, j: int, label: str) -> Phrase:
         """The chart's best tree for ``label`` over words i..j, read straight back into the Penn-style
-        tree (what ``un_chomsky_normal_form`` of :meth:`_build` gives, without building that tree):
-        the binarisation's artificial nodes (``X|<…>``) are spliced into their parent, the parent
+        tree (what NLTK's ``un_chomsky_normal_form`` gives, without building NLTK trees): the
+        binarisation's artificial nodes (``X|<…>``) are spliced into their parent, the parent
         annotation (``^<…>``) and the PP split (``PP=to``) are dropped from the labels."""
         _, bp = chart[i][j][label]
         if bp[0] == "w":  # a preterminal at the top: not a phrase
@@ -262,15 +253,6 @@ class Grammar:
             else:
                 out.append(Phrase(lab.split("^", 1)[0].split("=", 1)[0], self._items(chart, a0, a1, lab)))
         return out
-
-    def _build(self, chart, i: int, j: int, label: str) -> Tree:
-        _, bp = chart[i][j][label]
-        if bp[0] == "w":
-            return Tree(label, [bp[1]])
-        if bp[0] == "u":
-            return Tree(label, [self._build(chart, i, j, bp[1])])
-        _, k, b, c = bp
-        return Tree(label, [self._build(chart, i, k, b), self._build(chart, k, j, c)])
 
 
 class Parser:

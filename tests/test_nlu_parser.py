@@ -111,3 +111,42 @@ def test_parser_round_trips_through_json(tmp_path):
     q = Parser.load(tmp_path / "p.json")
     for e in generate(10, 3):
         assert q.parse(e.text).tree.bracket() == p.parse(e.text).tree.bracket()
+
+
+def _nltk_tree(chart, i, j, label):
+    """The chart's best tree as an NLTK tree of the binarised grammar (the reference reading)."""
+    from nltk import Tree
+
+    _, bp = chart[i][j][label]
+    if bp[0] == "w":
+        return Tree(label, [bp[1]])
+    if bp[0] == "u":
+        return Tree(label, [_nltk_tree(chart, i, j, bp[1])])
+    _, k, b, c = bp
+    return Tree(label, [_nltk_tree(chart, i, k, b), _nltk_tree(chart, k, j, c)])
+
+
+def _from_nltk(t):
+    from nlu_server.tree import Phrase
+
+    items = [(c.label(), c[0]) if len(c) == 1 and isinstance(c[0], str) else _from_nltk(c) for c in t]
+    return Phrase(t.label().split("=")[0], items)
+
+
+def test_the_tree_read_back_from_the_chart_is_nltks_un_binarised_tree(parser):
+    """Grammar.phrase reads the Penn-style tree straight off the chart; NLTK's un_chomsky_normal_form
+    of the binarised tree is the reference, on corpus sentences and hand-written phrasings."""
+    texts = [e.text for e in generate(40, seed=777)]
+    texts += [json.loads(line)["text"] for line in HANDWRITTEN.read_text().splitlines()[:60] if line.strip()]
+    checked = 0
+    for text in texts:
+        words = [w for w in tokenize(text) if w in parser.lexicon]
+        g = parser.fine
+        chart = g.chart(parser._tags(words), words)
+        if parser.start not in chart[0][len(words)]:
+            continue
+        ref = _nltk_tree(chart, 0, len(words), parser.start)
+        ref.un_chomsky_normal_form()
+        assert g.phrase(chart, 0, len(words), parser.start).bracket() == _from_nltk(ref).bracket(), text
+        checked += 1
+    assert checked >= 60
