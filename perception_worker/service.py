@@ -56,11 +56,15 @@ class BuildError(CodedError):
 
 
 def shard_suffixes(index: int, count: int) -> list[str] | None:
-    """Two-digit seq endings selecting ``seq % count == index`` (None when count does not divide 100)."""
+    """The fewest seq endings selecting ``seq % count == index``: one digit when ``count``
+    divides 10 (2 workers: 5 gets per label, not 50; every get costs the store a pass over its
+    index), else two (None when count does not divide 100)."""
     if count <= 1:
         return None
     if 100 % count:
         return None
+    if 10 % count == 0:
+        return [str(s) for s in range(10) if s % count == index]
     return [f"{s:02d}" for s in range(100) if s % count == index]
 
 

@@ -16,10 +16,12 @@ The pipeline for every new keyframe (:meth:`LoopCloser.add`):
    share must pass ``min_inliers``;
 4. the closure enters the :class:`~robot_agent.pose_graph.PoseGraph` weighted by the ICP's
    information matrix (a corridor constrains little along itself: it is weighted, not rejected),
-   under a Cauchy kernel; the graph is re-solved every ``optimize_every`` keyframes with new closures.
+   under a Cauchy kernel; the graph is re-solved every ``optimize_every`` keyframes with new closures,
+   incrementally with iSAM2 by default (``solver``; the cost of a solve follows what changed).
 
 :meth:`LoopCloser.finish` runs a second search pass over every keyframe on the corrected trajectory
-and solves once more. Poses between keyframes follow their keyframe: ``corrected(k) ∘ odom(k)⁻¹``.
+and solves once more (``final_solver``: batch Levenberg-Marquardt to convergence by default). Poses
+between keyframes follow their keyframe: ``corrected(k) ∘ odom(k)⁻¹``.
 """
 from __future__ import annotations
 
