@@ -176,22 +176,6 @@ def test_the_world_model_of_each_instruction_is_published(dep):
         assert {o.cls for o in wm.objects} == {"cup"} and wm.frames == r.frames
 
 
-def test_no_worker_alive_is_a_clear_error(dep):
-    """Runs last in this module: it stops the worker."""
-    s = dep["session"]
-    dep["launcher"].stop("worker")
-    time.sleep(0.5)
-    t0 = time.monotonic()
-    with pytest.raises(InstructError) as e:
-        send_instruction(s, "go to the farthest cup in the kitchen", "husky1")
-    assert e.value.code == "no_worker" and "perception worker" in str(e.value)
-    assert time.monotonic() - t0 < 5
-    with pytest.raises(InstructError) as e:
-        send_instruction(s, "xyzzy plugh frobnicate", "husky1")
-    assert e.value.code == "parse_error"  # the service itself still answers
-
-
-
 def test_a_place_goal_carries_the_point_of_the_robots_place_map(dep):
     """'go to the kitchen' through the real service: the point of the map of places the robot's
     store serves on robots/<r>/map/places; with no map served the command goes without one."""
@@ -215,3 +199,18 @@ def test_a_place_goal_carries_the_point_of_the_robots_place_map(dep):
         assert not r.ok and "has no lobby" in r.no_match
     finally:
         q.undeclare()
+
+
+def test_no_worker_alive_is_a_clear_error(dep):
+    """Runs last in this module: it stops the worker."""
+    s = dep["session"]
+    dep["launcher"].stop("worker")
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    with pytest.raises(InstructError) as e:
+        send_instruction(s, "go to the farthest cup in the kitchen", "husky1")
+    assert e.value.code == "no_worker" and "perception worker" in str(e.value)
+    assert time.monotonic() - t0 < 5
+    with pytest.raises(InstructError) as e:
+        send_instruction(s, "xyzzy plugh frobnicate", "husky1")
+    assert e.value.code == "parse_error"  # the service itself still answers
