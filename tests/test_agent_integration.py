@@ -244,8 +244,13 @@ def test_drive_store_query_live_cmd_restart_crash_replay(deployment):
     sub = s.declare_subscriber(f"robots/{ROBOT}/live/**", lambda smp: live_keys.add(str(smp.key_expr)))
     c = L.start("agent-c", agent(ep, "replay", str(log), "--rate", "0"), ready_timeout=60)
     after = dict(fetch(s, f"robots/{ROBOT}/obs/**")["samples"])
-    assert set(before_kill) <= set(after), len(set(before_kill) - set(after))
-    assert all(after[k] == v for k, v in before_kill.items())
+    # kill -9 loses at most the chunk being filled: observations of the last chunk_seconds (1 s) of
+    # recorded time before the newest one served; everything older is back, byte for byte
+    lost = set(before_kill) - set(after)
+    newest = max(decode(v).stamp for v in before_kill.values())
+    assert all(decode(before_kill[k]).stamp >= newest - 1.0 for k in lost), sorted(lost)
+    assert len(lost) < len(before_kill) - len(first)
+    assert all(after[k] == v for k, v in before_kill.items() if k not in lost)
     wait_line(c, "DRIVE-DONE", 60)
     time.sleep(0.5)
     sub.undeclare()
