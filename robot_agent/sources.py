@@ -151,7 +151,6 @@ class RealSenseSource:
         self.labels: list[str] = []
 
     def __iter__(self) -> Iterator[SensorFrame]:
-        rs = self.rs
         depth_scale = self.profile.get_device().first_depth_sensor().get_depth_scale()
         t0 = None
         try:
