@@ -108,29 +108,35 @@ def parse_line(line: str, lineno: int = 0) -> OdomRecord | LaserRecord | None:
         ts = tok[7]
         return OdomRecord(Pose2D(x, y, th), tv, rv, _floats([ts], "ODOM timestamp", lineno)[0], ts)
     if kind in ("FLASER", "RLASER"):
-        try:
-            n = int(tok[1])
-        except (IndexError, ValueError):
-            raise CarmenError(f"line {lineno}: {kind} has no beam count") from None
+        n = _beam_count(tok, 1, kind, lineno)
         if n < 0 or len(tok) < 2 + n + 9:
             raise CarmenError(f"line {lineno}: {kind} with {n} beams needs {n + 10} fields, got {len(tok)}")
         ranges = np.asarray(_floats(tok[2:2 + n], kind, lineno), dtype=np.float32)
-        lx, ly, lth, ox, oy, oth = _floats(tok[2 + n:8 + n], kind, lineno)
-        _finite([lx, ly, lth, ox, oy, oth], f"{kind} pose", lineno)  # ranges may be NaN/inf: dropped as no-returns
-        ts = tok[8 + n]
-        a0, inc = beam_angles(n)
-        return LaserRecord(kind, ranges, a0, inc, Pose2D(lx, ly, lth), Pose2D(ox, oy, oth),
-                           _floats([ts], f"{kind} timestamp", lineno)[0], ts)
+        return _laser(kind, ranges, *beam_angles(n), tok[2 + n:8 + n], kind, tok[8 + n], lineno)
     if kind == "ROBOTLASER1":
         return _robotlaser(tok, lineno)
     return None
 
 
-def _robotlaser(tok: list[str], lineno: int) -> LaserRecord:
+def _beam_count(tok: list[str], at: int, kind: str, lineno: int) -> int:
     try:
-        n = int(tok[8])
+        return int(tok[at])
     except (IndexError, ValueError):
-        raise CarmenError(f"line {lineno}: ROBOTLASER1 has no beam count") from None
+        raise CarmenError(f"line {lineno}: {kind} has no beam count") from None
+
+
+def _laser(kind: str, ranges: np.ndarray, a0: float, inc: float, poses: list[str], poses_what: str,
+           ts: str, lineno: int) -> LaserRecord:
+    """A scan record from its ranges, beam angles, the six laser + odometry pose fields and the
+    timestamp field; the poses must be finite (ranges may be NaN/inf: dropped as no-returns)."""
+    lx, ly, lth, ox, oy, oth = _floats(poses, poses_what, lineno)
+    _finite([lx, ly, lth, ox, oy, oth], f"{kind} pose", lineno)
+    return LaserRecord(kind, ranges, a0, inc, Pose2D(lx, ly, lth), Pose2D(ox, oy, oth),
+                       _floats([ts], f"{kind} timestamp", lineno)[0], ts)
+
+
+def _robotlaser(tok: list[str], lineno: int) -> LaserRecord:
+    n = _beam_count(tok, 8, "ROBOTLASER1", lineno)
     if n < 0 or len(tok) < 9 + n + 14:
         raise CarmenError(f"line {lineno}: ROBOTLASER1 with {n} beams needs at least {n + 22} fields, got {len(tok) - 1}")
     a0, fov, inc, _max_range = _floats(tok[2:6], "ROBOTLASER1", lineno)
@@ -143,11 +149,7 @@ def _robotlaser(tok: list[str], lineno: int) -> LaserRecord:
     elif len(tok) > 9 + n + 14:
         raise CarmenError(f"line {lineno}: ROBOTLASER1 with {n} beams has {len(tok) - 1} fields: "
                           "neither with nor without remissions")
-    lx, ly, lth, ox, oy, oth = _floats(tok[at:at + 6], "ROBOTLASER1 pose", lineno)
-    _finite([lx, ly, lth, ox, oy, oth], "ROBOTLASER1 pose", lineno)
-    ts = tok[at + 11]
-    return LaserRecord("ROBOTLASER1", ranges, a0, inc, Pose2D(lx, ly, lth), Pose2D(ox, oy, oth),
-                       _floats([ts], "ROBOTLASER1 timestamp", lineno)[0], ts)
+    return _laser("ROBOTLASER1", ranges, a0, inc, tok[at:at + 6], "ROBOTLASER1 pose", tok[at + 11], lineno)
 
 
 def read_log(path: str | Path) -> Iterator[OdomRecord | LaserRecord]:
