@@ -1,14 +1,13 @@
-"""The ``nanodet`` backend: a NanoDet-Plus ONNX export (COCO classes), e.g. OpenCV Model Zoo's
-``object_detection_nanodet_2022nov.onnx`` (Apache-2.0).
+"""The ``nanodet`` backend: a NanoDet-Plus detector exported to ONNX with the 80 COCO classes
+(``--detector nanodet:PATH``; the file is the user's, never part of this package).
 
-Layout (:data:`LAYOUT`): a single ``[1, 3, S, S]`` input holding the letterboxed image in **BGR**
-order, standardised per channel (ImageNet statistics, 0..255 scale). Three feature levels (strides
-8, 16, 32) each give a ``[1, N, 80]`` tensor of class probabilities and a ``[1, N, 4 * B]`` tensor
-that describes, for each of the four box sides, a distribution over B = 8 distance bins; the
-decoded distance of a side is the bins' mean under that distribution, in units of the stride.
-The N anchor points of a level are its grid cells' centres in row-major order. Exporters order
-the outputs differently, so they are matched by shape. Boxes are suppressed per class and the COCO
-names translated to the project's classes (:mod:`detectors.coco`).
+What :meth:`NanoDetDetector.detect` does: letterbox the RGB frame to the network's square input,
+turn it to BGR and standardise it (:data:`MEAN_BGR`, :data:`STD_BGR`); run the network; then, for
+each of the strides 8, 16 and 32, keep the grid cells whose best allowed class clears its score,
+read each box side as the expectation of a softmax over B distance bins (times the stride) measured
+from the cell's centre, and pass the boxes to :class:`detectors.coco.CocoClasses` for suppression
+and the COCO → project class map. The outputs are found by their shapes (:meth:`_match_outputs`),
+so any order of them works; a file that fits no such shape is refused with :data:`LAYOUT`.
 """
 from __future__ import annotations
 
@@ -86,12 +85,13 @@ class NanoDetDetector(CocoClasses):
             self._warn_unsupported(classes)
         wanted = set(self.classes if classes is None else classes)
         usable = np.array([m in wanted for m in self.mapped], np.float32)
+        thresholds = self._thresholds
         all_boxes, all_scores, all_labels = [], [], []
         for stride, bins, si, bi in self._levels:
             scores_all = outs[si][0] * usable[None, :]
             labels = scores_all.argmax(axis=1)
             scores = scores_all[np.arange(len(labels)), labels]
-            sel = scores > self._thresholds[labels]
+            sel = scores > thresholds[labels]
             if not sel.any():
                 continue
             dist = outs[bi][0][sel].reshape(-1, 4, bins)
