@@ -36,22 +36,32 @@ class Crop:
     cam_range: np.ndarray  # (N,) distance to the camera
 
 
-def box_pixels(box, shape, max_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel grid inside ``box`` subsampled to about ``max_points`` (row, col) samples."""
+def _box_bounds(box, shape) -> tuple[int, int, int, int]:
+    """(u0, v0, u1, v1): the pixel range of ``box`` inside an image of ``shape``."""
     x0, y0, x1, y1 = box
     u0, u1 = int(np.floor(x0)), int(np.ceil(x1))
     v0, v1 = int(np.floor(y0)), int(np.ceil(y1))
-    u0, v0 = max(u0, 0), max(v0, 0)
-    u1, v1 = min(u1, shape[1]), min(v1, shape[0])
-    n = max((u1 - u0) * (v1 - v0), 1)
-    step = max(1, int(np.ceil(np.sqrt(n / max_points))))
+    return max(u0, 0), max(v0, 0), min(u1, shape[1]), min(v1, shape[0])
+
+
+def _grid(u0: int, v0: int, u1: int, v1: int, n: int, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """(row, col) samples of the pixel range on a grid that keeps about ``max_points`` of ``n`` readings."""
+    step = max(1, int(np.ceil(np.sqrt(max(n, 1) / max_points))))
     vv, uu = np.mgrid[v0:v1:step, u0:u1:step]
     return vv.ravel(), uu.ravel()
 
 
+def box_pixels(box, shape, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel grid inside ``box`` subsampled to about ``max_points`` (row, col) samples."""
+    u0, v0, u1, v1 = _box_bounds(box, shape)
+    return _grid(u0, v0, u1, v1, (u1 - u0) * (v1 - v0), max_points)
+
+
 def back_project(depth: np.ndarray, vv: np.ndarray, uu: np.ndarray, k: Intrinsics,
-                 cam_to_base: np.ndarray) -> Crop:
-    z = depth[vv, uu].astype(float)
+                 cam_to_base: np.ndarray, origin: tuple[int, int] = (0, 0)) -> Crop:
+    """The readings at pixels (vv, uu) in the base frame; ``depth`` may be a window of the image
+    whose top-left pixel is ``origin`` (row, col)."""
+    z = depth[vv - origin[0], uu - origin[1]].astype(float)
     ok = np.isfinite(z) & (z > 0)
     vv, uu, z = vv[ok], uu[ok], z[ok]
     pc = np.stack([(uu - k.cx) * z / k.fx, (vv - k.cy) * z / k.fy, z], axis=1)
@@ -94,24 +104,14 @@ def sensor_points(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray
                   sensor: DepthSensor, cfg: DenoiseConfig) -> Crop:
     """The box's trusted readings (:func:`trusted_depth` on the box and a border of ``edge_radius``
     pixels), sampled on a grid fine enough to keep about ``max_points`` of them."""
-    x0, y0, x1, y1 = box
     h, w = depth.shape
-    u0, v0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
-    u1, v1 = min(int(np.ceil(x1)), w), min(int(np.ceil(y1)), h)
+    u0, v0, u1, v1 = _box_bounds(box, depth.shape)
     r = cfg.edge_radius
     pu0, pv0 = max(u0 - r, 0), max(v0 - r, 0)
     win = trusted_depth(depth[pv0:min(v1 + r, h), pu0:min(u1 + r, w)], sensor, cfg)
     inner = win[v0 - pv0:v1 - pv0, u0 - pu0:u1 - pu0]
-    n = max(int(np.count_nonzero(inner)), 1)
-    step = max(1, int(np.ceil(np.sqrt(n / max_points))))
-    vv, uu = np.mgrid[v0:v1:step, u0:u1:step]
-    vv, uu = vv.ravel(), uu.ravel()
-    z = win[vv - pv0, uu - pu0].astype(float)
-    ok = z > 0
-    vv, uu, z = vv[ok], uu[ok], z[ok]
-    pc = np.stack([(uu - k.cx) * z / k.fx, (vv - k.cy) * z / k.fy, z], axis=1)
-    pb = pc @ cam_to_base[:3, :3].T + cam_to_base[:3, 3]
-    return Crop(pb, np.stack([vv, uu], axis=1), np.linalg.norm(pc, axis=1))
+    vv, uu = _grid(u0, v0, u1, v1, int(np.count_nonzero(inner)), max_points)
+    return back_project(win, vv, uu, k, cam_to_base, origin=(pv0, pu0))
 
 
 def _select(crop: Crop, keep: np.ndarray) -> Crop:
