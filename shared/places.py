@@ -324,15 +324,20 @@ class PlaceMapBuilder:
             width += float(t[end]) if wall.size else self.cut_reach
         return cells, width
 
-    def _doorway(self, k: int, walls: np.ndarray) -> int | None:
+    def _along(self) -> np.ndarray:
+        """Each labelled pose's distance along the robot's path (m)."""
+        xy = np.asarray([(x, y) for x, y, _ in self.visits], float).reshape(-1, 2)
+        return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+
+    def _doorway(self, k: int, walls: np.ndarray, along: np.ndarray | None = None) -> int | None:
         """The index in ``visits`` of the doorway the robot passed on its way to crossing ``k``
         (see the module's note), or None. ``walls``: the occupied cells grown by ``door_close``
-        (no passage leaks through a gap in a wall)."""
+        (no passage leaks through a gap in a wall); ``along``: :meth:`_along`, when already computed."""
         j = self._crossing_visits[k]
         v = self.visits
         if not 0 < j < len(v):
             return None
-        along = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff([p[0] for p in v]), np.diff([p[1] for p in v])))])
+        along = self._along() if along is None else along
         lo = int(np.searchsorted(along, along[j] - self.door_search - self.door_side))
         hi = int(np.searchsorted(along, along[j] + self.door_search / 4 + self.door_side, side="right"))
         width = {}
@@ -354,9 +359,10 @@ class PlaceMapBuilder:
         """The cuts' motions ``(x0, y0, x1, y1)`` (at the crossings, or at their doorways with
         ``doors``) and the labelled poses with those between a doorway and its crossing relabelled."""
         visits, cuts = list(self.visits), []
-        walls = ndimage.binary_dilation(occupied, iterations=self.door_close) if self.doors else occupied
+        if self.doors:
+            walls, along = ndimage.binary_dilation(occupied, iterations=self.door_close), self._along()
         for k, crossing in enumerate(self.crossings):
-            i = self._doorway(k, walls) if self.doors else None
+            i = self._doorway(k, walls, along) if self.doors else None
             if i is None:
                 cuts.append(crossing)
                 continue
