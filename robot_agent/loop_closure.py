@@ -35,7 +35,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from robot_agent.pose_graph import PoseGraph
-from shared.geometry import Pose2D, wrap_angle
+from shared.geometry import Pose2D, compose_rows, inverse_rows, wrap_angle
 
 log = logging.getLogger("cnlu.loop_closure")
 
@@ -331,13 +331,11 @@ class LoopCloser:
 
     def trajectory(self, frames: list[tuple[int, Pose2D]]) -> list[Pose2D]:
         """Corrected poses of ``(frame index, odometry pose)``: each follows the latest keyframe at or before it."""
-        idx = np.array([kf.index for kf in self.keyframes])
-        out = []
-        for i, odom in frames:
-            k = max(int(np.searchsorted(idx, i, side="right")) - 1, 0)
-            corr = self.graph.poses[k].compose(self.keyframes[k].odom.inverse())
-            out.append(corr.compose(odom))
-        return out
+        if not frames:
+            return []
+        idx = np.array([i for i, _ in frames])
+        odom = np.array([p.as_tuple() for _, p in frames], float)
+        return [Pose2D(float(x), float(y), float(t)) for x, y, t in corrected_poses(self, idx, odom)]
 
     # --- search ------------------------------------------------------------------------------
     def _visits(self, k: int) -> list[list[int]]:
@@ -432,3 +430,15 @@ class LoopCloser:
                 "median_solve_ms": round(1000 * float(np.median(self.graph.solve_seconds)), 2)
                 if self.graph.solve_seconds else None,
                 "max_solve_ms": round(1000 * float(np.max(self.graph.solve_seconds)), 2) if self.graph.solve_seconds else None}
+
+
+def corrected_poses(loops: "LoopCloser", frames: np.ndarray, odometry: np.ndarray) -> np.ndarray:
+    """(N, 3) corrected poses of kiss-icp's ``odometry`` poses (N, 3) at localiser ``frames`` (N,):
+    ``corrected(k) ∘ odom(k)⁻¹ ∘ odometry`` with ``k`` the latest keyframe at or before each frame
+    (the first keyframe for frames before it). Reads only ``loops.keyframes`` and ``loops.graph.poses``."""
+    kf_frames = np.array([kf.index for kf in loops.keyframes])
+    kf_odom = np.array([kf.odom.as_tuple() for kf in loops.keyframes], float)
+    graph = np.array([p.as_tuple() for p in loops.graph.poses[:len(kf_frames)]], float)
+    corr = compose_rows(graph, inverse_rows(kf_odom))  # per keyframe: odometry frame → corrected frame
+    k = np.clip(np.searchsorted(kf_frames, frames, side="right") - 1, 0, len(kf_frames) - 1)
+    return compose_rows(corr[k], odometry)

@@ -5,8 +5,8 @@ The agent notes, for every stored observation, the localiser's frame index and k
 (uncorrected) pose at that frame (:meth:`PoseRevisions.note`). After a solve of the loop
 closer's graph it calls :meth:`PoseRevisions.revise`: each observation's pose becomes the
 corrected pose of its frame, ``corrected(k) ∘ odom(k)⁻¹ ∘ odom``, with ``k`` the latest keyframe
-at or before it (what :meth:`robot_agent.loop_closure.LoopCloser.trajectory` does, here for all
-observations at once). The result is one :class:`shared.pose_revisions.PoseRevision` per sensor
+at or before it (:func:`robot_agent.loop_closure.corrected_poses`, which
+:meth:`~robot_agent.loop_closure.LoopCloser.trajectory` also uses). The result is one :class:`shared.pose_revisions.PoseRevision` per sensor
 with a new revision number; listeners (the robot's service: a put on ``robots/<r>/map/poses/<sensor>``)
 hear of each. The stored observations are not touched.
 """
@@ -19,18 +19,12 @@ from collections.abc import Callable
 
 import numpy as np
 
+from robot_agent.loop_closure import corrected_poses
 from shared.geometry import Pose2D
 from shared.pose_revisions import PoseRevision, RevisionError
 from shared.vocabulary import SENSORS
 
 log = logging.getLogger("cnlu.pose_revisions")
-
-
-def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise ``a ∘ b`` of (N, 3) planar poses."""
-    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    return np.column_stack([a[:, 0] + c * b[:, 0] - s * b[:, 1], a[:, 1] + s * b[:, 0] + c * b[:, 1],
-                            np.arctan2(np.sin(a[:, 2] + b[:, 2]), np.cos(a[:, 2] + b[:, 2]))])
 
 
 class PoseRevisions:
@@ -69,10 +63,6 @@ class PoseRevisions:
         t0 = time.perf_counter()
         if not loops.keyframes:
             return 0
-        kf_frames = np.array([kf.index for kf in loops.keyframes])
-        odom = np.array([kf.odom.as_tuple() for kf in loops.keyframes])
-        graph = np.array([p.as_tuple() for p in loops.graph.poses[:len(kf_frames)]])
-        corr = _compose(graph, _inverse(odom))  # per keyframe: odometry frame → corrected frame
         out: list[PoseRevision] = []
         with self._lock:
             noted = {s: (np.array(a, np.int64), np.array(b, np.int64), np.array(c, float).reshape(-1, 3))
@@ -81,9 +71,10 @@ class PoseRevisions:
             return 0
         revision = self.revision + 1
         now = time.time()
-        for sensor, (seqs, frames, poses) in noted.items():
-            k = np.clip(np.searchsorted(kf_frames, frames, side="right") - 1, 0, len(kf_frames) - 1)
-            revised = _compose(corr[k], poses)
+        revised_all = corrected_poses(loops, np.concatenate([f for _, f, _ in noted.values()]),
+                                      np.concatenate([p for _, _, p in noted.values()]))  # every sensor in one pass
+        ends = np.cumsum([len(q) for q, _, _ in noted.values()])
+        for (sensor, (seqs, _, _)), revised in zip(noted.items(), np.split(revised_all, ends[:-1])):
             try:
                 out.append(PoseRevision(self.robot, sensor, revision, now, seqs, revised))
             except RevisionError as e:  # a graph gone wrong: keep the last good revision
@@ -101,8 +92,3 @@ class PoseRevisions:
                 except Exception:  # a failed put must not stop the drive
                     log.exception("pose revision listener failed")
         return revision
-
-
-def _inverse(p: np.ndarray) -> np.ndarray:
-    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
-    return np.column_stack([-c * p[:, 0] - s * p[:, 1], s * p[:, 0] - c * p[:, 1], -p[:, 2]])

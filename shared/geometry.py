@@ -65,6 +65,19 @@ class Pose2D:
         return Pose2D(x, y, yaw)
 
 
+def compose_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise ``a ⊕ b`` of (N, 3) planar poses (x, y, yaw), yaw wrapped as :meth:`Pose2D.compose` does."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    return np.column_stack([a[:, 0] + c * b[:, 0] - s * b[:, 1], a[:, 1] + s * b[:, 0] + c * b[:, 1],
+                            np.arctan2(np.sin(a[:, 2] + b[:, 2]), np.cos(a[:, 2] + b[:, 2]))])
+
+
+def inverse_rows(p: np.ndarray) -> np.ndarray:
+    """Row-wise inverse of (N, 3) planar poses."""
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    return np.column_stack([-c * p[:, 0] - s * p[:, 1], s * p[:, 0] - c * p[:, 1], -p[:, 2]])
+
+
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """Wrap an angle (or array of angles) to (-pi, pi]."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi if isinstance(a, np.ndarray) else (a + math.pi) % (2 * math.pi) - math.pi
