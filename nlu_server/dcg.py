@@ -117,34 +117,31 @@ class DCG:
         idx = self.lang_index(p)
         return self._Ws[idx].sum(axis=0), self._Wr[idx].sum(axis=0)
 
-    def _phrase_factor(self, p: Phrase, space: Space) -> tuple[np.ndarray, np.ndarray]:
-        """(static scores of every candidate, relational weights) of a phrase. A phrase's weights
-        depend only on its language features, so they are kept per feature tuple (phrases such as
-        "the cup" recur across instructions); a world-independent space keeps its static scores too."""
+    def _weights(self, p: Phrase, fixed: Space | None = None) -> tuple:
+        """(static weights, relational weights, ``fixed``'s static scores or None) of a phrase. A
+        phrase's weights depend only on its language features, so they are kept per feature tuple
+        (phrases such as "the cup" recur across instructions); with ``fixed`` (the world-independent
+        space) its static scores are kept too."""
         key = tuple(language_features(p))
         hit = self._factors.get(key)
         if hit is None:
             if len(self._factors) >= self.FACTOR_CACHE:
                 self._factors.clear()
             w_s, w_r = self.phrase_weights(p)
-            fixed = space.static_scores(w_s) if space is self._fixed else None
-            hit = self._factors[key] = (w_s, w_r, fixed)
-        w_s, w_r, fixed = hit
-        return (fixed if fixed is not None and space is self._fixed else space.static_scores(w_s)), w_r
+            hit = self._factors[key] = (w_s, w_r, None if fixed is None else fixed.static_scores(w_s))
+        return hit
+
+    def _phrase_factor(self, p: Phrase, space: Space) -> tuple[np.ndarray, np.ndarray]:
+        """(static scores of every candidate, relational weights) of a phrase (:meth:`_weights`)."""
+        fixed_space = space is self._fixed
+        w_s, w_r, fixed = self._weights(p, space if fixed_space else None)
+        return (fixed if fixed is not None and fixed_space else space.static_scores(w_s)), w_r
 
     def _static_all(self, phrases: list[Phrase], space: Space) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """(static scores, relational weights) of every phrase of a tree in a world-dependent
         space: the phrases' static weights gathered in one step (phrases × k × candidates) and
         added over the k features in turn, as :meth:`Space.static_scores` does for one."""
-        hits = []
-        for p in phrases:
-            key = tuple(language_features(p))
-            hit = self._factors.get(key)
-            if hit is None:
-                if len(self._factors) >= self.FACTOR_CACHE:
-                    self._factors.clear()
-                hit = self._factors[key] = (*self.phrase_weights(p), None)
-            hits.append(hit)
+        hits = [self._weights(p) for p in phrases]
         S = np.stack([h[0] for h in hits])[:, space._static_cols()].sum(axis=1)
         return {id(p): (S[k], h[1]) for k, (p, h) in enumerate(zip(phrases, hits))}
 
