@@ -198,8 +198,9 @@ def radish(out: Annotated[Path, OUT] = Path("out/bench_agent")) -> None:
 
 def _cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process so far (Linux /proc)."""
-    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    from experiments.launch import process_stat
+
+    return process_stat(pid)[1]
 
 
 def run_store(log: Path, repeats: int = 5) -> dict:

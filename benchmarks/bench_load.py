@@ -108,16 +108,16 @@ ANSWERS = ("ok", "no_match")  # every other outcome is a failed request
 def cpu_seconds(roots: list[int]) -> float:
     """User + system CPU seconds of the processes ``roots`` and all their descendants (``/proc``;
     0.0 where it cannot be read). Processes that have exited are not counted."""
-    tick = os.sysconf("SC_CLK_TCK")
+    from experiments.launch import process_stat
+
     stats: dict[int, tuple[int, float]] = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
-            f = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            stats[int(d.name)] = process_stat(int(d.name))  # ppid, utime + stime
         except OSError:
             continue
-        stats[int(d.name)] = (int(f[1]), (int(f[11]) + int(f[12])) / tick)  # ppid, utime + stime
     children: dict[int, list[int]] = {}
     for pid, (ppid, _) in stats.items():
         children.setdefault(ppid, []).append(pid)

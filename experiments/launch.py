@@ -41,6 +41,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def process_stat(pid: int) -> tuple[int, float]:
+    """(parent pid, user + system CPU seconds so far) of a process, from Linux ``/proc``
+    (``OSError`` when it has exited or ``/proc`` is absent)."""
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(f[1]), (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def child_env(extra: dict[str, str] | None = None) -> dict[str, str]:
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
            "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE"), "PYTHONUNBUFFERED": "1"}
