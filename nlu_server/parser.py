@@ -85,6 +85,11 @@ def _to_nltk(p: Phrase) -> Tree:
     return Tree(_split_label(p), [_to_nltk(i) if isinstance(i, Phrase) else Tree(i[0], [i[1]]) for i in p.items])
 
 
+def _penn_label(label: str) -> str:
+    """A grammar label without its parent annotation (``^<…>``) and PP split (``PP=to``): ``NP^<VP>`` → ``NP``."""
+    return label.split("^", 1)[0].split("=", 1)[0]
+
+
 SUPERLATIVE_WORDS = {"nearest", "closest", "farthest", "furthest", "distant", "most"}
 CONTENT_TAGS = {"NN", "NNS", "JJ", "JJS", "RBS"}
 PROPERTY_KINDS = {"object_type", "color", "region", "spatial_relation"}
@@ -234,7 +239,7 @@ class Grammar:
         _, bp = chart[i][j][label]
         if bp[0] == "w":  # a preterminal at the top: not a phrase
             raise ValueError(f"{label} over {i}..{j} is a word, not a phrase")
-        return Phrase(label.split("^", 1)[0].split("=", 1)[0], self._items(chart, i, j, label))
+        return Phrase(_penn_label(label), self._items(chart, i, j, label))
 
     def _items(self, chart, i: int, j: int, label: str) -> list:
         _, bp = chart[i][j][label]
@@ -251,7 +256,7 @@ class Grammar:
             elif "|" in lab:  # artificial node of the binarisation
                 out.extend(self._items(chart, a0, a1, lab))
             else:
-                out.append(Phrase(lab.split("^", 1)[0].split("=", 1)[0], self._items(chart, a0, a1, lab)))
+                out.append(Phrase(_penn_label(lab), self._items(chart, a0, a1, lab)))
         return out
 
 
