@@ -245,9 +245,11 @@ def test_drive_store_query_live_cmd_restart_crash_replay(deployment):
     c = L.start("agent-c", agent(ep, "replay", str(log), "--rate", "0"), ready_timeout=60)
     after = dict(fetch(s, f"robots/{ROBOT}/obs/**")["samples"])
     # kill -9 loses at most the chunk being filled: observations of the last chunk_seconds (1 s) of
-    # recorded time before the newest one served; everything older is back, byte for byte
+    # recorded time before the newest one the killed run served (a restarted drive's clock starts
+    # again); everything older, and everything of the earlier run, is back, byte for byte
     lost = set(before_kill) - set(after)
-    newest = max(decode(v).stamp for v in before_kill.values())
+    assert not lost & set(first)
+    newest = max(decode(v).stamp for k, v in before_kill.items() if k not in first)
     assert all(decode(before_kill[k]).stamp >= newest - 1.0 for k in lost), sorted(lost)
     assert len(lost) < len(before_kill) - len(first)
     assert all(after[k] == v for k, v in before_kill.items() if k not in lost)
