@@ -3,6 +3,7 @@ and how much a get by place grows when frames are also indexed under the places 
 
     python benchmarks/bench_places.py                       # both sites' recorded routes (true labels)
     python benchmarks/bench_places.py --log out/demo/drive_site1.mcap --site site1   # a robot's own log
+    python benchmarks/bench_places.py --log LOG --site site1 --cuts --doors --rooms   # the robot's default map
     python benchmarks/bench_places.py --plot docs/figures/places.png
 
 For each site: every true object's place (the map's label at its centre) against the region it
@@ -49,10 +50,10 @@ def truth_in_log_frame(site_name: str, log_is_route: bool):
 
 
 def measure(site_name: str, log: Path, log_is_route: bool, cuts: bool = True,
-            doors: bool = False) -> tuple[dict, PlaceIndex]:
+            doors: bool = False, rooms: bool = False) -> tuple[dict, PlaceIndex]:
     with ObservationStore(log, read_only=True) as store:
         t0 = time.perf_counter()
-        index = PlaceIndex(builder=PlaceMapBuilder(cuts=cuts, doors=doors)).attach(store)
+        index = PlaceIndex(builder=PlaceMapBuilder(cuts=cuts, doors=doors, rooms=rooms)).attach(store)
         attach_s = time.perf_counter() - t0
         place_map = index.place_map()
         truth = truth_in_log_frame(site_name, log_is_route)
@@ -74,9 +75,12 @@ def measure(site_name: str, log: Path, log_is_route: bool, cuts: bool = True,
             viewed = index.viewed_entries(store, robots[0], ke.intersects, None, {e.key for e in own})
             growth[label] = (len(own), len(viewed), time.perf_counter() - t1)
         observed = max(index.builder.scans, 1)
-        t2 = time.perf_counter()
-        index.builder.snapshot()  # what renewing the map costs (cuts and regions included)
-        snapshot_s = time.perf_counter() - t2
+        renew = []
+        for _ in range(5):  # what renewing the map costs (rooms, cuts and regions included), median of 5
+            t2 = time.perf_counter()
+            index.builder.snapshot()
+            renew.append(time.perf_counter() - t2)
+        snapshot_s = float(np.median(renew))
     return {"objects": len(truth), "right": right, "unknown": unknown, "wrong": wrong, "growth": growth,
             "snapshot_ms": 1e3 * snapshot_s, "crossings": len(index.builder.crossings),
             "ms_per_scan": 1e3 * index.observe_s / observed, "scans_used": index.builder.scans,
@@ -115,12 +119,15 @@ def plot(indexes: dict[str, tuple[PlaceIndex, list]], out: Path) -> None:
 def main(site: list[str] = typer.Option(["site1", "site2"], "--site"), log: Path = typer.Option(None, help="a robot's MCAP log (one --site)"),
          camera_every: int = 20, plot_to: Path = typer.Option(None, "--plot"),
          cuts: bool = typer.Option(True, help="cut free space where the labels change (shared/places.py)"),
-         doors: bool = typer.Option(False, help="move each cut to the doorway passed on the way to the crossing")) -> None:
+         doors: bool = typer.Option(False, help="move each cut to the doorway passed on the way to the crossing"),
+         rooms: bool = typer.Option(False, help="name each room of free space (split where it narrows) by the "
+                                    "plurality of its poses' labels; the cuts split a room only where its parts agree "
+                                    "within themselves (the robot's default, with --cuts --doors)")) -> None:
     indexes = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in site:
             path = log if log is not None else write_route_log(Path(tmp) / f"{name}.mcap", name, camera_every)
-            r, index = measure(name, path, log_is_route=log is None, cuts=cuts, doors=doors)
+            r, index = measure(name, path, log_is_route=log is None, cuts=cuts, doors=doors, rooms=rooms)
             indexes[name] = (index, truth_in_log_frame(name, log is None))
             con.print(f"[bold]{name}[/] ({'log ' + str(log) if log else 'recorded route, true labels'}): "
                       f"objects in their region {r['right']}/{r['objects']} ({100 * r['right'] / r['objects']:.1f} %), "

@@ -22,15 +22,21 @@ centre within 0.3 m, one-to-one) gets the first cause that applies:
    frame), but no B world object of its class lies within 0.3 m of the object; split into
    ``not placed`` (no matched detection became an observation: depth-range gate, denoise,
    size check; flagged when every matched detection is in a frame beyond 3.5 m),
-   ``placed off`` (placed, but the fused object is more than 0.3 m off) and ``taken`` (a world
-   object is within 0.3 m but the one-to-one matching gave it to another true object).
+   ``placed, not kept`` (an observation lies within 0.3 m, but fusion kept no object there: weak
+   evidence left unconfirmed, or yielding to another class's object), ``placed off`` (placed, but
+   every observation and fused object is more than 0.3 m off) and ``taken`` (a world object is
+   within 0.3 m but the one-to-one matching gave it to another true object).
 
 Each miss's row also counts its near frames whose ground-truth box touches the left or right
 image edge (``PipelineConfig.border_margin``): an object passed by is often seen whole only
 from beyond the depth range and, within it, only cut by the edge of the image.
 
 B's detections are those scoring at least the detector's own decode threshold or the
-pipeline's ``min_score``, whichever is higher (printed).
+pipeline's ``min_score``, whichever is higher (printed), placed and fused with the pipeline's
+defaults (an open object's own cluster when the wall behind fills its box's middle,
+``DenoiseConfig.open_objects``; the depth trim where the points crowd, ``trim_densest``; a weak
+object yielding to another class's at its place, ``FusionConfig.compete_radius``). The mean
+per-frame cost of B's stages after the detector is printed.
 The oracle labels are used only as ground-truth boxes for this diagnosis; every world model
 and every precision/recall figure comes from the trained detector.
 
@@ -194,6 +200,8 @@ def diagnose(name: str, truth, frames: list[Frame], labels: dict, positions: np.
             cause = "4 lost: not placed" + ("" if det_near else " (detected only beyond 3.5 m)")
         elif nearest_world <= TOL:
             cause = "4 lost: taken"
+        elif min(obs_d, default=float("inf")) <= TOL:
+            cause = "4 lost: placed, not kept"
         else:
             cause = "4 lost: placed off"
         out.append(Miss(oid, cls, max_px, max_near, near, anyf, cut, det_near, det_any, best_near, best_any, placed,
@@ -215,11 +223,16 @@ def main(
     detector: str = typer.Option("cnlu", help="cnlu | cnlu:<onnx> (a card with its passes beside it)"),
     far_range: float = typer.Option(None, help="PipelineConfig.far_range (default: the pipeline's; 0: no weak "
                                     "placement beyond the depth range)"),
+    before_placement: bool = typer.Option(False, help="place and fuse by the rules before the open-object "
+                                          "fallback, the densest depth trim and competition"),
 ) -> None:
     """Per site: the B world model's misses by cause, then the lowered-threshold idea."""
     lows = sorted({float(t) for t in thresholds.split(",") if t.strip()}, reverse=True)
     plan = parse_classifiers(ALL_CLASSIFIERS)  # B: every classifier, every frame
     cfg = PipelineConfig() if far_range is None else PipelineConfig(far_range=far_range)
+    if before_placement:
+        dn = cfg.denoise.model_copy(update={"open_objects": False, "trim_densest": False})
+        cfg = cfg.model_copy(update={"denoise": dn, "fusion": cfg.fusion.model_copy(update={"compete_radius": 0.0})})
     det_b = load_detector_spec(detector)
     base_thr = max(cfg.min_score, detector_threshold(det_b))
     det_low = load_detector("cnlu", detector.partition(":")[2] or None, score_threshold=min(lows))
@@ -241,8 +254,11 @@ def main(
         small_cam = small_px * factor * factor
         # B, as bench_perception builds it; the detect stage's output kept per frame for the diagnosis
         b_dets, b_obs, low_dets, variant_obs = [], [], [], {t: [] for t in lows}
+        stage_ms: dict[str, float] = {}
         for f in frames:
             r = pipe_b.process(f, plan)
+            for st, sec in r.timings.items():
+                stage_ms[st] = stage_ms.get(st, 0.0) + sec * 1000 / len(frames)
             b_obs.append(r.objects)
             b_dets.append(raw_detections(pipe_b, f, plan))
             low = raw_detections(pipe_low, f, plan)
@@ -260,6 +276,9 @@ def main(
                  f"detector cnlu ({time.perf_counter() - t0:.0f} s)")
         con.print(f"B: {q['objects']} world objects, {q['matched']} matched, precision {q['precision']:.3f}, "
                   f"recall {q['recall']:.3f} ({q['observable'] - len(q['missed'])}/{q['observable']} observable)")
+        after = {st: v for st, v in stage_ms.items() if st != "detect"}
+        con.print(f"B's stages after the detector: {sum(after.values()):.1f} ms per frame (mean; "
+                  + ", ".join(f"{st} {v:.1f}" for st, v in sorted(after.items())) + f"; detect {stage_ms.get('detect', 0):.1f})")
         t = Table(title=f"{name}: observable objects missing from B (small: < {small_px} px at the detector's "
                   f"input = {small_cam} px at {k.width}x{k.height}; match IoU ≥ {iou})")
         for c in ("object", "class", "max px near/any", "frames near/any", "edge-cut near", "det near/any", f"best ≥{min(lows)} near/any", "placed",
@@ -300,7 +319,7 @@ def main(
                 v.add_row(f"{thr:.2f}", rule, str(qi["objects"]), str(qi["matched"]), f"{qi['precision']:.3f}",
                           f"{qi['recall']:.3f}", " ".join(rec), " ".join(lost))
         con.print(v)
-        report["sites"][name] = {"frames": len(frames), "quality_B": q, "misses": [asdict(m) for m in misses],
+        report["sites"][name] = {"frames": len(frames), "quality_B": q, "stage_ms_per_frame": stage_ms, "misses": [asdict(m) for m in misses],
                                  "cause_totals": totals, "near_frames": near_n, "idea": ideas}
         if out:
             out.write_text(json.dumps(report, indent=1, default=float))

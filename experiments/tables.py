@@ -40,6 +40,7 @@ from rich.table import Table
 
 from experiments.figures import table_bar_chart, world_figure
 from experiments.launch import PY, Launcher, free_port, nlu_cmd, router_cmd, worker_cmd
+from experiments.pose_causes import cause_counts, meaning_of, meaning_pick, miss_cause
 from experiments.route import observable, record, true_objects_map, write_route_log
 from nlu_server.client import InstructError, send_instruction
 from nlu_server.instruction import InstructionFailed, InstructionPipeline, perception_request
@@ -47,12 +48,13 @@ from nlu_server.nlu import NLU
 from perception_worker.config import PipelineConfig
 from perception_worker.coordinator import request_world_model
 from shared.geometry import Pose2D
+from shared.keyspace import NLU as NLU_ROOT
 from shared.keyspace import nlu_world_key
 from shared.messages import RGBD, InstructRequest, WorldModelMsg, decode
 from shared.modes import TABLE_NAMES, Mode
 from shared.site import load_site, site_path
 from shared.world import WorldModel, true_world
-from shared.zenoh_config import open_session
+from shared.zenoh_config import alive_names, open_session
 from simulator.driver import route_trajectory
 from simulator.oracle import OracleDetector
 
@@ -216,24 +218,29 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
     with Deployment(site, camera_every, detector, processes, oracle_labels=labels) as dep, open_session(dep.ep) as s:
         published: queue.Queue = queue.Queue()  # the world model of each instruction (per-stage timings)
         sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(smp.payload.to_bytes()))
+        _wait_for_nlu(s)
         send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
         for ins in table_instructions(site):
             row = {"site": site, "instruction": ins["text"], "relation": bool(ins.get("relation")), "runtime": {}, "objects": {}, "grounding_runtime": {},
                    "command": {}, "end_to_end": {}, "frames": {}, "bytes_fetched": {}, "true_target": {}}
-            for mode in Mode:
-                key = mode.table_name
-                runs, stages = [], []
-                for _ in range(repeats):
+            # the four modes in turn, ``repeats`` rounds: each mode's runs fall in the same stretches of time,
+            # so a change in the machine's load (other jobs) moves B and OF+AP alike
+            by_mode: dict = {mode: ([], []) for mode in Mode}
+            for _ in range(repeats):
+                for mode in Mode:
                     while not published.empty():
                         published.get_nowait()
                     t0 = time.perf_counter()
                     r = send_instruction(s, ins["text"], "husky1", mode, timeout=600, dry_run=True,
                                          robot_pose=[0.0, 0.0, 0.0])
-                    runs.append((r, time.perf_counter() - t0))
+                    by_mode[mode][0].append((r, time.perf_counter() - t0))
                     try:
-                        stages.append(decode(published.get(timeout=2.0), WorldModelMsg).timings)
+                        by_mode[mode][1].append(decode(published.get(timeout=2.0), WorldModelMsg).timings)
                     except queue.Empty:
                         pass
+            for mode in Mode:
+                key = mode.table_name
+                runs, stages = by_mode[mode]
                 if stages:  # the worker's own per-stage seconds (summed over frames), median over repeats
                     keys = sorted(set.intersection(*(set(t) for t in stages)))
                     row.setdefault("stages", {})[key] = {k: round(statistics.median(t[k] for t in stages), 4)
@@ -281,6 +288,14 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
     return rows, info
 
 
+def _wait_for_nlu(session, timeout: float = 30.0) -> None:
+    """Until the NLU service's liveliness token reaches this session (it is up when it says READY,
+    but on a loaded machine the token can reach a new session through the router later)."""
+    deadline = time.monotonic() + timeout
+    while not alive_names(session, NLU_ROOT) and time.monotonic() < deadline:
+        time.sleep(0.2)
+
+
 def _ofap_request(session, text: str):
     r = send_instruction(session, text, "husky1", Mode.OF_AP, timeout=600, dry_run=True, robot_pose=[0.0, 0.0, 0.0])
 
@@ -292,31 +307,44 @@ POSES_PERCEPTION = ("one perception worker with a result cache: the frames are t
 
 
 def run_site_poses(site: str, detector: str, camera_every: int, n: int, processes: int) -> tuple[list[dict], dict]:
-    """The six instructions of ``site`` judged from ``n`` poses along the route (:func:`route_poses`).
+    """The table's instructions of ``site`` (the paper's six, then the relation rows:
+    :func:`table_instructions`) judged from ``n`` poses along the route (:func:`route_poses`).
 
     Per pose and instruction: B and OF+AP through the service (``dry_run``, ``robot_pose`` = the
     pose, map frame) on the same stored frames, each target identified as a true object, against
     the true target from that pose (:func:`true_targets` with ``pose``) and the true target among
-    the objects the frames show (``only`` = :func:`record_site`'s observable ids)."""
+    the objects the frames show (``only`` = :func:`record_site`'s observable ids). A row B gets
+    wrong there carries its cause (``miss``: :func:`experiments.pose_causes.miss_cause`)."""
 
     with con.status(f"{site}: recording the route's frames"):
         payloads, labels, seen = record_site(site, camera_every)
     poses = route_poses(site, n)
-    site_start = load_site(site_path(site)).start
+    site_file = load_site(site_path(site))
+    site_start = site_file.start
     nlu = NLU.load()
-    texts = [ins["text"] for ins in json.loads(PAPER.read_text())[site]]
+    instructions = table_instructions(site)
+    texts = [ins["text"] for ins in instructions]
+    relation = {ins["text"]: bool(ins.get("relation")) for ins in instructions}
+    meanings = {ins["text"]: meaning_of(ins) for ins in instructions}
     rows: list[dict] = []
     con.print(f"{site}: {len(payloads)} frames; judging {len(texts)} instructions from {len(poses)} poses "
               f"along the route ({POSES_PERCEPTION})")
     with Deployment(site, camera_every, detector, processes, oracle_labels=labels, cache=True) as dep, open_session(dep.ep) as s:
         send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
+        import queue
+
+        published: queue.Queue = queue.Queue()  # (attachment, world model) the service grounded in: B's, for a miss's cause
+        sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(
+            (smp.attachment.to_bytes().decode() if smp.attachment else "", smp.payload.to_bytes())))
         for i, pose in enumerate(poses):
-            expected, truth = true_targets(site, pose=pose, nlu=nlu)
-            reachable, _ = true_targets(site, only=seen, pose=pose, nlu=nlu)
+            expected, truth = true_targets(site, pose=pose, nlu=nlu, relations=True)
+            reachable, _ = true_targets(site, only=seen, pose=pose, nlu=nlu, relations=True)
             at = [round(v, 3) for v in pose.as_tuple()]
             for text in texts:
                 cmd, tgt, objects = {}, {}, {}
                 for mode in (Mode.B, Mode.OF_AP):
+                    while not published.empty():
+                        published.get_nowait()
                     r = send_instruction(s, text, "husky1", mode, timeout=600, dry_run=True, robot_pose=list(pose.as_tuple()))
                     if r.robot_pose_source != "request" or not np.allclose(r.robot_pose, pose.as_tuple(), atol=1e-6):
                         raise RuntimeError(f"the service grounded {text!r} from {r.robot_pose} ({r.robot_pose_source}), "
@@ -325,18 +353,34 @@ def run_site_poses(site: str, detector: str, camera_every: int, n: int, processe
                     cmd[key] = r.command.target.model_dump() if r.command else None
                     tgt[key] = identify(cmd[key], truth)
                     objects[key] = r.world_model_size
+                    while mode is Mode.B:  # "mode|command id|text" (nlu_server.service)
+                        att, payload = published.get(timeout=10.0)
+                        if att.startswith(f"{Mode.B}|") and att.endswith(f"|{text}"):
+                            b_world = WorldModel.from_msg(decode(payload, WorldModelMsg))
+                            break
                 want, want_obs = expected[text], reachable[text]
                 row = {"site": site, "pose_index": i, "pose": at,
                        "pose_site": [round(v, 3) for v in site_start.compose(pose).as_tuple()],
-                       "instruction": text, "command": cmd, "objects": objects, "target": tgt,
+                       "instruction": text, "relation": relation[text], "command": cmd, "objects": objects, "target": tgt,
                        "true_target": want, "true_target_observable": want_obs,
                        "correct": {k: v == want for k, v in tgt.items()},
                        "correct_observable": {k: v == want_obs for k, v in tgt.items()},
-                       "same_as_b": _same(cmd[OF_AP], cmd[B], tgt[OF_AP], tgt[B])}
+                       "same_as_b": _same(cmd[OF_AP], cmd[B], tgt[OF_AP], tgt[B]),
+                       "robot_in_region": site_file.label_at(site_start.compose(pose).as_tuple()[:2]) == meanings[text]["region"]}
+                # the judge checked: the true targets are what the instruction's meaning picks (site file alone)
+                xy, mean = (pose.x, pose.y), meanings[text]
+                row["truth_as_meaning"] = (meaning_pick(truth, mean, xy)[0] == want and
+                                           meaning_pick([t for t in truth if t.id in seen], mean, xy)[0] == want_obs)
+                if not row["correct_observable"][B]:  # why B missed (experiments.pose_causes)
+                    row["miss"] = miss_cause(nlu, text, meanings[text], b_world, cmd[B]["id"] if cmd[B] else None,
+                                             truth, seen, want_obs, pose)
                 rows.append(row)
                 con.print(f"  pose {i:2d} ({at[0]:6.2f},{at[1]:6.2f}) {text[:44]:44s} B {tgt[B] or '-':>10s} "
                           f"OF+AP {tgt[OF_AP] or '-':>10s} true {want or '-':>10s} observable {want_obs or '-':>10s}"
-                          f"{'' if row['same_as_b'] else '  (OF+AP ≠ B)'}", soft_wrap=True)
+                          f"{'' if row['same_as_b'] else '  (OF+AP ≠ B)'}"
+                          f"{'  miss: ' + row['miss']['cause'] + ' ' + row['miss']['detail'] if row.get('miss') else ''}",
+                          soft_wrap=True)
+        sub.undeclare()
     return rows, {"poses": len(poses), "frames": len(payloads), "perception": POSES_PERCEPTION}
 
 
@@ -348,17 +392,21 @@ def _pose_totals(rows: list[dict]) -> dict:
               "ofap_same_as_b": sum(r["same_as_b"] for r in rows)}
     return {"n": n, **counts, **{f"{k}_pct": round(100.0 * v / n, 1) if n else None for k, v in counts.items()},
             "true_targets": sorted({r["true_target"] or "-" for r in rows}),
-            "true_targets_observable": sorted({r["true_target_observable"] or "-" for r in rows})}
+            "true_targets_observable": sorted({r["true_target_observable"] or "-" for r in rows}),
+            "b_miss_causes": cause_counts(rows),  # B's misses among the observable objects, by cause
+            "truth_as_meaning": sum(r.get("truth_as_meaning", False) for r in rows),
+            "true_target_not_observable": sum(r["true_target"] != r["true_target_observable"] for r in rows)}
 
 
 def pose_summary(rows: list[dict]) -> dict:
     """Totals of the pose rows, over all, per site and per site and instruction: B right among the
     observable objects, OF+AP right (there and in the true world), OF+AP the same object as B (%
     and counts), and the distinct true targets the poses give."""
-    out = {"all": _pose_totals(rows), "sites": {}}
+    out = {"all": _pose_totals(rows), "paper": _pose_totals([r for r in rows if not r.get("relation")]), "sites": {}}
     for site in dict.fromkeys(r["site"] for r in rows):
         srows = [r for r in rows if r["site"] == site]
         out["sites"][site] = {"all": _pose_totals(srows), "poses": len({r["pose_index"] for r in srows}),
+                              "paper": _pose_totals([r for r in srows if not r.get("relation")]),
                               "instructions": {t: _pose_totals([r for r in srows if r["instruction"] == t])
                                                for t in dict.fromkeys(r["instruction"] for r in srows)}}
     return out
@@ -394,7 +442,11 @@ def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20,
 def summary(report: dict) -> dict:
     rows = report["rows"]
     ratios = [r["runtime"][OF_AP] / r["runtime"][B] for r in rows]
+    paper = [r["runtime"][OF_AP] / r["runtime"][B] for r in rows if not r.get("relation")] or ratios
     return {"rows": len(rows), "ofap_over_b_median": round(statistics.median(ratios), 4),
+            "ofap_over_b_median_paper_rows": round(statistics.median(paper), 4),
+            "bytes_ofap_over_b_median": round(statistics.median(r["bytes_fetched"][OF_AP] / max(r["bytes_fetched"][B], 1)
+                                                                for r in rows), 4),
             "ofap_over_b_min": round(min(ratios), 4), "ofap_over_b_max": round(max(ratios), 4),
             "same_command_as_b": sum(r["same_command_as_b"] for r in rows),
             "correct": {k: sum(r["correct"][k] for r in rows) for k in TABLE_NAMES},
@@ -428,7 +480,8 @@ def _print_start_tables(out: Console, report: dict) -> None:
         out.print(t)
     s = summary(report)
     out.print(f"OF+AP/B median {s['ofap_over_b_median']:.3f} (range {s['ofap_over_b_min']:.3f}–{s['ofap_over_b_max']:.3f}) "
-              f"over {s['rows']} rows; same command as B on {s['same_command_as_b']}/{s['rows']}; right object "
+              f"over {s['rows']} rows ({s['ofap_over_b_median_paper_rows']:.3f} over the paper's); bytes OF+AP/B median "
+              f"{s['bytes_ofap_over_b_median']:.3f}; same command as B on {s['same_command_as_b']}/{s['rows']}; right object "
               f"{s['correct']} (among the objects the frames show within 3.5 m: {s['correct_observable']}); end-to-end instruction→command OF+AP median {s['end_to_end_ofap_median_s']:.2f} s, "
               f"max {s['end_to_end_ofap_max_s']:.2f} s")
 
@@ -447,15 +500,31 @@ def print_pose_tables(out: Console, report: dict) -> None:
         for c in ("instruction", "rows", "distinct true targets (all/observable)", "B right (observable)",
                   "OF+AP right (observable)", "OF+AP right (true world)", "OF+AP same as B"):
             t.add_column(c)
+        rel = {r["instruction"] for r in report["poses"] if r["site"] == site and r.get("relation")}
         for text, it in st["instructions"].items():
-            t.add_row(text, *cells(it))
+            t.add_row(text + (" (relation)" if text in rel else ""), *cells(it))
+        if rel:
+            t.add_row("the paper's rows", *cells(st["paper"]), style="bold")
         t.add_row("all", *cells(st["all"]), style="bold")
         out.print(t)
+        out.print(f"{site}: B's misses among the observable objects by cause: {_causes_line(st['all'])}")
     a = s["all"]
     out.print(f"from every pose ({a['n']} pose × instruction rows): B right among the observable objects "
               f"{a['b_right_observable_pct']:.1f}%, OF+AP {a['ofap_right_observable_pct']:.1f}% "
               f"(true world: B {a['b_right_pct']:.1f}%, OF+AP {a['ofap_right_pct']:.1f}%); OF+AP the same object as B "
               f"{a['ofap_same_as_b_pct']:.1f}%. Perception: {POSES_PERCEPTION}.")
+    p = s.get("paper", a)
+    out.print(f"the paper's rows ({p['n']}): B right among the observable objects {p['b_right_observable_pct']:.1f}%, "
+              f"OF+AP {p['ofap_right_observable_pct']:.1f}% (true world: B {p['b_right_pct']:.1f}%); OF+AP the same "
+              f"object as B {p['ofap_same_as_b_pct']:.1f}%")
+    out.print(f"B's misses by cause (experiments.pose_causes): {_causes_line(a)}; the true targets are what the "
+              f"instruction's meaning picks on {a.get('truth_as_meaning', 0)}/{a['n']} rows")
+
+
+def _causes_line(totals: dict) -> str:
+    c = totals.get("b_miss_causes") or {}
+    return "; ".join(f"{k} {v['n']} (" + ", ".join(f"{o} {n}" for o, n in v["objects"].items()) + ")"
+                     for k, v in c.items()) or "none"
 
 
 # --- held-apart generalisation ----------------------------------------------------------------

@@ -39,7 +39,8 @@ class WorldModelBuilder:
         t0 = time.perf_counter()
         obs = [o for r in sorted(self.results, key=lambda r: r.seq) for o in r.objects]
         cfg = self.fusion.model_copy(update={"min_observations": 1, "min_confidence": 0.0, "weak_min_observations": 1,
-                                             "weak_min_confidence": 0.0}) if self.partial else self.fusion
+                                             "weak_min_confidence": 0.0,
+                                             "compete_radius": 0.0}) if self.partial else self.fusion
         objects = fuse(obs, cfg)
         self.timings["fusion"] += time.perf_counter() - t0
         latest = max(self.results, key=lambda r: r.seq, default=None)

@@ -25,7 +25,14 @@ class DenoiseConfig(BaseModel):
     min_extent: float = Field(0.35, ge=0, le=1, description="... and spans at least this share of the box's width and height "
                               "(5th-95th percentile: a cone, narrow at the top, spans about 0.45 of its box)")
     depth_trim: float = Field(1.0, ge=0, description="keep the object's cluster only this many class extents "
-                              "beyond its nearest points (0: no trim)")
+                              "deep (0: no trim) ...")
+    trim_densest: bool = Field(True, description="... behind its nearest points, or where its points crowd most when "
+                               "that slab holds more of the box's middle (a wall at a grazing angle along the box's "
+                               "edge runs toward the camera, in front of the object); off: behind its nearest points")
+    open_objects: bool = Field(True, description="when the cluster that fills the box's middle cannot be the object "
+                               "(beyond the range, or of a size its class cannot have), take the nearest cluster in "
+                               "front of it that passes every test but the middle's (an open umbrella, a chair seen "
+                               "through: the background fills their middle)")
     min_in_range: float = Field(0.5, ge=0, le=1, description="drop a detection when less of its object's cluster "
                                 "than this lies within max_range")
     class_extent: dict[str, float] = Field(default_factory=lambda: dict(CLASS_EXTENT),
@@ -68,6 +75,9 @@ class FusionConfig(BaseModel):
                                        "beyond the depth range, PipelineConfig.far_range) stands when seen in at least "
                                        "this many frames ...")
     weak_min_confidence: float = Field(0.85, ge=0, le=1, description="... with at least this noisy-or confidence")
+    compete_radius: float = Field(0.3, ge=0, description="a fused object resting on weak evidence alone yields to an "
+                                  "object of another class within this distance that is strong, or weak and seen in "
+                                  "more frames (m; 0: no competition)")
 
 
 class PipelineConfig(BaseModel):
@@ -81,6 +91,9 @@ class PipelineConfig(BaseModel):
     truncated_max_width: float = Field(0.35, gt=0, le=1, description="boxes at the image edge narrower than this "
                                        "share of the image width are truncated (their centre is less certain)")
     truncated_weight: float = Field(0.2, ge=0, le=1, description="fusion weight of a truncated box (0: not placed)")
+    edge_cut_sizes: bool = Field(True, description="a box side within border_margin of the image's border (any edge) "
+                                 "shows only part of its object: the depth stage's range gate and its too-small "
+                                 "size test do not judge the object by it (a car, a sofa cut by the image's edge)")
     far_range: float = Field(6.0, ge=0, description="a detection the depth stage cannot place within denoise.max_range "
                              "is placed again with this range, as weak evidence that fusion keeps only when other "
                              "frames confirm it (FusionConfig.weak_*; 0 or at most max_range: not)")

@@ -2,6 +2,8 @@
 only when a detection needs 3D points."""
 from __future__ import annotations
 
+import struct
+import zlib
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -53,6 +55,7 @@ class Frame:
             raise FrameError(f"depth reply is for {other.robot}/{other.seq}, not {self.msg.robot}/{self.msg.seq}")
         self.msg.depth_png = other.depth_png
         self.__dict__.pop("depth", None)
+        self._decoded.pop("depth_rows", None)
 
     def revise_pose(self, pose) -> None:
         """Place this frame's objects with ``pose`` (x, y, yaw; the robot's newest pose revision,
@@ -113,6 +116,28 @@ class Frame:
     def has_rgb(self, factor: int) -> bool:
         return "rgb" in self.__dict__ if factor == 1 else ("rgb", factor) in self._decoded
 
+    def depth_rows(self, v0: int, v1: int) -> np.ndarray:
+        """The depth image (metres, 0 = no return) with at least rows ``v0 .. v1 - 1`` decoded; the
+        other rows may be left 0. A detection's stages read its box's rows only, so a frame whose
+        asked-for boxes sit high in the image inflates its depth PNG only down to their lowest row
+        and un-filters only their rows (adaptive perception in the decode too). The same values
+        as :attr:`depth`, bit for bit; a PNG this reader does not handle (filters other than None
+        and Sub, interlaced, not 16-bit grey) is decoded whole, as :attr:`depth`."""
+        if "depth" in self.__dict__:
+            return self.depth
+        part = self._decoded.get("depth_rows")
+        if part is None:
+            if not self.has_depth:
+                raise DepthMissing(f"frame {self.seq}: fetched without its depth image")
+            part = self._decoded["depth_rows"] = _PartialPNG.open(self.msg.depth_png, self.intrinsics)
+            if part is None:
+                return self.depth
+        out = part.rows(v0, v1, np.float32(self.msg.depth_scale))
+        if out is None:  # a filter this reader does not undo: the whole image, as before
+            self._decoded.pop("depth_rows", None)
+            return self.depth
+        return out
+
     @cached_property
     def depth(self) -> np.ndarray:
         """Depth in metres (0 = no return)."""
@@ -130,6 +155,75 @@ class Frame:
         if img.shape[1] != k.width or img.shape[0] != k.height:
             raise FrameError(f"frame {self.seq}: {what} image is {img.shape[1]}x{img.shape[0]}, "
                              f"intrinsics say {k.width}x{k.height}")
+
+
+class _PartialPNG:
+    """A 16-bit grey, non-interlaced PNG decoded row range by row range: the zlib stream is
+    inflated only as far as the lowest row asked for, and only the asked rows are un-filtered
+    (rows with PNG filter None or Sub, which depend on no other row: OpenCV writes depth PNGs with
+    Sub; any other filter ends the partial read)."""
+
+    def __init__(self, idat: bytes, width: int, height: int):
+        self.width, self.height = width, height
+        self.stride = 1 + 2 * width
+        self._z = zlib.decompressobj()
+        self._left = idat
+        self._raw = bytearray()
+        self.image = np.zeros((height, width), np.float32)
+        self._done = np.zeros(height, bool)
+
+    @staticmethod
+    def open(png: bytes, k: Intrinsics) -> "_PartialPNG | None":
+        """None when ``png`` is not a 16-bit grey, non-interlaced PNG of the camera's size."""
+        if png[:8] != b"\x89PNG\r\n\x1a\n":
+            return None
+        pos, idat, head = 8, [], None
+        try:
+            while pos + 8 <= len(png):
+                n, kind = struct.unpack(">I4s", png[pos:pos + 8])
+                if kind == b"IHDR":
+                    head = struct.unpack(">IIBBBBB", png[pos + 8:pos + 21])
+                elif kind == b"IDAT":
+                    idat.append(png[pos + 8:pos + 8 + n])
+                elif kind == b"IEND":
+                    break
+                pos += 12 + n
+        except struct.error:
+            return None
+        if head is None or not idat or head[:2] != (k.width, k.height) or head[2:5] != (16, 0, 0) or head[6] != 0:
+            return None
+        return _PartialPNG(b"".join(idat), k.width, k.height)
+
+    def rows(self, v0: int, v1: int, scale: np.float32) -> np.ndarray | None:
+        v0, v1 = max(0, int(v0)), min(self.height, int(v1))
+        if v1 <= v0 or self._done[v0:v1].all():
+            return self.image
+        need = v1 * self.stride
+        try:
+            while len(self._raw) < need and (self._left or not self._z.eof):
+                self._raw += self._z.decompress(self._left, need - len(self._raw))
+                self._left = self._z.unconsumed_tail
+                if not self._left and len(self._raw) < need:
+                    self._raw += self._z.flush()
+                    break
+        except zlib.error:
+            return None
+        if len(self._raw) < need:
+            return None
+        todo = np.flatnonzero(~self._done[v0:v1]) + v0
+        lines = np.frombuffer(self._raw, np.uint8, count=need).reshape(v1, self.stride)[todo]
+        kinds = lines[:, 0]
+        if not np.isin(kinds, (0, 1)).all():
+            return None
+        pairs = lines[:, 1:].reshape(len(todo), self.width, 2)
+        sub = kinds == 1
+        if sub.any():  # Sub: each byte adds the one two bytes (a pixel) before it, modulo 256
+            pairs = pairs.copy()
+            pairs[sub] = np.cumsum(pairs[sub], axis=1, dtype=np.uint8)
+        values = pairs.view(">u2")[..., 0]
+        self.image[todo] = values.astype(np.float32) * scale
+        self._done[todo] = True
+        return self.image
 
 
 def encode_rgbd(robot: str, seq: int, scene: str, pose: Pose2D, rgb: np.ndarray, depth_m: np.ndarray,

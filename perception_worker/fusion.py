@@ -14,7 +14,9 @@ Weak evidence (a detection the depth stage placed only with the far range,
 stands only when other frames confirm it: seen in ``weak_min_observations`` frames with a
 noisy-or confidence of ``weak_min_confidence`` (docs/results.md, "Recall from the frames there
 are"). One strong detection makes the whole cluster strong. Partial world models keep their
-weak objects (``WorldObject.weak``) for the merger to confirm.
+weak objects (``WorldObject.weak``) for the merger to confirm. A weak object yields its place to
+an object of another class there that rests on more evidence (:func:`compete`): seen from afar,
+one appliance is taken for another (a microwave for a monitor) in some frames.
 """
 from __future__ import annotations
 
@@ -98,6 +100,24 @@ def radius(cfg: FusionConfig, *sizes: np.ndarray | None, cls: str | None = None)
     return float(np.clip(cfg.radius_size_factor * max(known), cfg.radius_min, cfg.radius_max))
 
 
+def compete(kept: list[Evidence], cfg: FusionConfig) -> list[Evidence]:
+    """One place, one object: an object resting on weak evidence alone yields to an object of
+    another class within ``compete_radius`` of it that is strong, or weak and seen in more
+    frames (then: more surely). Decided on the objects as they stand, so the order of the
+    evidence does not matter."""
+    if cfg.compete_radius <= 0:
+        return kept
+
+    def rank(c: Evidence):
+        return (c.strong, len(c.observations), 1.0 - c.miss)
+
+    def beaten(c: Evidence) -> bool:
+        return not c.strong and any(o.cls != c.cls and rank(o) > rank(c) and
+                                    float(np.hypot(*(o.center[:2] - c.center[:2]))) <= cfg.compete_radius for o in kept)
+
+    return [c for c in kept if not beaten(c)]
+
+
 def fuse_evidence(evidence: Iterable[Evidence], cfg: FusionConfig) -> list[WorldObject]:
     clusters: list[Evidence] = []
     for e in sorted(evidence, key=Evidence.sort_key):
@@ -113,7 +133,7 @@ def fuse_evidence(evidence: Iterable[Evidence], cfg: FusionConfig) -> list[World
             clusters.append(e)
         else:
             best.absorb(e)
-    kept = [c for c in clusters if c.stands(cfg)]
+    kept = compete([c for c in clusters if c.stands(cfg)], cfg)
     kept.sort(key=lambda c: (c.cls, min(c.observations, default=-1), round(float(c.center[0]), 3), round(float(c.center[1]), 3)))
     out, count = [], Counter()
     for c in kept:

@@ -130,12 +130,15 @@ class Pipeline:
                 self._put(frame, detector_symbol(c), [[d.score, list(d.box)] for d in out[c]])
         return {c: out[c] for c in plan.classes}
 
-    def _crop(self, frame: Frame, det: Detection, plan: Plan, res: FrameResult, dn=None):
-        depth = self._decoded(frame, res, "depth")
+    def _crop(self, frame: Frame, det: Detection, plan: Plan, res: FrameResult, dn=None, cut=(False, False)):
+        # only the box's rows (and a real sensor's edge test border) are read: decode those (Frame.depth_rows)
+        m = self.cfg.denoise.edge_radius + 1
+        with _timed(res.timings, "decode"):
+            depth = frame.depth_rows(int(np.floor(det.box[1])) - m, int(np.ceil(det.box[3])) + m)
         if plan.denoise:
             with _timed(res.timings, "denoise"):
                 return denoise_stage.denoise(depth, det.box, frame.intrinsics, frame.extrinsics, dn or self.cfg.denoise, det.cls,
-                                             frame.msg.depth_sensor)
+                                             frame.msg.depth_sensor, cut)
         crop = denoise_stage.raw_points(depth, det.box, frame.intrinsics, frame.extrinsics, self.cfg.denoise.max_points,
                                         frame.msg.depth_sensor, self.cfg.denoise)
         return crop if len(crop.points) else None
@@ -145,6 +148,13 @@ class Pipeline:
         x0, _, x1, _ = d.box
         cut = x0 <= self.cfg.border_margin or x1 >= w - self.cfg.border_margin
         return cut and (x1 - x0) < self.cfg.truncated_max_width * w
+
+    def _cut(self, frame: Frame, d: Detection) -> tuple[bool, bool]:
+        """The box's sides cut by the image's border (``denoise.cut_by_edge``; none when
+        ``edge_cut_sizes`` is off): the size tests do not take them for the object's size."""
+        if not self.cfg.edge_cut_sizes:
+            return False, False
+        return denoise_stage.cut_by_edge(d.box, frame.intrinsics, self.cfg.border_margin)
 
     def _geometry(self, frame: Frame, dets: list[Detection], plan: Plan, res: FrameResult, crops: dict):
         """Per detection ``(centre_base, size, yaw_base, weak)`` or None (no usable points); weak:
@@ -160,12 +170,13 @@ class Pipeline:
             out.append(None)
             if self._truncated(frame, d) and self.cfg.truncated_weight <= 0:
                 continue
+            cut = self._cut(frame, d)
             for dn, weak in self._ranges[:None if plan.denoise else 1]:
                 if plan.denoise and not denoise_stage.within_reach(d.box, frame.intrinsics, dn.class_extent.get(d.cls),
                                                                    denoise_stage.max_range_for(dn, frame.msg.depth_sensor),
-                                                                   dn.gate_ratio):
+                                                                   dn.gate_ratio, cut):
                     continue  # beyond the depth range: decided without decoding the depth image
-                crop = crops[i] = self._crop(frame, d, plan, res, dn)
+                crop = crops[i] = self._crop(frame, d, plan, res, dn, cut)
                 if crop is None:
                     continue
                 if plan.bbox:
@@ -202,7 +213,8 @@ class Pipeline:
                     if i < len(masks) and masks[i] is not None:
                         pixels = np.frombuffer(masks[i], np.uint16).reshape(-1, 2).astype(np.intp)
                     else:
-                        crop = self._crop(frame, d, plan, res, self._ranges[-1][0] if geo[i][3] else None)
+                        crop = self._crop(frame, d, plan, res, self._ranges[-1][0] if geo[i][3] else None,
+                                          self._cut(frame, d))
                         pixels = None if crop is None else crop.pixels
                 if pixels is None:
                     out.append(None)

@@ -39,6 +39,7 @@ from shared.keyspace import (
     parts_selector,
     poses_key,
     robot_key,
+    shows_any_of_selector,
     shows_fetch_selector,
     shows_root,
     worker_alive_key,
@@ -69,15 +70,19 @@ def shard_suffixes(index: int, count: int) -> list[str] | None:
 
 
 def selectors(robot: str, scenes: list[str] | None, shard: list[int] | None,
-              classes: list[str] | None = None) -> tuple[list[str], bool]:
+              classes: list[str] | None = None, any_of: bool = False) -> tuple[list[str], bool]:
     """Key expressions that fetch exactly z* (and the shard); second value: whether seqs must still be filtered.
 
     With ``classes``, only the frames of z*'s places that show one of them (the robot's class
-    labels, ``robots/<r>/shows/<place>/<class>/...``): observation filtering by class as well as by place."""
+    labels, ``robots/<r>/shows/<place>/<class>/...``): observation filtering by class as well as by place.
+    ``any_of``: the store takes ``_classes`` (one get per place for several classes, each frame sent
+    once; with one get per class a frame showing two of them comes twice)."""
     labels = scenes if scenes else [None]
     suf = shard_suffixes(*shard) if shard is not None else None
     endings = [None] if suf is None else suf
-    if classes:
+    if classes and any_of and len(classes) > 1:
+        sels = [shows_any_of_selector(robot, s, classes, "rgbd", e) for s in labels for e in endings]
+    elif classes:
         sels = [shows_fetch_selector(robot, s, c, "rgbd", e) for s in labels for c in classes for e in endings]
     else:
         sels = [obs_fetch_selector(robot, s, "rgbd", e) for s in labels for e in endings]
@@ -104,7 +109,8 @@ class PerceptionWorker:
         self._loop = QueryLoop(session, build_key(settings.name), self._serve, threads=4, name="build",
                                alive_key=worker_alive_key(settings.name))
         self.served = 0
-        self._class_index: dict[str, tuple[float, bool]] = {}  # robot → (asked at, its store indexes classes)
+        # robot → (asked at, its store indexes classes, it takes _classes)
+        self._class_index: dict[str, tuple[float, bool, bool]] = {}
 
     # -- lifetime ------------------------------------------------------------------------
     def __enter__(self):
@@ -156,12 +162,16 @@ class PerceptionWorker:
             i, n = (req.shard + [0, 0])[:2]
             if len(req.shard) != 2 or not (n >= 1 and 0 <= i < n):
                 raise BuildError("bad_request", f"shard must be [index, count] with 0 <= index < count, got {req.shard}")
-        alive = [r for r in self.session.liveliness().get(robot_key(req.robot, "alive"), timeout=self.s.robot_timeout_s)
-                 if r.ok is not None]
-        if not alive:
-            raise BuildError("unknown_robot", f"unknown robot {req.robot!r}: no liveliness token "
-                             f"{robot_key(req.robot, 'alive')} within {self.s.robot_timeout_s:.1f} s")
         return plan
+
+    def _ask_alive(self, robot: str):
+        """Ask whether ``robot`` is alive (its liveliness token); :meth:`_require_alive` reads the answer."""
+        return self.session.liveliness().get(robot_key(robot, "alive"), timeout=self.s.robot_timeout_s)
+
+    def _require_alive(self, robot: str, replies) -> None:
+        if not any(r.ok is not None for r in replies):
+            raise BuildError("unknown_robot", f"unknown robot {robot!r}: no liveliness token "
+                             f"{robot_key(robot, 'alive')} within {self.s.robot_timeout_s:.1f} s")
 
     def colour_first(self, plan) -> bool:
         """Whether to fetch the observations without their depth images first: when P* asks for
@@ -184,19 +194,25 @@ class PerceptionWorker:
         known = self._class_index.get(robot)
         if known is not None and now - known[0] < (60.0 if known[1] else 5.0):
             return known[1]
-        ok = any(r.ok is not None for r in self.session.get(shows_root(robot), timeout=2.0))
-        if not ok:
+        answers = [r.ok for r in self.session.get(shows_root(robot), timeout=2.0) if r.ok is not None]
+        if not answers:
             log.info("the store of %s does not index frames by class: OF+AP fetches by place only", robot)
-        self._class_index[robot] = (now, ok)
-        return ok
+        self._class_index[robot] = (now, bool(answers), any(_takes_classes(a) for a in answers))
+        return bool(answers)
+
+    def takes_classes(self, robot: str) -> bool:
+        """Whether ``robot``'s store (asked by :meth:`_indexes_classes`) takes ``_classes``."""
+        known = self._class_index.get(robot)
+        return bool(known and known[2])
 
     def build(self, req: BuildRequest) -> WorldModelMsg:
         t_start = time.perf_counter()
         plan = self._check(req)
-        revised, revision = self.pose_revision(req.robot)
+        alive = self._ask_alive(req.robot)  # read once the frames are asked for (a get to no robot ends at once)
         builder = WorldModelBuilder(plan, req.scenes, self.s.pipeline.fusion, partial=req.shard is not None)
         by_class = self.filter_classes(req, plan)
-        sels, filter_seq = selectors(req.robot, req.scenes, req.shard, by_class)
+        sels, filter_seq = selectors(req.robot, req.scenes, req.shard, by_class,
+                                     any_of=bool(by_class) and self.takes_classes(req.robot))
         # frames fetched because they show P*'s classes mostly need their depth (70-90 % on the
         # recorded routes): they come whole, without a second get and a second pass per frame
         colour_only = self.colour_first(plan) and not by_class
@@ -206,7 +222,12 @@ class PerceptionWorker:
             self.session.get(parts_selector(sel, "color") if colour_only else sel,
                              zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None)),
                              consolidation=zenoh.ConsolidationMode.NONE, timeout=req.timeout_s)
-        pending, open_gets, store_errors, fetched = [], len(sels), [], set()
+        # while the store answers: whether the robot is alive and its newest pose revision (round trips
+        # that used to come before the gets, ~1 ms each on a quiet machine and 5-10 ms under load)
+        revision_replies = self._ask_pose_revision(req.robot)
+        self._require_alive(req.robot, alive)
+        revised, revision = self.pose_revision(req.robot, revision_replies)
+        pending, open_gets, store_errors, fetched, repeated = [], len(sels), [], set(), 0
         t_fetch0 = time.perf_counter()
         while open_gets:
             try:
@@ -221,18 +242,19 @@ class PerceptionWorker:
                 store_errors.append(reply.err.payload.to_bytes()[:200])
                 continue
             sample = reply.ok
-            payload = sample.payload.to_bytes()
             key = str(sample.key_expr)
             try:
                 k = parse_frame_key(key)
             except KeyError_ as e:
-                builder.skip(None, str(e), len(payload))
+                builder.skip(None, str(e), len(sample.payload.to_bytes()))
                 continue
             if filter_seq and k.seq % req.shard[1] != req.shard[0]:
                 continue  # not ours (only when the shard cannot be written as key expressions)
             if k.seq in fetched:
-                continue  # one frame, served under two asked places (its own label and a place it views)
+                repeated += 1
+                continue  # one frame served under two asked places (its own label and a place it views) or classes
             fetched.add(k.seq)
+            payload = sample.payload.to_bytes()
             digest = _attachment_digest(sample)
             fut = self.runner.submit(payload, plan, digest=digest, colour_only=colour_only, pose=revised.get(k.seq))
             # the colour-only payload is kept for its second pass with the depth image
@@ -283,17 +305,22 @@ class PerceptionWorker:
         wm.timings["depth_fetched"] = float(depth_fetch.requested if depth_fetch else wm.frames)
         wm.timings["wall"] = time.perf_counter() - t_start
         wm.timings["store_errors"] = float(len(store_errors))
+        wm.timings["frames_repeated"] = float(repeated)  # replies with a frame already received (not processed)
         wm.timings["pose_revision"] = float(revision)
         log.info("built %d objects from %d frames (%d bytes, %d skipped) for %s in %.3f s", len(wm), wm.frames,
                  wm.bytes_fetched, len(builder.skipped), req.robot, wm.timings["wall"])
         return wm.to_msg(req.robot, worker=self.s.name)
 
-    def pose_revision(self, robot: str) -> tuple[dict[int, tuple[float, float, float]], int]:
+    def _ask_pose_revision(self, robot: str):
+        return self.session.get(poses_key(robot, "rgbd"), timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE)
+
+    def pose_revision(self, robot: str, replies=None) -> tuple[dict[int, tuple[float, float, float]], int]:
         """The newest revision of the robot's RGB-D frame poses (``robots/<r>/map/poses/rgbd``):
         ``(seq → pose, revision number)``; ``({}, 0)`` when the robot has none (no loop closure, or
-        not yet) or its answer is malformed (logged): the frames' stored poses are used."""
+        not yet) or its answer is malformed (logged): the frames' stored poses are used. ``replies``:
+        of a get already asked (:meth:`_ask_pose_revision`), else asked here."""
         best: PoseRevision | None = None
-        for r in self.session.get(poses_key(robot, "rgbd"), timeout=2.0, consolidation=zenoh.ConsolidationMode.NONE):
+        for r in replies if replies is not None else self._ask_pose_revision(robot):
             if r.ok is None:
                 continue
             try:
@@ -320,6 +347,15 @@ class PerceptionWorker:
             return fut.result(timeout=max(deadline - time.monotonic(), 0.05))
         except TimeoutError:
             raise BuildError("timeout", f"perception did not finish within {req.timeout_s:.1f} s") from None
+
+
+def _takes_classes(sample: zenoh.Sample) -> bool:
+    """Whether a store's ``robots/<r>/shows`` answer says it takes ``_classes`` (an older store's does not)."""
+    try:
+        meta = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+    except Exception:
+        return False
+    return isinstance(meta, dict) and meta.get("classes_parameter") is True
 
 
 def _attachment_digest(sample: zenoh.Sample) -> str | None:

@@ -373,8 +373,8 @@ def serve_store(
     robot: Annotated[Optional[str], typer.Option("--robot", "-r", help="robot whose observations to serve (default: the one the log holds)")] = None,
     cache_mb: Annotated[float, CACHE] = 256.0,
     place_cuts: Annotated[bool, typer.Option(help="cut the map of places exactly where the stored labels change "
-                                             "(for exact labels, e.g. recorded routes; default: at the doorway "
-                                             "passed before each change; shared/places.py)")] = False,
+                                             "(for exact labels, e.g. recorded routes; default: rooms where free "
+                                             "space narrows, named by their poses' labels; shared/places.py)")] = False,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Serve a recorded log's observations on robots/<robot>/obs/** (with the liveliness token) until Ctrl-C."""

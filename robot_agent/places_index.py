@@ -23,7 +23,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -143,17 +143,20 @@ class PlaceIndex:
             return self._shows.get(seq, OBJECT_CLASSES)
 
     def shown_entries(self, store: ObservationStore, robot: str, intersects: Callable[[str], bool],
-                      time_range: tuple[float, float] | None) -> list[tuple[str, ObsEntry]]:
+                      time_range: tuple[float, float] | None,
+                      only: Sequence[str] | None = None) -> list[tuple[str, ObsEntry]]:
         """The stored RGB-D observations of ``robot`` that a get by what frames show asks for:
         each once, under ``shows/<place>/<class>/rgbd/<seq>`` for the first (place, class) the get
-        asks for among the places it was taken in or views and the classes it shows."""
+        asks for among the places it was taken in or views and the classes it shows. ``only``: the
+        get's ``_classes`` (it asks for ``shows/<place>/*/...``, i.e. any of these classes)."""
         place_map = self.place_map()
         entries = [e for e in store.query(lambda k: "/rgbd/" in k, time_range) if e.robot == robot]
         places = [p for p in dict.fromkeys([*place_map.labels, *(e.scene for e in entries)])
                   if intersects(shows_selector(robot, p))]
         if not places:
             return []
-        classes = [c for c in OBJECT_CLASSES if any(intersects(shows_selector(robot, p, c)) for p in places)]
+        classes = [c for c in OBJECT_CLASSES if (only is None or c in only)
+                   and any(intersects(shows_selector(robot, p, c)) for p in places)]
         out = []
         for e in entries:
             shown = [c for c in self.shows(e.seq) if c in classes]

@@ -69,11 +69,11 @@ from shared.messages import (
 )
 from shared.places import PlaceMapBuilder
 from shared.pose_revisions import POSE_REVISION_ENCODING, PoseRevision
-from shared.vocabulary import SCENE_LABELS, SENSORS
+from shared.vocabulary import OBJECT_CLASSES, SCENE_LABELS, SENSORS
 
 log = logging.getLogger("cnlu.agent.service")
 
-SELECTOR_PARAMETERS = ("_time", "_parts")
+SELECTOR_PARAMETERS = ("_time", "_parts", "_classes")  # _classes: gets by what frames show only
 SCHEMA_OF = {"rgbd": "cnlu.RGBD/1", "scan": "cnlu.Scan/1", "odom": "cnlu.Odom/1"}
 PLACE_MAP_ENCODING = "application/zlib;cnlu.PlaceMap/1"  # shared.places.PlaceMap.to_bytes
 
@@ -125,6 +125,10 @@ def check_parameters(parameters: dict[str, str], now: float | None = None) -> tu
     if parameters.get("_parts", "all") not in RGBD_PARTS:
         raise SelectorError(f"_parts={parameters['_parts']}: expected one of {', '.join(RGBD_PARTS)} "
                             "(RGB-D observations: colour image only, depth image only, or both)")
+    bad = [c for c in parameters.get("_classes", "cup").split(",") if c not in OBJECT_CLASSES]
+    if bad:
+        raise SelectorError(f"_classes={parameters['_classes']}: unknown object class(es) {', '.join(map(repr, bad))}; "
+                            f"known: {', '.join(OBJECT_CLASSES)}")
     if "_time" in parameters:
         try:
             return parse_time_range(parameters["_time"], now)
@@ -308,6 +312,11 @@ class StoreQueryable:
             log.warning("refusing get %s: %s", q.selector, e)
             q.reply_err(encode(ErrorMsg(code="bad_selector", message=str(e))), encoding=encoding(ErrorMsg.SCHEMA))
             return 0
+        if "_classes" in params and "/obs/" in key_expr:
+            q.reply_err(encode(ErrorMsg(code="bad_selector", message="_classes selects by what frames show: "
+                                        f"robots/{self.robot}/shows/<place>/*/rgbd/**?_classes=a,b, not {key_expr}")),
+                        encoding=encoding(ErrorMsg.SCHEMA))
+            return 0
         ke = q.key_expr
 
         def group(robot: str, scene: str, sensor: str) -> int:  # whole (scene, sensor) groups first
@@ -326,7 +335,9 @@ class StoreQueryable:
         if str(q.key_expr).split("/")[2:3] != ["shows"]:
             return 0  # a get of the whole tree (robots/<r>/**) has every frame from the observation queryable
         if str(q.key_expr) == shows_root(self.robot):  # "do you index frames by class?"
-            q.reply(shows_root(self.robot), msgpack.packb({"frames": len(self.store.query(lambda k: "/rgbd/" in k))}))
+            # classes_parameter: a get may ask for the frames showing any of several classes, each once
+            q.reply(shows_root(self.robot), msgpack.packb({"frames": len(self.store.query(lambda k: "/rgbd/" in k)),
+                                                           "classes_parameter": True}))
             return 0
         params = {k: v for k, v in dict(q.parameters).items()}
         try:
@@ -337,7 +348,8 @@ class StoreQueryable:
             q.reply_err(encode(ErrorMsg(code="bad_selector", message=str(e))), encoding=encoding(ErrorMsg.SCHEMA))
             return 0
         ke = q.key_expr
-        replies = self.places.shown_entries(self.store, self.robot, ke.intersects, time_range)
+        classes = params["_classes"].split(",") if "_classes" in params else None
+        replies = self.places.shown_entries(self.store, self.robot, ke.intersects, time_range, classes)
         return self._reply(q, replies, params.get("_parts", "all"))
 
     def _reply(self, q: zenoh.Query, replies: list[tuple[str, ObsEntry]], part: str) -> int:
@@ -458,9 +470,12 @@ class RobotService:
         self.session = session
         self.robot = check_chunk(robot, "robot name")
         self.publisher = publisher if publisher is not None else LivePublisher(session, robot, scenes) if live else None
-        # free space is cut at the doorway the robot passed before each label change (else at the change);
-        # place_cuts: exactly where the stored labels change (exact labels, shared/places.py)
-        self.places = PlaceIndex(builder=PlaceMapBuilder(cuts=True, doors=not place_cuts)).attach(store)
+        # free space is split into rooms where it narrows, each named by the plurality of its poses' labels,
+        # cut further at the doorway passed before a label change (else at the change) only where the parts'
+        # labels agree within themselves; place_cuts: exactly where the stored labels change (exact labels,
+        # shared/places.py)
+        self.places = PlaceIndex(builder=PlaceMapBuilder(cuts=True, doors=not place_cuts,
+                                                         rooms=not place_cuts)).attach(store)
         self.queryable = StoreQueryable(session, store, robot, workers=query_workers, cache_bytes=cache_bytes,
                                         places=self.places)
         self.commands = CommandService(session, robot, executor_factory) if executor_factory else None

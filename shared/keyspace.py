@@ -34,6 +34,7 @@ ANY = "*"                  # one chunk, any value
 ALL_KEYS = "**"            # every key
 ROBOT_LEAVES = ("pose", "scene", "cmd", "status", "alive")
 PARTS_PARAMETER = "_parts"  # selector parameter: which images of an RGB-D observation to send
+CLASSES_PARAMETER = "_classes"  # selector parameter of a get by what frames show: any of these classes, each frame once
 
 
 class KeyError_(ValueError):
@@ -140,11 +141,20 @@ def shows_selector(robot: str, place: str | None = None, cls: str | None = None,
     return f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{p}/{c}/{n}/{ANY}"
 
 
-def shows_fetch_selector(robot: str, place: str | None, cls: str, sensor: str, seq_ending: str | None = None) -> str:
-    """As :func:`obs_fetch_selector`, for the frames that show ``cls`` in ``place`` (``None``: any place)."""
+def shows_fetch_selector(robot: str, place: str | None, cls: str | None, sensor: str, seq_ending: str | None = None) -> str:
+    """As :func:`obs_fetch_selector`, for the frames that show ``cls`` in ``place`` (``None``: any place,
+    any class)."""
     p = ANY if place is None else scene_chunk(place)
-    return _seqs(f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{p}/{_class_chunk(cls)}/{_sensor_chunk(sensor)}",
-                 seq_ending)
+    c = ANY if cls is None else _class_chunk(cls)
+    return _seqs(f"{ROBOTS}/{check_chunk(robot, 'robot name')}/shows/{p}/{c}/{_sensor_chunk(sensor)}", seq_ending)
+
+
+def shows_any_of_selector(robot: str, place: str | None, classes, sensor: str, seq_ending: str | None = None) -> str:
+    """The frames of ``place`` that show any of ``classes``, each once (one get instead of one per
+    class, whose replies would repeat a frame that shows several): ``.../shows/<place>/*/...?_classes=a,b``.
+    Only for a store whose ``shows`` answer says it takes the parameter (``robot_agent/service.py``)."""
+    names = ",".join(_class_chunk(c) for c in classes)
+    return f"{shows_fetch_selector(robot, place, None, sensor, seq_ending)}?{CLASSES_PARAMETER}={names}"
 
 
 def shows_tree(robot: str | None = None) -> str:

@@ -37,6 +37,19 @@ of it along the path (a door in a wall, not a corridor, which is narrow througho
 between the doorway and the crossing then count for the room beyond the doorway. Without such a
 narrowing (an open boundary) the cut stays at the crossing.
 
+``rooms=True`` (the robot's default) first splits the seen free space into rooms where it narrows
+(:func:`room_segments`: islands of high clearance from the walls that meet only through a passage
+much narrower than themselves; objects and furniture under ``room_clutter`` m² do not count as
+walls; rooms meet along the narrowest line between them, a doorway's or a wide opening's), and
+names each room by the plurality of the labelled poses inside it: a scene classifier that calls
+the first metres of a room by another name (site 1's storage room, called ``conference_room`` for
+its first 3 m) is outvoted by the rest of the stay, where a cut at its label change would have
+split the room. A room is divided by the cuts (at the doorways, as above) only where its parts'
+own majorities differ and together hold ``room_purity`` of its poses — an open boundary with no
+narrowing (site 2's lobby onto the office through a 12 m opening), where only the labels can
+tell the two places apart. A room also takes the labelled cells along its walls (within 0.5 m);
+cells in no room (beyond the walls, where beams leaked through) keep their nearest poses' labels.
+
 The robot builds the map (:class:`PlaceMapBuilder`, from its scans); what travels is the
 compact :class:`PlaceMap` (one label and one confidence per cell, and the occupied cells).
 """
@@ -103,10 +116,11 @@ class PlaceMap:
         best = int(np.argmax(votes))
         return self.labels[best], float(votes[best] / max(votes.sum(), 1e-9))
 
-    def free_point(self, label: str, min_confidence: float = 0.5) -> tuple[float, float] | None:
+    def free_point(self, label: str, min_confidence: float = 0.3) -> tuple[float, float] | None:
         """A point inside the place ``label`` to drive to: of the free cells the map names
-        ``label`` (confidently), the one farthest from anything else (walls, furniture the
-        LIDAR saw, other places, unseen space); None when the map names no such cell."""
+        ``label`` (with at least ``min_confidence``: a room named by the plurality of three labels
+        may hold under half of its poses' votes), the one farthest from anything else (walls,
+        furniture the LIDAR saw, other places, unseen space); None when the map names no such cell."""
         if label not in self.labels:
             return None
         inside = ((self.label == self.labels.index(label)) & ~self.occupied
@@ -181,9 +195,12 @@ class PlaceMapBuilder:
     def __init__(self, resolution: float = 0.1, max_range: float = 8.0, beam_step: int = 2, near: float = 0.5,
                  margin: float = 4.0, cut_reach: float = 15.0, cut_skip: float = 0.5, cuts: bool = False,
                  doors: bool = False, door_search: float = 4.0, door_side: float = 1.0, door_ratio: float = 0.6,
-                 door_width: float = 1.8, door_close: int = 1):
+                 door_width: float = 1.8, door_close: int = 1, rooms: bool = False, room_ratio: float = 0.85,
+                 room_clutter: float = 1.0, room_purity: float = 0.8, room_cell: float = 0.2):
         self.resolution, self.max_range, self.beam_step, self.near, self.margin = (
             resolution, max_range, beam_step, near, margin)
+        self.rooms, self.room_ratio, self.room_clutter, self.room_purity = rooms, room_ratio, room_clutter, room_purity
+        self.room_cell = room_cell
         self.cut_reach, self.cut_skip, self.cuts = cut_reach, cut_skip, cuts
         self.doors, self.door_search, self.door_side, self.door_ratio = doors, door_search, door_side, door_ratio
         self.door_width, self.door_close = door_width, door_close
@@ -294,7 +311,9 @@ class PlaceMapBuilder:
         label = np.where(total > 0, best, UNKNOWN).astype(np.uint8)
         occupied = (self.hits >= 2) & (self.hits > 0.3 * self.free)
         confidence = np.round(share * 255).astype(np.uint8)
-        if self.cuts and self.crossings and len(self.labels):
+        if self.rooms and self.visits and len(self.labels):
+            self._label_rooms(label, confidence, occupied)
+        elif self.cuts and self.crossings and len(self.labels):
             self._label_regions(label, confidence, occupied)
         return PlaceMap(self.resolution, (float(self.origin[0]), float(self.origin[1])), list(self.labels), label,
                         confidence, occupied, np.round(strength * 255).astype(np.uint8), self.scans)
@@ -410,6 +429,246 @@ class PlaceMapBuilder:
         cell = decided[regions]
         label[cell] = winner[regions][cell].astype(np.uint8)
         confidence[cell] = np.round(share[regions][cell] * 255).astype(np.uint8)
+
+    def _label_rooms(self, label: np.ndarray, confidence: np.ndarray, occupied: np.ndarray) -> None:
+        """Relabel, in place, each room of the free space (:func:`room_segments`) with the plurality
+        of the labelled poses inside it, or, where the cuts split the room into parts whose own
+        majorities differ and hold ``room_purity`` of its poses, each part with its majority (see
+        the module's note)."""
+        rooms = self._room_map(label, occupied)
+        if self.cuts and self.crossings:
+            moves, visits = self._moved(occupied)
+            lines = self._cut_lines(occupied, moves)
+        else:
+            visits, lines = self.visits, np.zeros_like(occupied)
+        n = int(rooms.max())
+        if n == 0 or not visits:
+            return
+        edge = np.zeros_like(occupied)  # one side of each pair of neighbouring cells in different rooms
+        edge[:, :-1] |= rooms[:, :-1] != rooms[:, 1:]
+        edge[:-1, :] |= rooms[:-1, :] != rooms[1:, :]
+        parts, m = ndimage.label((rooms > 0) & ~lines & ~edge)  # a room's pieces between cuts
+        room_of = np.zeros(m + 1, np.int64)
+        room_of[parts.ravel()] = rooms.ravel()
+        room_of[0] = 0
+        h, w = label.shape
+        k = len(self.labels)
+        room_votes, part_votes = np.zeros((n + 1, k)), np.zeros((m + 1, k))
+        for x, y, name in visits:
+            r, c = self._cell(x, y)
+            if 0 <= r < h and 0 <= c < w:
+                room_votes[rooms[r, c], self.labels.index(name)] += 1
+                part_votes[parts[r, c], self.labels.index(name)] += 1
+        room_votes[0] = part_votes[0] = 0
+        part_win, part_top, part_n = part_votes.argmax(1), part_votes.max(1), part_votes.sum(1)
+        pure = np.zeros(n + 1)  # per room: its poses that agree with their part's majority
+        np.add.at(pure, room_of, part_top)
+        winners = np.zeros((n + 1, k), bool)
+        winners[room_of[part_n > 0], part_win[part_n > 0]] = True
+        room_n = room_votes.sum(1)
+        split = (winners.sum(1) > 1) & (pure >= self.room_purity * np.maximum(room_n, 1))
+        split[0] = False
+        whole = (room_n > 0) & ~split
+        whole[0] = False
+        share = room_votes.max(1) / np.maximum(room_n, 1)
+        cell = whole[rooms]
+        label[cell] = room_votes.argmax(1)[rooms][cell].astype(np.uint8)
+        confidence[cell] = np.round(share[rooms][cell] * 255).astype(np.uint8)
+        part_share = part_top / np.maximum(part_n, 1)
+        decided = split[room_of] & (part_share >= 0.5)
+        decided[0] = False
+        cell = decided[parts]
+        label[cell] = part_win[parts][cell].astype(np.uint8)
+        confidence[cell] = np.round(part_share[parts][cell] * 255).astype(np.uint8)
+
+    def _room_map(self, label: np.ndarray, occupied: np.ndarray) -> np.ndarray:
+        """The rooms of the seen free space as numbers (0: no room): :func:`room_segments` on the
+        free cells away from the walls (occupied blobs and unseen holes smaller than
+        ``room_clutter`` m², objects and the shadows behind them, count as free), then grown into
+        the labelled cells along the walls (within 0.5 m)."""
+        res = self.resolution
+        out = np.zeros(label.shape, np.int32)
+        seen = label != UNKNOWN
+        rows, cols = np.flatnonzero(seen.any(axis=1)), np.flatnonzero(seen.any(axis=0))
+        if not rows.size:
+            return out
+        box = np.s_[max(rows[0] - 1, 0):rows[-1] + 2, max(cols[0] - 1, 0):cols[-1] + 2]
+        seen, occupied = seen[box], occupied[box]
+        free = seen & ~ndimage.binary_dilation(occupied)
+        holes, _ = ndimage.label(~free)
+        area = np.bincount(holes.ravel()) * res * res
+        area[0] = np.inf
+        free = ndimage.binary_opening(free | (area[holes] < self.room_clutter))
+        f = max(1, int(round(self.room_cell / res)))  # rooms are found on cells of about room_cell m
+        h, w = free.shape
+        coarse = np.pad(free, ((0, -h % f), (0, -w % f))).reshape((h + f - 1) // f, f, (w + f - 1) // f, f)
+        found = room_segments(coarse.mean(axis=(1, 3)) >= 0.5, res * f, self.room_ratio)
+        rooms = np.repeat(np.repeat(found, f, axis=0), f, axis=1)[:h, :w]
+        rooms[~free] = 0
+        # the fine cells of a coarse one that was not free, and the labelled cells along the walls
+        _grow(rooms, free | (seen & ~occupied), steps=max(2 * f, int(round(0.5 / res))))
+        out[box] = rooms
+        return out
+
+
+def room_segments(free: np.ndarray, resolution: float, ratio: float = 0.85, step: float = 0.1,
+                  floor: float = 0.3, min_peak: float = 0.6) -> np.ndarray:
+    """Split free space into rooms where it narrows: ``free`` (H, W) bool in, room numbers (H, W)
+    int32 out (0 where not free).
+
+    The clearance ``D`` (distance to the nearest non-free cell) is high in a room's middle and low
+    in a doorway. Lowering a level from the highest clearance down to ``floor`` metres, the cells
+    above it form islands that grow and join: an island born at clearance ``p`` that meets an
+    older (higher) one at a level ``t < ratio × p`` is a room of its own (the passage between
+    them is narrow for its size), unless ``p < min_peak`` (a nook, not a room); otherwise it is
+    part of the older one. Each room keeps the island it had just before the meeting (the older
+    one too, at its first such meeting), and a line is drawn across the passage where they met
+    (:func:`_critical_line`); every other free cell is flooded from these islands, highest
+    clearance first, a cell a step, never across such a line or a wall."""
+    if not free.any():
+        return np.zeros(free.shape, np.int32)
+    clearance, nearest = ndimage.distance_transform_edt(np.pad(free, 1), return_indices=True)  # beyond the edge: not free
+    clearance, nearest = clearance[1:-1, 1:-1] * resolution, nearest[:, 1:-1, 1:-1] - 1
+    lines = np.zeros(free.shape, bool)  # the rooms' critical lines (doorways), drawn as they are found
+    peak: dict[int, float] = {}  # island → its highest clearance
+    seed: dict[int, int] = {}  # island → one of its cells (flat index)
+    cores: dict[int, np.ndarray] = {}  # room → its island just before it met another room
+    grid = np.zeros(free.shape, np.int32)
+    island_at: dict[int, int] = {}  # component number at the last level → island
+    born, above = 0, np.inf  # above: the last level
+    for t in _levels(float(clearance.max()), floor, step):
+        comp, n = ndimage.label(clearance >= t)
+        members: dict[int, list[int]] = {}
+        for island, flat in seed.items():
+            members.setdefault(int(comp.flat[flat]), []).append(island)
+        boxes = ndimage.find_objects(comp) if len(members) < n else []  # only where islands are born
+        now: dict[int, int] = {}
+        for c in range(1, n + 1):
+            old = members.get(c)
+            if not old:  # a new island: it rose above the level since the last one
+                sl = boxes[c - 1]
+                inside = np.flatnonzero((comp[sl] == c).ravel())[0]
+                r, col = np.unravel_index(inside, comp[sl].shape)
+                seed[born] = int(np.ravel_multi_index((r + sl[0].start, col + sl[1].start), comp.shape))
+                peak[born] = float(clearance[sl][comp[sl] == c].max())
+                now[c], born = born, born + 1
+                continue
+            old.sort(key=lambda i: -peak[i])
+            now[c] = old[0]
+            rooms = [i for i in old[1:] if t < ratio * peak[i] and peak[i] >= min_peak]
+            before = {i: grid == next(g for g, j in island_at.items() if j == i) for i in old} if rooms else {}
+            for i in ([old[0], *rooms] if rooms else []):
+                if i not in cores:
+                    cores[i] = before[i]
+            for i in rooms:
+                others = np.logical_or.reduce([before[j] for j in old if j != i])
+                _critical_line(lines, clearance, nearest, (comp == c) & (clearance < above), before[i], others, free)
+            for i in old[1:]:
+                del seed[i]
+        grid, island_at, above = comp, now, t
+    for c, i in island_at.items():
+        if i not in cores:
+            cores[i] = grid == c
+    out = np.zeros(free.shape, np.int32)
+    for number, core in enumerate(cores.values(), start=1):
+        out[core & (out == 0)] = number
+    for t in [*_levels(float(clearance.max()), floor, 2 * step), 0.0]:
+        _flood(out, free & ~lines & (clearance >= t) if t > 0 else free)
+    return out
+
+
+def _levels(top: float, floor: float, step: float) -> list[float]:
+    """Levels from ``top`` down to ``floor``, ``step`` apart, or 5 % of the level where that is more
+    (the test for a room is relative: a passage under ``ratio`` of an island's clearance)."""
+    out, t = [], top
+    while t >= floor - 1e-9:
+        out.append(t)
+        t -= max(step, 0.05 * t)
+    return out
+
+
+def _flood(out: np.ndarray, allowed: np.ndarray) -> None:
+    """:func:`_grow` without a limit, in one step for each patch of ``allowed`` cells that touches a
+    single number (most of them), cell by cell only where a patch touches several."""
+    patches, n = ndimage.label(allowed & (out == 0))
+    if n == 0:
+        return
+    pairs = []
+    for a, b in ((np.s_[1:], np.s_[:-1]), (np.s_[:-1], np.s_[1:])):  # a patch cell and its neighbour
+        for pa, pb in (((a, slice(None)), (b, slice(None))), ((slice(None), a), (slice(None), b))):
+            touch = (patches[pa] > 0) & (out[pb] > 0)
+            pairs.append(np.stack([patches[pa][touch], out[pb][touch]]))
+    pairs = np.concatenate(pairs, axis=1).astype(np.int64)
+    base = int(out.max()) + 1
+    key = np.unique(pairs[0] * base + pairs[1])
+    pairs = np.stack([key // base, key % base])
+    count = np.bincount(pairs[0], minlength=n + 1)
+    single = count == 1
+    number = np.zeros(n + 1, out.dtype)
+    number[pairs[0][single[pairs[0]]]] = pairs[1][single[pairs[0]]]
+    cell = single[patches]
+    out[cell] = number[patches][cell]
+    several = (count > 1)[patches]
+    if several.any():  # cell by cell, within the box around those patches (and one cell more)
+        rows, cols = np.flatnonzero(several.any(axis=1)), np.flatnonzero(several.any(axis=0))
+        box = np.s_[max(rows[0] - 1, 0):rows[-1] + 2, max(cols[0] - 1, 0):cols[-1] + 2]
+        _grow(out[box], several[box])
+
+
+def _grow(out: np.ndarray, allowed: np.ndarray, steps: int | None = None) -> None:
+    """Spread the numbers of ``out`` (0: none yet), in place, into the ``allowed`` cells, a cell
+    (4-neighbour) a step, until nothing changes or after ``steps`` steps."""
+    while steps is None or steps > 0:
+        todo = allowed & (out == 0)
+        if not todo.any():
+            return
+        reach = np.zeros_like(out)
+        reach[1:] = out[:-1]
+        reach[:-1] = np.where(reach[:-1] == 0, out[1:], reach[:-1])
+        reach[:, 1:] = np.where(reach[:, 1:] == 0, out[:, :-1], reach[:, 1:])
+        reach[:, :-1] = np.where(reach[:, :-1] == 0, out[:, 1:], reach[:, :-1])
+        grow = todo & (reach > 0)
+        if not grow.any():
+            return
+        out[grow] = reach[grow]
+        steps = None if steps is None else steps - 1
+
+
+
+def _critical_line(lines: np.ndarray, clearance: np.ndarray, nearest: np.ndarray, joined: np.ndarray,
+                   room: np.ndarray, others: np.ndarray, free: np.ndarray) -> None:
+    """Draw into ``lines`` the narrowest line across the passage where island ``room`` joined
+    ``others``: through the highest cell of the passage (``joined``: the cells that rose above the
+    level with the join, touching both) from its nearest wall straight on to the wall opposite."""
+    rows, cols = np.flatnonzero(joined.any(axis=1)), np.flatnonzero(joined.any(axis=0))
+    if not rows.size:
+        return
+    box = np.s_[max(rows[0] - 4, 0):rows[-1] + 5, max(cols[0] - 4, 0):cols[-1] + 5]  # the passage is in there
+    for grow in (1, 2, 3):
+        touch = (joined[box] & ndimage.binary_dilation(room[box], iterations=grow)
+                 & ndimage.binary_dilation(others[box], iterations=grow))
+        if touch.any():
+            break
+    else:
+        return
+    r, c = np.unravel_index(int(np.argmax(np.where(touch, clearance[box], -1.0))), touch.shape)
+    r, c = r + box[0].start, c + box[1].start
+    wr, wc = nearest[0][r, c], nearest[1][r, c]  # the nearest cell that is not free
+    d = np.array([r - wr, c - wc], float)
+    n = float(np.hypot(*d))
+    if n < 1e-9:
+        return
+    h, w = free.shape
+    for sign in (1.0, -1.0):  # from the saddle towards the wall behind it and on to the opposite one
+        k = np.arange(0.0, 4.0 * n + 2.0, 0.5)
+        rr = np.round(r + sign * k * d[0] / n).astype(int)
+        cc = np.round(c + sign * k * d[1] / n).astype(int)
+        ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        stop = np.flatnonzero(~ok)
+        rr, cc = rr[: stop[0] if stop.size else len(rr)], cc[: stop[0] if stop.size else len(cc)]
+        wall = np.flatnonzero(~free[rr, cc])
+        end = wall[0] if wall.size else 0  # a line that meets no wall would cut nothing off: not drawn
+        lines[rr[:end], cc[:end]] = True
 
 
 def camera_view(intrinsics, extrinsics) -> tuple[float, float]:

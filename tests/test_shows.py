@@ -4,6 +4,7 @@ On site 1's recorded route (the frames ``nlu-server bench tables`` serves): ever
 perception worker's detector finds in a frame is among the frame's class labels, so a get by
 class never skips a frame the baseline would use; a get by place and class brings exactly the
 frames of (or viewing) the place that show the class, plus the frames the robot did not label."""
+import msgpack
 import pytest
 import zenoh
 
@@ -15,7 +16,15 @@ from perception_worker.service import selectors
 from robot_agent.class_labels import CNLU_SHOWS_THRESHOLD
 from robot_agent.places_index import PlaceIndex
 from robot_agent.store import ObservationStore
-from shared.keyspace import KeyError_, parse_frame_key, shows_fetch_selector, shows_key, shows_root, shows_selector
+from shared.keyspace import (
+    KeyError_,
+    parse_frame_key,
+    shows_any_of_selector,
+    shows_fetch_selector,
+    shows_key,
+    shows_root,
+    shows_selector,
+)
 from shared.messages import RGBD, decode
 from shared.vocabulary import OBJECT_CLASSES
 from shared.zenoh_config import open_session
@@ -41,6 +50,14 @@ def test_keys_by_what_a_frame_shows():
     assert selectors(ROBOT, ["kitchen"], None, ["chair", "cup"])[0] == [
         shows_fetch_selector(ROBOT, "kitchen", "chair", "rgbd"), shows_fetch_selector(ROBOT, "kitchen", "cup", "rgbd")]
     assert selectors(ROBOT, ["kitchen"], None)[0] == ["robots/husky1/obs/kitchen/rgbd/**"]
+    # a store that takes _classes: one get per place for several classes (each frame once), and per shard ending
+    assert selectors(ROBOT, ["kitchen"], None, ["chair", "cup"], any_of=True)[0] == [
+        "robots/husky1/shows/kitchen/*/rgbd/**?_classes=chair,cup"]
+    assert selectors(ROBOT, ["kitchen"], [1, 2], ["chair", "cup"], any_of=True)[0] == [
+        f"robots/husky1/shows/kitchen/*/rgbd/$*{d}?_classes=chair,cup" for d in (1, 3, 5, 7, 9)]
+    assert selectors(ROBOT, ["kitchen"], None, ["cup"], any_of=True)[0] == [shows_fetch_selector(ROBOT, "kitchen", "cup", "rgbd")]
+    with pytest.raises(KeyError_, match="unknown object class 'spoon'"):
+        shows_any_of_selector(ROBOT, "kitchen", ["cup", "spoon"], "rgbd")
 
 
 def test_every_class_the_worker_detects_is_among_the_frames_labels(log):
@@ -82,6 +99,17 @@ def test_a_get_by_place_and_class_brings_the_frames_that_show_it(log, tmp_path):
         want = {s for s, f in frames.items() if "cup" in f.shows and (f.scene == "kitchen" or "kitchen" in index.views(s))}
         assert want and {e.seq for _, e in got} == want and len(got) == len(want)
         assert all(parse_frame_key(k).scene == "kitchen" and ke.intersects(k) for k, _ in got)
+        # any of several classes (_classes): the union of the per-class gets, each frame once, under a key it shows
+        per_class = {}
+        for cls in ("chair", "cup", "potted_plant"):
+            one = zenoh.KeyExpr(shows_fetch_selector(ROBOT, "kitchen", cls, "rgbd"))
+            per_class[cls] = {e.seq for _, e in index.shown_entries(store, ROBOT, one.intersects, None)}
+        anyk = zenoh.KeyExpr(shows_fetch_selector(ROBOT, "kitchen", None, "rgbd"))
+        both = index.shown_entries(store, ROBOT, anyk.intersects, None, ["chair", "potted_plant"])
+        seqs = [e.seq for _, e in both]
+        assert per_class["chair"] & per_class["potted_plant"]  # the case: frames that show both
+        assert len(seqs) == len(set(seqs)) and set(seqs) == per_class["chair"] | per_class["potted_plant"]
+        assert all(k.split("/")[4] in ("chair", "potted_plant") and k.split("/")[4] in frames[e.seq].shows for k, e in both)
         # a frame without class labels (a robot running without them) is served for every class
         blank = frames[min(frames)].model_copy(update={"seq": max(frames) + 1, "shows": None})
         store.append(blank)  # the index follows the store
@@ -115,3 +143,17 @@ def test_the_store_serves_frames_by_place_and_class(log):
             assert len(every) >= len(got)
             errs = [r.err for r in s.get(shows_selector(ROBOT) + "?_tim=[0..1]", timeout=10) if r.err is not None]
             assert errs and b"unknown selector parameter" in errs[0].payload.to_bytes()
+            # several classes in one get: each frame once, the union of the per-class gets; the store says it takes them
+            assert msgpack.unpackb(root[0].payload.to_bytes())["classes_parameter"] is True
+            per_class = [{parse_frame_key(str(r.ok.key_expr)).seq for r in s.get(
+                shows_fetch_selector(ROBOT, "kitchen", c, "rgbd") + "?_parts=color", timeout=30,
+                consolidation=zenoh.ConsolidationMode.NONE) if r.ok is not None} for c in ("chair", "potted_plant")]
+            one = [parse_frame_key(str(r.ok.key_expr)).seq for r in s.get(
+                shows_any_of_selector(ROBOT, "kitchen", ["chair", "potted_plant"], "rgbd"), timeout=30,
+                consolidation=zenoh.ConsolidationMode.NONE) if r.ok is not None]
+            assert len(one) == len(set(one)) and set(one) == per_class[0] | per_class[1] and per_class[0] & per_class[1]
+            for bad, why in ((shows_any_of_selector(ROBOT, "kitchen", ["chair"], "rgbd").replace("chair", "spoon"),
+                              b"unknown object class"),
+                             ("robots/husky1/obs/kitchen/rgbd/**?_classes=chair", b"_classes selects by what frames show")):
+                errs = [r.err for r in s.get(bad, timeout=10) if r.err is not None]
+                assert errs and why in errs[0].payload.to_bytes(), bad

@@ -133,9 +133,21 @@ def _extent(pixels: np.ndarray, box) -> tuple[float, float]:
     return float(u1 - u0 + 1) / max(x1 - x0, 1.0), float(v1 - v0 + 1) / max(y1 - y0, 1.0)
 
 
-def object_cluster(crop: Crop, box, gap: float, min_share: float, min_central: float, min_points: int,
-                   middle_samples: int | None = None, min_extent: float = 0.0) -> np.ndarray | None:
-    """Mask of the detected object's depth cluster, or None when no cluster can be the object.
+def _range_labels(crop: Crop, gap: float) -> np.ndarray:
+    """Range cluster of each point: clusters split where the sorted distances jump by more than ``gap``;
+    labels increase with distance."""
+    r = crop.cam_range
+    order = np.argsort(r, kind="stable")
+    labels = np.empty(len(r), int)
+    labels[order] = np.concatenate([[0], np.cumsum(np.diff(r[order]) > gap)])
+    return labels
+
+
+def object_clusters(crop: Crop, box, gap: float, min_share: float, min_central: float, min_points: int,
+                    middle_samples: int | None = None, min_extent: float = 0.0,
+                    open_objects: bool = False) -> list[np.ndarray]:
+    """Masks of the depth clusters that may be the detected object, the likeliest first (empty:
+    none can be).
 
     Clusters split where the sorted distances jump by more than ``gap``. The object is the
     nearest cluster that holds at least ``min_share`` of the largest cluster's points and
@@ -149,22 +161,46 @@ def object_cluster(crop: Crop, box, gap: float, min_share: float, min_central: f
     height. When no cluster fills the
     middle, the object has no depth of its own (beyond the sensor's range, or hidden): nothing
     in the box may stand in for it.
+
+    ``open_objects``: an object whose middle is open (an umbrella's canopy over its thin pole, a
+    chair seen through its back) leaves its middle to the background, so the cluster found is the
+    wall behind it. The clusters in front of that one which pass every test but the middle's
+    follow it, nearest first: the caller takes one of them only when the first cannot be the object
+    (beyond the range, or of a size the class cannot have).
     """
-    r = crop.cam_range
-    order = np.argsort(r, kind="stable")
-    labels = np.empty(len(r), int)
-    labels[order] = np.concatenate([[0], np.cumsum(np.diff(r[order]) > gap)])
+    labels = _range_labels(crop, gap)
     counts = np.bincount(labels)
     central = central_mask(crop.pixels[:, 0], crop.pixels[:, 1], box)
     in_middle = np.bincount(labels[central], minlength=len(counts))
     total = max(int(central.sum()) if middle_samples is None else int(middle_samples), 1)
     need = max(min_points, min_share * counts.max())
+    skipped: list[np.ndarray] = []  # nearer clusters that fail only the middle's test
     for lab in range(len(counts)):  # labels increase with distance
-        if counts[lab] >= need and in_middle[lab] >= min_central * total:
-            mask = labels == lab
-            if min(_extent(crop.pixels[mask], box)) >= min_extent:
-                return mask
-    return None
+        if counts[lab] < need:
+            continue
+        mask = labels == lab
+        if min(_extent(crop.pixels[mask], box)) < min_extent:
+            continue
+        if in_middle[lab] >= min_central * total:
+            return [mask] + (skipped if open_objects else [])
+        skipped.append(mask)
+    return []
+
+
+def object_cluster(crop: Crop, box, gap: float, min_share: float, min_central: float, min_points: int,
+                   middle_samples: int | None = None, min_extent: float = 0.0) -> np.ndarray | None:
+    """Mask of the detected object's depth cluster, or None when no cluster can be the object
+    (the first of :func:`object_clusters`)."""
+    found = object_clusters(crop, box, gap, min_share, min_central, min_points, middle_samples, min_extent)
+    return found[0] if found else None
+
+
+def densest_window(r: np.ndarray, width: float) -> tuple[float, float]:
+    """The range interval ``width`` long that holds the most of the ranges ``r`` (the nearest such)."""
+    s = np.sort(r)
+    held = np.searchsorted(s, s + width, side="right") - np.arange(len(s))
+    lo = float(s[int(np.argmax(held))])
+    return lo, lo + width
 
 
 def statistical_inliers(points: np.ndarray, k: int, std: float) -> np.ndarray:
@@ -175,52 +211,85 @@ def statistical_inliers(points: np.ndarray, k: int, std: float) -> np.ndarray:
     return mean_d <= mean_d.mean() + std * mean_d.std()
 
 
-def plausible_size(crop: Crop, box, k: Intrinsics, extent: float | None, ratio: tuple[float, float]) -> bool:
+def cut_by_edge(box, k: Intrinsics, margin: float) -> tuple[bool, bool]:
+    """Whether ``box`` is cut by the image's border (within ``margin`` pixels of it): (across, up
+    and down). A cut side shows only part of its object: it bounds the object's apparent size
+    from below, never from above."""
+    x0, y0, x1, y1 = box
+    return bool(x0 <= margin or x1 >= k.width - margin), bool(y0 <= margin or y1 >= k.height - margin)
+
+
+def plausible_size(crop: Crop, box, k: Intrinsics, extent: float | None, ratio: tuple[float, float],
+                   cut: tuple[bool, bool] = (False, False)) -> bool:
     """Whether the box, at the range of the points it was placed on, frames something of the
     class's size: a box around a distant object without depth returns of its own (beyond the
     sensor's range) that lands on a near occluder implies a tiny object, and one that lands on
-    the far background a huge one."""
+    the far background a huge one. ``cut`` (:func:`cut_by_edge`): a box cut by the image's
+    border shows a part of its object, which may be much larger than the part; only the test
+    for too large an object applies to it."""
     if extent is None:
         return True
     x0, y0, x1, y1 = box
     z = float(np.median(crop.cam_range))
     implied = max((x1 - x0) / k.fx, (y1 - y0) / k.fy) * z
-    return ratio[0] * extent <= implied <= ratio[1] * extent
+    return (any(cut) or ratio[0] * extent <= implied) and implied <= ratio[1] * extent
 
 
-def within_reach(box, k: Intrinsics, extent: float | None, max_range: float, ratio: float) -> bool:
+def within_reach(box, k: Intrinsics, extent: float | None, max_range: float, ratio: float,
+                 cut: tuple[bool, bool] = (False, False)) -> bool:
     """Whether an object of the class's ``extent`` framed by ``box`` can lie within ``max_range``
     (decided from the box alone, before the depth image is decoded): at ``max_range`` the box's
-    larger side must span at least ``ratio`` of the extent."""
-    if extent is None or ratio <= 0:
+    larger side must span at least ``ratio`` of the extent. A box cut by the image's border
+    (``cut``, :func:`cut_by_edge`) may frame a part of a large object, however small the part:
+    the box alone cannot place it beyond the range."""
+    if extent is None or ratio <= 0 or any(cut):
         return True
     x0, y0, x1, y1 = box
     return max((x1 - x0) / k.fx, (y1 - y0) / k.fy) * max_range >= ratio * extent
 
 
 def denoise(depth: np.ndarray, box, k: Intrinsics, cam_to_base: np.ndarray, cfg: DenoiseConfig,
-            cls: str | None = None, sensor: DepthSensor | None = None) -> Crop | None:
+            cls: str | None = None, sensor: DepthSensor | None = None,
+            cut: tuple[bool, bool] = (False, False)) -> Crop | None:
     """The detection's cleaned points, or None when too few survive, the object lies beyond
     range, or the points cannot be an object of class ``cls`` (see :func:`plausible_size`).
-    ``sensor``: the real depth camera the frame came from (see the module's note)."""
+    ``sensor``: the real depth camera the frame came from (see the module's note); ``cut``: the
+    box's sides cut by the image's border (:func:`cut_by_edge`)."""
     crop = raw_points(depth, box, k, cam_to_base, cfg.max_points, sensor, cfg)
     crop = _select(crop, crop.points[:, 2] >= cfg.floor_z)
     if len(crop.cam_range) < cfg.min_points:
         return None
     # find the object first, then apply the range limit: cutting at range first would leave
     # whatever stands in front of a distant object to be taken for it
-    mask = object_cluster(crop, box, cfg.depth_gap, cfg.min_share, cfg.min_central, cfg.min_points,
-                          min_extent=cfg.min_extent)
-    if mask is None:
-        return None
-    crop = _select(crop, mask)
+    for mask in object_clusters(crop, box, cfg.depth_gap, cfg.min_share, cfg.min_central, cfg.min_points,
+                                min_extent=cfg.min_extent, open_objects=cfg.open_objects):
+        placed = _object_points(_select(crop, mask), box, k, cfg, cls, sensor, cut)
+        if placed is not None:
+            return placed
+    return None
+
+
+def _object_points(crop: Crop, box, k: Intrinsics, cfg: DenoiseConfig, cls: str | None,
+                   sensor: DepthSensor | None, cut: tuple[bool, bool] = (False, False)) -> Crop | None:
+    """One candidate cluster's points cut to the object's depth, checked against the class's size
+    and the range, cleaned of outliers; None when it cannot be the object."""
     extent = cfg.class_extent.get(cls) if cls else None
     if extent is not None and cfg.depth_trim > 0:
         # an object reaches no deeper than its size: the rest of its range cluster is a surface
-        # that runs on behind it without a gap (a wall seen at a grazing angle)
-        near = float(np.percentile(crop.cam_range, 5))
-        crop = _select(crop, crop.cam_range <= near + cfg.depth_trim * extent)
-    if not plausible_size(crop, box, k, extent, cfg.size_ratio):
+        # that runs on without a gap (a wall seen at a grazing angle). Behind the object, the slab
+        # one extent deep behind the nearest points is the object; a wall along the box's edge can
+        # also run toward the camera, in front of it: then the slab where the points crowd most
+        # holds more of the box's middle, and is taken instead
+        width = cfg.depth_trim * extent
+        keep = crop.cam_range <= float(np.percentile(crop.cam_range, 5)) + width
+        if cfg.trim_densest:
+            lo, hi = densest_window(crop.cam_range, width)
+            dense = (crop.cam_range >= lo) & (crop.cam_range <= hi)
+            central = central_mask(crop.pixels[:, 0], crop.pixels[:, 1], box)
+            if np.count_nonzero(dense & central) > np.count_nonzero(keep & central):
+                keep = dense
+        crop = _select(crop, keep)
+    if len(crop.cam_range) < cfg.min_points or not plausible_size(crop, box, k, extent, cfg.size_ratio, cut):
         return None
     inside = crop.cam_range <= max_range_for(cfg, sensor)
     if inside.mean() < cfg.min_in_range:
