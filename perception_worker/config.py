@@ -27,8 +27,9 @@ class DenoiseConfig(BaseModel):
     depth_trim: float = Field(1.0, ge=0, description="keep the object's cluster only this many class extents "
                               "deep (0: no trim) ...")
     trim_densest: bool = Field(True, description="... behind its nearest points, or where its points crowd most when "
-                               "that slab holds more of the box's middle (a wall at a grazing angle along the box's "
-                               "edge runs toward the camera, in front of the object); off: behind its nearest points")
+                               "that slab holds more of the box's middle and lies mostly behind the nearest one (a "
+                               "wall at a grazing angle along the box's edge runs toward the camera, in front of the "
+                               "object); off: behind its nearest points")
     open_objects: bool = Field(True, description="when the cluster that fills the box's middle cannot be the object "
                                "(beyond the range, or of a size its class cannot have), take the nearest cluster in "
                                "front of it that passes every test but the middle's (an open umbrella, a chair seen "

@@ -12,7 +12,14 @@ from perception_worker.config import DenoiseConfig, FusionConfig
 from perception_worker.fusion import fuse, merge
 from perception_worker.observation import FrameResult, ObjectObservation
 from perception_worker.plan import parse_classifiers
-from perception_worker.stages.denoise import denoise, densest_window, object_cluster, object_clusters, raw_points
+from perception_worker.stages.denoise import (
+    central_mask,
+    denoise,
+    densest_window,
+    object_cluster,
+    object_clusters,
+    raw_points,
+)
 from shared.camera import D435, DEFAULT_EXTRINSICS
 
 K = D435
@@ -110,3 +117,30 @@ def test_competition_is_decided_by_the_merger_not_by_each_worker():
     merged = merge(shards, FusionConfig())
     assert [o.cls for o in merged] == [o.cls for o in whole] == ["microwave"]
     assert merged[0].observations == whole[0].observations == [0, 2, 3]
+
+
+def test_the_depth_trim_keeps_an_open_umbrella_before_a_wall_that_runs_on_behind_it():
+    """The canopy spans the box's top at 2.6-3.05 m; below it, in the box's middle, a hallway wall
+    runs on from 3.1 to 3.9 m without a gap. The densest slab of the class's extent (the wall)
+    holds more of the middle than the slab behind the nearest points, but most of it lies in that
+    slab: it is the object's depth and what stands right behind, so the nearest slab is kept —
+    taking the densest would place the umbrella on the wall, half a metre back."""
+    box = (300, 200, 400, 300)
+    depth = np.full((K.height, K.width), 8.0, np.float32)
+    depth[200:225, 300:400] = np.linspace(2.6, 3.05, 100)[None, :]  # the canopy, across the box
+    depth[225:300, 300:400] = np.linspace(3.1, 3.9, 100)[None, :]  # the wall, grazing
+    cfg = DenoiseConfig(max_range=6.0)
+    crop = raw_points(depth, box, K, DEFAULT_EXTRINSICS, cfg.max_points)
+    r = crop.cam_range
+    extent = cfg.class_extent["umbrella"]
+    near = r <= np.percentile(r, 5) + extent
+    lo, hi = densest_window(r, extent)
+    dense = (r >= lo) & (r <= hi)
+    central = central_mask(crop.pixels[:, 0], crop.pixels[:, 1], box)
+    assert lo > np.percentile(r, 5)  # the densest slab is not the nearest one
+    assert np.count_nonzero(dense & central) > np.count_nonzero(near & central)  # the old rule would switch
+    assert np.count_nonzero(dense & near) > 0.5 * np.count_nonzero(dense)  # ... but the slabs share most points
+    kept = denoise(depth, box, K, DEFAULT_EXTRINSICS, cfg, "umbrella")
+    plain = denoise(depth, box, K, DEFAULT_EXTRINSICS, cfg.model_copy(update={"trim_densest": False}), "umbrella")
+    assert kept is not None and plain is not None
+    assert np.median(kept.cam_range) == np.median(plain.cam_range)

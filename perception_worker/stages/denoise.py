@@ -286,7 +286,12 @@ def _object_points(crop: Crop, box, k: Intrinsics, cfg: DenoiseConfig, cls: str 
             lo, hi = densest_window(crop.cam_range, width)
             dense = (crop.cam_range >= lo) & (crop.cam_range <= hi)
             central = central_mask(crop.pixels[:, 0], crop.pixels[:, 1], box)
-            if np.count_nonzero(dense & central) > np.count_nonzero(keep & central):
+            # ... when it lies mostly behind the nearest slab (the wall reaches the object's face
+            # from in front); a slab that shares most of its points with the nearest one is the
+            # object's own depth and what stands right behind it (an open umbrella's canopy before
+            # a wall: 61 % shared on site 1's hallway umbrella)
+            behind = np.count_nonzero(dense & keep) <= 0.5 * np.count_nonzero(dense)
+            if behind and np.count_nonzero(dense & central) > np.count_nonzero(keep & central):
                 keep = dense
         crop = _select(crop, keep)
     if len(crop.cam_range) < cfg.min_points or not plausible_size(crop, box, k, extent, cfg.size_ratio, cut):
