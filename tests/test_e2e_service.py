@@ -17,10 +17,11 @@ import numpy as np
 import pytest
 
 from experiments.launch import PY, ROOT, Launcher, child_env, free_port, nlu_cmd, router_cmd, worker_cmd
+from experiments.route import write_store
 from nlu_server.client import InstructError, alive_services, send_instruction
 from shared.messages import Command, decode
 from shared.zenoh_config import open_session
-from experiments.route import write_store
+from tests.service_checks import assert_no_worker_is_a_clear_error
 from tests.test_perception_helpers import OBJECTS, render_store
 
 pytestmark = pytest.mark.integration
@@ -203,14 +204,5 @@ def test_a_place_goal_carries_the_point_of_the_robots_place_map(dep):
 
 def test_no_worker_alive_is_a_clear_error(dep):
     """Runs last in this module: it stops the worker."""
-    s = dep["session"]
-    dep["launcher"].stop("worker")
-    time.sleep(0.5)
-    t0 = time.monotonic()
-    with pytest.raises(InstructError) as e:
-        send_instruction(s, "go to the farthest cup in the kitchen", "husky1")
-    assert e.value.code == "no_worker" and "perception worker" in str(e.value)
-    assert time.monotonic() - t0 < 5
-    with pytest.raises(InstructError) as e:
-        send_instruction(s, "xyzzy plugh frobnicate", "husky1")
-    assert e.value.code == "parse_error"  # the service itself still answers
+    assert_no_worker_is_a_clear_error(dep["launcher"], lambda text: send_instruction(dep["session"], text, "husky1"),
+                                      "go to the farthest cup in the kitchen")

@@ -23,10 +23,11 @@ import numpy as np
 import pytest
 
 from experiments.launch import PY, ROOT, Launcher, agent_cmd, child_env, free_port, nlu_cmd, router_cmd, worker_cmd
-from nlu_server.client import InstructError, send_instruction
 from experiments.tables import expected_object
+from nlu_server.client import InstructError, send_instruction
 from shared.site import load_site, site_path
 from shared.zenoh_config import open_session
+from tests.service_checks import assert_no_worker_is_a_clear_error
 
 pytestmark = pytest.mark.integration
 
@@ -164,13 +165,5 @@ def test_instruct_cli_sends_the_command_and_follows_the_robot_to_the_target(syst
 
 def test_no_worker_alive_is_a_clear_error(system):
     """Runs last in this module: it stops the worker."""
-    system["launcher"].stop("worker")
-    time.sleep(0.5)
-    t0 = time.monotonic()
-    with pytest.raises(InstructError) as e:
-        ask(system, "site1", "go to the black chair in the laboratory")
-    assert e.value.code == "no_worker" and "perception worker" in str(e.value)
-    assert time.monotonic() - t0 < 5
-    with pytest.raises(InstructError) as e:
-        ask(system, "site1", "xyzzy plugh frobnicate")
-    assert e.value.code == "parse_error"  # the service itself still answers
+    assert_no_worker_is_a_clear_error(system["launcher"], lambda text: ask(system, "site1", text),
+                                      "go to the black chair in the laboratory")
