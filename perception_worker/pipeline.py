@@ -83,12 +83,6 @@ class Pipeline:
     def _put(self, frame: Frame, item: str, value) -> None:
         self.cache.put(self._key(frame), item, value)
 
-    def _decoded(self, frame: Frame, res: FrameResult, what: str):
-        if what not in frame.__dict__:
-            with _timed(res.timings, "decode"):
-                getattr(frame, what)
-        return getattr(frame, what)
-
     def _factor(self, frame: Frame, detector: Detector) -> int:
         key = (frame.intrinsics.width, frame.intrinsics.height, getattr(detector, "width", None),
                getattr(detector, "height", None))
@@ -144,10 +138,8 @@ class Pipeline:
         return crop if len(crop.points) else None
 
     def _truncated(self, frame: Frame, d: Detection) -> bool:
-        w = frame.intrinsics.width
-        x0, _, x1, _ = d.box
-        cut = x0 <= self.cfg.border_margin or x1 >= w - self.cfg.border_margin
-        return cut and (x1 - x0) < self.cfg.truncated_max_width * w
+        across, _ = denoise_stage.cut_by_edge(d.box, frame.intrinsics, self.cfg.border_margin)
+        return across and (d.box[2] - d.box[0]) < self.cfg.truncated_max_width * frame.intrinsics.width
 
     def _cut(self, frame: Frame, d: Detection) -> tuple[bool, bool]:
         """The box's sides cut by the image's border (``denoise.cut_by_edge``; none when
