@@ -74,19 +74,22 @@ def meaning_pick(objects: list[WorldObject], meaning: dict, xy) -> tuple[str | N
     return cands[int(order[0])].id, margin
 
 
+def true_id(cls: str, center, truth) -> str | None:
+    """The true object (of ``truth``) a perceived object of class ``cls`` at ``center`` is: same
+    class, nearest centre within MATCH_M; None when none is that near."""
+    best, dist = None, MATCH_M
+    for t in truth:
+        if t.cls == cls:
+            d = float(np.hypot(*(np.asarray(center[:2], float) - t.center[:2])))
+            if d < dist:
+                best, dist = t.id, d
+    return best
+
+
 def _match(world: WorldModel, truth: dict[str, WorldObject]) -> dict[int, str]:
-    """World-model object index → the true object it is (same class, nearest centre within MATCH_M)."""
-    out = {}
-    for i, o in enumerate(world.objects):
-        best, dist = None, MATCH_M
-        for t in truth.values():
-            if t.cls == o.cls:
-                d = float(np.hypot(*(np.asarray(o.center[:2], float) - t.center[:2])))
-                if d < dist:
-                    best, dist = t.id, d
-        if best is not None:
-            out[i] = best
-    return out
+    """World-model object index → the true object it is (:func:`true_id`)."""
+    ids = {i: true_id(o.cls, o.center, truth.values()) for i, o in enumerate(world.objects)}
+    return {i: t for i, t in ids.items() if t is not None}
 
 
 def _pick(nlu, text: str, world: WorldModel) -> str | None:

@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import queue
 import statistics
 import sys
 import tempfile
@@ -40,7 +41,7 @@ from rich.table import Table
 
 from experiments.figures import table_bar_chart, world_figure
 from experiments.launch import PY, Launcher, free_port, nlu_cmd, router_cmd, worker_cmd
-from experiments.pose_causes import cause_counts, meaning_of, meaning_pick, miss_cause
+from experiments.pose_causes import cause_counts, meaning_of, meaning_pick, miss_cause, true_id
 from experiments.route import observable, record, true_objects_map, write_route_log
 from nlu_server.client import InstructError, send_instruction
 from nlu_server.instruction import InstructionFailed, InstructionPipeline, perception_request
@@ -139,16 +140,9 @@ def route_poses(site_name: str, n: int) -> list[Pose2D]:
 
 
 def identify(target: dict | None, truth: list) -> str | None:
-    """The true object a perceived target is (same class, nearest centre within 0.5 m)."""
-    if not target:
-        return None
-    best, dist = None, 0.5
-    for o in truth:
-        if o.cls == target["cls"]:
-            d = float(np.hypot(*(np.asarray(target["center"][:2]) - o.center[:2])))
-            if d < dist:
-                best, dist = o.id, d
-    return best
+    """The true object a perceived target is (same class, nearest centre within 0.5 m:
+    :func:`experiments.pose_causes.true_id`)."""
+    return true_id(target["cls"], target["center"], truth) if target else None
 
 
 def _same(a: dict | None, b: dict | None, true_a: str | None = None, true_b: str | None = None) -> bool:
@@ -213,8 +207,6 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
     reachable, _ = true_targets(site, only=seen, relations=True)
     rows, info = [], {"frames": len(payloads), "megabytes": round(sum(map(len, payloads)) / 1e6, 1)}
     con.print(f"{site}: {len(payloads)} frames ({info['megabytes']} MB); starting the deployment")
-    import queue
-
     with Deployment(site, camera_every, detector, processes, oracle_labels=labels) as dep, open_session(dep.ep) as s:
         published: queue.Queue = queue.Queue()  # the world model of each instruction (per-stage timings)
         sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(smp.payload.to_bytes()))
@@ -331,8 +323,6 @@ def run_site_poses(site: str, detector: str, camera_every: int, n: int, processe
               f"along the route ({POSES_PERCEPTION})")
     with Deployment(site, camera_every, detector, processes, oracle_labels=labels, cache=True) as dep, open_session(dep.ep) as s:
         send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
-        import queue
-
         published: queue.Queue = queue.Queue()  # (attachment, world model) the service grounded in: B's, for a miss's cause
         sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(
             (smp.attachment.to_bytes().decode() if smp.attachment else "", smp.payload.to_bytes())))
