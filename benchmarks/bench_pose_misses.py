@@ -40,6 +40,7 @@ from perception_worker.frame import Frame  # noqa: E402
 from perception_worker.pipeline import Pipeline  # noqa: E402
 from perception_worker.plan import parse_classifiers  # noqa: E402
 from perception_worker.runner import load_detector_spec  # noqa: E402
+from perception_worker.stages.denoise import cut_by_edge  # noqa: E402
 from shared.vocabulary import ALL_CLASSIFIERS  # noqa: E402
 
 app = typer.Typer(add_completion=False, help=__doc__)
@@ -101,7 +102,7 @@ def main(poses_json: Path = typer.Argument(..., help="bench tables --poses … -
                 reported = bool(matched(raw_detections(pipe, f, plan), cls, box, IOU))
                 obs = matched(pipe.process(f, plan).objects, cls, box, IOU)
                 off = [float(np.hypot(*(np.asarray(o.center[:2]) - xy))) for o in obs]
-                edge = box[0] <= cfg.border_margin or box[2] >= f.intrinsics.width - cfg.border_margin
+                edge, _ = cut_by_edge(box, f.intrinsics, cfg.border_margin)
                 v = verdict(best, reported, off)
                 verdicts.append(v)
                 t.add_row(str(k), str(seen[0]), f"{seen[1]:.2f}", "cut" if edge else "", f"{best:.2f}",

@@ -77,6 +77,7 @@ from perception_worker.observation import FrameResult  # noqa: E402
 from perception_worker.pipeline import Pipeline, reduction_for  # noqa: E402
 from perception_worker.plan import Plan, parse_classifiers  # noqa: E402
 from perception_worker.runner import load_detector_spec  # noqa: E402
+from perception_worker.stages.denoise import cut_by_edge  # noqa: E402
 from shared.detection import Detection  # noqa: E402
 from shared.vocabulary import ALL_CLASSIFIERS  # noqa: E402
 from simulator.oracle import image_digest  # noqa: E402
@@ -182,8 +183,7 @@ def diagnose(name: str, truth, frames: list[Frame], labels: dict, positions: np.
             det_any, det_near = det_any + hit, det_near + (hit and is_near)
             max_px = max(max_px, px)
             if is_near:
-                x0, _, x1, _ = boxes[k][oid]
-                cut += bool(x0 <= margin or x1 >= frames[k].intrinsics.width - margin)
+                cut += cut_by_edge(boxes[k][oid], frames[k].intrinsics, margin)[0]
                 max_near = max(max_near, px)
             best = max((d.score for d in matched(low_dets[k], cls, boxes[k][oid], iou)), default=0.0)
             best_any, best_near = max(best_any, best), max(best_near, best) if is_near else best_near
