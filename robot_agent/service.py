@@ -125,7 +125,7 @@ def check_parameters(parameters: dict[str, str], now: float | None = None) -> tu
     if parameters.get("_parts", "all") not in RGBD_PARTS:
         raise SelectorError(f"_parts={parameters['_parts']}: expected one of {', '.join(RGBD_PARTS)} "
                             "(RGB-D observations: colour image only, depth image only, or both)")
-    bad = [c for c in parameters.get("_classes", "cup").split(",") if c not in OBJECT_CLASSES]
+    bad = [c for c in parameters["_classes"].split(",") if c not in OBJECT_CLASSES] if "_classes" in parameters else []
     if bad:
         raise SelectorError(f"_classes={parameters['_classes']}: unknown object class(es) {', '.join(map(repr, bad))}; "
                             f"known: {', '.join(OBJECT_CLASSES)}")
