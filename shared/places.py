@@ -415,20 +415,11 @@ class PlaceMapBuilder:
         regions, n = ndimage.label((label != UNKNOWN) & ~occupied & ~self._cut_lines(occupied, moves))
         if n == 0 or not visits:
             return
-        h, w = label.shape
-        votes = np.zeros((n + 1, len(self.labels)))
-        for x, y, name in visits:
-            r, c = self._cell(x, y)
-            if 0 <= r < h and 0 <= c < w and regions[r, c]:
-                votes[regions[r, c], self.labels.index(name)] += 1
+        votes = self._pose_votes(regions, n, visits)
         counted = votes.sum(axis=1)
         winner = np.argmax(votes, axis=1)
         share = np.where(counted > 0, votes[np.arange(n + 1), winner] / np.maximum(counted, 1), 0.0)
-        decided = share >= 0.5
-        decided[0] = False  # walls, cuts and unseen cells keep their labels
-        cell = decided[regions]
-        label[cell] = winner[regions][cell].astype(np.uint8)
-        confidence[cell] = np.round(share[regions][cell] * 255).astype(np.uint8)
+        _assign(label, confidence, regions, share >= 0.5, winner, share)  # number 0 (walls, cuts, unseen) never
 
     def _label_rooms(self, label: np.ndarray, confidence: np.ndarray, occupied: np.ndarray) -> None:
         """Relabel, in place, each room of the free space (:func:`room_segments`) with the plurality
@@ -451,15 +442,8 @@ class PlaceMapBuilder:
         room_of = np.zeros(m + 1, np.int64)
         room_of[parts.ravel()] = rooms.ravel()
         room_of[0] = 0
-        h, w = label.shape
         k = len(self.labels)
-        room_votes, part_votes = np.zeros((n + 1, k)), np.zeros((m + 1, k))
-        for x, y, name in visits:
-            r, c = self._cell(x, y)
-            if 0 <= r < h and 0 <= c < w:
-                room_votes[rooms[r, c], self.labels.index(name)] += 1
-                part_votes[parts[r, c], self.labels.index(name)] += 1
-        room_votes[0] = part_votes[0] = 0
+        room_votes, part_votes = self._pose_votes(rooms, n, visits), self._pose_votes(parts, m, visits)
         part_win, part_top, part_n = part_votes.argmax(1), part_votes.max(1), part_votes.sum(1)
         pure = np.zeros(n + 1)  # per room: its poses that agree with their part's majority
         np.add.at(pure, room_of, part_top)
@@ -468,18 +452,22 @@ class PlaceMapBuilder:
         room_n = room_votes.sum(1)
         split = (winners.sum(1) > 1) & (pure >= self.room_purity * np.maximum(room_n, 1))
         split[0] = False
-        whole = (room_n > 0) & ~split
-        whole[0] = False
-        share = room_votes.max(1) / np.maximum(room_n, 1)
-        cell = whole[rooms]
-        label[cell] = room_votes.argmax(1)[rooms][cell].astype(np.uint8)
-        confidence[cell] = np.round(share[rooms][cell] * 255).astype(np.uint8)
+        _assign(label, confidence, rooms, (room_n > 0) & ~split, room_votes.argmax(1),
+                room_votes.max(1) / np.maximum(room_n, 1))
         part_share = part_top / np.maximum(part_n, 1)
-        decided = split[room_of] & (part_share >= 0.5)
-        decided[0] = False
-        cell = decided[parts]
-        label[cell] = part_win[parts][cell].astype(np.uint8)
-        confidence[cell] = np.round(part_share[parts][cell] * 255).astype(np.uint8)
+        _assign(label, confidence, parts, split[room_of] & (part_share >= 0.5), part_win, part_share)
+
+    def _pose_votes(self, numbers: np.ndarray, count: int, visits) -> np.ndarray:
+        """(count + 1, labels): per number of ``numbers`` (a cell's region, room or part; 0: none)
+        the labelled poses that stood in its cells, by label; row 0 stays empty."""
+        h, w = numbers.shape
+        votes = np.zeros((count + 1, len(self.labels)))
+        for x, y, name in visits:
+            r, c = self._cell(x, y)
+            if 0 <= r < h and 0 <= c < w:
+                votes[numbers[r, c], self.labels.index(name)] += 1
+        votes[0] = 0
+        return votes
 
     def _room_map(self, label: np.ndarray, occupied: np.ndarray) -> np.ndarray:
         """The rooms of the seen free space as numbers (0: no room): :func:`room_segments` on the
@@ -509,6 +497,17 @@ class PlaceMapBuilder:
         _grow(rooms, free | (seen & ~occupied), steps=max(2 * f, int(round(0.5 / res))))
         out[box] = rooms
         return out
+
+
+def _assign(label: np.ndarray, confidence: np.ndarray, numbers: np.ndarray, decided: np.ndarray,
+            winner: np.ndarray, share: np.ndarray) -> None:
+    """Give, in place, the cells of every ``decided`` number of ``numbers`` (never 0: no region)
+    that number's ``winner`` label and its ``share`` (0-1) as the confidence."""
+    decided = decided.copy()
+    decided[0] = False
+    cell = decided[numbers]
+    label[cell] = winner[numbers][cell].astype(np.uint8)
+    confidence[cell] = np.round(share[numbers][cell] * 255).astype(np.uint8)
 
 
 def room_segments(free: np.ndarray, resolution: float, ratio: float = 0.85, step: float = 0.1,
