@@ -180,6 +180,30 @@ def open_wordnet():
         return Reader(str(root), None), root
 
 
+# place words: a noun whose first (most frequent) WordNet sense is a kind of room, building, passage,
+# part of a structure, facility or tract of land ('bedroom', 'garage', 'corridor', 'patio', 'gym', 'garden')
+PLACE_ROOTS = ("room.n.01", "building.n.01", "outbuilding.n.01", "passageway.n.01", "area.n.05", "facility.n.01",
+               "geographical_area.n.01", "floor.n.02")
+PLACES_ALSO = {"home": "where a robot is kept: WordNet's first sense is a residence, not a room",
+               "porch": "a structure's part WordNet files under structure only",
+               "balcony": "a structure's part WordNet files under structure only",
+               "stairs": "a way WordNet files under stairway", "staircase": "a way WordNet files under stairway",
+               "elevator": "a place to go to, though WordNet's first sense is the device",
+               "entrance": "a way WordNet files under access", "exit": "a way WordNet files under access"}
+
+
+def place_words(wn, reserved: set[str]) -> list[str]:
+    """Names of places a site may lack: the robot answers 'no bedroom here', not 'unknown word'."""
+    roots = {wn.synset(r) for r in PLACE_ROOTS}
+    out = set(PLACES_ALSO)
+    for ss in wn.all_synsets("n"):
+        for lem in ss.lemmas():
+            first = wn.synsets(lem.name(), "n")
+            if first and first[0] == ss and (set(ss.closure(lambda x: x.hypernyms())) | {ss}) & roots:
+                out.add(_name(lem.name()))
+    return sorted(n for n in out if n not in reserved and n.replace(" ", "").isalpha())
+
+
 def _name(lemma: str) -> str:
     return lemma.replace("_", " ").replace("-", " ").lower()
 
@@ -218,11 +242,18 @@ def build(wn=None) -> dict:
         names = {tuple(f[k].split()) for e in classes.values() for f in e["forms"] for k in ("name", "plural") if f[k]}
         places = sorted({" ".join(w) for v in PLACES.values() for w in v
                          if any(tuple(w[i:j]) in names for i in range(len(w)) for j in range(i + 1, len(w) + 1))})
+        reserved = names_of(classes) | set(COLORS) | set(MEANING_WORDS) | {
+            " ".join(w) for v in PLACES.values() for w in v}
         return {"source": "Princeton WordNet 3.0 (Debian wordnet-base), reviewed in corpus/class_lexicon.py; "
-                          "plurals by inflect", "classes": classes, "places": places}
+                          "plurals by inflect", "classes": classes, "places": places,
+                "place_words": place_words(wn, reserved)}
     finally:
         if own is not None:
             shutil.rmtree(own, ignore_errors=True)
+
+
+def names_of(classes: dict[str, dict]) -> set[str]:
+    return {f[k] for e in classes.values() for f in e["forms"] for k in ("name", "plural") if f[k]}
 
 
 def _check(classes: dict[str, dict]) -> None:

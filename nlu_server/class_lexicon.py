@@ -26,6 +26,7 @@ class ClassLexicon:
     plural: dict[str, tuple[tuple[str, ...], ...]]
     _index: dict[tuple[str, ...], tuple[str, bool]]  # name -> (class, plural)
     places: tuple[tuple[str, ...], ...] = ()  # place names holding a class name ('car park'): not a class
+    place_words: frozenset[tuple[str, ...]] = frozenset()  # names of places a site may lack ('bedroom', 'garage')
 
     @staticmethod
     @lru_cache(maxsize=4)
@@ -42,7 +43,8 @@ class ClassLexicon:
                 index[n] = (cls, True)
             for n in s:
                 index[n] = (cls, False)  # 'sheep', 'scissors': the singular reading
-        return ClassLexicon(sing, plur, index, tuple(tuple(p.split()) for p in d.get("places", ())))
+        return ClassLexicon(sing, plur, index, tuple(tuple(p.split()) for p in d.get("places", ())),
+                            frozenset(tuple(p.split()) for p in d.get("place_words", ())))
 
     @property
     def classes(self) -> tuple[str, ...]:
@@ -53,6 +55,19 @@ class ClassLexicon:
 
     def plurals(self, cls: str) -> list[tuple[str, ...]]:
         return list(self.plural.get(cls, ()))
+
+    def place_names(self, words: list[str]) -> list[str]:
+        """The names of places (not the site's own) in a word sequence, longest first: ['living room']."""
+        out, i = [], 0
+        while i < len(words):
+            for n in range(min(3, len(words) - i), 0, -1):
+                if tuple(words[i:i + n]) in self.place_words:
+                    out.append(" ".join(words[i:i + n]))
+                    i += n
+                    break
+            else:
+                i += 1
+        return out
 
     def class_of(self, words) -> tuple[str, bool] | None:
         """(class, plural) of a whole name (``("dining", "table")``), or None."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 
 from nlu_server import accountant
@@ -22,11 +23,13 @@ from nlu_server import symbols as sy
 from nlu_server.class_lexicon import ClassLexicon
 from nlu_server.dcg import DCG
 from nlu_server.parser import ORDINAL_NAMES, ParseError, Parser, ParseResult, numeral_ordinals
+from nlu_server.rewrites import go_near, place_compounds
 from nlu_server.spelling import DETERMINERS, Speller, english_words, is_english, lexicon_roles
 from nlu_server.tree import Phrase
 from nlu_server.worldview import Constraints, WorldArrays, candidates, referents
 from shared.geometry import Pose2D
 from shared.messages import motion_words
+from shared.vocabulary import SCENE_LABELS
 from shared.world import WorldModel
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
@@ -58,6 +61,14 @@ RELATION_WORDS["most"] = _FAR  # 'the most distant'
 STOP_WORDS = frozenset({"stop", "cancel", "halt", "abort"})
 IDIOMS = {("right", "now"), ("right", "away"), ("right", "here"), ("right", "there")}  # not a relation
 MEANING_WORDS = frozenset(ORDINAL_WORDS) | frozenset(RELATION_WORDS) | frozenset(COUNT_WORDS)
+# unknown words that change nothing about where the robot goes or how: fillers, politeness, vocatives,
+# "right away" (anything else in the verb phrase, or after the goal's noun, may: 'halfway', 'twice')
+HARMLESS = frozenset({"directly", "straight", "just", "simply", "right", "now", "immediately", "asap", "promptly", "again",
+                      "too", "also", "already", "ahead", "on", "over", "please", "pls", "plz", "kindly", "thanks", "thx",
+                      "ty", "buddy", "sir", "madam", "maam", "mate", "pal", "dude", "friend", "man", "guys", "robot",
+                      "bot", "thing", "things", "stuff", "one", "okay", "ok", "then", "quick", "quickly", "real", "really",
+                      "um", "umm", "uh", "uhh", "er", "erm", "hmm", "like", "yo", "hey", "hi", "hello", "oh", "well",
+                      "go", "going", "heading", "moving", "driving", "walking", "up", "there"})
 
 
 def _kind_of_word(w: str) -> str | None:
@@ -234,7 +245,17 @@ class NLU:
         tokens = self.parser.tokens(text)
         words, corrections = self._spell(tokens)
         corrections = numeral_ordinals(text) | corrections  # '3rd' is read as 'third'
+        words, compounds = place_compounds(words)  # 'the office chair': the chair in the office
+        words, nearby = go_near(words)  # 'go near the plant': go to it
+        compounds += nearby
         acc = accountant.account(words, text, self.parser.lexicon)  # questions, statements, motions, actions
+        acc.notes[:0] = compounds
+        parsed = self._read(acc, tokens, corrections)
+        parsed.notes[:0] = compounds
+        return parsed
+
+    def _read(self, acc, tokens: list[str], corrections: dict[str, str]) -> ParseResult:
+        """The parse of what the accountant found: a motion as it was said, one trip per goal, or one trip."""
         if acc.kind == "motion":
             return ParseResult(Phrase("S", [("VB", w) for w in acc.words]), tokens, corrections, account=acc)
         if acc.parts:  # 'go to the office, then the lab, then the lobby': one trip per goal
@@ -367,6 +388,13 @@ class NLU:
                                     frozenset(tree.unknown) if isinstance(tree, ParseResult) else frozenset())
         if problem:
             return GroundingResult(None, problem[1], root, seconds=seconds, world_size=len(world), code=problem[0])
+        stray = self._stray_words(tree, phrase, inf)
+        if stray:  # 'go halfway to the kitchen', 'go to the kitchen twice': never go all the way, or once, on a guess
+            return GroundingResult(None, f"cannot account for {', '.join(map(repr, stray))}: not a word the robot "
+                                         f"knows, and it would change how or where the robot goes, so the robot will "
+                                         f"not drop it; say what to do without it (e.g. {phrase.text()!r} without "
+                                         f"{stray[0]!r})", root, seconds=seconds, world_size=len(world),
+                                   code=rs.UNKNOWN_WORD)
         if sy.STOP in root:
             said = {w for _, w in phrase.leaves()}
             if not said & STOP_WORDS:  # 'please leave': never stop (or go) on a guess
@@ -378,6 +406,10 @@ class NLU:
         sequence = len(steps) >= 2 and self._ordered_steps(phrase, inf) is not None
         if sequence or any(s.startswith("goto(") for s in steps):
             unknown = self._unknown_modifiers(tree, phrase, inf)
+            missing = self._missing_places(tree)
+            if unknown and set(unknown) <= {w for n in missing for w in n.split()}:  # 'the cup in the bedroom'
+                code, why = self._place_refusal(missing, places)
+                return GroundingResult(None, why, root, seconds=seconds, world_size=len(world), code=code)
             if unknown:  # "go to john's office": not just any office
                 return GroundingResult(None, f"the goal's description has unknown word(s) "
                                              f"{', '.join(map(repr, unknown))} that are not an object class, colour, "
@@ -413,6 +445,10 @@ class NLU:
                                          f"in it does not single one out", root, seconds=seconds, world_size=len(world),
                                    code=rs.AMBIGUOUS)
         unknown = self._unknown_modifiers(tree, phrase, inf)
+        missing = self._missing_places(tree)
+        if unknown and set(unknown) <= {w for n in missing for w in n.split()}:  # 'the cup in the bedroom'
+            code, why = self._place_refusal(missing, places)
+            return GroundingResult(None, why, root, seconds=seconds, world_size=len(world), code=code)
         if unknown:  # "the farthest cup in the zoo": do not drop what the robot cannot understand
             return GroundingResult(None, f"the description of the target has unknown word(s) "
                                          f"{', '.join(map(repr, unknown))} that are not an object class, colour, "
@@ -532,6 +568,8 @@ class NLU:
         answer = g.to_json()
         if answer.get("command") is None and answer.get("no_match") and parsed.corrections:  # how its words were read
             answer["no_match"] += " (read " + ", ".join(f"{k!r} as {v!r}" for k, v in parsed.corrections.items()) + ")"
+        if answer.get("command") is None and answer.get("no_match") and parsed.notes:
+            answer["no_match"] += " (" + "; ".join(parsed.notes) + ")"
         return {"instruction": text, "tree": parsed.tree.bracket(), "corrections": parsed.corrections,
                 "unknown_words": parsed.unknown, "parse_notes": parsed.notes, "scenes": scenes, "classifiers": classifiers,
                 **answer, "timings": {k: round(v, 6) for k, v in timings.items()}}
@@ -595,6 +633,39 @@ class NLU:
         return None
 
     @staticmethod
+    def _stray_words(parsed, phrase: Phrase, inf) -> list[str]:
+        """Unknown words that qualify the going itself: in a verb phrase beside its verb ('go *halfway* to
+        the kitchen', 'go *backwards* to …') or after the last noun of the goal's description when no
+        relation follows them ('the cone *sideways*', 'the kitchen *twice*'; but 'the cup *located* near
+        the sink' goes on into its relation). Fillers and politeness (:data:`HARMLESS`) change nothing;
+        words before the verb ('hey buddy, go …') are a preamble, and words before a known noun are the
+        description's (:meth:`_unknown_modifiers`)."""
+        unknown = set(parsed.unknown) if isinstance(parsed, ParseResult) else set()
+        if not unknown:
+            return []
+        sets = inf.phrase_sets(phrase)
+        found: list[str] = []
+
+        def stray(w: str) -> bool:
+            return w in unknown and w not in HARMLESS and w not in DETERMINERS and w not in found
+
+        def walk(p: Phrase, follows: bool) -> None:
+            if p.label == "VP":
+                found.extend(w for t, w in p.words if not t.startswith("VB") and stray(w))
+            describes = any(s.startswith(("object(", "object_type(", "region(")) for s in sets[id(p)])
+            if describes and not follows:
+                ws = p.words
+                nouns = [i for i, (tag, w) in enumerate(ws) if tag.startswith("NN") and w not in unknown]
+                if nouns:
+                    found.extend(w for _, w in ws[nouns[-1] + 1:] if stray(w))
+            kids = p.children
+            for i, c in enumerate(kids):  # a phrase followed by a relation or clause continues into it
+                walk(c, any(k.label in ("PP", "SBAR", "ADJP") for k in kids[i + 1:]))
+
+        walk(phrase, False)
+        return list(dict.fromkeys(found))
+
+    @staticmethod
     def _unknown_modifiers(parsed, phrase: Phrase, inf) -> list[str]:
         """Unknown words that make up a modifier of the target's description on their own: a phrase
         inside an object-describing phrase that holds an unknown word and grounds nothing
@@ -623,11 +694,35 @@ class NLU:
         walk(phrase, False)
         return found
 
+    @staticmethod
+    def _missing_places(parsed) -> list[str]:
+        """Names of places, unknown to the robot, that the instruction holds: 'bedroom', 'break room'.
+        A site lacks them; they are not words for an object the robot cannot see."""
+        unknown = set(parsed.unknown) if isinstance(parsed, ParseResult) else set()
+        if not unknown:
+            return []
+        words = [w for _, w in parsed.tree.leaves()]
+        names = [n for n in ClassLexicon.load().place_names(words) if set(n.split()) & unknown]
+        names += [f"{a} room" for a, b in pairwise(words) if a in unknown and b in ("room", "rooms")
+                  and not any(a in n.split() for n in names)]
+        return names
+
+    @staticmethod
+    def _place_refusal(names: list[str], places=None) -> tuple[str, str]:
+        labels = getattr(places, "labels", None)
+        where = getattr(places, "where", "this site") if labels else "the robot's map"
+        known = ", ".join(labels) if labels else ", ".join(SCENE_LABELS)
+        return rs.UNKNOWN_PLACE, (f"{where} has no {' or '.join(names)} (a place; its places: {known}); "
+                                  f"the robot will not go somewhere else instead")
+
     def _why_no_match(self, parsed, phrase: Phrase, inf, world: WorldModel, places=None) -> tuple[str, str]:
         sets = inf.phrase_sets(phrase)
         syms = [s for p in phrase.postorder() for s in sets[id(p)]]
         c = Constraints.of(syms)
         unknown = parsed.unknown if isinstance(parsed, ParseResult) else []
+        missing = self._missing_places(parsed)
+        if missing and (not c.types or set(unknown) <= {w for n in missing for w in n.split()}):
+            return self._place_refusal(missing, places)
         if not c.types:
             if unknown:
                 labels = getattr(places, "labels", None)

@@ -51,7 +51,7 @@ def test_bad_text_gets_a_clear_error(nlu, text, reason):
     ("go to the farthest walrus", "unknown word(s) 'walrus'"),
     ("the farthest walrus", "unknown word(s) 'walrus'"),
     ("navigate to the nearest unicorn in the kitchen", "unknown word(s) 'unicorn'"),
-    ("go to the farthest cup in the zoo", "unknown word(s) 'zoo'"),
+    ("go to the farthest cup in the zoo", "has no zoo (a place"),  # a place no site here has
     ("go to the cup near the window", "'window'"),
     ("go to the", "names no object"),  # ('go to the kitchen' is a place goal now: tests/test_nlu_constructs.py)
     ("go to the nearest car", "no car"),  # a known class that the world does not hold

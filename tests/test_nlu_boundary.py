@@ -60,7 +60,7 @@ def said(nlu, site, text):
     ("the cup is in the kitchen", rs.NOT_A_COMMAND, "statement"),
     ("thank you robot", rs.NOT_A_COMMAND, "not a command"),
     ("is the red cup in the kitchen?", rs.NOT_A_COMMAND, "question"),
-    ("go to the bedroom", rs.UNKNOWN_WORD, "bedroom"),
+    ("go to the bedroom", rs.UNKNOWN_PLACE, "bedroom"),
     ("go to the big cup", rs.UNKNOWN_WORD, "big"),
 ])
 def test_what_the_robot_cannot_do_is_refused_naming_it(nlu, site1, text, code, word):

@@ -1,0 +1,93 @@
+"""Two phrasings people use that the grammar reads wrongly, rewritten before anything else reads the words.
+
+**Noun compounds of a place and an object class**: *the office chair* is the chair in the office.
+People name an object by the room it stands in ("the kitchen sink", "the lab monitor", "the
+meeting room chairs"). Read word by word, such a compound holds two goals (a place and an object)
+and no order between them, or it loses its head noun ("go to the office chair" would go to the
+office). The NLU rewrites it, before anything else reads the words, into the phrase the grammar
+and the DCGs know, "the chair in the office", and says so in a note; where the world model has
+no chair in the office, the refusal then names the reading it refused.
+
+    place_compounds("go to the kitchen sink".split())
+    # (['go', 'to', 'the', 'sink', 'in', 'the', 'kitchen'], ["read 'kitchen sink' as 'sink in the kitchen'"])
+
+**Going near a thing** ("go near the plant", "get close to the cone", "drive up next to the sink") is
+going to it: the robot stops beside its goal in any case. Read as a relation without a landmark, the
+sentence would be refused as ambiguous with one plant in sight. ('go by the cone' stays: it may mean
+passing it.)
+
+    go_near("get close to the cone".split())  # (['get', 'to', 'the', 'cone'], ["read 'get close to' as 'get to'"])
+"""
+from __future__ import annotations
+
+from nlu_server.class_lexicon import ClassLexicon
+from nlu_server.generator import PLACES
+
+PLACE_NAMES: tuple[tuple[str, ...], ...] = tuple(sorted({tuple(n) for names in PLACES.values() for n in names},
+                                                        key=len, reverse=True))
+
+
+def _place_at(words: list[str], i: int) -> int:
+    """The length of the longest place name starting at ``words[i]`` (0 for none)."""
+    for name in PLACE_NAMES:
+        if tuple(words[i:i + len(name)]) == name:
+            return len(name)
+    return 0
+
+
+_LONGEST: dict[int, int] = {}
+
+
+def _longest_name(lexicon: ClassLexicon) -> int:
+    key = id(lexicon)
+    if key not in _LONGEST:
+        _LONGEST[key] = max((len(n) for ns in (*lexicon.singular.values(), *lexicon.plural.values()) for n in ns),
+                            default=1)
+    return _LONGEST[key]
+
+
+def _class_at(words: list[str], i: int, lexicon: ClassLexicon) -> int:
+    for n in range(min(_longest_name(lexicon), len(words) - i), 0, -1):
+        if lexicon.class_of(words[i:i + n]) is not None:
+            return n
+    return 0
+
+
+def place_compounds(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[str], list[str]]:
+    """``words`` with every *place + class name* compound read as *class name in the place*, and a
+    note for each one rewritten. A place name that itself holds a class name ('car park') stays a place."""
+    lexicon = lexicon or ClassLexicon.load()
+    out, notes, i = [], [], 0
+    while i < len(words):
+        p = _place_at(words, i)
+        c = _class_at(words, i + p, lexicon) if p else 0
+        if p and c:
+            place, thing = words[i:i + p], words[i + p:i + p + c]
+            out += thing + ["in", "the"] + place
+            notes.append(f"read {' '.join(place + thing)!r} as {' '.join(thing + ['in', 'the'] + place)!r}")
+            i += p + c
+        else:
+            out.append(words[i])
+            i += 1
+    return out, notes
+
+
+GOING = frozenset({"go", "drive", "move", "head", "get", "come", "walk", "navigate", "travel", "proceed", "roll"})
+NEAR = (("right", "next", "to"), ("next", "to"), ("close", "to"), ("closer", "to"), ("up", "next", "to"),
+        ("up", "close", "to"), ("near",), ("nearer",), ("beside",), ("alongside",))
+
+
+def go_near(words: list[str]) -> tuple[list[str], list[str]]:
+    """``words`` with every *verb of going + near / next to / close to / beside* read as *verb + to*."""
+    out, notes, i = [], [], 0
+    while i < len(words):
+        out.append(words[i])
+        if words[i] in GOING:
+            for near in NEAR:
+                if tuple(words[i + 1:i + 1 + len(near)]) == near:
+                    out.append("to")
+                    notes.append(f"read {' '.join((words[i], *near))!r} as {words[i] + ' to'!r}")
+                    i += len(near)
+                    break
+        i += 1
+    return out, notes

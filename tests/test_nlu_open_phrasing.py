@@ -1,0 +1,124 @@
+"""Phrasings the grammar alone misreads (the boundary's follow-up to issue 27): words that qualify
+the going itself are never dropped, place-and-object compounds name the object, places a site
+lacks are refused as places, and going near a thing is going to it."""
+import pytest
+
+from nlu_server import reasons as rs
+from nlu_server.class_lexicon import ClassLexicon
+from nlu_server.nlu import NLU
+from nlu_server.places import SitePlaces
+from nlu_server.rewrites import go_near, place_compounds
+from shared.site import load_site, site_path
+from shared.world import true_world
+
+
+@pytest.fixture(scope="module")
+def nlu():
+    return NLU.load()
+
+
+@pytest.fixture(scope="module")
+def site1():
+    s = load_site(site_path("site1"))
+    return s, true_world(s, s.start), SitePlaces(s)
+
+
+def said(nlu, site, text):
+    _, world, places = site
+    return nlu.understand(text, world, places)
+
+
+def target(r):
+    return (r["command"] or {}).get("target") or {}
+
+
+# --- words that change how or where the robot goes: refused, never dropped ----------------------
+@pytest.mark.parametrize("text, word", [
+    ("go halfway to the kitchen", "halfway"),   # it would go all the way
+    ("go almost to the cone", "almost"),
+    ("go backwards to the kitchen", "backwards"),
+    ("go to the kitchen twice", "twice"),       # it would go once
+    ("go to the cone sideways", "sideways"),
+    ("go to the kitchen then to the lab twice", "twice"),
+])
+def test_an_unknown_word_that_qualifies_the_going_is_refused_naming_it(nlu, site1, text, word):
+    r = said(nlu, site1, text)
+    assert r["command"] is None and r["code"] == rs.UNKNOWN_WORD, r
+    assert repr(word) in r["no_match"]
+
+
+@pytest.mark.parametrize("text, cls", [
+    ("go directly to the kitchen", None),
+    ("go straight to the cone", "cone"),
+    ("go to the fridge pls", "refrigerator"),
+    ("drive up to the black monitor", "monitor"),
+    ("hey robot, would you mind going to the cone", "cone"),
+    ("go to the cup sitting by the white sink", "cup"),  # a participle that goes on into its relation
+])
+def test_fillers_politeness_and_participles_before_a_relation_change_nothing(nlu, site1, text, cls):
+    r = said(nlu, site1, text)
+    assert r["command"] is not None, r["no_match"]
+    if cls:
+        assert target(r)["cls"] == cls
+    else:
+        assert r["command"]["place"] == "kitchen"
+
+
+# --- 'the office chair' is a chair, in the office ----------------------------------------------
+def test_a_place_and_class_compound_is_read_as_the_object_in_the_place():
+    words, notes = place_compounds("go to the kitchen sink".split())
+    assert words == "go to the sink in the kitchen".split() and notes == ["read 'kitchen sink' as 'sink in the kitchen'"]
+    assert place_compounds("go to the meeting room chairs".split())[0] == "go to the chairs in the meeting room".split()
+    assert place_compounds("go to the car park".split())[0] == "go to the car park".split()  # a place holding a class
+    assert place_compounds("go to the kitchen".split())[0] == "go to the kitchen".split()
+
+
+def test_compounds_ground_to_the_object_not_to_the_place(nlu, site1):
+    sink = said(nlu, site1, "go to the kitchen sink")
+    assert target(sink)["cls"] == "sink" and target(sink)["scene"] == "kitchen"
+    chairs = said(nlu, site1, "go to the farthest conference room chair")
+    assert target(chairs)["cls"] == "chair" and target(chairs)["scene"] == "conference_room"
+    # the office holds no chair: refused as absent (not a drive to the office), naming the reading
+    office = said(nlu, site1, "go to the office chair")
+    assert office["command"] is None and office["code"] == rs.ABSENT_OBJECT
+    assert "chair in the office" in office["no_match"]
+
+
+# --- a place the site lacks is a place, not an unknown object ----------------------------------
+@pytest.mark.parametrize("text, place", [
+    ("head to the bedroom", "bedroom"), ("drive into the garage", "garage"),
+    ("could you go to the bathroom", "bathroom"), ("go to the break room", "break room"),
+    ("go to the cup in the bedroom", "bedroom"), ("go to the farthest cup in the zoo", "zoo"),
+])
+def test_places_the_site_lacks_are_refused_as_places(nlu, site1, text, place):
+    r = said(nlu, site1, text)
+    assert r["command"] is None and r["code"] == rs.UNKNOWN_PLACE, r
+    assert f"has no {place}" in r["no_match"] and "kitchen" in r["no_match"]  # it names the places it has
+
+
+def test_the_place_words_are_places_and_not_objects():
+    lex = ClassLexicon.load()
+    assert {("bedroom",), ("garage",), ("bathroom",), ("living", "room")} <= lex.place_words
+    assert not {("desk",), ("door",), ("chair",), ("kitchen",), ("cup",)} & lex.place_words
+    assert lex.place_names("go from the living room to the garage".split()) == ["living room", "garage"]
+
+
+def test_unknown_objects_stay_unknown_words(nlu, site1):
+    r = said(nlu, site1, "go to the desk")
+    assert r["code"] == rs.UNKNOWN_WORD and "'desk'" in r["no_match"]
+
+
+# --- going near a thing is going to it --------------------------------------------------------
+@pytest.mark.parametrize("text, cls", [
+    ("go near the potted plant", "potted_plant"), ("get close to the cone", "cone"),
+    ("go right next to the white microwave", "microwave"), ("drive beside the cone", "cone"),
+])
+def test_going_near_a_thing_is_going_to_it(nlu, site1, text, cls):
+    r = said(nlu, site1, text)
+    assert target(r).get("cls") == cls, r["no_match"]
+    assert any("as '" in n for n in r["notes"])  # says how it read it
+
+
+def test_going_by_a_thing_is_not_read_as_going_to_it():
+    assert go_near("go by the cone".split()) == ("go by the cone".split(), [])
+    assert go_near("go to the chair near the cone".split())[0] == "go to the chair near the cone".split()
