@@ -204,6 +204,7 @@ def score_model(model, truth: list[dict], classes: list[str]) -> dict:
             "truth": {c: sum(1 for g in truth if g["cls"] == c) for c in classes},
             "precision": round(tp / max(len(model), 1), 3), "recall": round(tp / max(len(truth), 1), 3),
             "centre_error_m_median": round(float(np.median(errors)), 3) if errors else None, "duplicates": dups,
+            "missed": [g.get("id", g["cls"]) for i, g in enumerate(truth) if i not in used],
             "model": [{"cls": m.cls, "center": [round(float(v), 2) for v in m.center], "score": round(m.score, 2),
                        "views": len(m.observations)} for m in model]}
 

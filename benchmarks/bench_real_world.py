@@ -49,11 +49,18 @@ def frame_number(name: str) -> int:
     return int(name.split("-")[1])
 
 
-def observations(backend: str, path: Path, min_score: float = 0.2) -> list:
+# how the detector looks at each frame (PipelineConfig fields): the plain single look, the mirrored image
+# as a second look (stages.mirror), the whole frame and 2x2 tiles for every class (stages.tiles)
+LOOKS: dict[str, dict] = {"plain": {}, "mirror-max": {"mirror": "max"}, "mirror-mean": {"mirror": "mean"},
+                          "tiles2": {"tiles": 2}, "mirror-max+tiles2": {"mirror": "max", "tiles": 2}}
+
+
+def observations(backend: str, path: Path, min_score: float = 0.2, look: str = "plain") -> list:
     """Every frame through the agent (dataset poses) and the pipeline (all project classes, B's
-    stages, detections from ``min_score``): [(frame number, [ObjectObservation])], cached."""
+    stages, detections from ``min_score``, the detector's ``look`` of :data:`LOOKS`):
+    [(frame number, [ObjectObservation])], cached."""
     CACHE.mkdir(parents=True, exist_ok=True)
-    cache = CACHE / f"{backend}_{min_score}.pkl"
+    cache = CACHE / f"{backend}_{min_score}{'' if look == 'plain' else '_' + look}.pkl"
     if cache.exists():
         return pickle.loads(cache.read_bytes())
     from perception_worker.frame import Frame
@@ -71,7 +78,7 @@ def observations(backend: str, path: Path, min_score: float = 0.2) -> list:
         Agent(AgentConfig(keyframes={"distance": 0.0, "angle_deg": 0.0}), store, None).run(src, rate=0)
         numbers = [frame_number(src.seq.frames[i].depth.name.split(".")[0]) for i, *_ in src.trajectory]
         det = load_detector(backend, path, score_threshold=min_score)
-        pipe = Pipeline(det, PipelineConfig(min_score=min_score, class_min_score={}))
+        pipe = Pipeline(det, PipelineConfig(min_score=min_score, class_min_score={}, **LOOKS[look]))
         plan = parse_classifiers(None)  # B: every classifier
         for n, e in zip(numbers, [e for e in store.entries if e.sensor == "rgbd"]):
             res = pipe.process(Frame.from_payload(encode(store.message(e))), plan)
@@ -132,14 +139,16 @@ def evaluate(obs: list, truth: list[dict], frames: range, cfg: FusionConfig, cla
 PRESETS = ROOT / "deploy" / "real"  # one PipelineConfig per COCO model file: deploy.demo --real loads it
 
 
-def preset(obs: list, truth: list[dict]) -> PipelineConfig:
+def preset(obs: list, truth: list[dict], look: str = "plain", floors: bool = True) -> PipelineConfig:
     """The real-room worker config of a backend: the fusion's real-room tools, thresholds and views
-    per class calibrated on :data:`TUNE_FRAMES`."""
+    per class calibrated on :data:`TUNE_FRAMES` (on observations made with the detector's ``look``,
+    which the config then keeps); ``floors``: the weak floors too, else the worker's ``min_score``."""
     fusion = FusionConfig(min_observations=2, split_frames=True, class_size=CLASS_SIZE, class_height=CLASS_HEIGHT,
                           yield_radius=0.3)
-    th, mv, wk = calibrate(obs, truth, TUNE_FRAMES, fusion)
+    th, mv, wk = calibrate(obs, truth, TUNE_FRAMES, fusion, weak=floors)
+    wk = wk if floors else {}
     return PipelineConfig(detector_score=min(th.values()), class_min_score=th, class_weak_score=wk, geometry_always=True,
-                          fusion=fusion.model_copy(update={"class_min_observations": mv}))
+                          fusion=fusion.model_copy(update={"class_min_observations": mv}), **LOOKS[look])
 
 
 def product(backend: str, path: Path, cfg: PipelineConfig, truth: list[dict]) -> dict:
@@ -181,6 +190,9 @@ def main() -> None:
     ap.add_argument("--tiles", type=int, default=0, help="with --product: also the preset with cups detected on NxN "
                     "tiles (PipelineConfig.tiles, tile_classes=[cup]), and the cost per frame")
     ap.add_argument("--backend", choices=sorted(MODELS), help="only this backend")
+    ap.add_argument("--look", choices=list(LOOKS), default="plain", help="how the detector looks at each frame "
+                    "(the observations, the calibration and the preset: mirror = the mirrored image as a second "
+                    "look, tiles2 = 2x2 tiles for every class); with --product also the committed preset, same process")
     args = ap.parse_args()
     truth = json.loads(OBJECTS.read_text())["objects"]
     out = {}
@@ -188,7 +200,7 @@ def main() -> None:
         if not path.exists() or (args.backend and backend != args.backend):
             continue
         t = time.perf_counter()
-        obs = observations(backend, path)
+        obs = observations(backend, path, look=args.look)
         print(f"{backend}: {sum(len(o) for _, o in obs)} observations ({time.perf_counter() - t:.0f} s)")
         rows = {}
         low = {"sink": 0.2}
@@ -216,14 +228,17 @@ def main() -> None:
                 r = evaluate(obs, truth, frames, cfg, cm, weak_below=wk)
                 rows[f"{name} / {part}"] = r
                 print(f"  {name:<40} {part:<18} P {r['precision']:.2f} R {r['recall']:.2f} "
-                      f"({r['objects']} objects: {Counter(m['cls'] for m in r['model'])})")
+                      f"({r['objects']} objects: {Counter(m['cls'] for m in r['model'])}; missed {r['missed']})")
         if args.write_presets:
             PRESETS.mkdir(parents=True, exist_ok=True)
-            (PRESETS / f"{path.stem}.json").write_text(preset(obs, truth).model_dump_json(indent=1) + "\n")
+            (PRESETS / f"{path.stem}.json").write_text(preset(obs, truth, args.look).model_dump_json(indent=1) + "\n")
             print(f"  preset → {PRESETS / (path.stem + '.json')}")
         if args.product:
             cfg = PipelineConfig.model_validate_json((PRESETS / f"{path.stem}.json").read_text())
             runs = [("preset as a worker runs it", cfg)]
+            if args.look != "plain" and not args.write_presets:
+                runs += [(f"{args.look}: calibrated, floor 0.35", preset(obs, truth, args.look, floors=False)),
+                         (f"{args.look}: calibrated with floors", preset(obs, truth, args.look))]
             if args.tiles:
                 runs.append((f"preset + cups on {args.tiles}x{args.tiles} tiles",
                              cfg.model_copy(update={"tiles": args.tiles, "tile_classes": ["cup"]})))
@@ -231,7 +246,7 @@ def main() -> None:
                 for part, r in product(backend, path, c, truth).items():
                     rows[f"{tag} / {part}"] = r
                     print(f"  {tag:<40} {part:<18} P {r['precision']:.2f} R {r['recall']:.2f} "
-                          f"({r['objects']} objects: {Counter(m['cls'] for m in r['model'])}); "
+                          f"({r['objects']} objects: {Counter(m['cls'] for m in r['model'])}; missed {r['missed']}); "
                           f"{r['ms_per_frame']:.0f} ms/frame")
         out[backend] = {"thresholds": {n: cm for n, _, cm, _ in variants}, "weak_floors": {n: w for n, *_, w in variants},
                         "views": {n: c.class_min_observations for n, c, *_ in variants}, "rows": rows}

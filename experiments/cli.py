@@ -40,6 +40,10 @@ def tables(
     poses: Annotated[int, typer.Option(min=0, help="also judge B and OF+AP from this many robot poses spread evenly "
                                        "along each route (0: off; the worker keeps a result cache for this part)")] = 0,
     poses_only: Annotated[bool, typer.Option("--poses-only", help="only the --poses part, not the start-pose tables")] = False,
+    tiles: Annotated[int, typer.Option(min=0, max=4, help="the --poses part: the worker also detects the asked "
+                                       "--tile-class classes on NxN tiles (PipelineConfig.tiles; 0: off)")] = 0,
+    tile_class: Annotated[list[str] | None, typer.Option("--tile-class", help="with --tiles: tile only these "
+                                                           "asked classes (repeatable; default: every asked one)")] = None,
 ) -> None:
     """Tables 1-2: perception runtime and objects under B, OF, AP, OF+AP, measured side by side in one
     deployment (router, observation store, perception worker, NLU service) on the same stored frames.
@@ -50,7 +54,8 @@ def tables(
     # ``nlu-server --help`` and the NLU's own commands do not pay for them
     from experiments.tables import print_tables, run_tables
     report = run_tables(site, detector=detector, camera_every=camera_every, repeats=repeats, processes=processes,
-                        quiet=as_json, figures_dir=figures, poses=poses, poses_only=poses_only)
+                        quiet=as_json, figures_dir=figures, poses=poses, poses_only=poses_only, tiles=tiles,
+                        tile_classes=tile_class)
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=1))

@@ -160,10 +160,12 @@ class Deployment:
     ``workers``: how many perception workers (``w1``, ``w2``, …; the NLU service shards over them)."""
 
     def __init__(self, site: str, camera_every: int, detector: str, processes: int, robot: str = "husky1",
-                 oracle_labels: dict | None = None, cache: bool = False, workers: int = 1):
+                 oracle_labels: dict | None = None, cache: bool = False, workers: int = 1,
+                 worker_config: PipelineConfig | None = None):
         self.site, self.camera_every, self.detector, self.processes, self.robot = (
             site, camera_every, detector, processes, robot)
         self.oracle_labels, self.cache, self.workers = oracle_labels, cache, workers
+        self.worker_config = worker_config  # the workers' PipelineConfig (None: their default)
 
     def __enter__(self) -> "Deployment":
         self._tmp = tempfile.TemporaryDirectory(prefix="cnlu-tables-")
@@ -181,10 +183,14 @@ class Deployment:
             # the route's labels are the true ones, exact where the robot crosses into the next place
             self.launcher.start("store", [PY, "-m", "robot_agent.cli", "serve-store", str(tmp / "store.mcap"),
                                           "--robot", self.robot, "--connect", self.ep, "--place-cuts"], ready_timeout=60)
+            extra: list[str] = []
+            if self.worker_config is not None:
+                (tmp / "worker.json").write_text(self.worker_config.model_dump_json())
+                extra = ["--config", str(tmp / "worker.json")]
             for i in range(1, self.workers + 1):
                 self.launcher.start("worker" if i == 1 else f"worker{i}",
                                     worker_cmd(self.ep, f"w{i}", spec, self.processes,
-                                               tmp / "results.sqlite" if self.cache else None), ready_timeout=120)
+                                               tmp / "results.sqlite" if self.cache else None, *extra), ready_timeout=120)
             self.launcher.start("nlu", nlu_cmd(self.ep, "nlu1"), ready_timeout=120)
         except BaseException:
             self.__exit__(None, None, None)
@@ -298,7 +304,8 @@ POSES_PERCEPTION = ("one perception worker with a result cache: the frames are t
                     "only the first world model of each request is computed; runtimes are not measured here")
 
 
-def run_site_poses(site: str, detector: str, camera_every: int, n: int, processes: int) -> tuple[list[dict], dict]:
+def run_site_poses(site: str, detector: str, camera_every: int, n: int, processes: int,
+                   worker_config: PipelineConfig | None = None) -> tuple[list[dict], dict]:
     """The table's instructions of ``site`` (the paper's six, then the relation rows:
     :func:`table_instructions`) judged from ``n`` poses along the route (:func:`route_poses`).
 
@@ -321,7 +328,8 @@ def run_site_poses(site: str, detector: str, camera_every: int, n: int, processe
     rows: list[dict] = []
     con.print(f"{site}: {len(payloads)} frames; judging {len(texts)} instructions from {len(poses)} poses "
               f"along the route ({POSES_PERCEPTION})")
-    with Deployment(site, camera_every, detector, processes, oracle_labels=labels, cache=True) as dep, open_session(dep.ep) as s:
+    with Deployment(site, camera_every, detector, processes, oracle_labels=labels, cache=True,
+                    worker_config=worker_config) as dep, open_session(dep.ep) as s:
         send_instruction(s, "go to the nearest cup", "husky1", Mode.OF_AP, timeout=120, dry_run=True)  # warm-up
         published: queue.Queue = queue.Queue()  # (attachment, world model) the service grounded in: B's, for a miss's cause
         sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(
@@ -404,9 +412,12 @@ def pose_summary(rows: list[dict]) -> dict:
 
 def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20, repeats: int = 3,
                processes: int = 1, quiet: bool = False, figures_dir: Path | None = None,
-               poses: int = 0, poses_only: bool = False) -> dict:
+               poses: int = 0, poses_only: bool = False, tiles: int = 0, tile_classes: list[str] | None = None) -> dict:
     """The start-pose tables (unless ``poses_only``) and, with ``poses`` > 0, the instructions
-    judged from that many poses along each route (``report["poses"]``, ``report["poses_summary"]``)."""
+    judged from that many poses along each route (``report["poses"]``, ``report["poses_summary"]``).
+    ``tiles`` ≥ 2: the poses part's worker also detects ``tile_classes`` (of those asked) on that many
+    tiles a side (``PipelineConfig.tiles``)."""
+    worker = PipelineConfig(tiles=tiles, tile_classes=tile_classes) if tiles >= 2 else None
     rows, info, pose_rows = [], {}, []
     for site in sites:
         if not poses_only:
@@ -414,11 +425,12 @@ def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20,
             rows += r
             info[site] = i
         if poses > 0:
-            r, i = run_site_poses(site, detector, camera_every, poses, processes)
+            r, i = run_site_poses(site, detector, camera_every, poses, processes, worker)
             pose_rows += r
             info.setdefault(site, {})["poses"] = i
     m = machine() | {"detector": detector, "repeats": repeats, "camera_every": camera_every,
-                     "worker_processes": processes, "sites": info}
+                     "worker_processes": processes, "sites": info,
+                     "tiles": {"n": tiles, "classes": tile_classes} if worker else None}
     report = {"rows": rows, "machine": m}
     if poses > 0:
         m["poses"] = poses

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -142,6 +143,10 @@ class PipelineConfig(BaseModel):
                        "detector runs per frame and asked pass)")
     tile_overlap: float = Field(0.2, ge=0, lt=0.5, description="tiles overlap their neighbours by this share")
     tile_classes: list[str] | None = Field(None, description="only these asked classes are tiled (None: every asked one)")
+    mirror: Literal["max", "mean"] | None = Field(None, description="test-time augmentation: also detect on the mirrored image and merge "
+                               "the two looks per class, 'max' (the union, duplicates suppressed) or 'mean' (matched "
+                               "boxes averaged, a box one look finds at half its score); None: off; cost one more "
+                               "detector run per frame and pass (stages.mirror)")
     geometry_always: bool = Field(False, description="run the depth stages (denoise, bbox) on every detection whatever "
                                   "P* asks: the fusion's size priors need the object's size, and OF+AP then places "
                                   "and judges objects as B does")

@@ -25,6 +25,7 @@ from perception_worker.stages import bbox as bbox_stage
 from perception_worker.stages import color as color_stage
 from perception_worker.stages import denoise as denoise_stage
 from perception_worker.stages.detect import detect
+from perception_worker.stages.mirror import mirrored_detect
 from perception_worker.stages.pose import to_map
 from perception_worker.stages.tiles import tiled_detect
 from shared.detection import Detection, Detector, detector_passes
@@ -127,6 +128,10 @@ class Pipeline:
                 rgb, f = self._image(frame, res, part)
                 with _timed(res.timings, "detect"):
                     got = detect(part, rgb, asked, self.cfg.min_score, self.cfg.cross_class_iou, self._class_min)
+                if self.cfg.mirror:
+                    with _timed(res.timings, "mirror"):
+                        got = mirrored_detect(part, rgb, got, asked, self.cfg.min_score, self.cfg.cross_class_iou,
+                                              self._class_min, self.cfg.mirror)
                 tiled = [c for c in asked if self.cfg.tile_classes is None or c in self.cfg.tile_classes]
                 if self.cfg.tiles >= 2 and tiled:
                     with _timed(res.timings, "tiles"):
