@@ -61,6 +61,7 @@ _TRIP_AFTER = {"move": {"to", "towards", "toward", "into", "over", "on", "onto",
                "show": {"me", "us"}, "make": {"your", "a"}, "come": {"to", "towards", "toward", "over", "into", "back"},
                "return": {"to", "towards", "toward", "back", "into"}, "continue": {"to", "on", "towards", "toward"}}
 DIRECTIONAL = frozenset({"to", "towards", "toward", "into", "onto"})
+ROUND_TRIP = frozenset({"back", "again", "here", "home", "please", "now", "afterwards", "after", "that"})
 PERSONS = frozenset({"me", "us", "him", "her", "them", "you", "here", "back", "mom", "mum", "dad", "everyone", "somebody",
                      "someone", "anybody", "anyone"})  # (a detector's 'person' class is an object word)
 # what the robot cannot do: the head verb (and particle) → what it would be asked to do
@@ -446,6 +447,11 @@ def account(words: list[str], text: str = "", known=None) -> Account:
         raise _refuse(rs.NOT_A_COMMAND, f"{text!r} is a question, not a command: the robot does not move (it "
                                         f"answers where-questions: 'where is the red cup'); {rs.CAN_DO}")
     raw = [r for r in _clauses(words) if _strip_preamble(r)]
+    for r in raw[1:]:  # 'go to the kitchen and back': a round trip, not a step backwards
+        c = _strip_preamble(r)
+        if c[0] == "back" and set(c) <= ROUND_TRIP:
+            raise _cannot(" ".join(c), "go back to where I started (say where to go next, e.g. 'go to the "
+                                       "kitchen, then go to the office')")
     motions: list[Motion] = []
     kinds = [_clause(_strip_preamble(r), motions, text, known) for r in raw]
     goals = sum((k == "trip" or _strip_preamble(r)[0] in DIRECTIONAL or

@@ -56,18 +56,22 @@ class ClassLexicon:
     def plurals(self, cls: str) -> list[tuple[str, ...]]:
         return list(self.plural.get(cls, ()))
 
-    def place_names(self, words: list[str]) -> list[str]:
-        """The names of places (not the site's own) in a word sequence, longest first: ['living room']."""
+    def place_spans(self, words: list[str]) -> list[tuple[int, int]]:
+        """Where names of places (not the site's own) stand in a word sequence, longest first: (start, end)."""
         out, i = [], 0
         while i < len(words):
             for n in range(min(3, len(words) - i), 0, -1):
                 if tuple(words[i:i + n]) in self.place_words:
-                    out.append(" ".join(words[i:i + n]))
+                    out.append((i, i + n))
                     i += n
                     break
             else:
                 i += 1
         return out
+
+    def place_names(self, words: list[str]) -> list[str]:
+        """The names of places (not the site's own) in a word sequence: ['living room', 'garage']."""
+        return [" ".join(words[i:j]) for i, j in self.place_spans(words)]
 
     def class_of(self, words) -> tuple[str, bool] | None:
         """(class, plural) of a whole name (``("dining", "table")``), or None."""

@@ -702,10 +702,16 @@ class NLU:
         if not unknown:
             return []
         words = [w for _, w in parsed.tree.leaves()]
-        names = [n for n in ClassLexicon.load().place_names(words) if set(n.split()) & unknown]
-        names += [f"{a} room" for a, b in pairwise(words) if a in unknown and b in ("room", "rooms")
-                  and not any(a in n.split() for n in names)]
-        return names
+        spans = ClassLexicon.load().place_spans(words)
+        spans += [(i, i + 2) for i, (a, b) in enumerate(pairwise(words)) if a in unknown and b in ("room", "rooms")
+                  and not any(s <= i < e for s, e in spans)]
+        names = []
+        for i, j in sorted(spans):
+            while i > 0 and words[i - 1] in unknown and words[i - 1] not in DETERMINERS:
+                i -= 1  # 'the charging station', 'the front porch'
+            if set(words[i:j]) & unknown:
+                names.append(" ".join(words[i:j]))
+        return list(dict.fromkeys(names))
 
     @staticmethod
     def _place_refusal(names: list[str], places=None) -> tuple[str, str]:

@@ -57,14 +57,17 @@ def place_compounds(words: list[str], lexicon: ClassLexicon | None = None) -> tu
     """``words`` with every *place + class name* compound read as *class name in the place*, and a
     note for each one rewritten. A place name that itself holds a class name ('car park') stays a place."""
     lexicon = lexicon or ClassLexicon.load()
+    plain = [w[:-2] if w.endswith("'s") else w for w in words]  # 'the kitchen's sink'
     out, notes, i = [], [], 0
     while i < len(words):
-        p = _place_at(words, i)
+        p = _place_at(plain, i)
+        if p and any(w.endswith("'s") for w in words[i:i + p - 1]):
+            p = 0  # a possessive inside a place's name
         c = _class_at(words, i + p, lexicon) if p else 0
         if p and c:
-            place, thing = words[i:i + p], words[i + p:i + p + c]
+            place, thing = plain[i:i + p], words[i + p:i + p + c]
             out += thing + ["in", "the"] + place
-            notes.append(f"read {' '.join(place + thing)!r} as {' '.join(thing + ['in', 'the'] + place)!r}")
+            notes.append(f"read {' '.join(words[i:i + p] + thing)!r} as {' '.join(thing + ['in', 'the'] + place)!r}")
             i += p + c
         else:
             out.append(words[i])

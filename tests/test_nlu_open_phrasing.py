@@ -122,3 +122,28 @@ def test_going_near_a_thing_is_going_to_it(nlu, site1, text, cls):
 def test_going_by_a_thing_is_not_read_as_going_to_it():
     assert go_near("go by the cone".split()) == ("go by the cone".split(), [])
     assert go_near("go to the chair near the cone".split())[0] == "go to the chair near the cone".split()
+
+
+def test_a_possessive_place_is_a_compound_too(nlu, site1):
+    assert place_compounds("go to the kitchen's sink".split())[0] == "go to the sink in the kitchen".split()
+    r = said(nlu, site1, "go to the lab's monitor")
+    assert target(r)["cls"] == "monitor" and target(r)["scene"] == "laboratory"
+    assert said(nlu, site1, "go to bob's office")["command"] is None  # a person's office is not any office
+
+
+def test_a_place_named_with_unknown_words_is_named_whole(nlu, site1):
+    r = said(nlu, site1, "go to the charging station")
+    assert r["code"] == rs.UNKNOWN_PLACE and "has no charging station" in r["no_match"]
+
+
+# --- 'and back' is a round trip, not a step backwards ------------------------------------------
+@pytest.mark.parametrize("text", ["go to the kitchen and back", "go to the kitchen and then back",
+                                  "go to the kitchen and the lab and back"])
+def test_a_round_trip_is_refused_not_read_as_backing_up(nlu, site1, text):
+    r = said(nlu, site1, text)
+    assert r["command"] is None and r["code"] == rs.UNSUPPORTED_ACTION and "where I started" in r["no_match"]
+
+
+def test_backing_up_after_a_trip_is_still_a_motion(nlu, site1):
+    steps = said(nlu, site1, "go to the kitchen and back up")["command"]["steps"]
+    assert steps[0]["place"] == "kitchen" and steps[1]["action"] == "move" and steps[1]["distance_m"] < 0
