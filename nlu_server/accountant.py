@@ -464,8 +464,9 @@ def account(words: list[str], text: str = "", known=None) -> Account:
     moves = [i for i, k in enumerate(kinds) if k == "motion"]
     if not moves:
         acc = Account("trip", _go_to(_then_to(_trailers_off(_greeting_off(words)))), [], speed, notes, goals=goals)
-        if goals >= 3:  # the grammar reads two steps at most: each goal its own trip, in order
-            acc.parts = _parts(raw, kinds)
+        listed = goals == 2 and any(_strip_preamble(r)[0] in ("the", "a", "an") for r in raw[1:])
+        if goals >= 3 or listed:  # the grammar reads two steps at most, and 'X and the Y' not at all:
+            acc.parts = _parts(raw, kinds)  # each goal its own trip, in order
         return acc
     # a trip with motions before and/or after it: 'turn around and go to the office'
     trip = [i for i, k in enumerate(kinds) if k != "motion"]

@@ -57,7 +57,7 @@ def place_compounds(words: list[str], lexicon: ClassLexicon | None = None) -> tu
     """``words`` with every *place + class name* compound read as *class name in the place*, and a
     note for each one rewritten. A place name that itself holds a class name ('car park') stays a place."""
     lexicon = lexicon or ClassLexicon.load()
-    plain = [w[:-2] if w.endswith("'s") else w for w in words]  # 'the kitchen's sink'
+    plain = [w.removesuffix("'s") for w in words]  # 'the kitchen's sink'
     out, notes, i = [], [], 0
     while i < len(words):
         p = _place_at(plain, i)

@@ -6,7 +6,8 @@ A word the robot does not know is read as a known word only when it is a slip of
   English frequency list, 160 000 words), not by the robot's own vocabulary: ``come``, ``mark``,
   ``daniel`` and ``tap`` are English, so they stay what they are and are named unknown;
 - it is longer than a short word (:data:`SHORT`): a one-letter edit of a short word is another
-  word as often as a slip;
+  word as often as a slip; a short word is read only as the one function word that two of its
+  letters swapped give ('teh' → 'the', 'adn' → 'and'), never as an object or a verb;
 - the nearest known words (Damerau-Levenshtein, 1 edit up to 6 letters, else 2) all have one
   role (an object, a modifier, a verb, a function word), and the correction has the role the
   sentence gives that position (never a verb right after a determiner);
@@ -90,8 +91,12 @@ class Speller:
         stem = self.singular(word)
         if stem is not None:
             return stem
-        if len(word) <= SHORT or not word.isalpha() or word in self.english:
+        if not word.isalpha() or word in self.english:
             return None
+        if len(word) <= SHORT:  # only a swap of two letters of a function word: 'teh' → 'the', 'adn' → 'and'
+            swaps = {word[:i] + word[i + 1] + word[i] + word[i + 2:] for i in range(len(word) - 1)}
+            into = [w for w in swaps if self.roles.get(w) == frozenset({"function"})]
+            return into[0] if len(into) == 1 else None
         limit = 1 if len(word) <= 6 else 2
         found: list[tuple[int, str]] = []
         for n in range(len(word) - limit, len(word) + limit + 1):

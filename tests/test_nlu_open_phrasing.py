@@ -147,3 +147,17 @@ def test_a_round_trip_is_refused_not_read_as_backing_up(nlu, site1, text):
 def test_backing_up_after_a_trip_is_still_a_motion(nlu, site1):
     steps = said(nlu, site1, "go to the kitchen and back up")["command"]["steps"]
     assert steps[0]["place"] == "kitchen" and steps[1]["action"] == "move" and steps[1]["distance_m"] < 0
+
+
+def test_two_goals_listed_with_and_are_a_plan_in_the_order_said(nlu, site1):
+    steps = said(nlu, site1, "go to the lab and the kitchen")["command"]["steps"]
+    assert [s.get("place") for s in steps] == ["laboratory", "kitchen"]
+    steps = said(nlu, site1, "go to the keyboard and the monitor")["command"]["steps"]
+    assert [s["target"]["cls"] for s in steps] == ["keyboard", "monitor"]
+
+
+def test_a_short_slip_is_read_only_as_a_function_word(nlu, site1):
+    assert said(nlu, site1, "go to teh office")["command"]["place"] == "office"
+    sp = nlu.parser.speller
+    assert sp.correct("teh") == "the" and sp.correct("adn") == "and"
+    assert sp.correct("cpu") is None  # never 'cup': an object is not a short slip's reading
