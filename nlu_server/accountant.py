@@ -61,6 +61,7 @@ _TRIP_AFTER = {"move": {"to", "towards", "toward", "into", "over", "on", "onto",
                "show": {"me", "us"}, "make": {"your", "a"}, "come": {"to", "towards", "toward", "over", "into", "back"},
                "return": {"to", "towards", "toward", "back", "into"}, "continue": {"to", "on", "towards", "toward"}}
 DIRECTIONAL = frozenset({"to", "towards", "toward", "into", "onto"})
+_FETCH = frozenset({"get", "bring", "take", "show", "make"})  # verbs of going that, after 'to', are fetching
 ROUND_TRIP = frozenset({"back", "again", "here", "home", "please", "now", "afterwards", "after", "that"})
 PERSONS = frozenset({"me", "us", "him", "her", "them", "you", "here", "back", "mom", "mum", "dad", "everyone", "somebody",
                      "someone", "anybody", "anyone"})  # (a detector's 'person' class is an object word)
@@ -452,6 +453,19 @@ def account(words: list[str], text: str = "", known=None) -> Account:
         if c[0] == "back" and set(c) <= ROUND_TRIP:
             raise _cannot(" ".join(c), "go back to where I started (say where to go next, e.g. 'go to the "
                                        "kitchen, then go to the office')")
+    for r in raw:  # 'go to the kitchen to get a drink': the purpose is an action too, never dropped
+        c = _strip_preamble(r)
+        for i in range(2, len(c) - 1):
+            if c[i] == "to" and c[i + 1] in UNSUPPORTED and c[i + 1] not in NAV_VERBS - _FETCH and c[:i].count("to"):
+                raise _cannot(" ".join(c[i:i + 3]), UNSUPPORTED[c[i + 1]])
+    if len(raw) > 1 and _strip_preamble(raw[-1]) in (["stop"], ["stop", "there"], ["stop", "please"]):
+        notes.append(f"{' '.join(_strip_preamble(raw[-1]))!r}: the robot stops at its goal")
+        raw = raw[:-1]  # 'go to the sink and stop': the trip (never a stop instead of it)
+        words = [w for r in raw for w in (*r, "and")][:-1]
+    if len(raw) > 1 and set(_strip_preamble(raw[0])) <= STOP_VERBS | STOP_TAIL and _strip_preamble(raw[0])[0] in STOP_VERBS:
+        notes.append(f"{' '.join(_strip_preamble(raw[0]))!r}: the new goal replaces what the robot was doing")
+        raw = raw[1:]  # 'stop and go to the kitchen': the trip (never a stop that drops it)
+        words = [w for r in raw for w in (*r, "and")][:-1]
     motions: list[Motion] = []
     kinds = [_clause(_strip_preamble(r), motions, text, known) for r in raw]
     goals = sum((k == "trip" or _strip_preamble(r)[0] in DIRECTIONAL or

@@ -161,3 +161,26 @@ def test_a_short_slip_is_read_only_as_a_function_word(nlu, site1):
     sp = nlu.parser.speller
     assert sp.correct("teh") == "the" and sp.correct("adn") == "and"
     assert sp.correct("cpu") is None  # never 'cup': an object is not a short slip's reading
+
+
+# --- a stop beside a trip never replaces it; a purpose is an action too --------------------------
+@pytest.mark.parametrize("text, place", [("go to the kitchen and stop", "kitchen"),
+                                         ("stop and go to the lab", "laboratory"),
+                                         ("stop, then go to the lab", "laboratory")])
+def test_a_stop_beside_a_trip_is_the_trip(nlu, site1, text, place):
+    r = said(nlu, site1, text)
+    assert r["command"]["action"] == "navigate" and r["command"]["place"] == place
+    assert any("stop" in n for n in r["notes"])
+
+
+def test_a_trip_to_an_object_and_stop_goes_to_the_object(nlu, site1):
+    r = said(nlu, site1, "go to the sink in the kitchen and stop")
+    assert target(r)["cls"] == "sink"
+
+
+@pytest.mark.parametrize("text, action", [("go to the kitchen to get a drink", "get"),
+                                          ("go to the kitchen to see if there is a cup", "see"),
+                                          ("go to the lab to pick up the cup", "pick")])
+def test_a_purpose_the_robot_cannot_do_refuses_the_whole_instruction(nlu, site1, text, action):
+    r = said(nlu, site1, text)
+    assert r["command"] is None and r["code"] == rs.UNSUPPORTED_ACTION and f"to {action}" in r["no_match"]
