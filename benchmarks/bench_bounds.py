@@ -8,8 +8,13 @@ the executor's refusal) is measured in this process: a :class:`robot_agent.servi
 with the simulated executor on the same router (its RSS is this process's).
 
 Over-limit requests (each must be refused with a code, within 50 ms): the issue's ``scenes`` =
-"hallway" × 1000, a 50 MB id, a 20 000-step plan, the place ``../../etc/passwd``, a 2 MB
-instruction, a 100-character robot name. Worst accepted: every scene label and every classifier
+"hallway" × 1000, a 20 000-step plan, the place ``../../etc/passwd``, a 2 MB instruction, a
+100-character robot name, and requests just under the routers' request filter
+(``REQUEST_FILTER_BYTES``, 128 KiB: the largest over-limit request that reaches a service).
+Requests over the filter (16 MB) and over the transport's message limit (50 MB,
+``LINK_MESSAGE_BYTES``) never reach the service: ``dropped by the router``; the time printed for
+them is when the sender's get ended (the filter ends it at once; a message over the link's limit
+is dropped on receipt, unrouted, and the get ends at its timeout, 2 s here). Worst accepted: every scene label and every classifier
 (B) with 16-entry lists and 64-character ids; a 2000-character instruction; a 16-step plan.
 
     python benchmarks/bench_bounds.py [--repeat 5] [--json out.json]
@@ -35,6 +40,8 @@ import typer
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from shared.zenoh_config import REQUEST_FILTER_BYTES  # noqa: E402
+
 app = typer.Typer(add_completion=False, help=__doc__)
 
 
@@ -58,6 +65,9 @@ def raw(schema: str, **body) -> bytes:
     return msgpack.packb({"schema": schema, **body}, use_bin_type=True)
 
 
+DROPPED = "dropped by the router"
+
+
 def ask(session, key: str, payload: bytes, timeout: float = 30.0) -> tuple[str, float]:
     """``ok`` or the error code, and the seconds to the answer."""
     from shared.messages import ErrorMsg, decode
@@ -69,9 +79,9 @@ def ask(session, key: str, payload: bytes, timeout: float = 30.0) -> tuple[str, 
             return "ok", dt
         try:
             return decode(r.err.payload.to_bytes(), ErrorMsg).code, dt
-        except Exception:  # noqa: BLE001 - zenoh's own "Timeout"
-            return r.err.payload.to_bytes()[:40].decode(errors="replace"), dt
-    return "no answer", time.perf_counter() - t0
+        except Exception:  # noqa: BLE001 - zenoh's own "Timeout": nothing answered
+            return DROPPED if len(payload) > REQUEST_FILTER_BYTES else r.err.payload.to_bytes()[:40].decode(errors="replace"), dt
+    return DROPPED if len(payload) > REQUEST_FILTER_BYTES else "no answer", time.perf_counter() - t0
 
 
 def command_path(session, robot: str = "husky1"):
@@ -101,7 +111,7 @@ def command(pub, statuses, got, payload: bytes, timeout: float = 5.0) -> tuple[s
     t0 = time.perf_counter()
     pub.put("robots/husky1/cmd", payload)
     if not got.wait(timeout):
-        return "no status", time.perf_counter() - t0
+        return DROPPED if len(payload) > REQUEST_FILTER_BYTES else "no status", time.perf_counter() - t0
     st = decode(statuses[0], Status)
     return ("failed: " + st.message[:30]) if st.state == "failed" else st.state, time.perf_counter() - t0
 
@@ -117,25 +127,35 @@ def main(repeat: Annotated[int, typer.Option(help="tries per request (medians)")
 
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     ep = f"tcp/127.0.0.1:{free_port()}"
+    dropped_timeout = 2.0  # a request the transport drops is answered by nothing: the sender's get ends here
     py, env = sys.executable, child_env()
     target = {"id": "cup_1", "cls": "cup", "center": [1.0, 1.0, 0.5]}
     step = {"action": "navigate", "place": "kitchen"}
     labels = [*SCENE_LABELS, "unknown"]
+    under = "x" * (REQUEST_FILTER_BYTES - 1024)  # the largest request the routers still deliver
+    big = "x" * 16_000_000  # over the filter, under the link's limit
     build = {
         "over: scenes = hallway x 1000": raw(BuildRequest.SCHEMA, robot="husky1", scenes=["hallway"] * 1000),
         "over: a 50 MB request id": raw(BuildRequest.SCHEMA, robot="husky1", request_id="x" * 50_000_000),
+        "over: a 16 MB request id": raw(BuildRequest.SCHEMA, robot="husky1", request_id=big),
+        "over: a 127 KB request id (under the filter)": raw(BuildRequest.SCHEMA, robot="husky1", request_id=under),
         "over: a 100-character robot": raw(BuildRequest.SCHEMA, robot="r" * 100),
         "worst accepted: 16 labels (9 distinct), B": raw(BuildRequest.SCHEMA, robot="husky1",
                                                          scenes=(labels * 2)[:16], request_id="x" * 64),
     }
     instruct = {
         "over: a 2 MB instruction": raw(InstructRequest.SCHEMA, robot="husky1", text="go to the cup " * 150_000),
+        "over: a 50 MB instruction": raw(InstructRequest.SCHEMA, robot="husky1", text="x" * 50_000_000),
+        "over: a 16 MB instruction": raw(InstructRequest.SCHEMA, robot="husky1", text=big),
+        "over: a 127 KB instruction (under the filter)": raw(InstructRequest.SCHEMA, robot="husky1", text=under),
         "over: a 100-character robot": raw(InstructRequest.SCHEMA, robot="r" * 100, text="go to the cup"),
         "worst accepted: 2000 characters": raw(InstructRequest.SCHEMA, robot="husky1", dry_run=True, timeout_s=20,
                                                text=("go to the nearest cup in the kitchen " * 60)[:2000]),
     }
     commands = {
         "over: a 50 MB command id": raw(Command.SCHEMA, id="x" * 50_000_000, robot="husky1", target=target),
+        "over: a 16 MB command id": raw(Command.SCHEMA, id=big, robot="husky1", target=target),
+        "over: a 127 KB command id (under the filter)": raw(Command.SCHEMA, id=under, robot="husky1", target=target),
         "over: a 20 000-step plan": raw(Command.SCHEMA, id="c1", robot="husky1", action="plan", steps=[step] * 20_000),
         "over: the place ../../etc/passwd": raw(Command.SCHEMA, id="c1", robot="husky1", place="../../etc/passwd"),
         "worst accepted: a 16-step plan": raw(Command.SCHEMA, id="c" * 64, robot="husky1", action="plan",
@@ -157,9 +177,10 @@ def main(repeat: Annotated[int, typer.Option(help="tries per request (medians)")
             svc, sub, statuses, got = command_path(robot_session)
             time.sleep(1.0)
             for service, proc, requests, send in (
-                    ("perception worker", worker, build, lambda p: ask(session, "perception/w1/build", p)),
-                    ("NLU service", nlu, instruct, lambda p: ask(session, "nlu/nlu1/instruct", p)),
-                    ("robot command path (this process)", None, commands, lambda p: command(session, statuses, got, p))):
+                    ("perception worker", worker, build, lambda p: ask(session, "perception/w1/build", p, timeout=dropped_timeout if len(p) > REQUEST_FILTER_BYTES else 30.0)),
+                    ("NLU service", nlu, instruct, lambda p: ask(session, "nlu/nlu1/instruct", p, timeout=dropped_timeout if len(p) > REQUEST_FILTER_BYTES else 30.0)),
+                    ("robot command path (this process)", None, commands, lambda p: command(session, statuses, got, p,
+                                                                             timeout=dropped_timeout if len(p) > REQUEST_FILTER_BYTES else 5.0))):
                 pid = proc.pid if proc is not None else os.getpid()
                 send(next(iter(requests.values())))  # warm-up (first-use allocations)
                 idle = rss_mb(pid)
@@ -174,7 +195,8 @@ def main(repeat: Annotated[int, typer.Option(help="tries per request (medians)")
                                  "median_ms": round(1000 * statistics.median(times), 1), "rss_idle_mb": round(idle, 1),
                                  "rss_after_mb": round(after, 1), "ratio": round(after / idle, 2)})
                     r = rows[-1]
-                    print(f"{service:34s} {what:44s} {r['answer'][:28]:28s} {r['median_ms']:8.1f} ms "
+                    ms = f"{r['median_ms']:.1f}"
+                    print(f"{service:34s} {what:44s} {r['answer'][:28]:28s} {ms:>8s} ms "
                           f"{idle:7.1f} → {after:7.1f} MB ({r['ratio']:.2f}×)", flush=True)
             sub.undeclare()
             svc.close()

@@ -16,6 +16,12 @@ A config's access control (by certificate name) cannot apply to plain listeners:
 listeners are all plain (a ``--listen tcp/...`` override) runs without it and says so. A router
 that dials others (``--connect``) reports within :data:`UPLINK_WARN_S` when no link is up, and
 every loss and return of its links.
+
+Bounded: a message larger than :data:`shared.zenoh_config.LINK_MESSAGE_BYTES` is dropped by the
+router's transport on receipt (``transport/link/rx/max_message_size``; the shipped configs set it,
+and a config that does not gets it here), and a request (query or command) larger than
+:data:`shared.zenoh_config.REQUEST_FILTER_BYTES` is dropped as it comes in (``low_pass_filter``,
+:func:`shared.zenoh_config.request_filters`): an oversized request reaches no service.
 """
 from __future__ import annotations
 
@@ -31,12 +37,14 @@ import typer
 
 from deploy.tls.settings import apply_tls
 from shared.tls_cli import tls_options
-from shared.zenoh_config import DEFAULT_ENDPOINT, ROUTER_PING, TLS_KEY, plain_remote, tls_from_env, zenoh_message
+from shared.zenoh_config import (DEFAULT_ENDPOINT, FILTER_KEY, LINK_MESSAGE_BYTES, ROUTER_PING, RX_LIMIT_KEY, TLS_KEY,
+                                 plain_remote, request_filters, tls_from_env, zenoh_message)
 
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=False, rich_markup_mode=None)
 log = logging.getLogger("cnlu.router")
 
 
+ZENOH_RX_DEFAULT = 1 << 30  # zenoh 1.x's own transport/link/rx/max_message_size: a router without a bound
 UPLINK_WARN_S = 3.0  # a router that dials others and has no link after this says so (and every 30 s after)
 
 
@@ -118,6 +126,10 @@ def router_config(config: Path | None, listen: list[str], connect: list[str], no
         ins("connect/endpoints", connect)
     if no_shm:
         ins("transport/shared_memory/enabled", False)
+    if (_conf_value(conf, RX_LIMIT_KEY) or ZENOH_RX_DEFAULT) >= ZENOH_RX_DEFAULT:  # the file does not bound messages
+        ins(RX_LIMIT_KEY, LINK_MESSAGE_BYTES)
+    if not _conf_value(conf, FILTER_KEY):  # the file has no size filter of its own: the requests' bound
+        ins(FILTER_KEY, request_filters())
     if tls_dir:
 
         if not tls_name:

@@ -54,6 +54,7 @@ from shared.keyspace import (
 )
 from shared.messages import (
     ENCODING,
+    MAX_MESSAGE_BYTES,
     RGBD_PARTS,
     Command,
     DecodeError,
@@ -368,6 +369,13 @@ class StoreQueryable:
             except Exception as err:  # a damaged record: say so, keep serving the rest
                 log.warning("cannot read stored %s: %s", e.key, err)
                 q.reply_err(encode(ErrorMsg(code="damaged", message=f"{e.key}: {err}")),
+                            encoding=encoding(ErrorMsg.SCHEMA))
+                continue
+            if len(payload) > MAX_MESSAGE_BYTES:  # the transport would drop it unseen: say so instead
+                log.warning("cannot serve stored %s: %d bytes exceed the %d-byte message limit", e.key, len(payload),
+                            MAX_MESSAGE_BYTES)
+                q.reply_err(encode(ErrorMsg(code="too_large", message=f"{e.key}: {len(payload)} bytes exceed the "
+                                                                      f"{MAX_MESSAGE_BYTES}-byte message limit")),
                             encoding=encoding(ErrorMsg.SCHEMA))
                 continue
             # the digest is the whole stored observation's, also in a partial reply

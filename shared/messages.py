@@ -14,11 +14,15 @@ from typing import Annotated, Any, ClassVar, Literal, TypeVar
 import msgpack
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from shared.errors import CodedError
 from shared.modes import Mode, ModeName
 from shared.vocabulary import SCENE_LABELS
 
 ENCODING = "application/msgpack"
-MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+# the largest message of any kind (observations, world models, pose revisions, place maps): a 1920x1080
+# RGB-D frame of noise is 6.0 MB, 1000 objects seen 300 times each 1.7 MB (docs/architecture.md, "Bounds").
+# The sessions and routers drop anything larger at the transport (shared/zenoh_config.py, LINK_MESSAGE_BYTES).
+MAX_MESSAGE_BYTES = 16 * 1024 * 1024
 
 # ---- limits: every field a request or command carries is bounded (docs/architecture.md, "Bounds").
 # A message beyond them fails to decode, so a service refuses it (``bad_request``) before any work.
@@ -35,6 +39,17 @@ MAX_STATUS_CHARS = 2000        # a status's message
 
 class DecodeError(ValueError):
     """A payload is not a valid message of the expected schema."""
+
+
+class MessageTooLarge(CodedError):
+    """A message that would exceed its type's ``MAX_BYTES``: refused before it is sent (the transport
+    would drop it, shared/zenoh_config.py ``LINK_MESSAGE_BYTES``, and the receiver never know)."""
+
+    def __init__(self, message: str):
+        super().__init__("too_large", message)
+
+    def __reduce__(self):
+        return type(self), (self.message,)
 
 
 class Message(BaseModel):
@@ -371,7 +386,11 @@ def encode(msg: Message) -> bytes:
         if body.get(name, 0) is None and (f.json_schema_extra or {}).get("omit_none"):  # so older payloads keep their bytes
             del body[name]
     body["schema"] = msg.SCHEMA
-    return msgpack.packb(body, use_bin_type=True)
+    data = msgpack.packb(body, use_bin_type=True)
+    if len(data) > type(msg).MAX_BYTES:
+        raise MessageTooLarge(f"a {msg.SCHEMA} message of {len(data)} bytes exceeds its {type(msg).MAX_BYTES}-byte "
+                              "limit: not sent")
+    return data
 
 
 def _unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:

@@ -24,13 +24,36 @@ from pathlib import Path
 
 from pydantic import BaseModel, model_validator
 
-from shared.keyspace import alive_selector, parse_alive_key
+from shared.keyspace import ALL_KEYS, ROBOTS, alive_selector, build_selector, info_selector, instruct_selector, \
+    parse_alive_key, robot_selector
+from shared.messages import MAX_MESSAGE_BYTES, MAX_REQUEST_BYTES
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 TLS_ENV = {"cert": "CNLU_TLS_CERT", "key": "CNLU_TLS_KEY", "ca": "CNLU_TLS_CA"}
 TLS_KEY = "transport/link/tls"
 PLAIN_PROTOCOLS = ("tcp", "udp", "ws", "unixsock-stream", "unixpipe", "vsock")
 log = logging.getLogger("cnlu.zenoh")
+# Zenoh's transport drops a message larger than this on receipt (transport/link/rx/max_message_size; its own
+# default is 1 GiB): every session built here and every cnlu-router sets it, so a 50 MB request never reaches
+# a service (the sender's get times out, the service spends nothing on it). The largest message the project
+# sends (MAX_MESSAGE_BYTES) plus room for the key, encoding and attachment.
+LINK_MESSAGE_BYTES = MAX_MESSAGE_BYTES + 64 * 1024
+RX_LIMIT_KEY = "transport/link/rx/max_message_size"
+# A router drops a request larger than this (payload and attachment) as it comes in (zenoh's low_pass_filter):
+# queries (instructions, world-model builds, store gets, pings) and commands. Twice the largest valid
+# request (MAX_REQUEST_BYTES), so a request just over that limit still reaches its service and is refused
+# with a code (bad_request) in milliseconds; anything larger ends the sender's get at once, unanswered.
+REQUEST_FILTER_BYTES = 2 * MAX_REQUEST_BYTES
+FILTER_KEY = "low_pass_filter"
+
+
+def request_filters() -> list[dict[str, object]]:
+    """The routers' ``low_pass_filter`` section: requests over :data:`REQUEST_FILTER_BYTES` go nowhere."""
+    queries = [instruct_selector(), build_selector(), info_selector(), f"{ROBOTS}/{ALL_KEYS}", f"cnlu/{ALL_KEYS}"]
+    return [{"id": "bounded-queries", "flows": ["ingress"], "messages": ["query"], "key_exprs": queries,
+             "size_limit": REQUEST_FILTER_BYTES},
+            {"id": "bounded-commands", "flows": ["ingress"], "messages": ["put"], "key_exprs": [robot_selector("cmd")],
+             "size_limit": REQUEST_FILTER_BYTES}]
 
 
 ROUTER_PING = "cnlu/routers/{zid}/ping"   # every cnlu-router answers a query here (deploy/router.py)
@@ -174,8 +197,10 @@ def zenoh_message(e: BaseException) -> str:
 
 def session_config(connect: str | list[str] | None = DEFAULT_ENDPOINT, mode: str = "client",
                    listen: str | list[str] | None = None, config_file: str | Path | None = None,
-                   connect_timeout_ms: int = 5000, shm: bool = False, tls: TlsFiles | None = None):
+                   connect_timeout_ms: int = 5000, shm: bool = False, tls: TlsFiles | None = None,
+                   max_message_bytes: int = LINK_MESSAGE_BYTES):
     """Build a ``zenoh.Config``. ``connect=None`` with ``mode='peer'`` gives a standalone session.
+    A message larger than ``max_message_bytes`` is dropped by the transport on receipt.
     ``tls`` (default: :func:`tls_from_env`) adds the TLS files; a ``tls/`` endpoint without
     them raises :class:`ZenohConfigError`."""
     import zenoh
@@ -198,6 +223,7 @@ def session_config(connect: str | list[str] | None = DEFAULT_ENDPOINT, mode: str
     elif mode == "peer" and not connect:
         ins("listen/endpoints", [])
     ins("transport/shared_memory/enabled", shm)
+    ins(RX_LIMIT_KEY, max_message_bytes)
     tls = tls if tls is not None else tls_from_env()
     if tls is not None and tls.enabled:
         for k, v in tls.settings(listen=bool(listen)).items():
