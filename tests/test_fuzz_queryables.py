@@ -28,7 +28,7 @@ zenoh = pytest.importorskip("zenoh")
 
 from experiments.launch import RouterProcess, free_port  # noqa: E402
 from shared import messages as m  # noqa: E402
-from shared.zenoh_config import open_session  # noqa: E402
+from shared.zenoh_config import REQUEST_FILTER_BYTES, open_session  # noqa: E402
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parent.parent
@@ -461,14 +461,23 @@ def test_instruct_queryable_with_bad_parameters(nlu, params):
     assert_clear_answer(ask(nlu["session"], sel, payload), "instruct: bad parameters")
 
 
-def test_instruct_huge_payload_gets_a_clear_answer(nlu):
-    # raw msgpack: the model refuses to build it (shared/messages.py's limits)
-    payload = msgpack.packb({"schema": m.InstructRequest.SCHEMA, "text": "go to the cup " * 200_000, "robot": "fuzzbot",
-                             "dry_run": True, "timeout_s": 5}, use_bin_type=True)
-    assert len(payload) > 2_000_000
-    replies = ask(nlu["session"], INSTRUCT, payload, timeout=20)
+def test_instruct_huge_payload_is_refused_with_a_code_or_dropped_before_the_service(nlu):
+    # raw msgpack: the model refuses to build it (shared/messages.py's limits). Just over the request limit
+    # (64 KiB) the service refuses it with a code; past the routers' request filter (128 KiB) the router drops
+    # it as it comes in and the get ends unanswered at once (shared/zenoh_config.py, REQUEST_FILTER_BYTES)
+    def huge(repeat: int) -> bytes:
+        return msgpack.packb({"schema": m.InstructRequest.SCHEMA, "text": "go to the cup " * repeat, "robot": "fuzzbot",
+                              "dry_run": True, "timeout_s": 5}, use_bin_type=True)
+
+    over = huge(6_000)
+    assert m.MAX_REQUEST_BYTES < len(over) < REQUEST_FILTER_BYTES
+    replies = ask(nlu["session"], INSTRUCT, over, timeout=20)
     assert_clear_answer(replies, "instruct: huge payload")
     assert replies[0].ok is None and m.decode(replies[0].err.payload.to_bytes(), m.ErrorMsg).code == "bad_request"
+    t0 = time.monotonic()
+    assert ask(nlu["session"], INSTRUCT, huge(200_000), timeout=20) == []  # 2.8 MB: dropped by the router
+    assert time.monotonic() - t0 < 5
+    assert nlu["svc"].alive()
 
 
 def test_nlu_still_serves_after_the_fuzzing(nlu):
