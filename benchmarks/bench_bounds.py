@@ -40,7 +40,7 @@ import typer
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from shared.zenoh_config import REQUEST_FILTER_BYTES  # noqa: E402
+from shared.zenoh_config import REQUEST_FILTER_BYTES
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -79,7 +79,7 @@ def ask(session, key: str, payload: bytes, timeout: float = 30.0) -> tuple[str, 
             return "ok", dt
         try:
             return decode(r.err.payload.to_bytes(), ErrorMsg).code, dt
-        except Exception:  # noqa: BLE001 - zenoh's own "Timeout": nothing answered
+        except Exception:
             return DROPPED if len(payload) > REQUEST_FILTER_BYTES else r.err.payload.to_bytes()[:40].decode(errors="replace"), dt
     return DROPPED if len(payload) > REQUEST_FILTER_BYTES else "no answer", time.perf_counter() - t0
 

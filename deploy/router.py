@@ -37,8 +37,18 @@ import typer
 
 from deploy.tls.settings import apply_tls
 from shared.tls_cli import tls_options
-from shared.zenoh_config import (DEFAULT_ENDPOINT, FILTER_KEY, LINK_MESSAGE_BYTES, ROUTER_PING, RX_LIMIT_KEY, TLS_KEY,
-                                 plain_remote, request_filters, tls_from_env, zenoh_message)
+from shared.zenoh_config import (
+    DEFAULT_ENDPOINT,
+    FILTER_KEY,
+    LINK_MESSAGE_BYTES,
+    ROUTER_PING,
+    RX_LIMIT_KEY,
+    TLS_KEY,
+    plain_remote,
+    request_filters,
+    tls_from_env,
+    zenoh_message,
+)
 
 app = typer.Typer(add_completion=False, help=__doc__, no_args_is_help=False, rich_markup_mode=None)
 log = logging.getLogger("cnlu.router")
@@ -59,7 +69,7 @@ class InsecureRouterError(ValueError):
 def _conf_value(conf, key: str):
     try:
         return json.loads(conf.get_json(key))
-    except Exception:  # noqa: BLE001 - the key is not set
+    except Exception:
         return None
 
 
@@ -88,7 +98,7 @@ def listen_endpoints(conf) -> list[str]:
     """The listen endpoints of a router config (a list, or Zenoh's per-mode form)."""
     try:
         eps = json.loads(conf.get_json("listen/endpoints"))
-    except Exception:  # noqa: BLE001 - no listen section
+    except Exception:
         return []
     if isinstance(eps, dict):
         eps = eps.get("router", [])
@@ -172,7 +182,7 @@ def watch_links(session, endpoints: list[str], stop: threading.Event, warn_after
     while not stop.wait(poll):
         try:
             routers = list(session.info.routers_zid())
-        except Exception:  # noqa: BLE001 - the session is closing
+        except Exception:
             return
         now = time.monotonic()
         if routers and not up:
@@ -215,7 +225,7 @@ def main(
     try:
         conf = router_config(config, listen, connect, no_shm, tls_dir, tls_name, mtls, acl, allow_plain, insecure)
         session = zenoh.open(conf)
-    except Exception as e:  # noqa: BLE001 - any failure to start is reported the same way
+    except Exception as e:
         typer.echo(f"cnlu-router: cannot start: {zenoh_message(e)}", err=True)
         raise typer.Exit(2) from None
     with session:

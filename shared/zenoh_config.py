@@ -24,8 +24,16 @@ from pathlib import Path
 
 from pydantic import BaseModel, model_validator
 
-from shared.keyspace import ALL_KEYS, ROBOTS, alive_selector, build_selector, info_selector, instruct_selector, \
-    parse_alive_key, robot_selector
+from shared.keyspace import (
+    ALL_KEYS,
+    ROBOTS,
+    alive_selector,
+    build_selector,
+    info_selector,
+    instruct_selector,
+    parse_alive_key,
+    robot_selector,
+)
 from shared.messages import MAX_MESSAGE_BYTES, MAX_REQUEST_BYTES
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -251,7 +259,7 @@ def open_session(connect: str | list[str] | None = DEFAULT_ENDPOINT, check_acces
     where = ", ".join(_endpoints(connect)) or "(standalone)"
     try:
         session = zenoh.open(conf)
-    except Exception as e:  # noqa: BLE001 - zenoh raises ZError and others; all mean "no session"
+    except Exception as e:
         raise ZenohConfigError(f"cannot open a Zenoh session to {where}: {zenoh_message(e)}. "
                                + _hint(_endpoints(connect))) from None
     if check_access is None:
@@ -310,5 +318,5 @@ def connected_routers(session) -> int:
     """How many routers this (client) session is linked to right now (0: the connection is lost)."""
     try:
         return len(list(session.info.routers_zid()))
-    except Exception:  # noqa: BLE001 - a closed session: no router either
+    except Exception:
         return 0

@@ -17,8 +17,15 @@ from benchmarks.bench_bounds import rss_mb
 from deploy.router import router_config
 from experiments.launch import ChildProcess, RouterProcess, child_env, free_port, nlu_cmd
 from shared.messages import MAX_MESSAGE_BYTES, ErrorMsg, InstructRequest, MessageTooLarge, WorldModelMsg, decode, encode
-from shared.zenoh_config import (FILTER_KEY, LINK_MESSAGE_BYTES, REQUEST_FILTER_BYTES, RX_LIMIT_KEY, open_session,
-                                 request_filters, session_config)
+from shared.zenoh_config import (
+    FILTER_KEY,
+    LINK_MESSAGE_BYTES,
+    REQUEST_FILTER_BYTES,
+    RX_LIMIT_KEY,
+    open_session,
+    request_filters,
+    session_config,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -68,7 +75,7 @@ def _answers(session, payload: bytes, timeout: float) -> list[str]:
         else:
             try:
                 out.append(decode(r.err.payload.to_bytes(), ErrorMsg).code)
-            except Exception:  # noqa: BLE001 - zenoh's own "Timeout" reply
+            except Exception:
                 out.append("zenoh:" + r.err.payload.to_bytes()[:20].decode(errors="replace"))
     return out
 
