@@ -61,6 +61,7 @@ RELATION_WORDS["most"] = _FAR  # 'the most distant'
 STOP_WORDS = frozenset({"stop", "cancel", "halt", "abort"})
 IDIOMS = {("right", "now"), ("right", "away"), ("right", "here"), ("right", "there")}  # not a relation
 MEANING_WORDS = frozenset(ORDINAL_WORDS) | frozenset(RELATION_WORDS) | frozenset(COUNT_WORDS)
+RELATIVIZERS = frozenset({"that", "which", "who", "whom", "whose", "where", "when", "while", "whichever"})
 # unknown words that change nothing about where the robot goes or how: fillers, politeness, vocatives,
 # "right away" (anything else in the verb phrase, or after the goal's noun, may: 'halfway', 'twice')
 HARMLESS = frozenset({"directly", "straight", "just", "simply", "right", "now", "immediately", "asap", "promptly", "again",
@@ -390,11 +391,10 @@ class NLU:
             return GroundingResult(None, problem[1], root, seconds=seconds, world_size=len(world), code=problem[0])
         stray = self._stray_words(tree, phrase, inf)
         if stray:  # 'go halfway to the kitchen', 'go to the kitchen twice': never go all the way, or once, on a guess
-            return GroundingResult(None, f"cannot account for {', '.join(map(repr, stray))}: not a word the robot "
-                                         f"knows, and it would change how or where the robot goes, so the robot will "
-                                         f"not drop it; say what to do without it (e.g. {phrase.text()!r} without "
-                                         f"{stray[0]!r})", root, seconds=seconds, world_size=len(world),
-                                   code=rs.UNKNOWN_WORD)
+            return GroundingResult(None, f"cannot account for {', '.join(map(repr, stray))}: the robot does not "
+                                         f"know what it says about the goal or the way there, so it will not go "
+                                         f"without it; say the command without it", root, seconds=seconds,
+                                   world_size=len(world), code=rs.UNKNOWN_WORD)
         if sy.STOP in root:
             said = {w for _, w in phrase.leaves()}
             if not said & STOP_WORDS:  # 'please leave': never stop (or go) on a guess
@@ -641,8 +641,6 @@ class NLU:
         words before the verb ('hey buddy, go …') are a preamble, and words before a known noun are the
         description's (:meth:`_unknown_modifiers`)."""
         unknown = set(parsed.unknown) if isinstance(parsed, ParseResult) else set()
-        if not unknown:
-            return []
         sets = inf.phrase_sets(phrase)
         found: list[str] = []
 
@@ -652,6 +650,13 @@ class NLU:
         def walk(p: Phrase, follows: bool) -> None:
             if p.label == "VP":
                 found.extend(w for t, w in p.words if not t.startswith("VB") and stray(w))
+            if p.label == "S":  # words left after the command: 'go to the chair *that bob sat on*'
+                last = max((i for i, x in enumerate(p.items) if isinstance(x, Phrase)), default=len(p.items))
+                tail = [x[1] for x in p.items[last + 1:] if not isinstance(x, Phrase)]
+                if set(tail) & RELATIVIZERS:
+                    found.append(" ".join(tail))
+                else:
+                    found.extend(w for w in tail if stray(w))
             describes = any(s.startswith(("object(", "object_type(", "region(")) for s in sets[id(p)])
             if describes and not follows:
                 ws = p.words

@@ -184,3 +184,15 @@ def test_a_trip_to_an_object_and_stop_goes_to_the_object(nlu, site1):
 def test_a_purpose_the_robot_cannot_do_refuses_the_whole_instruction(nlu, site1, text, action):
     r = said(nlu, site1, text)
     assert r["command"] is None and r["code"] == rs.UNSUPPORTED_ACTION and f"to {action}" in r["no_match"]
+
+
+@pytest.mark.parametrize("text", ["go to the chair that bob sat on", "go to the cup that you saw earlier",
+                                  "go to the monitor that is on"])
+def test_a_clause_left_after_the_command_is_never_dropped(nlu, site1, text):
+    r = said(nlu, site1, text)
+    assert r["command"] is None and r["code"] == rs.UNKNOWN_WORD and "that " in r["no_match"]
+
+
+def test_a_relative_clause_the_grammar_reads_still_grounds(nlu, site1):
+    r = said(nlu, site1, "go to the cup which is near the white sink")
+    assert target(r)["cls"] == "cup"
