@@ -3,7 +3,8 @@
 The frame goes through what a replayed sequence goes through: the camera model (a camera file,
 ``--intrinsics``, ``--depth-scale`` ...; :mod:`shared.camera_model`), the depth plausibility check
 (:mod:`shared.depth_check`: the depth's statistics, then the detected objects' sizes against their
-classes'), the colour-to-depth registration, levelling (floor from the frame's
+classes'), the focal-length check (:mod:`shared.room_geometry`: the room's right angles; one frame only
+warns), the colour-to-depth registration, levelling (floor from the frame's
 largest horizontal plane), and the perception worker's pipeline (detector, depth denoising, box).
 Writes ``frame.json`` (each object: class, score, box, its centre in the camera's optical frame
 — x right, y down, z forward, metres — its distance, and its centre and size in the levelled frame:
@@ -33,10 +34,20 @@ from robot_agent.rgbd_replay import (
     levelling,
     register_depth,
 )
-from shared.camera_cli import CAMERA_FILE, CAMERA_HEIGHT, DEPTH_CHECK, DEPTH_RANGE, DEPTH_SCALE, DEPTH_SHIFT, INTRINSICS
+from shared.camera_cli import (
+    CAMERA_FILE,
+    CAMERA_HEIGHT,
+    DEPTH_CHECK,
+    DEPTH_RANGE,
+    DEPTH_SCALE,
+    DEPTH_SHIFT,
+    INTRINSICS,
+    INTRINSICS_CHECK,
+)
 from shared.camera_model import CameraModel, CameraModelError, CameraSpec, camera_options, load_camera_file, resolve
 from shared.depth_check import check_depth, check_sizes, object_size_ratios
 from shared.messages import RGBD, encode
+from shared.room_geometry import check_intrinsics, warning_code
 
 app = typer.Typer(add_completion=False, help=__doc__, rich_markup_mode=None)
 
@@ -83,13 +94,36 @@ def frame_message(rgb: np.ndarray, raw_depth: np.ndarray, camera: CameraModel,
     return msg, cam_to_level, floor_from
 
 
+def frame_intrinsics(raw_depth: np.ndarray, camera: CameraModel) -> tuple[dict, list[dict]]:
+    """The focal-length check on the frame's depth (:mod:`shared.room_geometry`): ``frame.json``'s ``intrinsics``
+    entry and its coded warnings; :class:`FrameInputError` when it stops (a principal point off the image's
+    centre). One frame never stops on the angles alone: too little evidence, it warns."""
+    depth = raw_depth.copy()
+    depth[depth == 65535] = 0
+    if camera.depth_shift:
+        depth >>= camera.depth_shift
+    h, w = depth.shape
+    res = check_intrinsics([depth], camera.depth_intrinsics(w, h), camera.metres_per_unit,
+                           max_range=min(camera.depth_range.max, 8.0))
+    if not res.ok:
+        raise FrameInputError(res.line)
+    code = warning_code(res)
+    entry = {"check": res.cause, "scale": None if np.isnan(res.scale) else round(res.scale, 3), "pairs": res.pairs,
+             "agreeing": res.agreeing, "agreeing_at_1": res.agreeing_at_1}
+    return entry, ([{"code": code, "line": res.line}] if code else [])
+
+
 def frame_objects(rgb: np.ndarray, raw_depth: np.ndarray, camera: CameraModel, detector, classes=None,
-                  check: bool = True, cfg: PipelineConfig | None = None, camera_height: float | None = None) -> dict:
+                  check: bool = True, cfg: PipelineConfig | None = None, camera_height: float | None = None,
+                  intrinsics_check: bool = True) -> dict:
     """The objects of one frame with their 3-D positions (the ``frame.json`` document)."""
+    intrinsics, warnings = {"check": "off"}, []
     if check:
         res = check_depth([raw_depth], camera.depth_scale, camera.depth_shift)
         if not res.ok:
             raise FrameInputError(res.line)
+        if intrinsics_check:
+            intrinsics, warnings = frame_intrinsics(raw_depth, camera)
     msg, cam_to_level, floor_from = frame_message(rgb, raw_depth, camera, camera_height)
     frame = Frame.from_payload(encode(msg))
     asked = tuple(classes) if classes else tuple(detector.classes)
@@ -115,10 +149,11 @@ def frame_objects(rgb: np.ndarray, raw_depth: np.ndarray, camera: CameraModel, d
                         "level_xyz": [round(float(v), 3) for v in (level_from_base @ c)[:3]],
                         "size": None if o.size is None else [round(float(v), 3) for v in o.size],
                         "weak": o.weak})
-    warnings = [{"code": FLOOR_NOT_FOUND, "line": floor_warning()}] if floor_from == "assumed" else []
+    if floor_from == "assumed":
+        warnings.append({"code": FLOOR_NOT_FOUND, "line": floor_warning()})
     return {"camera": camera.model_dump(), "camera_line": camera.describe(), "detections": result.detections,
             "floor": {"from": floor_from, "camera_height_m": round(float(cam_to_level[2, 3]), 3)},
-            "warnings": warnings, "objects": objects}
+            "intrinsics": intrinsics, "warnings": warnings, "objects": objects}
 
 
 def annotate(rgb: np.ndarray, doc: dict, path: Path) -> Path:
@@ -148,6 +183,7 @@ def main(
     depth_shift: Annotated[int | None, DEPTH_SHIFT] = None,
     depth_range: Annotated[str | None, DEPTH_RANGE] = None,
     depth_check: Annotated[bool, DEPTH_CHECK] = True,
+    intrinsics_check: Annotated[bool, INTRINSICS_CHECK] = True,
     camera_height: Annotated[float | None, CAMERA_HEIGHT] = None,
 ) -> None:
     """Detect the objects of one RGB-D frame and place them in 3-D (JSON + annotated PNG)."""
@@ -160,7 +196,7 @@ def main(
         kind, path = parse_detector_spec(detector)
         det = load_detector(kind, path)
         doc = frame_objects(rgb, raw, model, det, classes.split(",") if classes else None, depth_check,
-                            camera_height=camera_height)
+                            camera_height=camera_height, intrinsics_check=intrinsics_check)
     except (CameraModelError, FrameInputError, ValueError, OSError) as e:
         typer.echo(f"frame: error: {e}", err=True)
         raise typer.Exit(2) from None

@@ -35,7 +35,16 @@ from robot_agent.runtime import RobotRuntime, RuntimeSettings
 from robot_agent.scene_classifier import DEFAULT_MODEL
 from robot_agent.service import FetchError, RobotService, fetch
 from robot_agent.sources import RealSenseSource, ReplaySource, SourceError
-from shared.camera_cli import CAMERA_FILE, CAMERA_HEIGHT, DEPTH_CHECK, DEPTH_RANGE, DEPTH_SCALE, DEPTH_SHIFT, INTRINSICS
+from shared.camera_cli import (
+    CAMERA_FILE,
+    CAMERA_HEIGHT,
+    DEPTH_CHECK,
+    DEPTH_RANGE,
+    DEPTH_SCALE,
+    DEPTH_SHIFT,
+    INTRINSICS,
+    INTRINSICS_CHECK,
+)
 from shared.camera_model import CameraModelError, camera_options, load_camera_file
 from shared.keyspace import KeyError_, check_chunk, parse_obs_key
 from shared.regions import RegionError, RegionMap
@@ -343,6 +352,7 @@ def replay_rgbd(
     depth_shift: Annotated[int | None, DEPTH_SHIFT] = None,
     depth_range: Annotated[str | None, DEPTH_RANGE] = None,
     depth_check: Annotated[bool, DEPTH_CHECK] = True,
+    intrinsics_check: Annotated[bool, INTRINSICS_CHECK] = True,
     camera_height: Annotated[float | None, CAMERA_HEIGHT] = None,
     regions: Annotated[Path | None, typer.Option("--regions", help="region file (YAML/JSON: named polygons in the "
                                                   "levelled map frame, names scene labels): each frame's place is the "
@@ -366,10 +376,13 @@ def replay_rgbd(
         region_map = RegionMap.load(regions) if regions is not None else None
         source = RGBDReplaySource(seq_dir, poses=poses, scenes=scene, rate_hz=fps, voxel_size=voxel_size,
                                   max_frames=max_frames, epoch=time.time(), camera_file=camera, camera=options,
-                                  check=depth_check, regions=region_map, camera_height=camera_height)
+                                  check=depth_check, regions=region_map, camera_height=camera_height,
+                                  intrinsics_check=intrinsics_check)
     except (SourceError, KeyError_, CameraModelError, RegionError) as e:
         _fail(str(e))
     typer.echo(f"robot-agent: {source.seq.camera.describe()}", err=True)
+    for _, line in source.warnings:
+        typer.echo(f"robot-agent: warning: {line}", err=True)
     for p in source.problems:
         typer.echo(f"robot-agent: warning: {p}", err=True)
     class_detector = None
@@ -411,7 +424,8 @@ def replay_rgbd(
         "depth_ate_m": None if math.isnan(ate) else round(ate, 4),
         "icp_ms_per_frame": round(1000 * odo.seconds / max(odo.frames, 1), 1) if odo else None,
         "stored": (summary or {}).get("stored"), "floor": source.floor_from,
-        "warnings": [FLOOR_NOT_FOUND] if source.floor_from == "assumed" else []}), err=True)
+        "warnings": [code for code, _ in source.warnings] + ([FLOOR_NOT_FOUND] if source.floor_from == "assumed"
+                                                             else [])}), err=True)
 
 
 @app.command()

@@ -55,6 +55,7 @@ from shared.depth_check import check_depth
 from shared.geometry import Pose2D, quaternion_matrix
 from shared.messages import DepthSensor
 from shared.regions import RegionMap
+from shared.room_geometry import IntrinsicsCheck, check_intrinsics, warning_code
 from shared.vocabulary import SCENE_LABELS
 
 log = logging.getLogger("cnlu.agent")
@@ -66,6 +67,9 @@ INVALID_DEPTH = (0, 65535)
 
 class SequenceError(SourceError):
     """A sequence that cannot be played at all (no frames, no intrinsics, unknown layout)."""
+
+
+INTRINSICS_CHECK_FRAMES = 8  # the focal-length check reads this many frames, spread over the sequence
 
 
 class DepthCheckFailed(SequenceError):
@@ -246,6 +250,23 @@ class RGBDSequence(CameraSequence):
         res = check_depth(raw, self.camera.depth_scale, self.camera.depth_shift)
         if not res.ok:
             raise DepthCheckFailed(f"{self.root.name}: {res.line}", res.cause)
+
+    def check_intrinsics(self, n: int = INTRINSICS_CHECK_FRAMES) -> IntrinsicsCheck:
+        """The focal-length check (:mod:`shared.room_geometry`: the room's right angles) on ``n`` frames spread
+        over the sequence (more views than the first few); :class:`DepthCheckFailed` when the planes say the
+        intrinsics are wrong, else the result (a warning to say when it is suspect or cannot tell)."""
+        picks = sorted({int(i) for i in np.linspace(0, len(self.frames) - 1, n).round()}) if self.frames else []
+        depths = []
+        for i in picks:
+            try:
+                depths.append(self.read(self.frames[i])[1])
+            except FrameProblem:
+                continue
+        res = check_intrinsics(depths, self.depth_intrinsics, self.camera.metres_per_unit,
+                               max_range=min(self.camera.depth_range.max, 8.0))
+        if not res.ok:
+            raise DepthCheckFailed(f"{self.root.name}: {res.line}", res.cause)
+        return res
 
 
 def _intrinsics_file(path: Path) -> Pinhole:
@@ -581,13 +602,22 @@ class RGBDReplaySource:
                  voxel_size: float = 0.05, max_frames: int | None = None, epoch: float = 0.0, level: bool = True,
                  camera_height: float | None = None, depth_sensor: DepthSensor | None | str = "camera",
                  camera_file: str | Path | None = None, camera: CameraSpec | None = None, check: bool = True,
-                 regions: RegionMap | None = None):
+                 regions: RegionMap | None = None, intrinsics_check: bool = True):
         if poses not in ("auto", "icp", "dataset"):
             raise SequenceError(f"--poses must be 'auto', 'icp' or 'dataset', not {poses!r}")
         # a folder, or a sequence already opened (a bag's camera: robot_agent.ros.bag.BagSequence)
         self.seq = open_sequence(root, rate_hz, camera_file, camera) if isinstance(root, (str, Path)) else root
         if check:
             self.seq.check()
+        # coded warnings to say at start ((code, line)): the intrinsics suspect, or not checkable from the frames
+        self.warnings: list[tuple[str, str]] = []
+        self.intrinsics_check: IntrinsicsCheck | None = None
+        if check and intrinsics_check and isinstance(self.seq, RGBDSequence):
+            self.intrinsics_check = self.seq.check_intrinsics()
+            code = warning_code(self.intrinsics_check)
+            if code:
+                self.warnings.append((code, self.intrinsics_check.line))
+                log.warning("rgbd replay: %s", self.intrinsics_check.line)
         has_poses = any(r.pose is not None or r.pose_file is not None for r in self.seq.frames)
         self.poses = poses if poses != "auto" else ("dataset" if has_poses else "icp")
         self.scenes = parse_scenes(scenes)

@@ -16,6 +16,9 @@ DEPTH_RANGE = typer.Option("--depth-range", help="MIN,MAX metres of depth the se
                            "(default: the camera file's, else the layout's camera, else 0.1,10)")
 DEPTH_CHECK = typer.Option("--depth-check/--no-depth-check", help="check the first frames' depth (valid share, "
                            "the range floor and walls give) and stop with the likely cause when it is implausible")
+INTRINSICS_CHECK = typer.Option("--intrinsics-check/--no-intrinsics-check", help="check the focal length against the "
+                                "room's right angles (walls, floor, box faces) in frames spread over the input; stop "
+                                "when they say it is wrong (one frame: warn), warn when they cannot tell")
 CAMERA_HEIGHT = typer.Option("--camera-height", help="metres the camera stands above the floor (default: from the "
                              "first frame's depth, the lowest large horizontal layer; where it shows none, 1.5 m "
                              "with a floor_not_found warning)", min=0.01)

@@ -4,6 +4,7 @@ folders written here with the depth in 1/5000 m, in millimetres, as Kinect dispa
 by 3 bits; the replay must stop on each wrong one with the line naming the cause, and play the
 right one."""
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -234,3 +235,22 @@ def test_the_real_frames_pass_and_a_sparse_depth_does_not():
     assert not r.ok and r.cause == "sparse"
     far = check_depth([m * 0 + 60001 for m in mm], 1000.0)
     assert not far.ok and far.cause in ("scale", "range")
+
+
+@needs_seq
+def test_the_kitchen_with_its_intrinsics_passes_the_focal_check_and_20_percent_off_stops():
+    """The real redkitchen (read in place, 8 frames spread over it): its own intrinsics (585) agree with its
+    right angles; fx and fy 20 % off stop with the scale; a 848x480 camera's intrinsics stop on the principal
+    point. (Over 32 sets of 8 of its frames, none stops or warns with 585; 32/32 stop at x0.8; x1.2 21 stop,
+    10 warn.)"""
+    src = RGBDReplaySource(SEQ, poses="dataset")
+    assert src.intrinsics_check.cause == "ok" and src.intrinsics_check.scale == pytest.approx(1.0, abs=0.06)
+    assert src.warnings == []
+    for s in (0.8, 1.2):
+        with pytest.raises(DepthCheckFailed, match="check --intrinsics / the camera file$") as e:
+            RGBDReplaySource(SEQ, poses="dataset", camera=camera_options(f"{585 * s},{585 * s},320,240"))
+        assert e.value.cause == "focal_scale"
+        assert float(re.search(r"looks about ([0-9.]+)x too", str(e.value)).group(1)) == pytest.approx(s, abs=0.05)
+    with pytest.raises(DepthCheckFailed, match="principal point") as e:
+        RGBDReplaySource(SEQ, poses="dataset", camera=camera_options("420,420,423.5,239.5"))
+    assert e.value.cause == "principal_point"

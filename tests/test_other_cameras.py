@@ -5,16 +5,23 @@ detector. Each placed object is compared with the simulator's true object centre
 (depth scale, all-zero depth) must stop with the line naming the cause. Folders are written in
 ``tmp_path`` at test time (``tests/other_cameras.py``)."""
 import json
+import re
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from deploy.frame import app
-from robot_agent.rgbd_replay import RGBDReplaySource, SequenceError, floor_below
+from robot_agent.rgbd_replay import DepthCheckFailed, RGBDReplaySource, SequenceError, floor_below
+from shared.camera_model import camera_options
 from tests.other_cameras import CAMERAS, object_views, placement_errors, world, write_folder
 
 D415 = CAMERAS[1]  # 848x480, fx 420, millimetres
+FLOOR = "floor_not_found"
+
+
+def codes(doc: dict) -> set[str]:
+    return {w["code"] for w in doc["warnings"]}
 
 
 @pytest.fixture(scope="module")
@@ -73,13 +80,73 @@ def test_a_folder_without_groundtruth_replays_with_depth_odometry(tmp_path, pose
     assert src.poses == "icp" and len(src) == 2
 
 
-@pytest.mark.xfail(strict=True, reason="intrinsics 20 % off pass every check and shift objects sideways by up to "
-                   "0.5 m (issue 28); nothing checks fx against the scene yet")
-def test_intrinsics_20_percent_off_stop_or_stay_within_0_3_m(tmp_path, poses):
-    f = write_folder(tmp_path / "fx", D415, poses)
-    k = D415.intrinsics
-    res = run_frames(tmp_path / "fx", f["frames"], "--intrinsics", f"{k.fx * 0.8},{k.fy * 0.8},{k.cx},{k.cy}")
-    assert all(code == 2 or max(errs, default=0) <= 0.3 for code, _, errs in res), res
+@pytest.fixture(scope="module")
+def corner_views():
+    """Views that see two perpendicular walls (or box faces) at an angle: the room tells the focal length."""
+    views = object_views(world(), k=12)
+    return [views[i] for i in (0, 4, 11)]
+
+
+def scaled(camera, s: float) -> str:
+    k = camera.intrinsics
+    return f"{k.fx * s},{k.fy * s},{k.cx},{k.cy}"
+
+
+@pytest.mark.parametrize("s", [0.8, 1.2])
+def test_intrinsics_20_percent_off_stop_the_replay_with_the_focal_scale(tmp_path, corner_views, s):
+    """fx and fy 20 % off place objects up to 0.55 m sideways; the room's right angles say so before any frame
+    plays: the replay stops with the scale the planes ask for, and plays with the right intrinsics."""
+    from robot_agent.cli import app as robot_app
+
+    f = tmp_path / "fx"
+    write_folder(f, D415, corner_views)
+    with pytest.raises(DepthCheckFailed) as e:
+        RGBDReplaySource(f, camera_file=f / "camera.json", camera=camera_options(scaled(D415, s)))
+    assert e.value.cause == "focal_scale", e.value
+    found = float(re.search(r"looks about ([0-9.]+)x too (large|small)", str(e.value)).group(1))
+    assert found == pytest.approx(s, abs=0.06) and ("large" if s > 1 else "small") in str(e.value)
+    res = CliRunner().invoke(robot_app, ["replay-rgbd", str(f), "--camera", str(f / "camera.json"),
+                                         "--intrinsics", scaled(D415, s), "--max-frames", "1"])
+    err = [ln for ln in res.output.splitlines() if "error" in ln]
+    assert res.exit_code == 2 and len(err) == 1 and "check --intrinsics / the camera file" in err[0], res.output
+    ok = RGBDReplaySource(f, camera_file=f / "camera.json")
+    assert ok.intrinsics_check.cause == "ok" and ok.warnings == []
+    skipped = RGBDReplaySource(f, camera_file=f / "camera.json", camera=camera_options(scaled(D415, s)),
+                               intrinsics_check=False)
+    assert skipped.intrinsics_check is None
+
+
+def test_another_cameras_intrinsics_stop_with_the_principal_point(tmp_path, poses):
+    f = write_folder(tmp_path / "other", D415, poses[:1])
+    [(code, line, _)] = run_frames(tmp_path / "other", f["frames"], "--intrinsics", "525,525,319.5,239.5")
+    assert code == 2 and "principal point (319.5, 239.5)" in line and "another camera's" in line, line
+    with pytest.raises(DepthCheckFailed, match="another camera's") as e:
+        RGBDReplaySource(tmp_path / "other", camera_file=tmp_path / "other" / "camera.json",
+                         camera=camera_options("525,525,319.5,239.5"))
+    assert e.value.cause == "principal_point"
+
+
+def test_one_frame_with_intrinsics_20_percent_off_stays_within_0_3_m_or_says_so(tmp_path, poses, corner_views):
+    """One frame is too little evidence to stop on (the redkitchen's single frames would stop 2-3 in 100): it
+    warns with a coded reason, ``intrinsics_suspect`` with the scale where the room tells, else
+    ``intrinsics_unverified``; never silently shifted."""
+    folder = tmp_path / "fx"
+    f = write_folder(folder, D415, [*corner_views[:1], *poses])
+    docs = []
+    for color, depth, truth, ids in f["frames"]:
+        r = CliRunner().invoke(app, [str(color), str(depth), "--detector", "cnlu", "--out", str(folder / "out"),
+                                     "--camera", str(folder / "camera.json"), "--intrinsics", scaled(D415, 0.8)])
+        assert r.exit_code == 0, r.output
+        doc = json.loads((folder / "out" / "frame.json").read_text())
+        m = 0.03 * ids.shape[1]
+        errs, _ = placement_errors([o for o in doc["objects"] if o["box"][0] > m and o["box"][2] < ids.shape[1] - m],
+                                   truth, ids)
+        said = codes(doc) & {"intrinsics_suspect", "intrinsics_unverified"}
+        assert max(errs, default=0) <= 0.3 or said, (errs, doc["intrinsics"])
+        assert all(f"[{c}]" in r.output for c in said)
+        docs.append(doc)
+    corner = docs[0]["intrinsics"]
+    assert corner["check"] == "focal_scale_suspect" and corner["scale"] == pytest.approx(0.8, abs=0.06), corner
 
 
 def test_a_low_camera_puts_its_objects_at_their_true_height(tmp_path, poses):
@@ -90,7 +157,7 @@ def test_a_low_camera_puts_its_objects_at_their_true_height(tmp_path, poses):
                                      "--camera", str(tmp_path / "low" / "camera.json")])
         assert r.exit_code == 0, r.output
         doc = json.loads((tmp_path / "out" / "frame.json").read_text())
-        assert doc["floor"]["from"] == "depth" and doc["warnings"] == []
+        assert doc["floor"]["from"] == "depth" and FLOOR not in codes(doc)
         assert doc["floor"]["camera_height_m"] == pytest.approx(0.45, abs=0.05)
         for o in doc["objects"]:
             x0, y0, x1, y1 = (round(v) for v in o["box"])
@@ -112,12 +179,12 @@ def test_a_frame_without_floor_says_so_and_a_given_camera_height_places_it(tmp_p
     r = CliRunner().invoke(app, base)
     assert r.exit_code == 0, r.output
     doc = json.loads((tmp_path / "out" / "frame.json").read_text())
-    assert doc["floor"]["from"] == "assumed" and [w["code"] for w in doc["warnings"]] == ["floor_not_found"]
+    assert doc["floor"]["from"] == "assumed" and FLOOR in codes(doc)
     assert "[floor_not_found]" in r.output
     r = CliRunner().invoke(app, [*base, "--camera-height", "0.45"])
     assert r.exit_code == 0, r.output
     doc = json.loads((tmp_path / "out" / "frame.json").read_text())
-    assert doc["floor"] == {"from": "given", "camera_height_m": 0.45} and doc["warnings"] == []
+    assert doc["floor"] == {"from": "given", "camera_height_m": 0.45} and FLOOR not in codes(doc)
     w = world()
     assert doc["objects"]
     for o in doc["objects"]:
