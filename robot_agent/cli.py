@@ -28,7 +28,7 @@ import typer
 
 from detectors.cnlu import DEFAULT_MODEL as DETECTOR_MODEL
 from robot_agent.agent import ClassifierLabeller, TruthLabeller
-from robot_agent.localization.carmen import CarmenError, read_scans
+from robot_agent.localization.carmen import CarmenError, LaserFov, read_scans
 from robot_agent.localization.offline import localize_scans, odometry_result, render_map, tum_lines
 from robot_agent.recording.store import ObservationStore, StoreError
 from robot_agent.runtime import RobotRuntime, RuntimeSettings
@@ -58,6 +58,9 @@ CONNECT = typer.Option("--connect", "-e", help=f"Zenoh router endpoint, e.g. {DE
 ROBOT = typer.Option("--robot", "-r", help="robot name: the <robot> chunk of its keys")
 RATE = typer.Option("--rate", help="speed-up over real time (2 = twice as fast; 0 = as fast as possible)")
 VERBOSE = typer.Option("--verbose", "-v", help="debug logging")
+LASER_FOV = typer.Option("--laser-fov", help="the front laser's field of view in degrees, centred on its heading "
+                         "(FLASER lines do not carry it; default: the log's PARAM laser_front_laser_fov, else 180° for "
+                         "CARMEN's 180/181/360/361-beam scans, else refused)")
 LIVE_VIEW = typer.Option("--live-view", help="also serve a live Foxglove view (WebSocket, loopback) on this port "
                          "(0: a free one); needs --connect. Off by default", min=0, max=65535)
 CACHE = typer.Option("--cache-mb", help="memory for encoded payloads of recently served observations (0 = off)", min=0)
@@ -779,6 +782,7 @@ def localize(
     loops: Annotated[bool, typer.Option("--loops/--no-loops", help="loop closure + pose graph behind kiss-icp (--no-loops: kiss-icp odometry only)")] = True,
     relations: Annotated[Path | None, typer.Option("--relations", help="score the trajectory with the Kümmerle et al. relation metric: a file of 't1 t2 x y z roll pitch yaw' lines", dir_okay=False)] = None,
     tolerance: Annotated[float, typer.Option("--stamp-tolerance", help="a relation's stamp matches a scan within this (s)", min=0)] = 0.01,
+    laser_fov: Annotated[Optional[float], LASER_FOV] = None,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Localise a recorded laser log (kiss-icp with the odometry prior, loop closure and a pose graph);
@@ -797,7 +801,7 @@ def localize(
         _fail(f"log {log} does not exist")
     try:
         rel = read_relations(relations) if relations is not None else None
-        scans = read_scans(log)
+        scans = read_scans(log, LaserFov(laser_fov) if laser_fov is not None else None)
         res = localize_scans(scans, CARMEN_LOOPS_CONFIG if loops else CARMEN_CONFIG)
         score = score_relations([s.ipc_timestamp for s in scans], res.poses, rel, tolerance) if rel else None
     except (CarmenError, RelationsError) as e:
@@ -826,13 +830,14 @@ def map_(
     out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write", dir_okay=False)] = Path("map.png"),
     odometry: Annotated[bool, typer.Option("--odometry", help="draw at the raw odometry poses instead (for comparison)")] = False,
     resolution: Annotated[float, typer.Option(help="metres per pixel")] = 0.05,
+    laser_fov: Annotated[Optional[float], LASER_FOV] = None,
 ) -> None:
     """Draw every scan of a laser log at its estimated pose (a sharp map is the visible check)."""
 
     if not log.exists():
         _fail(f"log {log} does not exist")
     try:
-        scans = read_scans(log)
+        scans = read_scans(log, LaserFov(laser_fov) if laser_fov is not None else None)
         res = odometry_result(scans) if odometry else localize_scans(scans)
     except CarmenError as e:
         _fail(str(e))

@@ -6,6 +6,7 @@ import pytest
 
 from robot_agent.localization.carmen import (
     CarmenError,
+    LaserFov,
     LaserRecord,
     OdomRecord,
     beam_angles,
@@ -19,8 +20,11 @@ RLASER = "RLASER 3 1.0 1.0 1.0 0 0 0 0.1 0.2 0.3 12.5 host 0.1"
 ODOM = "ODOM 0.100000 -0.200000 -0.002458 0.3 0.0 0.0 976052857.337284 nohost 0.000000"
 
 
+TOY_FOV = {"FLASER": LaserFov(180), "RLASER": LaserFov(180)}  # the toy lines' 5 and 3 beams say no field of view
+
+
 def test_parse_laser_line():
-    r = parse_line(FLASER)
+    r = parse_line(FLASER, fov=TOY_FOV)
     assert isinstance(r, LaserRecord) and r.kind == "FLASER"
     np.testing.assert_allclose(r.ranges, [1.0, 2.0, 81.91, 3.5, 0.4], rtol=1e-6)
     assert r.ranges.dtype == np.float32
@@ -32,7 +36,7 @@ def test_parse_laser_line():
 
 
 def test_parse_rear_laser_and_odom():
-    r = parse_line(RLASER)
+    r = parse_line(RLASER, fov=TOY_FOV)
     assert r.kind == "RLASER" and r.mount_yaw == pytest.approx(math.pi)
     assert (r.odom.x, r.odom.y, r.odom.yaw) == (0.1, 0.2, 0.3)
     o = parse_line(ODOM)
@@ -65,7 +69,8 @@ def test_malformed_lines_name_the_problem(line, msg):
 
 
 def test_reads_plain_and_bz2(tmp_path):
-    text = "\n".join(["# header", "PARAM x 1 nohost 0", ODOM, FLASER, RLASER]) + "\n"
+    text = "\n".join(["# header", "PARAM x 1 nohost 0", "PARAM laser_front_laser_fov 180 nohost 0",
+                      "PARAM laser_rear_laser_fov 180 nohost 0", ODOM, FLASER, RLASER]) + "\n"
     plain = tmp_path / "log.clf"
     plain.write_text(text)
     packed = tmp_path / "log.clf.bz2"
@@ -89,3 +94,60 @@ def test_malformed_line_reports_line_number(tmp_path):
     p.write_text(ODOM + "\nFLASER 3 1 2\n")
     with pytest.raises(CarmenError, match="line 2"):
         list(read_log(p))
+
+
+# --- a FLASER line does not say its field of view: the log's PARAM, the caller, or refused ----------
+def flaser_line(n: int) -> str:
+    return f"FLASER {n} {' '.join(['2.0'] * n)} 0 0 0 0 0 0 12.5 host 0.1"
+
+
+@pytest.mark.parametrize("n", [541, 682, 1081, 5])
+def test_a_beam_count_no_180_degree_laser_writes_is_refused_without_a_field_of_view(n):
+    with pytest.raises(CarmenError, match=rf"{n} beams.*--laser-fov"):
+        parse_line(flaser_line(n), 3)
+
+
+def test_the_field_of_view_comes_from_the_logs_param_or_the_caller(tmp_path):
+    p = tmp_path / "hokuyo.clf"
+    p.write_text("PARAM laser_front_laser_fov 270 nohost 0\n" + flaser_line(1081) + "\n")
+    (r,) = read_scans(p)
+    assert math.degrees(r.angle_min) == pytest.approx(-135)
+    assert math.degrees(r.angle_min + 1080 * r.angle_increment) == pytest.approx(135)  # the last beam at +135°
+    (r2,) = read_scans(p, LaserFov(240))  # the caller's word over the log's
+    assert math.degrees(r2.angle_min) == pytest.approx(-120)
+    q = tmp_path / "no_param.clf"
+    q.write_text(flaser_line(1081) + "\n")
+    with pytest.raises(CarmenError, match="PARAM laser_front_laser_fov"):
+        read_scans(q)
+    (r3,) = read_scans(q, LaserFov(270))
+    assert math.degrees(r3.angle_increment) == pytest.approx(0.25)
+
+
+def test_a_180_degree_count_keeps_carmens_angles_and_a_bad_field_of_view_is_refused():
+    r = parse_line(flaser_line(361))
+    assert math.degrees(r.angle_min) == pytest.approx(-90) and math.degrees(r.angle_increment) == pytest.approx(0.5)
+    for bad in (0, -10, 400, float("nan")):
+        with pytest.raises(CarmenError, match="field of view"):
+            LaserFov(bad)
+
+
+def test_a_log_with_laser_lines_the_reader_does_not_take_says_what_it_has(tmp_path):
+    p = tmp_path / "raw.clf"
+    p.write_text(ODOM + "\nRAWLASER1 0 -1.57 3.14 0.0175 50 0.01 0 3 1 2 3 0 12.0 host 0.1\n")
+    with pytest.raises(CarmenError, match="RAWLASER1"):
+        read_scans(p)
+
+
+def test_localize_refuses_a_log_whose_field_of_view_it_cannot_tell_and_takes_the_option(tmp_path):
+    from typer.testing import CliRunner
+
+    from robot_agent.cli import app
+
+    p = tmp_path / "wide.clf"
+    p.write_text("\n".join(f"ODOM 0 0 0 0 0 0 {k}.0 host 0\n" + flaser_line(541).replace("12.5", f"{k}.5")
+                           for k in range(3)) + "\n")
+    r = CliRunner().invoke(app, ["map", str(p), "--out", str(tmp_path / "m.png")])
+    assert r.exit_code == 2 and "541 beams" in r.output and "--laser-fov" in r.output
+    r = CliRunner().invoke(app, ["map", str(p), "--out", str(tmp_path / "m.png"), "--laser-fov", "270"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "m.png").stat().st_size > 0

@@ -13,17 +13,21 @@ ROBOTLASER1 (the SLAM benchmark's logs) gives its beam angles itself; its robot 
 odometry and the laser's heading relative to it is the mount; older writers leave the
 remissions out, which the field count tells apart.
 
-Other message types (PARAM, SYNC, TRUEPOS, ...) and ``#`` comments are skipped. The laser
-covers 180° starting at -90° (front laser) with ``n`` evenly spaced beams: 1° for 180/181
-beams, 0.5° for 360/361 beams. Timestamps are kept both as floats and as the text written in
-the log, so a pose file can echo them exactly.
+Other message types (SYNC, TRUEPOS, ...) and ``#`` comments are skipped. FLASER and RLASER
+lines do not say which angles their beams cover. The log's ``PARAM laser_front_laser_fov`` /
+``laser_rear_laser_fov`` (degrees, centred on the laser's heading) does, and so does the
+caller (:class:`LaserFov`, ``robot-agent localize --laser-fov``); without either, a 180/181-beam
+line is CARMEN's 180° at 1°, a 360/361-beam line 180° at 0.5°, and any other count is refused:
+a 270° laser read as a 180° one would bend every wall, and nothing downstream could tell.
+Timestamps are kept both as floats and as the text written in the log, so a pose file can
+echo them exactly.
 """
 from __future__ import annotations
 
 import bz2
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -62,12 +66,43 @@ class LaserRecord:
         return math.pi if self.kind == "RLASER" else 0.0
 
 
+STANDARD_BEAMS = (180, 181, 360, 361)  # counts that CARMEN's 180° lasers write (1° or 0.5°)
+FOV_PARAMS = {"FLASER": "laser_front_laser_fov", "RLASER": "laser_rear_laser_fov"}
+
+
+@dataclass(frozen=True, slots=True)
+class LaserFov:
+    """The angles a FLASER/RLASER laser's beams cover, which those lines do not carry: ``fov_deg``
+    centred on the laser's heading, the beams evenly spaced with one at each end."""
+    fov_deg: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.fov_deg) and 0 < self.fov_deg <= 360):
+            raise CarmenError(f"a laser's field of view must be in (0, 360] degrees, got {self.fov_deg}")
+
+    def angles(self, n: int) -> tuple[float, float]:
+        fov = math.radians(self.fov_deg)
+        return (-fov / 2, fov / (n - 1) if n > 1 else 0.0)
+
+
 def beam_angles(n: int) -> tuple[float, float]:
     """(angle_min, angle_increment) of an ``n``-beam 180° CARMEN laser."""
     if n <= 1:
         return (-math.pi / 2, 0.0)
     inc = math.pi / (n - 1) if n % 2 == 1 else math.pi / n
     return (-math.pi / 2, inc)
+
+
+def flaser_angles(kind: str, n: int, fov: LaserFov | None, lineno: int) -> tuple[float, float]:
+    """The beam angles of an ``n``-beam FLASER/RLASER line: from ``fov`` when known, else CARMEN's
+    180° for the counts it writes; any other count is refused (its field of view is a guess)."""
+    if fov is not None:
+        return fov.angles(n)
+    if n in STANDARD_BEAMS:
+        return beam_angles(n)
+    raise CarmenError(f"line {lineno}: {kind} with {n} beams, and the log does not say the laser's field of view "
+                      f"(no PARAM {FOV_PARAMS[kind]}); {n} beams is not one of CARMEN's 180° scans "
+                      f"({'/'.join(map(str, STANDARD_BEAMS))}): pass --laser-fov DEGREES")
 
 
 def open_log(path: str | Path):
@@ -94,8 +129,9 @@ def _finite(values: list[float], what: str, lineno: int) -> None:
         raise CarmenError(f"line {lineno}: {what} has a non-finite field (nan/inf)")
 
 
-def parse_line(line: str, lineno: int = 0) -> OdomRecord | LaserRecord | None:
-    """Parse one log line; ``None`` for comments and message types this reader skips."""
+def parse_line(line: str, lineno: int = 0, fov: dict[str, LaserFov] | None = None) -> OdomRecord | LaserRecord | None:
+    """Parse one log line; ``None`` for comments and message types this reader skips. ``fov``:
+    the field of view of the FLASER / RLASER laser, by line kind, where known."""
     tok = line.split()
     if not tok or tok[0].startswith("#"):
         return None
@@ -112,7 +148,9 @@ def parse_line(line: str, lineno: int = 0) -> OdomRecord | LaserRecord | None:
         if n < 0 or len(tok) < 2 + n + 9:
             raise CarmenError(f"line {lineno}: {kind} with {n} beams needs {n + 10} fields, got {len(tok)}")
         ranges = np.asarray(_floats(tok[2:2 + n], kind, lineno), dtype=np.float32)
-        return _laser(kind, ranges, *beam_angles(n), tok[2 + n:8 + n], kind, tok[8 + n], lineno)
+        rec = _laser(kind, ranges, 0.0, 0.0, tok[2 + n:8 + n], kind, tok[8 + n], lineno)  # (a bad field first)
+        a0, inc = flaser_angles(kind, n, (fov or {}).get(kind), lineno)
+        return replace(rec, angle_min=a0, angle_increment=inc)
     if kind == "ROBOTLASER1":
         return _robotlaser(tok, lineno)
     return None
@@ -152,20 +190,39 @@ def _robotlaser(tok: list[str], lineno: int) -> LaserRecord:
     return _laser("ROBOTLASER1", ranges, a0, inc, tok[at:at + 6], "ROBOTLASER1 pose", tok[at + 11], lineno)
 
 
-def read_log(path: str | Path) -> Iterator[OdomRecord | LaserRecord]:
-    """Every ODOM / FLASER / RLASER record of a log, in file order."""
+def _param_fov(tok: list[str], lineno: int) -> tuple[str, LaserFov] | None:
+    """(line kind, field of view) of a ``PARAM laser_front_laser_fov 270 …`` line, else None."""
+    kind = {v: k for k, v in FOV_PARAMS.items()}.get(tok[1] if len(tok) > 2 else "")
+    if kind is None:
+        return None
+    return kind, LaserFov(_floats(tok[2:3], f"PARAM {tok[1]}", lineno)[0])
+
+
+def read_log(path: str | Path, fov: LaserFov | None = None) -> Iterator[OdomRecord | LaserRecord]:
+    """Every ODOM / FLASER / RLASER / ROBOTLASER1 record of a log, in file order. ``fov``: the
+    front laser's field of view (over the log's own PARAM); the rear laser's comes from its PARAM."""
+    fovs: dict[str, LaserFov] = {}
     with open_log(path) as f:
         for lineno, line in enumerate(f, 1):
-            rec = parse_line(line, lineno)
+            if line.startswith("PARAM "):
+                found = _param_fov(line.split(), lineno)
+                if found is not None:
+                    fovs[found[0]] = found[1]
+                continue
+            rec = parse_line(line, lineno, fovs | ({"FLASER": fov} if fov is not None else {}))
             if rec is not None:
                 yield rec
 
 
-def read_scans(path: str | Path) -> list[LaserRecord]:
+def read_scans(path: str | Path, fov: LaserFov | None = None) -> list[LaserRecord]:
     """The log's laser scans (FLASER, RLASER and ROBOTLASER1), in file order."""
-    scans = [r for r in read_log(path) if isinstance(r, LaserRecord)]
+    scans = [r for r in read_log(path, fov) if isinstance(r, LaserRecord)]
     if not scans:
-        raise CarmenError(f"{path}: no FLASER/RLASER/ROBOTLASER1 lines found")
+        with open_log(path) as f:
+            kinds = sorted({t[0] for t in (line.split() for line in f) if t and not t[0].startswith("#")})
+        raise CarmenError(f"{path}: no FLASER/RLASER/ROBOTLASER1 lines found (the log has "
+                          f"{', '.join(kinds) if kinds else 'no messages'}; laser lines without poses, such as "
+                          f"RAWLASER, are not read)")
     if {"FLASER", "ROBOTLASER1"} <= {r.kind for r in scans}:  # the front laser written in both formats: once
         scans = [r for r in scans if r.kind != "FLASER"]
     return scans
