@@ -518,6 +518,10 @@ def replay_bag(
                                                       "where its driver breaks the ROS convention (millimetres)", min=1e-6)] = None,
     depth_range: Annotated[str | None, DEPTH_RANGE] = None,
     depth_check: Annotated[bool, DEPTH_CHECK] = True,
+    camera_height: Annotated[float | None, CAMERA_HEIGHT] = None,
+    regions: Annotated[Path | None, typer.Option("--regions", help="camera bags: region file (YAML/JSON: named "
+                                                  "polygons in the levelled map frame, names scene labels): each "
+                                                  "frame's place is the region holding the camera", dir_okay=False)] = None,
     verbose: Annotated[bool, VERBOSE] = False,
 ) -> None:
     """Play a ROS bag through the robot: an RGB-D camera (colour, depth, CameraInfo, TF) as a sequence
@@ -531,7 +535,8 @@ def replay_bag(
     try:
         check_chunk(robot, "robot name")
         options = camera_options(intrinsics, depth_scale, None, depth_range)
-    except (KeyError_, CameraModelError) as e:
+        region_map = RegionMap.load(regions) if regions is not None else None
+    except (KeyError_, CameraModelError, RegionError) as e:
         _fail(str(e))
     choice = TopicChoice(color=color, depth=depth, camera_info=camera_info, scan=scan, odom=odom)
     try:
@@ -544,11 +549,17 @@ def replay_bag(
                 _fail(f"--poses must be 'icp' or 'tf', not {poses!r}")
             seq = BagSequence(bag, choice, fixed_frame=fixed_frame, options=options)
             source = RGBDReplaySource(seq, poses="dataset" if poses == "tf" else "icp", scenes=scene,
-                                      voxel_size=voxel_size, max_frames=max_frames, epoch=time.time(), check=depth_check)
+                                      voxel_size=voxel_size, max_frames=max_frames, epoch=time.time(), check=depth_check,
+                                      regions=region_map, camera_height=camera_height)
             kind = "camera"
             typer.echo(f"robot-agent: {seq.describe()}", err=True)
     except SourceError as e:
         _fail(str(e))
+    if (camera_height is not None or region_map is not None) and kind == "laser":
+        typer.echo("robot-agent: warning: --camera-height and --regions apply to camera bags; this is a laser "
+                   "robot's bag", err=True)
+    for _, line in getattr(source, "warnings", ()):
+        typer.echo(f"robot-agent: warning: {line}", err=True)
     for p in source.problems:
         typer.echo(f"robot-agent: warning: {p}", err=True)
     class_detector = _real_class_detector(detector)

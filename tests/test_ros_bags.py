@@ -341,3 +341,27 @@ def test_demo_real_takes_a_bag_and_checks_it_first(tmp_path):
         real_robot(path, "auto", RealCamera(file=tmp_path / "camera.yaml"))
     with pytest.raises(typer.BadParameter, match="no such directory or ROS bag"):
         real_robot(tmp_path / "nothing", "auto", RealCamera())
+
+
+def test_replay_bag_takes_the_camera_height_and_a_region_file(tmp_path):
+    """A camera bag plays with the operator's places (region file: the keys carry them) and the
+    camera's height above the floor as given (the levelled extrinsics stand that high)."""
+    from typer.testing import CliRunner
+
+    from robot_agent.cli import app
+    from robot_agent.recording.store import ObservationStore
+
+    bag = write_rgbd_bag(tmp_path / "cam", synthetic(), K, storage="mcap")
+    regions = tmp_path / "regions.yaml"
+    regions.write_text("regions:\n  - name: kitchen\n    polygon: [[-20, -20], [20, -20], [20, 20], [-20, 20]]\n")
+    rec = tmp_path / "r.mcap"
+    r = CliRunner().invoke(app, ["replay-bag", str(bag), "--poses", "tf", "--camera-height", "0.8", "--regions",
+                                 str(regions), "--record", str(rec), "--rate", "0"])
+    assert r.exit_code == 0, r.output[-2000:]
+    store = ObservationStore(rec, read_only=True)
+    rgbd = [e for e in store.entries if e.sensor == "rgbd"]
+    assert len(rgbd) == 6 and {e.scene for e in rgbd} == {"kitchen"}
+    assert all(e.key.startswith("robots/husky1/obs/kitchen/rgbd/") for e in rgbd)
+    heights = [np.asarray(store.message(e).extrinsics).reshape(4, 4)[2, 3] for e in rgbd]
+    store.close()
+    assert heights == pytest.approx([0.8] * 6, abs=0.03)  # not the 1.5 m the floor in the depth gives
