@@ -103,7 +103,7 @@ def generalisation(
 
 @bench_app.command("commands")
 def commands(
-    which: Annotated[str, typer.Option("--set", help="tune | heldout | blind | all (corpus/commands/)")] = "all",
+    which: Annotated[str, typer.Option("--set", help="tune | heldout | blind | open | all (corpus/commands/)")] = "all",
     site: Annotated[list[str], typer.Option("--site", "-s", help="site (repeatable)")] = ["site1", "site2"],
     as_json: Annotated[bool, typer.Option("--json", help="print the report (with every row) as JSON")] = False,
     misses: Annotated[bool, typer.Option("--misses", help="also list every answer that is not right")] = False,

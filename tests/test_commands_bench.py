@@ -65,3 +65,10 @@ def test_the_figure_draws_every_kind(tmp_path):
         "total": {"right ground": 2, "right refusal": 3, "wrong command": 1, "unclear refusal": 1}}}}
     png = plot_commands(report, tmp_path / "c.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_the_open_world_set_gets_no_wrong_command_and_no_unclear_refusal(nlu):
+    r = run_commands("open", nlu=nlu)
+    bad = [x for x in r["rows"] if x["outcome"] in ("wrong command", "unclear refusal")]
+    assert not bad, bad
+    assert r["numbers"]["commands_not_asked_for"] == 0
