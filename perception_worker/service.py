@@ -278,7 +278,8 @@ class PerceptionWorker:
                 if err.strip().lower().startswith(b"timeout"):  # zenoh ends an unfinished get so: late, not damaged
                     raise BuildError("timeout", f"the store of {req.robot!r} did not finish answering within "
                                      f"{req.timeout_s:.1f} s")
-                store_errors.append(err)
+                if err not in store_errors:  # one lost frame, asked for under two places (or parts), counts once
+                    store_errors.append(err)
                 continue
             sample = reply.ok
             key = str(sample.key_expr)

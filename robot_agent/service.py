@@ -51,6 +51,7 @@ from shared.keyspace import (
     robot_key,
     shows_queryable,
     shows_root,
+    shows_selector,
 )
 from shared.messages import (
     ENCODING,
@@ -72,6 +73,7 @@ from shared.places import PlaceMapBuilder
 from shared.pose_revisions import POSE_REVISION_ENCODING, PoseRevision
 from shared.vocabulary import KNOWN_CLASSES, SCENE_LABELS, SENSORS
 
+MAX_LOST_REPLIES = 10_000  # damaged-error replies for one lost chunk (a chunk holds ~1 s of recording)
 log = logging.getLogger("cnlu.agent.service")
 
 SELECTOR_PARAMETERS = ("_time", "_parts", "_classes")  # _classes: gets by what frames show only
@@ -328,7 +330,11 @@ class StoreQueryable:
 
         entries = self.store.select(group, lambda k: ke.intersects(k), time_range)
         replies = [(e.key, e) for e in entries] + self._viewed(ke, time_range, {e.key for e in entries})
-        return self._reply(q, replies, params.get("_parts", "all"))
+        n = self._reply(q, replies, params.get("_parts", "all"))
+        viewing = self.places is not None  # frames are served for the places they view: a lost one may view any
+        self._reply_lost(q, lambda sensor, scene: ke.intersects(
+            obs_selector(self.robot, None if viewing or scene is None else scene, sensor)), time_range)
+        return n
 
     def answer_shows(self, q: zenoh.Query) -> int:
         """``robots/<robot>/shows/<place>/<class>/<sensor>/<seq>``: the stored RGB-D frames taken in
@@ -353,7 +359,30 @@ class StoreQueryable:
         ke = q.key_expr
         classes = params["_classes"].split(",") if "_classes" in params else None
         replies = self.places.shown_entries(self.store, self.robot, ke.intersects, time_range, classes)
-        return self._reply(q, replies, params.get("_parts", "all"))
+        n = self._reply(q, replies, params.get("_parts", "all"))
+        # what a lost frame showed is not known: it may have shown any class in any place
+        self._reply_lost(q, lambda sensor, scene: ke.intersects(shows_selector(self.robot, None, None, sensor)),
+                         time_range)
+        return n
+
+    def _reply_lost(self, q: zenoh.Query, covers, time_range) -> int:
+        """A get that covers observations lost to damage found when the store opened (listed nowhere,
+        :class:`~robot_agent.recording.store.LostChunk`) is told so as damage found while serving is:
+        a ``damaged`` error per lost observation (one when their number is not known), so that a world
+        model built from the rest says it is partial. ``covers(sensor, scene)``: whether the get asks
+        for ``sensor`` observations of that place (``None``: any)."""
+        n = 0
+        for sensor in SENSORS:
+            for lost in self.store.lost_for(self.robot, sensor, lambda scene, s=sensor: covers(s, scene), time_range):
+                count, text = lost.count(sensor), lost.describe(sensor)
+                for i in range(1 if count is None else min(count, MAX_LOST_REPLIES)):
+                    which = "some" if count is None else f"{i + 1} of {count}"
+                    q.reply_err(encode(ErrorMsg(code="damaged", message=f"lost {sensor} observation {which}: {text}")),
+                                encoding=encoding(ErrorMsg.SCHEMA))
+                    n += 1
+        if n:
+            log.warning("get %s covers %d observation(s) lost to damage before the store opened", q.selector, n)
+        return n
 
     def _reply(self, q: zenoh.Query, replies: list[tuple[str, ObsEntry]], part: str) -> int:
         n = 0

@@ -73,28 +73,55 @@ def test_a_plan_longer_than_a_command_may_be_is_refused_with_a_code():
     assert e.value.code == "too_many_steps"
 
 
-def test_a_store_that_lost_chunks_to_damage_says_so_in_every_world_model(tmp_path):
-    """Damage at rest costs the chunks it touches, whose observations the store then lists nowhere:
-    the robot's store tells its probe how many chunks it lost, and the worker's world model says so."""
-    import sys
-
-    from experiments.launch import ChildProcess, RouterProcess, free_port, worker_cmd
-    from perception_worker.coordinator import request_world_model
+def _log_with_a_damaged_chunk(tmp_path):
+    """A real MCAP log of the store's writer, a chunk per frame (kitchen 0-5, office 6-11), whose
+    kitchen frame 3's chunk has one flipped bit before the store opens it."""
     from robot_agent.recording.store import ObservationStore
-    from shared.zenoh_config import open_session
     from tests.test_store import rgbd
 
     log = tmp_path / "husky1.mcap"
     with ObservationStore(log, "husky1", chunk_seconds=60) as st:
-        for seq in range(6):
-            st.append(rgbd(seq, "kitchen"))
+        for seq in range(12):
+            st.append(rgbd(seq, "kitchen" if seq < 6 else "office"))
             st.flush()  # a chunk per frame
     st = ObservationStore(log, read_only=True)
-    chunk = next(e for e in st.entries if e.seq == 4).parts["meta"][1]
+    chunk = next(e for e in st.entries if e.seq == 3).parts["meta"][1]
     st.close()
     data = bytearray(log.read_bytes())
-    data[chunk + 60] ^= 0x10  # one frame's chunk, before the store opens the log
+    data[chunk + 60] ^= 0x10
     log.write_bytes(bytes(data))
+    return log
+
+
+def test_a_chunk_damaged_at_rest_is_known_by_its_neighbours_and_indexes(tmp_path):
+    from robot_agent.recording.store import ObservationStore
+
+    st = ObservationStore(_log_with_a_damaged_chunk(tmp_path), read_only=True)
+    assert st.damaged_chunks == 1 and len(st.lost) == 1
+    lost = st.lost[0]
+    assert lost.count("rgbd") == 1 and lost.count("scan") == 0 and lost.scenes == {"kitchen"}
+    stamps = {e.seq: e.stamp for e in st.entries}
+    assert (lost.t0, lost.t1) == (stamps[2], stamps[4])
+    assert st.lost_for("husky1", "rgbd", lambda scene: scene == "kitchen") == [lost]
+    assert st.lost_for("husky1", "rgbd", lambda scene: scene == "office") == []
+    assert st.lost_for("husky1", "rgbd", lambda scene: True, (stamps[5], stamps[9])) == []
+    st.close()
+
+
+def test_a_world_model_covering_frames_lost_to_damage_at_rest_is_partial(tmp_path):
+    """Damage at rest costs the chunks it touches, whose observations the store lists nowhere: the
+    store answers a get that covers them with a ``damaged`` error per lost frame (counted from the
+    chunk's message indexes, placed by its intact neighbours), so the world model says it is
+    partial, as for damage found while serving. The office's model is partial too: its frames are
+    served by the places they view, and what the lost kitchen frame viewed is not known (the
+    narrowing by place and time is tested on the store above)."""
+    import sys
+
+    from experiments.launch import ChildProcess, RouterProcess, free_port, worker_cmd
+    from perception_worker.coordinator import request_world_model
+    from shared.zenoh_config import open_session
+
+    log = _log_with_a_damaged_chunk(tmp_path)
     oracle = tmp_path / "oracle.json"
     oracle.write_text("{}")
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -102,5 +129,9 @@ def test_a_store_that_lost_chunks_to_damage_says_so_in_every_world_model(tmp_pat
             ChildProcess([sys.executable, "-m", "robot_agent.cli", "serve-store", str(log), "--connect", ep], name="store"), \
             ChildProcess(worker_cmd(ep, "w1", f"oracle:{oracle}", 0), name="worker", ready_timeout=120), \
             open_session(ep) as s:
-        wm = request_world_model(s, "husky1", ["kitchen"], ["detector(cup)", "pose"], 10.0, workers=["w1"])
-    assert wm.frames == 5 and any("lost 1 chunk(s) of its log to damage" in w for w in wm.warnings), wm.warnings
+        kitchen = request_world_model(s, "husky1", ["kitchen"], ["detector(cup)", "pose"], 10.0, workers=["w1"])
+        office = request_world_model(s, "husky1", ["office"], ["detector(cup)", "pose"], 10.0, workers=["w1"])
+    assert kitchen.frames == 5 and kitchen.frames_missing == 1, (kitchen.frames, kitchen.frames_missing)
+    assert any("partial world model" in w for w in kitchen.warnings), kitchen.warnings
+    assert any("lost 1 chunk(s) of its log to damage" in w for w in kitchen.warnings), kitchen.warnings
+    assert office.frames == 6 and office.frames_missing == 1, (office.frames, office.frames_missing)

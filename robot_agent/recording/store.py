@@ -100,6 +100,44 @@ class ObsEntry:
 
 
 @dataclass
+class LostChunk:
+    """A chunk damaged before the store opened its log: its observations are listed nowhere, so a
+    query that covers them is answered with ``damaged`` errors (a partial answer), not as if whole.
+
+    ``counts`` (sensor → observations) comes from the chunk's message indexes, which the writer puts
+    right after it and which the damage may have spared (``None``: lost too, the number is unknown).
+    ``scenes`` and ``t0``/``t1`` come from the intact observations written just before and after it
+    (a chunk holds ~1 s of recording): the places the robot was in on either side (``None``: no
+    neighbour, any place) and the stamps between which the lost ones were taken."""
+    segment: str
+    pos: int
+    after: int  # index, in the segment's entries (file order), of the first entry written after it
+    counts: dict[str, int] = field(default_factory=dict)  # from the message indexes read ("meta": all sensors, v3)
+    indexed: bool = False  # a message index of a named channel was read
+    unnamed: bool = False  # a message index of a channel named nowhere else was read
+    robot: str | None = None
+    scenes: frozenset[str] | None = None
+    t0: float = -math.inf
+    t1: float = math.inf
+
+    def count(self, sensor: str) -> int | None:
+        """Observations of ``sensor`` it held (at least; ``None``: not known)."""
+        if not self.indexed or self.unnamed:
+            return None
+        if "meta" in self.counts:  # cnlu-pb/3: one meta record per observation of any sensor
+            parts = {"rgbd": self.counts.get("rgbd", 0), "scan": self.counts.get("scan", 0)}
+            return parts.get(sensor, max(0, self.counts["meta"] - sum(parts.values())))
+        return self.counts.get(sensor, 0)
+
+    def describe(self, sensor: str) -> str:
+        n = self.count(sensor)
+        n = "an unknown number of" if n is None else str(n)
+        where = "any place" if self.scenes is None else " or ".join(sorted(self.scenes))
+        return (f"{self.segment}: the chunk at byte {self.pos} was damaged before the store opened; {n} {sensor} "
+                f"observation(s) in {where} between t={self.t0:.3f} and t={self.t1:.3f} are lost")
+
+
+@dataclass
 class SegmentIndex:
     path: Path
     entries: list[ObsEntry]
@@ -109,6 +147,7 @@ class SegmentIndex:
     damaged_chunks: int = 0  # chunks that failed their CRC or decompression
     skipped_bytes: int = 0  # bytes passed over while resynchronising
     chunked: bool = False  # holds chunks (not the old unchunked JSON layout)
+    lost: list[LostChunk] = field(default_factory=list)  # the damaged chunks, in file order
 
 
 def segment_paths(base: Path) -> list[Path]:
@@ -233,6 +272,7 @@ class _Indexer:
         self.entries: list[ObsEntry] = []
         self.out = SegmentIndex(path, self.entries, False)
         self.seen_chunk = False
+        self._lost: LostChunk | None = None  # the damaged chunk whose message indexes may follow
         self.legacy_pending: dict[tuple[str, str, int], dict[str, tuple[int, int, int, int]]] = {}
 
     def problem(self, text: str) -> None:
@@ -283,7 +323,10 @@ class _Indexer:
         except Exception as e:  # noqa: BLE001 - zstd/lz4 raise their own error types
             self.out.damaged_chunks += 1
             self.problem(f"damaged chunk at byte {pos} ({e}); its observations are lost, the rest is kept")
+            self._lost = LostChunk(self.path.name, pos, len(self.entries))
+            self.out.lost.append(self._lost)
             return
+        self._lost = None
         pending: dict[tuple[str, str, int], dict[str, tuple[int, int, int, int]]] = {}
         found: list[ObsEntry] = []
         p, n = 0, len(data)
@@ -320,6 +363,25 @@ class _Indexer:
             # the CRC matched, so the writer wrote this: keep what was read before the bad record
             self.problem(f"chunk at byte {pos} holds a bad record ({e}); kept its {len(found)} observations before it")
         self.entries.extend(found)
+
+    def message_index(self, body) -> None:
+        """A Message Index record: after a damaged chunk, how many observations of which sensor it held."""
+        lost = self._lost
+        if lost is None:
+            return
+        cid, n = struct.unpack_from("<HI", body, 0)
+        if n % 16 or 6 + n > len(body):
+            raise ValueError("message index length does not match its records")
+        ch = self.channels.get(cid)
+        if ch is None:  # a channel this segment names nowhere else: what it held cannot be said
+            lost.unnamed = True
+            return
+        lost.robot, lost.indexed = ch.robot, True
+        part = ms.PART_SENSOR.get(ch.stream)  # cnlu-pb/3: an observation's first part, or its meta record
+        counted = ("meta" if ch.stream == "meta" else part if part and ms.STREAMS[part][0] == ch.stream else None) \
+            if ch.v3 else next((sensor for sensor, last in ms.LAST_STREAM.items() if ch.stream == last), None)
+        if counted:
+            lost.counts[counted] = lost.counts.get(counted, 0) + n // 16
 
     @staticmethod
     def _v3_message(ch: _Chan, seq: int, at: tuple[int, int, int, int], data: bytes,
@@ -403,7 +465,9 @@ class _Indexer:
                 return n % 10 == 0 and 46 + n == length
             if op == OP_SUMMARY_OFFSET:
                 return length == 17
-            return op in (OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX, OP_METADATA, OP_METADATA_INDEX)
+            if op == OP_METADATA:  # its name and map fill it exactly (a grown length would swallow the next chunk)
+                return _metadata(body, _str(body, 0)[1])[1] == length
+            return op in (OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX, OP_METADATA_INDEX)
         except (ValueError, struct.error, UnicodeDecodeError):
             return False
 
@@ -460,6 +524,8 @@ class _Indexer:
                     self._channel(body)
                 elif op == OP_METADATA:
                     self.metadata(body)
+                elif op == OP_MESSAGE_INDEX:
+                    self.message_index(body)
                 elif op == OP_SCHEMA and self.sink is not None:
                     self.sink.schema(*parse_schema(body))
                 elif op == OP_MESSAGE:
@@ -703,6 +769,7 @@ class ObservationStore:
         self.groups: dict[tuple[str, str, str], list[ObsEntry]] = {}  # (robot, scene, sensor) -> entries, write order
         self.problems: list[str] = []
         self.damaged_chunks = 0
+        self.lost: list[LostChunk] = []  # chunks damaged before it opened (what they held is listed nowhere)
         self.skipped_bytes = 0
         self._readers: dict[int, object] = {}
         self._chunks = _ChunkCache()
@@ -724,6 +791,8 @@ class ObservationStore:
     def _reindex(self) -> None:
         if self.base.exists() and self.base.is_dir():
             raise StoreError(f"{self.base} is a directory, expected an .mcap file path")
+        flat: list[ObsEntry] = []  # every segment's entries in file order (a damaged chunk's neighbours)
+        self._lost_at: list[tuple[LostChunk, int]] = []
         for seg_no, p in enumerate(segment_paths(self.base)):
             try:
                 idx = index_segment(p, seg_no)
@@ -737,8 +806,43 @@ class ObservationStore:
             self.problems += idx.problems
             self.damaged_chunks += idx.damaged_chunks
             self.skipped_bytes += idx.skipped_bytes
+            self._place_lost(idx, flat)
+            flat += idx.entries
             for e in idx.entries:
                 self._add(e)
+        for lost, at in self._lost_at:
+            self._between(lost, flat[at - 1] if at > 0 else None, flat[at] if at < len(flat) else None)
+
+    def _place_lost(self, idx: SegmentIndex, flat: list[ObsEntry]) -> None:
+        for lost in idx.lost:
+            self.lost.append(lost)
+            self._lost_at.append((lost, len(flat) + lost.after))
+
+    @staticmethod
+    def _between(lost: LostChunk, before: ObsEntry | None, after: ObsEntry | None) -> None:
+        """Where and when a damaged chunk's observations were taken: between its intact neighbours."""
+        near = [e for e in (before, after) if e is not None]
+        lost.scenes = frozenset(e.scene for e in near) if near else None
+        lost.robot = lost.robot or (near[0].robot if near else None)
+        if before is not None:
+            lost.t0 = before.stamp
+        if after is not None:
+            lost.t1 = after.stamp
+        if lost.t0 > lost.t1:
+            lost.t0, lost.t1 = lost.t1, lost.t0
+
+    def lost_for(self, robot: str, sensor: str, place: Callable[[str | None], bool],
+                 time_range: tuple[float, float] | None = None) -> list[LostChunk]:
+        """The damaged chunks that may have held ``sensor`` observations of ``robot`` in a place
+        ``place`` accepts (``None``: a chunk whose place is not known) within ``time_range``."""
+        lo, hi = time_range or (-math.inf, math.inf)
+        out = []
+        for lost in self.lost:
+            if lost.robot not in (None, robot) or lost.count(sensor) == 0 or lost.t1 < lo or lost.t0 > hi:
+                continue
+            if lost.scenes is None and place(None) or lost.scenes is not None and any(map(place, lost.scenes)):
+                out.append(lost)
+        return out
 
     def _repaired(self, p: Path, seg_no: int, idx: SegmentIndex) -> SegmentIndex:
         from robot_agent.recording.repair import repair_segment
