@@ -5,27 +5,8 @@ import pytest
 
 from nlu_server import reasons as rs
 from nlu_server.class_lexicon import ClassLexicon
-from nlu_server.nlu import NLU
-from nlu_server.places import SitePlaces
 from nlu_server.rewrites import go_near, place_compounds
-from shared.site import load_site, site_path
-from shared.world import true_world
-
-
-@pytest.fixture(scope="module")
-def nlu():
-    return NLU.load()
-
-
-@pytest.fixture(scope="module")
-def site1():
-    s = load_site(site_path("site1"))
-    return s, true_world(s, s.start), SitePlaces(s)
-
-
-def said(nlu, site, text):
-    _, world, places = site
-    return nlu.understand(text, world, places)
+from tests.test_nlu_boundary import nlu, said, site1  # noqa: F401 (the NLU and site 1 as fixtures)
 
 
 def target(r):
