@@ -131,11 +131,36 @@ def test_a_180_degree_count_keeps_carmens_angles_and_a_bad_field_of_view_is_refu
             LaserFov(bad)
 
 
-def test_a_log_with_laser_lines_the_reader_does_not_take_says_what_it_has(tmp_path):
+def rawlaser_line(n: int, stamp: float) -> str:
+    inc = math.radians(270) / (n - 1)
+    return (f"RAWLASER1 0 {-math.radians(135):.6f} {math.radians(270):.6f} {inc:.8f} 30 0.01 0 {n} "
+            f"{' '.join(['3.0'] * n)} 0 {stamp:.6f} host 0.1")
+
+
+def test_rawlaser_scans_are_posed_by_the_odometry_at_their_stamps(tmp_path):
     p = tmp_path / "raw.clf"
-    p.write_text(ODOM + "\nRAWLASER1 0 -1.57 3.14 0.0175 50 0.01 0 3 1 2 3 0 12.0 host 0.1\n")
-    with pytest.raises(CarmenError, match="RAWLASER1"):
+    lines = ["PARAM robot_frontlaser_angular_offset 0.1 nohost 0"]
+    for k in range(5):  # the robot drives 0.1 m per 0.1 s along x, turning 0.05 rad per step
+        lines.append(f"ODOM {0.1 * k:.3f} 0 {0.05 * k:.3f} 1.0 0 0 {100 + 0.1 * k:.6f} host 0")
+        lines.append(rawlaser_line(1081, 100.05 + 0.1 * k))  # halfway to the next ODOM (the last: past it)
+    p.write_text("\n".join(lines) + "\n")
+    scans = read_scans(p)
+    assert [s.kind for s in scans] == ["RAWLASER1"] * 4  # the last scan is past the odometry: no pose
+    s = scans[1]
+    assert s.odom.x == pytest.approx(0.15, abs=1e-3) and s.odom.yaw == pytest.approx(0.075, abs=1e-3)
+    assert s.mount_yaw == pytest.approx(0.1) and math.degrees(s.angle_min) == pytest.approx(-135, abs=1e-3)
+    assert len(s.ranges) == 1081 and s.stamp_text == "100.150000"
+
+
+def test_a_log_with_laser_lines_it_cannot_pose_says_what_it_has(tmp_path):
+    p = tmp_path / "raw.clf"
+    p.write_text(ODOM + "\n" + rawlaser_line(5, 12.0) + "\n")
+    with pytest.raises(CarmenError, match="RAWLASER1 lines need ODOM"):
         read_scans(p)
+    q = tmp_path / "other.clf"
+    q.write_text(ODOM + "\nRAWLASER3 0 -1.57 3.14 0.0175 50 0.01 0 3 1 2 3 0 12.0 host 0.1\n")
+    with pytest.raises(CarmenError, match="RAWLASER3"):
+        read_scans(q)
 
 
 def test_localize_refuses_a_log_whose_field_of_view_it_cannot_tell_and_takes_the_option(tmp_path):

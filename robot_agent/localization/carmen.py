@@ -9,6 +9,11 @@ Line formats (from the log headers)::
            n r1 .. rn  [num_remissions m1 .. mk]  laser_x laser_y laser_theta  robot_x robot_y robot_theta
            tv rv forward_safety_dist side_safety_dist turn_axis   ipc_timestamp ipc_hostname logger_timestamp
 
+    RAWLASER1 laser_type start_angle field_of_view angular_resolution maximum_range accuracy remission_mode
+           n r1 .. rn  num_remissions m1 .. mk                      ipc_timestamp ipc_hostname logger_timestamp
+
+RAWLASER1 carries no pose: it is read only from a log without posed laser lines, each scan posed by
+the odometry interpolated at its stamp (the mount's heading from ``PARAM robot_frontlaser_angular_offset``).
 ROBOTLASER1 (the SLAM benchmark's logs) gives its beam angles itself; its robot pose is the
 odometry and the laser's heading relative to it is the mount; older writers leave the
 remissions out, which the field count tells apart.
@@ -50,7 +55,7 @@ class OdomRecord:
 
 @dataclass(frozen=True, slots=True)
 class LaserRecord:
-    kind: str  # "FLASER" | "RLASER" | "ROBOTLASER1"
+    kind: str  # "FLASER" | "RLASER" | "ROBOTLASER1" | "RAWLASER1" (posed by ODOM)
     ranges: np.ndarray  # float32, metres
     angle_min: float
     angle_increment: float
@@ -61,7 +66,7 @@ class LaserRecord:
 
     @property
     def mount_yaw(self) -> float:
-        if self.kind == "ROBOTLASER1":
+        if self.kind in ("ROBOTLASER1", "RAWLASER1"):
             return math.remainder(self.laser_pose.yaw - self.odom.yaw, 2 * math.pi)
         return math.pi if self.kind == "RLASER" else 0.0
 
@@ -214,15 +219,81 @@ def read_log(path: str | Path, fov: LaserFov | None = None) -> Iterator[OdomReco
                 yield rec
 
 
+@dataclass(frozen=True, slots=True)
+class RawLaser:
+    """A RAWLASER1 line: the front laser's beams with their angles, but no pose (the ODOM lines give it)."""
+    ranges: np.ndarray
+    angle_min: float
+    angle_increment: float
+    ipc_timestamp: float
+    stamp_text: str
+
+
+def parse_rawlaser(line: str, lineno: int = 0) -> RawLaser | None:
+    """``RAWLASER1 laser_type start_angle fov resolution max_range accuracy remission_mode n r1..rn
+    num_remissions m1..mk ipc_timestamp ipc_hostname logger_timestamp``; None for other lines."""
+    tok = line.split()
+    if not tok or tok[0] != "RAWLASER1":
+        return None
+    n = _beam_count(tok, 8, "RAWLASER1", lineno)
+    if n < 0 or len(tok) < 9 + n + 4:
+        raise CarmenError(f"line {lineno}: RAWLASER1 with {n} beams needs at least {n + 12} fields, got {len(tok) - 1}")
+    a0, _fov, inc = _floats(tok[2:5], "RAWLASER1", lineno)
+    _finite([a0, inc], "RAWLASER1 beam angles", lineno)
+    ranges = np.asarray(_floats(tok[9:9 + n], "RAWLASER1", lineno), dtype=np.float32)
+    m = int(tok[9 + n]) if tok[9 + n].isdigit() else -1
+    if m < 0 or len(tok) != 9 + n + 1 + m + 3:
+        raise CarmenError(f"line {lineno}: RAWLASER1 with {n} beams has {len(tok) - 1} fields")
+    ts = tok[-3]
+    return RawLaser(ranges, a0, inc, _floats([ts], "RAWLASER1 timestamp", lineno)[0], ts)
+
+
+def _posed(raw: list[RawLaser], odom: list[OdomRecord], mount_yaw: float, path) -> list[LaserRecord]:
+    """RAWLASER1 scans posed by the odometry at their stamps (linear between the two ODOM lines around
+    each; a scan outside the odometry's time span has no pose and is left out)."""
+    if len(odom) < 2:
+        raise CarmenError(f"{path}: RAWLASER1 lines need ODOM lines around them for their poses; the log has "
+                          f"{len(odom)}")
+    t = np.array([o.ipc_timestamp for o in odom])
+    order = np.argsort(t, kind="stable")
+    t, odom = t[order], [odom[i] for i in order]
+    out = []
+    for r in raw:
+        k = int(np.searchsorted(t, r.ipc_timestamp))
+        if k == 0 or k >= len(t):
+            continue
+        a, b = odom[k - 1].pose, odom[k].pose
+        f = (r.ipc_timestamp - t[k - 1]) / max(t[k] - t[k - 1], 1e-9)
+        pose = a.compose(Pose2D(*(f * v for v in a.between(b).as_tuple())))
+        laser = pose.compose(Pose2D(0.0, 0.0, mount_yaw))
+        out.append(LaserRecord("RAWLASER1", r.ranges, r.angle_min, r.angle_increment, laser, pose,
+                               r.ipc_timestamp, r.stamp_text))
+    return out
+
+
+def _raw_scans(path) -> list[LaserRecord]:
+    """The RAWLASER1 scans of a log that has no posed laser lines, posed by its ODOM lines."""
+    raw, odom, mount = [], [], 0.0
+    with open_log(path) as f:
+        for lineno, line in enumerate(f, 1):
+            if line.startswith("RAWLASER1 "):
+                raw.append(parse_rawlaser(line, lineno))
+            elif line.startswith("ODOM "):
+                odom.append(parse_line(line, lineno))
+            elif line.startswith("PARAM robot_frontlaser_angular_offset "):
+                mount = _floats(line.split()[2:3], "PARAM robot_frontlaser_angular_offset", lineno)[0]
+    return _posed(raw, odom, mount, path) if raw else []
+
+
 def read_scans(path: str | Path, fov: LaserFov | None = None) -> list[LaserRecord]:
-    """The log's laser scans (FLASER, RLASER and ROBOTLASER1), in file order."""
-    scans = [r for r in read_log(path, fov) if isinstance(r, LaserRecord)]
+    """The log's laser scans (FLASER, RLASER and ROBOTLASER1, else RAWLASER1 posed by ODOM), in file order."""
+    scans = [r for r in read_log(path, fov) if isinstance(r, LaserRecord)] or _raw_scans(path)
     if not scans:
         with open_log(path) as f:
             kinds = sorted({t[0] for t in (line.split() for line in f) if t and not t[0].startswith("#")})
         raise CarmenError(f"{path}: no FLASER/RLASER/ROBOTLASER1 lines found (the log has "
-                          f"{', '.join(kinds) if kinds else 'no messages'}; laser lines without poses, such as "
-                          f"RAWLASER, are not read)")
+                          f"{', '.join(kinds) if kinds else 'no messages'}; of the laser lines without poses "
+                          f"only RAWLASER1, with ODOM lines, is read)")
     if {"FLASER", "ROBOTLASER1"} <= {r.kind for r in scans}:  # the front laser written in both formats: once
         scans = [r for r in scans if r.kind != "FLASER"]
     return scans
