@@ -73,6 +73,9 @@ def numeral_ordinals(text: str) -> dict[str, str]:
     return {m[0]: w for m in _NUMERAL_ORDINAL.finditer(text.lower()) if (w := _spelled_ordinal(m)) != m[0]}
 
 
+_SIGNED = re.compile(r"(?<![\w.])[-+\u2212]\s?\d+(?:\.\d+)?|\d\s?[-\u2013]\s?\d+")  # '-2 m', '+30 degrees', '2-3 m'
+
+
 def tokenize(text: str) -> list[str]:
     text = _NUMERAL_ORDINAL.sub(_spelled_ordinal, text.lower().replace("\u2019", "'"))
     return _TOKEN.findall(text)
@@ -401,6 +404,11 @@ class Parser:
         tokens = tokenize(text)
         if not tokens:
             raise ParseError(f"no words in the instruction {text!r}", rs.BAD_INPUT)
+        signed = _SIGNED.search(text)
+        if signed:  # 'go forward -2 m': the words would read it as 2 m forward
+            raise ParseError(f"a signed number or a range ({signed.group(0).strip()!r}) in {text!r}: say one amount and "
+                             f"the direction in words ('go back 2 m', 'turn right 30 degrees')", rs.AMBIGUOUS,
+                             [signed.group(0).strip()])
         if len(tokens) > MAX_TOKENS:
             raise ParseError(f"instruction too long ({len(tokens)} words; at most {MAX_TOKENS})", rs.BAD_INPUT)
         return tokens

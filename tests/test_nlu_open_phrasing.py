@@ -177,3 +177,11 @@ def test_a_clause_left_after_the_command_is_never_dropped(nlu, site1, text):
 def test_a_relative_clause_the_grammar_reads_still_grounds(nlu, site1):
     r = said(nlu, site1, "go to the cup which is near the white sink")
     assert target(r)["cls"] == "cup"
+
+
+@pytest.mark.parametrize("text, said_", [("go forward -2 m", "-2"), ("turn left +30 degrees", "+30"),
+                                         ("go forward 2-3 meters", "2-3")])
+def test_a_signed_number_or_a_range_is_never_read_as_its_digits(nlu, site1, text, said_):
+    r = said(nlu, site1, text)  # '-2 m' was 2 m forward, '2-3 m' was 3 m
+    assert r["command"] is None and r["code"] == rs.AMBIGUOUS and repr(said_) in r["no_match"]
+    assert said(nlu, site1, "go forward 2.5m")["command"]["distance_m"] == 2.5
