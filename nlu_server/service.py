@@ -15,7 +15,8 @@ Every failure is a ``reply_err`` with a :class:`shared.messages.ErrorMsg` whose 
 one of ``bad_request``, ``parse_error``, ``robot_absent``, ``no_worker``, ``perception_timeout``,
 ``perception_failed``, ``store_unreachable``, ``identity_mismatch``, ``partial`` (the world model lacks
 frames the store had: never "no match" from it unless the request says ``allow_partial``),
-``overloaded``, ``internal``; each comes within the request's
+``depth_scale_suspect`` (the workers' objects measure consistently 0.2x or 5x their classes' size: the robot's
+depth scale is wrong), ``overloaded``, ``internal``; each comes within the request's
 ``timeout_s`` (plus the robot check), and the service keeps serving. An instruction that is
 understood but matches no object is a normal reply with ``ok=False`` and ``no_match``.
 """
@@ -223,6 +224,10 @@ class NLUService:
                                         "model (allow_partial answers from it, saying so)")
             res.frames_missing = world.frames_missing
             res.warnings = list(dict.fromkeys([*res.warnings, *world.warnings]))
+        if world.input_codes:  # the worker doubts its input (the robot's depth scale): no confident answer from it
+            said = [w for w in world.warnings if any(f"[{c}]" in w for c in world.input_codes)]
+            raise InstructionFailed(world.input_codes[0], said[0] if said else f"the world model is marked "
+                                    f"{', '.join(world.input_codes)}: not answering from it")
         if res.command is not None and not req.dry_run:
             self.session.put(robot_key(req.robot, "cmd"), encode(res.command),
                              encoding=zenoh.Encoding(f"{ENCODING};{res.command.SCHEMA}"),

@@ -9,8 +9,11 @@ from perception_worker.config import FusionConfig
 from perception_worker.fusion import fuse
 from perception_worker.observation import FrameResult
 from perception_worker.plan import Plan
+from shared.depth_check import DEPTH_SCALE_SUSPECT, check_sizes
 from shared.geometry import Pose2D
 from shared.world import WorldModel
+
+MIN_SIZED_PER_REQUEST = 5  # sized detections over a request needed to call its depth scale suspect
 
 
 class WorldModelBuilder:
@@ -59,7 +62,23 @@ class WorldModelBuilder:
         timings["frames_skipped"] = float(len(self.skipped))
         timings["cache_hits"] = float(self.cache_hits)
         timings["cache_misses"] = float(self.cache_misses)
-        return WorldModel(objects=objects, robot_pose=pose, scenes=self.scenes, classifiers=self.plan.symbols,
-                          frames=len(self.results) + len(self.skipped), bytes_fetched=self.bytes, timings=timings,
-                          detections_before_fusion=sum(r.detections for r in self.results),
-                          detections_after_fusion=len(objects))
+        wm = WorldModel(objects=objects, robot_pose=pose, scenes=self.scenes, classifiers=self.plan.symbols,
+                        frames=len(self.results) + len(self.skipped), bytes_fetched=self.bytes, timings=timings,
+                        detections_before_fusion=sum(r.detections for r in self.results),
+                        detections_after_fusion=len(objects))
+        self._check_sizes(wm)
+        return wm
+
+    def _check_sizes(self, wm: WorldModel) -> None:
+        """Objects consistently 0.2x or 5x their classes' size over the request: the robot's depth scale is
+        wrong (millimetres declared as 1/5000 m pass the robot's depth check when the room stays plausible).
+        The model then carries the code ``depth_scale_suspect`` and the line naming the scale that fits."""
+        ratios = [v for r in self.results for v in r.size_ratios]
+        units = [r.depth_units for r in self.results if r.depth_units > 0]
+        if not units:
+            return
+        res = check_sizes(ratios, sorted(units)[len(units) // 2], min_sized=MIN_SIZED_PER_REQUEST)
+        if not res.ok:
+            wm.input_codes.append(DEPTH_SCALE_SUSPECT)
+            wm.warnings.append(f"[{DEPTH_SCALE_SUSPECT}] the robot's depth looks mis-scaled: {res.line} "
+                               "(the robot's camera model: replay-rgbd / the camera file)")

@@ -89,7 +89,8 @@ def merge_models(parts: Sequence[WorldModelMsg], fusion: FusionConfig | None = N
                       detections_after_fusion=len(objects),
                       missing_classes=list(dict.fromkeys(c for m in models for c in m.missing_classes)),
                       warnings=list(dict.fromkeys(w for m in models for w in m.warnings)),
-                      frames_missing=sum(m.frames_missing for m in models))
+                      frames_missing=sum(m.frames_missing for m in models),
+                      input_codes=list(dict.fromkeys(c for m in models for c in m.input_codes)))
 
 
 MIN_PLACE_CONFIDENCE = 0.3  # below it an object's place is unknown, not a guess

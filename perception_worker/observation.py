@@ -56,18 +56,22 @@ class FrameResult:
     cache_misses: int = 0
     needs_depth: bool = False  # returned before the geometry stages: fetch the depth image, process again
     pending: dict | None = None  # then: the detector's results (class → [[score, box], ...]) to reuse
+    size_ratios: list[float] = field(default_factory=list)  # per sized detection: its size at this depth / its class's
+    depth_units: float = 0.0  # the frame's depth units per metre, as the robot declared them (0: no depth)
 
     def to_dict(self) -> dict:
         return {"seq": self.seq, "scene": self.scene, "robot_pose": list(self.robot_pose),
                 "objects": [o.to_dict() for o in self.objects], "detections": self.detections,
                 "timings": dict(self.timings), "cache_hits": self.cache_hits, "cache_misses": self.cache_misses,
-                "needs_depth": self.needs_depth, "pending": self.pending}
+                "needs_depth": self.needs_depth, "pending": self.pending, "size_ratios": list(self.size_ratios),
+                "depth_units": self.depth_units}
 
     @staticmethod
     def from_dict(d: dict) -> "FrameResult":
         r = FrameResult(d["seq"], d["scene"], tuple(d["robot_pose"]), [ObjectObservation.from_dict(o) for o in d["objects"]],
                         d["detections"], defaultdict(float, d["timings"]), d["cache_hits"], d["cache_misses"],
-                        bool(d.get("needs_depth", False)), d.get("pending"))
+                        bool(d.get("needs_depth", False)), d.get("pending"),
+                        [float(v) for v in d.get("size_ratios", [])], float(d.get("depth_units", 0.0)))
         return r
 
     def merge_timings(self, earlier: "FrameResult") -> None:

@@ -17,7 +17,7 @@ from dataclasses import replace
 import numpy as np
 
 from perception_worker.cache import NullCache, ResultCache
-from perception_worker.config import PipelineConfig
+from perception_worker.config import CLASS_EXTENT, PipelineConfig
 from perception_worker.frame import DepthMissing, Frame
 from perception_worker.observation import FrameResult, ObjectObservation
 from perception_worker.plan import Plan
@@ -28,6 +28,7 @@ from perception_worker.stages.detect import detect
 from perception_worker.stages.mirror import mirrored_detect
 from perception_worker.stages.pose import to_map
 from perception_worker.stages.tiles import tiled_detect
+from shared.depth_check import object_size_ratios
 from shared.detection import Detection, Detector, detector_passes
 from shared.vocabulary import detector_symbol
 
@@ -273,11 +274,31 @@ class Pipeline:
         """Below this score a detection of ``cls`` is weak evidence (PipelineConfig.class_weak_score)."""
         return self.cfg.class_weak_score.get(cls, self.cfg.min_score)
 
+    def _sizes(self, frame: Frame, cls: str, dets: list[Detection], res: FrameResult) -> list[float]:
+        """Per detection of a class with a known extent: its box's larger side at the depth of its middle over
+        the class's extent (:func:`shared.depth_check.object_size_ratios`), for the request's depth-scale check
+        (:func:`shared.depth_check.check_sizes`, in the builder); also for boxes the geometry cannot place
+        (millimetres declared as 1/5000 m put every object nearer than the sensor's range). Only the boxes'
+        rows of the depth are decoded, once per frame and class (cached)."""
+        if cls not in CLASS_EXTENT or not frame.has_depth:
+            return []
+        item = f"sizes({cls})"
+        v = self._get(frame, item, res)
+        if v is None:
+            k = frame.intrinsics
+            rows = frame.depth_rows(max(0, int(min(d.box[1] for d in dets))),
+                                    min(k.height, int(max(d.box[3] for d in dets)) + 1))
+            v = object_size_ratios([(cls, d.box) for d in dets], rows, k.fx, k.fy, 1.0, CLASS_EXTENT)
+            self._put(frame, item, v)
+        res.depth_units = 1.0 / frame.msg.depth_scale
+        return list(v)
+
     def _observe(self, frame: Frame, plan: Plan, found: dict[str, list[Detection]], res: FrameResult) -> FrameResult:
         for cls, dets in found.items():
             res.detections += len(dets)
             if not dets:
                 continue
+            res.size_ratios += self._sizes(frame, cls, dets, res)
             crops: dict = {}
             geo = self._geometry(frame, dets, plan, res, crops)
             colors = self._colors(frame, dets, plan, res, crops, geo) if plan.color else [None] * len(dets)

@@ -105,6 +105,7 @@ def check_depth(frames: list[np.ndarray], depth_scale: float, depth_shift: int =
 
 SIZE_RATIO_RANGE = (0.4, 2.5)  # a frame's median (detected box's larger side at its depth / its class's extent)
 MIN_SIZED = 2  # detections of classes with a known extent needed to judge
+DEPTH_SCALE_SUSPECT = "depth_scale_suspect"  # the code a world model carries when its objects' sizes fail the check
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,11 +135,11 @@ def object_size_ratios(boxes, depth: np.ndarray, fx: float, fy: float, metres_pe
     return out
 
 
-def check_sizes(ratios: list[float], depth_scale: float) -> SizeCheck:
+def check_sizes(ratios: list[float], depth_scale: float, min_sized: int = MIN_SIZED) -> SizeCheck:
     """Do the detected objects have their classes' sizes at this depth scale? Depth read at the wrong scale
     passes :func:`check_depth` when the room looks plausible at both (millimetres read as 1/5000 m: a room
     5 times smaller), but makes every object that many times smaller or larger than its class."""
-    if len(ratios) < MIN_SIZED:
+    if len(ratios) < min_sized:
         return SizeCheck(True, "", float("nan"), len(ratios))
     r = float(np.median(ratios))
     if SIZE_RATIO_RANGE[0] <= r <= SIZE_RATIO_RANGE[1]:

@@ -262,6 +262,9 @@ class WorldModelMsg(Message):
     warnings: list[str] = Field(default_factory=list, description="sentences for the user, e.g. why classes are missing")
     frames_missing: int = Field(0, ge=0, description="frames the store had for the request that the model is not "
                                 "built from (damaged, unreadable, refused): > 0 is a partial model (issue 29)")
+    input_codes: list[Label] = Field(default_factory=list, max_length=8, description="why the model may not be the "
+                                     "room, one code each: depth_scale_suspect (its objects consistently 0.2x or 5x "
+                                     "their classes' size: the robot's depth scale is wrong); the NLU refuses with it")
 
 
 MAX_POSE_M = 1e5  # a map-frame coordinate beyond 100 km is not a robot's pose

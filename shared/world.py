@@ -52,6 +52,7 @@ class WorldModel:
     missing_classes: list[str] = field(default_factory=list)  # asked for, but the detector cannot report them
     warnings: list[str] = field(default_factory=list)
     frames_missing: int = 0  # frames the store had for the request that the model is not built from (partial)
+    input_codes: list[str] = field(default_factory=list)  # why the model may not be the room (depth_scale_suspect)
 
     def __len__(self) -> int:
         return len(self.objects)
@@ -69,7 +70,7 @@ class WorldModel:
                              timings=dict(self.timings), detections_before_fusion=self.detections_before_fusion,
                              detections_after_fusion=self.detections_after_fusion, worker=worker,
                              missing_classes=list(self.missing_classes), warnings=list(self.warnings),
-                             frames_missing=self.frames_missing)
+                             frames_missing=self.frames_missing, input_codes=list(self.input_codes))
 
     @staticmethod
     def from_msg(m: WorldModelMsg) -> "WorldModel":
@@ -77,7 +78,8 @@ class WorldModel:
                           scenes=m.scenes, classifiers=m.classifiers, frames=m.frames, bytes_fetched=m.bytes_fetched,
                           timings=dict(m.timings), detections_before_fusion=m.detections_before_fusion,
                           detections_after_fusion=m.detections_after_fusion, missing_classes=list(m.missing_classes),
-                          warnings=list(m.warnings), frames_missing=m.frames_missing)
+                          warnings=list(m.warnings), frames_missing=m.frames_missing,
+                          input_codes=list(m.input_codes))
 
 
 def true_world(site, robot_pose: Pose2D | None = None) -> WorldModel:

@@ -202,3 +202,75 @@ def test_the_floor_is_the_lowest_dense_layer_not_a_wall():
     for h in (0.3, 0.45, 1.5):
         assert floor_below(np.r_[rng.normal(-h, 0.01, 3000), clutter[clutter > -h]]) == pytest.approx(h, abs=0.02)
     assert floor_below(np.r_[rng.normal(-0.05, 0.005, 3000), clutter[clutter > 0]]) is None  # 5 cm down: not a floor
+
+
+def _world_model(folder, frames, depth_scale: float | None):
+    """The world model a worker builds from the folder's frames sent as a robot would send them, the robot
+    declaring ``depth_scale`` units per metre (None: the camera file's)."""
+    import cv2
+
+    from deploy.frame import frame_message
+    from detectors import load_detector
+    from perception_worker.builder import WorldModelBuilder
+    from perception_worker.config import FusionConfig, PipelineConfig
+    from perception_worker.frame import Frame
+    from perception_worker.pipeline import Pipeline
+    from perception_worker.plan import Plan
+    from shared.camera_model import CameraSpec, load_camera_file, resolve
+    from shared.messages import encode
+
+    model = resolve(CameraSpec(), CameraSpec(), load_camera_file(folder / "camera.json"),
+                    camera_options(depth_scale=depth_scale))
+    det = load_detector("cnlu")
+    plan = Plan(tuple(det.classes), denoise=True, bbox=True)
+    pipe, builder = Pipeline(det, PipelineConfig()), WorldModelBuilder(plan, None, FusionConfig())
+    for i, (color, depth, _, _) in enumerate(frames):
+        rgb = cv2.cvtColor(cv2.imread(str(color)), cv2.COLOR_BGR2RGB)
+        msg, _, _ = frame_message(rgb, cv2.imread(str(depth), cv2.IMREAD_UNCHANGED), model)
+        msg.seq = i
+        r = pipe.process(Frame.from_payload(encode(msg)), plan)
+        builder.add(r, 0)
+    return builder.finish()
+
+
+def test_a_worker_marks_a_world_model_whose_objects_are_5_times_too_small_and_the_nlu_refuses_it(tmp_path, poses,
+                                                                                                    corner_views):
+    """Millimetre depth declared as 1/5000 m passes the robot's depth check (a plausible room 5 times smaller;
+    replay-rgbd has no detector): the worker's objects over the request measure 0.2 times their classes, so
+    its world model carries ``depth_scale_suspect`` with the line naming the scale, through the message, and
+    the NLU refuses with that code instead of answering from it. The right scale carries none."""
+    from nlu_server.instruction import InstructionFailed
+    from nlu_server.nlu import NLU
+    from nlu_server.service import NLUService, ServiceSettings
+    from shared.depth_check import DEPTH_SCALE_SUSPECT
+    from shared.messages import InstructRequest, WorldModelMsg, decode, encode
+    from shared.world import WorldModel
+
+    f = write_folder(tmp_path / "mm", D415, [*poses, *corner_views])
+    right = _world_model(tmp_path / "mm", f["frames"], None)
+    assert right.input_codes == [] and not any(DEPTH_SCALE_SUSPECT in w for w in right.warnings)
+    wrong = _world_model(tmp_path / "mm", f["frames"], 5000.0)
+    assert wrong.input_codes == [DEPTH_SCALE_SUSPECT], wrong.warnings
+    [line] = [w for w in wrong.warnings if DEPTH_SCALE_SUSPECT in w]
+    assert "depth looks like millimetres: pass --depth-scale 1000" in line
+    sent = WorldModel.from_msg(decode(encode(wrong.to_msg("husky1", worker="w1")), WorldModelMsg))
+    assert sent.input_codes == [DEPTH_SCALE_SUSPECT]
+
+    class _Session:
+        def get(self, *a, **kw):
+            return []
+
+        def put(self, *a, **kw):
+            pass
+
+        def liveliness(self):
+            return self
+
+    svc = NLUService(_Session(), ServiceSettings(), NLU.load())
+    svc.robot_alive = lambda robot: True
+    svc.perceive = lambda robot, z, p, timeout, request_id="": sent
+    with pytest.raises(InstructionFailed) as e:
+        svc.handle(InstructRequest(text="go to the chair", robot="husky1", dry_run=True))
+    assert e.value.code == DEPTH_SCALE_SUSPECT and "--depth-scale 1000" in str(e.value)
+    svc.perceive = lambda robot, z, p, timeout, request_id="": right
+    assert svc.handle(InstructRequest(text="go to the chair", robot="husky1", dry_run=True)).command is not None
