@@ -9,9 +9,10 @@ Who may do what, each node recognised by its TLS certificate's common name (mutu
 | the NLU service (``nlu``)    | put ``robots/*/cmd``; query robots, ``perception/*/build`` and ``/info``; |
 |                              | subscribe ``robots/**`` (no robot liveliness token); serve           |
 |                              | ``nlu/*/instruct``, announce ``nlu/*/alive``; find workers            |
-| perception workers           | serve ``perception/*/build`` and ``/info``, announce ``perception/*/alive``; |
-|                              | query ``robots/*/obs/**``, ``robots/*/shows/**`` and ``robots/*/map/poses/**``, |
-|                              | ask for ``robots/*/alive``                                           |
+| worker ``<w>`` (``perception-worker-<w>``) | serve ``perception/<w>/build`` and ``/info``, announce ``perception/<w>/alive``, |
+|                              | show ``perception/<w>/building/**`` and ``/log``; query ``robots/*/obs/**``, |
+|                              | ``robots/*/shows/**`` and ``robots/*/map/poses/**``, ask for ``robots/*/alive`` |
+| shared worker names (``--worker-cn``, none by default) | the same for every worker name ``perception/*/...``: not bound to one worker |
 | robot ``<r>`` (``robot-<r>``) | everything on ``robots/<r>/**`` except put/delete on ``robots/*/cmd`` |
 | instruction clients          | query ``nlu/*/instruct``, ask for ``nlu/*/alive``, follow             |
 |                              | ``robots/*/status``                                                  |
@@ -21,10 +22,13 @@ Anything else is denied (``default_permission: deny``), so a node with an unknow
 without a certificate, gets nothing through; what a router sends out (egress) to known nodes
 is allowed. Each robot router has its own identity: a stolen robot key (router or agent)
 writes only that robot's keys and commands no robot.
+Each worker has its own identity too (``--worker w1 --worker w2``): worker A's key cannot serve,
+announce or show anything as worker B, and the worker takes its name from its certificate
+(shared/identity.py ``worker_name``).
 Explicit deny beats explicit allow in Zenoh, which is how the robot's own
 ``robots/<r>/**`` grant is kept off ``cmd``.
 
-    python -m deploy.acl --robot husky1 --write-routers > deploy/acl/access-control.json5   # + the router configs
+    python -m deploy.acl --robot husky1 --worker w1 --write-routers > deploy/acl/access-control.json5   # + the router configs
 """
 from __future__ import annotations
 
@@ -35,21 +39,25 @@ from typing import Annotated, Any
 import typer
 from pydantic import BaseModel
 
+from shared.identity import worker_cn
 from shared.keyspace import (
     ALL_KEYS,
     NLU,
     PERCEPTION,
     ROBOTS,
     alive_selector,
+    build_key,
     build_selector,
-    info_selector,
     check_chunk,
+    info_selector,
     instruct_selector,
     obs_tree,
     poses_tree,
     robot_selector,
     robot_tree,
     shows_tree,
+    worker_alive_key,
+    worker_info_key,
 )
 from shared.zenoh_config import ROUTER_PING_SELECTOR
 
@@ -63,7 +71,8 @@ class AclPlan(BaseModel):
     robots: list[str] = ["husky1"]
     routers: list[str] = ["base-router"]
     nlu: list[str] = ["nlu"]
-    workers: list[str] = ["perception-worker"]
+    worker_names: list[str] = ["w1"]  # workers with their own identity: perception-worker-<w>, its own keys only
+    workers: list[str] = []  # certificate names that may act as any worker (not bound to a name; opt-in)
     clients: list[str] = ["instruct-client"]
     ros_domain: int | None = None  # the ROS 2 domain the robots' agents read over rmw_zenoh (robot-agent ros)
     ros_nodes: list[str] = []  # certificate names of the robot's ROS 2 nodes on rmw_zenoh (TLS)
@@ -121,6 +130,19 @@ def access_control(plan: AclPlan = AclPlan()) -> dict[str, Any]:
                                     "client-follows-status", "nobody-but-nlu-commands"],
          "subjects": ["clients"]},
     ]
+    if not plan.workers:  # no shared worker names: every worker has its own identity (below)
+        subjects = [x for x in subjects if x["id"] != "workers"]
+        policies = [x for x in policies if x["id"] != "workers"]
+    for worker in plan.worker_names:  # each worker's own identity: its own keys, and the workers' reads
+        wid = f"worker-{check_chunk(worker, 'worker name')}"
+        own = f"{PERCEPTION}/{worker}"
+        rules += [_rule(f"{wid}-serves-own-build", ["declare_queryable", "reply"], [build_key(worker), worker_info_key(worker)]),
+                  _rule(f"{wid}-announces-itself", ["liveliness_token"], [worker_alive_key(worker)]),
+                  _rule(f"{wid}-shows-own-building", ["put"], [f"{own}/building/{ALL_KEYS}", f"{own}/log"])]
+        subjects.append({"id": wid, "cert_common_names": [worker_cn(worker)]})
+        policies.append({"id": wid, "rules": [*known, f"{wid}-serves-own-build", f"{wid}-announces-itself",
+                                              f"{wid}-shows-own-building", "worker-reads-obs", "worker-finds-robots",
+                                              "nobody-but-nlu-commands"], "subjects": [wid]})
     for robot in plan.robots:
         sid = f"robot-{robot}"
         rules.append(_rule(f"{sid}-writes-own-keys", ALL_MESSAGES, [robot_tree(robot)]))
@@ -171,7 +193,10 @@ app = typer.Typer(add_completion=False, help=__doc__)
 
 @app.command()
 def main(robot: Annotated[list[str], typer.Option("--robot", help="robot name (repeatable)")] = ["husky1"],
-         worker_cn: Annotated[list[str], typer.Option("--worker-cn", help="perception worker certificate names")] = ["perception-worker"],
+         worker: Annotated[list[str], typer.Option("--worker", help="a perception worker with its own identity "
+                                                   "perception-worker-<name> (repeatable)")] = ["w1"],
+         worker_cn: Annotated[list[str], typer.Option("--worker-cn", help="certificate names that may act as any "
+                                                      "perception worker (not bound to a worker name)")] = [],
          client_cn: Annotated[list[str], typer.Option("--client-cn", help="instruction client certificate names")] = ["instruct-client"],
          ros_domain: Annotated[int | None, typer.Option("--ros-domain", help="ROS 2 domain of the robots' rmw_zenoh "
                                                         "nodes: the robots' agents may use it (robot-agent ros)")] = None,
@@ -180,7 +205,7 @@ def main(robot: Annotated[list[str], typer.Option("--robot", help="robot name (r
          write_routers: Annotated[bool, typer.Option("--write-routers", help="also write this section into the "
                                                      "shipped router configs (deploy/router-*.json5)")] = False) -> None:
     """Print the access_control config for these robots and names."""
-    plan = AclPlan(robots=robot, workers=worker_cn, clients=client_cn, ros_domain=ros_domain, ros_nodes=ros_node_cn)
+    plan = AclPlan(robots=robot, worker_names=worker, workers=worker_cn, clients=client_cn, ros_domain=ros_domain, ros_nodes=ros_node_cn)
     typer.echo(config_text(plan), nl=False)
     if write_routers:
         for name in ROUTER_CONFIGS:

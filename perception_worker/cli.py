@@ -17,10 +17,11 @@ from perception_worker.service import WorkerSettings
 from perception_worker.service import serve as serve_builds
 from shared.camera_cli import CAMERA_FILE, DEPTH_RANGE
 from shared.camera_model import CameraModelError, load_camera_file, worker_sensor
+from shared.identity import ForgedName, worker_name
 from shared.modes import TABLE_NAMES, Mode
 from shared.tls_cli import session_exit, tls_options
 from shared.vocabulary import KNOWN_CLASSES
-from shared.zenoh_config import DEFAULT_ENDPOINT, ZenohConfigError, open_session
+from shared.zenoh_config import DEFAULT_ENDPOINT, ZenohConfigError, open_session, tls_from_env
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__, rich_markup_mode=None)
 
@@ -30,7 +31,9 @@ CONNECT = typer.Option("--connect", "-e", help="Zenoh router endpoint")
 @app.command()
 @tls_options
 def serve(
-    name: Annotated[str, typer.Option("--name", "-n", help="worker name: serves perception/<name>/build")] = "w1",
+    name: Annotated[Optional[str], typer.Option("--name", "-n", help="worker name: serves perception/<name>/build "
+                                                "(default: the name of its certificate perception-worker-<name>, "
+                                                "else w1)")] = None,
     connect: Annotated[str, CONNECT] = DEFAULT_ENDPOINT,
     detector: Annotated[str, typer.Option(help="cnlu | cnlu:<onnx> | yolo:<onnx> | oracle:<labels.json> (tests only)")] = "cnlu",
     processes: Annotated[int, typer.Option(help="frame-processing processes (0: in the serving process)")] = 2,
@@ -55,6 +58,12 @@ def serve(
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg = PipelineConfig.model_validate_json(config.read_text()) if config else PipelineConfig()
+    try:  # identity from the key: a worker with its own certificate serves under that certificate's name
+        tls = tls_from_env()
+        name = worker_name(name, tls.cert if tls is not None else None)
+    except (ForgedName, ZenohConfigError) as e:
+        typer.echo(f"perception-worker serve: {e}", err=True)
+        raise typer.Exit(2) from None
     try:
         sensor = worker_sensor(load_camera_file(camera) if camera else None, depth_range)
     except CameraModelError as e:

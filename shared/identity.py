@@ -8,10 +8,16 @@ the key a sample, reply or token came on, and refuses a payload that names anyon
 forgery, not husky1's pose.
 
     robot = sender(sample.key_expr, ROBOTS, m.robot, "pose")   # raises ForgedName, logged
+
+A perception worker has its own identity too: the certificate ``perception-worker-<w>`` (made by
+``python -m deploy.tls.certs --worker w``), which the access control lets serve, announce and
+show only ``perception/<w>/...`` (deploy/acl.py). The worker takes its name from that
+certificate (:func:`worker_name`), so what it serves is what its key is granted.
 """
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 from shared.errors import CodedError
 
@@ -55,3 +61,43 @@ def same_name(expected: str, claimed: str | None, what: str, where: str) -> None
 def _refused(message: str) -> ForgedName:
     log.warning("%s", message)
     return ForgedName(message)
+
+
+WORKER_CN_PREFIX = "perception-worker-"  # a worker's own certificate: perception-worker-<worker name>
+
+
+def worker_cn(worker: str) -> str:
+    """The certificate name of worker ``worker``'s own identity."""
+    from shared.keyspace import check_chunk
+
+    return WORKER_CN_PREFIX + check_chunk(worker, "worker name")
+
+
+def worker_of_cn(cn: str) -> str | None:
+    """The worker a certificate name is the identity of (``None``: no single worker's)."""
+    name = cn.removeprefix(WORKER_CN_PREFIX) if cn.startswith(WORKER_CN_PREFIX) else ""
+    return name or None
+
+
+def certificate_name(cert_file: Path | str) -> str:
+    """The common name of a PEM certificate (what the routers' access control knows a node by)."""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    cert = x509.load_pem_x509_certificate(Path(cert_file).read_bytes())
+    names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    return str(names[0].value) if names else ""
+
+
+DEFAULT_WORKER = "w1"
+
+
+def worker_name(requested: str | None, cert_file: Path | str | None) -> str:
+    """The name a worker serves under: its certificate's (``perception-worker-<w>``: ``w``), else
+    ``requested`` (or :data:`DEFAULT_WORKER`). :class:`ForgedName` when ``requested`` is another
+    worker than its certificate: it would serve keys its key is not granted."""
+    own = worker_of_cn(certificate_name(cert_file)) if cert_file is not None else None
+    if own is not None and requested is not None and requested != own:
+        raise _refused(f"this worker's certificate {cert_file} is worker {own!r}'s identity, but --name asks for "
+                       f"{requested!r}: the access control lets it serve only perception/{own}/...")
+    return own or requested or DEFAULT_WORKER

@@ -17,7 +17,7 @@ from experiments.launch import RouterProcess, free_port
 from shared.zenoh_config import AccessDenied, TlsFiles, open_session, session_config
 
 ROOT = Path(__file__).resolve().parent.parent
-PLAN = AclPlan(robots=["husky1", "husky2"], ros_domain=0, ros_nodes=["ros2-node"])
+PLAN = AclPlan(robots=["husky1", "husky2"], workers=["perception-worker"], ros_domain=0, ros_nodes=["ros2-node"])
 NAMES = ["base-router", "nlu", "robot-husky1", "robot-husky2", "instruct-client", "perception-worker", "intruder",
          "robot-router-husky1", "ros2-node"]
 SETTLE = 0.4  # seconds for declarations to reach the router

@@ -10,7 +10,10 @@ cannot pose as a router. ``localhost``/``127.0.0.1`` are added only when asked (
 as SANs of one node: a robot router listening on loopback is ``robot-router-husky1:127.0.0.1``).
 Keys are generated at run time into a directory of your choice: never commit them.
 
-    python -m deploy.tls.certs /tmp/cnlu-tls --node base-router:10.77.1.2,10.77.2.1 --node nlu
+    python -m deploy.tls.certs /tmp/cnlu-tls --node base-router:10.77.1.2,10.77.2.1 --node nlu --worker w1 --worker w2
+
+``--worker W`` issues worker ``W``'s own identity, ``perception-worker-W``: the access control
+(deploy/acl.py) lets it serve only ``perception/W/...`` and the worker takes its name from it.
 """
 from __future__ import annotations
 
@@ -21,6 +24,8 @@ from typing import Annotated
 
 import typer
 from pydantic import BaseModel, Field
+
+from shared.identity import certificate_name, worker_cn
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -136,10 +141,7 @@ def generate(out: Path | str, nodes: list[NodeCert | str], days: int = 7, local:
 
 
 def common_name(cert_file: Path | str) -> str:
-    from cryptography import x509
-    from cryptography.x509.oid import NameOID
-    cert = x509.load_pem_x509_certificate(Path(cert_file).read_bytes())
-    return cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+    return certificate_name(cert_file)
 
 
 @app.command()
@@ -148,9 +150,11 @@ def main(
     node: Annotated[list[str], typer.Option("--node", "-n", help="NAME[:SAN,SAN...] (repeatable), e.g. base-router:10.77.1.2")] = [],
     days: Annotated[int, typer.Option(help="validity in days")] = 7,
     local: Annotated[bool, typer.Option("--local", help="routers' certificates also name localhost and 127.0.0.1")] = False,
+    worker: Annotated[list[str], typer.Option("--worker", "-w", help="a perception worker's own identity: "
+                                              "perception-worker-<NAME> (repeatable)")] = [],
 ) -> None:
     """Generate a test CA and one certificate per node."""
-    nodes = [NodeCert.parse(n) for n in node]
+    nodes = [NodeCert.parse(n) for n in [*node, *map(worker_cn, worker)]]
     generate(out, nodes, days, local)
     typer.echo(f"CA and {len(nodes)} certificate(s) in {out}: " + ", ".join(n.name for n in nodes))
 

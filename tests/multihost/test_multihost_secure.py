@@ -44,7 +44,7 @@ def pki(tmp_path):
             "base-router:10.77.1.2,10.77.2.1,10.77.3.1",
             "robot-router-husky1:127.0.0.1",
             "nlu",
-            "perception-worker",
+            "perception-worker-w1",  # worker w1's own identity (deploy/acl.py)
             "robot-husky1",
             "instruct-client",
             "intruder",
@@ -126,7 +126,7 @@ def test_rogue_clients_cannot_move_the_robot_read_it_or_forge_liveliness(topo, p
             "0",
             "--robot-timeout",
             "2",
-            *_tls(certs, "perception-worker"),
+            *_tls(certs, "perception-worker-w1"),
         ],
     )
     nlu = topo.spawn(
@@ -172,7 +172,7 @@ def test_rogue_clients_cannot_move_the_robot_read_it_or_forge_liveliness(topo, p
         "other-ca": ("client", ["--tls-dir", str(other), "--tls-name", "instruct-client"], {}),
         "unknown-name": ("client", ["--tls-dir", str(certs), "--tls-name", "intruder"], {}),
         "instruct-client": ("client", ["--tls-dir", str(certs), "--tls-name", "instruct-client"], {}),
-        "perception-worker": ("compute", ["--tls-dir", str(certs), "--tls-name", "perception-worker"], {}),
+        "perception-worker": ("compute", ["--tls-dir", str(certs), "--tls-name", "perception-worker-w1"], {}),
         "robot-router-key": ("client", ["--tls-dir", str(certs), "--tls-name", "robot-router-husky1"], {}),
     }
     procs = {
