@@ -32,7 +32,7 @@ COMMON_SCALES = {1000.0: "millimetres", 5000.0: "1/5000 m (the TUM format)", 100
 @dataclass(frozen=True, slots=True)
 class DepthCheck:
     ok: bool
-    cause: str  # "ok" | "sparse" | "disparity" | "bit_shift" | "scale" | "range"
+    cause: str  # "ok" | "sparse" | "disparity" | "disparity_or_closeup" | "bit_shift" | "scale" | "range"
     line: str  # one sentence naming the likely cause and the option that fixes it ("" when ok)
     valid_fraction: float
     median_m: float
@@ -59,6 +59,53 @@ def _shift_bits(values: np.ndarray) -> int:
     return k
 
 
+DISPARITY_CLEAR = 0.93  # one reading's plane support below this share of the other's: that reading it is
+PLANE_TOLERANCE = 0.0025  # relative: Kinect disparity steps 1 in ~900, depth noise ~0.25 % at 1 m
+
+
+def _affine_support(w: np.ndarray, u: np.ndarray, v: np.ndarray, planes: int = 4, iterations: int = 300,
+                    seed: int = 0) -> int:
+    """Points explained by up to ``planes`` affine functions ``w = a u + b v + c`` (sequential RANSAC, relative
+    tolerance)."""
+    rng = np.random.default_rng(seed)
+    w = w / np.median(w)
+    alive = np.ones(len(w), bool)
+    total = 0
+    for _ in range(planes):
+        idx = np.nonzero(alive)[0]
+        if len(idx) < 50:
+            break
+        s = idx[rng.integers(0, len(idx), (iterations, 3))]
+        a = np.stack([u[s], v[s], np.ones(s.shape)], axis=-1)
+        ok = np.abs(np.linalg.det(a)) > 1e-9
+        coef = np.linalg.solve(a[ok], w[s][ok][..., None])[..., 0]
+        sample = idx[rng.choice(len(idx), min(len(idx), 3000), replace=False)]
+        basis = np.stack([u[sample], v[sample], np.ones(len(sample))])
+        best = coef[np.argmax((np.abs(coef @ basis - w[sample]) < PLANE_TOLERANCE * w[sample]).sum(axis=1))]
+        inl = idx[np.abs(best @ np.stack([u[idx], v[idx], np.ones(len(idx))]) - w[idx]) < PLANE_TOLERANCE * w[idx]]
+        alive[inl] = False
+        total += len(inl)
+    return total
+
+
+def _plane_support(frames: list[np.ndarray], depth_shift: int, step: int = 4) -> tuple[float, float]:
+    """(share of the pixels on planes read as depth, read as disparity). A plane's depth z has 1/z affine in
+    the pixel coordinates, its disparity (affine in 1/z) is itself affine: each reading fits the other only
+    where the values vary little (a surface facing the camera)."""
+    n = as_depth = as_disparity = 0
+    for i, f in enumerate(frames):
+        d = (np.asarray(f)[::step, ::step] >> depth_shift).astype(np.float64)
+        v, u = np.mgrid[0:f.shape[0]:step, 0:f.shape[1]:step]
+        ok = (d > 0) & (d < 65535)
+        if ok.sum() < 200:
+            continue
+        r, uu, vv = d[ok], u[ok] / f.shape[1], v[ok] / f.shape[0]
+        n += len(r)
+        as_depth += _affine_support(1.0 / r, uu, vv, seed=i)
+        as_disparity += _affine_support(r, uu, vv, seed=i)
+    return as_depth / max(n, 1), as_disparity / max(n, 1)
+
+
 def check_depth(frames: list[np.ndarray], depth_scale: float, depth_shift: int = 0) -> DepthCheck:
     """Check raw 16-bit depth frames (as stored, 0 / 65535 = no reading) against the scale (units
     per metre) and shift the camera model gives them."""
@@ -83,9 +130,20 @@ def check_depth(frames: list[np.ndarray], depth_scale: float, depth_shift: int =
         return result("disparity", "depth looks like raw Kinect disparity (11-bit values, no reading = 2047): "
                                    "convert it to depth (z = 1 / (3.3309 - 0.0030711 d) m) before replaying")
     if small and p90 < 1100 and p90 / max(p5, 1.0) < 1.6:  # Kinect disparity: 0.8 m -> 678, 4 m -> 1003
-        return result("disparity", "depth looks like disparity (all values below 1100 and a spread far narrower "
-                                   "than a room's depth): convert it to depth before replaying, or pass "
-                                   "--no-depth-check for a close-up of one surface")
+        # what a room's disparity gives, and what millimetres of a surface under a metre away give: the planes tell
+        as_depth, as_disparity = _plane_support(frames, depth_shift)
+        if as_depth < DISPARITY_CLEAR * as_disparity:
+            return result("disparity", f"depth looks like disparity (all values below 1100, a spread far narrower "
+                                       f"than a room's depth, and its surfaces are planes as disparity, not as depth: "
+                                       f"{100 * as_disparity:.0f} % vs {100 * as_depth:.0f} % of the pixels): convert "
+                                       f"it to depth before replaying")
+        if as_disparity >= DISPARITY_CLEAR * as_depth:
+            return result("disparity_or_closeup", f"cannot tell raw disparity from a close-up: values {p5:.0f}-{p90:.0f} "
+                                                  f"are what a room's Kinect disparity gives and what millimetres of "
+                                                  f"a surface {p90 / 1000:.2f} m away give, and the surfaces fit both "
+                                                  f"(no tilted surface, such as a floor, to tell them apart): convert "
+                                                  f"disparity to depth before replaying; for a close-up, check frames "
+                                                  f"that show the room, or pass --no-depth-check")
     k = _shift_bits(values)
     plausible = _plausible(med, far)
     if k >= 3 or (k == 2 and not plausible):  # 7-Scenes' millimetres: 13-19 % of the values are multiples of 8

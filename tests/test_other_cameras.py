@@ -5,8 +5,10 @@ detector. Each placed object is compared with the simulator's true object centre
 (depth scale, all-zero depth) must stop with the line naming the cause. Folders are written in
 ``tmp_path`` at test time (``tests/other_cameras.py``)."""
 import json
+import math
 import re
 
+import cv2
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -14,6 +16,8 @@ from typer.testing import CliRunner
 from deploy.frame import app
 from robot_agent.rgbd_replay import DepthCheckFailed, RGBDReplaySource, SequenceError, floor_below
 from shared.camera_model import camera_options
+from shared.depth_check import check_depth
+from shared.geometry import Pose2D
 from tests.other_cameras import CAMERAS, object_views, placement_errors, world, write_folder
 
 D415 = CAMERAS[1]  # 848x480, fx 420, millimetres
@@ -274,3 +278,20 @@ def test_a_worker_marks_a_world_model_whose_objects_are_5_times_too_small_and_th
     assert e.value.code == DEPTH_SCALE_SUSPECT and "--depth-scale 1000" in str(e.value)
     svc.perceive = lambda robot, z, p, timeout, request_id="": right
     assert svc.handle(InstructRequest(text="go to the chair", robot="husky1", dry_run=True)).command is not None
+
+
+def test_a_close_up_is_not_called_disparity(tmp_path):
+    """A sink cabinet 0.9 m away filling the frame, right millimetre depth: its values (850-900) are what a room's
+    Kinect disparity gives. Before, it stopped as "depth looks like disparity" (the wrong cause); now the planes
+    decide: a close-up with a tilted surface plays, one facing the camera flat says it cannot tell which."""
+    a = math.radians(110)  # 20° off the fridge's front, 0.95 m from it
+    oblique = Pose2D(7.0 + 1.325 * math.cos(a), 0.45 + 1.325 * math.sin(a), a + math.pi)
+    flat = Pose2D(13.0, 1.75, -math.pi / 2)  # facing the sink and the wall behind it
+    f = write_folder(tmp_path / "close", D415, [oblique, flat])
+    [(code_o, _, _), (code_f, line_f, _)] = run_frames(tmp_path / "close", f["frames"])
+    assert code_o == 0
+    assert code_f == 2 and "cannot tell raw disparity from a close-up" in line_f and "looks like disparity" not in line_f
+    assert check_depth([cv2.imread(str(f["frames"][1][1]), cv2.IMREAD_UNCHANGED)], 1000.0).cause == \
+        "disparity_or_closeup"
+    [(code, _, errs)] = run_frames(tmp_path / "close", f["frames"][1:], "--no-depth-check")
+    assert code == 0 and max(errs, default=0) <= 0.3
