@@ -71,9 +71,13 @@ def verdict(best: float, reported: bool, placed: list[float]) -> str:
 
 @app.command()
 def main(poses_json: Path = typer.Argument(..., help="bench tables --poses … --json report"),
-         camera_every: int = typer.Option(20, help="the report's --camera-every")) -> None:
+         camera_every: int = typer.Option(20, help="the report's --camera-every"),
+         tiles: int = typer.Option(0, min=0, max=4, help="the report's --tiles (PipelineConfig.tiles)"),
+         tile_classes: str = typer.Option("", help="the report's --tile-class classes, comma-separated"),
+         mirror: str = typer.Option("", help="the report's --mirror (PipelineConfig.mirror)")) -> None:
     report = json.loads(poses_json.read_text())
-    cfg = PipelineConfig()
+    cfg = PipelineConfig(tiles=tiles, tile_classes=tile_classes.split(",") if tile_classes else None,
+                         mirror=mirror or None)
     det = load_detector_spec("cnlu")
     low = load_detector("cnlu", None, score_threshold=LOW)
     pipe, pipe_low = Pipeline(det, cfg, detector_id="cnlu"), Pipeline(low, cfg.model_copy(update={"min_score": LOW}),

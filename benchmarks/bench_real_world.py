@@ -180,6 +180,38 @@ def product(backend: str, path: Path, cfg: PipelineConfig, truth: list[dict]) ->
     return out
 
 
+def cost(backend: str, path: Path, looks: list[str], every: int = 5) -> dict[str, dict]:
+    """B's perception per frame (every project class, every stage) for each look of :data:`LOOKS`, the
+    looks taking turns on each of every ``every``-th frame (so that the machine's load falls on all
+    alike): median ms per frame and the ratio to the first look's, in one process."""
+    from perception_worker.frame import Frame
+    from perception_worker.pipeline import Pipeline
+    from perception_worker.plan import parse_classifiers
+    from robot_agent.agent import Agent, AgentConfig
+    from robot_agent.recording.store import ObservationStore
+    from robot_agent.rgbd_replay import RGBDReplaySource
+    from shared.messages import encode
+
+    ms: dict[str, list[float]] = {k: [] for k in looks}
+    with tempfile.TemporaryDirectory() as tmp:
+        store = ObservationStore(Path(tmp) / "real.mcap", "husky1")
+        src = RGBDReplaySource(SEQ, poses="dataset", scenes="kitchen")
+        Agent(AgentConfig(keyframes={"distance": 0.0, "angle_deg": 0.0}), store, None).run(src, rate=0)
+        pipes = {k: Pipeline(load_detector(backend, path, score_threshold=0.2),
+                             PipelineConfig(min_score=0.2, class_min_score={}, **LOOKS[k])) for k in looks}
+        for e in [e for e in store.entries if e.sensor == "rgbd"][::every]:
+            payload = encode(store.message(e))
+            for k, pipe in pipes.items():
+                frame = Frame.from_payload(payload)
+                t = time.perf_counter()
+                pipe.process(frame, parse_classifiers(None))
+                ms[k].append(1000 * (time.perf_counter() - t))
+        store.close()
+    base = float(np.median(ms[looks[0]]))
+    return {k: {"ms_per_frame": round(float(np.median(v)), 1), "ratio": round(float(np.median(v)) / base, 2),
+                "frames": len(v)} for k, v in ms.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--calibrate", action="store_true", help="print the per-class thresholds of each backend")
@@ -193,7 +225,15 @@ def main() -> None:
     ap.add_argument("--look", choices=list(LOOKS), default="plain", help="how the detector looks at each frame "
                     "(the observations, the calibration and the preset: mirror = the mirrored image as a second "
                     "look, tiles2 = 2x2 tiles for every class); with --product also the committed preset, same process")
+    ap.add_argument("--cost", action="store_true", help="only the cost of each look: B's ms per frame, the looks "
+                    "taking turns on every 5th frame, medians and ratios to the plain look (one process)")
     args = ap.parse_args()
+    if args.cost:
+        for backend, path in MODELS.items():
+            if path.exists() and (not args.backend or backend == args.backend):
+                for k, r in cost(backend, path, list(LOOKS)).items():
+                    print(f"{backend:<8} {k:<18} {r['ms_per_frame']:7.1f} ms/frame  x{r['ratio']:.2f}  ({r['frames']} frames)")
+        return
     truth = json.loads(OBJECTS.read_text())["objects"]
     out = {}
     for backend, path in MODELS.items():

@@ -44,6 +44,8 @@ def tables(
                                        "--tile-class classes on NxN tiles (PipelineConfig.tiles; 0: off)")] = 0,
     tile_class: Annotated[list[str] | None, typer.Option("--tile-class", help="with --tiles: tile only these "
                                                            "asked classes (repeatable; default: every asked one)")] = None,
+    mirror: Annotated[str | None, typer.Option(help="the --poses part: the worker also detects on the mirrored image, "
+                                              "merged 'max' or 'mean' (PipelineConfig.mirror)")] = None,
 ) -> None:
     """Tables 1-2: perception runtime and objects under B, OF, AP, OF+AP, measured side by side in one
     deployment (router, observation store, perception worker, NLU service) on the same stored frames.
@@ -55,7 +57,7 @@ def tables(
     from experiments.tables import print_tables, run_tables
     report = run_tables(site, detector=detector, camera_every=camera_every, repeats=repeats, processes=processes,
                         quiet=as_json, figures_dir=figures, poses=poses, poses_only=poses_only, tiles=tiles,
-                        tile_classes=tile_class)
+                        tile_classes=tile_class, mirror=mirror)
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=1))

@@ -412,12 +412,14 @@ def pose_summary(rows: list[dict]) -> dict:
 
 def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20, repeats: int = 3,
                processes: int = 1, quiet: bool = False, figures_dir: Path | None = None,
-               poses: int = 0, poses_only: bool = False, tiles: int = 0, tile_classes: list[str] | None = None) -> dict:
+               poses: int = 0, poses_only: bool = False, tiles: int = 0, tile_classes: list[str] | None = None,
+               mirror: str | None = None) -> dict:
     """The start-pose tables (unless ``poses_only``) and, with ``poses`` > 0, the instructions
     judged from that many poses along each route (``report["poses"]``, ``report["poses_summary"]``).
     ``tiles`` ≥ 2: the poses part's worker also detects ``tile_classes`` (of those asked) on that many
-    tiles a side (``PipelineConfig.tiles``)."""
-    worker = PipelineConfig(tiles=tiles, tile_classes=tile_classes) if tiles >= 2 else None
+    tiles a side (``PipelineConfig.tiles``); ``mirror``: it also detects on the mirrored image
+    (``PipelineConfig.mirror``)."""
+    worker = PipelineConfig(tiles=tiles, tile_classes=tile_classes, mirror=mirror) if tiles >= 2 or mirror else None
     rows, info, pose_rows = [], {}, []
     for site in sites:
         if not poses_only:
@@ -430,7 +432,7 @@ def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20,
             info.setdefault(site, {})["poses"] = i
     m = machine() | {"detector": detector, "repeats": repeats, "camera_every": camera_every,
                      "worker_processes": processes, "sites": info,
-                     "tiles": {"n": tiles, "classes": tile_classes} if worker else None}
+                     "tiles": {"n": tiles, "classes": tile_classes} if tiles >= 2 else None, "mirror": mirror}
     report = {"rows": rows, "machine": m}
     if poses > 0:
         m["poses"] = poses
