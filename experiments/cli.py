@@ -40,11 +40,11 @@ def tables(
     poses: Annotated[int, typer.Option(min=0, help="also judge B and OF+AP from this many robot poses spread evenly "
                                        "along each route (0: off; the worker keeps a result cache for this part)")] = 0,
     poses_only: Annotated[bool, typer.Option("--poses-only", help="only the --poses part, not the start-pose tables")] = False,
-    tiles: Annotated[int, typer.Option(min=0, max=4, help="the --poses part: the worker also detects the asked "
+    tiles: Annotated[int, typer.Option(min=0, max=4, help="the worker also detects the asked "
                                        "--tile-class classes on NxN tiles (PipelineConfig.tiles; 0: off)")] = 0,
     tile_class: Annotated[list[str] | None, typer.Option("--tile-class", help="with --tiles: tile only these "
                                                            "asked classes (repeatable; default: every asked one)")] = None,
-    mirror: Annotated[str | None, typer.Option(help="the --poses part: the worker also detects on the mirrored image, "
+    mirror: Annotated[str | None, typer.Option(help="the worker also detects on the mirrored image, "
                                               "merged 'max' or 'mean' (PipelineConfig.mirror)")] = None,
 ) -> None:
     """Tables 1-2: perception runtime and objects under B, OF, AP, OF+AP, measured side by side in one

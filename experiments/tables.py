@@ -205,7 +205,7 @@ class Deployment:
 
 
 def run_site(site: str, detector: str, camera_every: int, repeats: int, processes: int,
-             figures_dir: Path | None = None) -> tuple[list[dict], dict]:
+             figures_dir: Path | None = None, worker_config: PipelineConfig | None = None) -> tuple[list[dict], dict]:
 
     with con.status(f"{site}: recording the route's frames"):
         payloads, labels, seen = record_site(site, camera_every)
@@ -213,7 +213,8 @@ def run_site(site: str, detector: str, camera_every: int, repeats: int, processe
     reachable, _ = true_targets(site, only=seen, relations=True)
     rows, info = [], {"frames": len(payloads), "megabytes": round(sum(map(len, payloads)) / 1e6, 1)}
     con.print(f"{site}: {len(payloads)} frames ({info['megabytes']} MB); starting the deployment")
-    with Deployment(site, camera_every, detector, processes, oracle_labels=labels) as dep, open_session(dep.ep) as s:
+    with Deployment(site, camera_every, detector, processes, oracle_labels=labels,
+                    worker_config=worker_config) as dep, open_session(dep.ep) as s:
         published: queue.Queue = queue.Queue()  # the world model of each instruction (per-stage timings)
         sub = s.declare_subscriber(nlu_world_key("nlu1", "husky1"), lambda smp: published.put(smp.payload.to_bytes()))
         _wait_for_nlu(s)
@@ -416,14 +417,14 @@ def run_tables(sites: list[str], detector: str = "cnlu", camera_every: int = 20,
                mirror: str | None = None) -> dict:
     """The start-pose tables (unless ``poses_only``) and, with ``poses`` > 0, the instructions
     judged from that many poses along each route (``report["poses"]``, ``report["poses_summary"]``).
-    ``tiles`` ≥ 2: the poses part's worker also detects ``tile_classes`` (of those asked) on that many
-    tiles a side (``PipelineConfig.tiles``); ``mirror``: it also detects on the mirrored image
+    ``tiles`` ≥ 2: the worker also detects ``tile_classes`` (of those asked) on that many tiles a
+    side (``PipelineConfig.tiles``); ``mirror``: it also detects on the mirrored image
     (``PipelineConfig.mirror``)."""
     worker = PipelineConfig(tiles=tiles, tile_classes=tile_classes, mirror=mirror) if tiles >= 2 or mirror else None
     rows, info, pose_rows = [], {}, []
     for site in sites:
         if not poses_only:
-            r, i = run_site(site, detector, camera_every, repeats, processes, figures_dir)
+            r, i = run_site(site, detector, camera_every, repeats, processes, figures_dir, worker)
             rows += r
             info[site] = i
         if poses > 0:

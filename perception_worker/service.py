@@ -215,8 +215,13 @@ class PerceptionWorker:
     def filter_classes(self, req: BuildRequest, plan) -> list[str] | None:
         """The classes to filter the fetch by: P*'s, when the request filters by place too (OF+AP),
         P* asks for fewer than every class and the robot's store indexes frames by class; None
-        otherwise (B, OF and AP fetch as before; so does OF+AP from a store without the index)."""
+        otherwise (B, OF and AP fetch as before; so does OF+AP from a store without the index). Nor
+        when the pipeline detects one of P*'s classes on tiles (``PipelineConfig.tiles``): the robot's
+        labels come from one pass over the whole frame, which misses the small objects the tiles find."""
         if not (self.s.class_filter and req.scenes and req.classifiers) or len(plan.classes) >= len(self.classes):
+            return None
+        cfg = self.s.pipeline
+        if cfg.tiles >= 2 and any(cfg.tile_classes is None or c in cfg.tile_classes for c in plan.classes):
             return None
         return sorted(plan.classes) if self._indexes_classes(req.robot) else None
 

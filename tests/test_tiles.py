@@ -60,3 +60,25 @@ def test_a_box_a_tiles_inner_edge_cuts_is_left_to_the_tile_that_holds_it_whole()
     got = tiled_detect(det, img, [], ["cup"], 0.3, 1.0, None, n=2)
     assert len(got) == 1
     np.testing.assert_allclose(got[0].box, (330, 200, 354, 224), atol=2)
+
+
+def test_a_class_detected_on_tiles_is_fetched_by_place_not_by_the_robots_class_labels():
+    """The robot labels a frame with the classes one whole-frame pass of its detector finds; a small
+    cup that only the tiles find is not among them, so OF+AP would never be given the frames showing
+    it. A worker tiling one of P*'s classes fetches by place only (``PerceptionWorker.filter_classes``)."""
+    from types import SimpleNamespace
+
+    from perception_worker.config import PipelineConfig
+    from perception_worker.service import PerceptionWorker
+
+    def by_class(cfg, asked=("cup",)):
+        worker = SimpleNamespace(s=SimpleNamespace(class_filter=True, pipeline=cfg), classes=("cup", "chair", "ball"),
+                                 _indexes_classes=lambda robot: True)
+        req = SimpleNamespace(scenes=["kitchen"], classifiers=[f"detector({c})" for c in asked], robot="husky1")
+        return PerceptionWorker.filter_classes(worker, req, SimpleNamespace(classes=asked))
+
+    assert by_class(PipelineConfig()) == ["cup"]
+    assert by_class(PipelineConfig(tiles=2, tile_classes=["cup", "ball"])) is None
+    assert by_class(PipelineConfig(tiles=2)) is None  # every asked class tiled
+    assert by_class(PipelineConfig(tiles=2, tile_classes=["ball"])) == ["cup"]  # cups not tiled: labels vouch
+    assert by_class(PipelineConfig(tiles=2, tile_classes=["ball"]), ("chair", "cup")) == ["chair", "cup"]
