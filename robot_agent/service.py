@@ -55,12 +55,13 @@ from shared.keyspace import (
 )
 from shared.messages import (
     ENCODING,
-    MAX_MESSAGE_BYTES,
+    MAX_STATUS_CHARS,
     RGBD_PARTS,
     Command,
     DecodeError,
     ErrorMsg,
     Message,
+    MessageTooLarge,
     PoseMsg,
     SceneMsg,
     Status,
@@ -395,16 +396,10 @@ class StoreQueryable:
                 digest = self._digest(e.key, payload)
                 if e.sensor == "rgbd" and part != "all":
                     payload = rgbd_part(payload, part)
-            except Exception as err:  # a damaged record: say so, keep serving the rest
-                log.warning("cannot read stored %s: %s", e.key, err)
-                q.reply_err(encode(ErrorMsg(code="damaged", message=f"{e.key}: {err}")),
-                            encoding=encoding(ErrorMsg.SCHEMA))
-                continue
-            if len(payload) > MAX_MESSAGE_BYTES:  # the transport would drop it unseen: say so instead
-                log.warning("cannot serve stored %s: %d bytes exceed the %d-byte message limit", e.key, len(payload),
-                            MAX_MESSAGE_BYTES)
-                q.reply_err(encode(ErrorMsg(code="too_large", message=f"{e.key}: {len(payload)} bytes exceed the "
-                                                                      f"{MAX_MESSAGE_BYTES}-byte message limit")),
+            except Exception as err:  # a damaged record (or one the transport would drop unseen): say so, go on
+                log.warning("cannot serve stored %s: %s", e.key, err)
+                code = err.code if isinstance(err, MessageTooLarge) else "damaged"
+                q.reply_err(encode(ErrorMsg(code=code, message=f"{e.key}: {err}"[:MAX_STATUS_CHARS])),
                             encoding=encoding(ErrorMsg.SCHEMA))
                 continue
             # the digest is the whole stored observation's, also in a partial reply

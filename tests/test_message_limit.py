@@ -127,3 +127,31 @@ def test_oversized_requests_never_reach_the_service_and_large_observations_still
         while not got and time.monotonic() < deadline:
             time.sleep(0.05)
         assert got == [big]
+
+
+def test_a_stored_observation_over_the_limit_is_refused_with_a_code_not_dropped_unseen(tmp_path):
+    """The transport would drop a reply over LINK_MESSAGE_BYTES without a word: the store says
+    ``too_large`` for such a record instead (``encode`` refuses a message over MAX_MESSAGE_BYTES),
+    and serves the rest. Fails without that check: the get ends with the small frame only, and no
+    error says a frame is missing."""
+    from robot_agent.recording.store import ObservationStore
+    from robot_agent.service import RobotService
+    from tests.test_store import rgbd
+
+    log = tmp_path / "husky1.mcap"
+    with ObservationStore(log, "husky1") as st:
+        st.append(rgbd(0))
+        st.append(rgbd(1).model_copy(update={"color_jpeg": bytes(LINK_MESSAGE_BYTES)}))  # no camera sends this
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    store = ObservationStore(log, read_only=True)
+    with RouterProcess(["--listen", ep, "--no-shm"]), open_session(ep) as robot, open_session(ep) as worker, \
+            RobotService(robot, "husky1", store, live=False):
+        time.sleep(0.3)
+        ok, codes = [], []
+        for r in worker.get("robots/husky1/obs/kitchen/rgbd/*", timeout=10.0):
+            if r.ok is not None:
+                ok.append(str(r.ok.key_expr))
+            else:
+                codes.append(decode(r.err.payload.to_bytes(), ErrorMsg).code)
+    store.close()
+    assert ok == ["robots/husky1/obs/kitchen/rgbd/000000"] and codes == ["too_large"], (ok, codes)
