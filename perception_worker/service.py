@@ -51,7 +51,16 @@ from shared.keyspace import (
     worker_info_key,
 )
 from shared.log_lines import LogLines
-from shared.messages import ENCODING, BuildRequest, DecodeError, WorkerInfo, WorldModelMsg, decode, encode
+from shared.messages import (
+    ENCODING,
+    BuildRequest,
+    DecodeError,
+    MessageTooLarge,
+    WorkerInfo,
+    WorldModelMsg,
+    decode,
+    encode,
+)
 from shared.pose_revisions import PoseRevision, RevisionError
 from shared.service_loop import QueryLoop, reply_error, serve_until
 from shared.vocabulary import KNOWN_CLASSES, OBJECT_CLASSES, PROPERTY_CLASSIFIERS, SCENE_LABELS, detector_symbol
@@ -162,7 +171,7 @@ class PerceptionWorker:
             msg = self.build(req)
             query.reply(key, encode(msg), encoding=zenoh.Encoding(f"{ENCODING};{WorldModelMsg.SCHEMA}"))
             self.served += 1
-        except BuildError as e:
+        except (BuildError, MessageTooLarge) as e:  # too_large: a model the transport would drop unseen
             log.warning("build request refused (%s): %s", e.code, e)
             reply_error(query, e.code, str(e))
         except Exception as e:
