@@ -120,6 +120,22 @@ def test_decimated_registration_keeps_the_route_below_5cm():
     assert absolute_trajectory_error(e, np.array([p.as_tuple() for p in truth])) < 0.05
 
 
+def test_convergence_reaches_kiss_icp():
+    """The robot stands still, its odometry says 12 cm and 2°: ICP to kiss-icp's default criterion takes the estimate
+    back; a criterion looser than ICP's first step (5 cm) stops it at once, at the odometry's error."""
+    errors = {}
+    for conv in (1e-4, 0.05):
+        rng = np.random.default_rng(0)
+        t = Pose2D(4.0, 4.0, 0.3)
+        loc = PlanarLocalizer(LocalizerConfig(max_range=12.0, voxel_size=0.1, fixed_threshold=0.3, register_raw=True,
+                                              kernel=0.01, convergence=conv), t)
+        loc.update(*cast(t, rng=rng), Pose2D(0.0, 0.0, 0.0))
+        p = loc.update(*cast(t, rng=rng), Pose2D(0.12, 0.0, math.radians(2.0))).pose
+        errors[conv] = math.hypot(p.x - t.x, p.y - t.y)
+    assert errors[1e-4] < 0.02, errors
+    assert errors[0.05] > 0.1, errors
+
+
 def test_map_frame_is_site_frame_via_start_pose():
     rng = np.random.default_rng(0)
     start = Pose2D(2.0, 3.0, 0.7)

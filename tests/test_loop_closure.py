@@ -192,3 +192,18 @@ def test_closure_candidates_reach_the_first_visit_not_only_the_latest():
             seen.append(p)
     tried = {c.i for c in lc.closures}
     assert any(i < 6 for i in tried), tried
+
+
+def test_candidates_follow_a_solve_that_moves_the_keyframes():
+    """The candidate search keeps the keyframes' positions between solves; a solve replaces them, and the
+    search must see the new ones: here it moves the first keyframes next to the latest one."""
+    lc = LoopCloser(LoopConfig(min_path_gap=5.0))
+    pts = corridor_points(6.0)
+    for k, x in enumerate(np.arange(0.0, 20.0, 0.5)):
+        lc.add(k, Pose2D(float(x), 0.0, 0.0), pts)
+    last = len(lc.keyframes) - 1
+    assert lc._visits(last) == []  # nothing near the end of a straight drive
+    here = lc.graph.poses[last]
+    lc.graph.poses = [Pose2D(here.x + 0.2 * i, here.y + 0.5, 0.0) if i < 3 else p
+                      for i, p in enumerate(lc.graph.poses)]  # what a solve does: a new list
+    assert lc._visits(last) == [[0, 1, 2]]

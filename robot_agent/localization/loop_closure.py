@@ -352,6 +352,8 @@ class LoopCloser:
         self._path = 0.0
         self._closed_at = 0.0  # path at the last accepted closure
         self._checked: set[tuple[int, int]] = set()
+        self._xy_of: list[Pose2D] | None = None  # the graph's pose list that _xy holds the positions of
+        self._xy = np.zeros((0, 2))
         self.update_seconds: list[float] = []  # CPU seconds (process time) per keyframe: search + solves
 
     # --- per frame -------------------------------------------------------------------------
@@ -434,19 +436,29 @@ class LoopCloser:
     def _visits(self, k: int) -> list[list[int]]:
         """Runs of earlier keyframes near keyframe ``k`` (current estimate), left long enough ago."""
         cfg = self.config
-        poses = self.graph.poses
-        here = poses[k]
-        path = self.keyframes[k].path
+        xy = self._positions()[:k]
+        here = self._xy[k]
+        paths = np.array([kf.path for kf in self.keyframes[:k]])
         radius = self.window()[2]
-        near = [i for i in range(k) if abs(path - self.keyframes[i].path) >= cfg.min_path_gap
-                and math.hypot(poses[i].x - here.x, poses[i].y - here.y) < radius]
+        near = np.flatnonzero((np.abs(self.keyframes[k].path - paths) >= cfg.min_path_gap)
+                              & (np.hypot(xy[:, 0] - here[0], xy[:, 1] - here[1]) < radius))
         runs: list[list[int]] = []
-        for i in near:
+        for i in near.tolist():
             if runs and i - runs[-1][-1] <= 3:
                 runs[-1].append(i)
             else:
                 runs.append([i])
         return runs
+
+    def _positions(self) -> np.ndarray:
+        """(K, 2) keyframe positions on the current estimate, kept as an array between solves (a solve
+        replaces the graph's pose list: the array is rebuilt; new keyframes are appended)."""
+        poses = self.graph.poses
+        if self._xy_of is not poses:
+            self._xy_of, self._xy = poses, np.array([[p.x, p.y] for p in poses], float).reshape(-1, 2)
+        elif len(self._xy) < len(poses):
+            self._xy = np.concatenate([self._xy, [[p.x, p.y] for p in poses[len(self._xy):]]])
+        return self._xy
 
     def _search(self, k: int, second: bool = False) -> None:
         cfg = self.config

@@ -31,6 +31,8 @@ class LocalizerConfig(BaseModel):
     fixed_threshold: float | None = Field(0.3, gt=0, description="ICP kernel/correspondence scale (m); None = kiss-icp adaptive")
     max_points_per_voxel: int = Field(20, ge=1)
     max_num_iterations: int = Field(100, ge=1)
+    convergence: float = Field(1e-4, gt=0, description="kiss-icp's ICP stops when its step is below this (m and rad, "
+                               "norm of the 6-vector)")
     threads: int = Field(1, ge=0, description="kiss-icp threads (0 = all cores)")
     recheck_translation: float = Field(0.15, gt=0, description="a correction larger than this (m) triggers a multi-start re-check")
     recheck_rotation_deg: float = Field(3.0, gt=0, description="... or larger than this (deg)")
@@ -143,6 +145,7 @@ class PlanarLocalizer:
         kc.mapping.voxel_size = cfg.voxel_size
         kc.mapping.max_points_per_voxel = cfg.max_points_per_voxel
         kc.registration.max_num_iterations = cfg.max_num_iterations
+        kc.registration.convergence_criterion = cfg.convergence
         kc.registration.max_num_threads = cfg.threads
         kc.adaptive_threshold.fixed_threshold = cfg.fixed_threshold
         self._icp = KissICP(kc)
@@ -212,15 +215,16 @@ class PlanarLocalizer:
         odometry was probably wrong (wheel slip, a glitch): ICP is re-started from several
         headings around the prediction and the start whose result fits the map best wins. The
         same happens when the odometry step itself disagrees with the last estimated motion."""
-        icp = self._icp
-        _, frame_down = icp.voxelize(pts)
-        if self.config.densify_step > 0:
-            frame_down = densify(pts, self.config.densify_step, self.config.densify_max_gap)
-        near = np.einsum("ij,ij->i", pts[:, :2], pts[:, :2]) < max(self.config.max_range - self.config.register_margin, 0.0) ** 2
+        icp, cfg = self._icp, self.config
+        if cfg.densify_step > 0:
+            frame_down = densify(pts, cfg.densify_step, cfg.densify_max_gap)
+        else:
+            frame_down = icp.voxelize(pts)[1]
+        near = np.einsum("ij,ij->i", pts[:, :2], pts[:, :2]) < max(cfg.max_range - cfg.register_margin, 0.0) ** 2
         reg = pts[near] if near.sum() >= 3 else pts
-        source = reg if self.config.register_raw else icp.voxelize(reg)[0]
-        if self.config.register_cell > 0:
-            source = one_per_cell(source, self.config.register_cell)
+        source = reg if cfg.register_raw else icp.voxelize(reg)[0]
+        if cfg.register_cell > 0:
+            source = one_per_cell(source, cfg.register_cell)
         if icp.local_map.empty():
             new_pose = predicted
         else:
