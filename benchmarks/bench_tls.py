@@ -122,7 +122,7 @@ def run_transport(secure: bool, certs: Path, connects: int, instructions: int) -
                 f"oracle:{oracle}",
                 "--processes",
                 "0",
-                *tls_args("perception-worker"),
+                *tls_args("perception-worker-w1"),  # worker w1's own identity (deploy/acl.py)
             ],
             name="worker",
             ready_timeout=120,
@@ -172,7 +172,7 @@ def main(
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     with tempfile.TemporaryDirectory() as d:
         certs = generate(
-            Path(d) / "certs", ["base-router", "nlu", "perception-worker", "robot-husky1", "instruct-client"], local=True
+            Path(d) / "certs", ["base-router", "nlu", "perception-worker-w1", "robot-husky1", "instruct-client"], local=True
         )
         rows = [run_transport(False, certs, connects, instructions), run_transport(True, certs, connects, instructions)]
     load = os.getloadavg()[0]
