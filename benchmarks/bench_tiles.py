@@ -35,13 +35,15 @@ def main() -> None:
     ap.add_argument("--tiles", type=int, default=2)
     ap.add_argument("--classes", default="cup")
     ap.add_argument("--detector", default="cnlu")
+    ap.add_argument("--reduced", action="store_true", help="tiles cut from the image decoded at the detector's size "
+                    "(PipelineConfig.tile_full_resolution off), not from the camera's full-resolution image")
     args = ap.parse_args()
     classes = tuple(args.classes.split(","))
     payloads, labels, _, visible = record(args.site, args.camera_every)
     cls_of = {t[0]: t[1] for t in true_objects_map(args.site)}
     plan = Plan(classes)
-    pipes = {n: Pipeline(load_detector_spec(args.detector), PipelineConfig(tiles=n), detector_id=f"{args.detector}-t{n}")
-             for n in (0, args.tiles)}
+    pipes = {n: Pipeline(load_detector_spec(args.detector), PipelineConfig(tiles=n, tile_full_resolution=not args.reduced),
+                         detector_id=f"{args.detector}-t{n}") for n in (0, args.tiles)}
     per: dict[str, list[int]] = {}
     ms = {n: [] for n in pipes}
     for k, vis in enumerate(visible):

@@ -143,6 +143,9 @@ class PipelineConfig(BaseModel):
                        "detector runs per frame and asked pass)")
     tile_overlap: float = Field(0.2, ge=0, lt=0.5, description="tiles overlap their neighbours by this share")
     tile_classes: list[str] | None = Field(None, description="only these asked classes are tiled (None: every asked one)")
+    tile_full_resolution: bool = Field(True, description="cut the tiles from the camera's full-resolution image (a "
+                                       "detector with a smaller input otherwise gets its frames decoded smaller, and the "
+                                       "tiles would only enlarge those pixels); False: from the image the detector gets")
     mirror: Literal["max", "mean"] | None = Field(None, description="test-time augmentation: also detect on the mirrored image and merge "
                                "the two looks per class, 'max' (the union, duplicates suppressed) or 'mean' (matched "
                                "boxes averaged, a box one look finds at half its score); None: off; cost one more "

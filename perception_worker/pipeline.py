@@ -135,6 +135,10 @@ class Pipeline:
                                               self._class_min, self.cfg.mirror)
                 tiled = [c for c in asked if self.cfg.tile_classes is None or c in self.cfg.tile_classes]
                 if self.cfg.tiles >= 2 and tiled:
+                    if f != 1 and self.cfg.tile_full_resolution:  # the tiles' pixels from the camera's image
+                        got, f = [Detection(d.cls, d.score, tuple(v * f for v in d.box)) for d in got], 1
+                        with _timed(res.timings, "decode"):
+                            rgb = frame.rgb_at(1)
                     with _timed(res.timings, "tiles"):
                         got = tiled_detect(part, rgb, got, tiled, self.cfg.min_score, self.cfg.cross_class_iou,
                                            self._class_min, self.cfg.tiles, self.cfg.tile_overlap)

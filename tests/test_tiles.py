@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 
 from detectors.boxes import letterbox
+from perception_worker.plan import Plan
 from perception_worker.stages.detect import detect
 from perception_worker.stages.tiles import tile_windows, tiled_detect
 from shared.detection import Detection
@@ -82,3 +83,45 @@ def test_a_class_detected_on_tiles_is_fetched_by_place_not_by_the_robots_class_l
     assert by_class(PipelineConfig(tiles=2)) is None  # every asked class tiled
     assert by_class(PipelineConfig(tiles=2, tile_classes=["ball"])) == ["cup"]  # cups not tiled: labels vouch
     assert by_class(PipelineConfig(tiles=2, tile_classes=["ball"]), ("chair", "cup")) == ["chair", "cup"]
+
+
+def test_tiles_are_cut_from_the_cameras_full_resolution_image():
+    """A detector with a 320x240 input gets 640x480 frames decoded at half size; its tiles come from the
+    full-resolution image (``tile_full_resolution``: the pixels the half-size decode averaged away),
+    or, when off, from the half-size image (only enlarged). Either way the boxes are camera pixels."""
+    from perception_worker.config import PipelineConfig
+    from perception_worker.frame import Frame, encode_rgbd
+    from perception_worker.observation import FrameResult
+    from perception_worker.pipeline import Pipeline
+    from shared.camera import Intrinsics
+    from shared.geometry import Pose2D
+    from shared.messages import encode
+
+    class TileCentres:
+        """Nothing on the whole frame (its first look); a 10 px cup in the middle of every tile."""
+
+        width, height = 320, 240
+
+        def __init__(self):
+            self.shapes = []
+
+        def detect(self, image, classes=None):
+            self.shapes.append(image.shape[:2])
+            if len(self.shapes) == 1:
+                return []
+            h, w = image.shape[:2]
+            return [Detection("cup", 0.9, (w / 2 - 5, h / 2 - 5, w / 2 + 5, h / 2 + 5))]
+
+    rgb = np.full((480, 640, 3), 90, np.uint8)
+    msg = encode_rgbd("husky1", 1, "kitchen", Pose2D(0, 0, 0), rgb, np.full((480, 640), 2.0, np.float32),
+                      Intrinsics(640, 480, 525.0, 525.0, 320.0, 240.0), np.eye(4))
+    centres = [((x0 + x1) / 2, (y0 + y1) / 2) for x0, y0, x1, y1 in tile_windows(640, 480, 2, 0.2)]
+    for full, tile_shape in ((True, (267, 356)), (False, (134, 178))):
+        det = TileCentres()
+        pipe = Pipeline(det, PipelineConfig(tiles=2, tile_full_resolution=full))
+        frame = Frame.from_payload(encode(msg))
+        found = pipe._detections(frame, Plan(("cup",)), FrameResult(frame.seq, frame.scene, frame.pose.as_tuple()))["cup"]
+        assert det.shapes[0] == (240, 320)  # the whole frame at the detector's size
+        assert all(abs(s[0] - tile_shape[0]) <= 1 and abs(s[1] - tile_shape[1]) <= 1 for s in det.shapes[1:])
+        got = sorted(((d.box[0] + d.box[2]) / 2, (d.box[1] + d.box[3]) / 2) for d in found)
+        np.testing.assert_allclose(got, sorted(centres), atol=2.5)  # camera pixels in both cases
