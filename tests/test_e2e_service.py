@@ -19,7 +19,7 @@ import pytest
 from experiments.launch import PY, ROOT, Launcher, child_env, free_port, nlu_cmd, router_cmd, worker_cmd
 from experiments.route import write_store
 from nlu_server.client import InstructError, alive_services, send_instruction
-from shared.messages import Command, decode
+from shared.messages import RGBD, Command, decode, encode
 from shared.zenoh_config import open_session
 from tests.service_checks import assert_no_worker_is_a_clear_error
 from tests.test_perception_helpers import OBJECTS, render_store
@@ -51,6 +51,10 @@ def dep(tmp_path_factory):
     bad = next(k for k, _ in broken if "/kitchen/" in k)
     write_store(tmp / "broken", [(k, b"\x00garbage" if k == bad else p) for k, p in broken])
     oracle.labels.update(broken_oracle.labels)
+    # millimetre depth declared as 1/5000 m (a wrong --depth-scale on the robot): every object 5 times too small
+    mm, mm_oracle = render_store("mmbot")
+    write_store(tmp / "mm", [(k, encode(decode(p, RGBD).model_copy(update={"depth_scale": 0.0002}))) for k, p in mm])
+    oracle.labels.update(mm_oracle.labels)
     oracle.save(tmp / "oracle.json")
     ep = f"tcp/127.0.0.1:{free_port()}"
     with Launcher() as L, open(tmp / "log.txt", "w") as log:
@@ -59,6 +63,7 @@ def dep(tmp_path_factory):
         L.start("store", [PY, "-m", "experiments.route", "store", str(tmp / "store"), "husky1", ep])
         L.start("slowstore", [PY, "-m", "experiments.route", "store", str(tmp / "slow"), "slowbot", ep, "0.4"])
         L.start("brokenstore", [PY, "-m", "experiments.route", "store", str(tmp / "broken"), "brokenbot", ep])
+        L.start("mmstore", [PY, "-m", "experiments.route", "store", str(tmp / "mm"), "mmbot", ep])
         L.start("worker", worker_cmd(ep, "w1", f"oracle:{tmp / 'oracle.json'}", 0))
         L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=120)
         with open_session(ep) as s:
@@ -108,6 +113,17 @@ def test_a_world_model_lacking_a_damaged_frame_is_not_answered_from(dep):
     assert r.frames_missing == 1 and any("partial world model" in w for w in r.warnings)
     whole = send_instruction(s, "go to the nearest cup in the kitchen", "husky1", "b", dry_run=True)
     assert whole.frames_missing == 0 and whole.command is not None
+
+
+def test_a_world_model_of_objects_5_times_too_small_is_refused_with_the_depth_scale_code(dep):
+    """Issue 28: millimetres declared as 1/5000 m pass the robot's depth check (a plausible room 5 times
+    smaller) and gave a confident world model of misplaced objects; the worker's size check marks it and the
+    NLU refuses with depth_scale_suspect and the line naming the scale."""
+    s = dep["session"]
+    for mode in ("b", "of+ap"):
+        with pytest.raises(InstructError) as e:
+            send_instruction(s, "go to the nearest cup in the kitchen", "mmbot", mode, dry_run=True)
+        assert e.value.code == "depth_scale_suspect" and "pass --depth-scale 1000" in str(e.value), str(e.value)
 
 
 def test_the_command_goes_to_the_robot_unless_dry_run(dep):
