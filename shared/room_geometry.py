@@ -213,7 +213,9 @@ def check_intrinsics(depths: list[np.ndarray], intr: Intrinsics, metres_per_unit
         return IntrinsicsCheck(cause != "focal_scale", cause, line, scale, len(pairs), n_best, n_one, n_frames, counts,
                                score_k, score_1)
 
-    if abs(math.log(k)) <= STOP_SCALE or score_k <= 1.5 * score_1 or n_best < 2:  # one pair is no evidence
+    if abs(math.log(k)) <= STOP_SCALE:  # the planes agree on a focal length within the check's resolution
+        return result("ok", "", k)
+    if score_k <= 1.5 * score_1 or n_best < 2:  # one pair is no evidence
         if n_one:
             return result("ok", "", k)
         return result("cannot_tell", unverified_line(len(depths)), float("nan"))
