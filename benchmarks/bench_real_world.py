@@ -52,7 +52,8 @@ def frame_number(name: str) -> int:
 # how the detector looks at each frame (PipelineConfig fields): the plain single look, the mirrored image
 # as a second look (stages.mirror), the whole frame and 2x2 tiles for every class (stages.tiles)
 LOOKS: dict[str, dict] = {"plain": {}, "mirror-max": {"mirror": "max"}, "mirror-mean": {"mirror": "mean"},
-                          "tiles2": {"tiles": 2}, "mirror-max+tiles2": {"mirror": "max", "tiles": 2}}
+                          "tiles2": {"tiles": 2}, "mirror-max+tiles2": {"mirror": "max", "tiles": 2},
+                          "mirror-mean+tiles2": {"mirror": "mean", "tiles": 2}}
 
 
 def observations(backend: str, path: Path, min_score: float = 0.2, look: str = "plain") -> list:
