@@ -213,6 +213,46 @@ def cost(backend: str, path: Path, looks: list[str], every: int = 5) -> dict[str
                 "frames": len(v)} for k, v in ms.items()}
 
 
+def visibility(backend: str, path: Path, truth: list[dict]) -> list[dict]:
+    """A diagnostic for a confirmation rule not built: per object of the committed preset's world model
+    (from the cache, all frames), its views against the frames whose camera sees its centre (inside the
+    image by 15 px, 0.4-3.5 m ahead, not behind a surface nearer by 0.3 m), and the nearest listed object."""
+    from robot_agent.rgbd_replay import RGBDReplaySource
+
+    cfg = PipelineConfig.model_validate_json((PRESETS / f"{path.stem}.json").read_text())
+    src = RGBDReplaySource(SEQ, poses="dataset", scenes="kitchen")
+    cams = []
+    for k, f in enumerate(src):
+        img = f.capture()
+        cams.append((np.linalg.inv(f.pose.matrix4() @ img.extrinsics), img.intrinsics[2:], img.depth.astype(float) * 0.001))
+
+    def seen_in(c) -> int:
+        n = 0
+        for w2c, (fx, fy, cx, cy), d in cams:
+            p = w2c[:3, :3] @ np.asarray(c) + w2c[:3, 3]
+            if not 0.4 < p[2] < 3.5:
+                continue
+            u, v = fx * p[0] / p[2] + cx, fy * p[1] / p[2] + cy
+            if not (15 <= u < d.shape[1] - 15 and 15 <= v < d.shape[0] - 15):
+                continue
+            patch = d[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3]
+            n += not (patch[patch > 0].size and np.median(patch[patch > 0]) < p[2] - 0.3)
+        return n
+
+    obs = observations(backend, path)
+    kept = [o for _, os_ in obs for o in os_ if o.score >= cfg.class_min_score.get(o.cls, cfg.min_score)]
+    kept = [replace(o, weak=True) if not o.weak and o.score < cfg.min_score else o for o in kept]
+    out = []
+    for m in fuse(kept, cfg.fusion):
+        near = min(((float(np.linalg.norm(np.subtract(m.center[:2], g["center"][:2]))), g["id"]) for g in truth
+                    if g["cls"] == m.cls), default=(float("inf"), "-"))
+        seen = seen_in(m.center)
+        out.append({"cls": m.cls, "center": [round(float(v), 2) for v in m.center], "views": len(m.observations),
+                    "seen_in": seen, "ratio": round(len(m.observations) / max(seen, 1), 2), "nearest": near[1],
+                    "nearest_m": round(near[0], 2)})
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--calibrate", action="store_true", help="print the per-class thresholds of each backend")
@@ -228,7 +268,17 @@ def main() -> None:
                     "look, tiles2 = 2x2 tiles for every class); with --product also the committed preset, same process")
     ap.add_argument("--cost", action="store_true", help="only the cost of each look: B's ms per frame, the looks "
                     "taking turns on every 5th frame, medians and ratios to the plain look (one process)")
+    ap.add_argument("--visibility", action="store_true", help="only a diagnostic: per object of each committed "
+                    "preset's world model (all frames), its views over the frames whose camera sees its place")
     args = ap.parse_args()
+    if args.visibility:
+        truth = json.loads(OBJECTS.read_text())["objects"]
+        for backend, path in MODELS.items():
+            if path.exists() and (not args.backend or backend == args.backend):
+                for r in visibility(backend, path, truth):
+                    print(f"{backend:<8} {r['cls']:<9} {r['center']}  views {r['views']:3d} / seen in {r['seen_in']:3d} "
+                          f"frames = {r['ratio']:.2f}   nearest listed {r['nearest']} {r['nearest_m']} m")
+        return
     if args.cost:
         for backend, path in MODELS.items():
             if path.exists() and (not args.backend or backend == args.backend):
