@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
 
-from nlu_server import accountant
+from nlu_server import accountant, clause_order
 from nlu_server import reasons as rs
 from nlu_server import symbols as sy
 from nlu_server.class_lexicon import ClassLexicon
@@ -249,6 +249,8 @@ class NLU:
         words, compounds = place_compounds(words)  # 'the office chair': the chair in the office
         words, nearby = go_near(words)  # 'go near the plant': go to it
         compounds += nearby
+        words, ordered = clause_order.in_order(words)  # 'go to X after you go to Y': Y first
+        compounds += ordered
         acc = accountant.account(words, text, self.parser.lexicon)  # questions, statements, motions, actions
         acc.notes[:0] = compounds
         parsed = self._read(acc, tokens, corrections)

@@ -1,0 +1,79 @@
+"""The second blind check (corpus/commands/blind2.jsonl): clauses that say when a step happens
+(nlu_server/clause_order.py) — the plan in the order asked, or a refusal, never the order written."""
+import pytest
+
+from nlu_server import reasons as rs
+from nlu_server.clause_order import in_order
+from nlu_server.nlu import NLU
+from nlu_server.parser import ParseError
+from nlu_server.places import SitePlaces
+from shared.site import load_site, site_path
+from shared.world import true_world
+
+
+@pytest.fixture(scope="module")
+def nlu():
+    return NLU.load()
+
+
+@pytest.fixture(scope="module")
+def site1():
+    s = load_site(site_path("site1"))
+    return true_world(s, s.start), SitePlaces(s)
+
+
+def goals(nlu, site, text):
+    world, places = site
+    r = nlu.understand(text, world, places)
+    cmd = r["command"]
+    if cmd is None:
+        return r["code"]
+    return [s.get("place") or (s.get("target") or {}).get("id") or s["action"] for s in cmd.get("steps") or [cmd]]
+
+
+@pytest.mark.parametrize("text, want", [
+    ("go to the kitchen after you go to the office", ["office", "kitchen"]),  # was kitchen → office
+    ("before going to the lab, go to the office", ["office", "laboratory"]),  # was lab → office
+    ("go to the office once you reach the lab", ["laboratory", "office"]),  # was office → lab
+    ("go to the kitchen when you get to the office", ["office", "kitchen"]),  # was kitchen → office
+    ("go to the kitchen as soon as you reach the office", ["office", "kitchen"]),  # was the office alone
+    ("go to the kitchen, first go to the office", ["office", "kitchen"]),  # was kitchen → office
+    ("go to the lab but first the office", ["office", "laboratory"]),
+    ("after you go to the office, go to the kitchen", ["office", "kitchen"]),
+    ("go to the office before going to the lab", ["office", "laboratory"]),
+    ("first go to the kitchen, then the office", ["kitchen", "office"]),  # the order written: unchanged
+    ("go to the kitchen if you can", ["kitchen"]),  # a hedge, not a condition
+    ("if you could, please go to the red chair", ["s1_chair_10"]),
+])
+def test_the_order_asked(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+@pytest.mark.parametrize("text, word", [
+    ("go to the kitchen if you go to the office", "if"),  # was both trips
+    ("go to the kitchen unless you go to the office", "unless"),
+    ("go to the kitchen while you go to the office", "while"),
+    ("go to the kitchen because you go to the office", "because"),
+    ("go to the kitchen until you reach the office", "until"),
+    ("go to the kitchen, first go to the office, then the lab", "first"),  # which order?
+    ("go to the kitchen after you go to the office and then the lab", "after"),
+])
+def test_a_condition_or_an_unclear_order_is_refused(nlu, site1, text, word):
+    world, places = site1
+    r = nlu.understand(text, world, places)
+    assert r["command"] is None and r["code"] == rs.UNACCOUNTED and repr(word) in r["no_match"]
+
+
+def test_a_purpose_is_left_to_the_accountant(nlu, site1):
+    world, places = site1
+    r = nlu.understand("go to the office to see if there is a laptop", world, places)
+    assert r["command"] is None and r["code"] == rs.UNSUPPORTED_ACTION
+
+
+def test_in_order_words_and_note():
+    words, notes = in_order(["go", "to", "the", "kitchen", "after", "you", "go", "to", "the", "office"])
+    assert words == ["go", "to", "the", "office", ",", "then", "go", "to", "the", "kitchen"]
+    assert notes == ["read 'after you go to the office' as the first step"]
+    assert in_order(["go", "to", "the", "kitchen"]) == (["go", "to", "the", "kitchen"], [])
+    with pytest.raises(ParseError):
+        in_order(["after", "you", "go", "to", "the", "office", "go", "to", "the", "kitchen"])  # where does it end?
