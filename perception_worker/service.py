@@ -64,6 +64,7 @@ from shared.messages import (
 from shared.pose_revisions import PoseRevision, RevisionError
 from shared.service_loop import QueryLoop, reply_error, serve_until
 from shared.vocabulary import KNOWN_CLASSES, OBJECT_CLASSES, PROPERTY_CLASSIFIERS, SCENE_LABELS, detector_symbol
+from shared.zenoh_config import connected_routers, router_answers
 
 log = logging.getLogger("cnlu.perception")
 
@@ -138,6 +139,8 @@ class PerceptionWorker:
         # robot → (asked at, its store indexes classes, it takes _classes)
         self._class_index: dict[str, tuple[float, bool, bool]] = {}
         self._store_answered: set[str] = set()  # robots whose store has answered the probe (robots/<r>/shows)
+        self._router_answered = threading.Event()  # its router (a cnlu-router) has answered this session's ping
+        threading.Thread(target=self._ping_router, daemon=True, name="router-ping").start()
         self.classes = detector_classes(settings.detector, settings.pipeline.classes)
         self.all_classifiers = [detector_symbol(c) for c in self.classes] + list(PROPERTY_CLASSIFIERS)
         self._info = encode(WorkerInfo(worker=settings.name, detector=parse_detector_spec(settings.detector)[0],
@@ -212,8 +215,28 @@ class PerceptionWorker:
 
     def _require_alive(self, robot: str, replies) -> None:
         if not any(r.ok is not None for r in replies):
+            self._require_answering_router()
             raise BuildError("unknown_robot", f"unknown robot {robot!r}: no liveliness token "
                              f"{robot_key(robot, 'alive')} within {self.s.robot_timeout_s:.1f} s")
+
+    def _ping_router(self) -> None:
+        try:
+            if router_answers(self.session):
+                self._router_answered.set()
+        except Exception:  # noqa: BLE001 - the session closed first: nothing to remember
+            pass
+
+    def _require_answering_router(self) -> None:
+        """``connection_lost`` when this session is linked to its router and the router, which answered
+        its ping before, answers nothing now: after its router hung past the link lease, a session can
+        stay linked and get no reply to anything (no robot, no store, no ping) while new sessions get
+        everything (issue 29, ``benchmarks/bench_restart.py --freeze``). Nothing it sees then is true
+        of the robot: not "unknown robot", not an empty store."""
+        if (self._router_answered.is_set() and connected_routers(self.session)
+                and not router_answers(self.session, timeout=1.0, window=0.0)):
+            raise BuildError("connection_lost", "this worker's session is linked to its router but the router answers "
+                             "nothing from it any more (not even its ping): a stale session after the router hung or "
+                             "restarted; restart this worker")
 
     def colour_first(self, plan) -> bool:
         """Whether to fetch the observations without their depth images first: when P* asks for
@@ -411,6 +434,7 @@ class PerceptionWorker:
                 raise BuildError("store_unreachable", f"the store of {req.robot!r} holds {frames} frames, and a get "
                                  "of all of them brought none: its observations do not reach this worker")
         elif req.robot in self._store_answered:
+            self._require_answering_router()
             raise BuildError("store_unreachable", f"the store of {req.robot!r} answered before and answers nothing now, "
                              "although the robot is alive: a stale route (a router restarted?); try again, or restart "
                              "the robot router")

@@ -135,3 +135,37 @@ def test_a_world_model_covering_frames_lost_to_damage_at_rest_is_partial(tmp_pat
     assert any("partial world model" in w for w in kitchen.warnings), kitchen.warnings
     assert any("lost 1 chunk(s) of its log to damage" in w for w in kitchen.warnings), kitchen.warnings
     assert office.frames == 6 and office.frames_missing == 1, (office.frames, office.frames_missing)
+
+
+def test_a_session_its_router_no_longer_answers_is_told_connection_lost_not_unknown_robot():
+    """Issue 29's stale route (reproduced with benchmarks/bench_restart.py --freeze: after the base
+    router hung past the lease, a session stayed linked and got no reply to anything, new sessions
+    everything): the worker must not answer "unknown robot" (or an empty store) from such a session.
+    Here the router is hung (SIGSTOP) while the worker asks: linked, nothing answers, not even the
+    router's ping. Fails without the worker's ping check (``unknown_robot``)."""
+    import os
+    import signal
+
+    from experiments.launch import RouterProcess, free_port
+    from perception_worker.service import BuildError, PerceptionWorker, WorkerSettings
+    from shared.messages import BuildRequest
+    from shared.zenoh_config import open_session
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with RouterProcess(["--listen", ep]) as router, open_session(ep) as ws:
+        worker = PerceptionWorker(ws, WorkerSettings(name="wstale", processes=0, robot_timeout_s=1.0))
+        try:
+            assert worker._router_answered.wait(5.0)
+            req = BuildRequest(robot="husky1", scenes=["kitchen"], classifiers=["detector(cup)", "pose"], timeout_s=5)
+            with pytest.raises(BuildError) as e:
+                worker.build(req)
+            assert e.value.code == "unknown_robot"  # its router answers: the robot is truly absent
+            os.killpg(os.getpgid(router.pid), signal.SIGSTOP)
+            try:
+                with pytest.raises(BuildError) as e:
+                    worker.build(req)
+            finally:
+                os.killpg(os.getpgid(router.pid), signal.SIGCONT)
+            assert e.value.code == "connection_lost" and "answers nothing" in str(e.value), (e.value.code, str(e.value))
+        finally:
+            worker.runner.close()
