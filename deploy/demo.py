@@ -52,7 +52,16 @@ from nlu_server.nlu import NLU
 from perception_worker.config import FusionConfig, PipelineConfig
 from robot_agent.rgbd_replay import RGBDReplaySource, SequenceError
 from robot_agent.ros.bag import BagSequence, is_bag
-from shared.camera_cli import CAMERA_FILE, DEPTH_RANGE, DEPTH_SCALE, DEPTH_SHIFT, INTRINSICS
+from shared.camera_cli import (
+    CAMERA_FILE,
+    CAMERA_HEIGHT,
+    DEPTH_CHECK,
+    DEPTH_RANGE,
+    DEPTH_SCALE,
+    DEPTH_SHIFT,
+    INTRINSICS,
+    INTRINSICS_CHECK,
+)
 from shared.camera_model import CameraModelError, camera_options
 from shared.geometry import Pose2D
 from shared.keyspace import nlu_world_key, obs_key, obs_selector, robot_key
@@ -271,6 +280,9 @@ def main(
     depth_scale: Annotated[float | None, DEPTH_SCALE] = None,
     depth_shift: Annotated[int | None, DEPTH_SHIFT] = None,
     depth_range: Annotated[str | None, DEPTH_RANGE] = None,
+    depth_check: Annotated[bool, DEPTH_CHECK] = True,
+    intrinsics_check: Annotated[bool, INTRINSICS_CHECK] = True,
+    camera_height: Annotated[float | None, CAMERA_HEIGHT] = None,
     live_view: Annotated[int | None, typer.Option("--live-view", help="also serve a live Foxglove view on this "
                                                      "port (loopback; layout deploy/foxglove/cnlu.json)",
                                                      min=0, max=65535)] = None,
@@ -283,7 +295,8 @@ def main(
 ) -> None:
     """Router, robot, perception worker and NLU service; the paper's six instructions; figures; clean shutdown."""
     if real is not None:
-        cam = RealCamera(camera, intrinsics, depth_scale, depth_shift, depth_range)
+        cam = RealCamera(camera, intrinsics, depth_scale, depth_shift, depth_range, depth_check, intrinsics_check,
+                         camera_height)
         return run_real(real, detector, out if out != Path("out/demo") else Path("out/demo_real"), poses, processes,
                         min_views, instructions=tuple(instruction or ()) or REAL_INSTRUCTIONS, scene=scene, camera=cam,
                         real_room=real_room, regions=regions, tiles=tiles)
@@ -533,12 +546,20 @@ class RealCamera:
     depth_scale: float | None = None
     depth_shift: int | None = None
     depth_range: str | None = None
+    depth_check: bool = True
+    intrinsics_check: bool = True
+    camera_height: float | None = None
 
     def args(self) -> list[str]:
         pairs = [("--camera", self.file and str(self.file.resolve())), ("--intrinsics", self.intrinsics),
                  ("--depth-scale", self.depth_scale), ("--depth-shift", self.depth_shift),
-                 ("--depth-range", self.depth_range)]
-        return [x for k, v in pairs if v is not None for x in (k, str(v))]
+                 ("--depth-range", self.depth_range), ("--camera-height", self.camera_height)]
+        return [x for k, v in pairs if v is not None for x in (k, str(v))] + self.checks()
+
+    def checks(self) -> list[str]:
+        """The checks turned off, as the replay's flags."""
+        return ([] if self.depth_check else ["--no-depth-check"]) + \
+            ([] if self.intrinsics_check else ["--no-intrinsics-check"])
 
 
 def real_robot(real: Path, poses: str, camera: RealCamera) -> tuple[str, list[str], str, dict]:
@@ -554,17 +575,20 @@ def real_robot(real: Path, poses: str, camera: RealCamera) -> tuple[str, list[st
         try:
             has_tf = any(r.pose is not None for r in seq.frames)
             bag_poses = {"auto": "tf" if has_tf else "icp", "dataset": "tf"}.get(poses, poses)
-            RGBDReplaySource(seq, poses="dataset" if bag_poses == "tf" else "icp", max_frames=1)
+            RGBDReplaySource(seq, poses="dataset" if bag_poses == "tf" else "icp", max_frames=1,
+                             check=camera.depth_check)
             plain(seq.describe())
         finally:
             seq.close()
         args = [x for k, v in (("--intrinsics", camera.intrinsics), ("--depth-scale", camera.depth_scale),
-                               ("--depth-range", camera.depth_range)) if v is not None for x in (k, str(v))]
+                               ("--depth-range", camera.depth_range), ("--camera-height", camera.camera_height))
+                if v is not None for x in (k, str(v))] + (["--no-depth-check"] if not camera.depth_check else [])
         return ("replay-bag", [str(real.resolve()), "--camera-only", "--poses", bag_poses, *args], bag_poses,
                 seq.camera.model_dump())
     if not real.is_dir():
         raise typer.BadParameter(f"no such directory or ROS bag: {real}", param_hint="--real")
-    src = RGBDReplaySource(real, poses=poses, camera_file=camera.file, max_frames=1, camera=options)
+    src = RGBDReplaySource(real, poses=poses, camera_file=camera.file, max_frames=1, camera=options,
+                           check=camera.depth_check, intrinsics_check=camera.intrinsics_check)
     plain(src.seq.camera.describe())
     return "replay-rgbd", [str(real.resolve()), "--poses", poses, *camera.args()], poses, src.seq.camera.model_dump()
 

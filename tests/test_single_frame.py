@@ -69,6 +69,8 @@ def test_the_demo_reports_a_command_or_a_refusal_per_instruction_and_passes_the_
     assert args[:1] == ["--camera"] and args[2:] == ["--intrinsics", "500,500,320,240", "--depth-scale", "1000.0",
                                                      "--depth-range", "0.3,5"]
     assert RealCamera().args() == []
+    assert RealCamera(depth_check=False, intrinsics_check=False, camera_height=0.45).args() == [
+        "--camera-height", "0.45", "--no-depth-check", "--no-intrinsics-check"]  # the demo's way past a false stop
 
 
 @needs_data
