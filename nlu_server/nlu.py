@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
 
-from nlu_server import accountant, clause_order
+from nlu_server import accountant, clause_order, self_repair
 from nlu_server import reasons as rs
 from nlu_server import symbols as sy
 from nlu_server.class_lexicon import ClassLexicon
@@ -246,7 +246,9 @@ class NLU:
         tokens = self.parser.tokens(text)
         words, corrections = self._spell(tokens)
         corrections = numeral_ordinals(text) | corrections  # '3rd' is read as 'third'
+        words, repairs = self_repair.repaired(words)  # 'go to the kitchen, no wait, the office'
         words, compounds = place_compounds(words)  # 'the office chair': the chair in the office
+        compounds[:0] = repairs
         words, nearby = go_near(words)  # 'go near the plant': go to it
         compounds += nearby
         words, ordered = clause_order.in_order(words)  # 'go to X after you go to Y': Y first

@@ -77,3 +77,32 @@ def test_in_order_words_and_note():
     assert in_order(["go", "to", "the", "kitchen"]) == (["go", "to", "the", "kitchen"], [])
     with pytest.raises(ParseError):
         in_order(["after", "you", "go", "to", "the", "office", "go", "to", "the", "kitchen"])  # where does it end?
+
+
+# --- corrections mid-sentence and hesitations (nlu_server/self_repair.py) ----------------------
+@pytest.mark.parametrize("text, want", [
+    ("go to the kitchen, no wait, the office", ["office"]),  # was refused (unknown 'no', 'wait')
+    ("go to the red cup sorry i mean the white cup", ["s1_cup_25"]),
+    ("go to the lab, actually make that the office", ["office"]),
+    ("go to the chair uh no the laptop", ["s1_laptop_34"]),
+    ("go to the kitchen, no, to the office", ["office"]),
+    ("go to the kitchen, no wait, stop", ["stop"]),  # a whole new clause
+    ("uh go to the um kitchen", ["kitchen"]),  # a hesitation says nothing
+])
+def test_the_correction_stands(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+@pytest.mark.parametrize("text", [
+    "go to the kitchen and then the office, no wait, the lab",  # which goal does it replace?
+    "go to the kitchen no wait",  # nothing after it
+])
+def test_a_correction_it_cannot_place_is_refused(nlu, site1, text):
+    world, places = site1
+    r = nlu.understand(text, world, places)
+    assert r["command"] is None and r["code"] == rs.UNACCOUNTED
+
+
+def test_a_repair_that_is_no_goal_is_never_a_turn_the_other_way(nlu, site1):
+    world, places = site1
+    assert nlu.understand("turn left, I mean right", world, places)["command"] is None
