@@ -49,7 +49,7 @@ STOP_TAIL = frozenset({"now", "please", "right", "there", "here", "immediately",
                        "you", "at", "once", "straight", "away", "current", "task", "order", "instruction",
                        "plan", "last", "previous", "what", "are", "doing", "motion", "navigation", "stop",
                        "husky", "your", "trip", "drive", "asap", "quick", "whatever", "mission", "job", "route",
-                       "operation", "movement"})
+                       "operation", "movement", "goal"})
 NAV_VERBS = frozenset({"go", "navigate", "drive", "head", "proceed", "travel", "visit", "approach", "reach", "find",
                        "walk", "roll", "return", "come", "move", "get", "bring", "take", "guide", "lead", "show",
                        "enter", "run", "hurry", "rush", "make", "continue"})
@@ -448,6 +448,10 @@ def account(words: list[str], text: str = "", known=None) -> Account:
         raise _refuse(rs.NOT_A_COMMAND, f"{text!r} is a question, not a command: the robot does not move (it "
                                         f"answers where-questions: 'where is the red cup'); {rs.CAN_DO}")
     raw = [r for r in _clauses(words) if _strip_preamble(r)]
+    if raw and _stops_a_trip(_strip_preamble(raw[0])):  # 'stop going to the kitchen': a stop, the trip it ends
+        notes.append(f"{' '.join(_strip_preamble(raw[0]))!r}: a stop (the trip named is the one it ends)")
+        raw[0] = ["stop"]
+        words = [w for r in raw for w in (*r, "and")][:-1]
     for r in raw[1:]:  # 'go to the kitchen and back': a round trip, not a step backwards
         c = _strip_preamble(r)
         if c[0] == "back" and set(c) <= ROUND_TRIP:
@@ -493,6 +497,14 @@ def account(words: list[str], text: str = "", known=None) -> Account:
     for i in trip:
         body += (["and", "then"] if body else []) + raw[i]
     return Account("trip", _go_to(_then_to(body)), [], speed, notes, before, after, goals)
+
+
+GOING = frozenset({"going", "driving", "heading", "moving", "navigating", "travelling", "traveling", "rolling"})
+
+
+def _stops_a_trip(clause: list[str]) -> bool:
+    """'stop going to the kitchen', 'cancel driving to the lab': the stop of the trip it names."""
+    return len(clause) > 2 and clause[0] in STOP_VERBS and clause[1] in GOING and clause[2] in DIRECTIONAL
 
 
 def _parts(raw: list[list[str]], kinds: list[str]) -> list[list[str]]:

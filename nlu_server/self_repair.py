@@ -20,7 +20,7 @@ from nlu_server.parser import ParseError
 
 HESITATIONS = frozenset({"um", "umm", "uh", "uhh", "uhm", "er", "erm", "hmm", "ehm"})
 MARKERS: tuple[tuple[str, ...], ...] = tuple(sorted((tuple(m.split()) for m in (
-    "no wait", "wait no", "no sorry", "sorry no", "sorry i mean", "sorry i meant", "i mean", "i meant",
+    "no wait", "wait no", "no i mean", "no i meant", "no sorry i mean", "no sorry", "sorry no", "sorry i mean", "sorry i meant", "i mean", "i meant",
     "i meant to say", "actually make that", "make that", "scratch that", "actually no", "no no", "or rather",
     "oops", "correction")), key=len, reverse=True))  # the longest first
 VERBS = NAV_VERBS | MOTION_VERBS | STOP_VERBS

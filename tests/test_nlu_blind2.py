@@ -106,3 +106,15 @@ def test_a_correction_it_cannot_place_is_refused(nlu, site1, text):
 def test_a_repair_that_is_no_goal_is_never_a_turn_the_other_way(nlu, site1):
     world, places = site1
     assert nlu.understand("turn left, I mean right", world, places)["command"] is None
+
+
+# --- a stop of the trip it names (nlu_server/accountant.py) ------------------------------------
+@pytest.mark.parametrize("text, want", [
+    ("stop going to the kitchen", ["stop"]),  # was refused: 'I cannot stop anything but myself'
+    ("please stop driving to the lab", ["stop"]),
+    ("cancel the current goal", ["stop"]),
+    ("stop going to the kitchen and go to the office", ["office"]),  # the new trip, never the old one
+    ("go to the red cup, no i mean the white cup", ["s1_cup_25"]),
+])
+def test_a_stop_of_the_trip_it_names(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
