@@ -447,6 +447,7 @@ def account(words: list[str], text: str = "", known=None) -> Account:
     if first in WH or first in AUX or asks or (text.strip().endswith("?") and not polite):
         raise _refuse(rs.NOT_A_COMMAND, f"{text!r} is a question, not a command: the robot does not move (it "
                                         f"answers where-questions: 'where is the red cup'); {rs.CAN_DO}")
+    _choice_between_goals(words)
     raw = [r for r in _clauses(words) if _strip_preamble(r)]
     if raw and _stops_a_trip(_strip_preamble(raw[0])):  # 'stop going to the kitchen': a stop, the trip it ends
         notes.append(f"{' '.join(_strip_preamble(raw[0]))!r}: a stop (the trip named is the one it ends)")
@@ -497,6 +498,20 @@ def account(words: list[str], text: str = "", known=None) -> Account:
     for i in trip:
         body += (["and", "then"] if body else []) + raw[i]
     return Account("trip", _go_to(_then_to(body)), [], speed, notes, before, after, goals)
+
+
+CHOOSERS = frozenset({"nearest", "closest", "farthest", "furthest", "nearer", "closer", "farther", "further"})
+
+
+def _choice_between_goals(words: list[str]) -> None:
+    """'go to the closest of the kitchen and the office': one goal chosen among those listed (no model
+    has a symbol for that), never a plan of them all; 'the closest of the cups and then the office' is."""
+    for k, w in enumerate(words[:-1]):
+        if w in CHOOSERS and words[k + 1] == "of":
+            j = next((i for i in range(k + 2, len(words)) if words[i] in CLAUSE_BREAKS), None)
+            if j is not None and words[j] in ("and", ",") and words[j + 1:j + 2] in (["the"], ["a"], ["an"]):
+                raise _refuse(rs.UNSUPPORTED_WORD, f"cannot account for {w!r} ({' '.join(words[k:])!r}): a choice "
+                                                   f"among the goals listed; say which one to go to; {rs.CAN_DO}", w)
 
 
 GOING = frozenset({"going", "driving", "heading", "moving", "navigating", "travelling", "traveling", "rolling"})

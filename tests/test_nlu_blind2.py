@@ -118,3 +118,18 @@ def test_a_repair_that_is_no_goal_is_never_a_turn_the_other_way(nlu, site1):
 ])
 def test_a_stop_of_the_trip_it_names(nlu, site1, text, want):
     assert goals(nlu, site1, text) == want
+
+
+# --- a choice among goals is never a plan of them all (nlu_server/accountant.py) ----------------
+@pytest.mark.parametrize("text", [
+    "go to the closest of the kitchen and the office",  # was kitchen → office
+    "go to the farthest of the red cup and the blue chair",  # was the red cup → the blue chair
+])
+def test_a_choice_among_goals_is_refused(nlu, site1, text):
+    world, places = site1
+    r = nlu.understand(text, world, places)
+    assert r["command"] is None and r["code"] == rs.UNSUPPORTED_WORD
+
+
+def test_the_closest_of_a_class_then_a_place_is_still_a_plan(nlu, site1):
+    assert goals(nlu, site1, "go to the closest of the cups and then the office") == ["s1_cup_09", "office"]
