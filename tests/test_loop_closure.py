@@ -207,3 +207,28 @@ def test_candidates_follow_a_solve_that_moves_the_keyframes():
     lc.graph.poses = [Pose2D(here.x + 0.2 * i, here.y + 0.5, 0.0) if i < 3 else p
                       for i, p in enumerate(lc.graph.poses)]  # what a solve does: a new list
     assert lc._visits(last) == [[0, 1, 2]]
+
+
+def test_poses_between_keyframes_take_the_correction_in_steps_not_at_the_next_keyframe():
+    """The graph moves the second keyframe 0.2 m sideways: the scans between the two keyframes take
+    that correction a share at a time (and the keyframes keep their graph poses exactly); without
+    interpolation the whole 0.2 m comes at the second keyframe."""
+    from types import SimpleNamespace
+
+    from robot_agent.localization.loop_closure import corrected_poses
+
+    def loops(interpolate):
+        return SimpleNamespace(keyframes=[SimpleNamespace(index=0, odom=Pose2D(0, 0, 0)),
+                                          SimpleNamespace(index=10, odom=Pose2D(1.0, 0, 0))],
+                               graph=SimpleNamespace(poses=[Pose2D(0, 0, 0), Pose2D(1.0, 0.2, 0.1)]),
+                               config=LoopConfig(interpolate_corrections=interpolate))
+
+    frames = np.arange(11)
+    odometry = np.column_stack([frames / 10, np.zeros(11), np.zeros(11)])
+    smooth, stepped = corrected_poses(loops(True), frames, odometry), corrected_poses(loops(False), frames, odometry)
+    assert smooth[-1] == pytest.approx([1.0, 0.2, 0.1]) and smooth[0] == pytest.approx([0, 0, 0])
+    assert stepped[-1] == pytest.approx([1.0, 0.2, 0.1])
+    steps = np.hypot(*np.diff(smooth[:, :2], axis=0).T)
+    assert steps.max() < 0.11, steps  # 0.1 m of motion a frame plus a tenth of the correction
+    assert np.hypot(*np.diff(stepped[:, :2], axis=0).T).max() > 0.2
+    assert 0.05 < smooth[5, 1] < 0.15 and stepped[5, 1] == pytest.approx(0.0)  # halfway: part of the 0.2 m, or none

@@ -22,7 +22,9 @@ The pipeline for every new keyframe (:meth:`LoopCloser.add`):
 
 :meth:`LoopCloser.finish` runs a second search pass over every keyframe on the corrected trajectory
 and solves once more (``final_solver``: batch Levenberg-Marquardt to convergence by default). Poses
-between keyframes follow their keyframe: ``corrected(k) ∘ odom(k)⁻¹``.
+between keyframes follow their keyframes: the correction ``corrected(k) ∘ odom(k)⁻¹`` of the keyframe
+before, moved towards the next keyframe's by the frame's share of the frames between them
+(``interpolate_corrections``; see :func:`corrected_poses`).
 """
 from __future__ import annotations
 
@@ -94,6 +96,9 @@ class LoopConfig(BaseModel):
                                                     "pass (batch: Levenberg-Marquardt to convergence over the whole graph)")
     isam_iterations: int = Field(10, ge=0, description="isam2: at most this many more relinearisation steps after an "
                                  "update, while the error still falls")
+    interpolate_corrections: bool = Field(True, description="poses between keyframes (trajectory, pose revisions): "
+                                          "the correction moves from the keyframe before to the one after by the "
+                                          "frame's share of the frames between them (False: the keyframe before's)")
 
 
 @dataclass(slots=True)
@@ -554,13 +559,25 @@ class LoopCloser:
                 "max_solve_ms": round(1000 * float(np.max(self.graph.solve_seconds)), 2) if self.graph.solve_seconds else None}
 
 
-def corrected_poses(loops: "LoopCloser", frames: np.ndarray, odometry: np.ndarray) -> np.ndarray:
+def corrected_poses(loops: LoopCloser, frames: np.ndarray, odometry: np.ndarray) -> np.ndarray:
     """(N, 3) corrected poses of kiss-icp's ``odometry`` poses (N, 3) at localiser ``frames`` (N,):
-    ``corrected(k) ∘ odom(k)⁻¹ ∘ odometry`` with ``k`` the latest keyframe at or before each frame
-    (the first keyframe for frames before it). Reads only ``loops.keyframes`` and ``loops.graph.poses``."""
+    ``C ∘ odometry``, where ``C`` is the correction ``corrected(k) ∘ odom(k)⁻¹`` of the latest keyframe
+    ``k`` at or before each frame (the first keyframe's for frames before it) or, with the loop
+    closer's ``interpolate_corrections``, that correction moved towards the next keyframe's by the
+    frame's share of the frames between the two (x, y and heading, linearly): a scan between two
+    keyframes then no longer jumps by the graph's whole change of their relative pose at the next
+    keyframe. Reads only ``loops.keyframes``, ``loops.graph.poses`` and (if it has one) ``loops.config``."""
     kf_frames = np.array([kf.index for kf in loops.keyframes])
     kf_odom = np.array([kf.odom.as_tuple() for kf in loops.keyframes], float)
     graph = np.array([p.as_tuple() for p in loops.graph.poses[:len(kf_frames)]], float)
     corr = compose_rows(graph, inverse_rows(kf_odom))  # per keyframe: odometry frame → corrected frame
+    frames = np.asarray(frames)
     k = np.clip(np.searchsorted(kf_frames, frames, side="right") - 1, 0, len(kf_frames) - 1)
-    return compose_rows(corr[k], odometry)
+    if not getattr(getattr(loops, "config", None), "interpolate_corrections", True) or len(kf_frames) < 2:
+        return compose_rows(corr[k], odometry)
+    nxt = np.minimum(k + 1, len(kf_frames) - 1)
+    span = (kf_frames[nxt] - kf_frames[k]).astype(float)
+    share = np.where(span > 0, np.clip((frames - kf_frames[k]) / np.where(span > 0, span, 1.0), 0.0, 1.0), 0.0)
+    step = corr[nxt] - corr[k]
+    step[:, 2] = wrap_angle(step[:, 2])
+    return compose_rows(corr[k] + share[:, None] * step, odometry)

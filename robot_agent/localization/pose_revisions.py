@@ -5,7 +5,8 @@ The agent notes, for every stored observation, the localiser's frame index and k
 (uncorrected) pose at that frame (:meth:`PoseRevisions.note`). After a solve of the loop
 closer's graph it calls :meth:`PoseRevisions.revise`: each observation's pose becomes the
 corrected pose of its frame, ``corrected(k) ∘ odom(k)⁻¹ ∘ odom``, with ``k`` the latest keyframe
-at or before it (:func:`robot_agent.localization.loop_closure.corrected_poses`, which
+at or before it, that correction moved towards the next keyframe's where there is one
+(:func:`robot_agent.localization.loop_closure.corrected_poses`, which
 :meth:`~robot_agent.localization.loop_closure.LoopCloser.trajectory` also uses). The result is one :class:`shared.pose_revisions.PoseRevision` per sensor
 with a new revision number; listeners (the robot's service: a put on ``robots/<r>/map/poses/<sensor>``)
 hear of each. The stored observations are not touched.
