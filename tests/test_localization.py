@@ -136,6 +136,27 @@ def test_convergence_reaches_kiss_icp():
     assert errors[0.05] > 0.1, errors
 
 
+def test_register_cell_applies_only_to_lasers_finer_than_its_limit(monkeypatch):
+    """CARMEN_CONFIG's per-sensor rule: a 0.5° laser registers one point per 2 cm cell, a 1° one every beam."""
+    from robot_agent.localization import odometry
+
+    thinned = []
+
+    def spy(pts, cell):
+        thinned.append(len(pts))
+        return one_per_cell(pts, cell)
+
+    monkeypatch.setattr(odometry, "one_per_cell", spy)
+    rng = np.random.default_rng(0)
+    t = Pose2D(4.0, 4.0, 0.3)
+    for beams, want in ((180, False), (360, True)):
+        thinned.clear()
+        loc = PlanarLocalizer(CARMEN_CONFIG.model_copy(update={"max_range": 12.0}), t)
+        for _ in range(3):
+            loc.update(*cast(t, n=beams, fov=math.pi, rng=rng), Pose2D(0.0, 0.0, 0.0))
+        assert bool(thinned) is want, (beams, thinned)
+
+
 def test_map_frame_is_site_frame_via_start_pose():
     rng = np.random.default_rng(0)
     start = Pose2D(2.0, 3.0, 0.7)

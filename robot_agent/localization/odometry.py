@@ -46,6 +46,9 @@ class LocalizerConfig(BaseModel):
     register_cell: float = Field(0.0, ge=0, description="register at most one point (the first in beam order) per "
                                  "square cell this wide (m; 0 = every point): beams closer together than the map's "
                                  "resolution add ICP cost but no constraint")
+    register_cell_finer_than_deg: float = Field(0.0, ge=0, description="register_cell only for lasers whose beams are "
+                                                "closer together than this (deg; 0 = every laser): a per-sensor "
+                                                "rule, the 0.5° lasers' near beams share cells, 1° ones' hardly")
     densify_step: float = Field(0.0, ge=0, description="map side: fill the gaps between neighbouring beams on one "
                                 "surface with points this far apart (m; 0 = off), so that point-to-point ICP sees "
                                 "lines rather than sparse samples (sparse far walls bias it against the motion)")
@@ -182,10 +185,12 @@ class PlanarLocalizer:
         # odometry that disagrees with the last estimated motion is suspect (slip, glitch)
         surprise = Pose2D.from_matrix(np.linalg.inv(self._icp.last_delta) @ delta)
         suspect = self._exceeds(surprise, 2.0)
+        cell = cfg.register_cell if (cfg.register_cell_finer_than_deg <= 0 or abs(math.degrees(angle_increment))
+                                     < cfg.register_cell_finer_than_deg) else 0.0
         if len(pts) < 3:  # nothing to register: dead-reckon
             new_pose = predicted
         else:
-            new_pose = self._register(pts, predicted, suspect)
+            new_pose = self._register(pts, predicted, suspect, cell)
         icp = self._icp
         icp.last_delta = np.linalg.inv(before) @ new_pose
         icp.last_pose = new_pose
@@ -209,7 +214,7 @@ class PlanarLocalizer:
         return (math.hypot(d.x, d.y) > scale * cfg.recheck_translation
                 or abs(math.degrees(wrap_angle(d.yaw))) > scale * cfg.recheck_rotation_deg)
 
-    def _register(self, pts: np.ndarray, predicted: np.ndarray, suspect: bool = False) -> np.ndarray:
+    def _register(self, pts: np.ndarray, predicted: np.ndarray, suspect: bool = False, cell: float = 0.0) -> np.ndarray:
         """kiss-icp's register step (voxelise, align to the local map, update the map), seeded
         with the odometry prediction. When the result moves far from the prediction, the
         odometry was probably wrong (wheel slip, a glitch): ICP is re-started from several
@@ -223,8 +228,8 @@ class PlanarLocalizer:
         near = np.einsum("ij,ij->i", pts[:, :2], pts[:, :2]) < max(cfg.max_range - cfg.register_margin, 0.0) ** 2
         reg = pts[near] if near.sum() >= 3 else pts
         source = reg if cfg.register_raw else icp.voxelize(reg)[0]
-        if cfg.register_cell > 0:
-            source = one_per_cell(source, cfg.register_cell)
+        if cell > 0:
+            source = one_per_cell(source, cell)
         if icp.local_map.empty():
             new_pose = predicted
         else:
