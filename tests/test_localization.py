@@ -50,7 +50,7 @@ def cast(pose: Pose2D, n=360, fov=2 * math.pi, max_range=12.0, noise=0.01, rng=N
 def route(step=0.1):
     wps = [(1.5, 1.5), (4.5, 1.5), (4.5, 4.0), (10.5, 4.0), (10.5, 7.0), (1.5, 7.0), (1.5, 2.0)]
     out = []
-    for (x0, y0), (x1, y1) in zip(wps, wps[1:]):
+    for (x0, y0), (x1, y1) in itertools.pairwise(wps):
         yaw = math.atan2(y1 - y0, x1 - x0)
         n = int(math.hypot(x1 - x0, y1 - y0) / step)
         out += [Pose2D(x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n, yaw) for k in range(n)]
@@ -60,7 +60,7 @@ def route(step=0.1):
 def drive(truth, rng, trans_noise=0.03, rot_noise=0.02, bias=0.01):
     """Noisy wheel odometry: per-step relative motion with noise and a yaw bias."""
     odo = [truth[0]]
-    for a, b in zip(truth, truth[1:]):
+    for a, b in itertools.pairwise(truth):
         d = a.between(b)
         step = math.hypot(d.x, d.y)
         noisy = Pose2D(d.x * (1 + rng.normal(0, trans_noise)), d.y + rng.normal(0, trans_noise * step),
