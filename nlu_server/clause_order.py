@@ -30,6 +30,7 @@ CONDITIONS = frozenset({"if", "unless", "while", "whilst", "until", "till", "bec
                         "whereas", "whether", "so", "as", "lest"})
 SUBJECTS = frozenset({"you", "u", "ya", "i", "we", "it", "they", "he", "she", "someone", "somebody", "there",
                       "you're", "you've", "you'll", "i'm", "we're", "it's", "there's"})
+BACK_REFERENCES = frozenset({"there", "it", "here", "them", "that", "this"})  # 'once there', 'when you get there'
 VERBS = NAV_VERBS | MOTION_VERBS | STOP_VERBS | frozenset(GERUNDS)
 BREAKS = frozenset({",", "and", "but", "then"})
 HEDGES = TRAILERS + tuple(tuple(h.split()) for h in ("if you could", "if u could", "if you would", "if you will",
@@ -129,7 +130,7 @@ def in_order(words: list[str]) -> tuple[list[str], list[str]]:
             if any(w in BREAKS for w in sub):  # 'X after you go to Y and then Z': which order?
                 raise _refuse(link, words)
         step = _as_step(sub)
-        if not main or not step or step[0] not in VERBS:
+        if not main or not step or step[0] not in VERBS or BACK_REFERENCES & set(sub):  # 'once there, …'
             raise _refuse(link, words)
         first, then = (step, main) if kind == "first_the_other" else (main, step)
         which = "first" if kind == "first_the_other" else "second"

@@ -5,8 +5,8 @@ People (and speech transcripts) repair what they say: "go to the kitchen, no wai
 "go to the chair uh no the laptop". The repair replaces what came before it: the new goal in the
 same trip ("the office" → "go to the office"), or a whole new clause ("…, no wait, stop" → "stop").
 A repair the robot cannot place — after a plan, where it would not know which goal it replaces,
-or with nothing after it — is refused (``unaccounted``); one that is no goal ("turn left, I mean
-right") is left as it was said (and refused later). Hesitations ("um", "uh", "er") say nothing and
+with nothing after it, or with no goal or clause after it ("go to the office, no kitchen", "turn
+left, I mean right") — is refused (``unaccounted``). Hesitations ("um", "uh", "er") say nothing and
 are dropped wherever they stand ("go to the um kitchen").
 
     repaired("go to the kitchen , no wait , the office".split())
@@ -77,8 +77,8 @@ def repaired(words: list[str]) -> tuple[list[str], list[str]]:
             if len(to) != 1 or any(w in BREAKS for w in before):
                 raise _refuse(marker, words)
             new = before[:to[0]] + after if after[0] in DIRECTIONAL else before[:to[0] + 1] + after
-        else:  # 'turn left, I mean right': no goal to put in; left as it was said
-            break
+        else:  # 'go to the office, no kitchen', 'turn left, I mean right': what does it replace?
+            raise _refuse(marker, words)
         notes.append(f"read {marker!r} as a correction: {' '.join(new)!r}")
         words = new
         break

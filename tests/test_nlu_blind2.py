@@ -57,6 +57,7 @@ def test_the_order_asked(nlu, site1, text, want):
     ("go to the kitchen until you reach the office", "until"),
     ("go to the kitchen, first go to the office, then the lab", "first"),  # which order?
     ("go to the kitchen after you go to the office and then the lab", "after"),
+    ("go to the kitchen and once there turn left", "once"),  # 'there' is the kitchen: never turn first
 ])
 def test_a_condition_or_an_unclear_order_is_refused(nlu, site1, text, word):
     world, places = site1
@@ -96,16 +97,13 @@ def test_the_correction_stands(nlu, site1, text, want):
 @pytest.mark.parametrize("text", [
     "go to the kitchen and then the office, no wait, the lab",  # which goal does it replace?
     "go to the kitchen no wait",  # nothing after it
+    "go to the office, no kitchen",  # was office → kitchen
+    "turn left, I mean right",
 ])
 def test_a_correction_it_cannot_place_is_refused(nlu, site1, text):
     world, places = site1
     r = nlu.understand(text, world, places)
     assert r["command"] is None and r["code"] == rs.UNACCOUNTED
-
-
-def test_a_repair_that_is_no_goal_is_never_a_turn_the_other_way(nlu, site1):
-    world, places = site1
-    assert nlu.understand("turn left, I mean right", world, places)["command"] is None
 
 
 # --- a stop of the trip it names (nlu_server/accountant.py) ------------------------------------
