@@ -19,7 +19,7 @@ and a pool of threads that run the service's handler:
         stop.wait()
 
 :func:`serve_until` runs a whole service this way: one session, the service, a ready call,
-then until ``stop`` is set.
+then until ``stop`` is set; a session that went stale is reopened with its service.
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ from contextlib import AbstractContextManager
 from typing import TYPE_CHECKING
 
 from shared.messages import ENCODING, ErrorMsg, encode
-from shared.zenoh_config import open_session
+from shared.zenoh_config import ZenohConfigError, connected_routers, open_session, router_answers
 
 if TYPE_CHECKING:  # only the objects zenoh hands over are used here, never the module itself
     import zenoh
@@ -124,12 +124,55 @@ class QueryLoop:
             query.drop()
 
 
+STALE_CHECK_S = 5.0  # how often a serving session asks its router's ping
+STALE_AFTER = 3  # unanswered pings in a row, while linked, that make a session stale
+
+
+class SessionWatch:
+    """Whether a session has gone stale: linked to its router, which answered its ping before, and
+    answering nothing now, :data:`STALE_AFTER` times in a row. After a base router hung past the
+    link lease, a session can stay so for good while new sessions get everything (zenoh issue
+    2806's one-sided lease expiry; issue 29, ``benchmarks/bench_restart.py --freeze``)."""
+
+    def __init__(self, session: zenoh.Session):
+        self.session = session
+        self.answered_once = False
+        self.unanswered = 0
+
+    def stale(self) -> bool:
+        if not connected_routers(self.session):
+            self.unanswered = 0  # not linked: zenoh dials again by itself
+            return False
+        if router_answers(self.session, timeout=2.0, window=0.0):
+            self.answered_once, self.unanswered = True, 0
+            return False
+        self.unanswered += self.answered_once
+        return self.unanswered >= STALE_AFTER
+
+
 def serve_until(stop: threading.Event, connect: str | list[str],
                 service: Callable[[zenoh.Session], AbstractContextManager], ready: Callable[[], None] | None = None
                 ) -> None:
     """Open a session to ``connect``, run ``service(session)`` in it, call ``ready`` once it
-    serves, and keep it until ``stop`` is set; then close the service and the session."""
-    with open_session(connect) as session, service(session):
-        if ready:
-            ready()
-        stop.wait()
+    serves, and keep it until ``stop`` is set; then close the service and the session. A session
+    gone stale (:class:`SessionWatch`) is closed with its service and both are opened again."""
+    first = True
+    while not stop.is_set():
+        try:
+            session = open_session(connect)
+        except ZenohConfigError as e:
+            if first:
+                raise
+            log.warning("reopening the session failed (%s); trying again", e)
+            stop.wait(2.0)
+            continue
+        with session, service(session):
+            if first and ready:
+                ready()
+            first = False
+            watch = SessionWatch(session)
+            while not stop.wait(STALE_CHECK_S):
+                if watch.stale():
+                    log.warning("this session is linked to its router but the router has answered nothing from it "
+                                "for %d pings: a stale session (zenoh issue 2806); reopening it", watch.unanswered)
+                    break

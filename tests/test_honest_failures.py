@@ -169,3 +169,50 @@ def test_a_session_its_router_no_longer_answers_is_told_connection_lost_not_unkn
             assert e.value.code == "connection_lost" and "answers nothing" in str(e.value), (e.value.code, str(e.value))
         finally:
             worker.runner.close()
+
+
+def test_a_stale_session_is_reopened_with_its_service(monkeypatch):
+    """The workaround: a serving session whose router (a cnlu-router, which answered its ping
+    before) answers nothing for STALE_AFTER pings while linked is closed with its service and
+    both are opened again. Here the router hangs (SIGSTOP) for 5 s; the worker is reopened once it
+    goes on and serves again. Fails without the watch: one session, never reopened."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from experiments.launch import RouterProcess, free_port
+    from perception_worker.service import PerceptionWorker, WorkerSettings
+    from shared import service_loop
+    from shared.messages import BuildRequest, ErrorMsg, decode, encode
+    from shared.zenoh_config import open_session
+
+    monkeypatch.setattr(service_loop, "STALE_CHECK_S", 0.3)  # a check every 0.3 s + a 1 s ping: 3 in 4 s
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    opened, ready, stop = [], threading.Event(), threading.Event()
+
+    def worker(session):
+        opened.append(session)
+        return PerceptionWorker(session, WorkerSettings(name="wwatch", processes=0, robot_timeout_s=0.5))
+
+    with RouterProcess(["--listen", ep]) as router:
+        t = threading.Thread(target=service_loop.serve_until, args=(stop, ep, worker, ready.set), daemon=True)
+        t.start()
+        try:
+            assert ready.wait(30)
+            time.sleep(1.5)  # its watch has had its router's ping answered
+            os.killpg(os.getpgid(router.pid), signal.SIGSTOP)
+            time.sleep(5.0)
+            os.killpg(os.getpgid(router.pid), signal.SIGCONT)
+            deadline = time.monotonic() + 20
+            while len(opened) < 2 and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert len(opened) == 2, f"the worker's session was opened {len(opened)} time(s)"
+            time.sleep(1.0)
+            with open_session(ep) as client:
+                codes = [decode(r.err.payload.to_bytes(), ErrorMsg).code for r in client.get(
+                    "perception/wwatch/build", payload=encode(BuildRequest(robot="nobody")), timeout=10) if r.ok is None]
+            assert codes == ["unknown_robot"], codes  # served again, from the new session
+        finally:
+            stop.set()
+            t.join(20)
