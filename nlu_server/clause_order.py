@@ -21,7 +21,17 @@ robot cannot check; read before the accountant, they
 from __future__ import annotations
 
 from nlu_server import reasons as rs
-from nlu_server.accountant import GERUNDS, MOTION_VERBS, NAV_VERBS, STOP_VERBS, TRAILERS, UNSUPPORTED
+from nlu_server.accountant import (
+    AUX,
+    GERUNDS,
+    MOTION_VERBS,
+    NAV_VERBS,
+    STOP_VERBS,
+    TRAILERS,
+    UNSUPPORTED,
+    WH,
+    _strip_preamble,
+)
 from nlu_server.parser import ParseError
 
 FIRST_THE_OTHER = frozenset({"after", "once", "when", "whenever"})  # the other clause happens first
@@ -108,6 +118,8 @@ def in_order(words: list[str]) -> tuple[list[str], list[str]]:
     for a condition; unchanged where no clause says when."""
     words = list(words)
     notes: list[str] = []
+    if words and (words[0] in (WH - {"when"}) | AUX or words[0] == "when" and not _starts_clause(words[1:])):
+        return words, notes  # a question ('where is the cup after you go to the kitchen'): never a trip
     links = _linked(words)
     for k, n, kind in links:
         if _purpose(words[:k]):
@@ -132,10 +144,14 @@ def in_order(words: list[str]) -> tuple[list[str], list[str]]:
         step = _as_step(sub)
         if not main or not step or step[0] not in VERBS or BACK_REFERENCES & set(sub):  # 'once there, …'
             raise _refuse(link, words)
+        pre = main[:len(main) - len(_strip_preamble(main))]  # 'can you …': stays in front
+        main = main[len(pre):]
+        if not main or main[0] in STOP_VERBS:  # 'stop once you reach the kitchen': not a trip there
+            raise _refuse(link, words)
         first, then = (step, main) if kind == "first_the_other" else (main, step)
         which = "first" if kind == "first_the_other" else "second"
         notes.append(f"read {link + ' ' + ' '.join(sub)!r} as the {which} step")
-        words = [*first, ",", "then", *then]
+        words = [*pre, *first, ",", "then", *then]
     return _first_clause_first(words, notes)
 
 

@@ -131,3 +131,16 @@ def test_a_choice_among_goals_is_refused(nlu, site1, text):
 
 def test_the_closest_of_a_class_then_a_place_is_still_a_plan(nlu, site1):
     assert goals(nlu, site1, "go to the closest of the cups and then the office") == ["s1_cup_09", "office"]
+
+
+@pytest.mark.parametrize("text", [
+    "where is the red cup after you go to the kitchen",  # a question: never a trip
+    "please stop once you reach the kitchen",  # a stop where it is going now, never a trip to the kitchen
+])
+def test_no_trip_from_a_question_or_a_stop_with_a_when(nlu, site1, text):
+    world, places = site1
+    assert nlu.understand(text, world, places)["command"] is None
+
+
+def test_a_preamble_stays_in_front(nlu, site1):
+    assert goals(nlu, site1, "can you go to the kitchen after you go to the office") == ["office", "kitchen"]
