@@ -461,8 +461,13 @@ def account(words: list[str], text: str = "", known=None) -> Account:
     for r in raw:  # 'go to the kitchen to get a drink': the purpose is an action too, never dropped
         c = _strip_preamble(r)
         for i in range(2, len(c) - 1):
-            if c[i] == "to" and c[i + 1] in UNSUPPORTED and c[i + 1] not in NAV_VERBS - _FETCH and c[:i].count("to"):
+            if c[i] in ("to", "for") and c[i + 1] in UNSUPPORTED and c[i + 1] not in NAV_VERBS - _FETCH and \
+                    (c[:i].count("to") or c[i] == "for" and any(w in DIRECTIONAL | {"in", "at"} for w in c[:i])):
+                # 'go in the office for take the laptop' (a learner's 'to take'): a purpose too
                 raise _cannot(" ".join(c[i:i + 3]), UNSUPPORTED[c[i + 1]])
+            if c[i] == "for" and c[i + 1] in ("a", "an", "the", "some", "my", "your", "our") and \
+                    any(w in DIRECTIONAL | {"in", "at"} for w in c[:i]):  # 'go to the kitchen for a cup': to fetch it
+                raise _cannot(" ".join(c[i:i + 3]), "go for things or for a time (fetch them, wait)")
     if len(raw) > 1 and _strip_preamble(raw[-1]) in (["stop"], ["stop", "there"], ["stop", "please"]):
         notes.append(f"{' '.join(_strip_preamble(raw[-1]))!r}: the robot stops at its goal")
         raw = raw[:-1]  # 'go to the sink and stop': the trip (never a stop instead of it)

@@ -144,3 +144,19 @@ def test_no_trip_from_a_question_or_a_stop_with_a_when(nlu, site1, text):
 
 def test_a_preamble_stays_in_front(nlu, site1):
     assert goals(nlu, site1, "can you go to the kitchen after you go to the office") == ["office", "kitchen"]
+
+
+# --- a purpose with 'for' (nlu_server/accountant.py; found by probing) --------------------------
+@pytest.mark.parametrize("text", [
+    "go in the office for take the laptop",  # was a trip to the laptop (a learner's 'to take')
+    "go to the kitchen for a cup",  # was a trip to a cup
+    "go to the office for the laptop",  # was a trip to the laptop
+])
+def test_a_purpose_with_for_is_an_action(nlu, site1, text):
+    world, places = site1
+    r = nlu.understand(text, world, places)
+    assert r["command"] is None and r["code"] == rs.UNSUPPORTED_ACTION
+
+
+def test_for_me_changes_nothing(nlu, site1):
+    assert goals(nlu, site1, "go to the office for me") == ["office"]
