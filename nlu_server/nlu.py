@@ -118,6 +118,9 @@ def unsupported_words(parsed: ParseResult) -> list[str]:
         if i in idioms:
             continue
         k = _kind_of_word(word)
+        if word == "next" and leaves[i + 1:i + 2] and leaves[i + 1] in ("closest", "nearest", "farthest", "furthest"):
+            out.append(word)  # 'the next closest chair': the second closest (after which?), never the closest
+            continue
         if k == "count" or (k == "relation" and not RELATION_WORDS[word]) \
                 or (k == "ordinal" and word != "first" and sy.ordinal(ORDINAL_WORDS[word]) not in sy.ORDINAL_SPACE):
             out.append(word)
@@ -442,6 +445,12 @@ class NLU:
         if clash:  # "the red blue cup", "the cup in the kitchen in the office": one target cannot be both
             return GroundingResult(None, f"contradictory description of one target: {'; '.join(clash)}", root,
                                    seconds=seconds, world_size=len(world), code=rs.CONTRADICTION)
+        if said.rank > 1 and not said.relations and not said.relatives and len(targets) == 1:
+            # 'the second red chair' with one red chair: the ordinal has nothing to count, never dropped
+            what = " ".join(filter(None, [" or ".join(sorted(said.colors)), " or ".join(sorted(said.types))]))
+            return GroundingResult(None, f"only 1 {what or 'object'} fits {phrase.text()!r}: no "
+                                         f"{ORDINAL_NAMES[said.rank - 1]} of them", root, seconds=seconds,
+                                   world_size=len(world), code=rs.ABSENT_OBJECT)
         if len(targets) > 1 and any(x.startswith(("relative(", "ordinal(", "spatial_relation(")) for v in sets.values()
                                     for x in v):
             # a superlative, relation or ordinal singles out one object: several answers mean a misreading

@@ -160,3 +160,19 @@ def test_a_purpose_with_for_is_an_action(nlu, site1, text):
 
 def test_for_me_changes_nothing(nlu, site1):
     assert goals(nlu, site1, "go to the office for me") == ["office"]
+
+
+# --- an ordinal with nothing to count, 'next closest' (nlu_server/nlu.py; found by probing) ------
+@pytest.mark.parametrize("text, code", [
+    ("go to the second red chair", rs.ABSENT_OBJECT),  # one red chair: was a trip to it
+    ("go to the third cone", rs.ABSENT_OBJECT),  # one cone: was a trip to it
+    ("go to the next closest chair", rs.UNSUPPORTED_WORD),  # was the closest chair
+])
+def test_an_ordinal_is_never_dropped(nlu, site1, text, code):
+    world, places = site1
+    r = nlu.understand(text, world, places)
+    assert r["command"] is None and r["code"] == code
+
+
+def test_the_second_closest_still_grounds(nlu, site1):
+    assert goals(nlu, site1, "go to the second closest chair") == ["s1_chair_12"]
