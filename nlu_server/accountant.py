@@ -306,6 +306,9 @@ def _motion(head: str, rest: list[str], said: str) -> Motion:
         w = rest[i]
         num = _number(rest, i) if w not in ("a", "an") or rest[i + 1:i + 2] and rest[i + 1] in _AMOUNT_AFTER_A \
             else None
+        if num is not None and amount is not None:  # 'turn right a quarter of a turn': which amount?
+            raise _refuse(rs.AMBIGUOUS, f"{said!r}: two amounts in one motion; say one, e.g. 'go forward 2 m' "
+                                        f"or 'turn right 90 degrees'", head)
         if num is not None:
             v, n = num
             nxt = rest[i + n] if i + n < len(rest) else None
@@ -354,6 +357,9 @@ def _motion(head: str, rest: list[str], said: str) -> Motion:
             raise _cannot(said, f"{head} sideways: say 'turn {direction}', then 'go forward'")
         if unit == "m":
             raise _refuse(rs.UNACCOUNTED, f"{said!r}: a turn is in degrees, not a distance", head)
+        if unit is None and amount is not None and amount < 1:  # 'turn right a quarter', 'turn half way around'
+            raise _refuse(rs.AMBIGUOUS, f"{said!r}: {amount:g} of what? Say degrees or turns, e.g. 'turn right "
+                                        f"90 degrees', 'turn a quarter turn to the right'", head)
         deg = amount if amount is not None else (180.0 if direction == "around" else (A_BIT_DEG if vague else 90.0))
         if not (0 < deg <= MAX_TURN_DEG):
             raise _refuse(rs.OUT_OF_BOUNDS, f"{said!r}: a turn is between 0 and {MAX_TURN_DEG:.0f} degrees", head)

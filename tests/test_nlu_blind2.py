@@ -176,3 +176,22 @@ def test_an_ordinal_is_never_dropped(nlu, site1, text, code):
 
 def test_the_second_closest_still_grounds(nlu, site1):
     assert goals(nlu, site1, "go to the second closest chair") == ["s1_chair_12"]
+
+
+# --- fractions of a turn without a unit (nlu_server/accountant.py; found by probing) ------------
+@pytest.mark.parametrize("text", [
+    "turn right a quarter",  # was a turn of -0.25 degrees
+    "turn half way around",  # was a turn of 0.5 degrees
+    "turn right a quarter of a turn",  # was a turn of -360 degrees
+])
+def test_a_fraction_without_its_unit_is_never_degrees(nlu, site1, text):
+    world, places = site1
+    r = nlu.understand(text, world, places)
+    assert r["command"] is None and r["code"] == rs.AMBIGUOUS
+
+
+@pytest.mark.parametrize("text, deg", [("turn a quarter turn to the left", 90.0), ("turn left 90", 90.0),
+                                       ("turn left half a turn", 180.0)])
+def test_turns_with_their_unit_still_turn(nlu, site1, text, deg):
+    world, places = site1
+    assert nlu.understand(text, world, places)["command"]["angle_deg"] == deg
