@@ -299,14 +299,14 @@ def _motion(head: str, rest: list[str], said: str) -> Motion:
     direction: str | None = {"back": "back", "reverse": "back"}.get(head)
     amount: float | None = None
     unit: str | None = None
-    vague = False
+    vague = by_article = False
     left_over: list[str] = []
     i = 0
     while i < len(rest):
         w = rest[i]
         num = _number(rest, i) if w not in ("a", "an") or rest[i + 1:i + 2] and rest[i + 1] in _AMOUNT_AFTER_A \
             else None
-        if num is not None and amount is not None:  # 'turn right a quarter of a turn': which amount?
+        if num is not None and amount is not None and not by_article:  # 'turn right a quarter of a turn'?
             raise _refuse(rs.AMBIGUOUS, f"{said!r}: two amounts in one motion; say one, e.g. 'go forward 2 m' "
                                         f"or 'turn right 90 degrees'", head)
         if num is not None:
@@ -325,6 +325,7 @@ def _motion(head: str, rest: list[str], said: str) -> Motion:
                 i += n + 1
                 continue
             amount, unit = v, None
+            by_article = w in ("a", "an") and n == 1  # 'a' before 'half turn': the amount is still to come
             i += n
             continue
         if w in FORWARD:
