@@ -639,7 +639,8 @@ def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
         if extra:  # 'stop the tap': the robot can only stop itself
             raise _cannot(said, f"{head} anything but myself")
         return "stop"
-    if rest and (head, rest[0]) in _PARTICLE_ACTIONS:
+    if rest and (head, rest[0]) in _PARTICLE_ACTIONS and not (rest[0] in ("up", "down") and rest[1:2] == ["to"]):
+        # ('go up to the red cup', 'go down to the lab': going to it, not stairs)
         raise _cannot(f"{head} {rest[0]}", _PARTICLE_ACTIONS[(head, rest[0])])
     if head in ("turn", "rotate", "spin") and rest[:1] in (["on"], ["off"]):
         raise _cannot(f"{head} {rest[0]}", f"turn things {rest[0]}")

@@ -195,3 +195,9 @@ def test_a_fraction_without_its_unit_is_never_degrees(nlu, site1, text):
 def test_turns_with_their_unit_still_turn(nlu, site1, text, deg):
     world, places = site1
     assert nlu.understand(text, world, places)["command"]["angle_deg"] == deg
+
+
+def test_go_up_to_a_thing_is_going_to_it(nlu, site1):
+    assert goals(nlu, site1, "go up to the red cup") == ["s1_cup_07"]  # was 'I cannot go up stairs'
+    world, places = site1
+    assert nlu.understand("go up the stairs", world, places)["code"] == rs.UNSUPPORTED_ACTION
