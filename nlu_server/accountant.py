@@ -465,6 +465,12 @@ def account(words: list[str], text: str = "", known=None) -> Account:
         if c[0] == "back" and set(c) <= ROUND_TRIP:
             raise _cannot(" ".join(c), "go back to where I started (say where to go next, e.g. 'go to the "
                                        "kitchen, then go to the office')")
+    for r in raw[1:]:  # 'go to the car and then inside': a way to go with no goal the robot knows, never dropped
+        c = [w for w in _strip_preamble(r) if w not in ("please", "now", "too", "also")]
+        if c and set(c) <= WAYS_WITHOUT_A_GOAL:
+            raise _refuse(rs.UNACCOUNTED, f"cannot account for {' '.join(c)!r}: no place or object the robot knows; "
+                                          f"name where to go next ('go to the car, then go to the lobby'); "
+                                          f"{rs.CAN_DO}", *c)
     for r in raw:  # 'go to the kitchen to get a drink': the purpose is an action too, never dropped
         c = _strip_preamble(r)
         for i in range(2, len(c) - 1):
@@ -512,6 +518,10 @@ def account(words: list[str], text: str = "", known=None) -> Account:
     return Account("trip", _go_to(_then_to(body)), [], speed, notes, before, after, goals)
 
 
+WAYS_WITHOUT_A_GOAL = frozenset({"inside", "outside", "in", "out", "indoors", "outdoors", "upstairs", "downstairs",
+                                 "up", "down", "home", "there", "here", "away", "around", "over", "across", "along",
+                                 "through", "forward", "on", "onward", "onwards", "further", "farther", "elsewhere",
+                                 "somewhere", "anywhere", "everywhere", "off"})
 CHOOSERS = frozenset({"nearest", "closest", "farthest", "furthest", "nearer", "closer", "farther", "further"})
 
 

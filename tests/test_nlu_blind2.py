@@ -201,3 +201,11 @@ def test_go_up_to_a_thing_is_going_to_it(nlu, site1):
     assert goals(nlu, site1, "go up to the red cup") == ["s1_cup_07"]  # was 'I cannot go up stairs'
     world, places = site1
     assert nlu.understand("go up the stairs", world, places)["code"] == rs.UNSUPPORTED_ACTION
+
+
+@pytest.mark.parametrize("text", ["go to the red cup and then inside",  # was the red cup alone (site 2: the car)
+                                  "go to the kitchen and then upstairs", "go to the kitchen then home"])
+def test_a_later_step_with_no_goal_is_never_dropped(nlu, site1, text):
+    world, places = site1
+    r = nlu.understand(text, world, places)
+    assert r["command"] is None and r["code"] == rs.UNACCOUNTED
