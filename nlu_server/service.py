@@ -63,6 +63,7 @@ from shared.messages import (
 )
 from shared.service_loop import QueryLoop, reply_error, serve_until
 from shared.world import WorldModel
+from shared.zenoh_config import RouterCheck
 
 log = logging.getLogger("cnlu.nlu")
 
@@ -90,6 +91,7 @@ class NLUService:
                                name="instruct", max_pending=settings.threads + settings.max_queued,
                                on_busy=self._refuse, alive_key=nlu_alive_key(settings.name))
         self.deployment = DeploymentClasses(session, settings.workers)  # what the workers announce they see
+        self.router = RouterCheck(session)  # a stale session is told apart from an absent robot
         self._robots: set[str] = set()
         self._poses: dict[str, Pose2D] = {}
         self._lock = threading.Lock()
@@ -182,6 +184,11 @@ class NLUService:
 
     def _check_robot(self, robot: str) -> None:
         if not self.robot_alive(robot):
+            if self.router.stale():  # nothing this session sees is true of the robot
+                raise InstructionFailed("connection_lost", "this NLU service's session is linked to its router but "
+                                        "the router answers nothing from it any more (not even its ping): a stale "
+                                        "session after the router hung or restarted; it is reopened within about "
+                                        "20 s, try again then")
             raise InstructionFailed("robot_absent", f"robot {robot!r} is not connected: no liveliness token "
                                     f"{robot_key(robot, 'alive')} within {self.s.robot_timeout_s:.1f} s")
 

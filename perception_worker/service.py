@@ -64,7 +64,7 @@ from shared.messages import (
 from shared.pose_revisions import PoseRevision, RevisionError
 from shared.service_loop import QueryLoop, reply_error, serve_until
 from shared.vocabulary import KNOWN_CLASSES, OBJECT_CLASSES, PROPERTY_CLASSIFIERS, SCENE_LABELS, detector_symbol
-from shared.zenoh_config import connected_routers, router_answers
+from shared.zenoh_config import RouterCheck
 
 log = logging.getLogger("cnlu.perception")
 
@@ -139,8 +139,7 @@ class PerceptionWorker:
         # robot → (asked at, its store indexes classes, it takes _classes)
         self._class_index: dict[str, tuple[float, bool, bool]] = {}
         self._store_answered: set[str] = set()  # robots whose store has answered the probe (robots/<r>/shows)
-        self._router_answered = threading.Event()  # its router (a cnlu-router) has answered this session's ping
-        threading.Thread(target=self._ping_router, daemon=True, name="router-ping").start()
+        self.router = RouterCheck(session)  # a stale session is told apart from an absent robot
         self.classes = detector_classes(settings.detector, settings.pipeline.classes)
         self.all_classifiers = [detector_symbol(c) for c in self.classes] + list(PROPERTY_CLASSIFIERS)
         self._info = encode(WorkerInfo(worker=settings.name, detector=parse_detector_spec(settings.detector)[0],
@@ -219,21 +218,13 @@ class PerceptionWorker:
             raise BuildError("unknown_robot", f"unknown robot {robot!r}: no liveliness token "
                              f"{robot_key(robot, 'alive')} within {self.s.robot_timeout_s:.1f} s")
 
-    def _ping_router(self) -> None:
-        try:
-            if router_answers(self.session):
-                self._router_answered.set()
-        except Exception:  # noqa: BLE001 - the session closed first: nothing to remember
-            pass
-
     def _require_answering_router(self) -> None:
         """``connection_lost`` when this session is linked to its router and the router, which answered
         its ping before, answers nothing now: after its router hung past the link lease, a session can
         stay linked and get no reply to anything (no robot, no store, no ping) while new sessions get
         everything (issue 29, ``benchmarks/bench_restart.py --freeze``). Nothing it sees then is true
         of the robot: not "unknown robot", not an empty store."""
-        if (self._router_answered.is_set() and connected_routers(self.session)
-                and not router_answers(self.session, timeout=1.0, window=0.0)):
+        if self.router.stale():
             raise BuildError("connection_lost", "this worker's session is linked to its router but the router answers "
                              "nothing from it any more (not even its ping): a stale session after the router hung or "
                              "restarted; restart this worker")

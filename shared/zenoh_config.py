@@ -19,6 +19,7 @@ import json
 import logging
 import os
 import re
+import threading
 import time
 from pathlib import Path
 
@@ -312,6 +313,31 @@ def alive_names(session, service: str, timeout: float = 1.0) -> list[str]:
             if name is not None:
                 names.add(name)
     return sorted(names)
+
+
+class RouterCheck:
+    """Whether a session's router, which answered its ping once, still answers it: after a router hung
+    past the link lease, a session can stay linked and get no reply to anything (no robot, no store, no
+    ping) while new sessions get everything (issue 29, ``benchmarks/bench_restart.py --freeze``, zenoh
+    #2806). What such a session sees is not true of the robot: its services say ``connection_lost``,
+    not "robot absent" or an empty store. The first ping is asked in the background at start."""
+
+    def __init__(self, session):
+        self.session = session
+        self.answered = threading.Event()  # its router (a cnlu-router) has answered this session's ping
+        threading.Thread(target=self._first_ping, daemon=True, name="router-ping").start()
+
+    def _first_ping(self) -> None:
+        try:
+            if router_answers(self.session):
+                self.answered.set()
+        except Exception:  # noqa: BLE001 - the session closed first: nothing to remember
+            pass
+
+    def stale(self) -> bool:
+        """Linked to its router, which answered before and answers nothing now."""
+        return (self.answered.is_set() and connected_routers(self.session) > 0
+                and not router_answers(self.session, timeout=1.0, window=0.0))
 
 
 def connected_routers(session) -> int:

@@ -155,7 +155,7 @@ def test_a_session_its_router_no_longer_answers_is_told_connection_lost_not_unkn
     with RouterProcess(["--listen", ep]) as router, open_session(ep) as ws:
         worker = PerceptionWorker(ws, WorkerSettings(name="wstale", processes=0, robot_timeout_s=1.0))
         try:
-            assert worker._router_answered.wait(5.0)
+            assert worker.router.answered.wait(5.0)
             req = BuildRequest(robot="husky1", scenes=["kitchen"], classifiers=["detector(cup)", "pose"], timeout_s=5)
             with pytest.raises(BuildError) as e:
                 worker.build(req)
@@ -169,6 +169,34 @@ def test_a_session_its_router_no_longer_answers_is_told_connection_lost_not_unkn
             assert e.value.code == "connection_lost" and "answers nothing" in str(e.value), (e.value.code, str(e.value))
         finally:
             worker.runner.close()
+
+
+def test_the_nlu_tells_a_stale_session_apart_from_an_absent_robot():
+    """The same for the NLU service: while its router is hung, "robot absent" would not be true of the
+    robot (issue 29: during the ~20 s before a stale session is reopened the NLU said robot_absent).
+    Fails without the NLU's router check (``robot_absent``)."""
+    import os
+    import signal
+
+    from experiments.launch import RouterProcess, free_port
+    from nlu_server.instruction import InstructionFailed
+    from nlu_server.service import NLUService, ServiceSettings
+    from shared.zenoh_config import open_session
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with RouterProcess(["--listen", ep]) as router, open_session(ep) as s:
+        svc = NLUService(s, ServiceSettings(name="nstale", robot_timeout_s=1.0))
+        assert svc.router.answered.wait(5.0)
+        with pytest.raises(InstructionFailed) as e:
+            svc._check_robot("husky1")
+        assert e.value.code == "robot_absent"  # its router answers: the robot is truly absent
+        os.killpg(os.getpgid(router.pid), signal.SIGSTOP)
+        try:
+            with pytest.raises(InstructionFailed) as e:
+                svc._check_robot("husky1")
+        finally:
+            os.killpg(os.getpgid(router.pid), signal.SIGCONT)
+        assert e.value.code == "connection_lost" and "answers nothing" in str(e.value), (e.value.code, str(e.value))
 
 
 def test_a_stale_session_is_reopened_with_its_service(monkeypatch):
