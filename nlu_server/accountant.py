@@ -462,6 +462,8 @@ def account(words: list[str], text: str = "", known=None) -> Account:
         words = [w for r in raw for w in (*r, "and")][:-1]
     for r in raw[1:]:  # 'go to the kitchen and back': a round trip, not a step backwards
         c = _strip_preamble(r)
+        if c[0] in ("go", "drive", "head", "walk", "move") and c[1:2] == ["back"] and set(c[1:]) <= ROUND_TRIP:
+            c = c[1:]  # 'go to the cone, turn around, and go back': back to where it was, not 0.5 m backwards
         if c[0] == "back" and set(c) <= ROUND_TRIP:
             raise _cannot(" ".join(c), "go back to where I started (say where to go next, e.g. 'go to the "
                                        "kitchen, then go to the office')")

@@ -209,3 +209,16 @@ def test_a_later_step_with_no_goal_is_never_dropped(nlu, site1, text):
     world, places = site1
     r = nlu.understand(text, world, places)
     assert r["command"] is None and r["code"] == rs.UNACCOUNTED
+
+
+@pytest.mark.parametrize("text", ["go to the cone, turn around, and go back",  # was … then 0.5 m backwards
+                                  "go to the kitchen and go back", "turn around and go back"])
+def test_go_back_after_a_step_is_a_round_trip(nlu, site1, text):
+    world, places = site1
+    r = nlu.understand(text, world, places)
+    assert r["command"] is None and r["code"] == rs.UNSUPPORTED_ACTION
+
+
+def test_go_back_alone_or_with_a_distance_is_a_motion(nlu, site1):
+    assert goals(nlu, site1, "go back") == ["move"]
+    assert goals(nlu, site1, "go to the kitchen then go back 1 m") == ["kitchen", "move"]
