@@ -336,6 +336,10 @@ class _FakeSession:
         self.data, self.puts, self.gets = place_map_bytes, [], []
 
     def get(self, key, timeout=None):
+        from shared.zenoh_config import ROUTER_PING_SELECTOR
+
+        if str(key) == ROUTER_PING_SELECTOR:  # the service's router check (no cnlu-router here)
+            return []
         self.gets.append(str(key))
         return [] if self.data is None else [_Reply(self.data, str(key))]
 
