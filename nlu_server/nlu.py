@@ -130,6 +130,14 @@ def unsupported_words(parsed: ParseResult) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+def _any_step_unplaced(per_step: list[list[str]]) -> list[str]:
+    """The scene labels of a plan: every step's, or none (fetch everything) when a step names no place
+    ('the red cup, then the lab': the cup may be anywhere, so OF+AP must not fetch the lab alone)."""
+    if any(not s for s in per_step):
+        return []
+    return list(dict.fromkeys(s for step in per_step for s in step))
+
+
 def _refusal(words: list[str]) -> str:
     kinds = {"ordinal": "an ordinal", "relation": "a spatial relation", "count": "a count or quantity"}
     parts = [f"{w!r} ({kinds.get(_kind_of_word(w), 'a meaning-changing word')})" for w in words]
@@ -309,10 +317,19 @@ class NLU:
             self.last_timings["scene"] = 0.0
             return []
         if isinstance(tree, ParseResult) and tree.parts:
-            return list(dict.fromkeys(s for p in tree.parts for s in self.infer_scenes(p)))
-        inf = self.models["scene"].infer(_tree(tree))
+            return _any_step_unplaced([self.infer_scenes(p) for p in tree.parts])
+        phrase = _tree(tree)
+        steps = [c for c in phrase.children if c.label == "VP"] if phrase.label == "S" else []
+        if len(steps) >= 2:  # 'go to the red cup, then go to the lab': each step's places, not the lab's alone
+            t0, per = time.perf_counter(), [self._scenes(Phrase("S", [vp])) for vp in steps]
+            self.last_timings["scene"] = time.perf_counter() - t0
+            return _any_step_unplaced(per)
+        inf = self.models["scene"].infer(phrase)
         self.last_timings["scene"] = inf.seconds
         return [sy.split(s)[1] for s in inf.root_symbols()]
+
+    def _scenes(self, phrase: Phrase) -> list[str]:
+        return [sy.split(s)[1] for s in self.models["scene"].infer(phrase).root_symbols()]
 
     def infer_classifiers(self, tree: ParseResult | Phrase) -> list[str]:
         """Classifier symbols to run (``detector(cup)``, ``color``, ``pose``, ``bbox``, ``denoise``)."""

@@ -72,3 +72,5 @@ def test_the_open_world_set_gets_no_wrong_command_and_no_unclear_refusal(nlu):
     bad = [x for x in r["rows"] if x["outcome"] in ("wrong command", "unclear refusal")]
     assert not bad, bad
     assert r["numbers"]["commands_not_asked_for"] == 0
+    same, trips = map(int, run_commands("blind2", nlu=nlu)["numbers"]["same_command_under_of_ap"].split("/"))
+    assert same == trips  # a plan whose object step names no place fetches every place under OF+AP

@@ -185,3 +185,11 @@ def test_a_signed_number_or_a_range_is_never_read_as_its_digits(nlu, site1, text
     r = said(nlu, site1, text)  # '-2 m' was 2 m forward, '2-3 m' was 3 m
     assert r["command"] is None and r["code"] == rs.AMBIGUOUS and repr(said_) in r["no_match"]
     assert said(nlu, site1, "go forward 2.5m")["command"]["distance_m"] == 2.5
+
+
+@pytest.mark.parametrize("text", ["first go to the red cup, then the lab", "go to the red cup then go to the lab"])
+def test_a_plan_with_a_step_that_names_no_place_fetches_every_place(nlu, text):
+    """OF+AP fetches the instruction's places only: a plan whose cup may be anywhere must not fetch the
+    lab alone (it did: B and OF+AP then went to different cups, or OF+AP to none)."""
+    assert nlu.infer_scenes(nlu.parse(text)) == []
+    assert set(nlu.infer_scenes(nlu.parse("go to the cup in the kitchen then go to the lab"))) == {"kitchen", "laboratory"}
