@@ -15,7 +15,8 @@ Requests over the filter (16 MB) and over the transport's message limit (50 MB,
 ``LINK_MESSAGE_BYTES``) never reach the service: ``dropped by the router``; the time printed for
 them is when the sender's get ended (the filter ends it at once; a message over the link's limit
 is dropped on receipt, unrouted, and the get ends at its timeout, 2 s here). Worst accepted: every scene label and every classifier
-(B) with 16-entry lists and 64-character ids; a 2000-character instruction; a 16-step plan.
+(B) with 16-entry lists and 64-character ids; an 8-goal plan of 36 words (the longest instruction the
+NLU takes: 40 words, 600 characters); a 16-step plan.
 
     python benchmarks/bench_bounds.py [--repeat 5] [--json out.json]
 
@@ -149,8 +150,11 @@ def main(repeat: Annotated[int, typer.Option(help="tries per request (medians)")
         "over: a 16 MB instruction": raw(InstructRequest.SCHEMA, robot="husky1", text=big),
         "over: a 127 KB instruction (under the filter)": raw(InstructRequest.SCHEMA, robot="husky1", text=under),
         "over: a 100-character robot": raw(InstructRequest.SCHEMA, robot="r" * 100, text="go to the cup"),
-        "worst accepted: 2000 characters": raw(InstructRequest.SCHEMA, robot="husky1", dry_run=True, timeout_s=20,
-                                               text=("go to the nearest cup in the kitchen " * 60)[:2000]),
+        # (2000 characters of text would be refused: an instruction has at most 600 characters and 40 words)
+        "worst accepted: an 8-goal plan (36 words)": raw(
+            InstructRequest.SCHEMA, robot="husky1", dry_run=True, timeout_s=20,
+            text="go to the kitchen, then the lab, then the office, then the hallway, then the storage room, then the "
+                 "conference room, then the kitchen, then the lab"),
     }
     commands = {
         "over: a 50 MB command id": raw(Command.SCHEMA, id="x" * 50_000_000, robot="husky1", target=target),
