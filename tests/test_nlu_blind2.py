@@ -4,22 +4,15 @@ import pytest
 
 from nlu_server import reasons as rs
 from nlu_server.clause_order import in_order
-from nlu_server.nlu import NLU
 from nlu_server.parser import ParseError
-from nlu_server.places import SitePlaces
-from shared.site import load_site, site_path
-from shared.world import true_world
+from tests.test_nlu_boundary import nlu  # noqa: F401 (the NLU as a fixture)
+from tests.test_nlu_boundary import site1 as site1_full  # noqa: F401 (site 1, its world and places)
 
 
 @pytest.fixture(scope="module")
-def nlu():
-    return NLU.load()
-
-
-@pytest.fixture(scope="module")
-def site1():
-    s = load_site(site_path("site1"))
-    return true_world(s, s.start), SitePlaces(s)
+def site1(site1_full):
+    _, world, places = site1_full
+    return world, places
 
 
 def goals(nlu, site, text):
