@@ -137,7 +137,7 @@ def test_convergence_reaches_kiss_icp():
 
 
 def test_register_cell_applies_only_to_lasers_finer_than_its_limit(monkeypatch):
-    """CARMEN_CONFIG's per-sensor rule: a 0.5° laser registers one point per 2 cm cell, a 1° one every beam."""
+    """CARMEN_CONFIG's per-sensor rule: a 0.5° laser registers one point per 5 cm cell, a 1° one every beam."""
     from robot_agent.localization import odometry
 
     thinned = []

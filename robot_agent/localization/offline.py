@@ -26,12 +26,15 @@ from shared.geometry import Pose2D, yaw_to_quaternion
 # while the robot moved), and the blend made both maps sharper than odometry alone (occupied 5 cm
 # cells, fewer = sharper; Intel 98 335 -> 87 575, MIT 59 758 -> 51 886; weight 0.3: 114 999 / 48 119,
 # 0.7 on MIT: 52 407, constant velocity alone on MIT: 58 164).
-# A laser with beams finer than 1° (MIT CSAIL's 361 over 180°) registers one point per 2 cm cell: its beams
-# within 2.3 m land closer together than that and add ICP cost, not constraints (MIT CSAIL 19 % less CPU per scan,
-# its map as sharp: 48 153-51 540 occupied 5 cm cells against 48 441-51 035 for the same config perturbed; on
-# Intel's 1° beams the same cells made the map 1.5-3.7 % less sharp, so 1° lasers register every beam).
+# A laser with beams finer than 1° (MIT CSAIL's 361 over 180°) registers one point per 5 cm cell: its beams
+# nearby land closer together than that and add ICP cost, not constraints. MIT CSAIL on a quiet machine, one process
+# (bench_loops.py cost): 2.09-2.10 ms/scan against 2.64-3.55 with 2 cm cells and 3.99 with none; 48 945 occupied
+# 5 cm cells against 47 993 (2 cm) and 51 009 (none), within the count's noise (4 cm cells: 52 719). A simulated
+# CARMEN drive with a 0.5° laser (bench_loops.py sim --waypoints 7 --noise 3 --lidar 361,180,50 --carmen DIR):
+# relation error 0.0338 / 0.0459 m (seeds 0, 1) against 0.0304 / 0.0429 with 2 cm cells. On Intel's 1° beams
+# 2 cm cells made the map 1.5-3.7 % less sharp, so 1° lasers register every beam.
 CARMEN_CONFIG = LocalizerConfig(max_range=50.0, voxel_size=0.2, fixed_threshold=0.3, kernel=0.01, register_raw=True,
-                                odometry_weight=0.5, register_cell=0.02, register_cell_finer_than_deg=0.75)
+                                odometry_weight=0.5, register_cell=0.05, register_cell_finer_than_deg=0.75)
 # ... with loop closure and the pose graph behind it (robot_agent.localization.loop_closure), iSAM2 to the end: on the
 # Intel and MIT logs it gave sharper maps than batch Levenberg-Marquardt (occupied 5 cm cells 54 075 vs
 # 54 702 and 51 038 vs 51 120) at a fifth of the solve time (docs/results.md)
