@@ -23,7 +23,7 @@ from nlu_server import symbols as sy
 from nlu_server.class_lexicon import ClassLexicon
 from nlu_server.dcg import DCG
 from nlu_server.parser import ORDINAL_NAMES, ParseError, Parser, ParseResult, numeral_ordinals
-from nlu_server.rewrites import go_near, place_compounds
+from nlu_server.rewrites import go_near, place_compounds, visits
 from nlu_server.spelling import DETERMINERS, Speller, english_words, is_english, lexicon_roles
 from nlu_server.tree import Phrase
 from nlu_server.worldview import Constraints, WorldArrays, candidates, referents
@@ -261,7 +261,8 @@ class NLU:
         words, compounds = place_compounds(words)  # 'the office chair': the chair in the office
         compounds[:0] = repairs
         words, nearby = go_near(words)  # 'go near the plant': go to it
-        compounds += nearby
+        words, visit = visits(words)  # 'stop by the kitchen': a trip, never a stop
+        compounds += nearby + visit
         words, ordered = clause_order.in_order(words)  # 'go to X after you go to Y': Y first
         compounds += ordered
         acc = accountant.account(words, text, self.parser.lexicon)  # questions, statements, motions, actions

@@ -11,8 +11,8 @@ no chair in the office, the refusal then names the reading it refused.
     place_compounds("go to the kitchen sink".split())
     # (['go', 'to', 'the', 'sink', 'in', 'the', 'kitchen'], ["read 'kitchen sink' as 'sink in the kitchen'"])
 
-**Going near a thing** ("go near the plant", "get close to the cone", "drive up next to the sink") is
-going to it: the robot stops beside its goal in any case. Read as a relation without a landmark, the
+**Going near a thing** ("go near the plant", "get close to the cone", "drive up next to the sink", a
+learner's "go at the chair") is going to it, and so is a visit ("stop by the kitchen", "swing by the lab"): the robot stops beside its goal in any case. Read as a relation without a landmark, the
 sentence would be refused as ambiguous with one plant in sight. ('go by the cone' stays: it may mean
 passing it.)
 
@@ -77,7 +77,25 @@ def place_compounds(words: list[str], lexicon: ClassLexicon | None = None) -> tu
 
 GOING = frozenset({"go", "drive", "move", "head", "get", "come", "walk", "navigate", "travel", "proceed", "roll"})
 NEAR = (("right", "next", "to"), ("next", "to"), ("close", "to"), ("closer", "to"), ("up", "next", "to"),
-        ("up", "close", "to"), ("near",), ("nearer",), ("beside",), ("alongside",))
+        ("up", "close", "to"), ("near",), ("nearer",), ("beside",), ("alongside",), ("at",))
+VISITS = {("stop", "by"): 2, ("stop", "off", "at"): 3, ("swing", "by"): 2, ("drop", "by"): 2, ("pop", "by"): 2,
+          ("call", "in", "at"): 3}  # a visit is a trip: 'stop by the kitchen'
+
+
+def visits(words: list[str]) -> tuple[list[str], list[str]]:
+    """``words`` with every *stop by / swing by / drop by X* read as *go to X* (never 'stop')."""
+    out, notes, i = [], [], 0
+    while i < len(words):
+        for phrase, n in VISITS.items():
+            if tuple(words[i:i + n]) == phrase and words[i + n:i + n + 2] != ["the", "way"]:
+                out += ["go", "to"]
+                notes.append(f"read {' '.join(phrase)!r} as 'go to'")
+                i += n
+                break
+        else:
+            out.append(words[i])
+            i += 1
+    return out, notes
 
 
 def go_near(words: list[str]) -> tuple[list[str], list[str]]:

@@ -193,3 +193,15 @@ def test_a_plan_with_a_step_that_names_no_place_fetches_every_place(nlu, text):
     lab alone (it did: B and OF+AP then went to different cups, or OF+AP to none)."""
     assert nlu.infer_scenes(nlu.parse(text)) == []
     assert set(nlu.infer_scenes(nlu.parse("go to the cup in the kitchen then go to the lab"))) == {"kitchen", "laboratory"}
+
+
+@pytest.mark.parametrize("text, place", [("stop by the kitchen", "kitchen"), ("swing by the lab", "laboratory")])
+def test_a_visit_is_a_trip_never_a_stop(nlu, site1, text, place):
+    r = said(nlu, site1, text)
+    assert r["command"]["action"] == "navigate" and r["command"]["place"] == place
+    assert said(nlu, site1, "stop at the sink")["command"] is None  # a stop of something else: refused as before
+    assert said(nlu, site1, "stop")["command"]["action"] == "stop"
+
+
+def test_a_learners_go_at_is_going_to(nlu, site1):
+    assert target(said(nlu, site1, "go at the red chair"))["color"] == "red"
