@@ -58,16 +58,7 @@ class ClassLexicon:
 
     def place_spans(self, words: list[str]) -> list[tuple[int, int]]:
         """Where names of places (not the site's own) stand in a word sequence, longest first: (start, end)."""
-        out, i = [], 0
-        while i < len(words):
-            for n in range(min(3, len(words) - i), 0, -1):
-                if tuple(words[i:i + n]) in self.place_words:
-                    out.append((i, i + n))
-                    i += n
-                    break
-            else:
-                i += 1
-        return out
+        return [(i, j) for i, j, _ in _longest_names(words, lambda k: k in self.place_words or None, 3)]
 
     def place_names(self, words: list[str]) -> list[str]:
         """The names of places (not the site's own) in a word sequence: ['living room', 'garage']."""
@@ -87,16 +78,21 @@ class ClassLexicon:
 
     def find(self, words: list[str]) -> list[tuple[int, int, str, bool]]:
         """The class names in a word sequence, longest first, left to right: (start, end, class, plural)."""
-        out = []
         longest = max((len(k) for k in self._index), default=1)
-        i = 0
-        while i < len(words):
-            for n in range(min(longest, len(words) - i), 0, -1):
-                hit = self._index.get(tuple(words[i:i + n]))
-                if hit:
-                    out.append((i, i + n, hit[0], hit[1]))
-                    i += n
-                    break
-            else:
-                i += 1
-        return out
+        return [(i, j, *hit) for i, j, hit in _longest_names(words, self._index.get, longest)]
+
+
+def _longest_names(words: list[str], lookup, longest: int) -> list[tuple[int, int, object]]:
+    """The names in a word sequence, longest first (at most ``longest`` words), left to right:
+    (start, end, ``lookup(name)``) for every word tuple ``lookup`` knows (not None)."""
+    out, i = [], 0
+    while i < len(words):
+        for n in range(min(longest, len(words) - i), 0, -1):
+            hit = lookup(tuple(words[i:i + n]))
+            if hit is not None:
+                out.append((i, i + n, hit))
+                i += n
+                break
+        else:
+            i += 1
+    return out

@@ -431,10 +431,9 @@ class NLU:
         sequence = len(steps) >= 2 and self._ordered_steps(phrase, inf) is not None
         if sequence or any(s.startswith("goto(") for s in steps):
             unknown = self._unknown_modifiers(tree, phrase, inf)
-            missing = self._missing_places(tree)
-            if unknown and set(unknown) <= {w for n in missing for w in n.split()}:  # 'the cup in the bedroom'
-                code, why = self._place_refusal(missing, places)
-                return GroundingResult(None, why, root, seconds=seconds, world_size=len(world), code=code)
+            lacking = self._lacking_place(tree, unknown, places)
+            if lacking:  # 'the cup in the bedroom'
+                return GroundingResult(None, lacking[1], root, seconds=seconds, world_size=len(world), code=lacking[0])
             if unknown:  # "go to john's office": not just any office
                 return GroundingResult(None, f"the goal's description has unknown word(s) "
                                              f"{', '.join(map(repr, unknown))} that are not an object class, colour, "
@@ -476,10 +475,9 @@ class NLU:
                                          f"in it does not single one out", root, seconds=seconds, world_size=len(world),
                                    code=rs.AMBIGUOUS)
         unknown = self._unknown_modifiers(tree, phrase, inf)
-        missing = self._missing_places(tree)
-        if unknown and set(unknown) <= {w for n in missing for w in n.split()}:  # 'the cup in the bedroom'
-            code, why = self._place_refusal(missing, places)
-            return GroundingResult(None, why, root, seconds=seconds, world_size=len(world), code=code)
+        lacking = self._lacking_place(tree, unknown, places)
+        if lacking:  # 'the cup in the bedroom'
+            return GroundingResult(None, lacking[1], root, seconds=seconds, world_size=len(world), code=lacking[0])
         if unknown:  # "the farthest cup in the zoo": do not drop what the robot cannot understand
             return GroundingResult(None, f"the description of the target has unknown word(s) "
                                          f"{', '.join(map(repr, unknown))} that are not an object class, colour, "
@@ -748,6 +746,14 @@ class NLU:
             if set(words[i:j]) & unknown:
                 names.append(" ".join(words[i:j]))
         return list(dict.fromkeys(names))
+
+    def _lacking_place(self, parsed, unknown: list[str], places=None) -> tuple[str, str] | None:
+        """The ``unknown_place`` refusal when the unknown words of a description all name places the
+        site lacks ('the cup in the bedroom'), else None."""
+        missing = self._missing_places(parsed) if unknown else []
+        if missing and set(unknown) <= {w for n in missing for w in n.split()}:
+            return self._place_refusal(missing, places)
+        return None
 
     @staticmethod
     def _place_refusal(names: list[str], places=None) -> tuple[str, str]:

@@ -35,22 +35,10 @@ def _place_at(words: list[str], i: int) -> int:
     return 0
 
 
-_LONGEST: dict[int, int] = {}
-
-
-def _longest_name(lexicon: ClassLexicon) -> int:
-    key = id(lexicon)
-    if key not in _LONGEST:
-        _LONGEST[key] = max((len(n) for ns in (*lexicon.singular.values(), *lexicon.plural.values()) for n in ns),
-                            default=1)
-    return _LONGEST[key]
-
-
 def _class_at(words: list[str], i: int, lexicon: ClassLexicon) -> int:
-    for n in range(min(_longest_name(lexicon), len(words) - i), 0, -1):
-        if lexicon.class_of(words[i:i + n]) is not None:
-            return n
-    return 0
+    """The length of the longest class name starting at ``words[i]`` (0 for none)."""
+    hits = lexicon.find(words[i:])
+    return hits[0][1] if hits and hits[0][0] == 0 else 0
 
 
 def place_compounds(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[str], list[str]]:
