@@ -580,9 +580,8 @@ def real_robot(real: Path, poses: str, camera: RealCamera) -> tuple[str, list[st
             plain(seq.describe())
         finally:
             seq.close()
-        args = [x for k, v in (("--intrinsics", camera.intrinsics), ("--depth-scale", camera.depth_scale),
-                               ("--depth-range", camera.depth_range), ("--camera-height", camera.camera_height))
-                if v is not None for x in (k, str(v))] + (["--no-depth-check"] if not camera.depth_check else [])
+        # (--camera and --depth-shift are refused above; replay-bag has no intrinsics check to turn off)
+        args = [a for a in camera.args() if a != "--no-intrinsics-check"]
         return ("replay-bag", [str(real.resolve()), "--camera-only", "--poses", bag_poses, *args], bag_poses,
                 seq.camera.model_dump())
     if not real.is_dir():
