@@ -140,6 +140,14 @@ def placement_errors(objects: list[dict], truth: dict, ids: np.ndarray) -> tuple
     return errs, false
 
 
+def object_under(box, ids: np.ndarray, site):
+    """The site object that covers most of a detection's box in the true id image."""
+    x0, y0, x1, y1 = (round(v) for v in box)
+    inside = ids[y0:y1, x0:x1]
+    idx, n = np.unique(inside[inside >= 0], return_counts=True)
+    return site.objects[int(idx[np.argmax(n)])]
+
+
 def _quaternion(r: np.ndarray) -> tuple[float, float, float, float]:
     from scipy.spatial.transform import Rotation
     return tuple(float(v) for v in Rotation.from_matrix(r).as_quat())

@@ -18,7 +18,7 @@ from robot_agent.rgbd_replay import DepthCheckFailed, RGBDReplaySource, Sequence
 from shared.camera_model import camera_options
 from shared.depth_check import check_depth
 from shared.geometry import Pose2D
-from tests.other_cameras import CAMERAS, object_views, placement_errors, world, write_folder
+from tests.other_cameras import CAMERAS, object_under, object_views, placement_errors, world, write_folder
 
 D415 = CAMERAS[1]  # 848x480, fx 420, millimetres
 FLOOR = "floor_not_found"
@@ -164,10 +164,7 @@ def test_a_low_camera_puts_its_objects_at_their_true_height(tmp_path, poses):
         assert doc["floor"]["from"] == "depth" and FLOOR not in codes(doc)
         assert doc["floor"]["camera_height_m"] == pytest.approx(0.45, abs=0.05)
         for o in doc["objects"]:
-            x0, y0, x1, y1 = (round(v) for v in o["box"])
-            inside = ids[y0:y1, x0:x1]
-            idx, n = np.unique(inside[inside >= 0], return_counts=True)
-            ob = w.site.objects[int(idx[np.argmax(n)])]
+            ob = object_under(o["box"], ids, w.site)
             assert abs(o["level_xyz"][2] - (ob.z + ob.size[2] / 2)) <= 0.3, (o, ob.id)
 
 
@@ -192,10 +189,7 @@ def test_a_frame_without_floor_says_so_and_a_given_camera_height_places_it(tmp_p
     w = world()
     assert doc["objects"]
     for o in doc["objects"]:
-        x0, y0, x1, y1 = (round(v) for v in o["box"])
-        inside = ids[y0:y1, x0:x1]
-        idx, n = np.unique(inside[inside >= 0], return_counts=True)
-        ob = w.site.objects[int(idx[np.argmax(n)])]
+        ob = object_under(o["box"], ids, w.site)
         assert abs(o["level_xyz"][2] - (ob.z + ob.size[2] / 2)) <= 0.3, (o, ob.id)
 
 
