@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks.bench_real import MODELS, OBJECTS, SEQ, score_model
 from detectors import load_detector
-from perception_worker.config import CLASS_HEIGHT, CLASS_SIZE, FusionConfig, PipelineConfig
+from perception_worker.config import CLASS_HEIGHT, CLASS_SIZE, CLASS_THICKNESS, FusionConfig, PipelineConfig
 from perception_worker.fusion import fuse
 from shared.vocabulary import OBJECT_CLASSES
 
@@ -94,7 +94,8 @@ GRID = (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.7, 0.8, 1.01)
 
 
 def calibrate(obs: list, truth: list[dict], frames: range, cfg: FusionConfig, penalty: float = 2.0,
-              weak: bool = True) -> tuple[dict[str, float], dict[str, int], dict[str, float]]:
+              weak: bool = True, default: tuple[float, int] = (0.35, 2)
+              ) -> tuple[dict[str, float], dict[str, int], dict[str, float]]:
     """Per class, the score threshold (of :data:`GRID`), the views (of :data:`VIEWS`) and the weak
     floor (``PipelineConfig.class_weak_score``, of the GRID values from the threshold up: a
     detection scoring between threshold and floor is weak evidence, kept only when other frames
@@ -102,15 +103,19 @@ def calibrate(obs: list, truth: list[dict], frames: range, cfg: FusionConfig, pe
     most right objects less ``penalty`` x the false ones. Ties: the lowest threshold, then the fewest
     views, then the lowest floor (the floor acts only where it removes false objects). Classes are
     fused apart, so each is chosen alone. The labels are taken to list every project class in view:
-    a class never labelled (a laptop in this kitchen) is calibrated against its false objects.
+    a class never labelled (a laptop in this kitchen) is calibrated against its false objects, and,
+    with no object of it to gain, is never made more permissive than the worker's own threshold and
+    views (``default``): its false objects can only tighten it (choosing its lowest threshold would
+    loosen it for rooms where it stands, on no evidence).
     ``weak=False``: no floor (every kept detection strong, as the cache was made)."""
     scores, views, floors = {}, {}, {}
     for c in OBJECT_CLASSES:
         best, best_t, best_v, best_w = -np.inf, GRID[-1], cfg.min_observations, GRID[-1]
         listed = [g for g in truth if g["cls"] == c]
         mine = [(n, [o for o in os_ if o.cls == c]) for n, os_ in obs if n in frames]
-        for t in GRID:
-            for v in VIEWS:
+        seen = any(frame_number(f) in frames for g in listed for f in g["frames"])
+        for t in GRID if seen else [t for t in GRID if t >= default[0]]:
+            for v in VIEWS if seen else [v for v in VIEWS if v >= default[1]]:
                 c_cfg = cfg.model_copy(update={"class_min_observations": {c: v}})
                 for w in [t] + [g for g in GRID if g > t] * weak:
                     r = evaluate(mine, listed, frames, c_cfg, {c: t}, only=c, weak_below={c: w})
@@ -138,14 +143,17 @@ def evaluate(obs: list, truth: list[dict], frames: range, cfg: FusionConfig, cla
 
 
 PRESETS = ROOT / "deploy" / "real"  # one PipelineConfig per COCO model file: deploy.demo --real loads it
+# the looks a preset is written for: <model>.json (the default) and <model>.thorough.json (deploy.demo --thorough)
+PRESET_LOOKS = {"plain": "", "mirror-max+tiles2": ".thorough"}
 
 
-def preset(obs: list, truth: list[dict], look: str = "plain", floors: bool = True) -> PipelineConfig:
+def preset(obs: list, truth: list[dict], look: str = "plain", floors: bool = True, thickness: bool = True) -> PipelineConfig:
     """The real-room worker config of a backend: the fusion's real-room tools, thresholds and views
     per class calibrated on :data:`TUNE_FRAMES` (on observations made with the detector's ``look``,
-    which the config then keeps); ``floors``: the weak floors too, else the worker's ``min_score``."""
+    which the config then keeps); ``floors``: the weak floors too, else the worker's ``min_score``; ``thickness``:
+    the thickness priors (``FusionConfig.class_thickness``) in the fusion calibrated and kept."""
     fusion = FusionConfig(min_observations=2, split_frames=True, class_size=CLASS_SIZE, class_height=CLASS_HEIGHT,
-                          yield_radius=0.3)
+                          class_thickness=CLASS_THICKNESS if thickness else {}, yield_radius=0.3)
     th, mv, wk = calibrate(obs, truth, TUNE_FRAMES, fusion, weak=floors)
     wk = wk if floors else {}
     return PipelineConfig(detector_score=min(th.values()), class_min_score=th, class_weak_score=wk, geometry_always=True,
@@ -259,6 +267,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--write-presets", action="store_true", help=f"calibrate and write each backend's real-room "
                     f"worker config to {PRESETS.relative_to(ROOT)}/<model>.json")
+    ap.add_argument("--floors", action="store_true", help="with --write-presets: calibrate the weak floors too "
+                    "(PipelineConfig.class_weak_score; else the worker's min_score 0.35 is every class's floor)")
     ap.add_argument("--product", action="store_true", help="run each backend's preset as a worker does (slow)")
     ap.add_argument("--tiles", type=int, default=0, help="with --product: also the preset with cups detected on NxN "
                     "tiles (PipelineConfig.tiles, tile_classes=[cup]), and the cost per frame")
@@ -299,20 +309,21 @@ def main() -> None:
         split = base.model_copy(update={"split_frames": True})
         priors = split.model_copy(update={"class_size": CLASS_SIZE, "class_height": CLASS_HEIGHT})
         yields = priors.model_copy(update={"yield_radius": 0.3})
+        thick = yields.model_copy(update={"class_thickness": CLASS_THICKNESS})
         agree = yields.model_copy(update={"agree_views": 2})
         variants = [("min views 2", base, low, None), ("+ split frames", split, low, None),
                     ("+ size/height priors", priors, low, None), ("+ one place one object", yields, low, None),
-                    ("+ 3-D agreement", agree, low, None)]
+                    ("+ thickness priors", thick, low, None), ("one place one object + 3-D agreement", agree, low, None)]
         for name, cfg, _, _ in list(variants):
             th, mv, _ = calibrate(obs, truth, TUNE_FRAMES, cfg, weak=False)
             variants.append((f"{name} + calibrated", cfg.model_copy(update={"class_min_observations": mv}), th, None))
         # the preset's tools: calibrated without the weak floor but run with the worker's (min_score 0.35), and
         # calibrated with it (thresholds, views and floors together): the worker's own world model, from the cache
-        th, mv, _ = calibrate(obs, truth, TUNE_FRAMES, yields, weak=False)
-        variants.append(("presets' tools, floor 0.35 not calibrated", yields.model_copy(
+        th, mv, _ = calibrate(obs, truth, TUNE_FRAMES, thick, weak=False)
+        variants.append(("presets' tools, floor 0.35 not calibrated", thick.model_copy(
             update={"class_min_observations": mv}), th, dict.fromkeys(OBJECT_CLASSES, 0.35)))
-        th, mv, wk = calibrate(obs, truth, TUNE_FRAMES, yields)
-        variants.append(("presets' tools, floor calibrated too", yields.model_copy(
+        th, mv, wk = calibrate(obs, truth, TUNE_FRAMES, thick)
+        variants.append(("presets' tools, floor calibrated too", thick.model_copy(
             update={"class_min_observations": mv}), th, wk))
         for name, cfg, cm, wk in variants:
             for part, frames in (("held-out 500-990", TEST_FRAMES), ("all frames", range(1000))):
@@ -320,14 +331,19 @@ def main() -> None:
                 rows[f"{name} / {part}"] = r
                 print(f"  {name:<40} {part:<18} P {r['precision']:.2f} R {r['recall']:.2f} "
                       f"({r['objects']} objects: {Counter(m['cls'] for m in r['model'])}; missed {r['missed']})")
+        name = f"{path.stem}{PRESET_LOOKS.get(args.look, '')}.json"
         if args.write_presets:
-            PRESETS.mkdir(parents=True, exist_ok=True)
-            (PRESETS / f"{path.stem}.json").write_text(preset(obs, truth, args.look).model_dump_json(indent=1) + "\n")
-            print(f"  preset → {PRESETS / (path.stem + '.json')}")
+            if args.look not in PRESET_LOOKS:
+                sys.exit(f"--write-presets: presets are written for the looks {', '.join(PRESET_LOOKS)}")
+            (PRESETS / name).write_text(preset(obs, truth, args.look, floors=args.floors).model_dump_json(indent=1) + "\n")
+            print(f"  preset → {PRESETS / name}")
         if args.product:
             cfg = PipelineConfig.model_validate_json((PRESETS / f"{path.stem}.json").read_text())
             runs = [("preset as a worker runs it", cfg)]
-            if args.look != "plain" and not args.write_presets:
+            if (PRESETS / name).exists() and name != f"{path.stem}.json":
+                runs.append((f"{args.look}: its preset ({name})", PipelineConfig.model_validate_json(
+                    (PRESETS / name).read_text())))
+            elif args.look != "plain" and not args.write_presets:
                 runs += [(f"{args.look}: calibrated, floor 0.35", preset(obs, truth, args.look, floors=False)),
                          (f"{args.look}: calibrated with floors", preset(obs, truth, args.look))]
             if args.tiles:

@@ -292,6 +292,9 @@ def main(
                                        "classes on NxN tiles of every frame it perceives (0: off)", min=0, max=4)] = 0,
     real_room: Annotated[bool, typer.Option("--real-room/--no-real-room", help="--real: the worker takes its model's "
                                             "real-room preset (deploy/real/<model>.json) when there is one")] = True,
+    thorough: Annotated[bool, typer.Option("--thorough", help="--real: the model's thorough real-room preset "
+                                           "(deploy/real/<model>.thorough.json: the mirrored image and 2x2 tiles "
+                                           "as more looks; more recall, about 3-5x B's perception cost)")] = False,
 ) -> None:
     """Router, robot, perception worker and NLU service; the paper's six instructions; figures; clean shutdown."""
     if real is not None:
@@ -299,7 +302,7 @@ def main(
                          camera_height)
         return run_real(real, detector, out if out != Path("out/demo") else Path("out/demo_real"), poses, processes,
                         min_views, instructions=tuple(instruction or ()) or REAL_INSTRUCTIONS, scene=scene, camera=cam,
-                        real_room=real_room, regions=regions, tiles=tiles)
+                        real_room=real_room, regions=regions, tiles=tiles, thorough=thorough)
 
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     t_start = time.monotonic()
@@ -642,12 +645,17 @@ def real_figure(worlds: dict, objects: list[dict], instruction: str, out: Path) 
     return path
 
 
-def worker_config(model: Path, min_views: int, real_room: bool) -> PipelineConfig:
+def worker_config(model: Path, min_views: int, real_room: bool, thorough: bool = False) -> PipelineConfig:
     """The worker's config on real frames: the model's real-room preset (``deploy/real/<model>.json``:
-    size/height priors, one place one object, thresholds and views per class calibrated on the
-    redkitchen's labelled frames 0-450) when there is one and ``real_room``, else objects seen in
-    ``min_views`` frames."""
-    preset = REAL_ROOM / f"{model.stem}.json"
+    size, height and thickness priors, one place one object, thresholds and views per class calibrated
+    on the redkitchen's labelled frames 0-450) when there is one and ``real_room``, else objects seen in
+    ``min_views`` frames. ``thorough``: the model's thorough preset (``<model>.thorough.json``: the
+    detector also looks at the mirrored image and at 2x2 tiles, calibrated so; more recall for about
+    3-5x B's perception cost)."""
+    preset = REAL_ROOM / f"{model.stem}{'.thorough' if thorough else ''}.json"
+    if thorough and real_room and not preset.exists():
+        raise typer.BadParameter(f"no thorough real-room preset for {model.name} (deploy/real/ has "
+                                 f"{', '.join(sorted(p.name for p in REAL_ROOM.glob('*.json')))})", param_hint="--thorough")
     if real_room and preset.exists():
         return PipelineConfig.model_validate_json(preset.read_text())
     return PipelineConfig(fusion=FusionConfig(min_observations=min_views))
@@ -656,7 +664,7 @@ def worker_config(model: Path, min_views: int, real_room: bool) -> PipelineConfi
 def run_real(real: Path, detector: str, out: Path, poses: str, processes: int, min_views: int = 2,
              instructions: tuple[str, ...] = REAL_INSTRUCTIONS, scene: str | None = None,
              camera: RealCamera = RealCamera(), real_room: bool = True, regions: Path | None = None,
-             tiles: int = 0) -> None:
+             tiles: int = 0, thorough: bool = False) -> None:
     """Router, ``robot-agent replay-rgbd`` on the real sequence, a worker with the real detector (its
     world objects seen in ``min_views`` frames or more), the NLU service; the instructions under B and
     OF+AP; a top-down figure; clean shutdown. The sequence and its camera are checked here first
@@ -677,6 +685,8 @@ def run_real(real: Path, detector: str, out: Path, poses: str, processes: int, m
                                  "(the cnlu detector is trained on simulator renders)", param_hint="--detector")
     if not Path(detector.split(":", 1)[1]).exists():
         raise typer.BadParameter(f"no such model file: {detector.split(':', 1)[1]}", param_hint="--detector")
+    cfg = worker_config(Path(detector.split(":", 1)[1]), min_views, real_room, thorough)
+    cfg = cfg.model_copy(update={"tiles": tiles}) if tiles else cfg
     out.mkdir(parents=True, exist_ok=True)
     objects = json.loads(REAL_OBJECTS.read_text())["objects"] if "redkitchen" in real.name else []
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -695,12 +705,11 @@ def run_real(real: Path, detector: str, out: Path, poses: str, processes: int, m
                                       "--record", str(rec), "--robot", ROBOT, "--detector", detector, "--connect", ep],
                             ready_timeout=120)
             wcfg = out / "worker_config.json"
-            cfg = worker_config(Path(detector.split(":", 1)[1]), min_views, real_room)
-            cfg = cfg.model_copy(update={"tiles": tiles}) if tiles else cfg
             wcfg.write_text(cfg.model_dump_json(indent=1))
             L.start("worker", worker_cmd(ep, "w1", detector, processes, None, "--config", str(wcfg)), ready_timeout=180)
             L.start("nlu", nlu_cmd(ep, "nlu1"), ready_timeout=180)
-            how = ("the real-room preset" if cfg.fusion.class_size else f"objects seen in ≥ {min_views} frames")
+            how = (f"the {'thorough ' if thorough else ''}real-room preset" if cfg.fusion.class_size
+                   else f"objects seen in ≥ {min_views} frames")
             plain(f"robot ({command}, poses {poses}), perception worker w1 ({kind}, {how}) and NLU service nlu1 serving")
             with con.status("the sequence through the robot (poses, store, live topics)"):
                 deadline = time.monotonic() + 900
@@ -778,7 +787,7 @@ def run_real(real: Path, detector: str, out: Path, poses: str, processes: int, m
             with con.status("stopping every process"):
                 L.stop_all()
     (out / "results.json").write_text(json.dumps({"real": str(real), "detector": detector, "poses": poses,
-                                                  "real_room": real_room, "tiles": tiles,
+                                                  "real_room": real_room, "thorough": thorough, "tiles": tiles,
                                                   "camera": camera_model, "scene": scene,
                                                   "min_views": min_views, "rows": rows}, indent=1, default=str))
     for f in figs:

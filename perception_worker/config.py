@@ -31,6 +31,10 @@ CLASS_HEIGHT: dict[str, tuple[float, float]] = {
     "keyboard": (0.4, 1.4), "chair": (0.45, 0.95), "microwave": (0.15, 2.0), "refrigerator": (0.5, 1.2),
     "sink": (0.75, 1.2), "laptop": (0.3, 1.4), "monitor": (0.4, 2.2), "car": (0.3, 1.2), "bench": (0.15, 0.7),
 }
+# the least height a fused object's points span (m): an object that stands up is no slab 3 cm thick (a chair's
+# box whose depth caught only a table's edge; a magazine on the table taken for a laptop: the laptops a COCO
+# detector knows are open, their screens up); flat things (a keyboard, a sink's rim seen level) have none
+CLASS_THICKNESS: dict[str, float] = {c: 0.03 for c in CLASS_SIZE if c not in ("keyboard", "sink")}
 
 
 class DenoiseConfig(BaseModel):
@@ -113,6 +117,8 @@ class FusionConfig(BaseModel):
                                                       "fused object's larger footprint side (m); outside: dropped")
     class_height: dict[str, tuple[float, float]] = Field(default_factory=dict, description="per class, the range of a "
                                                         "fused object's centre height above the floor (m)")
+    class_thickness: dict[str, float] = Field(default_factory=dict, description="per class, the least height a fused "
+                                              "object's points span (m); thinner: a surface, not the object (dropped)")
     compete_radius: float = Field(0.3, ge=0, description="a fused object resting on weak evidence alone yields to an "
                                   "object of another class within this distance that is strong, or weak and seen in "
                                   "more frames (m; 0: no competition)")

@@ -95,13 +95,16 @@ class Evidence:
         return self.strong or (n >= cfg.weak_min_observations and confidence >= cfg.weak_min_confidence)
 
     def plausible(self, cfg: FusionConfig) -> bool:
-        """Size and height priors of the class (:attr:`FusionConfig.class_size`, ``class_height``); an
-        object seen only cut by the image's edge measures small, so only its upper size bound counts."""
+        """Size, height and thickness priors of the class (:attr:`FusionConfig.class_size`, ``class_height``,
+        ``class_thickness``); an object seen only cut by the image's edge measures small, so only its upper
+        size bound counts (its points' height span still does: a cut chair is no 1 cm slab)."""
         size, height = cfg.class_size.get(self.cls), cfg.class_height.get(self.cls)
         if size is not None and self.size is not None:
             side = float(np.max(self.size[:2]))
             if side > size[1] or (self.whole and side < size[0]):
                 return False
+        if self.size is not None and float(self.size[2]) < cfg.class_thickness.get(self.cls, 0.0):
+            return False
         return height is None or height[0] <= float(self.center[2]) <= height[1]
 
     def agreeing(self, cfg: FusionConfig) -> int:

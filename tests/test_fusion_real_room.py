@@ -6,17 +6,19 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
+import typer
 
-from perception_worker.config import CLASS_HEIGHT, CLASS_SIZE, FusionConfig, PipelineConfig
+from perception_worker.config import CLASS_HEIGHT, CLASS_SIZE, CLASS_THICKNESS, FusionConfig, PipelineConfig
 from perception_worker.fusion import fuse
 from perception_worker.observation import ObjectObservation
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _obs(cls, x, y, seq, z=0.7, size=0.45, score=0.8):
+def _obs(cls, x, y, seq, z=0.7, size=0.45, score=0.8, height=0.3):
     return ObjectObservation(cls, score, (0, 0, 1, 1), seq, "kitchen", np.array([x, y, z]),
-                             np.array([size, size, 0.3]), 0.0, None, True)
+                             np.array([size, size, height]), 0.0, None, True)
 
 
 def test_neighbours_one_frame_tells_apart_stay_two_objects():
@@ -68,6 +70,11 @@ def test_the_real_room_presets_load_and_the_demo_takes_them():
         assert cfg.fusion.split_frames and cfg.fusion.class_size and cfg.fusion.yield_radius > 0
         assert cfg.detector_score <= min(cfg.class_min_score.values())
         assert worker_config(Path(f"/m/{name}.onnx"), 2, True) == cfg
+    thorough = worker_config(Path("/m/yolov8n-int8-coco.onnx"), 2, True, thorough=True)
+    assert thorough.mirror == "max" and thorough.tiles == 2 and thorough.fusion.class_thickness
+    assert thorough != worker_config(Path("/m/yolov8n-int8-coco.onnx"), 2, True)
+    with pytest.raises(typer.BadParameter, match="no thorough real-room preset"):
+        worker_config(Path("/m/nanodet-m-416-coco.onnx"), 2, True, thorough=True)
     plain = worker_config(Path("/m/other.onnx"), 3, True)
     assert plain.fusion.min_observations == 3 and not plain.fusion.class_size
     assert not worker_config(Path("/m/yolov8n-int8-coco.onnx"), 2, False).fusion.class_size
@@ -100,6 +107,47 @@ def test_an_object_seen_only_cut_by_the_image_edge_is_not_judged_too_small():
     for o in big:
         o.weight = 0.2
     assert fuse(big, cfg) == []  # the upper bound holds whatever the edge
+
+
+def test_an_object_that_stands_up_is_no_slab_even_cut_by_the_image_edge():
+    """The redkitchen's one false chair of YOLOv8n's mirrored+tiled look: four boxes cut by the image's
+    left border whose depth caught only a table's edge, a slab 1 cm high at 0.73 m. A chair's points span
+    more height than that from any side; a keyboard's (or a shut laptop's) need not."""
+    cfg = FusionConfig(class_size=CLASS_SIZE, class_height=CLASS_HEIGHT, class_thickness=CLASS_THICKNESS)
+    slab = [_obs("chair", -0.5, 1.15, s, z=0.73, size=0.25, height=0.01) for s in range(4)]
+    for o in slab:
+        o.weight = 0.2  # cut by the edge: the footprint's lower bound does not judge it
+    assert fuse(slab, cfg) == []
+    assert len(fuse(slab, cfg.model_copy(update={"class_thickness": {}}))) == 1  # without the prior it stood
+    low_back = [_obs("chair", -0.5, 1.15, s, z=0.73, size=0.25, height=0.1) for s in range(4)]  # seen over a table
+    for o in low_back:
+        o.weight = 0.2
+    assert len(fuse(low_back, cfg)) == 1
+    keyboard = [_obs("keyboard", 0.1, 2.7, s, z=0.86, size=0.4, height=0.02) for s in range(2)]
+    assert len(fuse(keyboard, cfg)) == 1
+    # the fused height span is the views' weighted mean: one view that caught the table does not drop a chair
+    mixed = [_obs("chair", 0.0, 0.0, s, height=0.01 if s == 0 else 0.3) for s in range(3)]
+    assert len(fuse(mixed, cfg)) == 1
+
+
+def test_the_calibration_never_loosens_a_class_the_tuning_frames_do_not_show():
+    """bench_real_world.calibrate: a labelled class gets the lowest threshold and fewest views that keep its
+    objects; a class no tuning frame shows (a laptop in this kitchen) has no object to gain, so it keeps the
+    worker's 0.35 and two views unless its false objects there make it stricter."""
+    from benchmarks.bench_real_world import calibrate
+
+    def frame(n, cls, x, score):
+        o = _obs(cls, x, 0.0, n, score=score)
+        return o
+
+    obs = [(n, [frame(n, "chair", 0.0, 0.25), frame(n, "laptop", 3.0, 0.3)]) for n in range(0, 40, 10)]
+    obs += [(50, [frame(50, "laptop", 6.0, 0.6)]), (60, [frame(60, "laptop", 6.0, 0.6)])]
+    truth = [{"id": "chair_1", "cls": "chair", "center": [0.0, 0.0, 0.7], "frames": ["frame-000000"]}]
+    th, views, _ = calibrate(obs, truth, range(100), FusionConfig(), weak=False)
+    assert th["chair"] == 0.2 and views["chair"] == 2  # the lowest that keeps the chair
+    assert th["laptop"] >= 0.35 and views["laptop"] >= 2  # not loosened to 0.2 on no evidence
+    assert th["laptop"] > 0.6 or views["laptop"] > 2  # and tightened past its false laptop (0.6, two frames)
+    assert th["cone"] == 0.35 and views["cone"] == 2  # never seen, never detected: the worker's own
 
 
 def test_a_class_weak_floor_marks_its_detections_below_it_weak():
