@@ -132,7 +132,8 @@ RELATIVIZERS = frozenset({"that", "which", "who", "where", "whose"})
 SOCIAL = frozenset({"thanks", "thank", "you", "hello", "hi", "hey", "good", "morning", "evening", "night", "job",
                     "bye", "goodbye", "robot", "ok", "okay", "yes", "no", "great", "nice", "well", "done", "cool",
                     "please", "sorry", "oops", "welcome", "awesome", "husky", "buddy", "yeah", "yep", "nope",
-                    "wow", "fine", "alright", "very", "much", "so", "perfect", "excellent", "work"})
+                    "wow", "fine", "alright", "very", "much", "so", "perfect", "excellent", "work", "a", "lot",
+                    "bunch", "million", "cheers", "many", "appreciated", "kindly", "ta", "thx", "ty"})
 PREAMBLES: tuple[tuple[str, ...], ...] = tuple(sorted((tuple(p.split()) for p in (
     "i would like you to", "i'd like you to", "i need the robot to", "i want the robot to",
     "i'd like the robot to", "the robot should", "robot should", "you can", "you could", "i'd like you to please", "i want you to", "i need you to", "i wish you would",
@@ -293,9 +294,26 @@ def _number(tokens: list[str], i: int) -> tuple[float, int] | None:
     return v, n
 
 
+REPEATS = {"twice": 2, "thrice": 3}
+
+
+def _repeats(rest: list[str]) -> tuple[list[str], int]:
+    """A motion said more than once ('turn left twice', 'go forward 1 m three times'): the words
+    without the repeat, and how many times."""
+    for i, w in enumerate(rest):
+        if w in REPEATS:
+            return rest[:i] + rest[i + 1:], REPEATS[w]
+        if w == "times" and i > 0:
+            num = _number(rest, i - 1)
+            if num is not None and num[1] == 1 and float(num[0]).is_integer() and num[0] >= 1:
+                return rest[:i - 1] + rest[i + 1:], int(num[0])
+    return rest, 1
+
+
 def _motion(head: str, rest: list[str], said: str) -> Motion:
     """An egocentric motion from its head verb and the words after it; a refusal when the words
     do not make one motion or it goes past the bounds."""
+    rest, times = _repeats(rest)
     direction: str | None = {"back": "back", "reverse": "back"}.get(head)
     amount: float | None = None
     unit: str | None = None
@@ -361,7 +379,12 @@ def _motion(head: str, rest: list[str], said: str) -> Motion:
         if unit is None and amount is not None and amount < 1:  # 'turn right a quarter', 'turn half way around'
             raise _refuse(rs.AMBIGUOUS, f"{said!r}: {amount:g} of what? Say degrees or turns, e.g. 'turn right "
                                         f"90 degrees', 'turn a quarter turn to the right'", head)
-        deg = amount if amount is not None else (180.0 if direction == "around" else (A_BIT_DEG if vague else 90.0))
+        if times > 1 and direction == "around":  # 'spin around twice': two half turns or two full spins?
+            raise _refuse(rs.UNACCOUNTED, f"I read {said!r} as a motion but cannot account for turning around "
+                                          f"more than once (half turns or full spins?); say degrees, e.g. 'turn "
+                                          f"left 360 degrees'; {rs.CAN_DO}", "twice" if times == 2 else "times")
+        deg = times * (amount if amount is not None else (A_BIT_DEG if vague else 90.0)) if direction != "around" \
+            else (amount if amount is not None else 180.0)
         if not (0 < deg <= MAX_TURN_DEG):
             raise _refuse(rs.OUT_OF_BOUNDS, f"{said!r}: a turn is between 0 and {MAX_TURN_DEG:.0f} degrees", head)
         return Motion("turn", -deg if direction == "right" else deg, said)
@@ -375,6 +398,7 @@ def _motion(head: str, rest: list[str], said: str) -> Motion:
         raise _refuse(rs.AMBIGUOUS, f"{said!r}: {amount:g} what? Say metres, e.g. 'go forward {amount:g} m'", head)
     else:
         m = amount
+    m *= times
     if not (0 < m <= MAX_MOVE_M) or not math.isfinite(m):
         raise _refuse(rs.OUT_OF_BOUNDS, f"{said!r}: I move at most {MAX_MOVE_M:g} m at a time; for a longer "
                                         f"trip name a place or an object to go to", head)
@@ -455,6 +479,7 @@ def account(words: list[str], text: str = "", known=None) -> Account:
         raise _refuse(rs.NOT_A_COMMAND, f"{text!r} is a question, not a command: the robot does not move (it "
                                         f"answers where-questions: 'where is the red cup'); {rs.CAN_DO}")
     _choice_between_goals(words)
+    _alternatives(words, text)
     raw = [r for r in _clauses(words) if _strip_preamble(r)]
     if raw and _stops_a_trip(_strip_preamble(raw[0])):  # 'stop going to the kitchen': a stop, the trip it ends
         notes.append(f"{' '.join(_strip_preamble(raw[0]))!r}: a stop (the trip named is the one it ends)")
@@ -536,6 +561,16 @@ def _choice_between_goals(words: list[str]) -> None:
             if j is not None and words[j] in ("and", ",") and words[j + 1:j + 2] in (["the"], ["a"], ["an"]):
                 raise _refuse(rs.UNSUPPORTED_WORD, f"cannot account for {w!r} ({' '.join(words[k:])!r}): a choice "
                                                    f"among the goals listed; say which one to go to; {rs.CAN_DO}", w)
+
+
+def _alternatives(words: list[str], text: str) -> None:
+    """'go to the office or the lab', 'the red or the blue cup', 'turn left or right': the robot does not
+    choose between alternatives (no model has a symbol for 'or'); 'go forward 2 m or so' is an amount."""
+    for k, w in enumerate(words):
+        if w == "or" and 0 < k < len(words) - 1 and words[k + 1] not in ("so", "something"):
+            raise _refuse(rs.AMBIGUOUS, f"cannot account for 'or' in {' '.join(words)!r}: a choice between "
+                                        f"{' '.join(words[max(0, k - 2):k])!r} and {' '.join(words[k + 1:k + 3])!r} "
+                                        f"that the robot does not make; say which one; {rs.CAN_DO}", "or")
 
 
 GOING = frozenset({"going", "driving", "heading", "moving", "navigating", "travelling", "traveling", "rolling"})
@@ -643,7 +678,7 @@ def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
         head, rest = rest[0], rest[1:]  # 'go get the cup', 'go find the umbrella', 'go check the sink'
     if head in SUBJECTS or (head not in NAV_VERBS | MOTION_VERBS | STOP_VERBS and
                             any(w in COPULAS and (i == 0 or c[i - 1] not in RELATIVIZERS)
-                                for i, w in enumerate(c))):
+                                for i, w in enumerate(c))) or _says_what_something_does(c, known):
         raise _refuse(rs.NOT_A_COMMAND, f"{said!r} is a statement, not a command: the robot does not move; "
                                         f"{rs.CAN_DO}")
     if head in STOP_VERBS:
@@ -659,6 +694,9 @@ def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
     if head in NAV_VERBS | MOTION_VERBS and _is_motion(head, rest):
         motions.append(_motion(head, rest, said))
         return "motion"
+    if head in NAV_VERBS and "there" in rest and set(rest) <= {"there", "over", "right", "please", "now", "up"}:
+        raise _refuse(rs.AMBIGUOUS, f"{said!r}: I cannot see where 'there' is (where you point or look); name a "
+                                    f"place or an object to go to; {rs.CAN_DO}", "there")
     if head in NAV_VERBS:
         need = _TRIP_AFTER.get(head)
         nxt = [w for w in rest if w not in ("over", "right", "straight")][:1]
@@ -675,6 +713,9 @@ def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
         return "trip"
     if head in UNSUPPORTED:
         raise _cannot(said if len(c) <= 4 else " ".join(c[:2]), UNSUPPORTED[head])
+    if head == "not":  # '…, not the lab' the NLU could not read as a goal it is not
+        raise _refuse(rs.NEGATION, f"cannot account for {said!r}: the robot cannot leave out what is not "
+                                   f"meant; say only where to go; {rs.CAN_DO}", said)
     if known is not None and head not in known and head not in VOCABULARY and len(c) >= 2 and \
             c[1] in OBJECT_STARTS | DIRECTIONAL and is_english(head):  # 'escort the visitor to the lobby'
         raise _refuse(rs.UNSUPPORTED_ACTION, f"I do not know how to {head!r} ({said!r}); {rs.CAN_DO}", head)
@@ -682,6 +723,25 @@ def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
         _person_goal(c, said)
         return "goal"
     return "goal"  # an object description alone ('the farthest cup'), or words the parser judges
+
+
+STATEMENT_OPENERS = frozenset({"the", "a", "an", "my", "our", "your", "his", "her", "their", "this", "that"})
+PREDICATE_STARTS = frozenset({"at", "in", "on", "to", "from", "for", "with", "by", "the", "a", "an", "now", "soon",
+                              "today", "tomorrow", "tonight", "later", "every", "up", "down", "out", "off", "again"})
+
+
+def _says_what_something_does(c: list[str], known=None) -> bool:
+    """'the meeting starts at noon', 'the printer needs paper': a subject and a verb the robot does not
+    know in its third person (an English word in -s after the subject's noun, followed by the rest of a
+    predicate), not a goal's description; never with a verb of going in the clause."""
+    if known is None or c[0] not in STATEMENT_OPENERS or any(w in NAV_VERBS for w in c):
+        return False
+    for j in range(2, min(len(c) - 1, 4)):
+        w = c[j]
+        if w.endswith("s") and not w.endswith("ss") and w not in known and is_english(w) and \
+                c[j + 1] in PREDICATE_STARTS and not any(x in RELATIVIZERS for x in c[1:j]):
+            return True
+    return False
 
 
 def _person_goal(c: list[str], said: str) -> None:

@@ -11,6 +11,7 @@ time the stages apart and build Υ* between perception and grounding.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -22,8 +23,9 @@ from nlu_server import reasons as rs
 from nlu_server import symbols as sy
 from nlu_server.class_lexicon import ClassLexicon
 from nlu_server.dcg import DCG
+from nlu_server.idioms import idioms
 from nlu_server.parser import ORDINAL_NAMES, ParseError, Parser, ParseResult, numeral_ordinals
-from nlu_server.rewrites import go_near, place_compounds, visits
+from nlu_server.rewrites import PLACE_NAMES, go_near, place_compounds, visits
 from nlu_server.spelling import DETERMINERS, Speller, english_words, is_english, lexicon_roles
 from nlu_server.tree import Phrase
 from nlu_server.worldview import Constraints, WorldArrays, candidates, referents
@@ -146,6 +148,27 @@ def _refusal(words: list[str]) -> str:
             f"in front of, behind X (as the robot sees them); ordinals second to fifth")
 
 
+@functools.cache
+def _name_parts() -> frozenset[str]:
+    """Words that are only part of a class's name ('lights' of 'traffic lights', 'dining' of 'dining table'):
+    not a name of a class or a place on their own."""
+    lex = ClassLexicon.load()
+    names = {*lex._index, *lex.places, *lex.place_words}
+    single = {n[0] for n in names if len(n) == 1} | {w for p in PLACE_NAMES for w in p}
+    return frozenset(w for n in names if len(n) > 1 for w in n) - single
+
+
+def name_fragments(leaves: list[tuple[str, str]]) -> list[str]:
+    """The nouns of a parse's leaves (tag, word) that are only part of a class's name and stand outside
+    any whole name of a class in the sentence: the robot does not know what they name."""
+    words = [w for _, w in leaves]
+    names = ClassLexicon.load().find(words)
+    inside = {i for s, e, _, _ in names for i in range(s, e)}
+    starts = {s for s, _, _, _ in names}  # ('the coffee cup', 'the computer chair': a cup, a chair, as before)
+    return [w for i, (t, w) in enumerate(leaves)
+            if t.startswith("NN") and w in _name_parts() and i not in inside and i + 1 not in starts]
+
+
 class ModelsMissing(FileNotFoundError):
     """The model files are not there; ``nlu-server train`` writes them."""
 
@@ -257,7 +280,9 @@ class NLU:
         tokens = self.parser.tokens(text)
         words, corrections = self._spell(tokens)
         corrections = numeral_ordinals(text) | corrections  # '3rd' is read as 'third'
+        words, said = idioms(words)  # 'it would be great if you could go to …', 'go 2 the office'
         words, repairs = self_repair.repaired(words)  # 'go to the kitchen, no wait, the office'
+        repairs[:0] = said
         words, compounds = place_compounds(words)  # 'the office chair': the chair in the office
         compounds[:0] = repairs
         words, nearby = go_near(words)  # 'go near the plant': go to it
@@ -300,6 +325,9 @@ class NLU:
         bad = unsupported_words(parsed)
         if bad:
             raise ParseError(_refusal(bad), rs.UNSUPPORTED_WORD, bad)
+        parts = name_fragments([(t, w) for t, w in parsed.tree.leaves()])
+        if parts:  # 'the kitchen lights': 'lights' is known only inside 'traffic lights', so it is an unknown noun here
+            parsed.unknown = list(dict.fromkeys([*parsed.unknown, *parts]))
         return parsed
 
     def _spell(self, tokens: list[str]) -> tuple[list[str], dict[str, str]]:

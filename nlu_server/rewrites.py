@@ -27,7 +27,7 @@ PLACE_NAMES: tuple[tuple[str, ...], ...] = tuple(sorted({tuple(n) for names in P
                                                         key=len, reverse=True))
 
 
-def _place_at(words: list[str], i: int) -> int:
+def place_at(words: list[str], i: int) -> int:
     """The length of the longest place name starting at ``words[i]`` (0 for none)."""
     for name in PLACE_NAMES:
         if tuple(words[i:i + len(name)]) == name:
@@ -35,7 +35,7 @@ def _place_at(words: list[str], i: int) -> int:
     return 0
 
 
-def _class_at(words: list[str], i: int, lexicon: ClassLexicon) -> int:
+def class_at(words: list[str], i: int, lexicon: ClassLexicon) -> int:
     """The length of the longest class name starting at ``words[i]`` (0 for none)."""
     hits = lexicon.find(words[i:])
     return hits[0][1] if hits and hits[0][0] == 0 else 0
@@ -48,10 +48,10 @@ def place_compounds(words: list[str], lexicon: ClassLexicon | None = None) -> tu
     plain = [w.removesuffix("'s") for w in words]  # 'the kitchen's sink'
     out, notes, i = [], [], 0
     while i < len(words):
-        p = _place_at(plain, i)
+        p = place_at(plain, i)
         if p and any(w.endswith("'s") for w in words[i:i + p - 1]):
             p = 0  # a possessive inside a place's name
-        c = _class_at(words, i + p, lexicon) if p else 0
+        c = class_at(words, i + p, lexicon) if p else 0
         if p and c:
             place, thing = plain[i:i + p], words[i + p:i + p + c]
             out += thing + ["in", "the"] + place

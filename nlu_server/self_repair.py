@@ -3,11 +3,12 @@
 People (and speech transcripts) repair what they say: "go to the kitchen, no wait, the office",
 "go to the red cup sorry i mean the white cup", "go to the lab, actually make that the office",
 "go to the chair uh no the laptop". The repair replaces what came before it: the new goal in the
-same trip ("the office" → "go to the office"), or a whole new clause ("…, no wait, stop" → "stop").
+same trip ("the office" → "go to the office"), a whole new clause ("…, no wait, stop" → "stop"), or
+the other side of a motion with one side ("turn left, I mean right" → "turn right").
 A repair the robot cannot place — after a plan, where it would not know which goal it replaces,
-with nothing after it, or with no goal or clause after it ("go to the office, no kitchen", "turn
-left, I mean right") — is refused (``unaccounted``). Hesitations ("um", "uh", "er") say nothing and
-are dropped wherever they stand ("go to the um kitchen").
+with nothing after it, or with no goal, side or clause after it ("go to the office, no kitchen") — is
+refused (``unaccounted``). Hesitations ("um", "uh", "er") say nothing and are dropped wherever they
+stand ("go to the um kitchen").
 
     repaired("go to the kitchen , no wait , the office".split())
     # (['go', 'to', 'the', 'office'], ["read 'no wait' as a correction: 'go to the office'"])
@@ -26,6 +27,7 @@ MARKERS: tuple[tuple[str, ...], ...] = tuple(sorted((tuple(m.split()) for m in (
 VERBS = NAV_VERBS | MOTION_VERBS | STOP_VERBS
 DIRECTIONAL = frozenset({"to", "into", "towards", "toward"})
 BREAKS = frozenset({",", "and", "then", "but"})
+SIDES = frozenset({"left", "right"})
 STARTS = frozenset({"the", "a", "an"}) | DIRECTIONAL
 
 
@@ -77,7 +79,10 @@ def repaired(words: list[str]) -> tuple[list[str], list[str]]:
             if len(to) != 1 or any(w in BREAKS for w in before):
                 raise _refuse(marker, words)
             new = before[:to[0]] + after if after[0] in DIRECTIONAL else before[:to[0] + 1] + after
-        else:  # 'go to the office, no kitchen', 'turn left, I mean right': what does it replace?
+        elif after in (["left"], ["right"]) and sum(w in SIDES for w in before) == 1 and \
+                not any(w in BREAKS for w in before) and any(w in VERBS for w in before):
+            new = [after[0] if w in SIDES else w for w in before]  # 'turn left, I mean right': the other side
+        else:  # 'go to the office, no kitchen': what does it replace?
             raise _refuse(marker, words)
         notes.append(f"read {marker!r} as a correction: {' '.join(new)!r}")
         words = new

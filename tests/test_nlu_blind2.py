@@ -91,7 +91,7 @@ def test_the_correction_stands(nlu, site1, text, want):
     "go to the kitchen and then the office, no wait, the lab",  # which goal does it replace?
     "go to the kitchen no wait",  # nothing after it
     "go to the office, no kitchen",  # was office → kitchen
-    "turn left, I mean right",
+    "turn left and go to the kitchen, I mean right",  # a side after a trip ('turn left, I mean right' is a turn: blind3)
 ])
 def test_a_correction_it_cannot_place_is_refused(nlu, site1, text):
     world, places = site1

@@ -1,0 +1,244 @@
+"""People's ways of asking for a trip that the grammar does not read, rewritten into the phrase it
+does (third blind check). Each rewrite is one whose meaning is certain, and each leaves a note:
+
+- **hedged requests**: "it would be great if you could go to X", "i'd appreciate it if you went to
+  X" ask for the trip, they set no condition ("if" would otherwise be refused as one);
+- **wanting the robot somewhere**: "i need you in the kitchen", "we want you at the lab" is "go to …";
+- **robot jargon**: "set goal to the office", "set your destination as the lab" is "go to …";
+- **texting**: "go 2 the office" ('2' between a verb of going and a goal is 'to'), "da" ('the'), "n"
+  ('and' between words), "k" / "kk" ('ok', a filler at either end);
+- **speech transcripts**: a spoken "period" (or "full stop" after a goal) at the very end is
+  punctuation; a colour's homophone between a determiner and a noun is the colour ("the read cup",
+  "the blew chair": a verb cannot stand there);
+- **thanks at the end**: "…, thanks a lot", "thank you very much" is politeness;
+- **one of several**: "go to one of the laptops" is going to a laptop, which one left to the robot
+  (the documented policy for "the X": the nearest);
+- **a relation without its article**: "the cup left of the laptop" is "the cup to the left of the laptop";
+- **a goal replaced**: "go to the office instead" (the new goal replaces the old one, as every
+  command does); "go to the office, not the lab" / "instead of the lab" / "rather than the lab" when
+  what is excluded is a *place* or an object of another class than the goal's: it is not a goal.
+  Where the exclusion could narrow the goal's own description ("the chair, not the red one") no model
+  has a symbol for it: refused (``unsupported_word``), naming it.
+
+    idioms("it would be great if you could go to the red chair".split())
+    # (['go', 'to', 'the', 'red', 'chair'], ["read 'it would be great if you could' as a request"])
+"""
+from __future__ import annotations
+
+from nlu_server import reasons as rs
+from nlu_server.class_lexicon import ClassLexicon
+from nlu_server.parser import ParseError
+from nlu_server.rewrites import class_at as _class_at
+from nlu_server.rewrites import place_at as _place_at
+
+DETERMINERS = frozenset({"the", "a", "an", "my", "your", "our", "this", "that"})
+GOING = frozenset({"go", "drive", "head", "get", "come", "walk", "navigate", "travel", "proceed", "roll", "move",
+                   "run", "hurry", "rush", "return"})
+
+# --- hedged requests: '<hedge> if you could <request>' is the request ---------------------------
+_PRAISE = ("great", "nice", "lovely", "good", "helpful", "awesome", "wonderful", "perfect", "cool", "brilliant",
+           "fantastic", "amazing", "fine", "handy", "super")
+_HEDGE_HEADS = tuple(tuple(h.split()) for h in (
+    [f"it would be {p}" for p in _PRAISE] + [f"it'd be {p}" for p in _PRAISE] +
+    [f"that would be {p}" for p in _PRAISE] + [f"would be {p}" for p in _PRAISE] + [
+        "i would appreciate it", "i'd appreciate it", "i would really appreciate it", "i'd really appreciate it",
+        "i would be grateful", "i'd be grateful", "i would love it", "i'd love it", "i would like it",
+        "i'd like it"]))
+_HEDGE_IFS = tuple(tuple(h.split()) for h in ("if you could please", "if you would please", "if you could",
+                                              "if you would", "if you can", "if you", "if u could", "if u"))
+_PAST = {"went": "go", "drove": "drive", "headed": "head", "got": "get", "came": "come", "walked": "walk",
+         "moved": "move", "navigated": "navigate", "turned": "turn", "stopped": "stop", "backed": "back"}
+
+
+def _hedged(words: list[str], notes: list[str]) -> list[str]:
+    for head in _HEDGE_HEADS:
+        if tuple(words[:len(head)]) != head:
+            continue
+        k = len(head) + (words[len(head):len(head) + 1] == [","])
+        for tail in _HEDGE_IFS:
+            if tuple(words[k:k + len(tail)]) == tail and len(words) > k + len(tail):
+                rest = words[k + len(tail):]
+                rest = [_PAST.get(rest[0], rest[0]), *rest[1:]]
+                notes.append(f"read {' '.join(words[:k + len(tail)])!r} as a request")
+                return rest
+    return words
+
+
+# --- 'i need you in the kitchen': go there ---------------------------------------------------------
+_WANTERS = tuple(tuple(h.split()) for h in ("i need you", "we need you", "i want you", "we want you",
+                                            "i'd like you", "i would like you", "i need the robot",
+                                            "i want the robot"))
+_IN = (("over", "in"), ("over", "at"), ("in",), ("at",), ("over", "to"), ("down", "in"), ("up", "in"))
+
+
+def _wanted_somewhere(words: list[str], notes: list[str]) -> list[str]:
+    for who in _WANTERS:
+        if tuple(words[:len(who)]) != who:
+            continue
+        for prep in _IN:
+            k = len(who) + len(prep)
+            if tuple(words[len(who):k]) == prep and words[k:k + 1] and words[k] in DETERMINERS:
+                notes.append(f"read {' '.join(words[:k])!r} as 'go to'")
+                return ["go", "to", *words[k:]]
+    return words
+
+
+# --- 'set goal to the office' --------------------------------------------------------------------
+_GOAL_NOUNS = frozenset({"goal", "destination", "target", "waypoint", "navigation goal", "nav goal"})
+
+
+def _set_goal(words: list[str], notes: list[str]) -> list[str]:
+    if words[:1] != ["set"]:
+        return words
+    k = 1 + (words[1:2] in (["the"], ["your"], ["a"], ["my"], ["new"]))
+    k += words[k:k + 1] == ["new"]
+    n = 2 if " ".join(words[k:k + 2]) in _GOAL_NOUNS else 1 if words[k:k + 1] and words[k] in _GOAL_NOUNS else 0
+    if n and words[k + n:k + n + 1] in (["to"], ["as"], [":"], ["for"]) and len(words) > k + n + 1:
+        notes.append(f"read {' '.join(words[:k + n + 1])!r} as 'go to'")
+        return ["go", "to", *words[k + n + 1:]]
+    return words
+
+
+# --- texting and speech ----------------------------------------------------------------------------
+HOMOPHONES = {"read": "red", "blew": "blue"}  # colours' homophones a transcript writes
+
+
+def _texting(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
+    out: list[str] = []
+    for i, w in enumerate(words):
+        nxt = words[i + 1] if i + 1 < len(words) else None
+        new = w
+        if w == "2" and out and out[-1] in GOING and nxt is not None and (nxt in DETERMINERS | {"da"} or
+                                                                          _place_at(words, i + 1)):
+            new = "to"
+        elif w == "da" and nxt is not None and out:
+            new = "the"
+        elif w == "n" and out and nxt is not None and out[-1] != ",":
+            new = "and"
+        elif w in ("k", "kk") and (i == 0 or nxt is None):
+            new = "ok"
+        elif w in HOMOPHONES and out and out[-1] in DETERMINERS and nxt is not None and _class_at(words, i + 1, lexicon):
+            new = HOMOPHONES[w]
+        if new != w:
+            notes.append(f"read {w!r} as {new!r}")
+        out.append(new)
+    return out
+
+
+SPOKEN_ENDS = (("period",), ("full", "stop"), ("exclamation", "mark"), ("exclamation", "point"))
+THANKS = tuple(tuple(t.split()) for t in (
+    "thanks a lot", "thanks a bunch", "thanks a million", "thanks so much", "thanks very much", "thank you so much",
+    "thank you very much", "thank you kindly", "many thanks", "much appreciated", "cheers", "ta", "thanks",
+    "thank you", "thx", "ty"))
+
+
+def _ends(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
+    w = list(words)
+    changed = True
+    while changed and len(w) > 2:
+        changed = False
+        for end in SPOKEN_ENDS:
+            said = w[-len(end):]
+            if tuple(said) == end and w[-len(end) - 1] not in DETERMINERS and \
+                    (end == ("period",) or _goal_end(w[:-len(end)], lexicon)):
+                notes.append(f"read the spoken {' '.join(end)!r} as the end of the sentence")
+                w = w[:-len(end)]
+                changed = True
+                break
+        for end in THANKS:
+            if tuple(w[-len(end):]) == end and len(w) > len(end) + 1 and w[-len(end) - 1] not in ("say", "to"):
+                if len(end) > 1 or end[0] in ("cheers", "ta"):
+                    notes.append(f"left out {' '.join(end)!r} (politeness)")
+                w = w[:-len(end)]
+                while w and w[-1] == ",":
+                    w.pop()
+                changed = True
+                break
+    return w
+
+
+def _goal_end(words: list[str], lexicon: ClassLexicon) -> bool:
+    """Do ``words`` end in a class name ('the red cup') or a place ('the kitchen')?"""
+    return any(_class_at(words, i, lexicon) == len(words) - i or _place_at(words, i) == len(words) - i
+               for i in range(max(0, len(words) - 3), len(words)))
+
+
+# --- 'one of the laptops', 'the cup left of the laptop' --------------------------------------------
+def _one_of(words: list[str], notes: list[str]) -> list[str]:
+    out, i = [], 0
+    while i < len(words):
+        if words[i:i + 3] in (["one", "of", "the"], ["any", "of", "the"]) and out and out[-1] in ("to", "towards",
+                                                                                               "toward", "find", "reach"):
+            notes.append(f"read {' '.join(words[i:i + 3])!r} as 'the' (any one of them: the nearest)")
+            out.append("the")
+            i += 3
+            continue
+        out.append(words[i])
+        i += 1
+    return out
+
+
+def _side_of(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
+    out = []
+    for i, w in enumerate(words):
+        if w in ("left", "right") and words[i + 1:i + 2] == ["of"] and \
+                any(end == i for _, end, _, _ in lexicon.find(words[:i])):  # after a thing: 'the cup left of …'
+            notes.append(f"read {w + ' of'!r} as {'to the ' + w + ' of'!r}")
+            out += ["to", "the"]
+        out.append(w)
+    return out
+
+
+# --- 'go to the office instead', 'go to the office, not the lab' -----------------------------------
+_EXCLUDERS = ((",", "not"), ("not",), ("instead", "of"), ("rather", "than"), (",", "instead", "of"),
+              (",", "rather", "than"), ("and", "not"), (",", "and", "not"))
+
+
+def _replaced_goal(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
+    w = list(words)
+    if len(w) > 2 and w[-1] == "instead" and _goal_end(w[:-1] if w[-2] != "," else w[:-2], lexicon):
+        notes.append("read 'instead': the new goal replaces the old one")
+        w = w[:-2] if w[-2] == "," else w[:-1]
+    for ex in _EXCLUDERS:
+        for k in range(1, len(w) - len(ex)):
+            if tuple(w[k:k + len(ex)]) != ex:
+                continue
+            before = w[:k]
+            end = next((j for j in range(k + len(ex), len(w)) if w[j] in (",", "and", "then", "but")), len(w))
+            excluded = w[k + len(ex):end]
+            if excluded[:2] in (["going", "to"], ["driving", "to"], ["heading", "to"]):
+                excluded = excluded[1:]  # 'instead of going to the lab'
+            if excluded[:1] in (["to"], ["into"]):
+                excluded = excluded[1:]
+            if not _goal_end(before, lexicon) or excluded[:1] not in (["the"], ["a"], ["an"]):
+                continue
+            said = " ".join(x for x in w[k:end] if x != ",")
+            if not (_goal_end(excluded, lexicon) and _other_goal(before, excluded, lexicon)):  # 'the chair, not the red one': it narrows the goal
+                raise ParseError(f"cannot account for {said!r}: the robot cannot leave objects out of a description; "
+                                 f"say which one to go to (a colour, a place, 'the nearest …'); {rs.CAN_DO}",
+                                 rs.UNSUPPORTED_WORD, [said])
+            notes.append(f"read {said!r} as a goal it is not (left out)")
+            return before + w[end:]
+    return w
+
+
+def _other_goal(before: list[str], excluded: list[str], lexicon: ClassLexicon) -> bool:
+    """Is ``excluded`` a place, or an object of another class than every class ``before`` names?"""
+    if any(_place_at(excluded, i) for i in range(len(excluded))):
+        return True
+    theirs = {c for _, _, c, _ in lexicon.find(excluded)}
+    ours = {c for _, _, c, _ in lexicon.find(before)}
+    return bool(theirs) and not theirs & ours and bool(ours or any(_place_at(before, i) for i in range(len(before))))
+
+
+def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[str], list[str]]:
+    """``words`` with each idiom above read as the phrase the grammar knows, and a note for each."""
+    lexicon = lexicon or ClassLexicon.load()
+    notes: list[str] = []
+    w = _texting(list(words), notes, lexicon)
+    w = _ends(w, notes, lexicon)
+    for step in (_hedged, _wanted_somewhere, _set_goal, _one_of):
+        w = step(w, notes)
+    w = _side_of(w, notes, lexicon)
+    w = _replaced_goal(w, notes, lexicon)
+    return w, notes

@@ -1,0 +1,139 @@
+"""The third blind check (corpus/commands/blind3.jsonl) and blind2's unclear refusals: people's idioms
+for a trip (nlu_server/idioms.py), a motion said twice, a side corrected, alternatives, pointing,
+statements, and nouns known only inside a class's name — each grounded where its meaning is certain,
+else refused with the code and the words it cannot account for."""
+import pytest
+
+from nlu_server import reasons as rs
+from nlu_server.idioms import idioms
+from nlu_server.nlu import name_fragments
+from tests.test_nlu_blind2 import goals
+from tests.test_nlu_boundary import nlu  # noqa: F401 (the NLU as a fixture)
+from tests.test_nlu_boundary import site1 as site1_full  # noqa: F401 (site 1, its world and places)
+
+
+@pytest.fixture(scope="module")
+def site1(site1_full):
+    _, world, places = site1_full
+    return world, places
+
+
+def refusal(nlu, site, text):
+    world, places = site
+    r = nlu.understand(text, world, places)
+    assert r["command"] is None, f"{text!r} gave {r['command']}"
+    return r["code"], r["no_match"]
+
+
+@pytest.mark.parametrize("text, want", [
+    # hedges and wishes are requests (they were refused as a condition or a statement)
+    ("it would be great if you could go to the red chair", ["s1_chair_10"]),
+    ("i'd appreciate it if you went to the lab", ["laboratory"]),
+    ("I need you in the kitchen", ["kitchen"]),
+    ("we want you at the office", ["office"]),
+    # jargon
+    ("set goal to the office", ["office"]),
+    ("set your destination as the lab", ["laboratory"]),
+    # texting and transcripts
+    ("plz go 2 the office", ["office"]),
+    ("u go to da lab k", ["laboratory"]),
+    ("go to the kitchen n then the office", ["kitchen", "office"]),
+    ("go to the kitchen period", ["kitchen"]),
+    ("go to the read cup", ["s1_cup_07"]),
+    ("go to the blew chair", ["s1_chair_11"]),
+    # politeness at the end
+    ("hey buddy, would you mind heading over to the office for me? thanks a lot", ["office"]),
+    ("go to the office thank you very much", ["office"]),
+    # one of several: the documented policy for 'the X' (the nearest)
+    ("go to one of the laptops", ["s1_laptop_34"]),
+    # a goal replaced: the excluded one is a place or an object of another class
+    ("go to the office, not the lab", ["office"]),
+    ("go to the office instead", ["office"]),
+    ("go to the kitchen rather than the office", ["kitchen"]),
+    ("go to the office instead of going to the lab", ["office"]),
+    ("go to the office, not the lab, then the kitchen", ["office", "kitchen"]),
+    ("go to the red cup, not the blue chair", ["s1_cup_07"]),
+])
+def test_an_idiom_is_the_trip_asked(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+@pytest.mark.parametrize("text, code, word", [
+    ("go to the chair, not the red one", rs.UNSUPPORTED_WORD, "not the red one"),  # narrows the goal: no symbol
+    ("go to the cup instead of the red cup", rs.UNSUPPORTED_WORD, "instead of the red cup"),
+    ("go to the cup left of the laptop", rs.AMBIGUOUS, "laptop"),  # 3 laptops ('left' was 'not a known relation')
+    ("go to the office or the lab", rs.AMBIGUOUS, "or"),  # was unknown_word 'or' 'not an object class'
+    ("go to the red or blue cup", rs.AMBIGUOUS, "or"),
+    ("turn left or right", rs.AMBIGUOUS, "or"),
+    ("thanks a lot", rs.NOT_A_COMMAND, "thanks a lot"),  # was unsupported_action 'thanks'
+    ("go over there", rs.AMBIGUOUS, "there"),  # was not_a_command without naming 'there'
+    ("the meeting starts at noon", rs.NOT_A_COMMAND, "statement"),  # was unknown_word 'starts', 'noon'
+    ("the printer needs the paper", rs.NOT_A_COMMAND, "statement"),
+    ("spin around twice", rs.UNACCOUNTED, "more than once"),  # half turns or full spins? never a guess
+    ("go forward 3 m twice", rs.OUT_OF_BOUNDS, "at most"),  # the repeat counts against the bound
+    ("go to the lab twice", rs.UNKNOWN_WORD, "twice"),  # a trip said twice stays refused
+    ("go to the office, no kitchen", rs.UNACCOUNTED, "no"),  # what does it replace? (unchanged)
+])
+def test_a_refusal_names_what_it_cannot_account_for(nlu, site1, text, code, word):
+    got, why = refusal(nlu, site1, text)
+    assert got == code, why
+    assert word in why.lower()
+
+
+@pytest.mark.parametrize("text, want", [
+    ("turn left twice", 180.0), ("turn right twice", -180.0), ("turn left 90 degrees twice", 180.0),
+    ("turn left three times", 270.0), ("turn left, I mean right", -90.0), ("turn right, no wait, left", 90.0),
+])
+def test_a_turn_said_twice_or_corrected(nlu, site1, text, want):
+    world, places = site1
+    cmd = nlu.understand(text, world, places)["command"]
+    assert cmd == {"action": "turn", "angle_deg": want}
+
+
+def test_a_move_said_twice_goes_twice_as_far(nlu, site1):
+    world, places = site1
+    assert nlu.understand("go forward 1 m twice", world, places)["command"] == {"action": "move", "distance_m": 2.0}
+
+
+@pytest.mark.parametrize("text, word", [
+    ("go to the kitchen lights", "lights"),  # drove to the kitchen: 'lights' is known only in 'traffic lights'
+    ("go to the kitchen sign", "sign"),
+    ("go to the office computer", "computer"),
+    ("go to the kitchen pot", "pot"),
+])
+def test_a_noun_known_only_inside_a_class_name_is_never_dropped(nlu, site1, text, word):
+    code, why = refusal(nlu, site1, text)
+    assert code == rs.UNKNOWN_WORD and word in why
+
+
+@pytest.mark.parametrize("text, want", [
+    ("go to the coffee cup", "cup"), ("go to the computer chair", "chair"), ("go to the computer monitor", "monitor"),
+])
+def test_a_name_part_before_a_class_still_names_that_class(nlu, site1, text, want):
+    world, places = site1
+    cmd = nlu.understand(text, world, places)["command"]
+    assert cmd["target"]["cls"] == want
+
+
+def test_name_fragments_of_leaves():
+    assert name_fragments([("DT", "the"), ("NN", "kitchen"), ("NNS", "lights")]) == ["lights"]
+    assert name_fragments([("DT", "the"), ("NN", "traffic"), ("NN", "light")]) == []
+    assert name_fragments([("DT", "the"), ("NN", "dining"), ("NN", "table")]) == []
+
+
+def test_idioms_words_and_notes():
+    words, notes = idioms("it would be great if you could go to the red chair".split())
+    assert words == "go to the red chair".split()
+    assert notes == ["read 'it would be great if you could' as a request"]
+    words, notes = idioms("go to the office , not the lab".split())
+    assert words == "go to the office".split() and "not the lab" in notes[0]
+    assert idioms("go to the cup".split()) == ("go to the cup".split(), [])
+    assert idioms("read the book".split())[0] == "read the book".split()  # a verb stays a verb
+    assert idioms("go 2 m forward".split())[0] == "go 2 m forward".split()  # a count stays a count
+
+
+def test_a_hedge_keeps_what_it_asks_refused(nlu, site1):
+    code, why = refusal(nlu, site1, "it would be great if you could bring me a cup")
+    assert code == rs.UNSUPPORTED_ACTION and "bring" in why
+    code, _ = refusal(nlu, site1, "it would be great if you could not go to the kitchen")
+    assert code == rs.NEGATION
