@@ -3,7 +3,8 @@ does (third blind check). Each rewrite is one whose meaning is certain, and each
 
 - **hedged requests**: "it would be great if you could go to X", "i'd appreciate it if you went to
   X" ask for the trip, they set no condition ("if" would otherwise be refused as one);
-- **wanting the robot somewhere**: "i need you in the kitchen", "we want you at the lab" is "go to …";
+- **wanting the robot somewhere**: "i need you in the kitchen", "we want you at the lab", "i need you to
+  be in the office" is "go to …";
 - **robot jargon**: "set goal to the office", "set your destination as the lab" is "go to …";
 - **texting**: "go 2 the office" ('2' between a verb of going and a goal is 'to'), "da" ('the'), "n"
   ('and' between words), "k" / "kk" ('ok', a filler at either end);
@@ -68,7 +69,8 @@ def _hedged(words: list[str], notes: list[str]) -> list[str]:
 _WANTERS = tuple(tuple(h.split()) for h in ("i need you", "we need you", "i want you", "we want you",
                                             "i'd like you", "i would like you", "i need the robot",
                                             "i want the robot"))
-_IN = (("over", "in"), ("over", "at"), ("in",), ("at",), ("over", "to"), ("down", "in"), ("up", "in"))
+_IN = tuple((*be, *p) for be in ((), ("to", "be")) for p in (("over", "in"), ("over", "at"), ("in",), ("at",),
+                                                               ("down", "in"), ("up", "in")))
 
 
 def _wanted_somewhere(words: list[str], notes: list[str]) -> list[str]:
@@ -210,6 +212,8 @@ def _replaced_goal(words: list[str], notes: list[str], lexicon: ClassLexicon) ->
                 excluded = excluded[1:]  # 'instead of going to the lab'
             if excluded[:1] in (["to"], ["into"]):
                 excluded = excluded[1:]
+            while excluded and excluded[-1] in ("please", "now", "thanks", "pls", "plz"):
+                excluded = excluded[:-1]
             if not _goal_end(before, lexicon) or excluded[:1] not in (["the"], ["a"], ["an"]):
                 continue
             said = " ".join(x for x in w[k:end] if x != ",")

@@ -31,6 +31,7 @@ def refusal(nlu, site, text):
     ("i'd appreciate it if you went to the lab", ["laboratory"]),
     ("I need you in the kitchen", ["kitchen"]),
     ("we want you at the office", ["office"]),
+    ("i need you to be in the kitchen", ["kitchen"]),
     # jargon
     ("set goal to the office", ["office"]),
     ("set your destination as the lab", ["laboratory"]),
@@ -51,6 +52,7 @@ def refusal(nlu, site, text):
     ("go to the office instead", ["office"]),
     ("go to the kitchen rather than the office", ["kitchen"]),
     ("go to the office instead of going to the lab", ["office"]),
+    ("go to the office instead of the kitchen please", ["office"]),  # (was 'cannot leave objects out')
     ("go to the office, not the lab, then the kitchen", ["office", "kitchen"]),
     ("go to the red cup, not the blue chair", ["s1_cup_07"]),
 ])
