@@ -124,14 +124,14 @@ def test_name_fragments_of_leaves():
 
 
 def test_idioms_words_and_notes():
-    words, notes = idioms("it would be great if you could go to the red chair".split())
-    assert words == "go to the red chair".split()
+    words, notes = idioms(["it", "would", "be", "great", "if", "you", "could", "go", "to", "the", "red", "chair"])
+    assert words == ["go", "to", "the", "red", "chair"]
     assert notes == ["read 'it would be great if you could' as a request"]
-    words, notes = idioms("go to the office , not the lab".split())
-    assert words == "go to the office".split() and "not the lab" in notes[0]
-    assert idioms("go to the cup".split()) == ("go to the cup".split(), [])
-    assert idioms("read the book".split())[0] == "read the book".split()  # a verb stays a verb
-    assert idioms("go 2 m forward".split())[0] == "go 2 m forward".split()  # a count stays a count
+    words, notes = idioms(["go", "to", "the", "office", ",", "not", "the", "lab"])
+    assert words == ["go", "to", "the", "office"] and "not the lab" in notes[0]
+    assert idioms(["go", "to", "the", "cup"]) == (["go", "to", "the", "cup"], [])
+    assert idioms(["read", "the", "book"])[0] == ["read", "the", "book"]  # a verb stays a verb
+    assert idioms(["go", "2", "m", "forward"])[0] == ["go", "2", "m", "forward"]  # a count stays a count
 
 
 def test_a_hedge_keeps_what_it_asks_refused(nlu, site1):
