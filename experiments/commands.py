@@ -39,7 +39,7 @@ from shared.site import load_site, site_path
 from shared.world import WorldModel, true_world
 
 COMMANDS_DIR = Path(__file__).resolve().parent.parent / "corpus" / "commands"
-SETS = ("tune", "heldout", "blind", "open", "blind2")
+SETS = ("tune", "heldout", "blind", "open", "blind2", "blind3")
 OUTCOMES = ("right ground", "right refusal", "wrong command", "unclear refusal")
 
 

@@ -116,7 +116,9 @@ _PARTICLE_ACTIONS = {("come", "with"): "come with anyone", ("go", "with"): "go w
                      ("go", "out"): "go out", ("go", "outside"): "go outside", ("go", "up"): "go up stairs",
                      ("go", "down"): "go down stairs", ("go", "upstairs"): "go upstairs",
                      ("go", "downstairs"): "go downstairs", ("take", "a"): "take pictures or things",
-                     ("come", "and"): "come and do things"}
+                     ("come", "and"): "come and do things", ("hold", "on"): "wait (to stop, say 'stop')",
+                     ("hold", "up"): "wait (to stop, say 'stop')", ("hold", "it"): "wait (to stop, say 'stop')",
+                     ("hang", "on"): "wait (to stop, say 'stop')"}
 WH = frozenset({"where", "where's", "what", "what's", "which", "who", "who's", "whose", "how", "how's", "why",
                 "when", "whom"})
 AUX = frozenset({"is", "are", "was", "were", "do", "does", "did", "have", "has", "had", "am", "isn't", "aren't",
@@ -475,7 +477,9 @@ def account(words: list[str], text: str = "", known=None) -> Account:
     first = opening[0] if opening else words[0]
     polite = first in MODAL_YOU and opening[1:2] == ["you"] and len(opening) > 2
     asks = polite and opening[2] in QUESTION_VERBS - {"find", "show"}  # 'can you see the cup'
-    if first in WH or first in AUX or asks or (text.strip().endswith("?") and not polite):
+    negated = opening[:2] == ["do", "not"] or (  # 'do not go to the lab': a negation; 'do a 180': no question
+        first in ("do", "does", "did") and opening[1:2] in (["a"], ["an"], ["some"], ["something"], ["this"]))
+    if first in WH or (first in AUX and not negated) or asks or (text.strip().endswith("?") and not polite):
         raise _refuse(rs.NOT_A_COMMAND, f"{text!r} is a question, not a command: the robot does not move (it "
                                         f"answers where-questions: 'where is the red cup'); {rs.CAN_DO}")
     _choice_between_goals(words)
@@ -694,6 +698,10 @@ def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
     if head in NAV_VERBS | MOTION_VERBS and _is_motion(head, rest):
         motions.append(_motion(head, rest, said))
         return "motion"
+    somewhere = [w for w in rest if w in ("anywhere", "somewhere", "everywhere", "elsewhere")]
+    if head in NAV_VERBS and somewhere:  # 'go anywhere but the kitchen': no one goal
+        raise _refuse(rs.AMBIGUOUS, f"cannot account for {somewhere[0]!r} in {said!r}: no one place or object to "
+                                    f"go to; name it ('go to the office'); {rs.CAN_DO}", somewhere[0])
     if head in NAV_VERBS and "there" in rest and set(rest) <= {"there", "over", "right", "please", "now", "up"}:
         raise _refuse(rs.AMBIGUOUS, f"{said!r}: I cannot see where 'there' is (where you point or look); name a "
                                     f"place or an object to go to; {rs.CAN_DO}", "there")

@@ -11,6 +11,13 @@ does (third blind check). Each rewrite is one whose meaning is certain, and each
 - **speech transcripts**: a spoken "period" (or "full stop" after a goal) at the very end is
   punctuation; a colour's homophone between a determiner and a noun is the colour ("the read cup",
   "the blew chair": a verb cannot stand there);
+- **a request asked as a question**: "is it possible for you to go to X", "do you think you could …";
+- **cancelling**: "never mind", "forget it" is "cancel" (a stop); "never mind, go to X" the new command;
+- **steps taken**: "take two steps back" is "move two steps back", "scoot forward" "move forward";
+  "find me a chair" is "go to a chair";
+- **a goal refused, then another**: "don't go to the lab, go to the office" is the office (the lab a
+  goal it is not, as below);
+- **goals alone in a row**: "lab then office", "kitchen, then storage" is a plan of those goals;
 - **thanks at the end**: "…, thanks a lot", "thank you very much" is politeness;
 - **one of several**: "go to one of the laptops" is going to a laptop, which one left to the robot
   (the documented policy for "the X": the nearest);
@@ -27,14 +34,18 @@ does (third blind check). Each rewrite is one whose meaning is certain, and each
 from __future__ import annotations
 
 from nlu_server import reasons as rs
+from nlu_server.accountant import MOTION_VERBS, NAV_VERBS, STOP_VERBS, UNSUPPORTED
 from nlu_server.class_lexicon import ClassLexicon
+from nlu_server.generator import PLACES
 from nlu_server.parser import ParseError
 from nlu_server.rewrites import class_at as _class_at
 from nlu_server.rewrites import place_at as _place_at
 
+PLACE_LABELS = {tuple(n): label for label, names in PLACES.items() for n in names}
 DETERMINERS = frozenset({"the", "a", "an", "my", "your", "our", "this", "that"})
 GOING = frozenset({"go", "drive", "head", "get", "come", "walk", "navigate", "travel", "proceed", "roll", "move",
                    "run", "hurry", "rush", "return"})
+ASKABLE = NAV_VERBS | MOTION_VERBS | STOP_VERBS | frozenset(UNSUPPORTED)  # verbs a request may ask
 
 # --- hedged requests: '<hedge> if you could <request>' is the request ---------------------------
 _PRAISE = ("great", "nice", "lovely", "good", "helpful", "awesome", "wonderful", "perfect", "cool", "brilliant",
@@ -47,11 +58,19 @@ _HEDGE_HEADS = tuple(tuple(h.split()) for h in (
         "i'd like it"]))
 _HEDGE_IFS = tuple(tuple(h.split()) for h in ("if you could please", "if you would please", "if you could",
                                               "if you would", "if you can", "if you", "if u could", "if u"))
+_ASKS = tuple(tuple(h.split()) for h in (  # a request asked as a question: 'is it possible for you to go to …'
+    "is it possible for you to", "would it be possible for you to", "would it be possible to", "is it possible to",
+    "is there any way you could", "is there any chance you could", "do you think you could", "do you think you can",
+    "any chance you could", "any chance you can"))
 _PAST = {"went": "go", "drove": "drive", "headed": "head", "got": "get", "came": "come", "walked": "walk",
          "moved": "move", "navigated": "navigate", "turned": "turn", "stopped": "stop", "backed": "back"}
 
 
 def _hedged(words: list[str], notes: list[str]) -> list[str]:
+    for ask in _ASKS:
+        if tuple(words[:len(ask)]) == ask and len(words) > len(ask) + 1 and words[len(ask)] in ASKABLE:
+            notes.append(f"read {' '.join(ask)!r} as a request")
+            return words[len(ask):]
     for head in _HEDGE_HEADS:
         if tuple(words[:len(head)]) != head:
             continue
@@ -82,6 +101,74 @@ def _wanted_somewhere(words: list[str], notes: list[str]) -> list[str]:
             if tuple(words[len(who):k]) == prep and words[k:k + 1] and words[k] in DETERMINERS:
                 notes.append(f"read {' '.join(words[:k])!r} as 'go to'")
                 return ["go", "to", *words[k:]]
+    return words
+
+
+# --- whole phrases: 'never mind', 'take two steps back', 'find me a chair' -------------------------
+_CANCELS = tuple(tuple(c.split()) for c in ("never mind", "nevermind", "forget it", "forget that",
+                                            "forget about it"))
+_FILLERS = frozenset({"oh", "ok", "okay", "robot", "please", "pls", "hey", ",", "then", "actually", "just"})
+STEPS = frozenset({"step", "steps"})
+SCOOTS = frozenset({"scoot", "creep", "shuffle", "budge"})
+
+
+def _phrases(words: list[str], notes: list[str]) -> list[str]:
+    core = [w for w in words if w not in _FILLERS]
+    if tuple(core) in _CANCELS:  # 'never mind': cancel what it was asked
+        notes.append(f"read {' '.join(core)!r} as 'cancel'")
+        return ["cancel"]
+    for c in _CANCELS:  # 'never mind, go to the lab': the new command
+        if tuple(words[:len(c)]) == c and words[len(c):len(c) + 1] == [","] and len(words) > len(c) + 2:
+            notes.append(f"read {' '.join(c)!r} as dropping what came before")
+            words = words[len(c) + 1:]
+            break
+    w = list(words)
+    for i in range(len(w) - 1):  # 'scoot forward a little': a move
+        if w[i] in SCOOTS and w[i + 1] in ("forward", "forwards", "ahead", "back", "backward", "backwards") and \
+                (i == 0 or w[i - 1] in _FILLERS | {"you", "and", "then"}):
+            notes.append(f"read {w[i]!r} as 'move'")
+            w[i] = "move"
+    for i in range(len(w) - 2):
+        if w[i] == "take" and any(x in STEPS for x in w[i + 1:i + 4]):  # 'take two steps back': a move of steps
+            notes.append(f"read {' '.join(w[i:i + 2])!r} as 'move {w[i + 1]}'")
+            w[i] = "move"
+            break
+    for i in range(len(w) - 1):  # 'find me a chair' (the parser reads 'a' as 'to'): going to one
+        if "where" in w or (i and w[i - 1] in ("i", "we", "they", "to")):
+            break  # 'where would i find a laptop': a question
+        if w[i] == "find" and w[i + 1:i + 3] in (["me", "a"], ["us", "a"], ["me", "an"], ["us", "an"]):
+            notes.append(f"read {' '.join(w[i:i + 2])!r} as 'go to'")
+            w[i:i + 2] = ["go", "to"]
+            break
+        if w[i] == "find" and w[i + 1] in ("a", "an"):
+            notes.append("read 'find' as 'go to'")
+            w[i:i + 1] = ["go", "to"]
+            break
+    return w
+
+
+# --- 'don't go to the lab, go to the office': the goal is the office --------------------------------
+_NEGATIONS = (("don't",), ("do", "not"), ("dont",), ("never",))
+
+
+def _negated_then_goal(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
+    for neg in _NEGATIONS:
+        if tuple(words[:len(neg)]) != neg or words[len(neg):len(neg) + 1] == [] or words[len(neg)] not in GOING:
+            continue
+        cut = next((j for j, x in enumerate(words) if x in (",", "but", ";")), None)
+        if cut is None:
+            return words
+        rest = words[cut:]
+        while rest and rest[0] in (",", "but", ";", "instead", "just", "please"):
+            rest = rest[1:]
+        if not rest or rest[0] not in GOING or "to" not in rest[:3]:
+            return words
+        excluded = [x for x in words[len(neg) + 1:cut] if x not in ("to", "into", "in")]
+        if rest[-1:] == ["instead"]:
+            rest = rest[:-1]
+        if _goal_end(excluded, lexicon) and _goal_end(rest, lexicon) and _other_goal(rest, excluded, lexicon):
+            notes.append(f"read {' '.join(words[:cut])!r} as a goal it is not (left out)")
+            return rest
     return words
 
 
@@ -218,21 +305,65 @@ def _replaced_goal(words: list[str], notes: list[str], lexicon: ClassLexicon) ->
                 continue
             said = " ".join(x for x in w[k:end] if x != ",")
             if not (_goal_end(excluded, lexicon) and _other_goal(before, excluded, lexicon)):  # 'the chair, not the red one': it narrows the goal
-                raise ParseError(f"cannot account for {said!r}: the robot cannot leave objects out of a description; "
-                                 f"say which one to go to (a colour, a place, 'the nearest …'); {rs.CAN_DO}",
+                raise ParseError(f"cannot account for {said!r}: the robot cannot leave things out of its goal (it would "
+                                 f"narrow or contradict it); say which one to go to (a colour, a place, 'the "
+                                 f"nearest …'); {rs.CAN_DO}",
                                  rs.UNSUPPORTED_WORD, [said])
             notes.append(f"read {said!r} as a goal it is not (left out)")
             return before + w[end:]
     return w
 
 
+def _places(words: list[str]) -> set[str]:
+    """The site places (labels) a word sequence names ('the lab' → {'laboratory'})."""
+    out, i = set(), 0
+    while i < len(words):
+        n = _place_at(words, i)
+        if n:
+            out.add(PLACE_LABELS[tuple(words[i:i + n])])
+        i += n or 1
+    return out
+
+
 def _other_goal(before: list[str], excluded: list[str], lexicon: ClassLexicon) -> bool:
-    """Is ``excluded`` a place, or an object of another class than every class ``before`` names?"""
-    if any(_place_at(excluded, i) for i in range(len(excluded))):
-        return True
+    """Is ``excluded`` another goal than ``before``'s: a place ``before`` does not name, or an object of
+    another class than every class ``before`` names (never the same place or class: 'the chair, not
+    the red one', 'don't go to the kitchen, go to the kitchen')?"""
+    ours_p, theirs_p = _places(before), _places(excluded)
     theirs = {c for _, _, c, _ in lexicon.find(excluded)}
     ours = {c for _, _, c, _ in lexicon.find(before)}
-    return bool(theirs) and not theirs & ours and bool(ours or any(_place_at(before, i) for i in range(len(before))))
+    if theirs_p & ours_p or theirs & ours:
+        return False
+    if theirs_p:
+        return bool(ours_p or ours)
+    return bool(theirs) and bool(ours or ours_p)
+
+
+_LINKS = frozenset({"then", "and", ","})
+
+
+def _bare_goals(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
+    """'lab then office', 'kitchen, then storage': goals alone, one after another (a plan)."""
+    segments, cur = [], []
+    for w in words:
+        if w in _LINKS:
+            if cur:
+                segments.append(cur)
+            cur = []
+        else:
+            cur.append(w)
+    segments.append(cur)
+    if len(segments) < 2 or "then" not in words or any(not seg for seg in segments):
+        return words
+    for seg in segments:
+        body = seg[1:] if seg[0] == "the" else seg
+        if not (_place_at(body, 0) == len(body) or _class_at(body, 0, lexicon) == len(body)):
+            return words
+    out: list[str] = []
+    for seg in segments:
+        out += (["then"] if out else []) + ["go", "to"] + ([] if seg[0] == "the" else ["the"]) + seg
+    notes.append(f"read {' '.join(words)!r} as a plan: {' '.join(out)!r}")
+    return out
 
 
 def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[str], list[str]]:
@@ -241,8 +372,10 @@ def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[
     notes: list[str] = []
     w = _texting(list(words), notes, lexicon)
     w = _ends(w, notes, lexicon)
-    for step in (_hedged, _wanted_somewhere, _set_goal, _one_of):
+    for step in (_hedged, _wanted_somewhere, _set_goal, _one_of, _phrases):
         w = step(w, notes)
+    w = _negated_then_goal(w, notes, lexicon)
+    w = _bare_goals(w, notes, lexicon)
     w = _side_of(w, notes, lexicon)
     w = _replaced_goal(w, notes, lexicon)
     return w, notes

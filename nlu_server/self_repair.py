@@ -39,6 +39,8 @@ def _marker_at(words: list[str], k: int) -> int:
             return len(m)
     if words[k] == "no" and k > 0 and (words[k - 1] == "," or words[k - 1] in HESITATIONS):
         return 1
+    if words[k] == "actually" and words[k + 1:k + 2] and words[k + 1] in {","} | STARTS:
+        return 1  # 'go to the office... actually, the lobby'
     return 0
 
 

@@ -74,3 +74,10 @@ def test_the_open_world_set_gets_no_wrong_command_and_no_unclear_refusal(nlu):
     assert r["numbers"]["commands_not_asked_for"] == 0
     same, trips = map(int, run_commands("blind2", nlu=nlu)["numbers"]["same_command_under_of_ap"].split("/"))
     assert same == trips  # a plan whose object step names no place fetches every place under OF+AP
+
+
+def test_the_third_blind_set_gets_no_wrong_command(nlu):
+    r = run_commands("blind3", nlu=nlu)
+    assert len(load_commands("blind3")) >= 60
+    assert r["numbers"]["commands_not_asked_for"] == 0, [x for x in r["rows"] if x["outcome"] == "wrong command"]
+    assert r["sets"]["blind3"]["total"]["unclear refusal"] <= 6  # the policy lines: 'do a 180', "don't move", 'hold on'

@@ -139,3 +139,48 @@ def test_a_hedge_keeps_what_it_asks_refused(nlu, site1):
     assert code == rs.UNSUPPORTED_ACTION and "bring" in why
     code, _ = refusal(nlu, site1, "it would be great if you could not go to the kitchen")
     assert code == rs.NEGATION
+
+
+# --- blind3's first run (corpus/commands/blind3.jsonl): its unclear refusals --------------------------
+@pytest.mark.parametrize("text, want", [
+    ("is it possible for you to go to the lab", ["laboratory"]),  # was 'a question'
+    ("do you think you could turn left", ["turn"]),
+    ("lab then office", ["laboratory", "office"]),  # was 'could not parse'
+    ("kitchen, then storage", ["kitchen", "storage"]),
+    ("the cup then the chair", ["s1_cup_09", "s1_chair_10"]),
+    ("find me a chair", ["s1_chair_32"]),  # was 'ambiguous: 7 chair' (the parser read 'a' as 'to')
+    ("can you find me a chair", ["s1_chair_32"]),
+    ("take two steps back", ["move"]),  # was 'I cannot take or carry things'
+    ("scoot forward a little", ["move"]),  # was '4 of 4 words are unknown'
+    ("never mind", ["stop"]),  # was 'negated instructions' ('never')
+    ("never mind, go to the kitchen", ["kitchen"]),
+    ("go to the office... actually, the lab", ["laboratory"]),  # a bare 'actually' before a goal corrects it
+    ("don't go to the lab, go to the office", ["office"]),  # was a negation refusal
+    ("never go to the lab, but go to the office instead", ["office"]),
+])
+def test_blind3_groundable(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+def test_blind3_motions_have_their_amount(nlu, site1):
+    world, places = site1
+    assert nlu.understand("take two steps back", world, places)["command"]["distance_m"] == -1.0
+    assert nlu.understand("scoot forward a little", world, places)["command"]["distance_m"] == 0.5
+
+
+@pytest.mark.parametrize("text, code, word", [
+    ("don't go to the kitchen, go to the kitchen", rs.NEGATION, "don't"),  # the same goal: never a trip
+    ("go to the kitchen, not the kitchen", rs.UNSUPPORTED_WORD, "not the kitchen"),
+    ("go to the laboratory, not the lab", rs.UNSUPPORTED_WORD, "not the lab"),
+    ("go anywhere but the kitchen", rs.AMBIGUOUS, "anywhere"),  # was unknown_word 'anywhere', 'but'
+    ("hold on", rs.UNSUPPORTED_ACTION, "wait"),  # was 'I cannot hold things'
+    ("do a 180", rs.UNSUPPORTED_ACTION, "do"),  # was 'a question' (held out: refused)
+    ("do not go to the lab", rs.NEGATION, "not"),  # was 'a question'
+    ("is it possible for you to bring me a cup", rs.UNSUPPORTED_ACTION, "bring"),
+    ("where would i find a laptop", rs.NOT_A_COMMAND, "laptop"),  # still a question, answered
+    ("don't move", rs.NEGATION, "don't"),  # held out as a refusal: unchanged
+])
+def test_blind3_refusals(nlu, site1, text, code, word):
+    got, why = refusal(nlu, site1, text)
+    assert got == code, why
+    assert word in why.lower()
