@@ -417,7 +417,7 @@ def _is_motion(head: str, rest: list[str]) -> bool:
         return True
     if head in ("go", "move", "drive", "walk", "roll", "head", "run", "continue") and rest:
         return rest[0] in FORWARD | BACKWARD | {"left", "right"} or (
-            _number(rest, 0) is not None and any(w in FORWARD | BACKWARD for w in rest))
+            _number(rest, 0) is not None and any(w in FORWARD | BACKWARD | {"left", "right"} for w in rest))
     return False
 
 
@@ -572,8 +572,11 @@ def _alternatives(words: list[str], text: str) -> None:
     choose between alternatives (no model has a symbol for 'or'); 'go forward 2 m or so' is an amount."""
     for k, w in enumerate(words):
         if w == "or" and 0 < k < len(words) - 1 and words[k + 1] not in ("so", "something"):
+            start = max((i + 1 for i in range(k) if words[i] in DIRECTIONAL | CLAUSE_BREAKS | NAV_VERBS | MOTION_VERBS),
+                        default=0)
+            end = next((i for i in range(k + 1, len(words)) if words[i] in CLAUSE_BREAKS), len(words))
             raise _refuse(rs.AMBIGUOUS, f"cannot account for 'or' in {' '.join(words)!r}: a choice between "
-                                        f"{' '.join(words[max(0, k - 2):k])!r} and {' '.join(words[k + 1:k + 3])!r} "
+                                        f"{' '.join(words[start:k])!r} and {' '.join(words[k + 1:end])!r} "
                                         f"that the robot does not make; say which one; {rs.CAN_DO}", "or")
 
 

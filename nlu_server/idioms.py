@@ -36,11 +36,12 @@ from __future__ import annotations
 from nlu_server import reasons as rs
 from nlu_server.accountant import MOTION_VERBS, NAV_VERBS, STOP_VERBS, UNSUPPORTED
 from nlu_server.class_lexicon import ClassLexicon
-from nlu_server.generator import PLACES
+from nlu_server.generator import COLOR_WORDS, PLACES
 from nlu_server.parser import ParseError
 from nlu_server.rewrites import class_at as _class_at
 from nlu_server.rewrites import place_at as _place_at
 
+COLOUR_WORDS = frozenset(w for names in COLOR_WORDS.values() for w in names)
 PLACE_LABELS = {tuple(n): label for label, names in PLACES.items() for n in names}
 DETERMINERS = frozenset({"the", "a", "an", "my", "your", "our", "this", "that"})
 GOING = frozenset({"go", "drive", "head", "get", "come", "walk", "navigate", "travel", "proceed", "roll", "move",
@@ -68,7 +69,7 @@ _PAST = {"went": "go", "drove": "drive", "headed": "head", "got": "get", "came":
 
 def _hedged(words: list[str], notes: list[str]) -> list[str]:
     for ask in _ASKS:
-        if tuple(words[:len(ask)]) == ask and len(words) > len(ask) + 1 and words[len(ask)] in ASKABLE:
+        if tuple(words[:len(ask)]) == ask and len(words) > len(ask) and words[len(ask)] in ASKABLE:
             notes.append(f"read {' '.join(ask)!r} as a request")
             return words[len(ask):]
     for head in _HEDGE_HEADS:
@@ -357,6 +358,8 @@ def _bare_goals(words: list[str], notes: list[str], lexicon: ClassLexicon) -> li
         return words
     for seg in segments:
         body = seg[1:] if seg[0] == "the" else seg
+        if body[:1] and body[0] in COLOUR_WORDS and _class_at(body, 1, lexicon) == len(body) - 1:
+            continue  # 'red cup then blue cup'
         if not (_place_at(body, 0) == len(body) or _class_at(body, 0, lexicon) == len(body)):
             return words
     out: list[str] = []

@@ -148,11 +148,14 @@ def test_a_hedge_keeps_what_it_asks_refused(nlu, site1):
     ("lab then office", ["laboratory", "office"]),  # was 'could not parse'
     ("kitchen, then storage", ["kitchen", "storage"]),
     ("the cup then the chair", ["s1_cup_09", "s1_chair_10"]),
+    ("red cup then blue cup", ["s1_cup_07", "s1_cup_08"]),  # (the blue cup nearest the red one)
+    ("the red cup then the kitchen", ["s1_cup_07", "kitchen"]),
     ("find me a chair", ["s1_chair_32"]),  # was 'ambiguous: 7 chair' (the parser read 'a' as 'to')
     ("can you find me a chair", ["s1_chair_32"]),
     ("take two steps back", ["move"]),  # was 'I cannot take or carry things'
     ("scoot forward a little", ["move"]),  # was '4 of 4 words are unknown'
     ("never mind", ["stop"]),  # was 'negated instructions' ('never')
+    ("is it possible for you to stop", ["stop"]),
     ("never mind, go to the kitchen", ["kitchen"]),
     ("go to the office... actually, the lab", ["laboratory"]),  # a bare 'actually' before a goal corrects it
     ("don't go to the lab, go to the office", ["office"]),  # was a negation refusal
@@ -179,6 +182,9 @@ def test_blind3_motions_have_their_amount(nlu, site1):
     ("is it possible for you to bring me a cup", rs.UNSUPPORTED_ACTION, "bring"),
     ("where would i find a laptop", rs.NOT_A_COMMAND, "laptop"),  # still a question, answered
     ("don't move", rs.NEGATION, "don't"),  # held out as a refusal: unchanged
+    ("take two steps to the left", rs.UNSUPPORTED_ACTION, "sideways"),  # was 'I cannot take or carry things'
+    ("move 2 m right", rs.UNSUPPORTED_ACTION, "sideways"),  # was 'I cannot move things'
+    ("go to the red cup or the blue cup", rs.AMBIGUOUS, "'the red cup' and 'the blue cup'"),
 ])
 def test_blind3_refusals(nlu, site1, text, code, word):
     got, why = refusal(nlu, site1, text)
