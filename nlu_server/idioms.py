@@ -67,7 +67,12 @@ _PAST = {"went": "go", "drove": "drive", "headed": "head", "got": "get", "came":
          "moved": "move", "navigated": "navigate", "turned": "turn", "stopped": "stop", "backed": "back"}
 
 
+_OPENERS = frozenset(h[0] for h in (*_ASKS, *_HEDGE_HEADS))
+
+
 def _hedged(words: list[str], notes: list[str]) -> list[str]:
+    if not words or words[0] not in _OPENERS:
+        return words
     for ask in _ASKS:
         if tuple(words[:len(ask)]) == ask and len(words) > len(ask) and words[len(ask)] in ASKABLE:
             notes.append(f"read {' '.join(ask)!r} as a request")
