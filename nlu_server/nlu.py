@@ -23,9 +23,10 @@ from nlu_server import reasons as rs
 from nlu_server import symbols as sy
 from nlu_server.class_lexicon import ClassLexicon
 from nlu_server.dcg import DCG
+from nlu_server.generator import COLOR_WORDS
 from nlu_server.idioms import idioms
 from nlu_server.parser import ORDINAL_NAMES, ParseError, Parser, ParseResult, numeral_ordinals
-from nlu_server.rewrites import PLACE_NAMES, go_near, place_compounds, visits
+from nlu_server.rewrites import PLACE_NAMES, go_near, place_at, place_compounds, visits
 from nlu_server.spelling import DETERMINERS, Speller, english_words, is_english, lexicon_roles
 from nlu_server.tree import Phrase
 from nlu_server.worldview import Constraints, WorldArrays, candidates, referents
@@ -72,6 +73,10 @@ HARMLESS = frozenset({"directly", "straight", "just", "simply", "right", "now", 
                       "bot", "thing", "things", "stuff", "one", "okay", "ok", "then", "quick", "quickly", "real", "really",
                       "um", "umm", "uh", "uhh", "er", "erm", "hmm", "like", "yo", "hey", "hi", "hello", "oh", "well",
                       "go", "going", "heading", "moving", "driving", "walking", "up", "there"})
+
+
+_PLAIN = frozenset({"to", "towards", "toward", "into", "in", "at", "inside", "of", "and", "then", ","}) | \
+    frozenset(w for names in COLOR_WORDS.values() for w in names)
 
 
 def _kind_of_word(w: str) -> str | None:
@@ -826,4 +831,24 @@ class NLU:
         if n == 0:
             said = " ".join(w for t, w in phrase.leaves() if t.startswith("NN"))
             return rs.ABSENT_OBJECT, f"no {what}{where} ({said!r}) in the world model ({inventory(world)})"
+        beside = self._words_beside_the_goal(phrase)
+        if beside:  # 'go behind the red chair', 'the room with the fridge': more than going to the thing
+            return rs.UNACCOUNTED, (f"cannot account for {' '.join(beside)!r}: the instruction asks for more than going "
+                                    f"to the {what}{where} ({n} in the world model), e.g. a side of it, a spot by it or a "
+                                    f"room with it; the robot goes to objects and places: say 'go to the {what}'")
         return rs.AMBIGUOUS, f"{n} {what}{where} in the world model, but the instruction does not single one out"
+
+    @staticmethod
+    def _words_beside_the_goal(phrase: Phrase) -> list[str]:
+        """The words of a trip that are not its verb, its 'to', a determiner, a filler, a colour, a class's
+        name or a place's: what the sentence says beyond 'go to the (red) chair (in the kitchen)'."""
+        leaves = phrase.leaves()
+        words = [w for _, w in leaves]
+        inside = {i for a, b, _, _ in ClassLexicon.load().find(words) for i in range(a, b)}
+        inside |= {j for i in range(len(words)) for j in range(i, i + place_at(words, i))}
+        out = []
+        for i, (t, w) in enumerate(leaves):
+            if i in inside or t.startswith("VB") or w in _PLAIN or w in DETERMINERS or w in HARMLESS:
+                continue
+            out.append(w)
+        return out

@@ -190,3 +190,15 @@ def test_blind3_refusals(nlu, site1, text, code, word):
     got, why = refusal(nlu, site1, text)
     assert got == code, why
     assert word in why.lower()
+
+
+# --- a refusal that said '1 red chair … does not single one out' (probing after blind3) ------------------
+@pytest.mark.parametrize("text, words", [
+    ("go behind the red chair", "behind"), ("go in front of the red chair", "front"),
+    ("go to the side of the red chair", "side"), ("go to the place with the red chair", "place with"),
+    ("go to the room with the fridge", "room with"), ("go to the kitchen avoiding the chairs", "avoiding"),
+])
+def test_more_than_going_to_the_thing_is_named(nlu, site1, text, words):
+    code, why = refusal(nlu, site1, text)
+    assert code == rs.UNACCOUNTED and f"cannot account for {words!r}" in why
+    assert "does not single one out" not in why
