@@ -417,8 +417,17 @@ def _is_motion(head: str, rest: list[str]) -> bool:
         return True
     if head in ("go", "move", "drive", "walk", "roll", "head", "run", "continue") and rest:
         return rest[0] in FORWARD | BACKWARD | {"left", "right"} or (
-            _number(rest, 0) is not None and any(w in FORWARD | BACKWARD | {"left", "right"} for w in rest))
+            _number(rest, 0) is not None and (any(w in FORWARD | BACKWARD | {"left", "right"} for w in rest) or
+                                              _distance_only(rest)))
     return False
+
+
+def _distance_only(rest: list[str]) -> bool:
+    """'drive 3 meters', 'go 50 cm please': a number and a unit of length, nothing else but fillers (forward)."""
+    num = _number(rest, 0)
+    if num is None or len(rest) <= num[1] or rest[num[1]] not in LENGTH_UNITS:
+        return False
+    return all(w in MOTION_FILLERS for w in rest[num[1] + 1:])
 
 
 def _turn_to_side(rest: list[str]) -> bool:
@@ -688,6 +697,9 @@ def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
                                 for i, w in enumerate(c))) or _says_what_something_does(c, known):
         raise _refuse(rs.NOT_A_COMMAND, f"{said!r} is a statement, not a command: the robot does not move; "
                                         f"{rs.CAN_DO}")
+    if c in KEEP_GOING or (c[0] in ("keep", "carry") and rest[:1] in (["going"], ["on"], ["moving"], ["driving"])):
+        raise _cannot(said, "carry on with what I was doing (say where to go again, e.g. 'go to the kitchen', "
+                            "or 'go forward 2 m')")
     if head in STOP_VERBS:
         extra = [w for w in rest if w not in STOP_TAIL]
         if extra:  # 'stop the tap': the robot can only stop itself
@@ -753,6 +765,10 @@ def _says_what_something_does(c: list[str], known=None) -> bool:
                 c[j + 1] in PREDICATE_STARTS and not any(x in RELATIVIZERS for x in c[1:j]):
             return True
     return False
+
+
+KEEP_GOING = (["continue"], ["go", "on"], ["carry", "on"], ["keep", "going"], ["keep", "on"], ["proceed"],
+              ["continue", "please"], ["go", "on", "please"], ["resume"])
 
 
 def _person_goal(c: list[str], said: str) -> None:

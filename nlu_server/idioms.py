@@ -134,6 +134,12 @@ def _phrases(words: list[str], notes: list[str]) -> list[str]:
                 (i == 0 or w[i - 1] in _FILLERS | {"you", "and", "then"}):
             notes.append(f"read {w[i]!r} as 'move'")
             w[i] = "move"
+    for i in range(len(w) - 2):  # 'keep going to the lab': go to the lab
+        if w[i] == "keep" and w[i + 1] in ("going", "heading", "driving", "moving") and \
+                w[i + 2] in ("to", "towards", "toward", "into"):
+            notes.append(f"read {' '.join(w[i:i + 2])!r} as {w[i + 1][:-3]!r}")
+            w[i:i + 2] = [{"going": "go", "heading": "head", "driving": "drive", "moving": "move"}[w[i + 1]]]
+            break
     for i in range(len(w) - 2):
         if w[i] == "take" and any(x in STEPS for x in w[i + 1:i + 4]):  # 'take two steps back': a move of steps
             notes.append(f"read {' '.join(w[i:i + 2])!r} as 'move {w[i + 1]}'")

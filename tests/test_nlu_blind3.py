@@ -202,3 +202,20 @@ def test_more_than_going_to_the_thing_is_named(nlu, site1, text, words):
     code, why = refusal(nlu, site1, text)
     assert code == rs.UNACCOUNTED and f"cannot account for {words!r}" in why
     assert "does not single one out" not in why
+
+
+@pytest.mark.parametrize("text, code, word", [
+    ("keep going", rs.UNSUPPORTED_ACTION, "carry on"),  # was 'I cannot keep things'
+    ("carry on", rs.UNSUPPORTED_ACTION, "carry on"),  # was 'I cannot carry things'
+    ("continue", rs.UNSUPPORTED_ACTION, "carry on"),  # was '1 of 1 words are unknown'
+    ("go on", rs.UNSUPPORTED_ACTION, "carry on"),
+    ("drive 3 meters then turn left", rs.AMBIGUOUS, "which way"),  # was "cannot account for '3' (a count)"
+    ("go 50 cm", rs.AMBIGUOUS, "which way"),
+])
+def test_going_on_and_a_distance_without_a_way(nlu, site1, text, code, word):
+    got, why = refusal(nlu, site1, text)
+    assert got == code and word in why, why
+
+
+def test_keep_going_to_a_place_is_going_there(nlu, site1):
+    assert goals(nlu, site1, "keep going to the lab") == ["laboratory"]
