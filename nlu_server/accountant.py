@@ -118,7 +118,8 @@ _PARTICLE_ACTIONS = {("come", "with"): "come with anyone", ("go", "with"): "go w
                      ("go", "downstairs"): "go downstairs", ("take", "a"): "take pictures or things",
                      ("come", "and"): "come and do things", ("hold", "on"): "wait (to stop, say 'stop')",
                      ("hold", "up"): "wait (to stop, say 'stop')", ("hold", "it"): "wait (to stop, say 'stop')",
-                     ("hang", "on"): "wait (to stop, say 'stop')"}
+                     ("hang", "on"): "wait (to stop, say 'stop')",
+                     ("get", "out"): "leave places (say where to go instead)"}
 WH = frozenset({"where", "where's", "what", "what's", "which", "who", "who's", "whose", "how", "how's", "why",
                 "when", "whom"})
 AUX = frozenset({"is", "are", "was", "were", "do", "does", "did", "have", "has", "had", "am", "isn't", "aren't",

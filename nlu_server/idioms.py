@@ -67,7 +67,7 @@ _PAST = {"went": "go", "drove": "drive", "headed": "head", "got": "get", "came":
          "moved": "move", "navigated": "navigate", "turned": "turn", "stopped": "stop", "backed": "back"}
 
 
-_OPENERS = frozenset(h[0] for h in (*_ASKS, *_HEDGE_HEADS))
+_OPENERS = frozenset(h[0] for h in (*_ASKS, *_HEDGE_HEADS)) | {"if"}
 
 
 def _hedged(words: list[str], notes: list[str]) -> list[str]:
@@ -77,6 +77,12 @@ def _hedged(words: list[str], notes: list[str]) -> list[str]:
         if tuple(words[:len(ask)]) == ask and len(words) > len(ask) and words[len(ask)] in ASKABLE:
             notes.append(f"read {' '.join(ask)!r} as a request")
             return words[len(ask):]
+    for tail in _HEDGE_IFS[:4]:  # 'if you could go to the kitchen (that would be great)': the request alone
+        rest = words[len(tail):]
+        if tuple(words[:len(tail)]) == tail and rest and rest[0] in ASKABLE and \
+                not set(rest) & {",", "then", "and", "if", "when", "so"}:
+            notes.append(f"read {' '.join(tail)!r} as a request")
+            return rest
     for head in _HEDGE_HEADS:
         if tuple(words[:len(head)]) != head:
             continue
@@ -141,7 +147,9 @@ def _phrases(words: list[str], notes: list[str]) -> list[str]:
             w[i:i + 2] = [{"going": "go", "heading": "head", "driving": "drive", "moving": "move"}[w[i + 1]]]
             break
     for i in range(len(w) - 2):
-        if w[i] == "take" and any(x in STEPS for x in w[i + 1:i + 4]):  # 'take two steps back': a move of steps
+        if w[i] == "take" and (w[i + 1] in STEPS or w[i + 2] in STEPS or w[i + 1:i + 4] in (["a", "couple", "of"],
+                                                                                           ["a", "few", "steps"])):
+            # 'take two steps back': a move of steps
             notes.append(f"read {' '.join(w[i:i + 2])!r} as 'move {w[i + 1]}'")
             w[i] = "move"
             break
@@ -227,6 +235,10 @@ def _texting(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[
 
 
 SPOKEN_ENDS = (("period",), ("full", "stop"), ("exclamation", "mark"), ("exclamation", "point"))
+PRAISE_ENDS = tuple((*opener, p) for opener in (("that", "would", "be"), ("that'd", "be"), ("would", "be"),
+                                                ("it", "would", "be"), ("it'd", "be")) for p in _PRAISE) + \
+    tuple(tuple(t.split()) for t in ("if you would", "if you could", "if you wouldn't mind", "if that's ok",
+                                     "if that's okay", "if you please", "if you would be so kind"))
 THANKS = tuple(tuple(t.split()) for t in (
     "thanks a lot", "thanks a bunch", "thanks a million", "thanks so much", "thanks very much", "thank you so much",
     "thank you very much", "thank you kindly", "many thanks", "much appreciated", "cheers", "ta", "thanks",
@@ -244,6 +256,14 @@ def _ends(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str
                     (end == ("period",) or _goal_end(w[:-len(end)], lexicon)):
                 notes.append(f"read the spoken {' '.join(end)!r} as the end of the sentence")
                 w = w[:-len(end)]
+                changed = True
+                break
+        for end in PRAISE_ENDS:  # 'go to the kitchen, that would be great', '… if you would'
+            if tuple(w[-len(end):]) == end and len(w) > len(end) + 1:
+                notes.append(f"left out {' '.join(end)!r} (politeness)")
+                w = w[:-len(end)]
+                while w and w[-1] in (",", "please"):
+                    w.pop()
                 changed = True
                 break
         for end in THANKS:
@@ -367,6 +387,7 @@ def _bare_goals(words: list[str], notes: list[str], lexicon: ClassLexicon) -> li
     segments.append(cur)
     if len(segments) < 2 or "then" not in words or any(not seg for seg in segments):
         return words
+    segments = [seg[:-1] if len(seg) > 1 and seg[-1] in ("please", "now", "pls", "plz") else seg for seg in segments]
     for seg in segments:
         body = seg[1:] if seg[0] == "the" else seg
         if body[:1] and body[0] in COLOUR_WORDS and _class_at(body, 1, lexicon) == len(body) - 1:

@@ -219,3 +219,28 @@ def test_going_on_and_a_distance_without_a_way(nlu, site1, text, code, word):
 
 def test_keep_going_to_a_place_is_going_there(nlu, site1):
     assert goals(nlu, site1, "keep going to the lab") == ["laboratory"]
+
+
+@pytest.mark.parametrize("text, want", [
+    ("go to the kitchen, that would be great", ["kitchen"]),  # was "cannot account for 'that would be great'"
+    ("go to the kitchen if you would", ["kitchen"]),  # was "cannot account for 'if'"
+    ("if you could go to the kitchen that would be great", ["kitchen"]),  # was a condition
+    ("if you could please stop", ["stop"]),
+    ("the lab then the office please", ["laboratory", "office"]),
+])
+def test_politeness_around_a_request(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+@pytest.mark.parametrize("text", [
+    "if you can go to the kitchen, go to the lab",  # a condition: still refused
+    "if you could go to the kitchen, then the lab",
+    "if you see a cup go to it",
+])
+def test_a_condition_is_still_refused(nlu, site1, text):
+    assert refusal(nlu, site1, text)[0] == rs.UNACCOUNTED
+
+
+def test_get_out_is_leaving(nlu, site1):
+    code, why = refusal(nlu, site1, "get out of the office")
+    assert code == rs.UNSUPPORTED_ACTION and "leave places" in why  # was 'I cannot get (fetch) things'
