@@ -49,7 +49,7 @@ STOP_TAIL = frozenset({"now", "please", "right", "there", "here", "immediately",
                        "you", "at", "once", "straight", "away", "current", "task", "order", "instruction",
                        "plan", "last", "previous", "what", "are", "doing", "motion", "navigation", "stop",
                        "husky", "your", "trip", "drive", "asap", "quick", "whatever", "mission", "job", "route",
-                       "operation", "movement", "goal"})
+                       "operation", "movement", "goal", "abort", "halt", "cancel", "freeze"})  # ('abort abort')
 NAV_VERBS = frozenset({"go", "navigate", "drive", "head", "proceed", "travel", "visit", "approach", "reach", "find",
                        "walk", "roll", "return", "come", "move", "get", "bring", "take", "guide", "lead", "show",
                        "enter", "run", "hurry", "rush", "make", "continue"})

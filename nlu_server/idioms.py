@@ -13,6 +13,7 @@ does (third blind check). Each rewrite is one whose meaning is certain, and each
   "the blew chair": a verb cannot stand there);
 - **a request asked as a question**: "is it possible for you to go to X", "do you think you could …";
 - **cancelling**: "never mind", "forget it" is "cancel" (a stop); "never mind, go to X" the new command;
+- **sending the robot**: "send the robot / yourself to X" is "go to X" (sending a thing stays refused);
 - **steps taken**: "take two steps back" is "move two steps back", "scoot forward" "move forward";
   "find me a chair" is "go to a chair";
 - **a goal refused, then another**: "don't go to the lab, go to the office" is the office (the lab a
@@ -140,6 +141,12 @@ def _phrases(words: list[str], notes: list[str]) -> list[str]:
                 (i == 0 or w[i - 1] in _FILLERS | {"you", "and", "then"}):
             notes.append(f"read {w[i]!r} as 'move'")
             w[i] = "move"
+    for i in range(len(w) - 2):  # 'send the robot to the lab': go there (sending a thing is not this)
+        n = 2 if w[i + 1] == "yourself" else 3 if w[i + 1:i + 3] in (["the", "robot"], ["the", "husky"]) else 0
+        if w[i] == "send" and n and w[i + n:i + n + 1] in (["to"], ["over"], ["into"]):
+            notes.append(f"read {' '.join(w[i:i + n])!r} as 'go'")
+            w[i:i + n] = ["go"]
+            break
     for i in range(len(w) - 2):  # 'keep going to the lab': go to the lab
         if w[i] == "keep" and w[i + 1] in ("going", "heading", "driving", "moving") and \
                 w[i + 2] in ("to", "towards", "toward", "into"):

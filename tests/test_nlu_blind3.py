@@ -244,3 +244,19 @@ def test_a_condition_is_still_refused(nlu, site1, text):
 def test_get_out_is_leaving(nlu, site1):
     code, why = refusal(nlu, site1, "get out of the office")
     assert code == rs.UNSUPPORTED_ACTION and "leave places" in why  # was 'I cannot get (fetch) things'
+
+
+# --- blind3 batch 2's first run ---------------------------------------------------------------------------
+@pytest.mark.parametrize("text, want", [
+    ("abort abort", ["stop"]),  # was 'I cannot stop anything but myself'
+    ("stop stop stop", ["stop"]),
+    ("go to the kitchen... no, the lab", ["laboratory"]),  # the dots are no word: 'no ,' before a goal corrects it
+    ("send the robot to the lab", ["laboratory"]),  # was "I do not know how to 'send'"
+    ("send yourself to the kitchen", ["kitchen"]),
+])
+def test_blind3_batch2_groundable(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+def test_sending_a_thing_stays_refused(nlu, site1):
+    assert refusal(nlu, site1, "send the cup to the lab")[0] == rs.UNSUPPORTED_ACTION
