@@ -18,6 +18,8 @@ does (third blind check). Each rewrite is one whose meaning is certain, and each
   "find me a chair" is "go to a chair";
 - **a goal refused, then another**: "don't go to the lab, go to the office" is the office (the lab a
   goal it is not, as below);
+- **a place after 'after' / 'before'**: "go to the lab after the kitchen" is "… after you go to the
+  kitchen" (the kitchen first), "go to the office before the lab" the office first (places only);
 - **goals alone in a row**: "lab then office", "kitchen, then storage" is a plan of those goals;
 - **thanks at the end**: "…, thanks a lot", "thank you very much" is politeness;
 - **one of several**: "go to one of the laptops" is going to a laptop, which one left to the robot
@@ -378,6 +380,27 @@ def _other_goal(before: list[str], excluded: list[str], lexicon: ClassLexicon) -
     return bool(theirs) and bool(ours or ours_p)
 
 
+def _after_a_place(words: list[str], notes: list[str]) -> list[str]:
+    """'go to the lab after the kitchen', 'go to the office before the lab': a place after 'after' /
+    'before' with a trip to another place is a step (the clause-order reading then orders the plan).
+    Only places: 'the chair after the red cup' may be a chair beyond it."""
+    for k, w in enumerate(words):
+        if w not in ("after", "before") or words[k + 1:k + 2] != ["the"] or not _place_at(words, k + 2):
+            continue
+        end = k + 2 + _place_at(words, k + 2)
+        if words[end:end + 1] not in ([], [","], ["go"], ["head"], ["drive"], ["please"], ["now"], ["pls"]):
+            continue
+        other = words[:k] if k else words[end:]
+        if not any(x in GOING for x in other) or not _places(other):
+            continue
+        notes.append(f"read {' '.join(words[k:end])!r} as {' '.join([w, 'you', 'go', 'to', *words[k + 1:end]])!r}")
+        tail = words[end:]
+        if k == 0 and tail[:1] != [","]:
+            tail = [",", *tail]
+        return words[:k] + [w, "you", "go", "to"] + words[k + 1:end] + tail
+    return words
+
+
 _LINKS = frozenset({"then", "and", ","})
 
 
@@ -417,6 +440,7 @@ def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[
     for step in (_hedged, _wanted_somewhere, _set_goal, _one_of, _phrases):
         w = step(w, notes)
     w = _negated_then_goal(w, notes, lexicon)
+    w = _after_a_place(w, notes)
     w = _bare_goals(w, notes, lexicon)
     w = _side_of(w, notes, lexicon)
     w = _replaced_goal(w, notes, lexicon)

@@ -260,3 +260,20 @@ def test_blind3_batch2_groundable(nlu, site1, text, want):
 
 def test_sending_a_thing_stays_refused(nlu, site1):
     assert refusal(nlu, site1, "send the cup to the lab")[0] == rs.UNSUPPORTED_ACTION
+
+
+@pytest.mark.parametrize("text, want", [
+    ("go to the lab after the kitchen", ["kitchen", "laboratory"]),  # was 'could not parse'
+    ("go to the office before the lab", ["office", "laboratory"]),  # was unknown_word 'before'
+    ("after the office go to the kitchen", ["office", "kitchen"]),
+    ("before the lab, go to the office", ["office", "laboratory"]),  # was "I do not know how to 'before'"
+    ("go to the lab after the kitchen please", ["kitchen", "laboratory"]),
+])
+def test_a_place_after_after_or_before_is_a_step_in_order(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+@pytest.mark.parametrize("text", ["go to the chair after the red cup", "go to the room after the kitchen"])
+def test_an_object_after_after_is_never_read_as_a_step(nlu, site1, text):
+    world, places = site1
+    assert nlu.understand(text, world, places)["command"] is None  # 'the chair after the cup' may be spatial
