@@ -133,7 +133,7 @@ def _phrases(words: list[str], notes: list[str]) -> list[str]:
         notes.append(f"read {' '.join(core)!r} as 'cancel'")
         return ["cancel"]
     for c in _CANCELS:  # 'never mind, go to the lab': the new command
-        if tuple(words[:len(c)]) == c and words[len(c):len(c) + 1] == [","] and len(words) > len(c) + 2:
+        if tuple(words[:len(c)]) == c and words[len(c):len(c) + 1] == [","] and len(words) > len(c) + 1:
             notes.append(f"read {' '.join(c)!r} as dropping what came before")
             words = words[len(c) + 1:]
             break

@@ -5,7 +5,8 @@ People (and speech transcripts) repair what they say: "go to the kitchen, no wai
 "go to the chair uh no the laptop". The repair replaces what came before it: the new goal in the
 same trip ("the office" → "go to the office"), a whole new clause ("…, no wait, stop" → "stop"), or
 the other side of a motion with one side ("turn left, I mean right" → "turn right").
-A repair the robot cannot place — after a plan, where it would not know which goal it replaces,
+Several corrections in a row each repair what they follow ("the kitchen, no wait, the lab, sorry i mean
+the office" → the office). A repair the robot cannot place — after a plan, where it would not know which goal it replaces,
 with nothing after it, or with no goal, side or clause after it ("go to the office, no kitchen") — is
 refused (``unaccounted``). Hesitations ("um", "uh", "er") say nothing and are dropped wherever they
 stand ("go to the um kitchen").
@@ -70,6 +71,10 @@ def repaired(words: list[str]) -> tuple[list[str], list[str]]:
         if n and any(w in VERBS for w in words[:k]):
             found.append((k, n))
         k += n or 1
+    if len(found) > 1:  # 'the kitchen, no wait, the lab, sorry i mean the office': each repairs what it follows
+        k, n = found[-1]
+        head, notes = repaired(words[:k])
+        words, found = head + words[k:], [(len(head), n)]
     for k, n in found[-1:]:  # the last correction is what stands
         marker = " ".join(words[k:k + n])
         before, after = _trim(words[:k]), _trim(words[k + n:])

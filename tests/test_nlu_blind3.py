@@ -277,3 +277,18 @@ def test_a_place_after_after_or_before_is_a_step_in_order(nlu, site1, text, want
 def test_an_object_after_after_is_never_read_as_a_step(nlu, site1, text):
     world, places = site1
     assert nlu.understand(text, world, places)["command"] is None  # 'the chair after the cup' may be spatial
+
+
+@pytest.mark.parametrize("text, want", [
+    ("go to the kitchen, no wait, the lab, sorry i mean the office", ["office"]),  # was refused (blind2's note)
+    ("go to the kitchen, no the lab, no the office", ["office"]),
+    ("turn left, I mean right, I mean left", ["turn"]),
+    ("never mind, stop", ["stop"]),  # was a negation refusal ('never')
+])
+def test_corrections_in_a_row(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+def test_a_correction_after_a_plan_in_a_row_is_still_refused(nlu, site1):
+    text = "go to the kitchen and then the office, no wait, the lab, sorry i mean the lobby"
+    assert refusal(nlu, site1, text)[0] == rs.UNACCOUNTED
