@@ -1,7 +1,7 @@
 """``robot-agent``: the robot side of compact-nlu.
 
 Sources: ``sim`` (a site's route in the simulator), ``replay`` (a recorded MCAP log),
-``replay-rgbd`` (a real RGB-D sequence, 7-Scenes or TUM layout), ``realsense`` (an Intel D435). With ``--connect ENDPOINT`` the agent joins a Zenoh router:
+``replay-rgbd`` (a real RGB-D sequence: TUM, TUM associations, 7-Scenes or paired rgb/ + depth/ folders), ``realsense`` (an Intel D435). With ``--connect ENDPOINT`` the agent joins a Zenoh router:
 it serves its observation store on ``robots/<robot>/obs/**``, streams ``live/<scene>/<sensor>``
 to whoever subscribes, publishes pose and scene, holds the liveliness token and executes
 ``cmd``; it prints a line starting with ``READY`` once all of that is declared. Without
@@ -334,14 +334,14 @@ def replay(
 @app.command("replay-rgbd")
 @tls_options
 def replay_rgbd(
-    seq_dir: Annotated[Path, typer.Argument(help="RGB-D sequence: 7-Scenes layout (frame-NNNNNN.color.jpg/.depth.png/.pose.txt, camera-intrinsics.txt) or TUM layout (rgb.txt, depth.txt, groundtruth.txt)", file_okay=False)],
+    seq_dir: Annotated[Path, typer.Argument(help="RGB-D sequence: TUM layout (rgb.txt, depth.txt, groundtruth.txt), a TUM associations.txt, 7-Scenes layout (frame-NNNNNN.color.jpg/.depth.png/.pose.txt, camera-intrinsics.txt) or paired rgb|color|image/ + depth/ folders (ScanNet exports included)", file_okay=False)],
     poses: Annotated[str, typer.Option("--poses", help="camera poses: 'auto' (the dataset's when the folder has them, else kiss-icp), 'icp' (kiss-icp on the depth point clouds; ATE against the dataset's poses is reported) or 'dataset' (the sequence's own)")] = "auto",
     scene: Annotated[Optional[str], typer.Option("--scene", help="scene label of the sequence ('kitchen') or labels by time range ('kitchen@0-20,hallway@20-'); default: the scene classifier, which answers 'unknown' on weak evidence")] = None,
     record: Annotated[Optional[Path], typer.Option("--record", help="MCAP log of the observation store (default: temporary)", dir_okay=False)] = None,
     connect: Annotated[Optional[str], CONNECT] = None,
     robot: Annotated[str, ROBOT] = "husky1",
     rate: Annotated[float, RATE] = 1.0,
-    fps: Annotated[Optional[float], typer.Option("--fps", help="the sequence's frame rate (default: 30 Hz / the frame-number step for 7-Scenes, from the stamps for TUM)", min=0.1)] = None,
+    fps: Annotated[Optional[float], typer.Option("--fps", help="the sequence's frame rate (default: 30 Hz / the frame-number step for 7-Scenes and numbered paired folders, from the stamps for TUM)", min=0.1)] = None,
     max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="play only the first N frames", min=1)] = None,
     voxel_size: Annotated[float, typer.Option(help="kiss-icp voxel (m)", min=0.005)] = 0.05,
     keyframe_distance: Annotated[float, typer.Option(help="store an RGB-D keyframe every this many metres ... (0: every frame)", min=0)] = 0.0,

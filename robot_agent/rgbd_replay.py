@@ -1,16 +1,31 @@
 """Real RGB-D sequences as the robot's sensors: :class:`RGBDReplaySource`.
 
-Two layouts are read (:func:`open_sequence` tells them apart):
+Four layouts are read; :func:`open_sequence` tries them in this order, by what the folder holds:
 
-- **7-Scenes**: ``frame-NNNNNN.color.(jpg|png)``, ``frame-NNNNNN.depth.png`` (16-bit mm, 0 or
-  65535 = no reading), ``frame-NNNNNN.pose.txt`` (camera-to-world 4x4) and
-  ``camera-intrinsics.txt`` (3x3, the depth camera's). The colour camera is not registered to
-  the depth camera: :class:`Registration` maps a colour pixel to its depth pixel (measured on
-  the redkitchen frames, ``shared/data/rgbd/README.md``) and the depth image handed on is
-  resampled onto the colour pixels, with the colour camera's intrinsics.
-- **TUM RGB-D**: ``rgb.txt`` and ``depth.txt`` (``stamp path`` lines), optional
-  ``groundtruth.txt`` (``stamp tx ty tz qx qy qz qw``), depth scale 5000 per metre; the
-  intrinsics from ``camera-intrinsics.txt`` if present, else the ROS default (525, 319.5, 239.5).
+1. **TUM RGB-D** (``rgb.txt`` or ``depth.txt``): ``stamp path`` lines, associated within 20 ms,
+   optional ``groundtruth.txt`` (``stamp tx ty tz qx qy qz qw``), depth scale 5000 per metre; the
+   intrinsics from ``camera-intrinsics.txt`` if present, else the ROS default (525, 319.5, 239.5).
+2. **TUM associations** (``associations.txt``, also ``association.txt`` / ``associate.txt``: what
+   TUM's ``associate.py`` writes; ICL-NUIM's TUM-compatible release): ``t_rgb rgb/x.png t_depth
+   depth/x.png`` lines, or depth first (the column is told by its path: a ``depth`` folder, an
+   ``rgb``/``color``/``image`` folder, a ``.jpg``); poses from ``groundtruth.txt`` or the one
+   ``*.gt.freiburg`` (TUM trajectory lines), depth in 1/5000 m, registered, as TUM; but the folder names
+   no camera: the intrinsics from ``camera-intrinsics.txt``, a camera file or ``--intrinsics``, never the
+   TUM benchmark's defaults.
+3. **7-Scenes**: ``frame-NNNNNN.color.(jpg|png)``, ``frame-NNNNNN.depth.png`` (16-bit mm, 0 or
+   65535 = no reading), ``frame-NNNNNN.pose.txt`` (camera-to-world 4x4) and
+   ``camera-intrinsics.txt`` (3x3, the depth camera's). The colour camera is not registered to
+   the depth camera: :class:`Registration` maps a colour pixel to its depth pixel (measured on
+   the redkitchen frames, ``shared/data/rgbd/README.md``) and the depth image handed on is
+   resampled onto the colour pixels, with the colour camera's intrinsics.
+4. **Paired folders**: ``rgb/``, ``color/``, ``colour/`` or ``image/`` beside ``depth/``, frames paired
+   by file stem (``000000.jpg`` + ``000000.png``; Redwood's ``image/`` + ``depth/``), optional
+   ``pose/STEM.txt`` (camera-to-world 4x4), numbered frames at 30 Hz. The layout does not fix the
+   depth unit: a camera file or ``--depth-scale`` must give it, except in a ScanNet export
+   (``intrinsic/intrinsic_depth.txt``, ``intrinsic_color.txt``: 4x4 each; millimetres), whose colour
+   images, larger than the depth, are resampled onto the depth camera's pixels
+   (:class:`ColorToDepth`: a shared optical centre, the two intrinsic matrices); the intrinsics
+   from the depth file, else ``camera-intrinsics.txt``, else a camera file or ``--intrinsics``.
 
 A hand-held camera has six degrees of freedom, the agent's pose three: the world frame is
 *levelled* (its up axis from the dominant horizontal plane of the first frame, floor or table,
@@ -19,7 +34,8 @@ in that frame (origin: below the first camera position, on the floor), and the c
 extrinsics of each frame carry its height, pitch and roll.
 Camera poses come from kiss-icp on the depth point clouds (:class:`DepthOdometry`, ``poses="icp"``,
 anchored at the dataset's first pose when there is one) or from the dataset (``poses="dataset"``);
-``poses="auto"``: the dataset's when the folder has them (``.pose.txt`` files, ``groundtruth.txt``), else kiss-icp.
+``poses="auto"``: the dataset's when the folder has them (``.pose.txt`` files, ``groundtruth.txt``,
+``*.gt.freiburg``, ``pose/``), else kiss-icp.
 
 A frame that cannot be read (missing or corrupt file, wrong size, a pose that is not 4x4) is
 skipped with a problem naming the file (:attr:`RGBDReplaySource.problems`); the rest plays.
@@ -62,6 +78,10 @@ log = logging.getLogger("cnlu.agent")
 
 TUM_DEFAULT = (525.0, 525.0, 319.5, 239.5)
 INVALID_DEPTH = (0, 65535)
+ASSOCIATION_FILES = ("associations.txt", "association.txt", "associate.txt")
+COLOR_FOLDERS = ("rgb", "color", "colour", "image")
+COLOR_SUFFIXES = (".jpg", ".jpeg", ".png")
+PAIRED_RATE_HZ = 30.0  # a paired folder's numbered frames: ScanNet, Redwood and most exports record at 30 Hz
 
 
 
@@ -92,6 +112,26 @@ class FrameRef:
     depth: Path
     pose_file: Path | None = None  # 7-Scenes: read lazily (a bad one only drops its frame)
     pose: np.ndarray | None = None  # TUM: from groundtruth.txt
+
+
+@dataclass(frozen=True, slots=True)
+class ColorToDepth:
+    """Colour images taken through other intrinsics than the depth's (a ScanNet export: 1296x968 colour,
+    640x480 depth, one optical centre), resampled onto the depth camera's pixels: depth pixel (u, v) shows
+    colour pixel (cx_c + fx_c / fx_d (u - cx_d), cy_c + fy_c / fy_d (v - cy_d))."""
+
+    color: Intrinsics
+    depth: Intrinsics
+
+    def apply(self, bgr: np.ndarray) -> np.ndarray:
+        c, d = self.color, self.depth
+        u, v = np.meshgrid(np.arange(d.width, dtype=np.float32), np.arange(d.height, dtype=np.float32))
+        mu = (c.cx + c.fx / d.fx * (u - d.cx)).astype(np.float32)
+        mv = (c.cy + c.fy / d.fy * (v - d.cy)).astype(np.float32)
+        if c.fx / d.fx > 1.5:  # average the colour pixels each depth pixel covers, then sample
+            k = int(c.fx / d.fx)
+            bgr = cv2.blur(bgr, (k, k))
+        return cv2.remap(bgr, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def color_intrinsics(depth: Intrinsics, reg: Registration, du_nominal: float = 8.0) -> Intrinsics:
@@ -181,12 +221,13 @@ class RGBDSequence(CameraSequence):
     """The frames of a sequence on disk (nothing decoded until :meth:`read`) and its camera model."""
 
     root: Path
-    layout: str  # "7scenes" | "tum"
+    layout: str  # "7scenes" | "tum" | "tum-associations" | "paired" | "scannet"
     camera: CameraModel
     size: tuple[int, int]  # width, height of the frames
     frames: list[FrameRef]
     rate_hz: float = 30.0
     problems: list[str] = field(default_factory=list)
+    color_to_depth: ColorToDepth | None = None  # colour resampled onto the depth pixels (ScanNet)
 
     @property
     def depth_intrinsics(self) -> Intrinsics:
@@ -216,6 +257,12 @@ class RGBDSequence(CameraSequence):
         depth = cv2.imread(str(ref.depth), cv2.IMREAD_UNCHANGED)
         if depth is None:
             raise FrameProblem(f"{ref.depth}: not a readable depth image (corrupt or not an image)")
+        if self.color_to_depth is not None:
+            c = self.color_to_depth.color
+            if bgr.shape[:2] != (c.height, c.width):
+                raise FrameProblem(f"{ref.color}: {bgr.shape[1]}x{bgr.shape[0]}, not the {c.width}x{c.height} of the "
+                                   f"colour intrinsics")
+            bgr = self.color_to_depth.apply(bgr)
         if depth.ndim != 2 or depth.dtype != np.uint16:
             raise FrameProblem(f"{ref.depth}: expected a single-channel 16-bit depth PNG, got {depth.dtype} "
                                f"with shape {depth.shape}")
@@ -297,14 +344,22 @@ def open_sequence(root: str | Path, rate_hz: float | None = None, camera_file: s
         spec = load_camera_file(cam_path) if cam_path is not None else None
     except CameraModelError as e:
         raise SequenceError(str(e)) from None
+    # the order of the module's docstring: the TUM lists, an associations file, 7-Scenes frames, paired folders
     if (root / "rgb.txt").exists() or (root / "depth.txt").exists():
         return _open_tum(root, rate_hz, spec, options, cam_path)
+    assoc = next((root / n for n in ASSOCIATION_FILES if (root / n).is_file()), None)
+    if assoc is not None:
+        return _open_associations(root, assoc, rate_hz, spec, options, cam_path)
     stems = sorted({p.name.split(".")[0] for p in root.glob("frame-*.depth.png")}
                    | {p.name.split(".")[0] for p in root.glob("frame-*.color.*")})
     if stems:
         return _open_7scenes(root, stems, rate_hz, spec, options, cam_path)
+    color_dir = next((root / n for n in COLOR_FOLDERS if (root / n).is_dir()), None)
+    if color_dir is not None and (root / "depth").is_dir():
+        return _open_paired(root, color_dir, rate_hz, spec, options, cam_path)
     raise SequenceError(f"{root}: neither the 7-Scenes layout (frame-NNNNNN.color.jpg/.depth.png/.pose.txt, "
-                        f"camera-intrinsics.txt) nor the TUM layout (rgb.txt, depth.txt, groundtruth.txt)")
+                        f"camera-intrinsics.txt) nor the TUM layout (rgb.txt, depth.txt, groundtruth.txt), "
+                        f"a TUM associations.txt, or paired folders ({'|'.join(COLOR_FOLDERS)}/ beside depth/)")
 
 
 def _camera(format_facts: CameraSpec, camera_facts: CameraSpec, spec: CameraSpec | None, options: CameraSpec | None,
@@ -352,6 +407,27 @@ def _open_7scenes(root: Path, stems: list[str], rate_hz: float | None, spec: Cam
     return RGBDSequence(root, "7scenes", camera, size, refs, rate, problems)
 
 
+def _trajectory(path: Path | None) -> tuple[np.ndarray, list[tuple[float, list[str]]]]:
+    """(stamps, rows) of a TUM trajectory file (``stamp tx ty tz qx qy qz qw`` lines), none when ``path`` is None."""
+    rows = _tum_list(path) if path is not None else []
+    return np.array([t for t, _ in rows]), rows
+
+
+def _pose_at(traj: tuple[np.ndarray, list], t: float, name: str, problems: list[str]) -> np.ndarray | None:
+    """The camera-to-world 4x4 of the trajectory's line within 20 ms of ``t`` (None when none is)."""
+    stamps, rows = traj
+    if not len(stamps):
+        return None
+    j = int(np.argmin(np.abs(stamps - t)))
+    if abs(stamps[j] - t) > 0.02:
+        return None
+    vals = rows[j][1]
+    if len(vals) != 7:
+        problems.append(f"{name}: the line at {stamps[j]:.3f} has {len(vals)} values, not 'tx ty tz qx qy qz qw'")
+        return None
+    return _quat_matrix([float(v) for v in vals])
+
+
 def _open_tum(root: Path, rate_hz: float | None, spec: CameraSpec | None, options: CameraSpec | None,
               cam_path: Path | None) -> RGBDSequence:
     for name in ("rgb.txt", "depth.txt"):
@@ -360,9 +436,8 @@ def _open_tum(root: Path, rate_hz: float | None, spec: CameraSpec | None, option
     rgb, depth = _tum_list(root / "rgb.txt"), _tum_list(root / "depth.txt")
     if not rgb or not depth:
         raise SequenceError(f"{root}: rgb.txt or depth.txt lists no frames")
-    gt = _tum_list(root / "groundtruth.txt") if (root / "groundtruth.txt").exists() else []
+    gt = _trajectory(root / "groundtruth.txt" if (root / "groundtruth.txt").exists() else None)
     problems = []
-    gt_t = np.array([t for t, _ in gt]) if gt else np.zeros(0)
     rgb_t = np.array([t for t, _ in rgb])
     refs = []
     for t, parts in depth:  # associate each depth frame with the nearest colour frame (and pose) within 20 ms
@@ -370,18 +445,19 @@ def _open_tum(root: Path, rate_hz: float | None, spec: CameraSpec | None, option
         if abs(rgb_t[i] - t) > 0.02:
             problems.append(f"depth.txt: {parts[0]} at {t:.3f} has no colour frame within 20 ms")
             continue
-        pose = None
-        if len(gt_t):
-            j = int(np.argmin(np.abs(gt_t - t)))
-            vals = gt[j][1]
-            if abs(gt_t[j] - t) <= 0.02:
-                if len(vals) != 7:
-                    problems.append(f"groundtruth.txt: the line at {gt_t[j]:.3f} has {len(vals)} values, not 'tx ty tz qx qy qz qw'")
-                else:
-                    pose = _quat_matrix([float(v) for v in vals])
+        pose = _pose_at(gt, t, "groundtruth.txt", problems)
         refs.append(FrameRef(len(refs), t, root / rgb[i][1][0], root / parts[0], pose=pose))
     if not refs:
         raise SequenceError(f"{root}: no depth frame has a colour frame within 20 ms")
+    return _tum_sequence(root, "tum", refs, problems, rate_hz, spec, options, cam_path, tum_camera=True)
+
+
+def _tum_sequence(root: Path, layout: str, refs: list[FrameRef], problems: list[str], rate_hz: float | None,
+                  spec: CameraSpec | None, options: CameraSpec | None, cam_path: Path | None,
+                  tum_camera: bool) -> RGBDSequence:
+    """A sequence in the TUM format (its lists or an associations file): its camera model and rate. The TUM
+    benchmark's camera facts only with ``tum_camera`` (its own lists): an associations file alone is as often
+    another dataset's (ICL-NUIM) or camera's, and names no camera."""
     size = _first_size(refs[0].depth)
     kfile = root / "camera-intrinsics.txt"
     # the format: depth 5000 units per metre, registered to colour; the TUM benchmark's camera: the ROS
@@ -392,13 +468,154 @@ def _open_tum(root: Path, rate_hz: float | None, spec: CameraSpec | None, option
                                                           cy=TUM_DEFAULT[3], width=640, height=480),
                      depth_range={"min": KINECT_V1.min_range, "max": KINECT_V1.max_range})
     own = (spec is not None and spec.intrinsics is not None) or (options is not None and options.intrinsics is not None)
+    if fmt.intrinsics is None and not own and not tum_camera:
+        raise SequenceError(f"{root}: no intrinsics (camera-intrinsics.txt, a camera file or --intrinsics): a folder with "
+                            f"only an associations file does not say which camera it is")
     if fmt.intrinsics is None and not own and size != (640, 480):
         raise SequenceError(f"{root}: no intrinsics (camera-intrinsics.txt, a camera file or --intrinsics), and the "
                             f"frames are {size[0]}x{size[1]}, not the 640x480 of the TUM default (525, 525, 319.5, 239.5)")
-    camera = _camera(fmt, cam, spec, options, cam_path, size)
+    camera = _camera(fmt, cam if tum_camera else CameraSpec(), spec, options, cam_path, size)
     span = refs[-1].stamp - refs[0].stamp
     rate = rate_hz or ((len(refs) - 1) / span if span > 0 else 30.0)
-    return RGBDSequence(root, "tum", camera, size, refs, rate, problems)
+    return RGBDSequence(root, layout, camera, size, refs, rate, problems)
+
+
+def _depth_column(first: str, second: str) -> int | None:
+    """Which of an association line's two paths is the depth image's (0 or 1), told by its folder (``depth/``;
+    ``rgb/``, ``color/``, ``image/``) or, failing that, a JPEG (colour); None when neither tells."""
+    def kind(path: str) -> str | None:
+        top = Path(path).parts[0].lower() if len(Path(path).parts) > 1 else ""
+        if "depth" in top:
+            return "depth"
+        if any(c in top for c in COLOR_FOLDERS):
+            return "color"
+        return "color" if Path(path).suffix.lower() in (".jpg", ".jpeg") else None
+
+    a, b = kind(first), kind(second)
+    if a == "depth" or b == "color":
+        return 0
+    if b == "depth" or a == "color":
+        return 1
+    return None
+
+
+def _open_associations(root: Path, assoc: Path, rate_hz: float | None, spec: CameraSpec | None,
+                       options: CameraSpec | None, cam_path: Path | None) -> RGBDSequence:
+    rows = _tum_list(assoc)
+    if not rows:
+        raise SequenceError(f"{assoc}: lists no frames")
+    gts = [root / "groundtruth.txt"] if (root / "groundtruth.txt").exists() else sorted(root.glob("*.gt.freiburg"))
+    if len(gts) > 1:
+        raise SequenceError(f"{root}: {len(gts)} trajectories ({', '.join(p.name for p in gts)}): keep one, or name it "
+                            f"groundtruth.txt")
+    gt_path = gts[0] if gts else None
+    gt = _trajectory(gt_path)
+    problems: list[str] = []
+    column = None
+    refs = []
+    for n, (t0, parts) in enumerate(rows, 1):
+        if len(parts) != 3:
+            raise SequenceError(f"{assoc}:{n}: expected 'stamp path stamp path', got {1 + len(parts)} fields")
+        if column is None:
+            column = _depth_column(parts[0], parts[2])
+            if column is None:
+                raise SequenceError(f"{assoc}:{n}: cannot tell the depth image from the colour image by their paths "
+                                    f"({parts[0]}, {parts[2]}): expected a depth/ folder, or rgb/ color/ image/")
+        if column == 0:
+            t, depth, color = t0, parts[0], parts[2]
+        else:
+            t, depth, color = float(parts[1]), parts[2], parts[0]
+        pose = _pose_at(gt, t, gt_path.name, problems) if gt_path is not None else None
+        refs.append(FrameRef(len(refs), t, root / color, root / depth, pose=pose))
+    return _tum_sequence(root, "tum-associations", refs, problems, rate_hz, spec, options, cam_path, tum_camera=False)
+
+
+def _frame_number(stem: str) -> int | None:
+    m = re.match(r"\d+", stem)
+    return int(m.group()) if m else None
+
+
+def _matrix4_intrinsics(path: Path) -> Pinhole:
+    """ScanNet's ``intrinsic_*.txt``: a 4x4 whose upper 3x3 is the camera matrix."""
+    try:
+        k = _read_matrix(path, (4, 4))
+    except FrameProblem as e:
+        raise SequenceError(f"intrinsics: {e}") from None
+    return Pinhole(fx=float(k[0, 0]), fy=float(k[1, 1]), cx=float(k[0, 2]), cy=float(k[1, 2]))
+
+
+def _open_paired(root: Path, color_dir: Path, rate_hz: float | None, spec: CameraSpec | None,
+                 options: CameraSpec | None, cam_path: Path | None) -> RGBDSequence:
+    colors = {p.stem: p for p in sorted(color_dir.iterdir()) if p.suffix.lower() in COLOR_SUFFIXES}
+    depths = {p.stem: p for p in sorted((root / "depth").glob("*.png"))}
+    both = set(colors) & set(depths)
+    if not both:
+        raise SequenceError(f"{root}: {color_dir.name}/ ({len(colors)} images) and depth/ ({len(depths)} PNGs) share no "
+                            f"file stem (frames are paired by name; a TUM folder pairs by time: rgb.txt, depth.txt)")
+    numbers = {st: _frame_number(st) for st in both}
+    numbered = all(v is not None for v in numbers.values())
+    stems = sorted(both, key=lambda st: (numbers[st], st) if numbered else (0, st))
+    problems = [f"{color_dir.name}/{colors[st].name} has no depth/{st}.png" for st in sorted(set(colors) - both)]
+    problems += [f"depth/{depths[st].name} has no {color_dir.name}/{st}.* image" for st in sorted(set(depths) - both)]
+    size = _first_size(depths[stems[0]])
+    intr_dir, kfile = root / "intrinsic", root / "camera-intrinsics.txt"
+    scannet = (intr_dir / "intrinsic_depth.txt").is_file()
+    color_to_depth = None
+    if scannet:
+        # the export's format: millimetres, the depth camera's intrinsics; colour through its own intrinsics
+        k_depth = _matrix4_intrinsics(intr_dir / "intrinsic_depth.txt")
+        fmt = CameraSpec(depth_scale=1000.0, registration="registered", intrinsics=k_depth)
+        color_to_depth = _scannet_color(root, intr_dir, colors[stems[0]], k_depth, size)
+    else:
+        fmt = CameraSpec(intrinsics=_intrinsics_file(kfile) if kfile.exists() else None)
+        csize = _first_size(colors[stems[0]])
+        if csize != size:
+            raise SequenceError(f"{root}: colour {csize[0]}x{csize[1]} and depth {size[0]}x{size[1]} images differ in size, "
+                                f"and the folder has no intrinsic/intrinsic_color.txt + intrinsic_depth.txt to register "
+                                f"them")
+    if fmt.depth_scale is None and not any(s is not None and s.depth_scale is not None for s in (spec, options)):
+        raise SequenceError(f"{root}: paired {color_dir.name}/ + depth/ folders do not say the depth unit: pass "
+                            f"--depth-scale (1000 for millimetres, 5000 for TUM's 1/5000 m) or give depth_scale in a "
+                            f"camera file")
+    camera = _camera(fmt, CameraSpec(), spec, options, cam_path, size)
+    pose_dir = root / "pose"
+    refs = []
+    for i, st in enumerate(stems):
+        n = numbers[st] if numbered else i
+        pose_file = pose_dir / f"{st}.txt" if pose_dir.is_dir() else None
+        refs.append(FrameRef(i, n / PAIRED_RATE_HZ, colors[st], depths[st], pose_file=pose_file))
+    # numbered frames keep their numbers when a copy is subsampled (every k-th): the rate falls by k
+    step = int(np.median(np.diff([numbers[st] for st in stems]))) if numbered and len(stems) > 1 else 1
+    rate = rate_hz or PAIRED_RATE_HZ / max(step, 1)
+    return RGBDSequence(root, "scannet" if scannet else "paired", camera, size, refs, rate, problems, color_to_depth)
+
+
+def _scannet_color(root: Path, intr_dir: Path, first_color: Path, k_depth: Pinhole,
+                   size: tuple[int, int]) -> ColorToDepth | None:
+    """How a ScanNet export's colour images map onto its depth pixels (None when they are the same camera)."""
+    if not (intr_dir / "intrinsic_color.txt").is_file():
+        raise SequenceError(f"{intr_dir}: intrinsic_depth.txt without intrinsic_color.txt: the colour images cannot "
+                            f"be registered to the depth")
+    ext = [intr_dir / f"extrinsic_{n}.txt" for n in ("color", "depth")]
+    if all(p.is_file() for p in ext):  # the export's two cameras must share their pose (else colour and depth disagree)
+        try:
+            rel = np.linalg.inv(_read_matrix(ext[0], (4, 4))) @ _read_matrix(ext[1], (4, 4))
+        except FrameProblem as e:
+            raise SequenceError(f"extrinsics: {e}") from None
+        angle = math.degrees(math.acos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1, 1)))
+        if np.linalg.norm(rel[:3, 3]) > 0.01 or angle > 0.5:
+            raise SequenceError(f"{intr_dir}: the colour and depth cameras are {np.linalg.norm(rel[:3, 3]):.3f} m and "
+                                f"{angle:.1f}° apart (extrinsic_color.txt, extrinsic_depth.txt): only co-located cameras "
+                                f"are registered")
+    k_color = _matrix4_intrinsics(intr_dir / "intrinsic_color.txt")
+    cw, ch = _first_size(first_color)
+    try:
+        color, depth = k_color.at(cw, ch), k_depth.at(*size)
+    except CameraModelError as e:
+        raise SequenceError(f"{intr_dir}: {e}") from None
+    if (cw, ch) == size and np.allclose([color.fx, color.fy, color.cx, color.cy], [depth.fx, depth.fy, depth.cx, depth.cy]):
+        return None
+    return ColorToDepth(color, depth)
 
 
 # -- geometry --------------------------------------------------------------------------------
@@ -640,7 +857,7 @@ class RGBDReplaySource:
         self.odometry: DepthOdometry | None = None
         if self.poses == "dataset" and not has_poses:
             raise SequenceError(f"{self.seq.root}: --poses dataset, but the sequence has no poses "
-                                f"(no .pose.txt files / groundtruth.txt)")
+                                f"(no .pose.txt files / groundtruth.txt / *.gt.freiburg / pose/)")
         self.start_pose = Pose2D(0.0, 0.0, 0.0)
 
     def __len__(self) -> int:
