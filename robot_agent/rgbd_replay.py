@@ -565,7 +565,7 @@ def _open_paired(root: Path, color_dir: Path, rate_hz: float | None, spec: Camer
         # the export's format: millimetres, the depth camera's intrinsics; colour through its own intrinsics
         k_depth = _matrix4_intrinsics(intr_dir / "intrinsic_depth.txt")
         fmt = CameraSpec(depth_scale=1000.0, registration="registered", intrinsics=k_depth)
-        color_to_depth = _scannet_color(root, intr_dir, colors[stems[0]], k_depth, size)
+        color_to_depth = _scannet_color(intr_dir, colors[stems[0]], k_depth, size)
     else:
         fmt = CameraSpec(intrinsics=_intrinsics_file(kfile) if kfile.exists() else None)
         csize = _first_size(colors[stems[0]])
@@ -590,8 +590,7 @@ def _open_paired(root: Path, color_dir: Path, rate_hz: float | None, spec: Camer
     return RGBDSequence(root, "scannet" if scannet else "paired", camera, size, refs, rate, problems, color_to_depth)
 
 
-def _scannet_color(root: Path, intr_dir: Path, first_color: Path, k_depth: Pinhole,
-                   size: tuple[int, int]) -> ColorToDepth | None:
+def _scannet_color(intr_dir: Path, first_color: Path, k_depth: Pinhole, size: tuple[int, int]) -> ColorToDepth | None:
     """How a ScanNet export's colour images map onto its depth pixels (None when they are the same camera)."""
     if not (intr_dir / "intrinsic_color.txt").is_file():
         raise SequenceError(f"{intr_dir}: intrinsic_depth.txt without intrinsic_color.txt: the colour images cannot "

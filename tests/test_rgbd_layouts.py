@@ -187,6 +187,12 @@ def test_a_scannet_export_reads_millimetres_registers_its_colour_and_takes_its_p
     assert_poses(seq, truth)
     src = RGBDReplaySource(tmp_path / "scene0000_00")
     assert src.poses == "dataset" and len(list(src)) == 2 and not src.problems
+    from robot_agent.cli import app
+
+    res = CliRunner().invoke(app, ["replay-rgbd", str(tmp_path / "scene0000_00"), "--scene", "kitchen", "--rate", "0"])
+    assert res.exit_code == 0 and "depth scale 1000/m (format)" in res.output, res.output
+    played = json.loads(next(ln for ln in res.output.splitlines() if ln.startswith("RGBD "))[5:])
+    assert played["frames"] == 2 and played["poses"] == "dataset" and played["skipped"] == []
     errs = placed(seq, truth, detector)
     assert len(errs) >= 2 and max(errs) <= 0.3, errs
 
@@ -216,6 +222,12 @@ def test_a_paired_folder_without_a_unit_stops_with_one_line_and_plays_once_it_is
     res = CliRunner().invoke(app, ["replay-rgbd", str(root), "--intrinsics", k, "--max-frames", "1"])
     err = [ln for ln in res.output.splitlines() if "error" in ln]
     assert res.exit_code == 2 and len(err) == 1 and "--depth-scale" in err[0], res.output
+    from deploy.demo import RealCamera, real_robot  # deploy.demo --real checks the folder before it starts anything
+    with pytest.raises(SequenceError, match="do not say the depth unit"):
+        real_robot(root, "auto", RealCamera(intrinsics=k))
+    cmd, args, used, camera = real_robot(root, "auto", RealCamera(intrinsics=k, depth_scale=1000.0))
+    assert cmd == "replay-rgbd" and used == "auto" and args[-2:] == ["--depth-scale", "1000.0"]
+    assert camera["depth_scale"] == 1000.0 and camera["sources"]["depth_scale"] == "option"
     seq = open_sequence(root, options=camera_options(k, depth_scale=1000.0))
     assert seq.layout == "paired" and len(seq.frames) == 2 and seq.camera.sources["depth_scale"] == "option"
     assert seq.registration.identity and seq.intrinsics == DEPTH_K
