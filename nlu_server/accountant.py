@@ -522,7 +522,9 @@ def account(words: list[str], text: str = "", known=None) -> Account:
             if c[i] == "for" and c[i + 1] in ("a", "an", "the", "some", "my", "your", "our") and \
                     any(w in DIRECTIONAL | {"in", "at"} for w in c[:i]):  # 'go to the kitchen for a cup': to fetch it
                 raise _cannot(" ".join(c[i:i + 3]), "go for things or for a time (fetch them, wait)")
-    if len(raw) > 1 and _strip_preamble(raw[-1]) in (["stop"], ["stop", "there"], ["stop", "please"]):
+    last = _strip_preamble(raw[-1]) if raw else []
+    if len(raw) > 1 and last[:1] == ["stop"] and set(last[1:]) <= {"there", "please", "now", "then", "here"} and \
+            len(last) <= 3:  # ('… and stop now': the robot stops at its goal, never instead of going)
         notes.append(f"{' '.join(_strip_preamble(raw[-1]))!r}: the robot stops at its goal")
         raw = raw[:-1]  # 'go to the sink and stop': the trip (never a stop instead of it)
         words = [w for r in raw for w in (*r, "and")][:-1]

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 LEXICON_PATH = Path(__file__).resolve().parent / "class_lexicon.json"
@@ -76,10 +76,13 @@ class ClassLexicon:
                     return True
         return False
 
+    @cached_property
+    def _longest(self) -> int:
+        return max((len(k) for k in self._index), default=1)
+
     def find(self, words: list[str]) -> list[tuple[int, int, str, bool]]:
         """The class names in a word sequence, longest first, left to right: (start, end, class, plural)."""
-        longest = max((len(k) for k in self._index), default=1)
-        return [(i, j, *hit) for i, j, hit in _longest_names(words, self._index.get, longest)]
+        return [(i, j, *hit) for i, j, hit in _longest_names(words, self._index.get, self._longest)]
 
 
 def _longest_names(words: list[str], lookup, longest: int) -> list[tuple[int, int, object]]:

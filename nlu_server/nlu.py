@@ -114,6 +114,11 @@ def _accounts(word: str, syms: list[str]) -> bool:
     return kind is None
 
 
+def _steps(p: Phrase) -> int:
+    """How many verb phrases (steps) a phrase holds."""
+    return sum(x.label == "VP" for x in p.postorder())
+
+
 def unsupported_words(parsed: ParseResult) -> list[str]:
     """Meaning-changing words no grounding can account for: counts, numbers, relations and
     ordinals without a symbol, and any such word the parser had to skip."""
@@ -656,8 +661,9 @@ class NLU:
                                       f"in the world model fit it; say which one (a colour, a place, 'the nearest …')")
             for item in p.words:
                 w = item[1]
-                if _kind_of_word(w) is None or id(item) in idiom_words or _accounts(w, syms):
-                    continue
+                if _kind_of_word(w) is None or id(item) in idiom_words or (
+                        _accounts(w, syms) and (w != "first" or sy.ordinal(1) in syms or _steps(p) >= 2)):
+                    continue  # ('first' of a plan: two steps under it, not the candidates of one goal)
                 if _kind_of_word(w) == "relation":
                     strange = [u for _, u in p.leaves() if u in unknown]
                     if strange:  # 'near the window': not an object the robot knows

@@ -292,3 +292,18 @@ def test_corrections_in_a_row(nlu, site1, text, want):
 def test_a_correction_after_a_plan_in_a_row_is_still_refused(nlu, site1):
     text = "go to the kitchen and then the office, no wait, the lab, sorry i mean the lobby"
     assert refusal(nlu, site1, text)[0] == rs.UNACCOUNTED
+
+
+# --- found by saying every command of every set again with politeness around it (none may change its goal) ----
+def test_a_vocative_never_lets_an_ordinal_drop(nlu, site1):
+    for text in ("hey robot, go to the first chair", "robot, go to the first chair"):
+        code, why = refusal(nlu, site1, text)  # was the nearest chair: 'first' read as a plan's first step
+        assert code == rs.UNSUPPORTED_WORD and "'first'" in why
+    assert goals(nlu, site1, "first go to the red cup then the lab") == ["s1_cup_07", "laboratory"]
+
+
+@pytest.mark.parametrize("text", ["go to the fire extinguisher and stop now", "go to the kitchen and stop there please"])
+def test_a_stop_after_the_trip_never_replaces_it(nlu, site1, text):
+    world, places = site1
+    cmd = nlu.understand(text, world, places)["command"]
+    assert cmd is not None and cmd["action"] == "navigate"  # 'and stop now' was a stop instead of the trip
