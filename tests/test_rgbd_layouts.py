@@ -5,6 +5,7 @@ export (millimetres, 4x4 intrinsic files, colour larger than the depth and resam
 Folders are rendered by the simulator at test time (``tests/other_cameras.py``); each placed object is compared
 with the simulator's true object centre through ``deploy.frame``'s path (``frame_objects``)."""
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -265,3 +266,33 @@ def test_paired_folders_name_what_does_not_pair(tmp_path, poses):
         p.rename(p.with_name("d" + p.name))
     with pytest.raises(SequenceError, match="share no file stem"):
         open_sequence(root, options=opts)
+
+
+SEQ = Path(__file__).resolve().parents[2] / "shared" / "data" / "rgbd" / "7scenes-redkitchen"
+
+
+@pytest.mark.skipif(not SEQ.is_dir(), reason=f"real RGB-D frames absent ({SEQ}; outside the repository)")
+def test_real_kitchen_frames_in_paired_folders_take_the_camera_file_as_they_would_in_tum(tmp_path):
+    """Five real redkitchen frames as rgb/N.jpg + depth/N.png: the layout adds nothing, the folder's camera file gives
+    all (7-Scenes registration, millimetres, 585 px), and the checks run on it as on any layout: the right file plays
+    (focal check ok), 1/5000 m declared stops naming millimetres, no file stops on the unit."""
+    from robot_agent.rgbd_replay import SEVEN_SCENES_REGISTRATION
+
+    root = tmp_path / "kitchen"
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    for n in (0, 100, 300, 500, 800):
+        (root / "rgb" / f"{n}.jpg").write_bytes((SEQ / f"frame-{n:06d}.color.jpg").read_bytes())
+        (root / "depth" / f"{n}.png").write_bytes((SEQ / f"frame-{n:06d}.depth.png").read_bytes())
+    with pytest.raises(SequenceError, match="do not say the depth unit"):
+        open_sequence(root, options=camera_options("585,585,320,240"))
+    (root / "camera.yaml").write_text("name: 7scenes-kinect\nintrinsics: {fx: 585, fy: 585, cx: 320, cy: 240}\n"
+                                      "depth_scale: 1000\nregistration: 7scenes\ndepth_range: {min: 0.5, max: 4.0}\n")
+    src = RGBDReplaySource(root, poses="icp", max_frames=2)
+    assert src.seq.layout == "paired" and [r.depth.name for r in src.seq.frames] == [f"{n}.png" for n in
+                                                                                      (0, 100, 300, 500, 800)]
+    assert src.seq.registration == SEVEN_SCENES_REGISTRATION and src.seq.camera.sources["registration"] == "camera.yaml"
+    assert src.seq.rate_hz == pytest.approx(30 / 200) and src.intrinsics_check.cause == "ok"  # numbers 200 apart (median)
+    assert src.depth_sensor.name == "7scenes-kinect" and len(list(src)) == 2
+    with pytest.raises(DepthCheckFailed, match="millimetres: pass --depth-scale 1000"):
+        RGBDReplaySource(root, poses="icp", camera=camera_options(depth_scale=5000.0))
