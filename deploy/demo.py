@@ -262,8 +262,10 @@ def main(
     duration: Annotated[Optional[float], typer.Option(help="agent: drive only this many simulated seconds of the route "
                                                       "(quick checks; default the whole route)")] = None,
     fresh: Annotated[bool, typer.Option(help="agent: drive again even if --out holds a previous drive's log")] = False,
-    real: Annotated[Path | None, typer.Option("--real", help="instead of a site: a real RGB-D sequence (7-Scenes or "
-                                                 "TUM layout) through robot-agent replay-rgbd, or a ROS bag of an "
+    real: Annotated[Path | None, typer.Option("--real", help="instead of a site: a real RGB-D sequence (a folder "
+                                                 "replay-rgbd reads: TUM lists or associations, 7-Scenes, paired "
+                                                 "colour/depth folders, a ScanNet export) through robot-agent "
+                                                 "replay-rgbd, or a ROS bag of an "
                                                  "RGB-D camera (rosbag2 folder or ROS 1 .bag) through robot-agent "
                                                  "replay-bag; needs --detector nanodet:PATH or yolo:PATH")] = None,
     poses: Annotated[str, typer.Option(help="--real: camera poses, auto (the dataset's when it has them, else "

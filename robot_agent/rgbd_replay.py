@@ -333,7 +333,7 @@ def _first_size(path: Path) -> tuple[int, int]:
 
 def open_sequence(root: str | Path, rate_hz: float | None = None, camera_file: str | Path | None = None,
                   options: CameraSpec | None = None) -> RGBDSequence:
-    """The sequence in ``root`` (7-Scenes or TUM layout) with its camera model: ``options`` over the camera
+    """The sequence in ``root`` (any layout of the module docstring) with its camera model: ``options`` over the camera
     file (``camera_file``, else the folder's ``camera.yaml``/``camera.json``) over the layout's facts
     (:func:`shared.camera_model.resolve`); :class:`SequenceError` when it cannot be played."""
     root = Path(root)
