@@ -316,9 +316,11 @@ class RGBDSequence(CameraSequence):
         return res
 
 
-def _intrinsics_file(path: Path) -> Pinhole:
+def _intrinsics_file(path: Path, shape: tuple[int, int] = (3, 3)) -> Pinhole:
+    """A camera matrix file: a 3x3 (7-Scenes, TUM folders), or ScanNet's ``intrinsic_*.txt``, a 4x4 whose upper
+    3x3 is the camera matrix (``shape`` (4, 4))."""
     try:
-        k = _read_matrix(path, (3, 3))
+        k = _read_matrix(path, shape)
     except FrameProblem as e:
         raise SequenceError(f"intrinsics: {e}") from None
     return Pinhole(fx=float(k[0, 0]), fy=float(k[1, 1]), cx=float(k[0, 2]), cy=float(k[1, 2]))
@@ -535,15 +537,6 @@ def _frame_number(stem: str) -> int | None:
     return int(m.group()) if m else None
 
 
-def _matrix4_intrinsics(path: Path) -> Pinhole:
-    """ScanNet's ``intrinsic_*.txt``: a 4x4 whose upper 3x3 is the camera matrix."""
-    try:
-        k = _read_matrix(path, (4, 4))
-    except FrameProblem as e:
-        raise SequenceError(f"intrinsics: {e}") from None
-    return Pinhole(fx=float(k[0, 0]), fy=float(k[1, 1]), cx=float(k[0, 2]), cy=float(k[1, 2]))
-
-
 def _open_paired(root: Path, color_dir: Path, rate_hz: float | None, spec: CameraSpec | None,
                  options: CameraSpec | None, cam_path: Path | None) -> RGBDSequence:
     colors = {p.stem: p for p in sorted(color_dir.iterdir()) if p.suffix.lower() in COLOR_SUFFIXES}
@@ -563,7 +556,7 @@ def _open_paired(root: Path, color_dir: Path, rate_hz: float | None, spec: Camer
     color_to_depth = None
     if scannet:
         # the export's format: millimetres, the depth camera's intrinsics; colour through its own intrinsics
-        k_depth = _matrix4_intrinsics(intr_dir / "intrinsic_depth.txt")
+        k_depth = _intrinsics_file(intr_dir / "intrinsic_depth.txt", (4, 4))
         fmt = CameraSpec(depth_scale=1000.0, registration="registered", intrinsics=k_depth)
         color_to_depth = _scannet_color(intr_dir, colors[stems[0]], k_depth, size)
     else:
@@ -606,7 +599,7 @@ def _scannet_color(intr_dir: Path, first_color: Path, k_depth: Pinhole, size: tu
             raise SequenceError(f"{intr_dir}: the colour and depth cameras are {np.linalg.norm(rel[:3, 3]):.3f} m and "
                                 f"{angle:.1f}° apart (extrinsic_color.txt, extrinsic_depth.txt): only co-located cameras "
                                 f"are registered")
-    k_color = _matrix4_intrinsics(intr_dir / "intrinsic_color.txt")
+    k_color = _intrinsics_file(intr_dir / "intrinsic_color.txt", (4, 4))
     cw, ch = _first_size(first_color)
     try:
         color, depth = k_color.at(cw, ch), k_depth.at(*size)
