@@ -62,7 +62,8 @@ _TRIP_AFTER = {"move": {"to", "towards", "toward", "into", "over", "on", "onto",
                "return": {"to", "towards", "toward", "back", "into"}, "continue": {"to", "on", "towards", "toward"}}
 DIRECTIONAL = frozenset({"to", "towards", "toward", "into", "onto"})
 _FETCH = frozenset({"get", "bring", "take", "show", "make"})  # verbs of going that, after 'to', are fetching
-ROUND_TRIP = frozenset({"back", "again", "here", "home", "please", "now", "afterwards", "after", "that"})
+ROUND_TRIP = frozenset({"back", "again", "here", "home", "please", "now", "afterwards", "after", "that", "right",
+                        "away", "then", "too", "thanks", "soon", "quickly", "asap", "later"})
 PERSONS = frozenset({"me", "us", "him", "her", "them", "you", "here", "back", "mom", "mum", "dad", "everyone", "somebody",
                      "someone", "anybody", "anyone"})  # (a detector's 'person' class is an object word)
 # what the robot cannot do: the head verb (and particle) → what it would be asked to do
@@ -317,6 +318,8 @@ def _motion(head: str, rest: list[str], said: str) -> Motion:
     """An egocentric motion from its head verb and the words after it; a refusal when the words
     do not make one motion or it goes past the bounds."""
     rest, times = _repeats(rest)
+    rest = [w for i, w in enumerate(rest)  # 'turn left right now': 'right' of 'right now' is no side
+            if not (w == "right" and rest[i + 1:i + 2] in (["now"], ["away"], ["here"], ["there"], ["then"]))]
     direction: str | None = {"back": "back", "reverse": "back"}.get(head)
     amount: float | None = None
     unit: str | None = None
@@ -785,8 +788,8 @@ def _person_goal(c: list[str], said: str) -> None:
         goal = goal or c[1]  # 'find someone' (but 'find me the black keyboard' is a trip)
     if head == "come" and k < len(c) and c[k] == "here":
         goal = "here"
-    if head == "come" and c[1:] in (["back"], ["back", "here"], ["back", "please"]):
-        goal = "back"  # 'come back': to the speaker, wherever they are
+    if head == "come" and c[1:2] == ["back"] and set(c[2:]) <= ROUND_TRIP | {"to", "me", "us"}:
+        goal = "back"  # 'come back (now)': to the speaker, wherever they are
     if goal in PERSONS:
         raise _refuse(rs.PERSON_GOAL, f"{said!r}: I do not know where people are ({goal!r}); tell me a place or "
                                       f"an object to go to; {rs.CAN_DO}", goal)

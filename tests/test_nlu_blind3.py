@@ -307,3 +307,49 @@ def test_a_stop_after_the_trip_never_replaces_it(nlu, site1, text):
     world, places = site1
     cmd = nlu.understand(text, world, places)["command"]
     assert cmd is not None and cmd["action"] == "navigate"  # 'and stop now' was a stop instead of the trip
+
+
+@pytest.mark.parametrize("text, want", [
+    ("turn left right now", 90.0),  # was a turn to the RIGHT ('right' of 'right now')
+    ("turn left twice right now", 180.0), ("turn back right now", 180.0), ("turn right right now", -90.0),
+])
+def test_right_now_is_no_side(nlu, site1, text, want):
+    world, places = site1
+    assert nlu.understand(text, world, places)["command"] == {"action": "turn", "angle_deg": want}
+
+
+@pytest.mark.parametrize("text, code", [
+    ("turn right now", rs.AMBIGUOUS),  # 'turn right, now' or 'turn, right now'? which way
+    ("go to the lab and back right now", rs.UNSUPPORTED_ACTION),  # was the lab, then 0.5 m backwards
+    ("go to the lobby and then come back now", rs.PERSON_GOAL),  # was the lobby alone ('come back now' dropped)
+    ("come back soon", rs.PERSON_GOAL),
+])
+def test_a_round_trip_or_a_return_to_the_speaker_with_a_time_word(nlu, site1, text, code):
+    assert refusal(nlu, site1, text)[0] == code
+
+
+def _goals_of(cmd):
+    if cmd is None:
+        return None
+    return [(s.get("target") or {}).get("id") or s.get("place") or (s["action"], s.get("distance_m"), s.get("angle_deg"))
+            for s in cmd.get("steps") or [cmd]]
+
+
+@pytest.mark.parametrize("around", [lambda t: "robot, " + t, lambda t: t + " right now", lambda t: t + " please"],
+                         ids=["robot,", "right now", "please"])
+def test_politeness_around_a_command_never_changes_what_it_commands(nlu, site1, around):
+    """Every command of two sets said again with a vocative, 'right now' or 'please': never another command
+    (a refusal is allowed: 'turn right now' may be 'turn, right now')."""
+    from experiments.commands import load_commands
+
+    world, places = site1
+    changed = []
+    for d in load_commands("tune") + load_commands("blind3"):
+        t = d["text"]
+        if t.lower().startswith(("where", "what", "is ", "are ", "do ", "does", "can ", "could ", "would ", "how")):
+            continue
+        base = _goals_of(nlu.understand(t, world, places)["command"])
+        got = _goals_of(nlu.understand(around(t), world, places)["command"])
+        if got is not None and got != base:
+            changed.append((t, base, got))
+    assert not changed
