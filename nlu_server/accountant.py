@@ -742,6 +742,8 @@ def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
         return "trip"
     if head in UNSUPPORTED:
         raise _cannot(said if len(c) <= 4 else " ".join(c[:2]), UNSUPPORTED[head])
+    if head in ("rotate", "spin", "pivot", "reverse") and rest:  # 'rotate it', 'spin the chair': turning a thing
+        raise _cannot(said if len(c) <= 4 else " ".join(c[:2]), "turn things" if head != "reverse" else "reverse things")
     if head == "not":  # '…, not the lab' the NLU could not read as a goal it is not
         raise _refuse(rs.NEGATION, f"cannot account for {said!r}: the robot cannot leave out what is not "
                                    f"meant; say only where to go; {rs.CAN_DO}", said)

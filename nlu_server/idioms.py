@@ -37,7 +37,7 @@ does (third blind check). Each rewrite is one whose meaning is certain, and each
 from __future__ import annotations
 
 from nlu_server import reasons as rs
-from nlu_server.accountant import MOTION_VERBS, NAV_VERBS, STOP_VERBS, UNSUPPORTED
+from nlu_server.accountant import MOTION_VERBS, NAV_VERBS, STOP_VERBS, UNSUPPORTED, VOCATIVES
 from nlu_server.class_lexicon import ClassLexicon
 from nlu_server.generator import COLOR_WORDS, PLACES
 from nlu_server.parser import ParseError
@@ -138,6 +138,12 @@ def _phrases(words: list[str], notes: list[str]) -> list[str]:
             words = words[len(c) + 1:]
             break
     w = list(words)
+    for i in range(len(w) - 3):  # 'go ahead and turn left': a preamble, never a move forward first
+        if w[i:i + 3] in (["go", "ahead", "and"], ["go", "on", "and"]) and w[i + 3] != "then" and \
+                all(x in _FILLERS | VOCATIVES for x in w[:i]):
+            notes.append(f"read {' '.join(w[i:i + 3])!r} as a preamble")
+            w = w[:i] + w[i + 3:]
+            break
     for i in range(len(w) - 1):  # 'scoot forward a little': a move
         if w[i] in SCOOTS and w[i + 1] in ("forward", "forwards", "ahead", "back", "backward", "backwards") and \
                 (i == 0 or w[i - 1] in _FILLERS | {"you", "and", "then"}):

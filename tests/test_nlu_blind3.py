@@ -353,3 +353,18 @@ def test_politeness_around_a_command_never_changes_what_it_commands(nlu, site1, 
         if got is not None and got != base:
             changed.append((t, base, got))
     assert not changed
+
+
+@pytest.mark.parametrize("text, want", [
+    ("go ahead and turn left", ["turn"]),  # was a move of 1 m forward, then the turn
+    ("robot, go ahead and go to the lab", ["laboratory"]),
+    ("go ahead and then turn left", ["move", "turn"]),  # 'go ahead, then …' is a move first
+])
+def test_go_ahead_and_is_a_preamble(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+@pytest.mark.parametrize("text", ["go to the laptop and rotate it", "rotate the chair", "spin it around"])
+def test_turning_a_thing_is_refused(nlu, site1, text):
+    code, why = refusal(nlu, site1, text)  # 'go to the laptop and rotate it' went to the laptop (the rest dropped)
+    assert code == rs.UNSUPPORTED_ACTION and "turn things" in why
