@@ -718,6 +718,11 @@ class NLU:
         def walk(p: Phrase, follows: bool) -> None:
             if p.label == "VP":
                 found.extend(w for t, w in p.words if not t.startswith("VB") and stray(w))
+                kids = p.children
+                for i, c in enumerate(kids):  # 'go (NP almost) (PP to the cone …)': an unknown word as a phrase of its own
+                    leaves = [w for _, w in c.leaves()]
+                    if len(leaves) == 1 and leaves[0] in unknown and any(k.label == "PP" for k in kids[i + 1:]):
+                        found.extend(w for w in leaves if stray(w))
             if p.label == "S":  # words left after the command: 'go to the chair *that bob sat on*'
                 last = max((i for i, x in enumerate(p.items) if isinstance(x, Phrase)), default=len(p.items))
                 tail = [x[1] for x in p.items[last + 1:] if not isinstance(x, Phrase)]

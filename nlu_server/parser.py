@@ -401,7 +401,7 @@ class Parser:
             raise ParseError("empty instruction: say what the robot should do, e.g. 'go to the nearest cup'", rs.BAD_INPUT)
         if len(text) > MAX_CHARS:
             raise ParseError(f"instruction too long ({len(text)} characters; at most {MAX_CHARS})", rs.BAD_INPUT)
-        tokens = tokenize(text)
+        tokens = tokenize(text.replace("&", " and ").replace(" + ", " and "))  # 'turn around & back up'
         if not tokens:
             raise ParseError(f"no words in the instruction {text!r}", rs.BAD_INPUT)
         signed = _SIGNED.search(text)

@@ -368,3 +368,13 @@ def test_go_ahead_and_is_a_preamble(nlu, site1, text, want):
 def test_turning_a_thing_is_refused(nlu, site1, text):
     code, why = refusal(nlu, site1, text)  # 'go to the laptop and rotate it' went to the laptop (the rest dropped)
     assert code == rs.UNSUPPORTED_ACTION and "turn things" in why
+
+
+def test_an_unknown_word_read_as_its_own_phrase_is_never_dropped(nlu, site1):
+    code, why = refusal(nlu, site1, "go almost to the cone for me please")  # went to the cone ('almost' an NP)
+    assert code == rs.UNKNOWN_WORD and "'almost'" in why
+    assert goals(nlu, site1, "make your way to the office") == ["office"]  # an idiom, not a stray word
+
+
+def test_an_ampersand_is_and(nlu, site1):
+    assert goals(nlu, site1, "turn around & back up") == ["turn", "move"]  # 'back up' was dropped
