@@ -61,6 +61,7 @@ from shared.camera_cli import (
     DEPTH_SHIFT,
     INTRINSICS,
     INTRINSICS_CHECK,
+    POSE_CHECK,
 )
 from shared.camera_model import CameraModelError, camera_options
 from shared.geometry import Pose2D
@@ -284,6 +285,7 @@ def main(
     depth_range: Annotated[str | None, DEPTH_RANGE] = None,
     depth_check: Annotated[bool, DEPTH_CHECK] = True,
     intrinsics_check: Annotated[bool, INTRINSICS_CHECK] = True,
+    pose_check: Annotated[bool, POSE_CHECK] = True,
     camera_height: Annotated[float | None, CAMERA_HEIGHT] = None,
     live_view: Annotated[int | None, typer.Option("--live-view", help="also serve a live Foxglove view on this "
                                                      "port (loopback; layout deploy/foxglove/cnlu.json)",
@@ -301,7 +303,7 @@ def main(
     """Router, robot, perception worker and NLU service; the paper's six instructions; figures; clean shutdown."""
     if real is not None:
         cam = RealCamera(camera, intrinsics, depth_scale, depth_shift, depth_range, depth_check, intrinsics_check,
-                         camera_height)
+                         camera_height, pose_check)
         return run_real(real, detector, out if out != Path("out/demo") else Path("out/demo_real"), poses, processes,
                         min_views, instructions=tuple(instruction or ()) or REAL_INSTRUCTIONS, scene=scene, camera=cam,
                         real_room=real_room, regions=regions, tiles=tiles, thorough=thorough)
@@ -554,6 +556,7 @@ class RealCamera:
     depth_check: bool = True
     intrinsics_check: bool = True
     camera_height: float | None = None
+    pose_check: bool = True
 
     def args(self) -> list[str]:
         pairs = [("--camera", self.file and str(self.file.resolve())), ("--intrinsics", self.intrinsics),
@@ -564,7 +567,8 @@ class RealCamera:
     def checks(self) -> list[str]:
         """The checks turned off, as the replay's flags."""
         return ([] if self.depth_check else ["--no-depth-check"]) + \
-            ([] if self.intrinsics_check else ["--no-intrinsics-check"])
+            ([] if self.intrinsics_check else ["--no-intrinsics-check"]) + \
+            ([] if self.pose_check else ["--no-pose-check"])
 
 
 def real_robot(real: Path, poses: str, camera: RealCamera) -> tuple[str, list[str], str, dict]:
@@ -585,15 +589,18 @@ def real_robot(real: Path, poses: str, camera: RealCamera) -> tuple[str, list[st
             plain(seq.describe())
         finally:
             seq.close()
-        # (--camera and --depth-shift are refused above; replay-bag has no intrinsics check to turn off)
-        args = [a for a in camera.args() if a != "--no-intrinsics-check"]
+        # (--camera and --depth-shift are refused above; replay-bag has no intrinsics or pose check to turn off)
+        args = [a for a in camera.args() if a not in ("--no-intrinsics-check", "--no-pose-check")]
         return ("replay-bag", [str(real.resolve()), "--camera-only", "--poses", bag_poses, *args], bag_poses,
                 seq.camera.model_dump())
     if not real.is_dir():
         raise typer.BadParameter(f"no such directory or ROS bag: {real}", param_hint="--real")
     src = RGBDReplaySource(real, poses=poses, camera_file=camera.file, max_frames=1, camera=options,
-                           check=camera.depth_check, intrinsics_check=camera.intrinsics_check)
+                           check=camera.depth_check, intrinsics_check=camera.intrinsics_check,
+                           pose_check=camera.pose_check)
     plain(src.seq.camera.describe())
+    for _, line in src.warnings:  # the intrinsics or the poses unverified: said here too, before anything starts
+        plain(f"warning: {line}")
     return "replay-rgbd", [str(real.resolve()), "--poses", poses, *camera.args()], poses, src.seq.camera.model_dump()
 
 

@@ -53,6 +53,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from robot_agent.pose_check import PAIRS, PoseCheck, check_poses, pick_pairs
 from robot_agent.sources import CHECK_FRAMES, RGBDImage, SensorFrame, SourceError
 from shared.camera import Intrinsics
 from shared.camera_model import (
@@ -94,6 +95,14 @@ INTRINSICS_CHECK_FRAMES = 8  # the focal-length check reads this many frames, sp
 
 class DepthCheckFailed(SequenceError):
     """The first frames' depth is not what the camera model says (the message names the likely cause)."""
+
+    def __init__(self, line: str, cause: str):
+        super().__init__(line)
+        self.cause = cause
+
+
+class PoseCheckFailed(SequenceError):
+    """The dataset's poses do not move as its depth does (the message names the likely convention)."""
 
     def __init__(self, line: str, cause: str):
         super().__init__(line)
@@ -313,6 +322,31 @@ class RGBDSequence(CameraSequence):
                                max_range=min(self.camera.depth_range.max, 8.0))
         if not res.ok:
             raise DepthCheckFailed(f"{self.root.name}: {res.line}", res.cause)
+        return res
+
+    def check_poses(self, n: int = PAIRS) -> PoseCheck:
+        """Do the dataset's poses move as the depth does? :mod:`robot_agent.pose_check` on ``n`` frame pairs of the
+        first seconds; :class:`PoseCheckFailed` naming the likely convention when they clearly disagree, else the
+        result (a ``poses_unverified`` warning when the depth cannot tell)."""
+        poses = []
+        for ref in self.frames:
+            try:
+                poses.append(self.pose(ref) if (ref.pose is not None or ref.pose_file is not None) else None)
+            except FrameProblem:
+                poses.append(None)
+        intr, scale = self.depth_intrinsics, self.depth_scale
+        step = max(1, round(math.sqrt(intr.width * intr.height / 20000)))  # about 20 000 points a frame
+        far = min(self.camera.depth_range.max, 5.0)
+        pairs = []
+        for i, j in pick_pairs([r.stamp for r in self.frames], poses, n):
+            try:
+                pi, pj = (depth_points(self.read(self.frames[k])[1], intr, scale, step, far) for k in (i, j))
+            except FrameProblem:
+                continue
+            pairs.append((i, j, pi, pj, poses[i], poses[j]))
+        res = check_poses(pairs, quaternions=self.layout in ("tum", "tum-associations"), name=self.root.name)
+        if not res.ok:
+            raise PoseCheckFailed(res.line, res.cause)
         return res
 
 
@@ -811,7 +845,7 @@ class RGBDReplaySource:
                  voxel_size: float = 0.05, max_frames: int | None = None, epoch: float = 0.0, level: bool = True,
                  camera_height: float | None = None, depth_sensor: DepthSensor | None | str = "camera",
                  camera_file: str | Path | None = None, camera: CameraSpec | None = None, check: bool = True,
-                 regions: RegionMap | None = None, intrinsics_check: bool = True):
+                 regions: RegionMap | None = None, intrinsics_check: bool = True, pose_check: bool = True):
         if poses not in ("auto", "icp", "dataset"):
             raise SequenceError(f"--poses must be 'auto', 'icp' or 'dataset', not {poses!r}")
         # a folder, or a sequence already opened (a bag's camera: robot_agent.ros.bag.BagSequence)
@@ -850,6 +884,12 @@ class RGBDReplaySource:
         if self.poses == "dataset" and not has_poses:
             raise SequenceError(f"{self.seq.root}: --poses dataset, but the sequence has no poses "
                                 f"(no .pose.txt files / groundtruth.txt / *.gt.freiburg / pose/)")
+        self.pose_check: PoseCheck | None = None
+        if check and pose_check and self.poses == "dataset" and isinstance(self.seq, RGBDSequence):
+            self.pose_check = self.seq.check_poses()
+            if self.pose_check.code:
+                self.warnings.append((self.pose_check.code, self.pose_check.line))
+                log.warning("rgbd replay: %s", self.pose_check.line)
         self.start_pose = Pose2D(0.0, 0.0, 0.0)
 
     def __len__(self) -> int:

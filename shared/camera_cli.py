@@ -19,6 +19,10 @@ DEPTH_CHECK = typer.Option("--depth-check/--no-depth-check", help="check the fir
 INTRINSICS_CHECK = typer.Option("--intrinsics-check/--no-intrinsics-check", help="check the focal length against the "
                                 "room's right angles (walls, floor, box faces) in frames spread over the input; stop "
                                 "when they say it is wrong (one frame: warn), warn when they cannot tell")
+POSE_CHECK = typer.Option("--pose-check/--no-pose-check", help="check that the dataset's poses move as its depth "
+                          "does (ICP on frame pairs of the first seconds); stop naming the likely convention "
+                          "(world-to-camera, OpenGL axes, y flip, w-first quaternions) when they disagree, warn "
+                          "poses_unverified when the depth cannot tell")
 CAMERA_HEIGHT = typer.Option("--camera-height", help="metres the camera stands above the floor (default: from the "
                              "first frame's depth, the lowest large horizontal layer; where it shows none, 1.5 m "
                              "with a floor_not_found warning)", min=0.01)

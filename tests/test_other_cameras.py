@@ -113,7 +113,8 @@ def test_intrinsics_20_percent_off_stop_the_replay_with_the_focal_scale(tmp_path
                                          "--intrinsics", scaled(D415, s), "--max-frames", "1"])
     err = [ln for ln in res.output.splitlines() if "error" in ln]
     assert res.exit_code == 2 and len(err) == 1 and "check --intrinsics / the camera file" in err[0], res.output
-    ok = RGBDReplaySource(f, camera_file=f / "camera.json")
+    # (views far apart, not a walk: their poses cannot be checked against the depth, tests/test_pose_check.py)
+    ok = RGBDReplaySource(f, camera_file=f / "camera.json", pose_check=False)
     assert ok.intrinsics_check.cause == "ok" and ok.warnings == []
     skipped = RGBDReplaySource(f, camera_file=f / "camera.json", camera=camera_options(scaled(D415, s)),
                                intrinsics_check=False)
