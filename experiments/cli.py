@@ -105,7 +105,7 @@ def generalisation(
 
 @bench_app.command("commands")
 def commands(
-    which: Annotated[str, typer.Option("--set", help="tune | heldout | blind | open | all (corpus/commands/)")] = "all",
+    which: Annotated[str, typer.Option("--set", help="tune | heldout | blind | open | blind2 | blind3 | all (corpus/commands/)")] = "all",
     site: Annotated[list[str], typer.Option("--site", "-s", help="site (repeatable)")] = ["site1", "site2"],
     as_json: Annotated[bool, typer.Option("--json", help="print the report (with every row) as JSON")] = False,
     misses: Annotated[bool, typer.Option("--misses", help="also list every answer that is not right")] = False,
@@ -145,6 +145,24 @@ def commands(
                 got = r["command"] or f"{r['code']}: {(r['no_match'] or '')[:110]}"
                 con.print(f"  [{r['outcome']}] {r['set']} {r['site']} [{r['kind']}] {r['text']!r}: expected "
                           f"{r['expected']}, got {got}", markup=False)
+
+
+@bench_app.command("command-variants")
+def command_variants(
+    which: Annotated[str, typer.Option("--set", help="a set of corpus/commands/, or all")] = "all",
+    site: Annotated[list[str], typer.Option("--site", "-s", help="site (repeatable)")] = ["site1", "site2"],
+) -> None:
+    """Every command of the sets said again wrapped the ways people wrap commands (a vocative, politeness,
+    'right now', 'go ahead and', another verb of going): how many then command something else (must be 0)."""
+    from experiments.command_variants import run_variants
+    from experiments.commands import SETS
+
+    r = run_variants(SETS if which == "all" else (which,), tuple(site), progress=True)
+    for name, rows in r["per_variant"].items():
+        for x in rows[:3]:
+            print(f"  [{name}] {x['site']} {x['said']!r}: {x['got']} (plain {x['text']!r}: {x['plain']})")
+    print(f"{r['commands']} commands x {len(r['per_variant'])} wrappings on {', '.join(r['sites'])}: {r['said']} said, "
+          f"{r['changed']} commanded something else than the plain command")
 
 
 if __name__ == "__main__":  # pragma: no cover

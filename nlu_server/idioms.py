@@ -127,6 +127,16 @@ STEPS = frozenset({"step", "steps"})
 SCOOTS = frozenset({"scoot", "creep", "shuffle", "budge"})
 
 
+def _go_ahead(words: list[str], notes: list[str]) -> list[str]:
+    """'go ahead and turn left': a preamble, never a move forward first ('go ahead and then …' is one)."""
+    for i in range(len(words) - 3):
+        if words[i:i + 3] in (["go", "ahead", "and"], ["go", "on", "and"]) and words[i + 3] != "then" and \
+                all(x in _FILLERS | VOCATIVES for x in words[:i]):
+            notes.append(f"read {' '.join(words[i:i + 3])!r} as a preamble")
+            return words[:i] + words[i + 3:]
+    return words
+
+
 def _phrases(words: list[str], notes: list[str]) -> list[str]:
     core = [w for w in words if w not in _FILLERS]
     if tuple(core) in _CANCELS:  # 'never mind': cancel what it was asked
@@ -138,12 +148,6 @@ def _phrases(words: list[str], notes: list[str]) -> list[str]:
             words = words[len(c) + 1:]
             break
     w = list(words)
-    for i in range(len(w) - 3):  # 'go ahead and turn left': a preamble, never a move forward first
-        if w[i:i + 3] in (["go", "ahead", "and"], ["go", "on", "and"]) and w[i + 3] != "then" and \
-                all(x in _FILLERS | VOCATIVES for x in w[:i]):
-            notes.append(f"read {' '.join(w[i:i + 3])!r} as a preamble")
-            w = w[:i] + w[i + 3:]
-            break
     for i in range(len(w) - 1):  # 'scoot forward a little': a move
         if w[i] in SCOOTS and w[i + 1] in ("forward", "forwards", "ahead", "back", "backward", "backwards") and \
                 (i == 0 or w[i - 1] in _FILLERS | {"you", "and", "then"}):
@@ -441,7 +445,7 @@ def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[
     """``words`` with each idiom above read as the phrase the grammar knows, and a note for each."""
     lexicon = lexicon or ClassLexicon.load()
     notes: list[str] = []
-    w = _texting(list(words), notes, lexicon)
+    w = _go_ahead(_texting(list(words), notes, lexicon), notes)
     w = _ends(w, notes, lexicon)
     for step in (_hedged, _wanted_somewhere, _set_goal, _one_of, _phrases):
         w = step(w, notes)

@@ -328,31 +328,16 @@ def test_a_round_trip_or_a_return_to_the_speaker_with_a_time_word(nlu, site1, te
     assert refusal(nlu, site1, text)[0] == code
 
 
-def _goals_of(cmd):
-    if cmd is None:
-        return None
-    return [(s.get("target") or {}).get("id") or s.get("place") or (s["action"], s.get("distance_m"), s.get("angle_deg"))
-            for s in cmd.get("steps") or [cmd]]
+def test_wrapping_a_command_never_changes_what_it_commands(nlu):
+    """Every command of two sets said again with a vocative, 'right now', 'please' or 'go ahead and' (the
+    wrappings that found wrong commands): never another command (a refusal is allowed: 'turn right now'
+    may be 'turn, right now'). The whole check: ``nlu-server bench command-variants``."""
+    from experiments.command_variants import VARIANTS, run_variants
 
-
-@pytest.mark.parametrize("around", [lambda t: "robot, " + t, lambda t: t + " right now", lambda t: t + " please"],
-                         ids=["robot,", "right now", "please"])
-def test_politeness_around_a_command_never_changes_what_it_commands(nlu, site1, around):
-    """Every command of two sets said again with a vocative, 'right now' or 'please': never another command
-    (a refusal is allowed: 'turn right now' may be 'turn, right now')."""
-    from experiments.commands import load_commands
-
-    world, places = site1
-    changed = []
-    for d in load_commands("tune") + load_commands("blind3"):
-        t = d["text"]
-        if t.lower().startswith(("where", "what", "is ", "are ", "do ", "does", "can ", "could ", "would ", "how")):
-            continue
-        base = _goals_of(nlu.understand(t, world, places)["command"])
-        got = _goals_of(nlu.understand(around(t), world, places)["command"])
-        if got is not None and got != base:
-            changed.append((t, base, got))
-    assert not changed
+    some = {k: VARIANTS[k] for k in ("robot, …", "… right now", "… please", "go ahead and …", "… for me please")}
+    r = run_variants(("tune", "blind3"), ("site1",), some, nlu)
+    assert r["said"] >= 5 * 300
+    assert r["changed"] == 0, {k: v[:3] for k, v in r["per_variant"].items() if v}
 
 
 @pytest.mark.parametrize("text, want", [
