@@ -36,7 +36,17 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks.bench_real import MODELS, OBJECTS, SEQ, score_model
 from detectors import load_detector
-from perception_worker.config import CLASS_HEIGHT, CLASS_SIZE, CLASS_THICKNESS, FusionConfig, PipelineConfig
+from perception_worker.config import (
+    CLASS_HEIGHT,
+    CLASS_SIZE,
+    CLASS_THICKNESS,
+    ROOM_CLASS_EXTENT,
+    ROOM_CLASS_HEIGHT,
+    ROOM_CLASS_SIZE,
+    ROOM_CLASS_THICKNESS,
+    FusionConfig,
+    PipelineConfig,
+)
 from perception_worker.fusion import fuse
 from shared.vocabulary import OBJECT_CLASSES
 
@@ -151,9 +161,11 @@ def preset(obs: list, truth: list[dict], look: str = "plain", floors: bool = Tru
     """The real-room worker config of a backend: the fusion's real-room tools, thresholds and views
     per class calibrated on :data:`TUNE_FRAMES` (on observations made with the detector's ``look``,
     which the config then keeps); ``floors``: the weak floors too, else the worker's ``min_score``; ``thickness``:
-    the thickness priors (``FusionConfig.class_thickness``) in the fusion calibrated and kept."""
-    fusion = FusionConfig(min_observations=2, split_frames=True, class_size=CLASS_SIZE, class_height=CLASS_HEIGHT,
-                          class_thickness=CLASS_THICKNESS if thickness else {}, yield_radius=0.3)
+    the thickness priors (``FusionConfig.class_thickness``) in the fusion calibrated and kept. The priors cover
+    the COCO backends' other indoor classes too (``ROOM_CLASS_*``), which the kitchen cannot calibrate."""
+    fusion = FusionConfig(min_observations=2, split_frames=True, class_size=ROOM_CLASS_SIZE, class_height=ROOM_CLASS_HEIGHT,
+                          class_thickness=ROOM_CLASS_THICKNESS if thickness else {}, class_extent=ROOM_CLASS_EXTENT,
+                          yield_radius=0.3)
     th, mv, wk = calibrate(obs, truth, TUNE_FRAMES, fusion, weak=floors)
     wk = wk if floors else {}
     return PipelineConfig(detector_score=min(th.values()), class_min_score=th, class_weak_score=wk, geometry_always=True,

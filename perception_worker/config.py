@@ -36,6 +36,34 @@ CLASS_HEIGHT: dict[str, tuple[float, float]] = {
 # detector knows are open, their screens up); flat things (a keyboard, a sink's rim seen level) have none
 CLASS_THICKNESS: dict[str, float] = {c: 0.03 for c in CLASS_SIZE if c not in ("keyboard", "sink")}
 
+# the same priors for the indoor classes a COCO detector adds to the project's 16 (shared.vocabulary.COCO_CLASSES):
+# class -> (typical largest dimension, footprint's larger side range, centre-height range or None, stands up).
+# What such objects measure in homes and offices, generous; not fitted to any sequence. Without them a
+# table top seen from above stood as a bed and a chair's seat with the table behind it as a 1.3 m "book"
+COCO_ROOM_PRIORS: dict[str, tuple[float, tuple[float, float], tuple[float, float] | None, bool]] = {
+    "person": (1.7, (0.2, 1.0), (0.3, 1.4), True), "bicycle": (1.7, (0.5, 2.0), (0.2, 1.0), True),
+    "backpack": (0.5, (0.15, 0.7), None, True), "handbag": (0.4, (0.12, 0.6), None, True),
+    "bottle": (0.3, (0.04, 0.16), None, True), "wine_glass": (0.2, (0.04, 0.12), None, True),
+    "bowl": (0.25, (0.08, 0.4), None, True), "fork": (0.2, (0.1, 0.3), None, False),
+    "knife": (0.25, (0.1, 0.4), None, False), "spoon": (0.2, (0.1, 0.3), None, False),
+    "couch": (2.0, (0.7, 3.2), (0.15, 0.8), True), "bed": (2.0, (0.9, 2.5), (0.15, 0.8), True),
+    "dining_table": (1.6, (0.5, 3.0), (0.2, 0.95), False), "toilet": (0.7, (0.3, 0.9), (0.1, 0.7), True),
+    "mouse": (0.12, (0.04, 0.15), None, False), "remote": (0.2, (0.08, 0.3), None, False),
+    "cell_phone": (0.16, (0.05, 0.2), None, False), "oven": (0.7, (0.4, 1.0), (0.15, 1.5), True),
+    "toaster": (0.3, (0.15, 0.45), None, True), "book": (0.3, (0.1, 0.5), None, False),
+    "clock": (0.4, (0.1, 0.6), None, False), "vase": (0.4, (0.05, 0.5), None, True),
+    "scissors": (0.2, (0.08, 0.3), None, False), "teddy_bear": (0.5, (0.1, 0.8), None, True),
+    "hair_drier": (0.3, (0.1, 0.35), None, True), "toothbrush": (0.2, (0.1, 0.25), None, False),
+    "cat": (0.5, (0.2, 0.8), None, True), "dog": (1.0, (0.3, 1.2), None, True),
+}
+# the real-room fusion's priors over every class a COCO backend reports that has them (the real presets carry
+# these; FusionConfig's defaults stay the simulator's: no priors)
+ROOM_CLASS_EXTENT: dict[str, float] = CLASS_EXTENT | {c: p[0] for c, p in COCO_ROOM_PRIORS.items()}
+ROOM_CLASS_SIZE: dict[str, tuple[float, float]] = CLASS_SIZE | {c: p[1] for c, p in COCO_ROOM_PRIORS.items()}
+ROOM_CLASS_HEIGHT: dict[str, tuple[float, float]] = CLASS_HEIGHT | {
+    c: p[2] for c, p in COCO_ROOM_PRIORS.items() if p[2] is not None}
+ROOM_CLASS_THICKNESS: dict[str, float] = CLASS_THICKNESS | {c: 0.03 for c, p in COCO_ROOM_PRIORS.items() if p[3]}
+
 
 class DenoiseConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")

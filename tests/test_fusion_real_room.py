@@ -9,7 +9,17 @@ import numpy as np
 import pytest
 import typer
 
-from perception_worker.config import CLASS_HEIGHT, CLASS_SIZE, CLASS_THICKNESS, FusionConfig, PipelineConfig
+from perception_worker.config import (
+    CLASS_HEIGHT,
+    CLASS_SIZE,
+    CLASS_THICKNESS,
+    ROOM_CLASS_EXTENT,
+    ROOM_CLASS_HEIGHT,
+    ROOM_CLASS_SIZE,
+    ROOM_CLASS_THICKNESS,
+    FusionConfig,
+    PipelineConfig,
+)
 from perception_worker.fusion import fuse
 from perception_worker.observation import ObjectObservation
 
@@ -128,6 +138,31 @@ def test_an_object_that_stands_up_is_no_slab_even_cut_by_the_image_edge():
     # the fused height span is the views' weighted mean: one view that caught the table does not drop a chair
     mixed = [_obs("chair", 0.0, 0.0, s, height=0.01 if s == 0 else 0.3) for s in range(3)]
     assert len(fuse(mixed, cfg)) == 1
+
+
+def test_the_coco_classes_beyond_the_projects_have_room_priors_too():
+    """A COCO backend reports 80 classes; the redkitchen's B world model (every class asked) held a 'bed' (a
+    table top with a chair's seat, 0.75 m, at 0.54 m), a 1.3 m 'book' and a 0.5 m 'cell phone' until the
+    real-room priors covered them; a real bed, sofa, table, phone still stand."""
+    cfg = FusionConfig(class_size=ROOM_CLASS_SIZE, class_height=ROOM_CLASS_HEIGHT,
+                       class_thickness=ROOM_CLASS_THICKNESS, class_extent=ROOM_CLASS_EXTENT)
+
+    def stands(cls, size, z, height=0.3):
+        return len(fuse([_obs(cls, 1.0, 1.0, s, z=z, size=size, height=height) for s in range(3)], cfg)) == 1
+
+    assert not stands("bed", 0.75, 0.54) and stands("bed", 1.9, 0.45)
+    assert not stands("book", 1.29, 0.44) and stands("book", 0.3, 0.73, height=0.02)  # a book lies flat
+    assert not stands("cell_phone", 0.5, 0.76, height=0.1) and stands("cell_phone", 0.15, 0.76, height=0.01)
+    assert stands("couch", 2.0, 0.45) and not stands("couch", 2.0, 1.5)  # no sofa floats at 1.5 m
+    assert stands("dining_table", 1.2, 0.66, height=0.02)  # a table top is flat
+    # a large table seen in parts (three boxes of one frame, 0.2-0.6 m apart) is one table, not three
+    parts = [_obs("dining_table", x, y, s, z=0.7, size=0.9, height=0.15) for s in range(3)
+             for x, y in ((-0.07, 1.46), (-0.17, 1.67), (0.43, 1.64))]
+    assert len(fuse(parts, cfg.model_copy(update={"split_frames": True}))) == 1
+    assert len(fuse(parts, FusionConfig(split_frames=True))) > 1  # without the room extents: two or three tables
+    for name in ("nanodet-m-416-coco", "yolov8n-int8-coco", "yolov8n-int8-coco.thorough"):
+        preset = PipelineConfig.model_validate_json((ROOT / "deploy" / "real" / f"{name}.json").read_text()).fusion
+        assert preset.class_size["bed"] == ROOM_CLASS_SIZE["bed"] and preset.class_extent["couch"] == 2.0
 
 
 def test_the_calibration_never_loosens_a_class_the_tuning_frames_do_not_show():
