@@ -62,6 +62,7 @@ from shared.camera_cli import (
     INTRINSICS,
     INTRINSICS_CHECK,
     POSE_CHECK,
+    POSE_CONVENTION,
 )
 from shared.camera_model import CameraModelError, camera_options
 from shared.geometry import Pose2D
@@ -286,6 +287,7 @@ def main(
     depth_check: Annotated[bool, DEPTH_CHECK] = True,
     intrinsics_check: Annotated[bool, INTRINSICS_CHECK] = True,
     pose_check: Annotated[bool, POSE_CHECK] = True,
+    pose_convention: Annotated[str | None, POSE_CONVENTION] = None,
     camera_height: Annotated[float | None, CAMERA_HEIGHT] = None,
     live_view: Annotated[int | None, typer.Option("--live-view", help="also serve a live Foxglove view on this "
                                                      "port (loopback; layout deploy/foxglove/cnlu.json)",
@@ -303,7 +305,7 @@ def main(
     """Router, robot, perception worker and NLU service; the paper's six instructions; figures; clean shutdown."""
     if real is not None:
         cam = RealCamera(camera, intrinsics, depth_scale, depth_shift, depth_range, depth_check, intrinsics_check,
-                         camera_height, pose_check)
+                         camera_height, pose_check, pose_convention)
         return run_real(real, detector, out if out != Path("out/demo") else Path("out/demo_real"), poses, processes,
                         min_views, instructions=tuple(instruction or ()) or REAL_INSTRUCTIONS, scene=scene, camera=cam,
                         real_room=real_room, regions=regions, tiles=tiles, thorough=thorough)
@@ -557,11 +559,13 @@ class RealCamera:
     intrinsics_check: bool = True
     camera_height: float | None = None
     pose_check: bool = True
+    pose_convention: str | None = None
 
     def args(self) -> list[str]:
         pairs = [("--camera", self.file and str(self.file.resolve())), ("--intrinsics", self.intrinsics),
                  ("--depth-scale", self.depth_scale), ("--depth-shift", self.depth_shift),
-                 ("--depth-range", self.depth_range), ("--camera-height", self.camera_height)]
+                 ("--depth-range", self.depth_range), ("--camera-height", self.camera_height),
+                 ("--pose-convention", self.pose_convention)]
         return [x for k, v in pairs if v is not None for x in (k, str(v))] + self.checks()
 
     def checks(self) -> list[str]:
@@ -577,6 +581,9 @@ def real_robot(real: Path, poses: str, camera: RealCamera) -> tuple[str, list[st
     (camera model, depth plausibility) here: a wrong input stops before any process starts."""
     options = camera_options(camera.intrinsics, camera.depth_scale, camera.depth_shift, camera.depth_range)
     if is_bag(real):
+        if camera.pose_convention is not None:
+            raise typer.BadParameter("a ROS bag's poses are its TF: --pose-convention applies to a sequence folder's "
+                                     "pose files", param_hint="--real")
         if camera.file is not None or camera.depth_shift is not None:
             raise typer.BadParameter("a ROS bag's camera is its CameraInfo: --camera and --depth-shift do not apply "
                                      "(--intrinsics, --depth-scale, --depth-range do)", param_hint="--real")
@@ -597,7 +604,7 @@ def real_robot(real: Path, poses: str, camera: RealCamera) -> tuple[str, list[st
         raise typer.BadParameter(f"no such directory or ROS bag: {real}", param_hint="--real")
     src = RGBDReplaySource(real, poses=poses, camera_file=camera.file, max_frames=1, camera=options,
                            check=camera.depth_check, intrinsics_check=camera.intrinsics_check,
-                           pose_check=camera.pose_check)
+                           pose_check=camera.pose_check, pose_convention=camera.pose_convention)
     plain(src.seq.camera.describe())
     for _, line in src.warnings:  # the intrinsics or the poses unverified: said here too, before anything starts
         plain(f"warning: {line}")

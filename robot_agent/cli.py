@@ -45,6 +45,7 @@ from shared.camera_cli import (
     INTRINSICS,
     INTRINSICS_CHECK,
     POSE_CHECK,
+    POSE_CONVENTION,
 )
 from shared.camera_model import CameraModelError, camera_options, load_camera_file
 from shared.keyspace import KeyError_, check_chunk, parse_obs_key
@@ -358,6 +359,7 @@ def replay_rgbd(
     depth_check: Annotated[bool, DEPTH_CHECK] = True,
     intrinsics_check: Annotated[bool, INTRINSICS_CHECK] = True,
     pose_check: Annotated[bool, POSE_CHECK] = True,
+    pose_convention: Annotated[str | None, POSE_CONVENTION] = None,
     camera_height: Annotated[float | None, CAMERA_HEIGHT] = None,
     regions: Annotated[Path | None, typer.Option("--regions", help="region file (YAML/JSON: named polygons in the "
                                                   "levelled map frame, names scene labels): each frame's place is the "
@@ -382,7 +384,8 @@ def replay_rgbd(
         source = RGBDReplaySource(seq_dir, poses=poses, scenes=scene, rate_hz=fps, voxel_size=voxel_size,
                                   max_frames=max_frames, epoch=time.time(), camera_file=camera, camera=options,
                                   check=depth_check, regions=region_map, camera_height=camera_height,
-                                  intrinsics_check=intrinsics_check, pose_check=pose_check)
+                                  intrinsics_check=intrinsics_check, pose_check=pose_check,
+                                  pose_convention=pose_convention)
     except (SourceError, KeyError_, CameraModelError, RegionError) as e:
         _fail(str(e))
     typer.echo(f"robot-agent: {source.seq.camera.describe()}", err=True)

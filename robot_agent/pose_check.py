@@ -18,7 +18,8 @@ ICP's (the *ratio*) and by how far it is from ICP's motion (translation, rotatio
 - the poses **disagree** (stop) when, over the pairs that tell (at least :data:`MIN_PAIRS`), the
   median ratio is below :data:`BAD_RATIO` and the median disagreement is over :data:`BAD_MOVE_M` or
   :data:`BAD_TURN_DEG`; the usual other conventions are scored on the same pairs and the one that
-  fits (median ratio at least :data:`GOOD_RATIO`) is named;
+  fits (median ratio at least :data:`GOOD_RATIO`) is named, with the ``--pose-convention`` that reads the file
+  so (:func:`parse_convention`);
 - they **agree** when the median ratio is at least :data:`GOOD_RATIO`;
 - anything else (too few pairs that tell, too few points, a ratio in between) is ``poses_unverified``:
   a warning, not a stop.
@@ -71,16 +72,19 @@ class Convention:
     quaternions: bool = False  # only for poses read from quaternions
 
 
+CAMERA_TO_WORLD = "camera-to-world"  # the convention read: camera-to-world, OpenCV axes, quaternions x y z w
+
+
 def _conventions() -> tuple[Convention, ...]:
     axes = (("", "", lambda m: m), ("opengl", "OpenGL-style (camera y up, z back)", lambda m: m @ OPENGL),
-            ("flip_y", "y-flipped (ICL-NUIM's convention)", lambda m: FLIP_Y @ m @ FLIP_Y))
+            ("flip-y", "y-flipped (ICL-NUIM's convention)", lambda m: FLIP_Y @ m @ FLIP_Y))
     order = (("", "", lambda m: m, False),
              ("wxyz", "quaternion w-first (qw qx qy qz)", _wxyz, True))
     out = []
     for inv in (False, True):
         for ax_name, ax_says, ax in axes:
             for q_name, q_says, q, quat in order:
-                parts = (["world_to_camera"] if inv else []) + [n for n in (ax_name, q_name) if n]
+                parts = (["world-to-camera"] if inv else []) + [n for n in (ax_name, q_name) if n]
                 if not parts:
                     continue
                 says = " and ".join(s for s in (["world-to-camera"] if inv else []) + [ax_says, q_says] if s)
@@ -88,11 +92,24 @@ def _conventions() -> tuple[Convention, ...]:
                 def fix(m, inv=inv, ax=ax, q=q):
                     m = q(m)
                     return ax(np.linalg.inv(m) if inv else m)
-                out.append(Convention("+".join(parts), says, fix, quat))
+                out.append(Convention(",".join(parts), says, fix, quat))
     return tuple(out)
 
 
 CONVENTIONS = _conventions()  # the usual alternatives, tried when the poses disagree
+
+
+def parse_convention(spec: str | None) -> Convention | None:
+    """``--pose-convention``: ``camera-to-world`` (None: as read) or any of ``world-to-camera``, ``opengl`` |
+    ``flip-y``, ``wxyz``, comma-separated in any order; ValueError naming the choices."""
+    parts = sorted({p.strip() for p in (spec or "").split(",") if p.strip()} - {CAMERA_TO_WORLD})
+    if not parts:
+        return None
+    for c in CONVENTIONS:
+        if sorted(c.name.split(",")) == parts:
+            return c
+    raise ValueError(f"--pose-convention {spec!r}: not {CAMERA_TO_WORLD} or a combination of world-to-camera, "
+                     f"opengl | flip-y, wxyz")
 
 
 def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -229,7 +246,6 @@ def fit_pair(i: int, j: int, points_i: np.ndarray, points_j: np.ndarray, pose_i:
                    float(np.linalg.norm(best[:3, 3])), turn_deg(best), others)
 
 
-FIX = "pass --poses icp (depth odometry) or convert the poses to camera-to-world in OpenCV axes"
 
 
 def decide(pairs: list[PairFit], seconds: float = 0.0, name: str = "") -> PoseCheck:
@@ -255,7 +271,7 @@ def decide(pairs: list[PairFit], seconds: float = 0.0, name: str = "") -> PoseCh
         if best is not None and scores[best] >= GOOD_RATIO:
             conv = next(c for c in CONVENTIONS if c.name == best)
             return PoseCheck(False, best, f"{who}the poses look {conv.says}: {off}; read that way "
-                             f"{100 * scores[best]:.0f} %); {FIX}", pairs, seconds)
+                             f"{100 * scores[best]:.0f} %); pass --pose-convention {best} (or --poses icp)", pairs, seconds)
         return PoseCheck(False, "disagree", f"{who}the dataset's poses do not move as the depth does: {off}) and no "
                          f"usual convention fits (poses of another sequence, or out of step with the frames?); "
                          f"pass --poses icp", pairs, seconds)

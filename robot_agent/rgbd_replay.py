@@ -53,7 +53,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from robot_agent.pose_check import PAIRS, PoseCheck, check_poses, pick_pairs
+from robot_agent.pose_check import PAIRS, Convention, PoseCheck, check_poses, parse_convention, pick_pairs
 from robot_agent.sources import CHECK_FRAMES, RGBDImage, SensorFrame, SourceError
 from shared.camera import Intrinsics
 from shared.camera_model import (
@@ -237,12 +237,18 @@ class RGBDSequence(CameraSequence):
     rate_hz: float = 30.0
     problems: list[str] = field(default_factory=list)
     color_to_depth: ColorToDepth | None = None  # colour resampled onto the depth pixels (ScanNet)
+    pose_convention: Convention | None = None  # how the pose files were written, when not camera-to-world OpenCV
 
     @property
     def depth_intrinsics(self) -> Intrinsics:
         return self.camera.depth_intrinsics(*self.size)
 
     def pose(self, ref: FrameRef) -> np.ndarray | None:
+        """The frame's camera-to-world (OpenCV camera axes) from the dataset, read in :attr:`pose_convention`."""
+        m = self._stored_pose(ref)
+        return m if m is None or self.pose_convention is None else self.pose_convention.to_camera_to_world(m)
+
+    def _stored_pose(self, ref: FrameRef) -> np.ndarray | None:
         if ref.pose is not None:
             return ref.pose
         if ref.pose_file is None:
@@ -845,11 +851,14 @@ class RGBDReplaySource:
                  voxel_size: float = 0.05, max_frames: int | None = None, epoch: float = 0.0, level: bool = True,
                  camera_height: float | None = None, depth_sensor: DepthSensor | None | str = "camera",
                  camera_file: str | Path | None = None, camera: CameraSpec | None = None, check: bool = True,
-                 regions: RegionMap | None = None, intrinsics_check: bool = True, pose_check: bool = True):
+                 regions: RegionMap | None = None, intrinsics_check: bool = True, pose_check: bool = True,
+                 pose_convention: str | None = None):
         if poses not in ("auto", "icp", "dataset"):
             raise SequenceError(f"--poses must be 'auto', 'icp' or 'dataset', not {poses!r}")
         # a folder, or a sequence already opened (a bag's camera: robot_agent.ros.bag.BagSequence)
         self.seq = open_sequence(root, rate_hz, camera_file, camera) if isinstance(root, (str, Path)) else root
+        if pose_convention is not None:
+            self._set_convention(pose_convention)
         if check:
             self.seq.check()
         # coded warnings to say at start ((code, line)): the intrinsics suspect, or not checkable from the frames
@@ -891,6 +900,20 @@ class RGBDReplaySource:
                 self.warnings.append((self.pose_check.code, self.pose_check.line))
                 log.warning("rgbd replay: %s", self.pose_check.line)
         self.start_pose = Pose2D(0.0, 0.0, 0.0)
+
+    def _set_convention(self, spec: str) -> None:
+        try:
+            conv = parse_convention(spec)
+        except ValueError as e:
+            raise SequenceError(str(e)) from None
+        if conv is None:
+            return
+        if not isinstance(self.seq, RGBDSequence):
+            raise SequenceError("--pose-convention applies to a sequence folder's pose files")
+        if conv.quaternions and self.seq.layout not in ("tum", "tum-associations"):
+            raise SequenceError(f"--pose-convention {spec}: wxyz is a quaternion order, and {self.seq.root.name}'s "
+                                f"poses are 4x4 matrices ({self.seq.layout} layout)")
+        self.seq.pose_convention = conv
 
     def __len__(self) -> int:
         n = len(self.seq.frames)

@@ -23,6 +23,10 @@ POSE_CHECK = typer.Option("--pose-check/--no-pose-check", help="check that the d
                           "does (ICP on frame pairs of the first seconds); stop naming the likely convention "
                           "(world-to-camera, OpenGL axes, y flip, w-first quaternions) when they disagree, warn "
                           "poses_unverified when the depth cannot tell")
+POSE_CONVENTION = typer.Option("--pose-convention", help="how the dataset's pose files were written, when not "
+                               "camera-to-world in OpenCV axes (x y z w quaternions): world-to-camera, opengl (camera "
+                               "y up, z back), flip-y (ICL-NUIM), wxyz (quaternions w first), comma-separated; the "
+                               "pose check names the one that fits")
 CAMERA_HEIGHT = typer.Option("--camera-height", help="metres the camera stands above the floor (default: from the "
                              "first frame's depth, the lowest large horizontal layer; where it shows none, 1.5 m "
                              "with a floor_not_found warning)", min=0.01)

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from robot_agent.pose_check import FLIP_Y, OPENGL, POSES_UNVERIFIED
-from robot_agent.rgbd_replay import PoseCheckFailed, SequenceError, open_sequence
+from robot_agent.pose_check import FLIP_Y, OPENGL, POSES_UNVERIFIED, parse_convention
+from robot_agent.rgbd_replay import PoseCheckFailed, RGBDReplaySource, SequenceError, open_sequence
 from shared.camera import Intrinsics, camera_extrinsics
 from shared.geometry import Pose2D
 from simulator.rgbd import RGBDCamera
@@ -28,14 +28,15 @@ RATE = 10.0  # Hz
 FRAMES = 14
 
 
-def hand_held(start: Pose2D, n: int = FRAMES, static: bool = False) -> list[tuple[Pose2D, np.ndarray]]:
-    """(robot pose, camera-to-base) per frame: 4 cm forward and 2.5° left a frame, the camera bobbing, pitching and
-    rolling a little (so that every axis moves)."""
+def hand_held(start: Pose2D, n: int = FRAMES, static: bool = False, step_m: float = 0.04,
+              turn_deg: float = 2.5) -> list[tuple[Pose2D, np.ndarray]]:
+    """(robot pose, camera-to-base) per frame: ``step_m`` forward and ``turn_deg`` left a frame, the camera bobbing,
+    pitching and rolling a little (so that every axis moves)."""
     out = []
     for k in range(n):
         s = 0 if static else k
-        yaw = start.yaw + math.radians(2.5 * s)
-        back = -0.8 + 0.04 * s  # start 0.8 m further from the object, walk towards it
+        yaw = start.yaw + math.radians(turn_deg * s)
+        back = -0.8 + step_m * s  # start 0.8 m further from the object, walk towards it
         pose = Pose2D(start.x + back * math.cos(yaw), start.y + back * math.sin(yaw), yaw)
         extr = camera_extrinsics(height=1.2 + 0.03 * math.sin(0.7 * s), forward=0.0,
                                  pitch=math.radians(15 + 3 * math.sin(0.5 * s)))
@@ -110,19 +111,25 @@ def test_right_poses_pass(tmp_path, moving):
 
 
 @pytest.mark.parametrize("cause,convert,w_first,says", [
-    ("world_to_camera", np.linalg.inv, False, "world-to-camera"),
+    ("world-to-camera", np.linalg.inv, False, "world-to-camera"),
     ("opengl", lambda m: m @ OPENGL, False, "OpenGL"),
-    ("flip_y", lambda m: FLIP_Y @ m @ FLIP_Y, False, "y-flipped"),
+    ("flip-y", lambda m: FLIP_Y @ m @ FLIP_Y, False, "y-flipped"),
     ("wxyz", lambda m: m, True, "quaternion w-first"),
-    ("world_to_camera+opengl", lambda m: np.linalg.inv(m @ OPENGL), False, "world-to-camera and OpenGL"),
+    ("world-to-camera,opengl", lambda m: np.linalg.inv(m @ OPENGL), False, "world-to-camera and OpenGL"),
 ], ids=["inverse", "opengl", "flip-y", "wxyz", "inverse+opengl"])
-def test_a_wrong_convention_stops_naming_it(tmp_path, moving, cause, convert, w_first, says):
+def test_a_wrong_convention_stops_naming_it_and_its_option_reads_the_poses_right(tmp_path, moving, cause, convert,
+                                                                                 w_first, says):
     seq = open_sequence(write_tum(tmp_path / "seq", moving, convert, w_first))
     with pytest.raises(PoseCheckFailed) as e:
         seq.check_poses()
     assert e.value.cause == cause, str(e.value)
     line = str(e.value)
-    assert f"the poses look {says}" in line and "--poses icp" in line and "\n" not in line, line
+    assert f"the poses look {says}" in line and f"pass --pose-convention {cause} (or --poses icp)" in line, line
+    assert "\n" not in line
+    seq.pose_convention = parse_convention(cause)
+    assert seq.check_poses().cause == "ok"
+    for ref, (*_, truth) in zip(seq.frames, moving, strict=True):
+        assert np.allclose(seq.pose(ref), truth, atol=1e-3)
 
 
 def test_poses_of_another_sequence_stop_without_a_convention(tmp_path, moving, start):
@@ -154,6 +161,17 @@ def test_replay_rgbd_and_the_demo_stop_before_starting_and_the_check_can_be_turn
     real_robot(root, "icp", RealCamera())  # depth odometry: the dataset's poses are not used, not checked
     command, args, _, _ = real_robot(root, "auto", RealCamera(pose_check=False))
     assert command == "replay-rgbd" and "--no-pose-check" in args
+    _, args, _, _ = real_robot(root, "auto", RealCamera(pose_convention="world-to-camera"))  # the fix it names
+    assert args[args.index("--pose-convention") + 1] == "world-to-camera"
+
+
+def test_pose_conventions_parse_in_any_order_and_wxyz_needs_quaternions(tmp_path):
+    assert parse_convention(None) is None and parse_convention("camera-to-world") is None
+    assert parse_convention("opengl, world-to-camera").name == "world-to-camera,opengl"
+    with pytest.raises(ValueError, match="opengl | flip-y"):
+        parse_convention("opengl,flip-y")
+    with pytest.raises(ValueError, match="not camera-to-world"):
+        parse_convention("c2w")
 
 
 @pytest.mark.skipif(not SEQ.is_dir(), reason=f"real RGB-D frames absent ({SEQ}; outside the repository)")
@@ -166,4 +184,6 @@ def test_the_real_kitchen_poses_pass_and_inverted_stop(monkeypatch):
     monkeypatch.setattr(seq, "pose", lambda ref: np.linalg.inv(as_read(ref)))
     with pytest.raises(PoseCheckFailed) as e:
         seq.check_poses()
-    assert e.value.cause == "world_to_camera", str(e.value)
+    assert e.value.cause == "world-to-camera", str(e.value)
+    with pytest.raises(SequenceError, match="wxyz is a quaternion order"):  # its poses are 4x4 matrices
+        RGBDReplaySource(SEQ, pose_convention="wxyz")
