@@ -36,6 +36,9 @@ VARIANTS: dict[str, Callable[[str], str]] = {
     "no commas": lambda t: t.replace(",", ""), "no 'the'": lambda t: re.sub(r"\bthe ", "", t),
     "drive to": _go_to("drive to"), "head over to": _go_to("head over to"), "navigate to": _go_to("navigate to"),
     "make your way to": _go_to("make your way to"), "& for and": lambda t: t.replace(" and ", " & "),
+    "you …": lambda t: "you " + t, "… straight away": lambda t: t + " straight away", "just …": lambda t: "just " + t,
+    "pls …": lambda t: "pls " + t, "… if possible": lambda t: t + " if possible", "walk to": _go_to("walk to"),
+    "go over to": _go_to("go over to"),
 }
 QUESTION_STARTS = ("where", "what", "is ", "are ", "do ", "does", "can ", "could ", "would ", "how", "who", "why",
                    "which")

@@ -63,7 +63,7 @@ _TRIP_AFTER = {"move": {"to", "towards", "toward", "into", "over", "on", "onto",
 DIRECTIONAL = frozenset({"to", "towards", "toward", "into", "onto"})
 _FETCH = frozenset({"get", "bring", "take", "show", "make"})  # verbs of going that, after 'to', are fetching
 ROUND_TRIP = frozenset({"back", "again", "here", "home", "please", "now", "afterwards", "after", "that", "right",
-                        "away", "then", "too", "thanks", "soon", "quickly", "asap", "later"})
+                        "away", "then", "too", "thanks", "soon", "quickly", "asap", "later", "straight", "once"})
 PERSONS = frozenset({"me", "us", "him", "her", "them", "you", "here", "back", "mom", "mum", "dad", "everyone", "somebody",
                      "someone", "anybody", "anyone"})  # (a detector's 'person' class is an object word)
 # what the robot cannot do: the head verb (and particle) → what it would be asked to do
@@ -526,13 +526,14 @@ def account(words: list[str], text: str = "", known=None) -> Account:
                     any(w in DIRECTIONAL | {"in", "at"} for w in c[:i]):  # 'go to the kitchen for a cup': to fetch it
                 raise _cannot(" ".join(c[i:i + 3]), "go for things or for a time (fetch them, wait)")
     last = _strip_preamble(raw[-1]) if raw else []
-    if len(raw) > 1 and last[:1] == ["stop"] and set(last[1:]) <= {"there", "please", "now", "then", "here"} and \
-            len(last) <= 3:  # ('… and stop now': the robot stops at its goal, never instead of going)
+    if len(raw) > 1 and last[:1] == ["stop"] and len(last) <= 3 and \
+            set(last[1:]) <= {"there", "please", "now", "then", "here", "straight", "away", "at", "once"}:  # ('… and stop now': the robot stops at its goal, never instead of going)
         notes.append(f"{' '.join(_strip_preamble(raw[-1]))!r}: the robot stops at its goal")
         raw = raw[:-1]  # 'go to the sink and stop': the trip (never a stop instead of it)
         words = [w for r in raw for w in (*r, "and")][:-1]
-    if len(raw) > 1 and set(_strip_preamble(raw[0])) <= STOP_VERBS | STOP_TAIL and _strip_preamble(raw[0])[0] in STOP_VERBS:
-        notes.append(f"{' '.join(_strip_preamble(raw[0]))!r}: the new goal replaces what the robot was doing")
+    opener = [w for w in _strip_preamble(raw[0]) if w not in ("you", "u")] if raw else []
+    if len(raw) > 1 and opener and set(opener) <= STOP_VERBS | STOP_TAIL and opener[0] in STOP_VERBS:
+        notes.append(f"{' '.join(opener)!r}: the new goal replaces what the robot was doing")
         raw = raw[1:]  # 'stop and go to the kitchen': the trip (never a stop that drops it)
         words = [w for r in raw for w in (*r, "and")][:-1]
     motions: list[Motion] = []
@@ -694,6 +695,15 @@ OBJECT_STARTS = frozenset({"the", "a", "an", "my", "your", "our", "this", "that"
 def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
     """The kind of one clause (``trip``, ``stop``, ``motion``, ``goal``: an object description
     or 'to …' continuing a trip); raises the refusal for anything else."""
+    if c[0] in ("you", "u") and c[1:2] and c[1] in ("please", "just", "kindly", "now", "then", "really"):
+        c = [c[0], *c[2:]]  # 'you please bring me the cup'
+    if c[0] in ("you", "u") and len(c) > 1:
+        if c[1] in NAV_VERBS | MOTION_VERBS | STOP_VERBS | set(UNSUPPORTED) or (
+                known is not None and c[1] not in known and is_english(c[1]) and c[2:3] and
+                c[2] in OBJECT_STARTS | DIRECTIONAL):  # ('you escort the visitor …': an action it cannot do)
+            return _clause(c[1:], motions, text, known)  # 'you bring me the laptop': the imperative with its subject
+        raise _refuse(rs.NOT_A_COMMAND, f"{' '.join(c)!r} is a statement, not a command: the robot does not move; "
+                                        f"{rs.CAN_DO}")  # 'you got to the kitchen', 'you know where the cup is'
     head, rest = GERUNDS.get(c[0], c[0]), c[1:]  # 'would you mind going to …'
     said = " ".join(c)
     if head == "go" and rest and (rest[0] in UNSUPPORTED or rest[0] in NAV_VERBS or rest[0] in STOP_VERBS):

@@ -334,9 +334,9 @@ def test_wrapping_a_command_never_changes_what_it_commands(nlu):
     may be 'turn, right now'). The whole check: ``nlu-server bench command-variants``."""
     from experiments.command_variants import VARIANTS, run_variants
 
-    some = {k: VARIANTS[k] for k in ("robot, …", "… right now", "… please", "go ahead and …", "… for me please")}
+    some = {k: VARIANTS[k] for k in ("robot, …", "… right now", "… please", "go ahead and …", "… for me please", "you …")}
     r = run_variants(("tune", "blind3"), ("site1",), some, nlu)
-    assert r["said"] >= 5 * 300
+    assert r["said"] >= 6 * 300
     assert r["changed"] == 0, {k: v[:3] for k, v in r["per_variant"].items() if v}
 
 
@@ -363,3 +363,21 @@ def test_an_unknown_word_read_as_its_own_phrase_is_never_dropped(nlu, site1):
 
 def test_an_ampersand_is_and(nlu, site1):
     assert goals(nlu, site1, "turn around & back up") == ["turn", "move"]  # 'back up' was dropped
+
+
+@pytest.mark.parametrize("text, code", [
+    ("you bring me the laptop", rs.UNSUPPORTED_ACTION),  # drove to the laptop: 'you' hid the verb
+    ("you clean the kitchen", rs.UNSUPPORTED_ACTION),  # drove to the kitchen
+    ("you please bring me the cup", rs.UNSUPPORTED_ACTION),
+    ("you escort the visitor to the lobby", rs.UNSUPPORTED_ACTION),
+    ("you got to the kitchen", rs.UNSUPPORTED_ACTION),  # as 'got to the kitchen' (tune)
+    ("you know where the cup is", rs.NOT_A_COMMAND),
+])
+def test_you_before_an_action_is_the_action(nlu, site1, text, code):
+    assert refusal(nlu, site1, text)[0] == code
+
+
+@pytest.mark.parametrize("text, want", [("you go to the kitchen", ["kitchen"]), ("you stop and go to the lab", ["laboratory"]),
+                                        ("go to the fire extinguisher and stop straight away", ["s1_fire_extinguisher_31"])])
+def test_you_before_a_trip_and_a_stop_after_it(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
