@@ -148,7 +148,8 @@ PREAMBLES: tuple[tuple[str, ...], ...] = tuple(sorted((tuple(p.split()) for p in
     "first", "firstly", "then", "next", "also", "just", "alright", "husky", "afterwards", "finally", "lastly",
     "hi there", "hello there", "hey there", "let's", "lets", "and", "oh", "um", "uh", "right", "well", "quickly", "slowly", "carefully", "second",
     "third", "yo", "buddy", "dear", "could u", "would u", "will u", "pls", "plz", "umm", "um", "uh", "er",
-    "erm", "hmm", "so um", "excuse me", "pardon me", "sorry")), key=len, reverse=True))  # the longest first: "hi there" before "hi"
+    "erm", "hmm", "so um", "excuse me", "pardon me", "sorry", "whoa", "woah", "whoa whoa", "hey hey")), key=len,
+    reverse=True))  # the longest first: "hi there" before "hi"
 SPEED_SLOW = frozenset({"slowly", "slow", "carefully", "gently", "cautiously", "slower"})
 SPEED_FAST = frozenset({"quickly", "fast", "quick", "rapidly", "hurry", "asap", "faster", "swiftly", "speedily",
                         "immediately"})
@@ -240,7 +241,11 @@ def _strip_vocative(words: list[str]) -> list[str]:
 
 def _clauses(words: list[str]) -> list[list[str]]:
     out, cur = [], []
-    for w in words:
+    for k, w in enumerate(words):
+        if w == "and" and words[k + 1:k + 3] in (["a", "half"], ["a", "quarter"]) and cur and \
+                _number(cur, len(cur) - 1) is not None:  # 'three and a half meters': one amount
+            cur.append(w)
+            continue
         if w in CLAUSE_BREAKS:
             if cur:
                 out.append(cur)
@@ -531,6 +536,13 @@ def account(words: list[str], text: str = "", known=None) -> Account:
         notes.append(f"{' '.join(_strip_preamble(raw[-1]))!r}: the robot stops at its goal")
         raw = raw[:-1]  # 'go to the sink and stop': the trip (never a stop instead of it)
         words = [w for r in raw for w in (*r, "and")][:-1]
+    if len(raw) > 1 and _strip_preamble(raw[0])[:1] and _strip_preamble(raw[0])[0] in STOP_VERBS and _clause(_strip_preamble(raw[0]), [], text, known) == "stop":
+        try:  # 'stop, you're going the wrong way': the stop stands, the reason changes nothing
+            [_clause(_strip_preamble(r), [], text, known) for r in raw[1:]]
+        except ParseError as e:
+            if e.code == rs.NOT_A_COMMAND:
+                notes.append(f"{' '.join(w for r in raw[1:] for w in r)!r}: a statement beside the stop")
+                return Account("trip", ["stop"], [], None, notes)
     opener = [w for w in _strip_preamble(raw[0]) if w not in ("you", "u")] if raw else []
     if len(raw) > 1 and opener and set(opener) <= STOP_VERBS | STOP_TAIL and opener[0] in STOP_VERBS:
         notes.append(f"{' '.join(opener)!r}: the new goal replaces what the robot was doing")
@@ -749,6 +761,8 @@ def _clause(c: list[str], motions: list[Motion], text: str, known=None) -> str:
         if head == "make" and rest[:2] not in (["your", "way"], ["a", "trip"]):
             raise _cannot(said, UNSUPPORTED["make"])
         _person_goal(c, said)
+        if c[-2:] in (["with", "me"], ["with", "us"], ["with", "him"], ["with", "her"], ["with", "them"]):
+            raise _cannot(" ".join(c[-2:]), "go with anyone (accompany people)")  # 'come to the kitchen with me'
         return "trip"
     if head in UNSUPPORTED:
         raise _cannot(said if len(c) <= 4 else " ".join(c[:2]), UNSUPPORTED[head])

@@ -65,7 +65,8 @@ _HEDGE_IFS = tuple(tuple(h.split()) for h in ("if you could please", "if you wou
 _ASKS = tuple(tuple(h.split()) for h in (  # a request asked as a question: 'is it possible for you to go to …'
     "is it possible for you to", "would it be possible for you to", "would it be possible to", "is it possible to",
     "is there any way you could", "is there any chance you could", "do you think you could", "do you think you can",
-    "any chance you could", "any chance you can"))
+    "any chance you could", "any chance you can", "what i need is for you to", "what i want is for you to",
+    "all i need is for you to", "i need for you to", "what i'd like is for you to"))
 _PAST = {"went": "go", "drove": "drive", "headed": "head", "got": "get", "came": "come", "walked": "walk",
          "moved": "move", "navigated": "navigate", "turned": "turn", "stopped": "stop", "backed": "back"}
 
@@ -74,6 +75,12 @@ _OPENERS = frozenset(h[0] for h in (*_ASKS, *_HEDGE_HEADS)) | {"if"}
 
 
 def _hedged(words: list[str], notes: list[str]) -> list[str]:
+    lead = 0
+    while lead < len(words) and words[lead] in _FILLERS | {"so", "well", "hmm", "um", "uh"}:
+        lead += 1  # 'okay so what i need is for you to …'
+    if lead:
+        rest = _hedged(words[lead:], notes)
+        return rest if rest != words[lead:] else words
     if not words or words[0] not in _OPENERS:
         return words
     for ask in _ASKS:
@@ -127,8 +134,22 @@ STEPS = frozenset({"step", "steps"})
 SCOOTS = frozenset({"scoot", "creep", "shuffle", "budge"})
 
 
+_THINKING = tuple(tuple(t.split()) for t in ("let me think", "let me see", "let's see", "lets see", "let me think about it"))
+_FAVOURS = tuple(tuple(t.split()) for t in ("be a dear and", "be a sweetheart and", "be a love and", "do me a favour and",
+                                            "do me a favor and", "be so good as to", "be a good robot and"))
+
+
 def _go_ahead(words: list[str], notes: list[str]) -> list[str]:
-    """'go ahead and turn left': a preamble, never a move forward first ('go ahead and then …' is one)."""
+    """'go ahead and turn left': a preamble, never a move forward first ('go ahead and then …' is one); so
+    are thinking aloud ('hmm let me think, ok, go to …') and asking a favour ('be a dear and go to …')."""
+    for i in range(len(words)):
+        if not all(x in _FILLERS | VOCATIVES | {"hmm", "um", "uh", "well"} for x in words[:i]):
+            break
+        for t in _THINKING + _FAVOURS:
+            if tuple(words[i:i + len(t)]) == t and len(words) > i + len(t) + 1 and (t in _FAVOURS or
+                                                                                    words[i + len(t)] == ","):
+                notes.append(f"read {' '.join(t)!r} as a preamble")
+                return _go_ahead(words[i + len(t):], notes)
     for i in range(len(words) - 3):
         if words[i:i + 3] in (["go", "ahead", "and"], ["go", "on", "and"]) and words[i + 3] != "then" and \
                 all(x in _FILLERS | VOCATIVES for x in words[:i]):
@@ -190,6 +211,19 @@ def _phrases(words: list[str], notes: list[str]) -> list[str]:
 _NEGATIONS = (("don't",), ("do", "not"), ("dont",), ("never",))
 
 
+def _not_this_but_that(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
+    """'not the kitchen, the lab': the lab (when it is another goal)."""
+    if words[:1] != ["not"] or "," not in words:
+        return words
+    cut = words.index(",")
+    excluded, rest = words[1:cut], [x for x in words[cut + 1:] if x != "but"]
+    if rest[:1] in (["the"], ["a"], ["an"]) and _goal_end(excluded, lexicon) and _goal_end(rest, lexicon) and \
+            _other_goal(rest, excluded, lexicon):
+        notes.append(f"read {' '.join(words[:cut])!r} as a goal it is not (left out)")
+        return ["go", "to", *rest]
+    return words
+
+
 def _negated_then_goal(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
     for neg in _NEGATIONS:
         if tuple(words[:len(neg)]) != neg or words[len(neg):len(neg) + 1] == [] or words[len(neg)] not in GOING:
@@ -216,6 +250,10 @@ _GOAL_NOUNS = frozenset({"goal", "destination", "target", "waypoint", "navigatio
 
 
 def _set_goal(words: list[str], notes: list[str]) -> list[str]:
+    for i in range(1, len(words) - 1):  # 'proceed to waypoint lab': the place
+        if words[i] == "waypoint" and words[i - 1] in ("to", "towards") and _place_at(words, i + 1) == len(words) - i - 1:
+            notes.append(f"read 'waypoint {' '.join(words[i + 1:])}' as the {' '.join(words[i + 1:])}")
+            return [*words[:i], "the", *words[i + 1:]]
     if words[:1] != ["set"]:
         return words
     k = 1 + (words[1:2] in (["the"], ["your"], ["a"], ["my"], ["new"]))
@@ -243,6 +281,8 @@ def _texting(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[
             new = "the"
         elif w == "n" and out and nxt is not None and out[-1] != ",":
             new = "and"
+        elif w == "cn" and nxt in ("u", "you"):
+            new = "can"
         elif w in ("k", "kk") and (i == 0 or nxt is None):
             new = "ok"
         elif w in HOMOPHONES and out and out[-1] in DETERMINERS and nxt is not None and _class_at(words, i + 1, lexicon):
@@ -449,7 +489,7 @@ def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[
     w = _ends(w, notes, lexicon)
     for step in (_hedged, _wanted_somewhere, _set_goal, _one_of, _phrases):
         w = step(w, notes)
-    w = _negated_then_goal(w, notes, lexicon)
+    w = _not_this_but_that(_negated_then_goal(w, notes, lexicon), notes, lexicon)
     w = _after_a_place(w, notes)
     w = _bare_goals(w, notes, lexicon)
     w = _side_of(w, notes, lexicon)

@@ -23,7 +23,7 @@ from nlu_server import reasons as rs
 from nlu_server import symbols as sy
 from nlu_server.class_lexicon import ClassLexicon
 from nlu_server.dcg import DCG
-from nlu_server.generator import COLOR_WORDS
+from nlu_server.generator import COLOR_WORDS, PLACES
 from nlu_server.idioms import idioms
 from nlu_server.parser import ORDINAL_NAMES, ParseError, Parser, ParseResult, numeral_ordinals
 from nlu_server.rewrites import PLACE_NAMES, go_near, place_at, place_compounds, visits
@@ -582,7 +582,9 @@ class NLU:
             return {"action": "navigate", "place": arg, "goal": None}
         where = getattr(places, "where", "this site")
         if arg not in places.labels:
-            return f"{where} has no {arg.replace('_', ' ')} (its places: {', '.join(places.labels)})"
+            said = [" ".join(n) for n in PLACES.get(arg, []) if " ".join(n) != arg.replace("_", " ")]
+            also = f" ({', '.join(said)})" if said else ""  # 'the corridor': the name said, not only the label
+            return f"{where} has no {arg.replace('_', ' ')}{also} (its places: {', '.join(places.labels)})"
         goal = places.goal(arg)
         if goal is None:
             return f"no reachable free point in the {arg.replace('_', ' ')} on {where}"

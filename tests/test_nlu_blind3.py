@@ -381,3 +381,41 @@ def test_you_before_an_action_is_the_action(nlu, site1, text, code):
                                         ("go to the fire extinguisher and stop straight away", ["s1_fire_extinguisher_31"])])
 def test_you_before_a_trip_and_a_stop_after_it(nlu, site1, text, want):
     assert goals(nlu, site1, text) == want
+
+
+# --- blind3 batch 3's first run -----------------------------------------------------------------------------
+def test_sorry_between_commas_corrects_the_goal(nlu, site1):
+    assert goals(nlu, site1, "go to the red chair, sorry, the blue chair") == ["s1_chair_11"]  # was red → blue
+
+
+@pytest.mark.parametrize("text, want", [
+    ("okay so what i need is for you to go over to the lab", ["laboratory"]),
+    ("hmm let me think, ok, go to the office", ["office"]),  # was "I do not know how to 'let'"
+    ("robot, be a dear and go to the office", ["office"]),
+    ("proceed to waypoint lab", ["laboratory"]),
+    ("move forward three and a half meters", ["move"]),  # was ambiguous ('and' split the amount)
+    ("whoa whoa stop", ["stop"]),
+    ("stop, you're going the wrong way", ["stop"]),  # a statement beside a stop: the stop stands
+    ("not the kitchen, the lab", ["laboratory"]),
+    ("cn u go 2 the lab plz", ["laboratory"]),
+])
+def test_blind3_batch3_groundable(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+def test_three_and_a_half_meters(nlu, site1):
+    world, places = site1
+    assert nlu.understand("move forward three and a half meters", world, places)["command"]["distance_m"] == 3.5
+
+
+def test_with_me_is_accompanying_and_a_place_is_named_as_said(nlu, site1_full):
+    from nlu_server.places import SitePlaces
+    from shared.site import load_site, site_path
+    from shared.world import true_world
+
+    _, world, places = site1_full
+    r = nlu.understand("come to the kitchen with me", world, places)
+    assert r["code"] == rs.UNSUPPORTED_ACTION and "with me" in r["no_match"]  # was unknown_word
+    s2 = load_site(site_path("site2"))
+    r = nlu.understand("go to the corridor", true_world(s2, s2.start), SitePlaces(s2))
+    assert r["code"] == rs.UNKNOWN_PLACE and "corridor" in r["no_match"]  # said 'hallway' only
