@@ -38,7 +38,10 @@ VARIANTS: dict[str, Callable[[str], str]] = {
     "make your way to": _go_to("make your way to"), "& for and": lambda t: t.replace(" and ", " & "),
     "you …": lambda t: "you " + t, "… straight away": lambda t: t + " straight away", "just …": lambda t: "just " + t,
     "pls …": lambda t: "pls " + t, "… if possible": lambda t: t + " if possible", "walk to": _go_to("walk to"),
-    "go over to": _go_to("go over to"),
+    "go over to": _go_to("go over to"), "… and that's it": lambda t: t + " and that's it",
+    "… over": lambda t: t + " over", "hey you, …": lambda t: "hey you, " + t,
+    "i'd appreciate it if you would …": lambda t: "i'd appreciate it if you would " + t,
+    "Title Case": str.title,
 }
 QUESTION_STARTS = ("where", "what", "is ", "are ", "do ", "does", "can ", "could ", "would ", "how", "who", "why",
                    "which")

@@ -63,7 +63,7 @@ _TRIP_AFTER = {"move": {"to", "towards", "toward", "into", "over", "on", "onto",
 DIRECTIONAL = frozenset({"to", "towards", "toward", "into", "onto"})
 _FETCH = frozenset({"get", "bring", "take", "show", "make"})  # verbs of going that, after 'to', are fetching
 ROUND_TRIP = frozenset({"back", "again", "here", "home", "please", "now", "afterwards", "after", "that", "right",
-                        "away", "then", "too", "thanks", "soon", "quickly", "asap", "later", "straight", "once"})
+                        "away", "then", "too", "thanks", "soon", "quickly", "asap", "later", "straight", "once", "over"})
 PERSONS = frozenset({"me", "us", "him", "her", "them", "you", "here", "back", "mom", "mum", "dad", "everyone", "somebody",
                      "someone", "anybody", "anyone"})  # (a detector's 'person' class is an object word)
 # what the robot cannot do: the head verb (and particle) → what it would be asked to do
@@ -502,7 +502,7 @@ def account(words: list[str], text: str = "", known=None) -> Account:
                                         f"answers where-questions: 'where is the red cup'); {rs.CAN_DO}")
     _choice_between_goals(words)
     _alternatives(words, text)
-    raw = [r for r in _clauses(words) if _strip_preamble(r)]
+    raw = [r for r in _clauses(words) if _strip_preamble(r) and not set(_strip_preamble(r)) <= {"you", "u", "there"}]
     if raw and _stops_a_trip(_strip_preamble(raw[0])):  # 'stop going to the kitchen': a stop, the trip it ends
         notes.append(f"{' '.join(_strip_preamble(raw[0]))!r}: a stop (the trip named is the one it ends)")
         raw[0] = ["stop"]
@@ -537,12 +537,15 @@ def account(words: list[str], text: str = "", known=None) -> Account:
         raw = raw[:-1]  # 'go to the sink and stop': the trip (never a stop instead of it)
         words = [w for r in raw for w in (*r, "and")][:-1]
     if len(raw) > 1 and _strip_preamble(raw[0])[:1] and _strip_preamble(raw[0])[0] in STOP_VERBS and _clause(_strip_preamble(raw[0]), [], text, known) == "stop":
-        try:  # 'stop, you're going the wrong way': the stop stands, the reason changes nothing
-            [_clause(_strip_preamble(r), [], text, known) for r in raw[1:]]
-        except ParseError as e:
-            if e.code == rs.NOT_A_COMMAND:
-                notes.append(f"{' '.join(w for r in raw[1:] for w in r)!r}: a statement beside the stop")
-                return Account("trip", ["stop"], [], None, notes)
+        statements = 0
+        for r in raw[1:]:  # 'stop, you're going the wrong way': the stop stands, the reason changes nothing
+            try:
+                _clause(_strip_preamble(r), [], text, known)
+            except ParseError as e:
+                statements += e.code == rs.NOT_A_COMMAND
+        if statements == len(raw) - 1:
+            notes.append(f"{' '.join(w for r in raw[1:] for w in r)!r}: a statement beside the stop")
+            return Account("trip", ["stop"], [], None, notes)
     opener = [w for w in _strip_preamble(raw[0]) if w not in ("you", "u")] if raw else []
     if len(raw) > 1 and opener and set(opener) <= STOP_VERBS | STOP_TAIL and opener[0] in STOP_VERBS:
         notes.append(f"{' '.join(opener)!r}: the new goal replaces what the robot was doing")

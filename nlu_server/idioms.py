@@ -67,7 +67,7 @@ _ASKS = tuple(tuple(h.split()) for h in (  # a request asked as a question: 'is 
     "is there any way you could", "is there any chance you could", "do you think you could", "do you think you can",
     "any chance you could", "any chance you can", "what i need is for you to", "what i want is for you to",
     "all i need is for you to", "i need for you to", "what i'd like is for you to"))
-_PAST = {"went": "go", "drove": "drive", "headed": "head", "got": "get", "came": "come", "walked": "walk",
+_PAST = {"went": "go", "drove": "drive", "headed": "head", "came": "come", "walked": "walk",
          "moved": "move", "navigated": "navigate", "turned": "turn", "stopped": "stop", "backed": "back"}
 
 

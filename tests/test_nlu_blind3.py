@@ -419,3 +419,16 @@ def test_with_me_is_accompanying_and_a_place_is_named_as_said(nlu, site1_full):
     s2 = load_site(site_path("site2"))
     r = nlu.understand("go to the corridor", true_world(s2, s2.start), SitePlaces(s2))
     assert r["code"] == rs.UNKNOWN_PLACE and "corridor" in r["no_match"]  # said 'hallway' only
+
+
+@pytest.mark.parametrize("text, want", [
+    ("stop and go to the lab and that's it", rs.NOT_A_COMMAND),  # was a stop: only a statement beside a stop keeps it
+    ("go to the lobby and then come back over", rs.PERSON_GOAL),  # was the lobby ('come back over' dropped)
+    ("i'd appreciate it if you would got to the kitchen", rs.UNSUPPORTED_ACTION),  # as 'got to the kitchen'
+])
+def test_more_wrappings_never_command_something_else(nlu, site1, text, want):
+    assert refusal(nlu, site1, text)[0] == want
+
+
+def test_a_vocative_you_before_a_stop_and_a_trip(nlu, site1):
+    assert goals(nlu, site1, "hey you, stop and go to the lab") == ["laboratory"]  # was a stop
