@@ -5,8 +5,8 @@ convention named) with wrong ones, and its cost.
 
 - The real 7-Scenes redkitchen (``../shared/data/rgbd/7scenes-redkitchen``, read in place; skipped when absent):
   windows of ``--window`` stored frames (3 Hz) starting every 10 frames, each checked as a sequence of its own
-  with its poses as given and in each wrong convention (for w-first quaternions the folder is treated as a
-  quaternion layout).
+  with its poses as given, in each wrong convention (for w-first quaternions the folder is treated as a
+  quaternion layout), shifted by 1 or 3 stored frames (0.33 s, 1 s: a time offset) and reversed in time.
 - Simulator walks (``tests/test_pose_check.py``'s hand-held camera, 320x240, 10 Hz) from ``--walks`` starting views
   of site 1, at three speeds (4 cm + 2.5°, 1.5 cm + 1°, 0.5 cm + 0.3° a frame), written as TUM folders in a
   temporary directory.
@@ -57,10 +57,18 @@ def verdict(seq) -> tuple[str, float]:
     return out, time.perf_counter() - t
 
 
-def with_poses(seq, name: str):
+def with_poses(seq, name: str, whole=None):
+    """``seq`` with its poses in convention ``name``, or (``whole``: the full sequence) shifted by a number of frames
+    ("shifted +1 frame": each frame gets the pose of the frame after it) or reversed in time ("reversed")."""
     s = dataclasses.replace(seq, layout="tum" if name == "wxyz" else seq.layout)
-    as_read, conv = seq.pose, CONVERT[name]
-    s.pose = lambda ref: conv(as_read(ref))
+    as_read = seq.pose
+    if name in CONVERT:
+        s.pose = lambda ref: CONVERT[name](as_read(ref))
+    else:
+        frames = whole.frames
+        n = len(frames)
+        k = int(name.split()[1]) if name != "reversed" else None
+        s.pose = lambda ref: as_read(frames[n - 1 - ref.index] if k is None else frames[min(max(ref.index + k, 0), n - 1)])
     return s
 
 
@@ -79,11 +87,12 @@ def kitchen(window: int) -> None:
         print(f"redkitchen: skipped ({SEQ} absent)")
         return
     seq = open_sequence(SEQ)
-    rows: dict[str, list] = {name: [] for name in CONVERT}
+    names = [*CONVERT, "shifted +1 frame", "shifted +3 frames", "shifted -3 frames", "reversed"]
+    rows: dict[str, list] = {name: [] for name in names}
     for start in range(0, len(seq.frames) - window + 1, 10):
         part = dataclasses.replace(seq, frames=seq.frames[start:start + window])
-        for name in CONVERT:
-            rows[name].append(verdict(with_poses(part, name)))
+        for name in names:
+            rows[name].append(verdict(with_poses(part, name, seq)))
     report(f"redkitchen: {len(rows['right'])} windows of {window} stored frames (3 Hz), every 10 frames", rows)
 
 

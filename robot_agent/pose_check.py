@@ -19,7 +19,8 @@ ICP's (the *ratio*) and by how far it is from ICP's motion (translation, rotatio
   median ratio is below :data:`BAD_RATIO` and the median disagreement is over :data:`BAD_MOVE_M` or
   :data:`BAD_TURN_DEG`; the usual other conventions are scored on the same pairs and the one that
   fits (median ratio at least :data:`GOOD_RATIO`) is named, with the ``--pose-convention`` that reads the file
-  so (:func:`parse_convention`);
+  so (:func:`parse_convention`), or a time offset (each frame's pose the one listed a few frames later or
+  earlier: :data:`SHIFTS`);
 - they **agree** when the median ratio is at least :data:`GOOD_RATIO`;
 - anything else (too few pairs that tell, too few points, a ratio in between) is ``poses_unverified``:
   a warning, not a stop.
@@ -72,6 +73,8 @@ class Convention:
     quaternions: bool = False  # only for poses read from quaternions
 
 
+OFFSET = "offset"  # the candidate "offset+3": each frame's pose is the one listed 3 frames later
+SHIFTS = (1, 2, 3, 5, 8, 12)  # frames, each way, tried as a time offset
 CAMERA_TO_WORLD = "camera-to-world"  # the convention read: camera-to-world, OpenCV axes, quaternions x y z w
 
 
@@ -223,8 +226,9 @@ def _icp(src, tgt, init: np.ndarray) -> np.ndarray:
 
 
 def fit_pair(i: int, j: int, points_i: np.ndarray, points_j: np.ndarray, pose_i: np.ndarray, pose_j: np.ndarray,
-             quaternions: bool = False) -> PairFit:
-    """ICP of frame j's cloud onto frame i's (camera frames), compared with the dataset's relative pose."""
+             quaternions: bool = False, shifted: dict[int, tuple[np.ndarray, np.ndarray]] | None = None) -> PairFit:
+    """ICP of frame j's cloud onto frame i's (camera frames), compared with the dataset's relative pose, with the other
+    conventions' and with the poses listed ``k`` frames later (``shifted``: k -> the poses of i + k and j + k)."""
     a, b = _cloud(points_i), _cloud(points_j)
     n = min(len(a.points), len(b.points))
     d = relative(pose_i, pose_j)
@@ -241,6 +245,7 @@ def fit_pair(i: int, j: int, points_i: np.ndarray, points_j: np.ndarray, pose_i:
             best, best_fit = m, f
     others = {c.name: _fit(src, tree, relative(c.to_camera_to_world(pose_i), c.to_camera_to_world(pose_j)))
               for c in CONVENTIONS if quaternions or not c.quaternions}
+    others.update({f"{OFFSET}{k:+d}": _fit(src, tree, relative(*ab)) for k, ab in (shifted or {}).items()})
     return PairFit(i, j, n, best_fit, _fit(src, tree, np.eye(4)), _fit(src, tree, d),
                    float(np.linalg.norm(d[:3, 3] - best[:3, 3])), turn_deg(d[:3, :3].T @ best[:3, :3]),
                    float(np.linalg.norm(best[:3, 3])), turn_deg(best), others)
@@ -266,8 +271,16 @@ def decide(pairs: list[PairFit], seconds: float = 0.0, name: str = "") -> PoseCh
     off = (f"as read they move the camera {100 * move:.0f} cm / {turn:.0f}° off what the depth shows over "
            f"{len(tell)} frame pairs (alignment {100 * ratio:.0f} % of ICP's")
     if ratio < BAD_RATIO and (move > BAD_MOVE_M or turn > BAD_TURN_DEG):
-        scores = {c: float(np.median([p.others[c] / p.icp for p in tell])) for c in tell[0].others}
+        names = {c for p in tell for c in p.others}
+        scores = {c: float(np.median(r)) for c in names
+                  if len(r := [p.others[c] / p.icp for p in tell if c in p.others]) >= MIN_PAIRS}
         best = max(scores, key=scores.get, default=None)
+        if best is not None and best.startswith(OFFSET) and scores[best] >= GOOD_RATIO:
+            k = int(best[len(OFFSET):])
+            return PoseCheck(False, "time_offset", f"{who}the poses look out of step with the frames: each frame's "
+                             f"pose is the one listed {abs(k)} frame{'s' * (abs(k) > 1)} {'later' if k > 0 else 'earlier'}"
+                             f": {off}; read that way {100 * scores[best]:.0f} %); correct the pose stamps or pass "
+                             f"--poses icp", pairs, seconds)
         if best is not None and scores[best] >= GOOD_RATIO:
             conv = next(c for c in CONVENTIONS if c.name == best)
             return PoseCheck(False, best, f"{who}the poses look {conv.says}: {off}; read that way "
@@ -280,10 +293,12 @@ def decide(pairs: list[PairFit], seconds: float = 0.0, name: str = "") -> PoseCh
 
 
 def check_poses(frames: Sequence[tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
-                quaternions: bool = False, name: str = "") -> PoseCheck:
+                quaternions: bool = False, name: str = "",
+                shifted: Sequence[dict[int, tuple[np.ndarray, np.ndarray]]] | None = None) -> PoseCheck:
     """The verdict on ``frames``: (i, j, points of i, points of j, camera-to-world of i, of j) per pair, points in
     each camera's optical frame (x right, y down, z forward, metres). ``quaternions``: the poses were read from
-    quaternions (the w-first order is tried as well)."""
+    quaternions (the w-first order is tried as well); ``shifted``, per pair: the poses listed k frames later (a time
+    offset, tried as well)."""
     t = time.perf_counter()
-    fits = [fit_pair(*f, quaternions=quaternions) for f in frames]
+    fits = [fit_pair(*f, quaternions=quaternions, shifted=shifted[n] if shifted else None) for n, f in enumerate(frames)]
     return decide(fits, time.perf_counter() - t, name)

@@ -53,7 +53,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from robot_agent.pose_check import PAIRS, Convention, PoseCheck, check_poses, parse_convention, pick_pairs
+from robot_agent.pose_check import PAIRS, SHIFTS, Convention, PoseCheck, check_poses, parse_convention, pick_pairs
 from robot_agent.sources import CHECK_FRAMES, RGBDImage, SensorFrame, SourceError
 from shared.camera import Intrinsics
 from shared.camera_model import (
@@ -343,14 +343,17 @@ class RGBDSequence(CameraSequence):
         intr, scale = self.depth_intrinsics, self.depth_scale
         step = max(1, round(math.sqrt(intr.width * intr.height / 20000)))  # about 20 000 points a frame
         far = min(self.camera.depth_range.max, 5.0)
-        pairs = []
+        pairs, shifted = [], []
         for i, j in pick_pairs([r.stamp for r in self.frames], poses, n):
             try:
                 pi, pj = (depth_points(self.read(self.frames[k])[1], intr, scale, step, far) for k in (i, j))
             except FrameProblem:
                 continue
             pairs.append((i, j, pi, pj, poses[i], poses[j]))
-        res = check_poses(pairs, quaternions=self.layout in ("tum", "tum-associations"), name=self.root.name)
+            shifted.append({k: (poses[i + k], poses[j + k]) for s in SHIFTS for k in (s, -s)
+                            if 0 <= i + k and j + k < len(poses) and poses[i + k] is not None and poses[j + k] is not None})
+        res = check_poses(pairs, quaternions=self.layout in ("tum", "tum-associations"), name=self.root.name,
+                          shifted=shifted)
         if not res.ok:
             raise PoseCheckFailed(res.line, res.cause)
         return res

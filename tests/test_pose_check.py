@@ -187,3 +187,17 @@ def test_the_real_kitchen_poses_pass_and_inverted_stop(monkeypatch):
     assert e.value.cause == "world-to-camera", str(e.value)
     with pytest.raises(SequenceError, match="wxyz is a quaternion order"):  # its poses are 4x4 matrices
         RGBDReplaySource(SEQ, pose_convention="wxyz")
+
+
+@pytest.mark.skipif(not SEQ.is_dir(), reason=f"real RGB-D frames absent ({SEQ}; outside the repository)")
+@pytest.mark.parametrize("k", [3, -3])
+def test_the_real_kitchen_poses_out_of_step_stop_naming_the_offset(monkeypatch, k):
+    """Each stored frame given the pose of the frame k after it (k x 0.33 s). (A rendered walk of constant speed
+    would not tell: an offset changes positions, not the motion between frames.)"""
+    seq = open_sequence(SEQ)
+    as_read, frames = seq.pose, seq.frames
+    monkeypatch.setattr(seq, "pose", lambda ref: as_read(frames[min(max(ref.index + k, 0), len(frames) - 1)]))
+    with pytest.raises(PoseCheckFailed) as e:
+        seq.check_poses()
+    says = f"the one listed {abs(k)} frames {'earlier' if k > 0 else 'later'}"
+    assert e.value.cause == "time_offset" and says in str(e.value), str(e.value)
