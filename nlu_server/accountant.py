@@ -303,6 +303,7 @@ def _number(tokens: list[str], i: int) -> tuple[float, int] | None:
     return v, n
 
 
+OTHER_ASSISTANTS = frozenset({"google", "alexa", "siri", "cortana", "bixby"})
 REPEATS = {"twice": 2, "thrice": 3}
 
 
@@ -502,6 +503,10 @@ def account(words: list[str], text: str = "", known=None) -> Account:
                                         f"answers where-questions: 'where is the red cup'); {rs.CAN_DO}")
     _choice_between_goals(words)
     _alternatives(words, text)
+    others = [w for w in words if w in OTHER_ASSISTANTS]
+    if others:  # 'okay google, go to the kitchen': said to another assistant
+        raise _refuse(rs.NOT_A_COMMAND, f"{text!r} is addressed to {others[0]!r}, not to me: the robot does not move; "
+                                        f"{rs.CAN_DO}", others[0])
     raw = [r for r in _clauses(words) if _strip_preamble(r) and not set(_strip_preamble(r)) <= {"you", "u", "there"}]
     if raw and _stops_a_trip(_strip_preamble(raw[0])):  # 'stop going to the kitchen': a stop, the trip it ends
         notes.append(f"{' '.join(_strip_preamble(raw[0]))!r}: a stop (the trip named is the one it ends)")
@@ -530,22 +535,24 @@ def account(words: list[str], text: str = "", known=None) -> Account:
             if c[i] == "for" and c[i + 1] in ("a", "an", "the", "some", "my", "your", "our") and \
                     any(w in DIRECTIONAL | {"in", "at"} for w in c[:i]):  # 'go to the kitchen for a cup': to fetch it
                 raise _cannot(" ".join(c[i:i + 3]), "go for things or for a time (fetch them, wait)")
+    stops = [i for i, r in enumerate(raw) if _strip_preamble(r)[:1] and _strip_preamble(r)[0] in STOP_VERBS and
+             set(_strip_preamble(r)) <= STOP_VERBS | STOP_TAIL]
+    if len(raw) > 1 and len(stops) == 1:
+        statements = 0
+        for r in raw[:stops[0]] + raw[stops[0] + 1:]:  # 'stop, you're going the wrong way', "that's enough, stop"
+            try:
+                _clause(_strip_preamble(r), [], text, known)
+            except ParseError as e:
+                statements += e.code == rs.NOT_A_COMMAND
+        if statements == len(raw) - 1:  # the stop stands, the reason changes nothing
+            notes.append("a statement beside the stop")
+            return Account("trip", ["stop"], [], None, notes)
     last = _strip_preamble(raw[-1]) if raw else []
     if len(raw) > 1 and last[:1] == ["stop"] and len(last) <= 3 and \
             set(last[1:]) <= {"there", "please", "now", "then", "here", "straight", "away", "at", "once"}:  # ('… and stop now': the robot stops at its goal, never instead of going)
         notes.append(f"{' '.join(_strip_preamble(raw[-1]))!r}: the robot stops at its goal")
         raw = raw[:-1]  # 'go to the sink and stop': the trip (never a stop instead of it)
         words = [w for r in raw for w in (*r, "and")][:-1]
-    if len(raw) > 1 and _strip_preamble(raw[0])[:1] and _strip_preamble(raw[0])[0] in STOP_VERBS and _clause(_strip_preamble(raw[0]), [], text, known) == "stop":
-        statements = 0
-        for r in raw[1:]:  # 'stop, you're going the wrong way': the stop stands, the reason changes nothing
-            try:
-                _clause(_strip_preamble(r), [], text, known)
-            except ParseError as e:
-                statements += e.code == rs.NOT_A_COMMAND
-        if statements == len(raw) - 1:
-            notes.append(f"{' '.join(w for r in raw[1:] for w in r)!r}: a statement beside the stop")
-            return Account("trip", ["stop"], [], None, notes)
     opener = [w for w in _strip_preamble(raw[0]) if w not in ("you", "u")] if raw else []
     if len(raw) > 1 and opener and set(opener) <= STOP_VERBS | STOP_TAIL and opener[0] in STOP_VERBS:
         notes.append(f"{' '.join(opener)!r}: the new goal replaces what the robot was doing")

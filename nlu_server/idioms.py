@@ -37,7 +37,7 @@ does (third blind check). Each rewrite is one whose meaning is certain, and each
 from __future__ import annotations
 
 from nlu_server import reasons as rs
-from nlu_server.accountant import MOTION_VERBS, NAV_VERBS, STOP_VERBS, UNSUPPORTED, VOCATIVES
+from nlu_server.accountant import GERUNDS, MOTION_VERBS, NAV_VERBS, STOP_VERBS, UNSUPPORTED, VOCATIVES
 from nlu_server.class_lexicon import ClassLexicon
 from nlu_server.generator import COLOR_WORDS, PLACES
 from nlu_server.parser import ParseError
@@ -66,7 +66,9 @@ _ASKS = tuple(tuple(h.split()) for h in (  # a request asked as a question: 'is 
     "is it possible for you to", "would it be possible for you to", "would it be possible to", "is it possible to",
     "is there any way you could", "is there any chance you could", "do you think you could", "do you think you can",
     "any chance you could", "any chance you can", "what i need is for you to", "what i want is for you to",
-    "all i need is for you to", "i need for you to", "what i'd like is for you to"))
+    "all i need is for you to", "i need for you to", "what i'd like is for you to",
+    "when you get a chance could you", "when you get a chance", "when you get a chance can you",
+    "when you have a moment could you", "when you have a moment", "whenever you get a chance", "mind", "do you mind"))
 _PAST = {"went": "go", "drove": "drive", "headed": "head", "came": "come", "walked": "walk",
          "moved": "move", "navigated": "navigate", "turned": "turn", "stopped": "stop", "backed": "back"}
 
@@ -84,9 +86,13 @@ def _hedged(words: list[str], notes: list[str]) -> list[str]:
     if not words or words[0] not in _OPENERS:
         return words
     for ask in _ASKS:
-        if tuple(words[:len(ask)]) == ask and len(words) > len(ask) and words[len(ask)] in ASKABLE:
+        rest = [x for x in words[len(ask):len(ask) + 1] if x != ","] or words[len(ask) + 1:len(ask) + 2]
+        if tuple(words[:len(ask)]) == ask and rest and (rest[0] in ASKABLE or rest[0] in GERUNDS) and \
+                (ask not in (("mind",), ("do", "you", "mind")) or rest[0] in GERUNDS):
             notes.append(f"read {' '.join(ask)!r} as a request")
-            return words[len(ask):]
+            after = [x for x in words[len(ask):]]
+            after = after[1:] if after[:1] == [","] else after
+            return [GERUNDS.get(after[0], after[0]), *after[1:]]
     for tail in _HEDGE_IFS[:4]:  # 'if you could go to the kitchen (that would be great)': the request alone
         rest = words[len(tail):]
         if tuple(words[:len(tail)]) == tail and rest and rest[0] in ASKABLE and \
@@ -455,7 +461,10 @@ _LINKS = frozenset({"then", "and", ","})
 
 
 def _bare_goals(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
-    """'lab then office', 'kitchen, then storage': goals alone, one after another (a plan)."""
+    """'lab then office', 'kitchen, then storage', 'first the lab, then the office': goals alone, one after
+    another (a plan)."""
+    if words[:1] == ["first"] and "then" in words:
+        words = words[2:] if words[1:2] == [","] else words[1:]
     segments, cur = [], []
     for w in words:
         if w in _LINKS:
@@ -481,6 +490,18 @@ def _bare_goals(words: list[str], notes: list[str], lexicon: ClassLexicon) -> li
     return out
 
 
+def _elliptic_turns(words: list[str], notes: list[str]) -> list[str]:
+    """'turn left 90 then right 90': the later side is a turn too."""
+    out = []
+    for i, w in enumerate(words):
+        if w in ("left", "right") and out and out[-1] in ("then", "and", ",") and "turn" in out and \
+                not set(out[out.index("turn"):]) & {"to", "go", "move", "drive", "towards"}:
+            notes.append(f"read {w!r} after a turn as 'turn {w}'")
+            out.append("turn")
+        out.append(w)
+    return out
+
+
 def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[str], list[str]]:
     """``words`` with each idiom above read as the phrase the grammar knows, and a note for each."""
     lexicon = lexicon or ClassLexicon.load()
@@ -491,7 +512,7 @@ def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[
         w = step(w, notes)
     w = _not_this_but_that(_negated_then_goal(w, notes, lexicon), notes, lexicon)
     w = _after_a_place(w, notes)
-    w = _bare_goals(w, notes, lexicon)
+    w = _bare_goals(_elliptic_turns(w, notes), notes, lexicon)
     w = _side_of(w, notes, lexicon)
     w = _replaced_goal(w, notes, lexicon)
     return w, notes

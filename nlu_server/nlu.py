@@ -300,7 +300,8 @@ class NLU:
         compounds += nearby + visit
         words, ordered = clause_order.in_order(words)  # 'go to X after you go to Y': Y first
         compounds += ordered
-        acc = accountant.account(words, text, self.parser.lexicon)  # questions, statements, motions, actions
+        asked = text.rstrip().rstrip("?") if any(n.endswith("as a request") for n in said) else text  # 'mind going …?'
+        acc = accountant.account(words, asked, self.parser.lexicon)  # questions, statements, motions, actions
         acc.notes[:0] = compounds
         parsed = self._read(acc, tokens, corrections)
         parsed.notes[:0] = compounds

@@ -39,7 +39,8 @@ def _marker_at(words: list[str], k: int) -> int:
         if tuple(words[k:k + len(m)]) == m:
             return len(m)
     if words[k] == "no" and k > 0 and (words[k - 1] == "," or words[k - 1] in HESITATIONS or
-                                       words[k + 1:k + 3] in ([",", "the"], [",", "to"], [",", "a"])):
+                                       words[k + 1:k + 3] in ([",", "the"], [",", "to"], [",", "a"]) or
+                                       words[k + 1:k + 2] in (["the"], ["to"])):  # ('the lab - no - the office')
         return 1  # ('go to the kitchen... no, the lobby': the dots are no word)
     if words[k] in ("sorry", "oops") and words[k - 1] == "," and words[k + 1:k + 2] and words[k + 1] in {","} | STARTS:
         return 1  # 'go to the red chair, sorry, the blue chair'

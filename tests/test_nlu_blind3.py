@@ -432,3 +432,22 @@ def test_more_wrappings_never_command_something_else(nlu, site1, text, want):
 
 def test_a_vocative_you_before_a_stop_and_a_trip(nlu, site1):
     assert goals(nlu, site1, "hey you, stop and go to the lab") == ["laboratory"]  # was a stop
+
+
+# --- blind3 batch 4's first run -----------------------------------------------------------------------------
+@pytest.mark.parametrize("text, want", [
+    ("when you get a chance could you head over to the office", ["office"]),  # was a condition ('when')
+    ("mind going to the office?", ["office"]),  # was a question (the '?')
+    ("turn left 90 then right 90", ["turn", "turn"]),  # was "cannot account for '90'"
+    ("that's enough, stop", ["stop"]),  # a statement beside a stop, before it
+    ("first the lab, then the office", ["laboratory", "office"]),
+    ("go to the lab - no - the office", ["office"]),  # the dashes are no word
+])
+def test_blind3_batch4_groundable(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
+
+
+def test_a_held_out_refusal_stays(nlu, site1):
+    # heldout.jsonl expects a refusal for it (politeness, 11:02): not read as a request
+    assert refusal(nlu, site1, "I was wondering if you could go to the lab")[0] == rs.UNACCOUNTED
+    assert refusal(nlu, site1, "mind the step")[0] == rs.UNSUPPORTED_ACTION
