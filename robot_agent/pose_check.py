@@ -43,6 +43,7 @@ MIN_MOVE_M, MIN_TURN_DEG = 0.05, 3.0  # a pair's frames as close as the dataset'
 VOXEL_M = 0.03  # clouds thinned to one point per voxel
 INLIER_M = 0.03  # a point fits when the other cloud has a point this near
 MIN_POINTS = 500  # per thinned cloud
+MAX_SOURCE_POINTS = 5000  # the registered cloud thinned further to this many (ICP's cost)
 MIN_OVERLAP = 0.25  # ICP's fit below this: the two views share too little to tell
 TELLS = 0.8  # a pair tells when identity's or the dataset's fit is below this share of ICP's
 GOOD_RATIO, BAD_RATIO = 0.8, 0.6  # the dataset's fit over ICP's: agree at or above / disagree below
@@ -198,12 +199,15 @@ class PoseCheck:
         return POSES_UNVERIFIED if self.cause == "unverified" else None
 
 
-def _cloud(points: np.ndarray):
+def _cloud(points: np.ndarray, normals: bool = True, most: int | None = None):
+    """The points thinned to one per voxel (then to ``most`` at random, seeded), with normals when ``normals``."""
     import open3d as o3d
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
     pc = pc.voxel_down_sample(VOXEL_M)
-    if len(pc.points) >= 10:
+    if most is not None and len(pc.points) > most:
+        pc = pc.select_by_index(np.sort(np.random.default_rng(0).choice(len(pc.points), most, replace=False)).tolist())
+    if normals and len(pc.points) >= 10:
         pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.5 * VOXEL_M, max_nn=20))
     return pc
 
@@ -229,7 +233,7 @@ def fit_pair(i: int, j: int, points_i: np.ndarray, points_j: np.ndarray, pose_i:
              quaternions: bool = False, shifted: dict[int, tuple[np.ndarray, np.ndarray]] | None = None) -> PairFit:
     """ICP of frame j's cloud onto frame i's (camera frames), compared with the dataset's relative pose, with the other
     conventions' and with the poses listed ``k`` frames later (``shifted``: k -> the poses of i + k and j + k)."""
-    a, b = _cloud(points_i), _cloud(points_j)
+    a, b = _cloud(points_i), _cloud(points_j, normals=False, most=MAX_SOURCE_POINTS)  # point-to-plane: a's normals
     n = min(len(a.points), len(b.points))
     d = relative(pose_i, pose_j)
     if n < MIN_POINTS:
