@@ -463,6 +463,7 @@ _LINKS = frozenset({"then", "and", ","})
 def _bare_goals(words: list[str], notes: list[str], lexicon: ClassLexicon) -> list[str]:
     """'lab then office', 'kitchen, then storage', 'first the lab, then the office': goals alone, one after
     another (a plan)."""
+    said = words
     if words[:1] == ["first"] and "then" in words:
         words = words[2:] if words[1:2] == [","] else words[1:]
     segments, cur = [], []
@@ -475,18 +476,31 @@ def _bare_goals(words: list[str], notes: list[str], lexicon: ClassLexicon) -> li
             cur.append(w)
     segments.append(cur)
     if len(segments) < 2 or "then" not in words or any(not seg for seg in segments):
-        return words
+        return said
     segments = [seg[:-1] if len(seg) > 1 and seg[-1] in ("please", "now", "pls", "plz") else seg for seg in segments]
     for seg in segments:
         body = seg[1:] if seg[0] == "the" else seg
         if body[:1] and body[0] in COLOUR_WORDS and _class_at(body, 1, lexicon) == len(body) - 1:
             continue  # 'red cup then blue cup'
         if not (_place_at(body, 0) == len(body) or _class_at(body, 0, lexicon) == len(body)):
-            return words
+            return said
     out: list[str] = []
     for seg in segments:
         out += (["then"] if out else []) + ["go", "to"] + ([] if seg[0] == "the" else ["the"]) + seg
     notes.append(f"read {' '.join(words)!r} as a plan: {' '.join(out)!r}")
+    return out
+
+
+def _then_a_place(words: list[str], notes: list[str]) -> list[str]:
+    """'go to the red cup, then lab': the later goal is a trip too ('then lab' alone was read as the only goal)."""
+    out = []
+    for i, w in enumerate(words):
+        out.append(w)
+        n = _place_at(words, i + 1) if w == "then" else 0
+        if n and any(x in GOING for x in words[:i]) and i + 1 + n == len(words) or \
+                n and words[i + 1 + n:i + 2 + n] in ([","], ["and"], ["then"]):
+            notes.append(f"read 'then {' '.join(words[i + 1:i + 1 + n])}' as 'then go to the …'")
+            out += ["go", "to", "the"]
     return out
 
 
@@ -513,6 +527,7 @@ def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[
     w = _not_this_but_that(_negated_then_goal(w, notes, lexicon), notes, lexicon)
     w = _after_a_place(w, notes)
     w = _bare_goals(_elliptic_turns(w, notes), notes, lexicon)
+    w = _then_a_place(w, notes)
     w = _side_of(w, notes, lexicon)
     w = _replaced_goal(w, notes, lexicon)
     return w, notes

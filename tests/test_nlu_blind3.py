@@ -451,3 +451,12 @@ def test_a_held_out_refusal_stays(nlu, site1):
     # heldout.jsonl expects a refusal for it (politeness, 11:02): not read as a request
     assert refusal(nlu, site1, "I was wondering if you could go to the lab")[0] == rs.UNACCOUNTED
     assert refusal(nlu, site1, "mind the step")[0] == rs.UNSUPPORTED_ACTION
+
+
+@pytest.mark.parametrize("text", ["go to the red cup, then lab", "go to red cup then lab", "first go to red cup, then lab"])
+def test_then_a_bare_place_is_a_second_step(nlu, site1, text):
+    assert goals(nlu, site1, text) == ["s1_cup_07", "laboratory"]  # was the lab alone (the cup step dropped)
+
+
+def test_said_to_another_assistant(nlu, site1):
+    assert refusal(nlu, site1, "robot, okay google go to the kitchen")[0] == rs.NOT_A_COMMAND  # was the kitchen
