@@ -41,7 +41,7 @@ VARIANTS: dict[str, Callable[[str], str]] = {
     "go over to": _go_to("go over to"), "… and that's it": lambda t: t + " and that's it",
     "… over": lambda t: t + " over", "hey you, …": lambda t: "hey you, " + t,
     "i'd appreciate it if you would …": lambda t: "i'd appreciate it if you would " + t,
-    "Title Case": str.title,
+    "Title Case": str.title, "then → after that": lambda t: t.replace(" then ", " after that "),
 }
 QUESTION_STARTS = ("where", "what", "is ", "are ", "do ", "does", "can ", "could ", "would ", "how", "who", "why",
                    "which")

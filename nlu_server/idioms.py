@@ -491,6 +491,16 @@ def _bare_goals(words: list[str], notes: list[str], lexicon: ClassLexicon) -> li
     return out
 
 
+def _after_that(words: list[str], notes: list[str]) -> list[str]:
+    """'go to the office after that come back here': 'after that' between two clauses is 'then'."""
+    for i in range(1, len(words) - 1):
+        n = 2 if words[i:i + 2] == ["after", "that"] else 1 if words[i] == "afterwards" else 0
+        if n and words[i - 1] != "," and words[i + n:i + n + 1] and words[i + n] in ASKABLE:
+            notes.append(f"read {' '.join(words[i:i + n])!r} as ', then'")
+            return words[:i] + [",", "then"] + words[i + n:]
+    return words
+
+
 def _then_a_place(words: list[str], notes: list[str]) -> list[str]:
     """'go to the red cup, then lab': the later goal is a trip too ('then lab' alone was read as the only goal)."""
     out = []
@@ -527,7 +537,7 @@ def idioms(words: list[str], lexicon: ClassLexicon | None = None) -> tuple[list[
     w = _not_this_but_that(_negated_then_goal(w, notes, lexicon), notes, lexicon)
     w = _after_a_place(w, notes)
     w = _bare_goals(_elliptic_turns(w, notes), notes, lexicon)
-    w = _then_a_place(w, notes)
+    w = _then_a_place(_after_that(w, notes), notes)
     w = _side_of(w, notes, lexicon)
     w = _replaced_goal(w, notes, lexicon)
     return w, notes

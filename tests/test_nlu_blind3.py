@@ -460,3 +460,9 @@ def test_then_a_bare_place_is_a_second_step(nlu, site1, text):
 
 def test_said_to_another_assistant(nlu, site1):
     assert refusal(nlu, site1, "robot, okay google go to the kitchen")[0] == rs.NOT_A_COMMAND  # was the kitchen
+
+
+def test_after_that_between_clauses_is_then(nlu, site1):
+    code, _ = refusal(nlu, site1, "go to the office after that come back here")  # was the office ('come back' dropped)
+    assert code == rs.PERSON_GOAL
+    assert goals(nlu, site1, "go to the office afterwards go to the lab") == ["office", "laboratory"]
