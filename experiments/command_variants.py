@@ -42,6 +42,8 @@ VARIANTS: dict[str, Callable[[str], str]] = {
     "… over": lambda t: t + " over", "hey you, …": lambda t: "hey you, " + t,
     "i'd appreciate it if you would …": lambda t: "i'd appreciate it if you would " + t,
     "Title Case": str.title, "then → after that": lambda t: t.replace(" then ", " after that "),
+    "can you go ahead and …": lambda t: "can you go ahead and " + t, "robot, … right now": lambda t: "robot, " + t + " right now",
+    "you … for me please": lambda t: "you " + t + " for me please",
 }
 QUESTION_STARTS = ("where", "what", "is ", "are ", "do ", "does", "can ", "could ", "would ", "how", "who", "why",
                    "which")

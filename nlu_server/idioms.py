@@ -145,6 +145,9 @@ _FAVOURS = tuple(tuple(t.split()) for t in ("be a dear and", "be a sweetheart an
                                             "do me a favor and", "be so good as to", "be a good robot and"))
 
 
+_ASKERS = frozenset({"can", "could", "would", "will", "you", "u", "please", "pls", "just"})
+
+
 def _go_ahead(words: list[str], notes: list[str]) -> list[str]:
     """'go ahead and turn left': a preamble, never a move forward first ('go ahead and then …' is one); so
     are thinking aloud ('hmm let me think, ok, go to …') and asking a favour ('be a dear and go to …')."""
@@ -158,7 +161,7 @@ def _go_ahead(words: list[str], notes: list[str]) -> list[str]:
                 return _go_ahead(words[i + len(t):], notes)
     for i in range(len(words) - 3):
         if words[i:i + 3] in (["go", "ahead", "and"], ["go", "on", "and"]) and words[i + 3] != "then" and \
-                all(x in _FILLERS | VOCATIVES for x in words[:i]):
+                all(x in _FILLERS | VOCATIVES | _ASKERS for x in words[:i]):  # ('can you go ahead and …')
             notes.append(f"read {' '.join(words[i:i + 3])!r} as a preamble")
             return words[:i] + words[i + 3:]
     return words

@@ -466,3 +466,9 @@ def test_after_that_between_clauses_is_then(nlu, site1):
     code, _ = refusal(nlu, site1, "go to the office after that come back here")  # was the office ('come back' dropped)
     assert code == rs.PERSON_GOAL
     assert goals(nlu, site1, "go to the office afterwards go to the lab") == ["office", "laboratory"]
+
+
+@pytest.mark.parametrize("text, want", [("can you go ahead and go to the lab", ["laboratory"]),  # was 1 m forward first
+                                        ("you go ahead and turn left", ["turn"])])
+def test_go_ahead_and_after_a_request(nlu, site1, text, want):
+    assert goals(nlu, site1, text) == want
