@@ -553,7 +553,7 @@ def account(words: list[str], text: str = "", known=None) -> Account:
         notes.append(f"{' '.join(_strip_preamble(raw[-1]))!r}: the robot stops at its goal")
         raw = raw[:-1]  # 'go to the sink and stop': the trip (never a stop instead of it)
         words = [w for r in raw for w in (*r, "and")][:-1]
-    opener = [w for w in _strip_preamble(raw[0]) if w not in ("you", "u")] if raw else []
+    opener = _strip_preamble([w for w in _strip_preamble(raw[0]) if w not in ("you", "u")]) if raw else []
     if len(raw) > 1 and opener and set(opener) <= STOP_VERBS | STOP_TAIL and opener[0] in STOP_VERBS:
         notes.append(f"{' '.join(opener)!r}: the new goal replaces what the robot was doing")
         raw = raw[1:]  # 'stop and go to the kitchen': the trip (never a stop that drops it)

@@ -378,6 +378,7 @@ def test_you_before_an_action_is_the_action(nlu, site1, text, code):
 
 
 @pytest.mark.parametrize("text, want", [("you go to the kitchen", ["kitchen"]), ("you stop and go to the lab", ["laboratory"]),
+                                        ("you please stop and go to the lab", ["laboratory"]),
                                         ("go to the fire extinguisher and stop straight away", ["s1_fire_extinguisher_31"])])
 def test_you_before_a_trip_and_a_stop_after_it(nlu, site1, text, want):
     assert goals(nlu, site1, text) == want
