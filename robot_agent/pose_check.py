@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.geometry import matrix_quaternion, quaternion_matrix, rotation_angle_deg
+
 POSES_UNVERIFIED = "poses_unverified"  # the coded warning when the depth cannot confirm the poses
 
 PAIRS = 6  # frame pairs checked
@@ -56,11 +58,9 @@ FLIP_Y = np.diag([1.0, -1.0, 1.0, 1.0])  # ICL-NUIM: the renderer's y axis flipp
 
 def _wxyz(m: np.ndarray) -> np.ndarray:
     """The pose whose quaternion, read as ``qx qy qz qw``, was written as ``qw qx qy qz``."""
-    from scipy.spatial.transform import Rotation
-
-    a, b, c, d = Rotation.from_matrix(m[:3, :3]).as_quat()  # the four numbers as read (up to a common sign)
+    a, b, c, d = matrix_quaternion(m)  # the four numbers as read (up to a common sign)
     out = m.copy()
-    out[:3, :3] = Rotation.from_quat([b, c, d, a]).as_matrix()
+    out[:3, :3] = quaternion_matrix(b, c, d, a)
     return out
 
 
@@ -121,10 +121,6 @@ def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.inv(a) @ b
 
 
-def turn_deg(r: np.ndarray) -> float:
-    return math.degrees(math.acos(float(np.clip((np.trace(r[:3, :3]) - 1) / 2, -1.0, 1.0))))
-
-
 def pick_pairs(stamps: Sequence[float], poses: Sequence[np.ndarray | None], k: int = PAIRS,
                window_s: float = WINDOW_S, max_gap_s: float = MAX_GAP_S) -> list[tuple[int, int]]:
     """Up to ``k`` frame pairs (i, j) starting at frames spread over the first ``window_s`` seconds: j the first
@@ -148,7 +144,7 @@ def pick_pairs(stamps: Sequence[float], poses: Sequence[np.ndarray | None], k: i
                 continue
             best = j
             rel = relative(poses[i], poses[j])
-            if np.linalg.norm(rel[:3, 3]) >= MIN_MOVE_M or turn_deg(rel) >= MIN_TURN_DEG:
+            if np.linalg.norm(rel[:3, 3]) >= MIN_MOVE_M or rotation_angle_deg(rel) >= MIN_TURN_DEG:
                 break
         if best is not None and (i, best) not in pairs:
             pairs.append((i, best))
@@ -251,8 +247,8 @@ def fit_pair(i: int, j: int, points_i: np.ndarray, points_j: np.ndarray, pose_i:
               for c in CONVENTIONS if quaternions or not c.quaternions}
     others.update({f"{OFFSET}{k:+d}": _fit(src, tree, relative(*ab)) for k, ab in (shifted or {}).items()})
     return PairFit(i, j, n, best_fit, _fit(src, tree, np.eye(4)), _fit(src, tree, d),
-                   float(np.linalg.norm(d[:3, 3] - best[:3, 3])), turn_deg(d[:3, :3].T @ best[:3, :3]),
-                   float(np.linalg.norm(best[:3, 3])), turn_deg(best), others)
+                   float(np.linalg.norm(d[:3, 3] - best[:3, 3])), rotation_angle_deg(d[:3, :3].T @ best[:3, :3]),
+                   float(np.linalg.norm(best[:3, 3])), rotation_angle_deg(best), others)
 
 
 

@@ -69,7 +69,7 @@ from shared.camera_model import (
     resolve,
 )
 from shared.depth_check import check_depth
-from shared.geometry import Pose2D, quaternion_matrix
+from shared.geometry import Pose2D, quaternion_matrix, rotation_angle_deg
 from shared.messages import DepthSensor
 from shared.regions import RegionMap
 from shared.room_geometry import IntrinsicsCheck, check_intrinsics, warning_code
@@ -637,7 +637,7 @@ def _scannet_color(intr_dir: Path, first_color: Path, k_depth: Pinhole, size: tu
             rel = np.linalg.inv(_read_matrix(ext[0], (4, 4))) @ _read_matrix(ext[1], (4, 4))
         except FrameProblem as e:
             raise SequenceError(f"extrinsics: {e}") from None
-        angle = math.degrees(math.acos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1, 1)))
+        angle = rotation_angle_deg(rel)
         if np.linalg.norm(rel[:3, 3]) > 0.01 or angle > 0.5:
             raise SequenceError(f"{intr_dir}: the colour and depth cameras are {np.linalg.norm(rel[:3, 3]):.3f} m and "
                                 f"{angle:.1f}° apart (extrinsic_color.txt, extrinsic_depth.txt): only co-located cameras "

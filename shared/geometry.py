@@ -98,6 +98,12 @@ def quaternion_matrix(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
+def rotation_angle_deg(m: np.ndarray) -> float:
+    """The angle (degrees) of the rotation in ``m``'s top-left 3x3 (how far it turns, about any axis)."""
+    r = np.asarray(m, float)[:3, :3]
+    return math.degrees(math.acos(float(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
+
+
 def matrix_quaternion(m: np.ndarray) -> tuple[float, float, float, float]:
     """(x, y, z, w) of a rotation matrix (its top-left 3x3; the largest-component branch, unit length)."""
     r = np.asarray(m, float)[:3, :3]
