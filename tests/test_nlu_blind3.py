@@ -7,15 +7,12 @@ import pytest
 from nlu_server import reasons as rs
 from nlu_server.idioms import idioms
 from nlu_server.nlu import name_fragments
-from tests.test_nlu_blind2 import goals
+from tests.test_nlu_blind2 import (
+    goals,
+    site1,  # noqa: F401 (site 1's world and places, as a fixture)
+)
 from tests.test_nlu_boundary import nlu  # noqa: F401 (the NLU as a fixture)
-from tests.test_nlu_boundary import site1 as site1_full  # noqa: F401 (site 1, its world and places)
-
-
-@pytest.fixture(scope="module")
-def site1(site1_full):
-    _, world, places = site1_full
-    return world, places
+from tests.test_nlu_boundary import site1 as site1_full  # noqa: F401 (what site1 is made from)
 
 
 def refusal(nlu, site, text):
