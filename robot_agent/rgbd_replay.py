@@ -42,11 +42,12 @@ skipped with a problem naming the file (:attr:`RGBDReplaySource.problems`); the 
 """
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import re
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -334,12 +335,15 @@ class RGBDSequence(CameraSequence):
         """Do the dataset's poses move as the depth does? :mod:`robot_agent.pose_check` on ``n`` frame pairs of the
         first seconds; :class:`PoseCheckFailed` naming the likely convention when they clearly disagree, else the
         result (a ``poses_unverified`` warning when the depth cannot tell)."""
-        poses = []
-        for ref in self.frames:
+        @functools.cache
+        def pose_of(k: int) -> np.ndarray | None:  # read when the pairs ask (the first seconds), not every pose file
+            ref = self.frames[k]
             try:
-                poses.append(self.pose(ref) if (ref.pose is not None or ref.pose_file is not None) else None)
+                return self.pose(ref) if (ref.pose is not None or ref.pose_file is not None) else None
             except FrameProblem:
-                poses.append(None)
+                return None
+
+        poses = _OnDemand(pose_of, len(self.frames))
         intr, scale = self.depth_intrinsics, self.depth_scale
         step = max(1, round(math.sqrt(intr.width * intr.height / 20000)))  # about 20 000 points a frame
         far = min(self.camera.depth_range.max, 5.0)
@@ -357,6 +361,21 @@ class RGBDSequence(CameraSequence):
         if not res.ok:
             raise PoseCheckFailed(res.line, res.cause)
         return res
+
+
+class _OnDemand(Sequence):
+    """A read-only sequence of ``n`` items, each made by ``get(k)`` when indexed."""
+
+    def __init__(self, get: Callable[[int], object], n: int):
+        self._get, self._n = get, n
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, k: int):
+        if not 0 <= k < self._n:
+            raise IndexError(k)
+        return self._get(k)
 
 
 def _intrinsics_file(path: Path, shape: tuple[int, int] = (3, 3)) -> Pinhole:
