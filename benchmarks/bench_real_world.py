@@ -157,15 +157,21 @@ PRESETS = ROOT / "deploy" / "real"  # one PipelineConfig per COCO model file: de
 PRESET_LOOKS = {"plain": "", "mirror-max+tiles2": ".thorough"}
 
 
+def preset_fusion(thickness: bool = True) -> FusionConfig:
+    """The presets' fusion before calibration: objects seen twice, neighbours a frame tells apart kept apart, the
+    room priors, one place one object."""
+    return FusionConfig(min_observations=2, split_frames=True, class_size=ROOM_CLASS_SIZE, class_height=ROOM_CLASS_HEIGHT,
+                        class_thickness=ROOM_CLASS_THICKNESS if thickness else {}, class_extent=ROOM_CLASS_EXTENT,
+                        yield_radius=0.3)
+
+
 def preset(obs: list, truth: list[dict], look: str = "plain", floors: bool = True, thickness: bool = True) -> PipelineConfig:
     """The real-room worker config of a backend: the fusion's real-room tools, thresholds and views
     per class calibrated on :data:`TUNE_FRAMES` (on observations made with the detector's ``look``,
     which the config then keeps); ``floors``: the weak floors too, else the worker's ``min_score``; ``thickness``:
     the thickness priors (``FusionConfig.class_thickness``) in the fusion calibrated and kept. The priors cover
     the COCO backends' other indoor classes too (``ROOM_CLASS_*``), which the kitchen cannot calibrate."""
-    fusion = FusionConfig(min_observations=2, split_frames=True, class_size=ROOM_CLASS_SIZE, class_height=ROOM_CLASS_HEIGHT,
-                          class_thickness=ROOM_CLASS_THICKNESS if thickness else {}, class_extent=ROOM_CLASS_EXTENT,
-                          yield_radius=0.3)
+    fusion = preset_fusion(thickness)
     th, mv, wk = calibrate(obs, truth, TUNE_FRAMES, fusion, weak=floors)
     wk = wk if floors else {}
     return PipelineConfig(detector_score=min(th.values()), class_min_score=th, class_weak_score=wk, geometry_always=True,
@@ -331,11 +337,12 @@ def main() -> None:
             variants.append((f"{name} + calibrated", cfg.model_copy(update={"class_min_observations": mv}), th, None))
         # the preset's tools: calibrated without the weak floor but run with the worker's (min_score 0.35), and
         # calibrated with it (thresholds, views and floors together): the worker's own world model, from the cache
-        th, mv, _ = calibrate(obs, truth, TUNE_FRAMES, thick, weak=False)
-        variants.append(("presets' tools, floor 0.35 not calibrated", thick.model_copy(
+        tools = preset_fusion()
+        th, mv, _ = calibrate(obs, truth, TUNE_FRAMES, tools, weak=False)
+        variants.append(("presets' tools, floor 0.35 not calibrated", tools.model_copy(
             update={"class_min_observations": mv}), th, dict.fromkeys(OBJECT_CLASSES, 0.35)))
-        th, mv, wk = calibrate(obs, truth, TUNE_FRAMES, thick)
-        variants.append(("presets' tools, floor calibrated too", thick.model_copy(
+        th, mv, wk = calibrate(obs, truth, TUNE_FRAMES, tools)
+        variants.append(("presets' tools, floor calibrated too", tools.model_copy(
             update={"class_min_observations": mv}), th, wk))
         for name, cfg, cm, wk in variants:
             for part, frames in (("held-out 500-990", TEST_FRAMES), ("all frames", range(1000))):
